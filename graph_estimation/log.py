@@ -1,0 +1,509 @@
+"""The sensor log: one recorded or simulated run, every stream with its own timestamps.
+
+A :class:`SensorLog` holds the proprioceptive streams (IMU, joint encoders, feet), the
+optional delayed visual-odometry stream, optional ground truth and the metadata needed to
+rebuild the robot model. Every stream is a frozen dataclass of numpy arrays, checked on
+construction: a log that exists is a log the estimators can read. Errors are
+:class:`~graph_estimation.errors.InvalidLog` and name the stream, the field and the sample.
+
+Frames and units (see ``docs/LOG_FORMAT.md`` for the on-disk schema):
+
+- times in seconds from the start of the log (``metadata.time_origin_unix_s`` keeps the
+  absolute origin when there is one);
+- IMU gyro [rad/s] and specific force [m/s²] in the IMU frame; ``base_T_imu`` its extrinsic;
+- wrenches: force [N] then torque [N m] exerted by the ground on the foot, in ``wrench_frame``;
+- poses as position [m] and ``quat_wxyz``; world frame z up, gravity ``(0, 0, -g)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graph_estimation.errors import InvalidLog
+
+FORMAT_NAME = "graph-estimation-log"
+FORMAT_VERSION = 1
+
+TRUTH_SOURCES = ("simulator", "vicon", "model-based")
+"""Allowed labels for where a ground-truth field comes from."""
+
+
+def _as_array(value: Any, stream: str, name: str, dtype: type = np.float64) -> np.ndarray:
+    try:
+        array = np.ascontiguousarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise InvalidLog(f"cannot be read as {dtype.__name__}: {exc}", stream=stream,
+                         field=name) from None
+    array.setflags(write=False)
+    return array
+
+
+def _check_shape(array: np.ndarray, shape: tuple[int | None, ...], stream: str,
+                 name: str) -> None:
+    expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+    if array.ndim != len(shape) or any(
+        s is not None and a != s for a, s in zip(array.shape, shape, strict=True)
+    ):
+        raise InvalidLog(f"shape {array.shape}, expected {expected}", stream=stream, field=name)
+
+
+def _check_finite(array: np.ndarray, stream: str, name: str) -> None:
+    bad = ~np.isfinite(array)
+    if bad.any():
+        index = int(np.argwhere(bad)[0][0])
+        value = array.reshape(array.shape[0], -1)[index][bad.reshape(array.shape[0], -1)[index]][0]
+        raise InvalidLog(f"non-finite value {value}", stream=stream, field=name, index=index)
+
+
+def _checked(value: Any, shape: tuple[int | None, ...], stream: str, name: str) -> np.ndarray:
+    """Convert to a read-only float array of the given shape (None: any), all finite."""
+    array = _as_array(value, stream, name)
+    _check_shape(array, shape, stream, name)
+    _check_finite(array, stream, name)
+    return array
+
+
+def _checked_times(value: Any, stream: str, name: str = "t_s") -> np.ndarray:
+    times = _checked(value, (None,), stream, name)
+    if times.size == 0:
+        raise InvalidLog("no samples", stream=stream, field=name)
+    steps = np.diff(times)
+    if (steps <= 0).any():
+        index = int(np.argmax(steps <= 0)) + 1
+        raise InvalidLog(
+            f"timestamps not strictly increasing: {times[index]!r} s after {times[index - 1]!r} s",
+            stream=stream, field=name, index=index)
+    return times
+
+
+def _check_length(array: np.ndarray, n: int, stream: str, name: str) -> None:
+    if array.shape[0] != n:
+        raise InvalidLog(f"{array.shape[0]} samples, but the stream's t_s has {n}",
+                         stream=stream, field=name)
+
+
+def _checked_quaternions(value: Any, n: int, stream: str, name: str) -> np.ndarray:
+    quat = _checked(value, (None, 4), stream, name)
+    _check_length(quat, n, stream, name)
+    norms = np.linalg.norm(quat, axis=1)
+    bad = np.abs(norms - 1.0) > 1e-6
+    if bad.any():
+        index = int(np.argmax(bad))
+        raise InvalidLog(f"quaternion norm {norms[index]:.6g}, expected 1", stream=stream,
+                         field=name, index=index)
+    return quat
+
+
+def _checked_transform(value: Any, stream: str, name: str) -> np.ndarray:
+    transform = _checked(value, (4, 4), stream, name)
+    rotation = transform[:3, :3]
+    if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+            or np.linalg.det(rotation) <= 0
+            or not np.allclose(transform[3], [0, 0, 0, 1])):
+        raise InvalidLog("not a rigid transform (rotation not orthonormal or last row not "
+                         "[0 0 0 1])", stream=stream, field=name)
+    return transform
+
+
+@dataclass(frozen=True)
+class ImuStream:
+    """Gyro and accelerometer samples of one IMU rigidly attached to the base.
+
+    Attributes:
+        t_s: sample times [s], shape (N,), strictly increasing.
+        gyro_rad_s: angular rate in the IMU frame [rad/s], (N, 3).
+        specific_force_m_s2: accelerometer reading (specific force, reads +g up at rest) in
+            the IMU frame [m/s²], (N, 3).
+        frame: name of the IMU frame in the robot model.
+        base_T_imu: pose of the IMU frame in the base frame, (4, 4).
+    """
+
+    t_s: np.ndarray
+    gyro_rad_s: np.ndarray
+    specific_force_m_s2: np.ndarray
+    frame: str
+    base_T_imu: np.ndarray
+
+    def __post_init__(self) -> None:
+        name = "imu"
+        t = _checked_times(self.t_s, name)
+        object.__setattr__(self, "t_s", t)
+        for attr in ("gyro_rad_s", "specific_force_m_s2"):
+            array = _checked(getattr(self, attr), (None, 3), name, attr)
+            _check_length(array, t.size, name, attr)
+            object.__setattr__(self, attr, array)
+        object.__setattr__(self, "base_T_imu", _checked_transform(self.base_T_imu, name,
+                                                                  "base_T_imu"))
+
+
+@dataclass(frozen=True)
+class EncoderStream:
+    """Joint encoder samples.
+
+    Attributes:
+        t_s: sample times [s], (N,).
+        joint_names: names of the J joints, in the order of the columns.
+        position_rad: joint positions [rad], (N, J).
+        velocity_rad_s: joint velocities [rad/s], (N, J), or None when not measured.
+    """
+
+    t_s: np.ndarray
+    joint_names: tuple[str, ...]
+    position_rad: np.ndarray
+    velocity_rad_s: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        name = "encoders"
+        t = _checked_times(self.t_s, name)
+        object.__setattr__(self, "t_s", t)
+        names = tuple(str(n) for n in self.joint_names)
+        if len(set(names)) != len(names):
+            dup = next(n for n in names if names.count(n) > 1)
+            raise InvalidLog(f"joint '{dup}' listed twice", stream=name, field="joint_names")
+        object.__setattr__(self, "joint_names", names)
+        for attr in ("position_rad", "velocity_rad_s"):
+            value = getattr(self, attr)
+            if value is None:
+                continue
+            array = _checked(value, (None, len(names)), name, attr)
+            _check_length(array, t.size, name, attr)
+            object.__setattr__(self, attr, array)
+
+
+@dataclass(frozen=True)
+class FootStream:
+    """Force sensing of one foot: a 6-axis wrench and/or FSR cells.
+
+    Attributes:
+        frame: the foot's sole frame in the robot model (e.g. ``l_sole``); names the foot.
+        t_s: sample times [s], (N,).
+        wrench: ground-on-foot wrench, force [N] then torque [N m], (N, 6), in
+            ``wrench_frame``; or None.
+        wrench_frame: frame the wrench is expressed in (and taken about); defaults to
+            ``frame``.
+        fsr_forces_n: normal force of each of C cells [N], (N, C); or None.
+        fsr_positions_m: cell positions in the ``frame`` frame [m], (C, 3); given with
+            ``fsr_forces_n``.
+    """
+
+    frame: str
+    t_s: np.ndarray
+    wrench: np.ndarray | None = None
+    wrench_frame: str = ""
+    fsr_forces_n: np.ndarray | None = None
+    fsr_positions_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        name = f"feet/{self.frame}"
+        t = _checked_times(self.t_s, name)
+        object.__setattr__(self, "t_s", t)
+        if self.wrench is None and self.fsr_forces_n is None:
+            raise InvalidLog("neither a wrench nor FSR forces", stream=name)
+        if not self.wrench_frame:
+            object.__setattr__(self, "wrench_frame", self.frame)
+        if self.wrench is not None:
+            wrench = _checked(self.wrench, (None, 6), name, "wrench")
+            _check_length(wrench, t.size, name, "wrench")
+            object.__setattr__(self, "wrench", wrench)
+        if (self.fsr_forces_n is None) != (self.fsr_positions_m is None):
+            raise InvalidLog("fsr_forces_n and fsr_positions_m come together", stream=name,
+                             field="fsr_positions_m")
+        if self.fsr_forces_n is not None:
+            positions = _checked(self.fsr_positions_m, (None, 3), name, "fsr_positions_m")
+            forces = _checked(self.fsr_forces_n, (None, positions.shape[0]), name,
+                              "fsr_forces_n")
+            _check_length(forces, t.size, name, "fsr_forces_n")
+            object.__setattr__(self, "fsr_positions_m", positions)
+            object.__setattr__(self, "fsr_forces_n", forces)
+
+    def normal_force_n(self) -> np.ndarray:
+        """Normal (sole z) force [N], (N,): the wrench's fz, else the sum of the cells."""
+        if self.wrench is not None:
+            return self.wrench[:, 2]
+        assert self.fsr_forces_n is not None
+        return self.fsr_forces_n.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class VisionStream:
+    """Delayed visual-odometry poses of one frame of the robot in the vision world.
+
+    Attributes:
+        t_capture_s: when the image was taken [s], (N,), strictly increasing.
+        t_arrival_s: when the pose reached the estimator [s], (N,), not before capture.
+        position_m: ``vision_world_p_frame`` [m], (N, 3).
+        quat_wxyz: ``vision_world_R_frame`` as a unit quaternion (w, x, y, z), (N, 4).
+        frame: the measured frame (the base, or a camera) in the robot model.
+        base_T_frame: pose of the measured frame in the base frame (camera extrinsic),
+            identity when the base itself is measured, (4, 4).
+        covariance: per-sample 6x6 covariance over [δθ (frame), δp (vision world)], (N,6,6),
+            or None (the estimator's configured noise is used).
+    """
+
+    t_capture_s: np.ndarray
+    t_arrival_s: np.ndarray
+    position_m: np.ndarray
+    quat_wxyz: np.ndarray
+    frame: str
+    base_T_frame: np.ndarray = field(default_factory=lambda: np.eye(4))
+    covariance: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        name = "vision"
+        capture = _checked_times(self.t_capture_s, name, "t_capture_s")
+        arrival = _checked(self.t_arrival_s, (None,), name, "t_arrival_s")
+        _check_length(arrival, capture.size, name, "t_arrival_s")
+        early = arrival < capture
+        if early.any():
+            index = int(np.argmax(early))
+            raise InvalidLog(
+                f"arrives at {arrival[index]!r} s, before its capture at {capture[index]!r} s",
+                stream=name, field="t_arrival_s", index=index)
+        object.__setattr__(self, "t_capture_s", capture)
+        object.__setattr__(self, "t_arrival_s", arrival)
+        position = _checked(self.position_m, (None, 3), name, "position_m")
+        _check_length(position, capture.size, name, "position_m")
+        object.__setattr__(self, "position_m", position)
+        object.__setattr__(self, "quat_wxyz",
+                           _checked_quaternions(self.quat_wxyz, capture.size, name, "quat_wxyz"))
+        object.__setattr__(self, "base_T_frame",
+                           _checked_transform(self.base_T_frame, name, "base_T_frame"))
+        if self.covariance is not None:
+            cov = _checked(self.covariance, (None, 6, 6), name, "covariance")
+            _check_length(cov, capture.size, name, "covariance")
+            object.__setattr__(self, "covariance", cov)
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Reference values, each field labelled with its source.
+
+    Every array is sampled at ``t_s``; fields that are not known are None. ``sources`` maps
+    each present field name to one of :data:`TRUTH_SOURCES`.
+
+    Attributes:
+        t_s: sample times [s], (N,).
+        base_position_m: ``world_p_base`` [m], (N, 3).
+        base_quat_wxyz: ``world_R_base``, (N, 4).
+        base_linear_velocity_m_s: base origin velocity in the world frame [m/s], (N, 3).
+        base_angular_velocity_rad_s: base angular velocity in the base frame [rad/s], (N, 3).
+        com_position_m: CoM in the world frame [m], (N, 3).
+        com_velocity_m_s: CoM velocity, world [m/s], (N, 3).
+        com_acceleration_m_s2: CoM acceleration, world [m/s²], (N, 3).
+        contact: whether each foot (in ``SensorLog.feet`` order) is in contact, (N, F) bool.
+        external_force_n: external force on the robot (not from the feet), world [N], (N, 3).
+        sole_position_m: per sole frame, ``world_p_sole`` [m], (N, 3).
+        sole_quat_wxyz: per sole frame, ``world_R_sole``, (N, 4).
+        sources: field name -> source label.
+    """
+
+    t_s: np.ndarray
+    base_position_m: np.ndarray | None = None
+    base_quat_wxyz: np.ndarray | None = None
+    base_linear_velocity_m_s: np.ndarray | None = None
+    base_angular_velocity_rad_s: np.ndarray | None = None
+    com_position_m: np.ndarray | None = None
+    com_velocity_m_s: np.ndarray | None = None
+    com_acceleration_m_s2: np.ndarray | None = None
+    contact: np.ndarray | None = None
+    external_force_n: np.ndarray | None = None
+    sole_position_m: Mapping[str, np.ndarray] = field(default_factory=dict)
+    sole_quat_wxyz: Mapping[str, np.ndarray] = field(default_factory=dict)
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    VECTOR_FIELDS = ("base_position_m", "base_linear_velocity_m_s",
+                     "base_angular_velocity_rad_s", "com_position_m", "com_velocity_m_s",
+                     "com_acceleration_m_s2", "external_force_n")
+
+    def __post_init__(self) -> None:
+        name = "truth"
+        t = _checked_times(self.t_s, name)
+        object.__setattr__(self, "t_s", t)
+        for attr in self.VECTOR_FIELDS:
+            value = getattr(self, attr)
+            if value is not None:
+                array = _checked(value, (None, 3), name, attr)
+                _check_length(array, t.size, name, attr)
+                object.__setattr__(self, attr, array)
+        if self.base_quat_wxyz is not None:
+            object.__setattr__(self, "base_quat_wxyz", _checked_quaternions(
+                self.base_quat_wxyz, t.size, name, "base_quat_wxyz"))
+        if (self.base_position_m is None) != (self.base_quat_wxyz is None):
+            raise InvalidLog("base_position_m and base_quat_wxyz come together", stream=name,
+                             field="base_quat_wxyz")
+        if self.contact is not None:
+            contact = np.ascontiguousarray(self.contact, dtype=bool)
+            if contact.ndim != 2:
+                raise InvalidLog(f"shape {contact.shape}, expected (N, F)", stream=name,
+                                 field="contact")
+            _check_length(contact, t.size, name, "contact")
+            contact.setflags(write=False)
+            object.__setattr__(self, "contact", contact)
+        if set(self.sole_position_m) != set(self.sole_quat_wxyz):
+            raise InvalidLog("sole_position_m and sole_quat_wxyz must name the same soles",
+                             stream=name, field="sole_quat_wxyz")
+        positions = {}
+        quats = {}
+        for sole in self.sole_position_m:
+            positions[sole] = _checked(self.sole_position_m[sole], (None, 3), name,
+                                       f"sole_position_m/{sole}")
+            _check_length(positions[sole], t.size, name, f"sole_position_m/{sole}")
+            quats[sole] = _checked_quaternions(self.sole_quat_wxyz[sole], t.size, name,
+                                               f"sole_quat_wxyz/{sole}")
+        object.__setattr__(self, "sole_position_m", positions)
+        object.__setattr__(self, "sole_quat_wxyz", quats)
+        sources = {str(k): str(v) for k, v in self.sources.items()}
+        for present in self.present_fields():
+            if present not in sources:
+                raise InvalidLog(f"no source label for '{present}' (one of {TRUTH_SOURCES})",
+                                 stream=name, field="sources")
+        for key, label in sources.items():
+            if label not in TRUTH_SOURCES:
+                raise InvalidLog(f"source '{label}' for '{key}' is not one of {TRUTH_SOURCES}",
+                                 stream=name, field="sources")
+            if key not in self.present_fields():
+                raise InvalidLog(f"source given for absent field '{key}'", stream=name,
+                                 field="sources")
+        object.__setattr__(self, "sources", sources)
+
+    def present_fields(self) -> list[str]:
+        """Names of the fields that hold data (``soles`` stands for the sole poses)."""
+        names = [a for a in (*self.VECTOR_FIELDS, "base_quat_wxyz", "contact")
+                 if getattr(self, a) is not None]
+        names = [n for n in names if n != "base_quat_wxyz"]
+        if self.sole_position_m:
+            names.append("soles")
+        return names
+
+
+@dataclass(frozen=True)
+class RobotSource:
+    """Where the robot model comes from: an example-robot-data name or a URDF path.
+
+    Attributes:
+        example_robot_data: name for ``example_robot_data.load`` (e.g. ``talos_reduced``).
+        urdf_path: path to a URDF file (absolute, or relative to the log file).
+        locked_joints: joints removed from the model, with the angle [rad] they are locked at.
+        base_frame: the floating-base body frame (carries the IMU).
+    """
+
+    example_robot_data: str | None = None
+    urdf_path: str | None = None
+    locked_joints: Mapping[str, float] = field(default_factory=dict)
+    base_frame: str = ""
+
+    def __post_init__(self) -> None:
+        if (self.example_robot_data is None) == (self.urdf_path is None):
+            raise InvalidLog("give exactly one of example_robot_data and urdf_path",
+                             stream="metadata", field="robot")
+        object.__setattr__(self, "locked_joints",
+                           {str(k): float(v) for k, v in self.locked_joints.items()})
+
+
+@dataclass(frozen=True)
+class LogMetadata:
+    """What a log is and how to interpret it.
+
+    Attributes:
+        name: a short label (e.g. ``icub/walk_1m`` or ``sim/straight-seed0``).
+        robot: the model source.
+        foot_frames: the sole frames of the feet, in the order of ``SensorLog.feet``.
+        mass_kg: total robot mass [kg].
+        gravity_m_s2: magnitude of gravity [m/s²].
+        source: ``simulator`` or a recording's origin (e.g. ``icub-vicon``).
+        noise: known sensor noise with units in the keys (e.g.
+            ``accel_noise_density_m_s2_sqrt_hz``, ``encoder_noise_rad``).
+        time_origin_unix_s: absolute time of t = 0, when known.
+        attributes: free-form string annotations (scenario, seed, generator version...).
+    """
+
+    name: str
+    robot: RobotSource
+    foot_frames: tuple[str, ...]
+    mass_kg: float
+    gravity_m_s2: float = 9.81
+    source: str = ""
+    noise: Mapping[str, float] = field(default_factory=dict)
+    time_origin_unix_s: float | None = None
+    attributes: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "foot_frames", tuple(str(f) for f in self.foot_frames))
+        if not self.foot_frames:
+            raise InvalidLog("no foot frames", stream="metadata", field="foot_frames")
+        if not (np.isfinite(self.mass_kg) and self.mass_kg > 0):
+            raise InvalidLog(f"mass {self.mass_kg} kg, expected > 0", stream="metadata",
+                             field="mass_kg")
+        if not (np.isfinite(self.gravity_m_s2) and 9.0 < self.gravity_m_s2 < 10.5):
+            raise InvalidLog(f"gravity {self.gravity_m_s2} m/s², expected about 9.81",
+                             stream="metadata", field="gravity_m_s2")
+        noise = {}
+        for key, value in self.noise.items():
+            if not (np.isfinite(value) and value >= 0):
+                raise InvalidLog(f"noise '{key}' = {value}, expected finite and >= 0",
+                                 stream="metadata", field="noise")
+            noise[str(key)] = float(value)
+        object.__setattr__(self, "noise", noise)
+        object.__setattr__(self, "attributes",
+                           {str(k): str(v) for k, v in self.attributes.items()})
+
+
+@dataclass(frozen=True)
+class SensorLog:
+    """One run: metadata, IMU, encoders, feet, optional vision and ground truth.
+
+    Attributes:
+        metadata: what the log is.
+        imu: the IMU stream (required).
+        encoders: the joint encoder stream (required).
+        feet: one stream per foot, in ``metadata.foot_frames`` order (required).
+        vision: the delayed visual-odometry stream, or None.
+        truth: ground truth, or None.
+    """
+
+    metadata: LogMetadata
+    imu: ImuStream
+    encoders: EncoderStream
+    feet: tuple[FootStream, ...]
+    vision: VisionStream | None = None
+    truth: GroundTruth | None = None
+
+    def __post_init__(self) -> None:
+        for attr, kind in (("metadata", LogMetadata), ("imu", ImuStream),
+                           ("encoders", EncoderStream)):
+            if not isinstance(getattr(self, attr), kind):
+                raise InvalidLog(f"missing required stream (got {type(getattr(self, attr))})",
+                                 stream=attr)
+        feet = tuple(self.feet)
+        object.__setattr__(self, "feet", feet)
+        frames = tuple(f.frame for f in feet)
+        if frames != self.metadata.foot_frames:
+            raise InvalidLog(f"foot streams {list(frames)} do not match metadata.foot_frames "
+                             f"{list(self.metadata.foot_frames)}", stream="feet")
+        truth = self.truth
+        if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(
+                feet):
+            raise InvalidLog(f"{truth.contact.shape[1]} columns, expected one per foot "
+                             f"({len(feet)})", stream="truth", field="contact")
+        if truth is not None:
+            for sole in truth.sole_position_m:
+                if sole not in frames:
+                    raise InvalidLog(f"sole '{sole}' is not a foot frame {list(frames)}",
+                                     stream="truth", field="sole_position_m")
+
+    @property
+    def duration_s(self) -> float:
+        """Span of the IMU stream [s]."""
+        return float(self.imu.t_s[-1] - self.imu.t_s[0])
+
+    def foot(self, frame: str) -> FootStream:
+        """The stream of the foot whose sole frame is ``frame``."""
+        for foot in self.feet:
+            if foot.frame == frame:
+                return foot
+        raise InvalidLog(f"no foot '{frame}'; feet are {[f.frame for f in self.feet]}",
+                         stream="feet")
