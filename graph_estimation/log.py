@@ -56,7 +56,7 @@ def _check_finite(array: np.ndarray, stream: str, name: str) -> None:
     if bad.any():
         index = int(np.argwhere(bad)[0][0])
         value = array.reshape(array.shape[0], -1)[index][bad.reshape(array.shape[0], -1)[index]][0]
-        raise InvalidLog(f"non-finite value {value}", stream=stream, field=name, index=index)
+        raise InvalidLog(f"non-finite value {float(value)}", stream=stream, field=name, index=index)
 
 
 def _checked(value: Any, shape: tuple[int | None, ...], stream: str, name: str) -> np.ndarray:
@@ -75,7 +75,8 @@ def _checked_times(value: Any, stream: str, name: str = "t_s") -> np.ndarray:
     if (steps <= 0).any():
         index = int(np.argmax(steps <= 0)) + 1
         raise InvalidLog(
-            f"timestamps not strictly increasing: {times[index]!r} s after {times[index - 1]!r} s",
+            f"timestamps not strictly increasing: {float(times[index])!r} s after "
+            f"{float(times[index - 1])!r} s",
             stream=stream, field=name, index=index)
     return times
 
@@ -261,7 +262,8 @@ class VisionStream:
         if early.any():
             index = int(np.argmax(early))
             raise InvalidLog(
-                f"arrives at {arrival[index]!r} s, before its capture at {capture[index]!r} s",
+                f"arrives at {float(arrival[index])!r} s, before its capture at "
+                f"{float(capture[index])!r} s",
                 stream=name, field="t_arrival_s", index=index)
         object.__setattr__(self, "t_capture_s", capture)
         object.__setattr__(self, "t_arrival_s", arrival)
