@@ -1,0 +1,173 @@
+"""The ``graph-estimation`` command: parses arguments, calls the library, prints.
+
+Errors the package raises on purpose (:class:`GraphEstimationError`) become one line on
+stderr and exit status 2; an interrupt exits 130 after the library has saved what it had.
+Anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.log import SensorLog
+
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def _rate_hz(t_s: np.ndarray) -> float:
+    return float((t_s.size - 1) / (t_s[-1] - t_s[0])) if t_s.size > 1 else float("nan")
+
+
+def _span(t_s: np.ndarray) -> str:
+    return f"{t_s.size} samples, {_rate_hz(t_s):.1f} Hz, {t_s[0]:.3f}-{t_s[-1]:.3f} s"
+
+
+def describe_log(log: SensorLog, path: str = "") -> str:
+    """A human-readable summary of ``log``: streams, rates, duration, truth, robot."""
+    meta = log.metadata
+    robot = meta.robot
+    source = (f"example-robot-data '{robot.example_robot_data}'" if robot.example_robot_data
+              else f"URDF {robot.urdf_path}")
+    lines = [
+        f"log          {path or meta.name}",
+        f"name         {meta.name}  (source: {meta.source or 'unknown'})",
+        f"duration     {log.duration_s:.2f} s",
+        f"robot        {source}, base '{robot.base_frame}', {meta.mass_kg:.2f} kg, "
+        f"{len(robot.locked_joints)} locked joints, g = {meta.gravity_m_s2} m/s²",
+        f"imu          {_span(log.imu.t_s)}; frame '{log.imu.frame}'",
+        f"encoders     {_span(log.encoders.t_s)}; {len(log.encoders.joint_names)} joints"
+        f"{'' if log.encoders.velocity_rad_s is None else ', with velocities'}",
+    ]
+    for foot in log.feet:
+        kinds = []
+        if foot.wrench is not None:
+            kinds.append(f"wrench in '{foot.wrench_frame}'")
+        if foot.fsr_forces_n is not None:
+            kinds.append(f"{foot.fsr_forces_n.shape[1]} FSR cells")
+        lines.append(f"foot         '{foot.frame}': {_span(foot.t_s)}; {', '.join(kinds)}")
+    if log.vision is None:
+        lines.append("vision       none")
+    else:
+        vision = log.vision
+        delay = vision.t_arrival_s - vision.t_capture_s
+        lines.append(f"vision       {_span(vision.t_capture_s)}; frame '{vision.frame}', delay "
+                     f"{1e3 * delay.min():.0f}-{1e3 * delay.max():.0f} ms"
+                     f"{', with covariances' if vision.covariance is not None else ''}")
+    if log.truth is None:
+        lines.append("truth        none")
+    else:
+        truth = log.truth
+        fields = ", ".join(f"{name} ({truth.sources[name]})" for name in truth.present_fields())
+        lines.append(f"truth        {_span(truth.t_s)}: {fields}")
+    if meta.noise:
+        lines.append("noise        " + ", ".join(f"{k}={v:g}" for k, v in meta.noise.items()))
+    if meta.attributes:
+        lines.append("attributes   " + ", ".join(f"{k}={v}" for k, v in meta.attributes.items()))
+    return "\n".join(lines)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from graph_estimation.log_io import load_log
+
+    for path in args.logs:
+        print(describe_log(load_log(path), str(path)))
+    return 0
+
+
+def _cmd_import_icub(args: argparse.Namespace) -> int:
+    from graph_estimation.icub import import_icub
+    from graph_estimation.log_io import save_log
+
+    log = import_icub(args.mat_file, urdf_path=args.urdf)
+    save_log(log, args.output)
+    print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
+    return 0
+
+
+def _progress_bar(label: str) -> Callable[[float], None]:
+    def show(fraction: float) -> None:
+        filled = int(30 * fraction)
+        end = "\n" if fraction >= 1.0 else ""
+        print(f"\r{label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%",
+              end=end, file=sys.stderr, flush=True)
+
+    return show
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from graph_estimation import sim
+
+    if args.list:
+        for name, scenario in sim.SCENARIOS.items():
+            print(f"{name:10s} {scenario.description}")
+        return 0
+    if args.scenario is None or args.output is None:
+        raise GraphEstimationError("simulate needs --scenario and -o (or --list)")
+    from graph_estimation.log_io import save_log
+
+    progress = None if args.quiet else _progress_bar(f"simulating {args.scenario}")
+    log = sim.simulate(args.scenario, duration_s=args.duration, seed=args.seed,
+                       imu_noise=args.imu_noise, progress=progress)
+    save_log(log, args.output)
+    print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``graph-estimation`` command."""
+    parser = argparse.ArgumentParser(
+        prog="graph-estimation",
+        description="State estimation for walking humanoids: floating base and centre of mass.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    info = sub.add_parser("info", help="summarise a log: streams, rates, duration, truth, robot")
+    info.add_argument("logs", nargs="+", type=Path, metavar="LOG")
+    info.set_defaults(func=_cmd_info)
+
+    imp = sub.add_parser("import", help="convert a recording into a log")
+    imp_sub = imp.add_subparsers(dest="kind", required=True)
+    icub = imp_sub.add_parser("icub", help="an iCub .mat recording (MATLAB v7.3) with Vicon")
+    icub.add_argument("mat_file", type=Path, metavar="MAT_FILE")
+    icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG")
+    icub.add_argument("--urdf", type=Path, default=None,
+                      help="robot URDF (default: iCubGenova04.urdf beside the .mat file)")
+    icub.set_defaults(func=_cmd_import_icub)
+
+    simulate = sub.add_parser("simulate", help="simulate a humanoid walking in MuJoCo")
+    simulate.add_argument("--list", action="store_true", help="list the scenarios")
+    simulate.add_argument("--scenario", default=None)
+    simulate.add_argument("--duration", type=float, default=30.0, help="seconds (default 30)")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
+    simulate.add_argument("-o", "--output", type=Path, default=None, metavar="LOG")
+    simulate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    simulate.set_defaults(func=_cmd_simulate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args))
+    except GraphEstimationError as exc:
+        print(f"graph-estimation: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("graph-estimation: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""The interface both cascades implement, and what they return.
+
+An online cascade is fed measurements in arrival order (:func:`measurements.arrival_order`)
+and closes a keyframe on every encoder sample, the kinematic rate (10 ms on the paper's
+robot). At a keyframe it returns an :class:`Estimate`: what a controller would have had at
+that instant, the floating base (:class:`BaseEstimate`) and the centre of mass
+(:class:`ComEstimate`), each with its covariance.
+
+Covariance conventions (``docs/ARCHITECTURE.md``): the base covariance is 15x15 over
+``[δθ, δp, δv, δb_a, δb_g]`` with ``R = R̂ Exp(δθ)`` (δθ in the base frame),
+``p = p̂ + δp`` and ``v = v̂ + δv`` in the world frame, biases additive. The CoM
+covariance is 9x9 over ``[δc, δċ, δf_e]``, world frame.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graph_estimation.measurements import Measurement
+
+
+@dataclass(frozen=True, slots=True)
+class InitialState:
+    """Where an estimator starts.
+
+    Attributes:
+        t_s: time of the state [s].
+        world_T_base: base pose, (4, 4).
+        velocity_world_m_s: base velocity in the world frame [m/s], (3,).
+        from_truth: whether the state was taken from ground truth (then metrics need no
+            alignment).
+    """
+
+    t_s: float
+    world_T_base: np.ndarray
+    velocity_world_m_s: np.ndarray
+    from_truth: bool
+
+
+@dataclass(frozen=True, slots=True)
+class BaseEstimate:
+    """Stage 1's estimate at one keyframe.
+
+    Attributes:
+        t_s: keyframe time [s].
+        world_T_base: base pose, (4, 4).
+        velocity_world_m_s: base velocity, world frame [m/s], (3,).
+        accel_bias_m_s2: accelerometer bias, IMU frame [m/s²], (3,).
+        gyro_bias_rad_s: gyro bias, IMU frame [rad/s], (3,).
+        covariance: (15, 15) over [δθ, δp, δv, δb_a, δb_g] (module docstring).
+        world_T_feet: the pose of each stance foot the estimator tracks, by sole frame.
+    """
+
+    t_s: float
+    world_T_base: np.ndarray
+    velocity_world_m_s: np.ndarray
+    accel_bias_m_s2: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+    covariance: np.ndarray
+    world_T_feet: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """The (6, 6) block over [δθ, δp]."""
+        return self.covariance[:6, :6]
+
+
+@dataclass(frozen=True, slots=True)
+class ComEstimate:
+    """Stage 2's estimate at one keyframe (world frame).
+
+    Attributes:
+        t_s: keyframe time [s].
+        position_m: CoM position c [m], (3,).
+        velocity_m_s: CoM velocity ċ [m/s], (3,).
+        external_force_n: external force f_e [N], (3,).
+        covariance: (9, 9) over [δc, δċ, δf_e].
+    """
+
+    t_s: float
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    external_force_n: np.ndarray
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """Both stages at one keyframe; ``com`` is None when stage 2 is not run or not started."""
+
+    base: BaseEstimate
+    com: ComEstimate | None
+
+
+class OnlineCascade(abc.ABC):
+    """A causal estimator: fed measurements in arrival order, one estimate per keyframe.
+
+    Implementations also count what they skipped or down-weighted in :attr:`diagnostics`
+    (e.g. ``{"vision_outside_window": 3}``), so a run can say what it did not use.
+    """
+
+    @abc.abstractmethod
+    def feed(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement; return the new estimate if it closed a keyframe.
+
+        Args:
+            measurement: the next sample, in arrival order.
+
+        Returns:
+            The estimate at the keyframe this measurement closed, else None.
+        """
+
+    @property
+    @abc.abstractmethod
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts of skipped, rejected or down-weighted measurements, by reason."""

@@ -1,0 +1,250 @@
+"""Saving and loading sensor logs: a versioned HDF5 schema (``docs/LOG_FORMAT.md``).
+
+Why HDF5: the iCub recordings already are HDF5 (MATLAB v7.3), h5py is a dependency anyway,
+arrays load as contiguous blocks (a 60 s log of 1 kHz IMU loads in milliseconds), and the
+files are self-describing for anyone with ``h5dump``. The layout mirrors
+:class:`~graph_estimation.log.SensorLog` one group per stream, one dataset per field, with
+the field names of the dataclasses, so a reader needs no other document than the
+docstrings. Loading rebuilds the dataclasses, which validates everything again; any
+problem comes out as :class:`~graph_estimation.errors.InvalidLog` naming file, stream and
+field, never as an h5py traceback.
+
+Writes are atomic: the file is written next to its destination and renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from graph_estimation.errors import InvalidLog
+from graph_estimation.log import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    EncoderStream,
+    FootStream,
+    GroundTruth,
+    ImuStream,
+    LogMetadata,
+    RobotSource,
+    SensorLog,
+    VisionStream,
+)
+
+_IMU_ARRAYS = ("t_s", "gyro_rad_s", "specific_force_m_s2", "base_T_imu")
+_ENCODER_ARRAYS = ("t_s", "position_rad", "velocity_rad_s")
+_FOOT_ARRAYS = ("t_s", "wrench", "fsr_forces_n", "fsr_positions_m")
+_VISION_ARRAYS = ("t_capture_s", "t_arrival_s", "position_m", "quat_wxyz", "base_T_frame",
+                  "covariance")
+_TRUTH_ARRAYS = ("t_s", "base_position_m", "base_quat_wxyz", *GroundTruth.VECTOR_FIELDS[1:],
+                 "contact")
+
+
+def _write_arrays(group: h5py.Group, obj: object, names: tuple[str, ...]) -> None:
+    for name in dict.fromkeys(names):
+        value = getattr(obj, name)
+        if value is not None:
+            group.create_dataset(name, data=np.asarray(value))
+
+
+def _metadata_json(metadata: LogMetadata) -> str:
+    robot = metadata.robot
+    return json.dumps({
+        "name": metadata.name,
+        "robot": {"example_robot_data": robot.example_robot_data, "urdf_path": robot.urdf_path,
+                  "locked_joints": dict(robot.locked_joints), "base_frame": robot.base_frame},
+        "foot_frames": list(metadata.foot_frames),
+        "mass_kg": metadata.mass_kg,
+        "gravity_m_s2": metadata.gravity_m_s2,
+        "source": metadata.source,
+        "noise": dict(metadata.noise),
+        "time_origin_unix_s": metadata.time_origin_unix_s,
+        "attributes": dict(metadata.attributes),
+    })
+
+
+def save_log(log: SensorLog, path: str | os.PathLike[str]) -> Path:
+    """Write ``log`` to ``path`` (HDF5), atomically.
+
+    Args:
+        log: the log to write.
+        path: destination file; its folder must exist.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
+                                        dir=path.parent)
+    os.close(handle)
+    try:
+        with h5py.File(tmp_name, "w") as f:
+            f.attrs["format"] = FORMAT_NAME
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["metadata"] = _metadata_json(log.metadata)
+            imu = f.create_group("imu")
+            imu.attrs["frame"] = log.imu.frame
+            _write_arrays(imu, log.imu, _IMU_ARRAYS)
+            enc = f.create_group("encoders")
+            enc.attrs["joint_names"] = json.dumps(list(log.encoders.joint_names))
+            _write_arrays(enc, log.encoders, _ENCODER_ARRAYS)
+            feet = f.create_group("feet")
+            for index, foot in enumerate(log.feet):
+                group = feet.create_group(str(index))
+                group.attrs["frame"] = foot.frame
+                group.attrs["wrench_frame"] = foot.wrench_frame
+                _write_arrays(group, foot, _FOOT_ARRAYS)
+            if log.vision is not None:
+                vision = f.create_group("vision")
+                vision.attrs["frame"] = log.vision.frame
+                _write_arrays(vision, log.vision, _VISION_ARRAYS)
+            if log.truth is not None:
+                truth = f.create_group("truth")
+                truth.attrs["sources"] = json.dumps(dict(log.truth.sources))
+                _write_arrays(truth, log.truth, _TRUTH_ARRAYS)
+                for sole in log.truth.sole_position_m:
+                    group = truth.create_group(f"soles/{sole}")
+                    group.create_dataset("position_m", data=log.truth.sole_position_m[sole])
+                    group.create_dataset("quat_wxyz", data=log.truth.sole_quat_wxyz[sole])
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _read_arrays(group: h5py.Group, names: tuple[str, ...], stream: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in dict.fromkeys(names):
+        if name in group:
+            dataset = group[name]
+            if not isinstance(dataset, h5py.Dataset):
+                raise InvalidLog("is a group, expected a dataset", stream=stream, field=name)
+            out[name] = dataset[()]
+    return out
+
+
+def _attr(group: h5py.Group | h5py.File, name: str, stream: str) -> Any:
+    if name not in group.attrs:
+        raise InvalidLog("missing attribute", stream=stream, field=name)
+    value = group.attrs[name]
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def _json_attr(group: h5py.Group | h5py.File, name: str, stream: str) -> Any:
+    try:
+        return json.loads(_attr(group, name, stream))
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise InvalidLog(f"not valid JSON: {exc}", stream=stream, field=name) from None
+
+
+def _group(f: h5py.File | h5py.Group, name: str, required: bool = True) -> h5py.Group | None:
+    if name not in f:
+        if required:
+            raise InvalidLog("missing required stream", stream=name)
+        return None
+    group = f[name]
+    if not isinstance(group, h5py.Group):
+        raise InvalidLog("is a dataset, expected a group", stream=name)
+    return group
+
+
+def _build(kind: Callable[..., Any], stream: str, **kwargs: Any) -> Any:
+    try:
+        return kind(**kwargs)
+    except TypeError as exc:  # a required field was absent from the file
+        raise InvalidLog(f"incomplete: {exc}", stream=stream) from None
+
+
+def _read_metadata(f: h5py.File) -> LogMetadata:
+    meta = _json_attr(f, "metadata", "metadata")
+    if not isinstance(meta, dict) or not isinstance(meta.get("robot"), dict):
+        raise InvalidLog("expected an object with a 'robot' object", stream="metadata")
+    robot = _build(RobotSource, "metadata", **meta.pop("robot"))
+    return _build(LogMetadata, "metadata", robot=robot, **meta)
+
+
+def _read(f: h5py.File) -> SensorLog:
+    fmt = f.attrs.get("format")
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    if fmt != FORMAT_NAME:
+        raise InvalidLog(f"not a {FORMAT_NAME} file (format attribute {fmt!r})")
+    version = int(f.attrs.get("format_version", -1))
+    if version != FORMAT_VERSION:
+        raise InvalidLog(f"format version {version}, this reader knows {FORMAT_VERSION}")
+    metadata = _read_metadata(f)
+    imu_group = _group(f, "imu")
+    assert imu_group is not None
+    imu = _build(ImuStream, "imu", frame=str(_attr(imu_group, "frame", "imu")),
+                 **_read_arrays(imu_group, _IMU_ARRAYS, "imu"))
+    enc_group = _group(f, "encoders")
+    assert enc_group is not None
+    encoders = _build(EncoderStream, "encoders",
+                      joint_names=tuple(_json_attr(enc_group, "joint_names", "encoders")),
+                      **_read_arrays(enc_group, _ENCODER_ARRAYS, "encoders"))
+    feet_group = _group(f, "feet")
+    assert feet_group is not None
+    feet = []
+    for index in range(len(feet_group)):
+        group = _group(feet_group, str(index))
+        assert group is not None
+        stream = f"feet/{index}"
+        feet.append(_build(FootStream, stream, frame=str(_attr(group, "frame", stream)),
+                           wrench_frame=str(_attr(group, "wrench_frame", stream)),
+                           **_read_arrays(group, _FOOT_ARRAYS, stream)))
+    vision = None
+    vision_group = _group(f, "vision", required=False)
+    if vision_group is not None:
+        vision = _build(VisionStream, "vision", frame=str(_attr(vision_group, "frame", "vision")),
+                        **_read_arrays(vision_group, _VISION_ARRAYS, "vision"))
+    truth = None
+    truth_group = _group(f, "truth", required=False)
+    if truth_group is not None:
+        soles_pos = {}
+        soles_quat = {}
+        soles = _group(truth_group, "soles", required=False)
+        for sole in soles or ():
+            arrays = _read_arrays(soles[sole], ("position_m", "quat_wxyz"), f"truth/soles/{sole}")
+            soles_pos[sole] = arrays.get("position_m")
+            soles_quat[sole] = arrays.get("quat_wxyz")
+        truth = _build(GroundTruth, "truth",
+                       sources=_json_attr(truth_group, "sources", "truth"),
+                       sole_position_m=soles_pos, sole_quat_wxyz=soles_quat,
+                       **_read_arrays(truth_group, _TRUTH_ARRAYS, "truth"))
+    return SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=tuple(feet),
+                     vision=vision, truth=truth)
+
+
+def load_log(path: str | os.PathLike[str]) -> SensorLog:
+    """Read and validate a log written by :func:`save_log`.
+
+    Args:
+        path: the HDF5 log file.
+
+    Returns:
+        The validated log.
+
+    Raises:
+        InvalidLog: the file is missing, truncated, corrupted, of another format or
+            version, or holds data that fails validation; the message names the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidLog(f"{path}: no such file")
+    try:
+        with h5py.File(path, "r") as f:
+            return _read(f)
+    except InvalidLog as exc:
+        located = InvalidLog(f"{path}: {exc}")
+        located.stream, located.field, located.index = exc.stream, exc.field, exc.index
+        raise located from None
+    except (OSError, KeyError, ValueError, RuntimeError) as exc:
+        # h5py reports truncation and corruption as OSError/KeyError/RuntimeError.
+        raise InvalidLog(f"{path}: unreadable HDF5 log ({type(exc).__name__}: {exc})") from None

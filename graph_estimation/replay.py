@@ -1,0 +1,107 @@
+"""Driving an online cascade over a recorded log, and choosing where it starts.
+
+The replay feeds every sample in arrival order (what a robot's estimator thread would
+see), keeps each keyframe's estimate and the compute time it took, and turns them into a
+:class:`~graph_estimation.trajectory.Trajectory`. An interrupted replay (Ctrl-C) returns
+what it had, marked ``interrupted`` in ``info``, so nothing computed is lost.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
+from graph_estimation.log import SensorLog
+from graph_estimation.measurements import arrival_order
+from graph_estimation.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.trajectory import Trajectory
+
+_log = logging.getLogger(__name__)
+
+STANDING_WINDOW_S = 0.5
+"""How much of the log's start is averaged to level the base when there is no truth [s]."""
+
+
+def initial_state(log: SensorLog) -> InitialState:
+    """The state an estimator starts from on ``log``.
+
+    With ground truth of the base, the first true pose and velocity (the default for logs
+    with truth, so trajectories need no alignment to be scored). Without, the base starts
+    at the origin with zero yaw, levelled by the mean accelerometer reading over the first
+    :data:`STANDING_WINDOW_S` seconds (the robot is assumed still there): the gravity
+    direction in the base frame is ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and
+    pitch are those that rotate ``ĝ_b`` onto the world z axis.
+
+    Args:
+        log: the log.
+
+    Returns:
+        The initial state at the first IMU sample.
+    """
+    t0 = float(log.imu.t_s[0])
+    truth = log.truth
+    if truth is not None and truth.base_position_m is not None:
+        assert truth.base_quat_wxyz is not None
+        world_T_base = transform(quat_wxyz_to_matrix(truth.base_quat_wxyz[0]),
+                                 truth.base_position_m[0])
+        velocity = (truth.base_linear_velocity_m_s[0]
+                    if truth.base_linear_velocity_m_s is not None else np.zeros(3))
+        return InitialState(t0, world_T_base, np.array(velocity, dtype=float), from_truth=True)
+    standing = log.imu.t_s <= t0 + STANDING_WINDOW_S
+    base_R_imu = log.imu.base_T_imu[:3, :3]
+    up_base = base_R_imu @ log.imu.specific_force_m_s2[standing].mean(axis=0)
+    up_base /= np.linalg.norm(up_base)
+    # world_R_base maps up_base onto e_z with zero yaw: roll/pitch from the up vector.
+    roll = np.arctan2(up_base[1], up_base[2])
+    pitch = np.arctan2(-up_base[0], np.hypot(up_base[1], up_base[2]))
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    rotation = np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+    return InitialState(t0, transform(rotation, np.zeros(3)), np.zeros(3), from_truth=False)
+
+
+def run_online(cascade: OnlineCascade, log: SensorLog,
+               progress: Callable[[float], None] | None = None,
+               info: dict[str, object] | None = None) -> Trajectory:
+    """Feed ``log`` to ``cascade`` in arrival order and collect its keyframe estimates.
+
+    Args:
+        cascade: a freshly built online cascade.
+        log: the log to replay.
+        progress: called now and then with the fraction of the log done, in [0, 1].
+        info: description of the run, stored in the trajectory (diagnostics are added).
+
+    Returns:
+        The trajectory of keyframe estimates, with ``update_s`` the compute time spent on
+        all the measurements that led to each keyframe.
+    """
+    estimates: list[Estimate] = []
+    update_s: list[float] = []
+    spent = 0.0
+    t_start, duration = float(log.imu.t_s[0]), max(log.duration_s, 1e-9)
+    interrupted = False
+    clock = time.perf_counter
+    try:
+        for measurement in arrival_order(log):
+            tic = clock()
+            estimate = cascade.feed(measurement)
+            spent += clock() - tic
+            if estimate is not None:
+                estimates.append(estimate)
+                update_s.append(spent)
+                spent = 0.0
+                if progress is not None and len(estimates) % 100 == 0:
+                    progress(min(1.0, (estimate.base.t_s - t_start) / duration))
+    except KeyboardInterrupt:
+        interrupted = True
+        _log.warning("interrupted after %d keyframes; keeping what was estimated",
+                     len(estimates))
+    if progress is not None:
+        progress(1.0)
+    run_info = dict(info or {})
+    run_info["diagnostics"] = dict(cascade.diagnostics)
+    run_info["interrupted"] = interrupted
+    return Trajectory.from_estimates(estimates, update_s, run_info)
