@@ -75,8 +75,8 @@ def _checked_times(value: Any, stream: str, name: str = "t_s") -> np.ndarray:
     if (steps <= 0).any():
         index = int(np.argmax(steps <= 0)) + 1
         raise InvalidLog(
-            f"timestamps not strictly increasing: {float(times[index])!r} s after "
-            f"{float(times[index - 1])!r} s",
+            f"timestamps not strictly increasing: {float(times[index]):.9g} s after "
+            f"{float(times[index - 1]):.9g} s",
             stream=stream, field=name, index=index)
     return times
 
@@ -262,8 +262,8 @@ class VisionStream:
         if early.any():
             index = int(np.argmax(early))
             raise InvalidLog(
-                f"arrives at {float(arrival[index])!r} s, before its capture at "
-                f"{float(capture[index])!r} s",
+                f"arrives at {float(arrival[index]):.9g} s, before its capture at "
+                f"{float(capture[index]):.9g} s",
                 stream=name, field="t_arrival_s", index=index)
         object.__setattr__(self, "t_capture_s", capture)
         object.__setattr__(self, "t_arrival_s", arrival)

@@ -1,0 +1,132 @@
+"""Validation of the in-memory sensor log: every rejection names stream, field and sample."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from graph_estimation.errors import InvalidLog
+from graph_estimation.log import FootStream, GroundTruth, ImuStream, LogMetadata, RobotSource
+from graph_estimation.testing import standing_log
+
+
+@pytest.fixture()
+def log():
+    return standing_log(duration_s=0.5)
+
+
+def test_standing_log_is_valid_and_read_only(log):
+    assert log.duration_s == pytest.approx(0.499)
+    assert log.vision is not None and log.truth is not None
+    with pytest.raises(ValueError):
+        log.imu.gyro_rad_s[0, 0] = 1.0  # arrays are frozen like the dataclasses
+
+
+def test_nan_sample_is_named(log):
+    gyro = log.imu.gyro_rad_s.copy()
+    gyro[7, 1] = np.nan
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log.imu, gyro_rad_s=gyro)
+    assert str(info.value) == "stream 'imu', field 'gyro_rad_s', sample 7: non-finite value nan"
+    assert (info.value.stream, info.value.field, info.value.index) == ("imu", "gyro_rad_s", 7)
+
+
+def test_inf_in_foot_wrench(log):
+    wrench = log.feet[1].wrench.copy()
+    wrench[3, 2] = np.inf
+    with pytest.raises(InvalidLog, match=r"^stream 'feet/right_sole_link', field 'wrench', "
+                                         r"sample 3: non-finite value inf$"):
+        dataclasses.replace(log.feet[1], wrench=wrench)
+
+
+def test_wrong_shape(log):
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log.imu, specific_force_m_s2=np.zeros((log.imu.t_s.size, 2)))
+    assert str(info.value) == ("stream 'imu', field 'specific_force_m_s2': shape (500, 2), "
+                               "expected (N, 3)")
+
+
+def test_length_mismatch(log):
+    with pytest.raises(InvalidLog, match="field 'position_rad': 49 samples, but the stream's "
+                                         "t_s has 50"):
+        dataclasses.replace(log.encoders, position_rad=log.encoders.position_rad[:-1])
+
+
+def test_timestamps_must_increase(log):
+    t = log.imu.t_s.copy()
+    t[10] = t[9]
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log.imu, t_s=t)
+    assert info.value.index == 10
+    assert "timestamps not strictly increasing: 0.009 s after 0.009 s" in str(info.value)
+
+
+def test_vision_arrival_before_capture(log):
+    arrival = log.vision.t_arrival_s.copy()
+    arrival[4] = log.vision.t_capture_s[4] - 0.01
+    with pytest.raises(InvalidLog, match=r"stream 'vision', field 't_arrival_s', sample 4: "
+                                         r"arrives at .* before its capture"):
+        dataclasses.replace(log.vision, t_arrival_s=arrival)
+
+
+def test_vision_quaternion_must_be_unit(log):
+    quat = log.vision.quat_wxyz.copy()
+    quat[2] = [1.0, 1.0, 0.0, 0.0]
+    with pytest.raises(InvalidLog, match="field 'quat_wxyz', sample 2: quaternion norm 1.41421"):
+        dataclasses.replace(log.vision, quat_wxyz=quat)
+
+
+def test_extrinsic_must_be_rigid(log):
+    bad = np.eye(4)
+    bad[0, 0] = 2.0
+    with pytest.raises(InvalidLog, match="field 'base_T_imu': not a rigid transform"):
+        dataclasses.replace(log.imu, base_T_imu=bad)
+
+
+def test_duplicate_joint_name(log):
+    names = list(log.encoders.joint_names)
+    names[1] = names[0]
+    with pytest.raises(InvalidLog, match="joint 'leg_left_1_joint' listed twice"):
+        dataclasses.replace(log.encoders, joint_names=tuple(names))
+
+
+def test_feet_must_match_metadata(log):
+    with pytest.raises(InvalidLog, match="stream 'feet': foot streams"):
+        dataclasses.replace(log, feet=log.feet[:1])
+
+
+def test_missing_required_stream(log):
+    with pytest.raises(InvalidLog, match="stream 'imu': missing required stream"):
+        dataclasses.replace(log, imu=None)
+
+
+def test_foot_needs_some_force():
+    with pytest.raises(InvalidLog, match="neither a wrench nor FSR forces"):
+        FootStream(frame="l_sole", t_s=np.arange(3.0))
+
+
+def test_fsr_normal_force_is_cell_sum():
+    foot = FootStream(frame="l_sole", t_s=np.arange(2.0), fsr_forces_n=[[1, 2, 3, 4], [0, 0, 0, 1]],
+                      fsr_positions_m=np.zeros((4, 3)))
+    np.testing.assert_allclose(foot.normal_force_n(), [10.0, 1.0])
+
+
+def test_truth_fields_need_source_labels():
+    with pytest.raises(InvalidLog, match="no source label for 'com_position_m'"):
+        GroundTruth(t_s=np.arange(2.0), com_position_m=np.zeros((2, 3)))
+    with pytest.raises(InvalidLog, match="source 'guess' for 'com_position_m' is not one of"):
+        GroundTruth(t_s=np.arange(2.0), com_position_m=np.zeros((2, 3)),
+                    sources={"com_position_m": "guess"})
+
+
+def test_metadata_checks():
+    robot = RobotSource(example_robot_data="talos_reduced")
+    with pytest.raises(InvalidLog, match="field 'mass_kg': mass -1.0 kg"):
+        LogMetadata(name="x", robot=robot, foot_frames=("a",), mass_kg=-1.0)
+    with pytest.raises(InvalidLog, match="give exactly one of example_robot_data and urdf_path"):
+        RobotSource(example_robot_data="talos", urdf_path="/x.urdf")
+
+
+def test_imu_needs_samples():
+    with pytest.raises(InvalidLog, match="stream 'imu', field 't_s': no samples"):
+        ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), "imu", np.eye(4))

@@ -1,0 +1,163 @@
+"""Log files: lossless round trip, atomic writes, and clear errors for bad files."""
+
+import dataclasses
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from graph_estimation.errors import InvalidLog
+from graph_estimation.log import FootStream, SensorLog
+from graph_estimation.log_io import load_log, save_log
+from graph_estimation.testing import standing_log
+
+
+def assert_logs_equal(a: SensorLog, b: SensorLog) -> None:
+    assert a.metadata == b.metadata
+    for stream_a, stream_b in ((a.imu, b.imu), (a.encoders, b.encoders), (a.vision, b.vision),
+                               *zip(a.feet, b.feet, strict=True)):
+        for field in dataclasses.fields(stream_a):
+            va, vb = getattr(stream_a, field.name), getattr(stream_b, field.name)
+            if isinstance(va, np.ndarray):
+                np.testing.assert_array_equal(va, vb, err_msg=field.name)
+            else:
+                assert va == vb, field.name
+    for field in dataclasses.fields(a.truth):
+        va, vb = getattr(a.truth, field.name), getattr(b.truth, field.name)
+        if isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb)
+        elif isinstance(va, dict) and va and isinstance(next(iter(va.values())), np.ndarray):
+            assert va.keys() == vb.keys()
+            for key in va:
+                np.testing.assert_array_equal(va[key], vb[key])
+        else:
+            assert va == vb, field.name
+
+
+def rich_log() -> SensorLog:
+    """A log using every optional field: FSR cells, covariances, sole truth, attributes."""
+    log = standing_log(duration_s=0.3)
+    rng = np.random.default_rng(0)
+    n = log.feet[0].t_s.size
+    fsr = FootStream(frame=log.feet[0].frame, t_s=log.feet[0].t_s, wrench=log.feet[0].wrench,
+                     wrench_frame="ankle", fsr_forces_n=rng.uniform(0, 100, (n, 4)),
+                     fsr_positions_m=rng.normal(size=(4, 3)))
+    vision = dataclasses.replace(log.vision, covariance=np.tile(np.eye(6) * 1e-4,
+                                                                (log.vision.t_capture_s.size, 1, 1)))
+    nt = log.truth.t_s.size
+    truth = dataclasses.replace(
+        log.truth, com_position_m=rng.normal(size=(nt, 3)),
+        sole_position_m={"left_sole_link": rng.normal(size=(nt, 3))},
+        sole_quat_wxyz={"left_sole_link": np.tile([0.0, 1.0, 0.0, 0.0], (nt, 1))},
+        sources={**log.truth.sources, "com_position_m": "model-based", "soles": "model-based"})
+    meta = dataclasses.replace(log.metadata, time_origin_unix_s=1.6e9,
+                               noise={"gyro_noise_density_rad_s_sqrt_hz": 1e-3})
+    return dataclasses.replace(log, feet=(fsr, log.feet[1]), vision=vision, truth=truth,
+                               metadata=meta)
+
+
+def test_round_trip_is_lossless(tmp_path):
+    log = rich_log()
+    path = save_log(log, tmp_path / "log.h5")
+    assert_logs_equal(log, load_log(path))
+
+
+def test_round_trip_without_optional_streams(tmp_path):
+    log = standing_log(duration_s=0.2, vision_rate_hz=None, with_truth=False)
+    loaded = load_log(save_log(log, tmp_path / "bare.h5"))
+    assert loaded.vision is None and loaded.truth is None
+    np.testing.assert_array_equal(loaded.imu.specific_force_m_s2, log.imu.specific_force_m_s2)
+
+
+def test_save_is_atomic(tmp_path):
+    log = standing_log(duration_s=0.5)
+    path = save_log(log, tmp_path / "log.h5")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.h5"]  # no temporary left
+    assert path.stat().st_size > 0
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InvalidLog, match=r"nope.h5: no such file"):
+        load_log(tmp_path / "nope.h5")
+
+
+def test_truncated_file(tmp_path):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    with pytest.raises(InvalidLog, match=r"log.h5: unreadable HDF5 log"):
+        load_log(path)
+
+
+def test_not_hdf5(tmp_path):
+    path = tmp_path / "text.h5"
+    path.write_text("t tx ty tz\n")
+    with pytest.raises(InvalidLog, match="unreadable HDF5 log"):
+        load_log(path)
+
+
+def test_other_hdf5_file(tmp_path):
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["x"] = [1, 2]
+    with pytest.raises(InvalidLog, match="not a graph-estimation-log file"):
+        load_log(path)
+
+
+def test_invalid_data_inside_file_names_stream_field_sample(tmp_path):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        f["imu/gyro_rad_s"][12, 0] = np.nan
+    with pytest.raises(InvalidLog) as info:
+        load_log(path)
+    assert str(info.value) == (f"{path}: stream 'imu', field 'gyro_rad_s', sample 12: "
+                               "non-finite value nan")
+    assert info.value.index == 12
+
+
+def test_missing_dataset_inside_file(tmp_path):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        del f["encoders/position_rad"]
+    with pytest.raises(InvalidLog, match="stream 'encoders': incomplete"):
+        load_log(path)
+
+
+def test_missing_stream_inside_file(tmp_path):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        del f["imu"]
+    with pytest.raises(InvalidLog, match="stream 'imu': missing required stream"):
+        load_log(path)
+
+
+_TEMPLATE = None
+
+
+def _template_bytes(tmp_dir) -> bytes:
+    global _TEMPLATE
+    if _TEMPLATE is None:
+        _TEMPLATE = save_log(standing_log(duration_s=0.25), tmp_dir / "template.h5").read_bytes()
+    return _TEMPLATE
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(edits=st.lists(st.tuples(st.integers(min_value=0), st.integers(0, 255)), min_size=1,
+                      max_size=12),
+       cut=st.one_of(st.none(), st.integers(min_value=0)))
+def test_fuzzed_files_give_typed_errors_only(tmp_path, edits, cut):
+    """Random byte flips and truncations: the loader returns a valid log or raises InvalidLog."""
+    data = bytearray(_template_bytes(tmp_path))
+    for position, value in edits:
+        data[position % len(data)] = value
+    if cut is not None:
+        data = data[: cut % len(data)]
+    path = tmp_path / "fuzz.h5"
+    path.write_bytes(bytes(data))
+    try:
+        log = load_log(path)
+    except InvalidLog:
+        return
+    assert isinstance(log, SensorLog)
