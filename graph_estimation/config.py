@@ -1,0 +1,501 @@
+"""Parameters of the estimators: frozen dataclasses with units in the names, and their files.
+
+Every parameter set is a frozen dataclass validated in ``__post_init__`` (out-of-range values
+raise :class:`~graph_estimation.errors.InvalidParameter` naming the field, the value and what
+was expected). A :class:`CascadeConfig` groups them; it is built from defaults, from a TOML
+or JSON file (:func:`load_config`), or with the sensor noise read from a log
+(:meth:`NoiseParams.from_log`).
+
+File layout (TOML; JSON has the same nesting)::
+
+    [noise]                       # NoiseParams; omit the section to take the noise from the log
+    gyro_noise_density_rad_s_sqrt_hz = 1.7e-4
+    [contacts]                    # ContactParams
+    make_threshold_n = 150.0
+    [rigid_body_ekf]              # RigidBodyEkfParams
+    [com_ekf]                     # ComEkfParams
+    [gyro_filter]                 # GyroFilterParams
+    [fixed_lag_smoother]          # any other section is kept, unparsed, in CascadeConfig.sections
+    lag_s = 1.0
+
+Another module reads its own section with :func:`params_from_mapping`, e.g.
+``params_from_mapping(SmootherParams, config.sections, "fixed_lag_smoother")``, so every
+parameter file is validated the same way (unknown keys are errors, not silently ignored).
+
+Noise conventions: white sensor noise is given as a continuous-time density (σ of the rate
+of one sample at rate f_s is ``density · √f_s``), bias random walks as the density of the
+bias' derivative, foot random walks as ``[m/√s]`` and ``[rad/√s]``. Discrete standard
+deviations (``..._std_...`` keys, per sample) are converted with the sample rate f_s:
+``density = σ / √f_s`` (:meth:`NoiseParams.from_log`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from graph_estimation.errors import InvalidParameter
+
+_log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+ICUB_MASS_KG = 33.08
+"""iCubGenova04's mass (datasets/icub/README.md), the robot the contact defaults come from."""
+STANDARD_GRAVITY_M_S2 = 9.81
+_ICUB_WEIGHT_N = ICUB_MASS_KG * STANDARD_GRAVITY_M_S2
+
+
+def _check(condition: bool, cls: object, name: str, value: object, expected: str) -> None:
+    if not condition:
+        raise InvalidParameter(f"{type(cls).__name__}.{name} = {value!r}: expected {expected}")
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        _check(isinstance(value, int | float) and math.isfinite(value) and value > 0, obj, name,
+               value, "a finite number > 0")
+
+
+def _non_negative(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        _check(isinstance(value, int | float) and math.isfinite(value) and value >= 0, obj,
+               name, value, "a finite number >= 0")
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Sensor noise, continuous-time densities (the module docstring's conventions).
+
+    Defaults: the iCub values of datasets/icub/README.md (accelerometer σ 0.09 m/s², gyro
+    σ 0.01 rad/s per sample at 100 Hz, i.e. densities 0.009 and 0.001; bias random walks
+    0.01 and 0.001 taken as densities; encoders 0.1°); vision 1 cm / 1° (a typical RGB-D
+    odometry); foot random walk 1 mm/√s, 1 mrad/√s (the peers' foothold process σ 1e-3,
+    PEERS.md).
+
+    Attributes:
+        gyro_noise_density_rad_s_sqrt_hz: gyro white noise [rad/s/√Hz].
+        accel_noise_density_m_s2_sqrt_hz: accelerometer white noise [m/s²/√Hz].
+        gyro_bias_random_walk_rad_s2_sqrt_hz: gyro bias random walk [rad/s²/√Hz].
+        accel_bias_random_walk_m_s3_sqrt_hz: accelerometer bias random walk [m/s³/√Hz].
+        encoder_noise_rad: joint encoder σ [rad].
+        vision_position_noise_m: visual position σ per measurement [m].
+        vision_rotation_noise_rad: visual rotation σ per measurement [rad].
+        foot_position_random_walk_m_sqrt_s: support-foot position random walk (slip) [m/√s].
+        foot_rotation_random_walk_rad_sqrt_s: support-foot rotation random walk [rad/√s].
+    """
+
+    gyro_noise_density_rad_s_sqrt_hz: float = 1.0e-3
+    accel_noise_density_m_s2_sqrt_hz: float = 9.0e-3
+    gyro_bias_random_walk_rad_s2_sqrt_hz: float = 1.0e-3
+    accel_bias_random_walk_m_s3_sqrt_hz: float = 1.0e-2
+    encoder_noise_rad: float = math.radians(0.1)
+    vision_position_noise_m: float = 0.01
+    vision_rotation_noise_rad: float = math.radians(1.0)
+    foot_position_random_walk_m_sqrt_s: float = 1.0e-3
+    foot_rotation_random_walk_rad_sqrt_s: float = 1.0e-3
+
+    def __post_init__(self) -> None:
+        _positive(self, "gyro_noise_density_rad_s_sqrt_hz", "accel_noise_density_m_s2_sqrt_hz",
+                  "vision_position_noise_m", "vision_rotation_noise_rad")
+        _non_negative(self, "gyro_bias_random_walk_rad_s2_sqrt_hz",
+                      "accel_bias_random_walk_m_s3_sqrt_hz", "encoder_noise_rad",
+                      "foot_position_random_walk_m_sqrt_s",
+                      "foot_rotation_random_walk_rad_sqrt_s")
+
+    @classmethod
+    def from_log(cls, log: Any, defaults: NoiseParams | None = None) -> NoiseParams:
+        """The noise a log's metadata states, the defaults for what it does not state.
+
+        Keys that are field names (the simulator's densities) are taken as they are. Keys
+        with ``_std_`` are per-sample standard deviations (the iCub importer's), matched on
+        the sensor they name (``gyro``/``accel`` white noise or bias, ``encoder``,
+        ``vision_position``/``vision_rotation``). White IMU noise σ is converted to a density
+        with the IMU sample rate f_s (from ``log.imu.t_s``): ``density = σ / √f_s``. Bias and
+        vision and encoder σ are used as they are (bias σ are the bias-rate densities of
+        the publishers' EKF, where ``Q = σ² dt``). Unknown keys are logged and ignored.
+
+        Args:
+            log: a :class:`~graph_estimation.log.SensorLog`.
+            defaults: values for what the log does not give (default: the class defaults).
+
+        Returns:
+            The noise parameters.
+        """
+        base = defaults or cls()
+        noise: Mapping[str, float] = log.metadata.noise
+        t_s = log.imu.t_s
+        rate_hz = (t_s.size - 1) / float(t_s[-1] - t_s[0]) if t_s.size > 1 else 100.0
+        values: dict[str, float] = {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        for key, value in noise.items():
+            if key in names:
+                values[key] = float(value)
+                continue
+            if "_std" not in key:
+                _log.info("noise key '%s' not used", key)
+                continue
+            target = _std_key_target(key)
+            if target is None:
+                _log.info("noise key '%s' not used", key)
+                continue
+            if target in ("gyro_noise_density_rad_s_sqrt_hz",
+                          "accel_noise_density_m_s2_sqrt_hz"):
+                values[target] = float(value) / math.sqrt(rate_hz)
+            else:
+                values[target] = float(value)
+        return dataclasses.replace(base, **values)
+
+
+def _std_key_target(key: str) -> str | None:
+    """The :class:`NoiseParams` field a ``..._std_...`` metadata key stands for, or None."""
+    k = key.lower()
+    is_bias = "bias" in k
+    if k.startswith("gyro"):
+        return ("gyro_bias_random_walk_rad_s2_sqrt_hz" if is_bias
+                else "gyro_noise_density_rad_s_sqrt_hz")
+    if k.startswith("acc"):
+        return ("accel_bias_random_walk_m_s3_sqrt_hz" if is_bias
+                else "accel_noise_density_m_s2_sqrt_hz")
+    if k.startswith("encoder") or k.startswith("joint"):
+        return "encoder_noise_rad"
+    if k.startswith("vision_position"):
+        return "vision_position_noise_m"
+    if k.startswith("vision_rotation"):
+        return "vision_rotation_noise_rad"
+    return None
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Contact detection: a Schmitt trigger on each foot's normal force.
+
+    Thresholds are absolute when given, else fractions of the robot's weight m·g. The
+    fraction defaults are the iCub publishers' 150 N / 120 N divided by iCub's weight
+    (33.08 kg · 9.81 = 324.5 N): make 0.462 m·g, break 0.370 m·g, so iCub gets exactly
+    150/120 N and heavier robots proportionally more. The minimum switch time (10 ms) is
+    also theirs.
+
+    Attributes:
+        make_threshold_n: force above which a foot makes contact [N], or None (fraction).
+        break_threshold_n: force below which a foot breaks contact [N], or None.
+        make_fraction_of_weight: make threshold as a fraction of m·g.
+        break_fraction_of_weight: break threshold as a fraction of m·g.
+        min_switch_time_s: how long a threshold must be crossed before the state flips [s].
+    """
+
+    make_threshold_n: float | None = None
+    break_threshold_n: float | None = None
+    make_fraction_of_weight: float = 150.0 / _ICUB_WEIGHT_N
+    break_fraction_of_weight: float = 120.0 / _ICUB_WEIGHT_N
+    min_switch_time_s: float = 0.010
+
+    def __post_init__(self) -> None:
+        _positive(self, "make_fraction_of_weight", "break_fraction_of_weight")
+        _non_negative(self, "min_switch_time_s")
+        _check(self.break_fraction_of_weight < self.make_fraction_of_weight, self,
+               "break_fraction_of_weight", self.break_fraction_of_weight,
+               f"below make_fraction_of_weight ({self.make_fraction_of_weight})")
+        if self.make_threshold_n is not None or self.break_threshold_n is not None:
+            _check(self.make_threshold_n is not None and self.break_threshold_n is not None,
+                   self, "break_threshold_n", self.break_threshold_n,
+                   "given together with make_threshold_n")
+            _positive(self, "make_threshold_n", "break_threshold_n")
+            assert self.make_threshold_n is not None and self.break_threshold_n is not None
+            _check(self.break_threshold_n < self.make_threshold_n, self, "break_threshold_n",
+                   self.break_threshold_n, f"below make_threshold_n ({self.make_threshold_n})")
+
+    def thresholds_n(self, mass_kg: float, gravity_m_s2: float = STANDARD_GRAVITY_M_S2
+                     ) -> tuple[float, float]:
+        """(make, break) thresholds [N] for a robot of mass ``mass_kg``."""
+        if self.make_threshold_n is not None and self.break_threshold_n is not None:
+            return float(self.make_threshold_n), float(self.break_threshold_n)
+        weight = mass_kg * gravity_m_s2
+        return self.make_fraction_of_weight * weight, self.break_fraction_of_weight * weight
+
+
+@dataclass(frozen=True)
+class GyroFilterParams:
+    """The low-pass differentiator of the gyro giving the base angular acceleration.
+
+    Default cutoff 10 Hz: above the gait's content (steps at ~1-2 Hz, the flywheel term's
+    useful band) and well below a 100 Hz-1 kHz IMU's Nyquist rate, where differentiation
+    amplifies the noise most (Piperakis & Trahanias filter it without stating the cutoff).
+
+    Attributes:
+        cutoff_hz: first-order low-pass cutoff [Hz].
+    """
+
+    cutoff_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "cutoff_hz")
+
+
+@dataclass(frozen=True)
+class RigidBodyEkfParams:
+    """Stage 1, the rigid-body EKF (``rigid_body_ekf.py``).
+
+    Attributes:
+        initial_rotation_sigma_rad: initial base orientation σ [rad].
+        initial_position_sigma_m: initial base position σ [m].
+        initial_velocity_sigma_m_s: initial base velocity σ [m/s].
+        initial_gyro_bias_sigma_rad_s: initial gyro bias σ [rad/s] (a few mrad/s on iCub).
+        initial_accel_bias_sigma_m_s2: initial accelerometer bias σ [m/s²].
+        kinematic_position_floor_m: σ added to the encoder-propagated foot position noise
+            for model errors (link flexibility, sole compliance) [m].
+        kinematic_rotation_floor_rad: same for the foot orientation [rad].
+        vision_gate_probability: χ² gate of the visual update: an innovation whose
+            Mahalanobis distance² exceeds the χ²(6) quantile of this probability is
+            rejected and counted.
+        vision_delay_buffer_s: how far back the replay buffer reaches [s]; older visual
+            measurements are skipped and counted.
+        gyro_bias_from_standing_s: when > 0, :meth:`EkfCascade.from_log` initialises the
+            gyro bias with the mean gyro over the log's first seconds (IMU data only; the
+            robot must stand still there), as the peers of PEERS.md do [s].
+    """
+
+    initial_rotation_sigma_rad: float = math.radians(1.0)
+    initial_position_sigma_m: float = 0.01
+    initial_velocity_sigma_m_s: float = 0.05
+    initial_gyro_bias_sigma_rad_s: float = 0.005
+    initial_accel_bias_sigma_m_s2: float = 0.1
+    kinematic_position_floor_m: float = 0.005
+    kinematic_rotation_floor_rad: float = math.radians(1.0)
+    vision_gate_probability: float = 0.999
+    vision_delay_buffer_s: float = 1.0
+    gyro_bias_from_standing_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "initial_rotation_sigma_rad", "initial_position_sigma_m",
+                  "initial_velocity_sigma_m_s", "initial_gyro_bias_sigma_rad_s",
+                  "initial_accel_bias_sigma_m_s2", "vision_delay_buffer_s")
+        _non_negative(self, "kinematic_position_floor_m", "kinematic_rotation_floor_rad",
+                      "gyro_bias_from_standing_s")
+        _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",
+               self.vision_gate_probability, "in (0, 1] (1 disables the gate)")
+
+
+@dataclass(frozen=True)
+class ComEkfParams:
+    """Stage 2, the CoM EKF (``com_ekf.py``).
+
+    Attributes:
+        external_force_random_walk_n_sqrt_s: random walk of the external force f_e [N/√s].
+        com_process_accel_sigma_m_s2: white acceleration added to the ZMP dynamics for
+            what the flywheel model leaves out [m/s²].
+        zmp_sigma_m: σ of the measured ZMP/CoP input [m].
+        normal_force_sigma_n: σ of the measured vertical ground force input [N].
+        angular_accel_sigma_rad_s2: σ of the filtered base angular acceleration [rad/s²].
+        com_kinematic_floor_m: σ added to the kinematic CoM for model errors (masses,
+            inertias) [m].
+        com_accel_model_sigma_m_s2: σ added to the IMU-derived CoM acceleration for the
+            limbs' motion relative to the base (the CoM is not fixed in the base) [m/s²].
+        initial_velocity_sigma_m_s: initial CoM velocity σ [m/s].
+        initial_external_force_sigma_n: initial external force σ [N].
+        min_com_height_m: lower bound of ``c_z - p_z`` in the ZMP model [m] (keeps the
+            division finite when an estimate is absurd).
+    """
+
+    external_force_random_walk_n_sqrt_s: float = 20.0
+    com_process_accel_sigma_m_s2: float = 0.3
+    zmp_sigma_m: float = 0.01
+    normal_force_sigma_n: float = 5.0
+    angular_accel_sigma_rad_s2: float = 0.5
+    com_kinematic_floor_m: float = 0.005
+    com_accel_model_sigma_m_s2: float = 0.5
+    initial_velocity_sigma_m_s: float = 0.1
+    initial_external_force_sigma_n: float = 10.0
+    min_com_height_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        _positive(self, "com_process_accel_sigma_m_s2", "zmp_sigma_m", "normal_force_sigma_n",
+                  "angular_accel_sigma_rad_s2", "com_accel_model_sigma_m_s2",
+                  "initial_velocity_sigma_m_s", "initial_external_force_sigma_n",
+                  "min_com_height_m")
+        _non_negative(self, "external_force_random_walk_n_sqrt_s", "com_kinematic_floor_m")
+
+
+@dataclass(frozen=True)
+class CascadeConfig:
+    """Everything both cascades are configured by.
+
+    Attributes:
+        noise: sensor noise, or None to take it from the log (:meth:`NoiseParams.from_log`).
+        contacts: contact detection.
+        gyro_filter: the gyro differentiator of stage 2.
+        rigid_body_ekf: stage 1 of the EKF cascade.
+        com_ekf: stage 2 (both cascades).
+        sections: every other section of the file, unparsed (e.g. the smoother's), for
+            their owners to read with :func:`params_from_mapping`.
+    """
+
+    noise: NoiseParams | None = None
+    contacts: ContactParams = field(default_factory=ContactParams)
+    gyro_filter: GyroFilterParams = field(default_factory=GyroFilterParams)
+    rigid_body_ekf: RigidBodyEkfParams = field(default_factory=RigidBodyEkfParams)
+    com_ekf: ComEkfParams = field(default_factory=ComEkfParams)
+    sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, kind in (("contacts", ContactParams), ("gyro_filter", GyroFilterParams),
+                           ("rigid_body_ekf", RigidBodyEkfParams), ("com_ekf", ComEkfParams)):
+            _check(isinstance(getattr(self, name), kind), self, name, getattr(self, name),
+                   f"a {kind.__name__}")
+        _check(self.noise is None or isinstance(self.noise, NoiseParams), self, "noise",
+               self.noise, "a NoiseParams or None")
+        object.__setattr__(self, "sections", types.MappingProxyType(
+            {str(k): types.MappingProxyType(dict(v)) for k, v in self.sections.items()}))
+
+    def noise_for(self, log: Any) -> NoiseParams:
+        """The configured noise, or the log's (:meth:`NoiseParams.from_log`) when None."""
+        return self.noise if self.noise is not None else NoiseParams.from_log(log)
+
+
+_KNOWN_SECTIONS: dict[str, type] = {
+    "noise": NoiseParams,
+    "contacts": ContactParams,
+    "gyro_filter": GyroFilterParams,
+    "rigid_body_ekf": RigidBodyEkfParams,
+    "com_ekf": ComEkfParams,
+}
+
+
+def _convert(value: Any, annotation: Any, where: str) -> Any:
+    """Coerce a file value to a field's annotated type (ints to floats, lists to tuples)."""
+    if isinstance(annotation, str):
+        annotation = {"float": float, "int": int, "bool": bool, "str": str,
+                      "float | None": float | None}.get(annotation, Any)
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(value, arg, where)
+            except InvalidParameter:
+                continue
+        raise InvalidParameter(f"{where} = {value!r}: expected {annotation}")
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InvalidParameter(f"{where} = {value!r}: expected a number")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InvalidParameter(f"{where} = {value!r}: expected an integer")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise InvalidParameter(f"{where} = {value!r}: expected true or false")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise InvalidParameter(f"{where} = {value!r}: expected a string")
+        return value
+    if origin is tuple and isinstance(value, list | tuple):
+        return tuple(value)
+    return value
+
+
+def params_from_mapping(cls: type[T], mapping: Mapping[str, Any], section: str) -> T:
+    """Build the parameter dataclass ``cls`` from ``mapping[section]`` (defaults elsewhere).
+
+    Values are checked against the fields' types (ints become floats where a float is
+    expected), unknown keys are an error, and the dataclass' own ``__post_init__`` then
+    checks ranges.
+
+    Args:
+        cls: a (frozen) dataclass type.
+        mapping: the whole configuration (sections by name), e.g. a parsed TOML file or
+            :attr:`CascadeConfig.sections`.
+        section: the section to read; absent means all defaults.
+
+    Returns:
+        An instance of ``cls``.
+
+    Raises:
+        InvalidParameter: the section is not a table, has unknown keys, or a value has the
+            wrong type or range.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    raw = mapping.get(section, {})
+    if not isinstance(raw, Mapping):
+        raise InvalidParameter(f"section [{section}]: expected a table of parameters, got "
+                               f"{type(raw).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise InvalidParameter(f"section [{section}]: unknown parameter(s) {unknown}; "
+                               f"{cls.__name__} has {sorted(fields)}")
+    values = {name: _convert(value, hints.get(name, Any), f"[{section}] {name}")
+              for name, value in raw.items()}
+    return cls(**values)
+
+
+def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:
+    """A :class:`CascadeConfig` from parsed sections (see the module docstring for layout).
+
+    Args:
+        mapping: section name -> table.
+
+    Returns:
+        The configuration; ``noise`` is None when there is no ``[noise]`` section.
+    """
+    for name, table in mapping.items():
+        if not isinstance(table, Mapping):
+            raise InvalidParameter(f"top-level key '{name}': expected a [section] table, got "
+                                   f"{type(table).__name__}")
+    parsed = {name: params_from_mapping(kind, mapping, name)
+              for name, kind in _KNOWN_SECTIONS.items() if name != "noise" or name in mapping}
+    other = {k: v for k, v in mapping.items() if k not in _KNOWN_SECTIONS}
+    return CascadeConfig(sections=other, **parsed)
+
+
+def load_config(path: str | Path) -> CascadeConfig:
+    """Read a configuration file, TOML (``.toml``) or JSON (``.json``).
+
+    Args:
+        path: the file.
+
+    Returns:
+        The configuration.
+
+    Raises:
+        InvalidParameter: unreadable file, unknown extension, bad syntax or bad values
+            (the message names the file).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise InvalidParameter(f"{path}: configuration files are .toml or .json, not "
+                               f"'{suffix or path.name}'")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InvalidParameter(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        mapping = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise InvalidParameter(f"{path}: not valid {suffix[1:].upper()}: {exc}") from None
+    if not isinstance(mapping, Mapping):
+        raise InvalidParameter(f"{path}: expected a table of sections at the top level")
+    try:
+        return config_from_mapping(mapping)
+    except InvalidParameter as exc:
+        raise InvalidParameter(f"{path}: {exc}") from None

@@ -1,0 +1,82 @@
+import json
+import math
+
+import pytest
+
+from graph_estimation.config import (
+    CascadeConfig,
+    ContactParams,
+    NoiseParams,
+    RigidBodyEkfParams,
+    load_config,
+    params_from_mapping,
+)
+from graph_estimation.errors import InvalidParameter
+
+
+def test_defaults_and_icub_thresholds():
+    make, brk = ContactParams().thresholds_n(33.08, 9.81)
+    assert make == pytest.approx(150.0)
+    assert brk == pytest.approx(120.0)
+    assert ContactParams(make_threshold_n=200.0, break_threshold_n=100.0).thresholds_n(99) == (
+        200.0, 100.0)
+
+
+def test_validation_messages():
+    with pytest.raises(InvalidParameter, match=r"NoiseParams.vision_position_noise_m = -1.0: "
+                                               r"expected a finite number > 0"):
+        NoiseParams(vision_position_noise_m=-1.0)
+    with pytest.raises(InvalidParameter, match="below make_threshold_n"):
+        ContactParams(make_threshold_n=100.0, break_threshold_n=120.0)
+
+
+def test_toml_and_json(tmp_path):
+    toml = tmp_path / "c.toml"
+    toml.write_text("[noise]\nencoder_noise_rad = 1\n[rigid_body_ekf]\n"
+                    "vision_gate_probability = 0.99\n[fixed_lag_smoother]\nlag_s = 1.5\n")
+    config = load_config(toml)
+    assert config.noise is not None and config.noise.encoder_noise_rad == 1.0
+    assert config.rigid_body_ekf.vision_gate_probability == 0.99
+    assert config.sections["fixed_lag_smoother"]["lag_s"] == 1.5
+    js = tmp_path / "c.json"
+    js.write_text(json.dumps({"contacts": {"min_switch_time_s": 0.02}}))
+    config = load_config(js)
+    assert config.noise is None and config.contacts.min_switch_time_s == 0.02
+    assert isinstance(CascadeConfig(), CascadeConfig)
+
+
+def test_bad_files(tmp_path):
+    bad = tmp_path / "c.toml"
+    bad.write_text("[rigid_body_ekf]\nvision_gate = 0.9\n")
+    with pytest.raises(InvalidParameter, match=r"unknown parameter\(s\) \['vision_gate'\]"):
+        load_config(bad)
+    bad.write_text("[rigid_body_ekf]\nvision_gate_probability = 'x'\n")
+    with pytest.raises(InvalidParameter, match="expected a number"):
+        load_config(bad)
+    with pytest.raises(InvalidParameter, match="are .toml or .json"):
+        load_config(tmp_path / "c.yaml")
+    assert params_from_mapping(RigidBodyEkfParams, {}, "absent") == RigidBodyEkfParams()
+
+
+class _Imu:
+    def __init__(self):
+        import numpy as np
+        self.t_s = np.arange(101) * 0.01
+
+
+class _Meta:
+    noise = {"gyro_noise_std_rad_s": 0.01, "accel_noise_std_m_s2": 0.09,
+             "encoder_noise_std_rad": 0.002, "vision_position_noise_m": 0.02}
+
+
+class _Log:
+    metadata = _Meta()
+    imu = _Imu()
+
+
+def test_noise_from_log_converts_std_with_rate():
+    noise = NoiseParams.from_log(_Log())
+    assert noise.gyro_noise_density_rad_s_sqrt_hz == pytest.approx(0.01 / math.sqrt(100.0))
+    assert noise.accel_noise_density_m_s2_sqrt_hz == pytest.approx(0.09 / 10.0)
+    assert noise.encoder_noise_rad == 0.002
+    assert noise.vision_position_noise_m == 0.02
