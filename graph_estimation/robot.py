@@ -263,6 +263,8 @@ class RobotModel:
             RobotModelError: unreadable URDF or unknown locked joint.
         """
         path = Path(path)
+        if not path.is_file():
+            raise RobotModelError(f"cannot load URDF '{path}': no such file")
         try:
             model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
         except (RuntimeError, ValueError, OSError) as exc:

@@ -238,3 +238,37 @@ def inverse_transform(a_T_b: npt.ArrayLike) -> np.ndarray:
     t = np.asarray(a_T_b, dtype=float)
     r_t = np.swapaxes(t[..., :3, :3], -1, -2)
     return transform(r_t, -(r_t @ t[..., :3, 3:])[..., 0])
+
+
+def interpolate_rotations(t: npt.ArrayLike, rotations: npt.ArrayLike,
+                          at: npt.ArrayLike) -> np.ndarray:
+    """Rotations at times ``at`` along the geodesic between the bracketing samples (slerp).
+
+    ``R(τ) = R_k Exp(s Log(R_kᵀ R_{k+1}))`` with ``s = (τ - t_k) / (t_{k+1} - t_k)``; times
+    outside ``[t_0, t_{N-1}]`` take the end sample.
+
+    Args:
+        t: sample times [s], (N,), strictly increasing.
+        rotations: (N, 3, 3).
+        at: query times [s], (M,).
+
+    Returns:
+        (M, 3, 3).
+    """
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(rotations, dtype=float)
+    at = np.clip(np.asarray(at, dtype=float), t[0], t[-1])
+    if t.size == 1:
+        return np.broadcast_to(r[0], at.shape + (3, 3)).copy()
+    k = np.clip(np.searchsorted(t, at, side="right") - 1, 0, t.size - 2)
+    s = (at - t[k]) / (t[k + 1] - t[k])
+    step = so3_log(np.swapaxes(r[k], -1, -2) @ r[k + 1])
+    return r[k] @ so3_exp(s[..., None] * step)
+
+
+def interpolate_vectors(t: npt.ArrayLike, values: npt.ArrayLike, at: npt.ArrayLike) -> np.ndarray:
+    """Linear interpolation of (N, D) samples at times ``at`` (ends held); returns (M, D)."""
+    t = np.asarray(t, dtype=float)
+    v = np.asarray(values, dtype=float)
+    at = np.asarray(at, dtype=float)
+    return np.stack([np.interp(at, t, v[:, k]) for k in range(v.shape[1])], axis=-1)

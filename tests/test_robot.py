@@ -208,3 +208,6 @@ def test_bad_urdf(tmp_path):
     bad.write_text("<robot name='x'><link name='a'/")
     with pytest.raises(RobotModelError, match="cannot load URDF"):
         RobotModel.from_urdf(bad)
+    with pytest.raises(RobotModelError, match=re.escape(
+            f"cannot load URDF '{tmp_path / 'absent.urdf'}': no such file")):
+        RobotModel.from_urdf(tmp_path / "absent.urdf")

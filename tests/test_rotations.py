@@ -93,3 +93,16 @@ def test_transform_and_inverse():
     assert stacked.shape == (2, 4, 4)
     np.testing.assert_allclose(rot.inverse_transform(stacked)[0], rot.inverse_transform(t),
                                atol=TOL)
+
+
+def test_interpolate_rotations_known_answer():
+    t = np.array([0.0, 1.0, 3.0])
+    r = rot.so3_exp(np.array([[0, 0, 0], [0, 0, 1.0], [0, 0, 2.0]]))
+    out = rot.interpolate_rotations(t, r, [-1.0, 0.25, 1.0, 2.0, 5.0])
+    np.testing.assert_allclose(rot.so3_log(out)[:, 2], [0, 0.25, 1.0, 1.5, 2.0], atol=TOL)
+    np.testing.assert_allclose(rot.so3_log(out)[:, :2], 0, atol=TOL)
+
+
+def test_interpolate_vectors():
+    out = rot.interpolate_vectors([0.0, 2.0], [[0.0, 1.0], [2.0, 5.0]], [1.0, 3.0])
+    np.testing.assert_allclose(out, [[1.0, 3.0], [2.0, 5.0]])
