@@ -1,0 +1,84 @@
+"""Forward-kinematic foot factor: the base pose to a stance foot's pose.
+
+Measurement model (MODELS.md, "kinematics")::
+
+    base_T_sole(q) = world_T_baseᵀ⁻¹ · world_T_sole ⊞ n,    n ~ N(0, Σ_fk)
+    Σ_fk = J(q) Σ_q J(q)ᵀ         (encoder noise through the sole Jacobian)
+
+as a ``BetweenFactorPose3(X_k, F_j, base_T_sole)`` whose error is
+``Log(base_T_sole⁻¹ · X_k⁻¹ · F_j)`` in the sole frame. :meth:`RobotModel.foot_measurement`
+gives Σ_fk over ``[δθ_sole, δp_base]``; it is rotated into GTSAM's ``[δθ_sole, δp_sole]``
+here. The contact confidence c ∈ (0, 1] scales the covariance by ``1/c`` (a foot that is
+barely loaded counts less), and an optional Huber kernel bounds the pull of a foot that
+slips or is wrongly believed in contact.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from factors.conventions import floored_covariance, pose_covariance_to_gtsam
+from graph_estimation.errors import InvalidParameter
+
+__all__ = ["foot_factor", "robust_noise"]
+
+MIN_CONFIDENCE = 1e-3
+"""Confidences below this are clamped (the covariance is then 1000 times larger)."""
+
+
+def robust_noise(noise: gtsam.noiseModel.Base, huber_k: float | None) -> gtsam.noiseModel.Base:
+    """Wrap ``noise`` in a Huber kernel of threshold ``huber_k`` (whitened units, i.e. σ).
+
+    Args:
+        noise: the Gaussian noise model.
+        huber_k: the Huber threshold, or None for no kernel.
+
+    Returns:
+        The robust model, or ``noise`` itself.
+    """
+    if huber_k is None:
+        return noise
+    if not huber_k > 0:
+        raise InvalidParameter(f"huber_k = {huber_k}, expected > 0")
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
+                                          noise)
+
+
+def foot_factor(
+    pose_key: int,
+    foot_key: int,
+    base_T_sole: npt.ArrayLike,
+    covariance: npt.ArrayLike,
+    *,
+    confidence: float = 1.0,
+    huber_k: float | None = None,
+    min_sigma: float = 1e-4,
+) -> gtsam.BetweenFactorPose3:
+    """Factor between ``X_k`` (``world_T_base``) and a foot ``world_T_sole``.
+
+    Args:
+        pose_key: the base pose key ``X(k)``.
+        foot_key: the sole pose key (``L(j)`` or ``R(j)``).
+        base_T_sole: measured ``base_T_sole(q_k)``, (4, 4).
+        covariance: its (6, 6) covariance over ``[δθ_sole, δp_base]`` (rad², m²), e.g. from
+            ``RobotModel.foot_measurement``.
+        confidence: contact confidence in (0, 1]; the covariance is divided by it.
+        huber_k: Huber threshold [σ], or None.
+        min_sigma: floor added in quadrature to every axis (rad or m), so that a singular
+            leg still gives a proper noise model.
+
+    Returns:
+        The between factor.
+
+    Raises:
+        InvalidParameter: confidence not in (0, 1].
+    """
+    if not 0.0 < confidence <= 1.0:
+        raise InvalidParameter(f"contact confidence {confidence}, expected in (0, 1]")
+    measured = np.asarray(base_T_sole, dtype=float)
+    cov = pose_covariance_to_gtsam(measured[:3, :3], covariance)
+    cov = floored_covariance(cov, min_sigma) / max(confidence, MIN_CONFIDENCE)
+    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
+    return gtsam.BetweenFactorPose3(pose_key, foot_key, gtsam.Pose3(measured), noise)

@@ -1,0 +1,96 @@
+"""Delayed visual pose factor, with the camera extrinsic and the vision-world alignment.
+
+Measurement model (MODELS.md, "visual")::
+
+    vision_T_frame = world_T_visionᵀ⁻¹ · world_T_base(t_capture) · base_T_frame ⊞ n
+
+Rewritten on the base, ``vision_T_base = vision_T_frame · base_T_frame⁻¹``, it is a
+``BetweenFactorPose3(W, X_k, vision_T_base)`` with ``W = world_T_vision`` estimated (its
+error ``Log(vision_T_base⁻¹ · W⁻¹ · X_k)`` is in the base frame), or, when the alignment
+is held fixed, a ``PriorFactorPose3(X_k, W · vision_T_base)``.
+
+Noise: the stream's covariance is over ``[δθ_frame, δp_vision]``. In the frame's own
+tangent (GTSAM) it is ``ξ_frame = [δθ, R_frameᵀ δp]``; moved to the base through the
+extrinsic, ``ξ_base = Ad(base_T_frame) ξ_frame`` (a right perturbation
+``T Exp(ξ) · T_e⁻¹ = T T_e⁻¹ Exp(Ad_{T_e} ξ)``), so
+``Σ_base = Ad Σ_frame Adᵀ``.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from factors.conventions import floored_covariance, pose_covariance_to_gtsam
+from factors.kinematics import robust_noise
+
+__all__ = ["vision_base_measurement", "vision_factor", "vision_prior_factor"]
+
+
+def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: npt.ArrayLike,
+                            covariance: npt.ArrayLike,
+                            min_sigma: float = 1e-5) -> tuple[gtsam.Pose3, np.ndarray]:
+    """The visual pose of the *base* in the vision world, and its GTSAM covariance.
+
+    Args:
+        vision_T_frame: measured pose of the camera (or measured frame), (4, 4).
+        base_T_frame: camera extrinsic, (4, 4).
+        covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
+        min_sigma: floor added in quadrature (rad or m).
+
+    Returns:
+        ``vision_T_base`` and its (6, 6) covariance in the base's GTSAM tangent.
+    """
+    measured = np.asarray(vision_T_frame, dtype=float)
+    extrinsic = gtsam.Pose3(np.asarray(base_T_frame, dtype=float))
+    vision_T_base = gtsam.Pose3(measured).compose(extrinsic.inverse())
+    cov_frame = pose_covariance_to_gtsam(measured[:3, :3], covariance)
+    adjoint = extrinsic.AdjointMap()
+    cov_base = adjoint @ cov_frame @ adjoint.T
+    return vision_T_base, floored_covariance(cov_base, min_sigma)
+
+
+def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,
+                  base_T_frame: npt.ArrayLike, covariance: npt.ArrayLike, *,
+                  huber_k: float | None = None) -> gtsam.BetweenFactorPose3:
+    """Visual pose factor on ``X_k`` with an estimated alignment ``W = world_T_vision``.
+
+    Args:
+        alignment_key: the key of ``world_T_vision`` (``factors.keys.VISION_ALIGNMENT_KEY``).
+        pose_key: the keyframe at the capture time, ``X(k)``.
+        vision_T_frame: the measured pose, (4, 4).
+        base_T_frame: camera extrinsic, (4, 4).
+        covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
+        huber_k: Huber threshold [σ] against outliers, or None.
+
+    Returns:
+        ``BetweenFactorPose3(W, X_k, vision_T_base)``.
+    """
+    measured, cov = vision_base_measurement(vision_T_frame, base_T_frame, covariance)
+    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
+    return gtsam.BetweenFactorPose3(alignment_key, pose_key, measured, noise)
+
+
+def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
+                        vision_T_frame: npt.ArrayLike, base_T_frame: npt.ArrayLike,
+                        covariance: npt.ArrayLike, *,
+                        huber_k: float | None = None) -> gtsam.PriorFactorPose3:
+    """Visual pose factor on ``X_k`` with a fixed alignment ``world_T_vision``.
+
+    Args:
+        pose_key: ``X(k)``.
+        world_T_vision: the alignment, (4, 4).
+        vision_T_frame: the measured pose, (4, 4).
+        base_T_frame: camera extrinsic, (4, 4).
+        covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
+        huber_k: Huber threshold [σ], or None.
+
+    Returns:
+        ``PriorFactorPose3(X_k, world_T_vision · vision_T_base)`` (the covariance is in the
+        base tangent, which the left composition with a constant does not change).
+    """
+    measured, cov = vision_base_measurement(vision_T_frame, base_T_frame, covariance)
+    world_T_base = gtsam.Pose3(np.asarray(world_T_vision, dtype=float)).compose(measured)
+    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
+    return gtsam.PriorFactorPose3(pose_key, world_T_base, noise)
