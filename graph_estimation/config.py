@@ -293,8 +293,8 @@ class ComEkfParams:
 
     Attributes:
         external_force_random_walk_n_sqrt_s: random walk of the external force f_e [N/√s].
-        com_process_accel_sigma_m_s2: white acceleration added to the ZMP dynamics for
-            what the flywheel model leaves out [m/s²].
+        com_accel_noise_density_m_s2_sqrt_hz: white acceleration added to the ZMP dynamics
+            for what the flywheel model leaves out [m/s²/√Hz].
         zmp_sigma_m: σ of the measured ZMP/CoP input [m].
         normal_force_sigma_n: σ of the measured vertical ground force input [N].
         angular_accel_sigma_rad_s2: σ of the filtered base angular acceleration [rad/s²].
@@ -309,7 +309,7 @@ class ComEkfParams:
     """
 
     external_force_random_walk_n_sqrt_s: float = 20.0
-    com_process_accel_sigma_m_s2: float = 0.3
+    com_accel_noise_density_m_s2_sqrt_hz: float = 0.3
     zmp_sigma_m: float = 0.01
     normal_force_sigma_n: float = 5.0
     angular_accel_sigma_rad_s2: float = 0.5
@@ -320,7 +320,7 @@ class ComEkfParams:
     min_com_height_m: float = 0.05
 
     def __post_init__(self) -> None:
-        _positive(self, "com_process_accel_sigma_m_s2", "zmp_sigma_m", "normal_force_sigma_n",
+        _positive(self, "com_accel_noise_density_m_s2_sqrt_hz", "zmp_sigma_m", "normal_force_sigma_n",
                   "angular_accel_sigma_rad_s2", "com_accel_model_sigma_m_s2",
                   "initial_velocity_sigma_m_s", "initial_external_force_sigma_n",
                   "min_com_height_m")

@@ -1,0 +1,261 @@
+"""Stage 2: the nonlinear ZMP-based CoM EKF with a flywheel term (paper eqs. 4-6).
+
+State ``x = (c, ċ, f_e)`` in the world frame (9 dimensions: CoM position [m], velocity
+[m/s], external force [N]). Inputs ``u = (p, f_N, ω̇_x, ω̇_y)``: the 3-D ZMP [m], the
+vertical ground reaction force [N] and the base angular acceleration about the world x and
+y axes [rad/s²]; ``I_x, I_y`` are the centroidal inertia's diagonal in the world frame
+[kg m²], ``m`` the mass [kg], ``g0 = 9.81`` m/s². Dynamics (MODELS.md, from Newton-Euler
+about the CoM with the ground force acting at the ZMP and ``L̇ ≈ I ω̇``)::
+
+    h    = c_z - p_z
+    c̈_x = (c_x - p_x) f_N / (m h) - I_y ω̇_y / (m h) + f_ex / m
+    c̈_y = (c_y - p_y) f_N / (m h) + I_x ω̇_x / (m h) + f_ey / m
+    c̈_z = (f_N + f_ez) / m - g0
+    ḟ_e = white noise (random walk)
+
+Discretised over Δt with the acceleration held constant::
+
+    c⁺ = c + ċ Δt + ½ c̈ Δt²,   ċ⁺ = ċ + c̈ Δt,   f_e⁺ = f_e
+
+Measurements (world frame; built by :class:`~graph_estimation.com_stage.ComStage`, which
+also puts stage 1's pose covariance into their noise):
+
+- the kinematic CoM, ``z = c + n``;
+- the IMU-derived CoM acceleration, ``z = c̈(x, u) + n``, whose model is the dynamics
+  above, which is what makes ``f_e`` observable.
+
+All Jacobians are analytic (checked against finite differences in the tests). The input
+noise is propagated through the input Jacobian ``B = ∂c̈/∂u`` into the process noise and
+into the acceleration measurement's noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from graph_estimation.config import ComEkfParams
+
+STATE_DIM = 9
+G0_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class ComInputs:
+    """The inputs of the CoM dynamics at one step (world frame).
+
+    Attributes:
+        zmp_m: ZMP p [m], (3,).
+        normal_force_n: vertical ground reaction force f_N [N].
+        angular_accel_xy_rad_s2: base angular acceleration about world x and y [rad/s²], (2,).
+        inertia_xy_kg_m2: centroidal inertia diagonal I_x, I_y in the world frame [kg m²], (2,).
+        zmp_covariance_m2: covariance of p [m²], (3, 3).
+    """
+
+    zmp_m: np.ndarray
+    normal_force_n: float
+    angular_accel_xy_rad_s2: np.ndarray
+    inertia_xy_kg_m2: np.ndarray
+    zmp_covariance_m2: np.ndarray
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """What one measurement update did (filterpy's habit of exposing these).
+
+    Attributes:
+        innovation: ``z - h(x̂)``.
+        innovation_covariance: ``S = H P Hᵀ + R``.
+        mahalanobis: ``sqrt(yᵀ S⁻¹ y)``.
+        accepted: whether the update was applied.
+    """
+
+    innovation: np.ndarray
+    innovation_covariance: np.ndarray
+    mahalanobis: float
+    accepted: bool
+
+
+def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
+                     min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
+    """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
+    x = np.asarray(x, dtype=float)
+    p = u.zmp_m
+    height = max(x[2] - p[2], min_height_m)
+    ix, iy = u.inertia_xy_kg_m2
+    wx, wy = u.angular_accel_xy_rad_s2
+    k = u.normal_force_n / (mass_kg * height)
+    return np.array([
+        (x[0] - p[0]) * k - iy * wy / (mass_kg * height) + x[6] / mass_kg,
+        (x[1] - p[1]) * k + ix * wx / (mass_kg * height) + x[7] / mass_kg,
+        (u.normal_force_n + x[8]) / mass_kg - gravity_m_s2,
+    ])
+
+
+def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
+                               min_height_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic ``∂c̈/∂x`` (3, 9) and ``∂c̈/∂u`` (3, 6) over ``u = (p, f_N, ω̇_x, ω̇_y)``.
+
+    With ``h = c_z - p_z`` and ``k = f_N / (m h)``::
+
+        ∂c̈_x/∂c_x = k          ∂c̈_x/∂c_z = -(c_x - p_x) k / h + I_y ω̇_y / (m h²)
+        ∂c̈_y/∂c_y = k          ∂c̈_y/∂c_z = -(c_y - p_y) k / h - I_x ω̇_x / (m h²)
+        ∂c̈/∂f_e  = I / m
+        ∂c̈_x/∂p_x = -k         ∂c̈_x/∂p_z = -∂c̈_x/∂c_z      ∂c̈_x/∂f_N = (c_x - p_x)/(m h)
+        ∂c̈_y/∂p_y = -k         ∂c̈_y/∂p_z = -∂c̈_y/∂c_z      ∂c̈_y/∂f_N = (c_y - p_y)/(m h)
+        ∂c̈_z/∂f_N = 1/m        ∂c̈_x/∂ω̇_y = -I_y/(m h)      ∂c̈_y/∂ω̇_x = I_x/(m h)
+
+    Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
+    """
+    x = np.asarray(x, dtype=float)
+    p = u.zmp_m
+    raw_height = x[2] - p[2]
+    clamped = raw_height < min_height_m
+    height = max(raw_height, min_height_m)
+    ix, iy = u.inertia_xy_kg_m2
+    wx, wy = u.angular_accel_xy_rad_s2
+    m = mass_kg
+    k = u.normal_force_n / (m * height)
+    dx_dh = 0.0 if clamped else -(x[0] - p[0]) * k / height + iy * wy / (m * height ** 2)
+    dy_dh = 0.0 if clamped else -(x[1] - p[1]) * k / height - ix * wx / (m * height ** 2)
+    jx = np.zeros((3, STATE_DIM))
+    jx[0, 0] = k
+    jx[0, 2] = dx_dh
+    jx[1, 1] = k
+    jx[1, 2] = dy_dh
+    jx[0, 6] = jx[1, 7] = jx[2, 8] = 1.0 / m
+    ju = np.zeros((3, 6))
+    ju[0, 0] = -k
+    ju[0, 2] = -dx_dh
+    ju[1, 1] = -k
+    ju[1, 2] = -dy_dh
+    ju[0, 3] = (x[0] - p[0]) / (m * height)
+    ju[1, 3] = (x[1] - p[1]) / (m * height)
+    ju[2, 3] = 1.0 / m
+    ju[1, 4] = ix / (m * height)
+    ju[0, 5] = -iy / (m * height)
+    return jx, ju
+
+
+class ComEkf:
+    """The CoM EKF. Exposes ``x``, ``P`` and the last update's :class:`UpdateResult`.
+
+    Attributes:
+        x: state (c, ċ, f_e), world [m, m/s, N], (9,).
+        P: covariance (9, 9).
+        last_update: the latest measurement update, or None.
+    """
+
+    def __init__(self, mass_kg: float, params: ComEkfParams, x0: npt.ArrayLike,
+                 P0: npt.ArrayLike, gravity_m_s2: float = G0_M_S2) -> None:
+        """Start the filter at ``x0`` with covariance ``P0``.
+
+        Args:
+            mass_kg: total mass m [kg].
+            params: process and input noise.
+            x0: initial state (9,).
+            P0: initial covariance (9, 9).
+            gravity_m_s2: g0 [m/s²].
+        """
+        self.mass_kg = float(mass_kg)
+        self.params = params
+        self.gravity_m_s2 = float(gravity_m_s2)
+        self.x = np.array(x0, dtype=float)
+        self.P = np.array(P0, dtype=float)
+        self.last_update: UpdateResult | None = None
+        p = params
+        self._input_var = np.zeros((6, 6))
+        self._input_var[3, 3] = p.normal_force_sigma_n ** 2
+        self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
+        self._eye9 = np.eye(STATE_DIM)
+
+    def input_covariance(self, u: ComInputs) -> np.ndarray:
+        """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
+        cov = self._input_var.copy()
+        cov[:3, :3] = u.zmp_covariance_m2 + np.eye(3) * self.params.zmp_sigma_m ** 2
+        return cov
+
+    def transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+        """The discrete step: next state, ``F = ∂x⁺/∂x`` and ``G = ∂x⁺/∂u``.
+
+        With ``A = ∂c̈/∂x``, ``B = ∂c̈/∂u`` and ``Γ = [½Δt² I; Δt I; 0]``::
+
+            F = [[I, Δt I, 0], [0, I, 0], [0, 0, I]] + Γ A,    G = Γ B
+        """
+        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
+                             self.gravity_m_s2)
+        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
+                                            self.params.min_com_height_m)
+        x_next = self.x.copy()
+        x_next[:3] += self.x[3:6] * dt_s + 0.5 * a * dt_s ** 2
+        x_next[3:6] += a * dt_s
+        gamma = np.zeros((STATE_DIM, 3))
+        gamma[:3] = np.eye(3) * 0.5 * dt_s ** 2
+        gamma[3:6] = np.eye(3) * dt_s
+        f = self._eye9.copy()
+        f[:3, 3:6] += np.eye(3) * dt_s
+        f += gamma @ jx
+        return x_next, f, gamma @ ju
+
+    def predict(self, u: ComInputs, dt_s: float) -> None:
+        """Propagate by ``dt_s`` [s] with inputs ``u``.
+
+        ``P⁺ = F P Fᵀ + G Σ_u Gᵀ + Q``, where ``Q`` holds the white acceleration of density
+        q (``com_accel_noise_density_m_s2_sqrt_hz``), ``q² [[Δt³/3, Δt²/2], [Δt²/2, Δt]]``
+        over (c, ċ), and the external force random walk, ``σ_f² Δt``.
+        """
+        if dt_s <= 0.0:
+            return
+        x_next, f, g = self.transition(u, dt_s)
+        p = self.params
+        q = np.zeros((STATE_DIM, STATE_DIM))
+        qa = p.com_accel_noise_density_m_s2_sqrt_hz ** 2
+        q[:3, :3] = np.eye(3) * qa * dt_s ** 3 / 3.0
+        q[:3, 3:6] = q[3:6, :3] = np.eye(3) * qa * dt_s ** 2 / 2.0
+        q[3:6, 3:6] = np.eye(3) * qa * dt_s
+        q[6:, 6:] = np.eye(3) * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
+        self.x = x_next
+        self.P = f @ self.P @ f.T + g @ self.input_covariance(u) @ g.T + q
+        self.P = 0.5 * (self.P + self.P.T)
+
+    def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
+                gate_mahalanobis: float | None = None) -> UpdateResult:
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``."""
+        s = h @ self.P @ h.T + r
+        s_inv = np.linalg.inv(s)
+        d = float(math.sqrt(max(residual @ s_inv @ residual, 0.0)))
+        accepted = gate_mahalanobis is None or d <= gate_mahalanobis
+        if accepted:
+            k = self.P @ h.T @ s_inv
+            self.x = self.x + k @ residual
+            ikh = self._eye9 - k @ h
+            self.P = ikh @ self.P @ ikh.T + k @ r @ k.T
+            self.P = 0.5 * (self.P + self.P.T)
+        self.last_update = UpdateResult(residual, s, d, accepted)
+        return self.last_update
+
+    def update_position(self, com_m: npt.ArrayLike, covariance_m2: npt.ArrayLike
+                        ) -> UpdateResult:
+        """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3)."""
+        h = np.zeros((3, STATE_DIM))
+        h[:, :3] = np.eye(3)
+        residual = np.asarray(com_m, dtype=float) - self.x[:3]
+        return self._update(residual, h, np.asarray(covariance_m2, dtype=float))
+
+    def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
+                            u: ComInputs) -> UpdateResult:
+        """Fuse an IMU-derived CoM acceleration ``z = c̈(x, u) + n``, world [m/s²].
+
+        The measurement noise is the given covariance plus the inputs' noise through
+        ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
+        """
+        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
+                             self.gravity_m_s2)
+        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
+                                            self.params.min_com_height_m)
+        r = np.asarray(covariance, dtype=float) + ju @ self.input_covariance(u) @ ju.T
+        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jx, r)

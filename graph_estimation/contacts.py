@@ -1,0 +1,354 @@
+"""The contact front-end: which feet are down, where the ground pushes, and how hard.
+
+Shared by both cascades, so stage 1 (EKF or smoother) and stage 2 see the same contact
+decisions:
+
+- :class:`SchmittTrigger`: one foot's contact state from its normal force, with hysteresis
+  and a minimum switch time; :func:`contact_confidence` a continuous version.
+- :class:`ContactDetector`: a trigger per foot and the support-foot selection (single or
+  double support) that stage 1 needs.
+- :func:`cop_from_wrench`, :func:`cop_from_fsr`: each foot's centre of pressure in its sole
+  frame; :func:`combined_zmp`: the double-support ZMP and the vertical ground reaction force
+  in the world frame, through the base pose and the kinematics.
+- :class:`GyroDifferentiator`: the low-pass-filtered derivative of the gyro, the base angular
+  acceleration of the flywheel term (the paper's eq. 5 input ω̇).
+
+Forces are ground-on-foot, [N]; the sole frame has z along the sole's normal, up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from graph_estimation.config import ContactParams
+from graph_estimation.errors import InvalidParameter
+
+MIN_NORMAL_FORCE_N = 1.0
+"""Below this normal force a foot has no meaningful centre of pressure [N]."""
+
+
+class SchmittTrigger:
+    """Contact state of one foot with hysteresis and a minimum switch time.
+
+    The state flips to *contact* once ``f_z > make`` has held for ``min_switch_time_s``, and
+    to *no contact* once ``f_z < break`` has held for ``min_switch_time_s``
+    (``break < make``); between the thresholds it keeps its state. With ``min_switch_time_s
+    = 0`` a single sample flips it.
+
+    Attributes:
+        in_contact: the current state.
+    """
+
+    def __init__(self, make_threshold_n: float, break_threshold_n: float,
+                 min_switch_time_s: float, in_contact: bool = False) -> None:
+        """Set up the trigger.
+
+        Args:
+            make_threshold_n: make threshold [N].
+            break_threshold_n: break threshold [N], below ``make_threshold_n``.
+            min_switch_time_s: dwell time before a flip [s].
+            in_contact: the initial state.
+
+        Raises:
+            InvalidParameter: ``break_threshold_n >= make_threshold_n``.
+        """
+        if not break_threshold_n < make_threshold_n:
+            raise InvalidParameter(f"Schmitt trigger: break threshold {break_threshold_n} N "
+                                   f"must be below the make threshold {make_threshold_n} N")
+        self.make_threshold_n = float(make_threshold_n)
+        self.break_threshold_n = float(break_threshold_n)
+        self.min_switch_time_s = float(min_switch_time_s)
+        self.in_contact = bool(in_contact)
+        self._pending_since_s: float | None = None
+        self._initialised = False
+
+    def update(self, t_s: float, normal_force_n: float) -> bool:
+        """Feed one force sample; return the (possibly new) contact state.
+
+        The first sample sets the state directly (above make: contact; below break: no
+        contact), so a robot standing at the start is in contact from its first sample.
+
+        Args:
+            t_s: sample time [s].
+            normal_force_n: normal force [N].
+
+        Returns:
+            Whether the foot is in contact.
+        """
+        if not self._initialised:
+            self._initialised = True
+            if normal_force_n > self.make_threshold_n:
+                self.in_contact = True
+            elif normal_force_n < self.break_threshold_n:
+                self.in_contact = False
+            return self.in_contact
+        crossing = (normal_force_n < self.break_threshold_n if self.in_contact
+                    else normal_force_n > self.make_threshold_n)
+        if not crossing:
+            self._pending_since_s = None
+            return self.in_contact
+        if self._pending_since_s is None:
+            self._pending_since_s = t_s
+        if t_s - self._pending_since_s >= self.min_switch_time_s - 1e-9:
+            self.in_contact = not self.in_contact
+            self._pending_since_s = None
+        return self.in_contact
+
+
+def contact_confidence(normal_force_n: float | npt.ArrayLike, make_threshold_n: float,
+                       break_threshold_n: float) -> np.ndarray | float:
+    """A continuous contact confidence in [0, 1] from the normal force.
+
+    A smoothstep across the hysteresis band widened by half of it on each side::
+
+        s = clip((f_z - (f_break - w/2)) / (2 w), 0, 1),   w = f_make - f_break
+        confidence = s² (3 - 2 s)
+
+    so it is 0 well below the break threshold, 1 well above the make threshold and 0.5 in
+    the middle of the band. Used to weight (not to decide) contacts.
+
+    Args:
+        normal_force_n: normal force(s) [N].
+        make_threshold_n: make threshold [N].
+        break_threshold_n: break threshold [N].
+
+    Returns:
+        The confidence, same shape as the input (a float for a scalar).
+    """
+    width = make_threshold_n - break_threshold_n
+    s = np.clip((np.asarray(normal_force_n, dtype=float) - (break_threshold_n - 0.5 * width))
+                / (2.0 * width), 0.0, 1.0)
+    out = s * s * (3.0 - 2.0 * s)
+    return float(out) if out.ndim == 0 else out
+
+
+@dataclass(frozen=True)
+class ContactState:
+    """The contact decision at one instant.
+
+    Attributes:
+        in_contact: per sole frame, the trigger's state.
+        confidence: per sole frame, :func:`contact_confidence` of the latest force.
+        support_foot: the foot stage 1 anchors to (in contact, or the last one that was),
+            or None before any foot touched the ground.
+        switched: whether ``support_foot`` changed at this decision.
+    """
+
+    in_contact: Mapping[str, bool]
+    confidence: Mapping[str, float]
+    support_foot: str | None
+    switched: bool
+
+    @property
+    def double_support(self) -> bool:
+        """Whether two or more feet are in contact."""
+        return sum(self.in_contact.values()) >= 2
+
+    @property
+    def stance_feet(self) -> tuple[str, ...]:
+        """The feet in contact."""
+        return tuple(f for f, c in self.in_contact.items() if c)
+
+
+class ContactDetector:
+    """A Schmitt trigger per foot and the support-foot choice of stage 1.
+
+    Support foot rule: keep the current support foot while it is in contact (so double
+    support does not switch); when it leaves the ground, switch to the foot in contact
+    with the largest normal force; at the start, take the foot in contact with the largest
+    force. A switch is reported once, by the :meth:`decide` call that makes it.
+    """
+
+    def __init__(self, foot_frames: Sequence[str], params: ContactParams, mass_kg: float,
+                 gravity_m_s2: float = 9.81) -> None:
+        """Set up one trigger per foot.
+
+        Args:
+            foot_frames: the sole frames.
+            params: thresholds (absolute, or fractions of ``mass_kg · gravity_m_s2``).
+            mass_kg: robot mass [kg].
+            gravity_m_s2: gravity [m/s²].
+        """
+        make, brk = params.thresholds_n(mass_kg, gravity_m_s2)
+        self.make_threshold_n = make
+        self.break_threshold_n = brk
+        self.foot_frames = tuple(foot_frames)
+        self._triggers = {f: SchmittTrigger(make, brk, params.min_switch_time_s)
+                          for f in self.foot_frames}
+        self._force_n = dict.fromkeys(self.foot_frames, 0.0)
+        self.support_foot: str | None = None
+
+    def observe(self, frame: str, t_s: float, normal_force_n: float) -> bool:
+        """Feed one foot's normal force; return its contact state.
+
+        Raises:
+            InvalidParameter: an unknown foot.
+        """
+        trigger = self._triggers.get(frame)
+        if trigger is None:
+            raise InvalidParameter(f"unknown foot '{frame}'; feet are {list(self.foot_frames)}")
+        self._force_n[frame] = float(normal_force_n)
+        return trigger.update(t_s, normal_force_n)
+
+    def in_contact(self, frame: str) -> bool:
+        """The trigger state of ``frame``."""
+        return self._triggers[frame].in_contact
+
+    def normal_force_n(self, frame: str) -> float:
+        """The latest normal force of ``frame`` [N]."""
+        return self._force_n[frame]
+
+    def decide(self) -> ContactState:
+        """Choose the support foot from the current trigger states (the class rule)."""
+        contact = {f: t.in_contact for f, t in self._triggers.items()}
+        previous = self.support_foot
+        if previous is None or not contact[previous]:
+            down = [f for f in self.foot_frames if contact[f]]
+            if down:
+                self.support_foot = max(down, key=lambda f: self._force_n[f])
+        confidence = {f: float(contact_confidence(self._force_n[f], self.make_threshold_n,
+                                                  self.break_threshold_n))
+                      for f in self.foot_frames}
+        return ContactState(contact, confidence, self.support_foot,
+                            switched=previous is not None and self.support_foot != previous)
+
+
+def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,
+                    sole_R_sensor: npt.ArrayLike | None = None) -> np.ndarray:
+    """Centre of pressure of one foot, on its sole plane, in the sole frame [m].
+
+    The wrench (force f then torque τ, ground on foot) is first moved to the sole frame
+    origin: ``f_s = R f``, ``τ_s = R τ + p × f_s`` with ``(R, p)`` the sensor's pose in the
+    sole frame. The CoP is the point of the sole plane ``z = 0`` about which the horizontal
+    moment vanishes, ``τ_s = p_cop × f_s + (0, 0, τ_z)``::
+
+        p_cop = (-τ_y / f_z,  τ_x / f_z,  0)
+
+    Args:
+        wrench: (6,) [N, N m], in the sensor frame, taken about its origin.
+        sole_p_sensor_m: sensor origin in the sole frame [m] (default: the sole origin).
+        sole_R_sensor: sensor axes in the sole frame (default: aligned).
+
+    Returns:
+        (3,) [m]; the sole origin when ``f_z`` is below :data:`MIN_NORMAL_FORCE_N`.
+    """
+    w = np.asarray(wrench, dtype=float)
+    force, torque = w[:3], w[3:]
+    if sole_R_sensor is not None:
+        rot = np.asarray(sole_R_sensor, dtype=float)
+        force, torque = rot @ force, rot @ torque
+    if sole_p_sensor_m is not None:
+        torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
+    if force[2] < MIN_NORMAL_FORCE_N:
+        return np.zeros(3)
+    return np.array([-torque[1] / force[2], torque[0] / force[2], 0.0])
+
+
+def cop_from_fsr(forces_n: npt.ArrayLike, positions_m: npt.ArrayLike) -> np.ndarray:
+    """Centre of pressure from FSR cells: the force-weighted mean of their positions.
+
+    ``p_cop = Σ_i f_i p_i / Σ_i f_i`` (negative cell readings clipped to 0).
+
+    Args:
+        forces_n: normal force of each cell [N], (C,).
+        positions_m: cell positions in the sole frame [m], (C, 3).
+
+    Returns:
+        (3,) [m], sole frame; the sole origin when the total is below
+        :data:`MIN_NORMAL_FORCE_N`.
+    """
+    f = np.clip(np.asarray(forces_n, dtype=float), 0.0, None)
+    total = f.sum()
+    if total < MIN_NORMAL_FORCE_N:
+        return np.zeros(3)
+    return (f @ np.asarray(positions_m, dtype=float)) / total
+
+
+def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.ndarray],
+                 sole_forces_n: Sequence[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Double-support ZMP and vertical ground reaction force, world frame.
+
+    Each foot's CoP and force are put in the world, ``p_i = w_T_i · cop_i``,
+    ``f_i = w_R_i f_sole_i``; the ZMP is their vertical-force-weighted mean and ``f_N`` the
+    total vertical force::
+
+        p = Σ_i f_z,i p_i / Σ_i f_z,i,      f_N = Σ_i f_z,i      (f_z,i = (w_R_i f_i)_z)
+
+    Feet with a vertical force below :data:`MIN_NORMAL_FORCE_N` are left out (a foot in the
+    air pulls nothing).
+
+    Args:
+        world_T_feet: each foot's sole pose in the world, (4, 4).
+        sole_cops_m: each foot's CoP in its sole frame [m], (3,).
+        sole_forces_n: each foot's force in its sole frame [N], (3,).
+
+    Returns:
+        ``(p, f_N)``: the ZMP in the world [m] (3,) and the vertical force [N]; with no
+        foot loaded, the mean of the sole origins and 0 N.
+    """
+    total = 0.0
+    weighted = np.zeros(3)
+    for pose, cop, force in zip(world_T_feet, sole_cops_m, sole_forces_n, strict=True):
+        fz = float(pose[2, :3] @ force)
+        if fz < MIN_NORMAL_FORCE_N:
+            continue
+        weighted += fz * (pose[:3, :3] @ cop + pose[:3, 3])
+        total += fz
+    if total <= 0.0:
+        return np.mean([p[:3, 3] for p in world_T_feet], axis=0), 0.0
+    return weighted / total, total
+
+
+class GyroDifferentiator:
+    """Base angular acceleration from the gyro: a finite difference, low-pass filtered.
+
+    A first-order low-pass (cutoff f_c) of the backward difference, exact for the
+    continuous filter ``τ dω̇/dt + ω̇ = dω/dt`` with ``τ = 1/(2π f_c)`` under a
+    piecewise-constant derivative::
+
+        d_k = (ω_k - ω_{k-1}) / Δt_k
+        α_k = exp(-2π f_c Δt_k)
+        ω̇_k = α_k ω̇_{k-1} + (1 - α_k) d_k
+
+    Its group delay at low frequency is τ (16 ms at 10 Hz). Works at any, even irregular,
+    sample rate.
+
+    Attributes:
+        angular_accel_rad_s2: the current estimate [rad/s²], (3,), in the gyro's frame.
+    """
+
+    def __init__(self, cutoff_hz: float) -> None:
+        """Set up the filter.
+
+        Args:
+            cutoff_hz: low-pass cutoff [Hz].
+        """
+        if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
+            raise InvalidParameter(f"gyro differentiator cutoff {cutoff_hz} Hz: expected > 0")
+        self._two_pi_fc = 2.0 * math.pi * cutoff_hz
+        self._last_t_s: float | None = None
+        self._last_omega = np.zeros(3)
+        self.angular_accel_rad_s2 = np.zeros(3)
+
+    def update(self, t_s: float, gyro_rad_s: npt.ArrayLike) -> np.ndarray:
+        """Feed one gyro sample; return ω̇ [rad/s²] (zero after the first sample).
+
+        Args:
+            t_s: sample time [s].
+            gyro_rad_s: angular rate [rad/s], (3,).
+        """
+        omega = np.asarray(gyro_rad_s, dtype=float)
+        if self._last_t_s is not None:
+            dt = t_s - self._last_t_s
+            if dt > 0.0:
+                alpha = math.exp(-self._two_pi_fc * dt)
+                self.angular_accel_rad_s2 = (alpha * self.angular_accel_rad_s2
+                                             + (1.0 - alpha) * (omega - self._last_omega) / dt)
+        self._last_t_s = t_s
+        self._last_omega = omega.copy()
+        return self.angular_accel_rad_s2
