@@ -100,9 +100,7 @@ def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> Se
     mat_path = Path(mat_path)
     urdf = Path(urdf_path) if urdf_path is not None else mat_path.parent / DEFAULT_URDF
     fields = _read_fields(mat_path)
-    full = RobotModel.from_urdf(urdf)
-    locked = locked_all_except(full.joint_names, ICUB_JOINTS)
-    robot = RobotModel.from_urdf(urdf, locked, base_frame=BASE_FRAME)
+    robot = load_icub_model(urdf)
 
     unix_t = fields["estimatorJointsTime"][:, 0]
     t = unix_t - unix_t[0]
@@ -139,12 +137,24 @@ def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> Se
                                       "~6.5 cm in 30 ms then holds 0.2 s")
     metadata = LogMetadata(
         name=f"icub/{mat_path.stem}",
-        robot=RobotSource(urdf_path=str(urdf.resolve()), locked_joints=locked,
+        robot=RobotSource(urdf_path=str(urdf.resolve()), locked_joints=robot.locked_joints,
                           base_frame=BASE_FRAME),
         foot_frames=FOOT_FRAMES, mass_kg=robot.mass_kg, source="icub-vicon",
         noise=NOISE, time_origin_unix_s=float(unix_t[0]), attributes=attributes)
     logger.info("imported %s: %d samples over %.2f s", mat_path, t.size, t[-1])
     return SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=feet, truth=truth)
+
+
+def load_icub_model(urdf_path: str | Path) -> RobotModel:
+    """The iCub URDF reduced to the 26 logged joints (:data:`ICUB_JOINTS`), others locked at 0.
+
+    The returned model's ``locked_joints`` attribute is the mapping stored in the log's
+    ``metadata.robot``.
+    """
+    full = RobotModel.from_urdf(urdf_path)
+    locked = locked_all_except(full.joint_names, ICUB_JOINTS)
+    robot = RobotModel.from_urdf(urdf_path, locked, base_frame=BASE_FRAME)
+    return robot
 
 
 _REQUIRED = {

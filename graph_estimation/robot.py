@@ -184,21 +184,25 @@ class RobotModel:
         name: a label (example-robot-data name or URDF file name).
         base_frame: the body frame of the floating base (carries the IMU).
         joint_names: actuated joints, in the order of ``q``.
+        locked_joints: joints removed when the model was built, with their angles [rad].
     """
 
-    def __init__(self, model: pin.Model, base_frame: str | None = None, name: str = "") -> None:
+    def __init__(self, model: pin.Model, base_frame: str | None = None, name: str = "",
+                 locked_joints: Mapping[str, float] | None = None) -> None:
         """Wrap a pinocchio model whose first joint is a free flyer.
 
         Args:
             model: the model; every joint after the free flyer must have one DoF.
             base_frame: the base body frame; defaults to the body attached to the root joint.
             name: a label for messages.
+            locked_joints: what was locked to obtain ``model`` (recorded, not applied).
 
         Raises:
             RobotModelError: no free-flyer root, multi-DoF joints, or unknown ``base_frame``.
         """
         self.model = model
         self.name = name or model.name
+        self.locked_joints = {str(k): float(v) for k, v in (locked_joints or {}).items()}
         if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
             raise RobotModelError(f"robot '{self.name}': the first joint is not a free flyer "
                                   "(load URDFs with a floating base)")
@@ -246,7 +250,7 @@ class RobotModel:
         except ValueError as exc:
             raise RobotModelError(f"example-robot-data has no robot '{name}': {exc}") from None
         model = _reduced(wrapper.model, locked_joints or {}, name)
-        return cls(model, base_frame, name)
+        return cls(model, base_frame, name, locked_joints)
 
     @classmethod
     def from_urdf(cls, path: str | Path, locked_joints: Mapping[str, float] | None = None,
@@ -269,7 +273,8 @@ class RobotModel:
             model = pin.buildModelFromUrdf(str(path), pin.JointModelFreeFlyer())
         except (RuntimeError, ValueError, OSError) as exc:
             raise RobotModelError(f"cannot load URDF '{path}': {exc}") from None
-        return cls(_reduced(model, locked_joints or {}, path.name), base_frame, path.name)
+        return cls(_reduced(model, locked_joints or {}, path.name), base_frame, path.name,
+                   locked_joints)
 
     @classmethod
     def from_source(cls, source: RobotSource, relative_to: Path | None = None) -> RobotModel:

@@ -4,16 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from graph_estimation.robot import RobotModel, locked_all_except
-
-ICUB_JOINTS = (
-    "neck_pitch", "neck_roll", "neck_yaw", "torso_pitch", "torso_roll", "torso_yaw",
-    "l_shoulder_pitch", "l_shoulder_roll", "l_shoulder_yaw", "l_elbow", "r_shoulder_pitch",
-    "r_shoulder_roll", "r_shoulder_yaw", "r_elbow", "l_hip_pitch", "l_hip_roll", "l_hip_yaw",
-    "l_knee", "l_ankle_pitch", "l_ankle_roll", "r_hip_pitch", "r_hip_roll", "r_hip_yaw",
-    "r_knee", "r_ankle_pitch", "r_ankle_roll",
-)
-"""The 26 joints of the iCub logs, in their column order (datasets/icub/README.md)."""
+from graph_estimation.icub import load_icub_model
+from graph_estimation.robot import RobotModel
 
 
 @pytest.fixture(scope="session")
@@ -36,7 +28,4 @@ def talos() -> RobotModel:
 @pytest.fixture(scope="session")
 def icub(icub_dir: Path) -> RobotModel:
     """iCubGenova04 reduced to the 26 logged joints (wrists locked at 0)."""
-    urdf = icub_dir / "iCubGenova04.urdf"
-    full = RobotModel.from_urdf(urdf)
-    return RobotModel.from_urdf(urdf, locked_all_except(full.joint_names, ICUB_JOINTS),
-                                base_frame="root_link")
+    return load_icub_model(icub_dir / "iCubGenova04.urdf")

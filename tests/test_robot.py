@@ -190,17 +190,13 @@ def test_icub_reduced_model(icub, icub_dir):
     expected_r = np.array([[0, -0.5, 0.866025], [-1, 0, 0], [0, -0.866025, -0.5]])
     np.testing.assert_allclose(base_T_imu[:3, :3], expected_r, atol=1e-6)
     np.testing.assert_allclose(base_T_imu[:3, 3], [0.0851554, -0.011, -0.112309], atol=1e-6)
-    relative = RobotModel.from_source(
-        RobotSource(urdf_path="iCubGenova04.urdf", locked_joints=icub_dir_locks(icub)),
-        relative_to=icub_dir / "walk_1m.mat")
-    assert relative.joint_names == icub.joint_names
-
-
-def icub_dir_locks(icub: RobotModel) -> dict[str, float]:
     wrists = ("l_wrist_prosup", "l_wrist_pitch", "l_wrist_yaw", "r_wrist_prosup",
               "r_wrist_pitch", "r_wrist_yaw")
-    assert not set(wrists) & set(icub.joint_names)
-    return dict.fromkeys(wrists, 0.0)
+    assert icub.locked_joints == dict.fromkeys(wrists, 0.0)
+    relative = RobotModel.from_source(
+        RobotSource(urdf_path="iCubGenova04.urdf", locked_joints=icub.locked_joints),
+        relative_to=icub_dir / "walk_1m.mat")
+    assert relative.joint_names == icub.joint_names
 
 
 def test_bad_urdf(tmp_path):
