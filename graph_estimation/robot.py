@@ -98,17 +98,19 @@ class Kinematics:
         return self._robot._data
 
     def base_T_frame(self, frame: str) -> np.ndarray:
-        """Pose of ``frame`` in the base frame, (4, 4)."""
+        """Pose of ``frame`` in the base frame, (4, 4) (read-only: cached)."""
         fid = self._robot._frame_id(frame)
         if fid not in self._frames:
             robot = self._robot
             data = self._data()
             pin.updateFramePlacement(robot.model, data, fid)
-            self._frames[fid] = robot._origin_T_base_inv @ data.oMf[fid].homogeneous
+            pose = robot._origin_T_base_inv @ data.oMf[fid].homogeneous
+            pose.setflags(write=False)
+            self._frames[fid] = pose
         return self._frames[fid]
 
     def frame_jacobian(self, frame: str) -> np.ndarray:
-        """``J`` with rows [linear; angular] in base axes, (6, nj) (see the class docstring)."""
+        """``J``, rows [linear; angular] in base axes, (6, nj), read-only (see the class doc)."""
         fid = self._robot._frame_id(frame)
         if fid not in self._jacobians:
             robot = self._robot
@@ -118,6 +120,7 @@ class Kinematics:
             out = np.empty((6, robot.nj))
             out[:3] = rot @ jac[:3, _FREE_FLYER_NV:]
             out[3:] = rot @ jac[3:, _FREE_FLYER_NV:]
+            out.setflags(write=False)
             self._jacobians[fid] = out
         return self._jacobians[fid]
 
@@ -223,6 +226,7 @@ class RobotModel:
         self._origin_T_base_inv = np.linalg.inv(origin_T_base)
         self._base_R_origin = self._origin_T_base_inv[:3, :3].copy()
         self._data = model.createData()
+        self._inertia_data = model.createData()
         self._owner: Kinematics | None = None
         self._q_full = pin.neutral(model)
         self._q_full[:_FREE_FLYER_NQ] = [0, 0, 0, 0, 0, 0, 1]
@@ -409,12 +413,12 @@ class RobotModel:
         The locked (composite) inertia ``I_G`` of the centroidal dynamics, ``L ≈ I_G ω``,
         from pinocchio's CCRBA.
         """
-        q = self._checked_q(q_joints)
-        self._q_full[_FREE_FLYER_NQ:] = q
-        self._owner = None  # ccrba overwrites the cached kinematics
-        pin.ccrba(self.model, self._data, self._q_full, np.zeros(self.model.nv))
+        q_full = self._q_full.copy()
+        q_full[_FREE_FLYER_NQ:] = self._checked_q(q_joints)
+        # its own Data, so the cached kinematics of the current q stay valid
+        pin.ccrba(self.model, self._inertia_data, q_full, np.zeros(self.model.nv))
         rot = self._base_R_origin
-        return rot @ self._data.Ig.inertia @ rot.T
+        return rot @ self._inertia_data.Ig.inertia @ rot.T
 
     def frame_in_base(self, frame: str) -> np.ndarray:
         """Pose of a frame fixed to the base body (e.g. the IMU), ``base_T_frame`` (4, 4).

@@ -207,3 +207,11 @@ def test_bad_urdf(tmp_path):
     with pytest.raises(RobotModelError, match=re.escape(
             f"cannot load URDF '{tmp_path / 'absent.urdf'}': no such file")):
         RobotModel.from_urdf(tmp_path / "absent.urdf")
+
+
+def test_cached_results_are_read_only(talos):
+    kin = talos.kinematics(random_q(talos, 13))
+    with pytest.raises(ValueError, match="read-only"):
+        kin.base_T_frame("left_sole_link")[0, 3] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        kin.frame_jacobian("left_sole_link")[0, 0] = 1.0
