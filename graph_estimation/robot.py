@@ -167,16 +167,13 @@ class Kinematics:
         weighted = np.empty_like(jac)
         weighted[:3] = pose[:3, :3].T @ jac[3:]
         weighted[3:] = jac[:3]
-        sigma = self._robot._encoder_sigma(encoder_noise_rad)
-        weighted *= sigma
-        return pose.copy(), weighted @ weighted.T
+        return pose.copy(), self._robot._propagate(weighted, encoder_noise_rad)
 
     def com_measurement(self,
                         encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """CoM in the base frame [m] (3,) and its covariance ``J_c Σ_q J_cᵀ`` [m²] (3, 3)."""
         com, jac = self._com_and_jacobian()
-        weighted = jac * self._robot._encoder_sigma(encoder_noise_rad)
-        return com.copy(), weighted @ weighted.T
+        return com.copy(), self._robot._propagate(jac, encoder_noise_rad)
 
 
 class RobotModel:
@@ -373,9 +370,16 @@ class RobotModel:
                                   f"expected ({self.nj},) in the order of joint_names")
         return q
 
-    def _encoder_sigma(self, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
-        sigma = np.broadcast_to(np.asarray(encoder_noise_rad, dtype=float), (self.nj,))
-        return sigma
+    def _propagate(self, jac: np.ndarray, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
+        """``J Σ_q Jᵀ`` with ``Σ_q = diag(σ²)``, σ one value or (nj,) [rad]."""
+        if np.ndim(encoder_noise_rad) == 0:
+            return float(encoder_noise_rad) ** 2 * (jac @ jac.T)  # type: ignore[arg-type]
+        sigma = np.asarray(encoder_noise_rad, dtype=float)
+        if sigma.shape != (self.nj,):
+            raise RobotModelError(f"robot '{self.name}': encoder noise of shape {sigma.shape}, "
+                                  f"expected one value or ({self.nj},)")
+        weighted = jac * sigma
+        return weighted @ weighted.T
 
     def _compute(self, kin: Kinematics) -> None:
         """One forward kinematics and joint-Jacobian pass for ``kin.q`` into the cached data."""

@@ -106,6 +106,11 @@ def test_com_measurement(talos):
     jac = talos.com_jacobian(q)
     np.testing.assert_allclose(com, talos.base_com(q))
     np.testing.assert_allclose(cov, 1e-4 * jac @ jac.T, atol=1e-15)
+    _, per_joint = talos.com_measurement(q, np.full(talos.nj, 0.01))
+    np.testing.assert_allclose(per_joint, cov, atol=1e-15)
+    with pytest.raises(RobotModelError, match=re.escape(
+            "encoder noise of shape (3,), expected one value or (32,)")):
+        talos.com_measurement(q, [0.1, 0.1, 0.1])
 
 
 def test_centroidal_inertia_is_symmetric_positive(talos):
