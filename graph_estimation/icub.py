@@ -157,6 +157,9 @@ def load_icub_model(urdf_path: str | Path) -> RobotModel:
     return robot
 
 
+_HDF5_ERRORS = (KeyError, RuntimeError, OSError, ValueError, TypeError)
+"""What h5py raises on a damaged file (bad headers, B-trees, heaps, filter pipelines)."""
+
 _REQUIRED = {
     "estimatorJointsTime": 1, "estimatorJointsPos": len(ICUB_JOINTS),
     "estimatorJointsVel": len(ICUB_JOINTS), "imuAcc": 3, "imuOmega": 3, "lfForceZ": 1,
@@ -173,15 +176,27 @@ def _read_fields(path: Path) -> dict[str, np.ndarray]:
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:
-        raise InvalidLog(f"not a MATLAB v7.3 (HDF5) file: {exc}", stream=where) from None
+        raise InvalidLog(f"cannot open as MATLAB v7.3 (HDF5): corrupt, truncated or another "
+                         f"format ({exc})", stream=where) from None
     fields: dict[str, np.ndarray] = {}
     with h5:
         for name, rows in (_REQUIRED | _OPTIONAL).items():
-            if name not in h5:
+            try:
+                node = h5[name] if name in h5 else None
+                if isinstance(node, h5py.Dataset):
+                    _check_shape(node.shape, name, rows, where)
+                raw = node[()] if isinstance(node, h5py.Dataset) else node
+            except _HDF5_ERRORS as exc:
+                raise InvalidLog(f"cannot be read (corrupt or truncated file?): {exc}",
+                                 stream=where, field=name) from None
+            except MemoryError:
+                raise InvalidLog(f"claims shape {node.shape}, too large to read (corrupt "
+                                 "header?)", stream=where, field=name) from None
+            if raw is None:
                 if name in _REQUIRED:
                     raise InvalidLog("missing", stream=where, field=name)
                 continue
-            fields[name] = _read_field(h5, name, rows, where)
+            fields[name] = _checked_field(raw, name, rows, where)
     n = fields["estimatorJointsTime"].shape[0]
     for name, array in fields.items():
         if array.shape[0] != n:
@@ -195,19 +210,21 @@ def _read_fields(path: Path) -> dict[str, np.ndarray]:
     return fields
 
 
-def _read_field(h5: h5py.File, name: str, rows: int, where: str) -> np.ndarray:
-    node = h5[name]
-    if not isinstance(node, h5py.Dataset):
-        raise InvalidLog(f"a {type(node).__name__}, expected a numeric array", stream=where,
-                         field=name)
-    try:
-        array = np.asarray(node[()], dtype=np.float64)
-    except (OSError, ValueError, TypeError) as exc:
-        raise InvalidLog(f"cannot be read (corrupt or truncated file?): {exc}", stream=where,
-                         field=name) from None
-    if array.ndim != 2 or array.shape[0] != rows or array.shape[1] == 0:
-        raise InvalidLog(f"shape {array.shape}, expected ({rows}, N) as MATLAB stores it",
+def _check_shape(shape: tuple[int, ...], name: str, rows: int, where: str) -> None:
+    if len(shape) != 2 or shape[0] != rows or shape[1] == 0:
+        raise InvalidLog(f"shape {shape}, expected ({rows}, N) as MATLAB stores it",
                          stream=where, field=name)
+
+
+def _checked_field(raw: object, name: str, rows: int, where: str) -> np.ndarray:
+    """A field as a finite (samples, rows) float array, from MATLAB's (rows, samples)."""
+    if isinstance(raw, h5py.Group):
+        raise InvalidLog("a group, expected a numeric array", stream=where, field=name)
+    try:
+        array = np.asarray(raw, dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InvalidLog(f"not a numeric array: {exc}", stream=where, field=name) from None
+    _check_shape(array.shape, name, rows, where)
     array = array.T
     bad = ~np.isfinite(array)
     if bad.any():

@@ -151,8 +151,9 @@ def copy_mat(src: Path, dst: Path, drop: tuple[str, ...] = (),
 def test_non_hdf5_file(tmp_path):
     path = tmp_path / "walk.mat"
     path.write_text("MATLAB 5.0 MAT-file, not v7.3\n")
-    with pytest.raises(InvalidLog, match=re.escape(f"stream '{path}': not a MATLAB v7.3 (HDF5) "
-                                                   "file")):
+    with pytest.raises(InvalidLog, match=re.escape(
+            f"stream '{path}': cannot open as MATLAB v7.3 (HDF5): corrupt, truncated or "
+            "another format")):
         import_icub(path, urdf_path=Path("/nonexistent.urdf"))
 
 
@@ -162,6 +163,34 @@ def test_truncated_file(tmp_path, icub_dir):
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(InvalidLog, match=re.escape(f"stream '{path}'")):
         import_icub(path, urdf_path=icub_dir / "iCubGenova04.urdf")
+
+
+@pytest.fixture(scope="module")
+def damaged_files(icub_dir, tmp_path_factory):
+    """Seeded byte corruptions of walk_1m.mat: in the HDF5 metadata, and anywhere."""
+    data = (icub_dir / "walk_1m.mat").read_bytes()
+    rng = np.random.default_rng(3)
+    folder = tmp_path_factory.mktemp("damaged")
+    paths = []
+    for trial in range(40):
+        damaged = bytearray(data)
+        span = 20000 if trial % 2 else len(data)
+        for offset in rng.integers(0, span, 8):
+            damaged[offset] = int(rng.integers(0, 256))
+        path = folder / f"walk_{trial}.mat"
+        path.write_bytes(bytes(damaged))
+        paths.append(path)
+    return paths
+
+
+def test_damaged_files_raise_invalid_log_only(damaged_files, icub_dir):
+    """Header, B-tree, heap and shape corruption all surface as InvalidLog naming the file."""
+    urdf = icub_dir / "iCubGenova04.urdf"
+    for path in damaged_files:
+        try:
+            import_icub(path, urdf)
+        except InvalidLog as exc:
+            assert str(exc).startswith(f"stream '{path}'")
 
 
 def test_missing_file(tmp_path, icub_dir):
