@@ -181,16 +181,18 @@ def _read_fields(path: Path) -> dict[str, np.ndarray]:
     fields: dict[str, np.ndarray] = {}
     with h5:
         for name, rows in (_REQUIRED | _OPTIONAL).items():
+            shape: tuple[int, ...] = ()
             try:
                 node = h5[name] if name in h5 else None
                 if isinstance(node, h5py.Dataset):
-                    _check_shape(node.shape, name, rows, where)
+                    shape = node.shape
+                    _check_shape(shape, name, rows, where)
                 raw = node[()] if isinstance(node, h5py.Dataset) else node
             except _HDF5_ERRORS as exc:
                 raise InvalidLog(f"cannot be read (corrupt or truncated file?): {exc}",
                                  stream=where, field=name) from None
             except MemoryError:
-                raise InvalidLog(f"claims shape {node.shape}, too large to read (corrupt "
+                raise InvalidLog(f"claims shape {shape}, too large to read (corrupt "
                                  "header?)", stream=where, field=name) from None
             if raw is None:
                 if name in _REQUIRED:

@@ -255,13 +255,13 @@ def interpolate_rotations(t: npt.ArrayLike, rotations: npt.ArrayLike,
     Returns:
         (M, 3, 3).
     """
-    t = np.asarray(t, dtype=float)
+    times = np.asarray(t, dtype=float)
     r = np.asarray(rotations, dtype=float)
-    at = np.clip(np.asarray(at, dtype=float), t[0], t[-1])
-    if t.size == 1:
-        return np.broadcast_to(r[0], at.shape + (3, 3)).copy()
-    k = np.clip(np.searchsorted(t, at, side="right") - 1, 0, t.size - 2)
-    s = (at - t[k]) / (t[k + 1] - t[k])
+    query = np.clip(np.asarray(at, dtype=float), times[0], times[-1])
+    if times.size == 1:
+        return np.broadcast_to(r[0], query.shape + (3, 3)).copy()
+    k = np.clip(np.searchsorted(times, query, side="right") - 1, 0, times.size - 2)
+    s = (query - times[k]) / (times[k + 1] - times[k])
     step = so3_log(np.swapaxes(r[k], -1, -2) @ r[k + 1])
     return r[k] @ so3_exp(s[..., None] * step)
 
