@@ -220,3 +220,19 @@ def test_cached_results_are_read_only(talos):
         kin.base_T_frame("left_sole_link")[0, 3] = 1.0
     with pytest.raises(ValueError, match="read-only"):
         kin.frame_jacobian("left_sole_link")[0, 0] = 1.0
+
+
+def test_foot_covariance_is_jacobian_of_the_pose_error(talos):
+    """J' = d[Log(R̂ᵀ R(q)), p(q) - p̂]/dq by central differences; Σ(σ=1) must equal J' J'ᵀ."""
+    q = random_q(talos, 14)
+    pose, cov = talos.foot_measurement(q, "right_sole_link", 1.0)
+    numerical = np.zeros((6, talos.nj))
+    for j in range(talos.nj):
+        dq = np.zeros(talos.nj)
+        dq[j] = FD_STEP_RAD
+        plus = talos.base_T_frame(q + dq, "right_sole_link")
+        minus = talos.base_T_frame(q - dq, "right_sole_link")
+        numerical[:3, j] = (rot.so3_log(pose[:3, :3].T @ plus[:3, :3])
+                            - rot.so3_log(pose[:3, :3].T @ minus[:3, :3])) / (2 * FD_STEP_RAD)
+        numerical[3:, j] = (plus[:3, 3] - minus[:3, 3]) / (2 * FD_STEP_RAD)
+    np.testing.assert_allclose(cov, numerical @ numerical.T, atol=1e-6)
