@@ -119,12 +119,14 @@ class NoiseParams:
         """The noise a log's metadata states, the defaults for what it does not state.
 
         Keys that are field names (the simulator's densities) are taken as they are. Keys
-        with ``_std_`` are per-sample standard deviations (the iCub importer's), matched on
-        the sensor they name (``gyro``/``accel`` white noise or bias, ``encoder``,
-        ``vision_position``/``vision_rotation``). White IMU noise σ is converted to a density
-        with the IMU sample rate f_s (from ``log.imu.t_s``): ``density = σ / √f_s``. Bias and
-        vision and encoder σ are used as they are (bias σ are the bias-rate densities of
-        the publishers' EKF, where ``Q = σ² dt``). Unknown keys are logged and ignored.
+        with ``_std_`` are the standard deviations a recording's publishers configured their
+        own EKF with (the iCub importer's), matched on the sensor they name (``gyro``/``accel``
+        white noise or bias, ``encoder``, ``vision_position``/``vision_rotation``). Those
+        EKFs discretise ``Q = σ² dt``, i.e. use σ as a continuous-time density, and so do we:
+        every σ is taken as the density of the same name. (Reading the white-noise σ as a
+        per-sample deviation instead, ``density = σ/√f_s``, trusts the iCub accelerometer
+        100x more; on walk_1m that doubled the GTSAM peers' ATE, 1.8 -> 3.3 cm, against the
+        1.9 cm of PEERS.md, which used σ as densities.) Unknown keys are logged and ignored.
 
         Args:
             log: a :class:`~graph_estimation.log.SensorLog`.
@@ -135,26 +137,14 @@ class NoiseParams:
         """
         base = defaults or cls()
         noise: Mapping[str, float] = log.metadata.noise
-        t_s = log.imu.t_s
-        rate_hz = (t_s.size - 1) / float(t_s[-1] - t_s[0]) if t_s.size > 1 else 100.0
         values: dict[str, float] = {}
         names = {f.name for f in dataclasses.fields(cls)}
         for key, value in noise.items():
-            if key in names:
-                values[key] = float(value)
-                continue
-            if "_std" not in key:
-                _log.info("noise key '%s' not used", key)
-                continue
-            target = _std_key_target(key)
+            target = key if key in names else _std_key_target(key) if "_std" in key else None
             if target is None:
                 _log.info("noise key '%s' not used", key)
                 continue
-            if target in ("gyro_noise_density_rad_s_sqrt_hz",
-                          "accel_noise_density_m_s2_sqrt_hz"):
-                values[target] = float(value) / math.sqrt(rate_hz)
-            else:
-                values[target] = float(value)
+            values[target] = float(value)
         return dataclasses.replace(base, **values)
 
 

@@ -1,5 +1,4 @@
 import json
-import math
 
 import pytest
 
@@ -74,9 +73,9 @@ class _Log:
     imu = _Imu()
 
 
-def test_noise_from_log_converts_std_with_rate():
+def test_noise_from_log_takes_publishers_std_as_densities():
     noise = NoiseParams.from_log(_Log())
-    assert noise.gyro_noise_density_rad_s_sqrt_hz == pytest.approx(0.01 / math.sqrt(100.0))
-    assert noise.accel_noise_density_m_s2_sqrt_hz == pytest.approx(0.09 / 10.0)
+    assert noise.gyro_noise_density_rad_s_sqrt_hz == 0.01
+    assert noise.accel_noise_density_m_s2_sqrt_hz == 0.09
     assert noise.encoder_noise_rad == 0.002
     assert noise.vision_position_noise_m == 0.02
