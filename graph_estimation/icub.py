@@ -75,8 +75,11 @@ NOISE = {
     "gyro_bias_noise_std_rad_s": 0.001,
     "encoder_noise_rad": float(np.deg2rad(0.1)),
 }
-"""The publishers' EKF noise standard deviations for this robot (README): per-sample
-measurement noise at ~100 Hz, and the std of the bias random-walk noise."""
+"""The noise standard deviations the publishers configured their EKFs with on this robot
+(README): white noise of the accelerometer [m/s²] and gyro [rad/s], the driving noise of
+the bias random walks, and the encoders (0.1°). The README gives no time base; how they
+enter a filter (per sample, or as a density with ``Q = σ² dt``) is the estimator's choice
+(see ``NoiseParams.from_log``)."""
 
 VICON_GLITCH_S = 8.36
 """Time [s from start] of the known Vicon jump in ``walk_1m.mat``."""
@@ -120,7 +123,8 @@ def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> Se
                           f"{VELOCITY_HALF_WINDOW_S} s (shortened at the ends); linear and "
                           "angular"),
         "com_truth": "model-based: Vicon base pose + encoders + URDF inertias",
-        "noise_source": "the publishers' EKF settings (README); per-sample std at ~100 Hz",
+        "noise_source": ("the publishers' EKF standard deviations (README), no time base "
+                         "given"),
     }
     if has_wrench:
         attributes["foot_sensing"] = (
