@@ -25,6 +25,11 @@ from graph_estimation.log import (
 TALOS_LEG_JOINTS = tuple(
     f"leg_{side}_{i}_joint" for side in ("left", "right") for i in range(1, 7))
 TALOS_FEET = ("left_sole_link", "right_sole_link")
+TALOS_UPPER_BODY_JOINTS = (
+    "torso_1_joint", "torso_2_joint",
+    *(f"arm_{side}_{i}_joint" for side in ("left", "right") for i in range(1, 8)),
+    "gripper_left_joint", "gripper_right_joint", "head_1_joint", "head_2_joint")
+"""Joints of ``talos_reduced`` beyond the legs; :func:`standing_log` locks them at zero."""
 
 
 def standing_log(duration_s: float = 2.0, imu_rate_hz: float = 1000.0,
@@ -77,8 +82,9 @@ def standing_log(duration_s: float = 2.0, imu_rate_hz: float = 1000.0,
             sources={"base_position_m": "simulator", "base_linear_velocity_m_s": "simulator",
                      "contact": "simulator"})
     metadata = LogMetadata(
-        name="synthetic/standing", robot=RobotSource(example_robot_data="talos_reduced",
-                                                     base_frame="base_link"),
+        name="synthetic/standing", robot=RobotSource(
+            example_robot_data="talos_reduced", base_frame="base_link",
+            locked_joints=dict.fromkeys(TALOS_UPPER_BODY_JOINTS, 0.0)),
         foot_frames=TALOS_FEET, mass_kg=mass_kg, gravity_m_s2=gravity_m_s2,
         source="synthetic", noise={"encoder_noise_rad": 0.0},
         attributes={"generator": "graph_estimation.testing.standing_log"})

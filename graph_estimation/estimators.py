@@ -1,0 +1,119 @@
+"""The named estimators a user can run on a log, and running one.
+
+Each name stands for one cascade with one set of options, so scripts, the ``run`` and
+``compare`` commands and the report all speak of the same things:
+
+| name | what |
+| --- | --- |
+| ``ekf`` | EKF cascade, delayed vision applied at its capture time (``replay``) |
+| ``ekf-naive`` | EKF cascade, delayed vision applied on arrival as if current |
+| ``ekf-proprio`` | EKF cascade without vision |
+| ``smoother-online`` | fixed-lag iSAM2 cascade, scored on its causal per-keyframe outputs |
+| ``smoother-online-proprio`` | the same without vision |
+| ``smoother-offline`` | batch-smoothed whole log (not causal: the accuracy ceiling) |
+| ``gtsam-legged-ekf`` | peer: GTSAM 4.3's ``LeggedInvariantEKF``, proprioceptive |
+| ``gtsam-legged-fls`` | peer: GTSAM 4.3's ``LeggedFixedLagSmoother``, proprioceptive |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.log import SensorLog
+from graph_estimation.trajectory import Trajectory
+
+Progress = Callable[[float], None] | None
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """One named estimator.
+
+    Attributes:
+        name: the name used on the command line and in reports.
+        description: one line for listings and reports.
+        causal: whether each estimate uses only what had arrived by its time.
+        uses_vision: whether the visual poses are used.
+    """
+
+    name: str
+    description: str
+    causal: bool
+    uses_vision: bool
+
+
+ESTIMATORS: dict[str, EstimatorSpec] = {spec.name: spec for spec in (
+    EstimatorSpec("ekf", "EKF cascade, delayed vision replayed at capture time", True, True),
+    EstimatorSpec("ekf-naive", "EKF cascade, delayed vision applied on arrival", True, True),
+    EstimatorSpec("ekf-proprio", "EKF cascade, no vision", True, False),
+    EstimatorSpec("smoother-online", "fixed-lag iSAM2 cascade, causal outputs", True, True),
+    EstimatorSpec("smoother-online-proprio", "fixed-lag iSAM2 cascade, no vision", True, False),
+    EstimatorSpec("smoother-offline", "batch smoother over the whole log", False, True),
+    EstimatorSpec("gtsam-legged-ekf", "peer: GTSAM LeggedInvariantEKF (point contacts)", True,
+                  False),
+    EstimatorSpec("gtsam-legged-fls", "peer: GTSAM LeggedFixedLagSmoother (point contacts)",
+                  True, False),
+)}
+
+
+def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | None = None,
+                  progress: Progress = None) -> Trajectory:
+    """Run the estimator called ``name`` over ``log``.
+
+    Args:
+        name: a key of :data:`ESTIMATORS`.
+        log: the log.
+        config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
+        lag_s: the fixed-lag smoother's lag [s] (None: its default).
+        progress: called with the fraction done.
+
+    Returns:
+        The trajectory, with ``info`` naming the estimator and its wall-clock runtime
+        (``runtime_s``).
+
+    Raises:
+        InvalidParameter: unknown name.
+    """
+    if name not in ESTIMATORS:
+        raise InvalidParameter(f"unknown estimator '{name}'; known: {', '.join(ESTIMATORS)}")
+    spec = ESTIMATORS[name]
+    use_vision = spec.uses_vision and log.vision is not None
+    info: dict[str, object] = {"estimator": name, "description": spec.description,
+                               "uses_vision": use_vision, "causal": spec.causal}
+    tic = time.perf_counter()
+    if name == "smoother-offline":
+        from graph_estimation.smoother_cascade import smooth_offline
+
+        trajectory = smooth_offline(log, config, use_vision=use_vision)
+        trajectory = dataclasses.replace(trajectory, info={**trajectory.info, **info})
+    else:
+        from graph_estimation.replay import run_online
+
+        cascade = _build_online(name, log, config, use_vision, lag_s)
+        trajectory = run_online(cascade, log, progress=progress, info=info)
+    runtime = time.perf_counter() - tic
+    info = {**trajectory.info, "runtime_s": runtime,
+            "realtime_factor": log.duration_s / runtime if runtime > 0 else float("inf")}
+    return dataclasses.replace(trajectory, info=info)
+
+
+def _build_online(name: str, log: SensorLog, config: Any, use_vision: bool,
+                  lag_s: float | None) -> Any:
+    if name.startswith("ekf"):
+        from graph_estimation.ekf_cascade import EkfCascade
+
+        delay_mode = "naive" if name == "ekf-naive" else "replay"
+        return EkfCascade.from_log(log, config, delay_mode=delay_mode, use_vision=use_vision)
+    if name.startswith("smoother-online"):
+        from graph_estimation.smoother_cascade import SmootherCascade
+
+        options = {} if lag_s is None else {"lag_s": lag_s}
+        return SmootherCascade.from_log(log, config, use_vision=use_vision, **options)
+    from graph_estimation.peers import GtsamLeggedPeer
+
+    return GtsamLeggedPeer.from_log(log, config, variant=name.removeprefix("gtsam-legged-"))
