@@ -59,6 +59,11 @@ class ControllerGains:
     stabilise: bool = True
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
 def _rot_z(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -91,6 +96,9 @@ class _Ik:
         self.foot_ids = [model.getFrameId(f) for f in FOOT_FRAMES]
         self.jac = np.zeros((18, model.nv))
         self.err = np.zeros(18)
+        self.jac[15:18, 3:6] = np.eye(3)  # pelvis orientation: the free flyer's rotation
+        self.damping = gains.ik_damping * np.eye(model.nv)
+        self.com_columns = np.eye(18)[:, 0:3]
 
     def iterate(self, q: np.ndarray, com_ref: np.ndarray, feet_ref: list[pin.SE3],
                 base_rot: np.ndarray) -> np.ndarray:
@@ -105,15 +113,13 @@ class _Ik:
             err[rows] = pin.log6(data.oMf[fid].actInv(ref)).vector
             jac[rows] = pin.getFrameJacobian(model, data, fid, pin.LOCAL)
         err[15:18] = pin.log3(data.oMi[1].rotation.T @ base_rot)
-        jac[15:18] = 0.0
-        jac[15:18, 3:6] = np.eye(3)
-        h = jac.T @ jac + self.gains.ik_damping * np.eye(model.nv)
+        h = jac.T @ jac + self.damping
         dq = np.linalg.solve(h, jac.T @ err)
         return pin.integrate(model, q, dq)
 
     def com_gain(self) -> np.ndarray:
         """Leg-joint motion per unit CoM motion at the last linearisation, (12, 3)."""
-        return np.linalg.solve(self.jac, np.eye(18)[:, 0:3])[6:]
+        return np.linalg.solve(self.jac, self.com_columns)[6:]
 
 
 def _targets(pattern: WalkingPattern, i: int) -> tuple[np.ndarray, list[pin.SE3], np.ndarray]:
@@ -138,41 +144,57 @@ def _feed_forward(model: pin.Model, data: pin.Data, foot_ids: list[int], q: np.n
         # produce the lever-arm moment between them.
         placement = data.oMf[foot_ids[f]]
         lever = placement.rotation.T @ (zmp - placement.translation)
-        wrench[3:] -= np.cross(lever, wrench[:3])
+        wrench[3:] -= _cross(lever, wrench[:3])
         out -= jac[:, 6:].T @ (share * wrench)
     return out
 
 
 def plan_joints(model: pin.Model, pattern: WalkingPattern, q_guess: np.ndarray,
-                gains: ControllerGains | None = None) -> JointPlan:
-    """Whole-body IK and feed-forward torques along the whole pattern (module docstring)."""
+                gains: ControllerGains | None = None, stride: int = 5) -> JointPlan:
+    """Whole-body IK and feed-forward torques along the whole pattern (module docstring).
+
+    The IK runs on every ``stride``-th grid point; positions, velocities, torques and the
+    CoM-shift Jacobian are linearly interpolated in between (the pattern is smooth).
+    """
     gains = gains or ControllerGains()
     ik = _Ik(model, gains)
     n = pattern.t_s.size
-    dt = pattern.t_s[1] - pattern.t_s[0]
-    qs = np.empty((n, model.nq))
-    com_gain = np.empty((n, 12, 3))
+    coarse = np.arange(0, n, stride)
+    if coarse[-1] != n - 1:
+        coarse = np.append(coarse, n - 1)
+    m = coarse.size
+    qs = np.empty((m, model.nq))
+    gain_c = np.empty((m, 12, 3))
     q = q_guess.copy()
     for _ in range(50):
         q = ik.iterate(q, *_targets(pattern, 0))
     q0 = q.copy()
-    for i in range(n):
-        targets = _targets(pattern, i)
+    for j, i in enumerate(coarse):
+        targets = _targets(pattern, int(i))
         for _ in range(gains.ik_iterations):
             q = ik.iterate(q, *targets)
-        qs[i] = q
-        com_gain[i] = ik.com_gain()
-    vs = np.empty((n, model.nv))
-    for i in range(n):
-        lo, hi = max(i - 1, 0), min(i + 1, n - 1)
-        vs[i] = pin.difference(model, qs[lo], qs[hi]) / (dt * max(hi - lo, 1))
-    acc = np.gradient(vs, dt, axis=0)
+        qs[j] = q
+        gain_c[j] = ik.com_gain()
+    t_c = pattern.t_s[coarse]
+    vs = np.empty((m, model.nv))
+    for j in range(m):
+        lo, hi = max(j - 1, 0), min(j + 1, m - 1)
+        vs[j] = pin.difference(model, qs[lo], qs[hi]) / (t_c[hi] - t_c[lo])
+    acc = np.gradient(vs, t_c, axis=0)
     data = model.createData()
-    tau = np.empty((n, 12))
-    for i in range(n):
-        tau[i] = _feed_forward(model, data, ik.foot_ids, qs[i], vs[i], acc[i],
-                               pattern.load_left[i], pattern.zmp_m[i])
-    return JointPlan(q0, qs[:, 7:], vs[:, 6:], tau, com_gain)
+    tau_c = np.empty((m, 12))
+    for j, i in enumerate(coarse):
+        tau_c[j] = _feed_forward(model, data, ik.foot_ids, qs[j], vs[j], acc[j],
+                                 pattern.load_left[i], pattern.zmp_m[i])
+
+    def fine(values: np.ndarray) -> np.ndarray:
+        flat = values.reshape(m, -1)
+        out = np.empty((n, flat.shape[1]))
+        for c in range(flat.shape[1]):
+            out[:, c] = np.interp(pattern.t_s, t_c, flat[:, c])
+        return out.reshape((n,) + values.shape[1:])
+
+    return JointPlan(q0, fine(qs[:, 7:]), fine(vs[:, 6:]), fine(tau_c), fine(gain_c))
 
 
 class Stabiliser:
@@ -184,7 +206,10 @@ class Stabiliser:
         self.plan = plan
         self.gains = gains or ControllerGains()
         self.omega = np.sqrt(GRAVITY_M_S2 / (pattern.com_m[0, 2] - pattern.zmp_m[0, 2]))
-        self.xi_ref = pattern.com_m + pattern.com_vel_m_s / self.omega
+        xi_ref = pattern.com_m + pattern.com_vel_m_s / self.omega
+        alpha = pattern.load_left[:, None]
+        support_ref = alpha * pattern.foot_position_m[0] + (1 - alpha) * pattern.foot_position_m[1]
+        self.xi_rel_ref = xi_ref - support_ref
         self.offset_m = np.zeros(3)
 
     def command(self, i: int, com_m: np.ndarray, com_vel_m_s: np.ndarray,
@@ -193,15 +218,12 @@ class Stabiliser:
         """Joint references ``(q, v, tau_ff)`` at grid index ``i`` from the true CoM state."""
         pat, plan = self.pattern, self.plan
         if self.gains.stabilise:
-            xi = com_m + com_vel_m_s / self.omega
             alpha = pat.load_left[i]
             support = alpha * sole_positions_m[0] + (1 - alpha) * sole_positions_m[1]
-            support_ref = (alpha * pat.foot_position_m[0, i]
-                           + (1 - alpha) * pat.foot_position_m[1, i])
-            error = (xi - support) - (self.xi_ref[i] - support_ref)
+            error = (com_m + com_vel_m_s / self.omega - support) - self.xi_rel_ref[i]
             offset = -self.gains.dcm_gain * error
             offset[2] = 0.0
-            norm = np.linalg.norm(offset)
+            norm = np.sqrt(offset[0] ** 2 + offset[1] ** 2)
             if norm > self.gains.max_offset_m:
                 offset *= self.gains.max_offset_m / norm
             self.offset_m = offset

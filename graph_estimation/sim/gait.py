@@ -143,11 +143,12 @@ def plan_footsteps(params: GaitParameters, duration_s: float, path: PathFn = str
     s_prev = 0.0
     for k in range(max(n_walk, 0)):
         foot = k % 2  # left first
-        last = k == n_walk - 1 and n_walk > 1
-        if s_positions is not None:
+        if k == n_walk - 1 and n_walk > 1:
+            s = s_prev  # the last step brings the feet side by side
+        elif s_positions is not None:
             s = s_positions[k]
         else:
-            s = s_prev if last else (k + 1) * params.step_length_m
+            s = (k + 1) * params.step_length_m
         s_prev = s
         p, yaw = pose(s, foot)
         steps.append(Footstep(foot, p, yaw, t, t + params.single_support_s))

@@ -19,9 +19,11 @@ Pinocchio's free flyer is ``xyzw`` and (local linear, local angular).
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -76,20 +78,22 @@ class TerrainPatch:
     friction: float = 1.0
 
 
+@functools.lru_cache(maxsize=1)
+def _talos_loader() -> Any:
+    """example-robot-data's loader, built once (parsing the URDF takes most of a second)."""
+    import example_robot_data.robots_loader as loaders
+
+    return loaders.TalosLoader()
+
+
 def urdf_path() -> Path:
     """Path of ``talos_reduced.urdf`` inside example-robot-data."""
-    import example_robot_data as erd
-    from example_robot_data.robots_loader import TalosLoader
-
-    del erd
-    return Path(TalosLoader().df_path)
+    return Path(_talos_loader().df_path)
 
 
 def half_sitting() -> dict[str, float]:
     """Half-sitting angle [rad] of every actuated joint of the full URDF, from the SRDF."""
-    import example_robot_data as erd
-
-    robot = erd.load(ROBOT_NAME)
+    robot = _talos_loader().robot
     model = robot.model
     return {model.names[j]: float(robot.q0[model.joints[j].idx_q])
             for j in range(2, model.njoints)}
@@ -102,14 +106,10 @@ def locked_joints() -> dict[str, float]:
 
 def build_pinocchio_model() -> pin.Model:
     """The 12-DoF (plus free flyer) pinocchio model the estimators rebuild from the log."""
-    import example_robot_data as erd
-
-    robot = erd.load(ROBOT_NAME)
+    robot = _talos_loader().robot
     model = robot.model
-    locked = locked_joints()
-    q_lock = robot.q0.copy()
-    ids = [model.getJointId(name) for name in locked]
-    return pin.buildReducedModel(model, ids, q_lock)
+    ids = [model.getJointId(name) for name in locked_joints()]
+    return pin.buildReducedModel(model, ids, robot.q0)
 
 
 def _urdf_for_mujoco() -> str:
@@ -199,6 +199,11 @@ def build_spec(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0
     spec.add_sensor(name="accel", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
                     objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu_site")
 
+    spec.add_sensor(name="com", type=mujoco.mjtSensor.mjSENS_SUBTREECOM,
+                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname=BASE_FRAME)
+    spec.add_sensor(name="com_vel", type=mujoco.mjtSensor.mjSENS_SUBTREELINVEL,
+                    objtype=mujoco.mjtObj.mjOBJ_BODY, objname=BASE_FRAME)
+
     for name in LEG_JOINTS:
         act = spec.add_actuator(name=name, target=name,
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -209,6 +214,9 @@ def build_spec(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0
 @dataclass
 class Walker:
     """A compiled MuJoCo model with the indices the simulation loop needs.
+
+    ``data.sensordata`` holds, in order: gyro (3), accelerometer (3), the robot's CoM (3)
+    and CoM velocity (3), all world frame but the IMU's (its site frame).
 
     Attributes:
         model: the compiled model.
