@@ -121,6 +121,55 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _estimator_name(args: argparse.Namespace) -> str:
+    """The named estimator (graph_estimation.estimators) the ``run`` options select."""
+    if args.estimator == "ekf":
+        if args.mode == "offline":
+            raise GraphEstimationError("--mode offline is for --estimator smoother")
+        if args.no_vision:
+            return "ekf-proprio"
+        return "ekf-naive" if args.delay_mode == "naive" else "ekf"
+    if args.estimator == "smoother":
+        if args.mode == "offline":
+            if args.no_vision:
+                raise GraphEstimationError("the offline smoother always uses the vision it has; "
+                                           "drop --no-vision or use --mode online")
+            return "smoother-offline"
+        return "smoother-online-proprio" if args.no_vision else "smoother-online"
+    return args.estimator
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from graph_estimation.estimators import run_estimator
+    from graph_estimation.log_io import load_log
+    from graph_estimation.outputs import write_run
+
+    config = None
+    if args.config is not None:
+        from graph_estimation.config import load_config
+
+        config = load_config(args.config)
+    log = load_log(args.log)
+    name = _estimator_name(args)
+    progress = None if args.quiet else _progress_bar(f"{name} on {log.metadata.name}")
+    trajectory = run_estimator(name, log, config=config, lag_s=args.lag, progress=progress)
+    metrics = write_run(trajectory, log, args.output)
+    figures = metrics["figures"]
+    print(f"{name} on {log.metadata.name}: {len(trajectory)} keyframes in "
+          f"{figures['runtime_s']:.2f} s ({figures['realtime_factor']:.1f}x real time)")
+    if figures["base_position_ate_m"] is not None:
+        print(f"  base ATE {100 * figures['base_position_ate_m']:.2f} cm, yaw RMSE "
+              f"{figures['base_yaw_rmse_deg']:.2f} deg")
+    skipped = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
+    if skipped:
+        print("  skipped or down-weighted: " + ", ".join(f"{k}={v}" for k, v in skipped.items()))
+    if trajectory.info.get("interrupted"):
+        print(f"  interrupted: the outputs hold the {len(trajectory)} keyframes processed")
+        return EXIT_INTERRUPTED
+    print(f"wrote {args.output}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``graph-estimation`` command."""
     parser = argparse.ArgumentParser(
@@ -151,6 +200,21 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("-o", "--output", type=Path, default=None, metavar="LOG")
     simulate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     simulate.set_defaults(func=_cmd_simulate)
+
+    run = sub.add_parser("run", help="run one estimator on a log and write its outputs")
+    run.add_argument("log", type=Path, metavar="LOG")
+    run.add_argument("--estimator", default="ekf",
+                     help="ekf, smoother, or a peer (gtsam-legged-ekf, gtsam-legged-fls)")
+    run.add_argument("--mode", choices=("online", "offline"), default="online",
+                     help="smoother: causal fixed-lag (online) or batch (offline)")
+    run.add_argument("--delay-mode", choices=("replay", "naive"), default="replay",
+                     help="ekf: apply delayed vision at its capture time or on arrival")
+    run.add_argument("--lag", type=float, default=None, help="smoother lag [s] (default 1)")
+    run.add_argument("--no-vision", action="store_true", help="proprioceptive only")
+    run.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
+    run.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
+    run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
     return parser
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from graph_estimation.atomic import write_atomic
 from graph_estimation.errors import InvalidLog
 from graph_estimation.log import (
     FORMAT_NAME,
@@ -80,12 +80,8 @@ def save_log(log: SensorLog, path: str | os.PathLike[str]) -> Path:
     Returns:
         The path written.
     """
-    path = Path(path)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                                        dir=path.parent)
-    os.close(handle)
-    try:
-        with h5py.File(tmp_name, "w") as f:
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT_NAME
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["metadata"] = _metadata_json(log.metadata)
@@ -113,11 +109,8 @@ def save_log(log: SensorLog, path: str | os.PathLike[str]) -> Path:
                     group = truth.create_group(f"soles/{sole}")
                     group.create_dataset("position_m", data=log.truth.sole_position_m[sole])
                     group.create_dataset("quat_wxyz", data=log.truth.sole_quat_wxyz[sole])
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return path
+
+    return write_atomic(path, write)
 
 
 def _read_arrays(group: h5py.Group, names: tuple[str, ...], stream: str) -> dict[str, Any]:

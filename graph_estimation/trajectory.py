@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from graph_estimation.atomic import write_atomic
 from graph_estimation.errors import InvalidLog
 from graph_estimation.estimator import Estimate
 from graph_estimation.rotations import matrix_to_quat_wxyz
@@ -113,11 +113,8 @@ _ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name != "info")
 
 def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Path:
     """Write ``trajectory`` to an HDF5 file, atomically (temporary file, then rename)."""
-    path = Path(path)
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        with h5py.File(tmp_name, "w") as f:
+    def write(tmp: Path) -> None:
+        with h5py.File(tmp, "w") as f:
             f.attrs["format"] = TRAJECTORY_FORMAT
             f.attrs["format_version"] = TRAJECTORY_VERSION
             f.attrs["info"] = json.dumps(trajectory.info, default=str)
@@ -125,11 +122,8 @@ def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Pat
                 value = getattr(trajectory, name)
                 if value is not None:
                     f.create_dataset(name, data=value)
-        os.replace(tmp_name, path)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return path
+
+    return write_atomic(path, write)
 
 
 def load_trajectory(path: str | os.PathLike[str]) -> Trajectory:

@@ -1,0 +1,89 @@
+"""Writing one run's results to a folder: trajectory, TUM files and metrics.
+
+A run folder holds:
+
+- ``trajectory.h5``: every estimated quantity with its covariance
+  (:func:`graph_estimation.trajectory.save_trajectory`);
+- ``base.tum``: the base pose, ``t tx ty tz qx qy qz qw``, for ``evo_ape``/``evo_rpe``;
+- ``com.tum``: the CoM position (identity orientation), when stage 2 ran;
+- ``truth.tum``: the true base pose at the keyframes, when the log has it;
+- ``metrics.json``: :func:`graph_estimation.evaluation.score` and the run's diagnostics.
+
+Every file is written to a temporary name and renamed, so a folder never holds half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graph_estimation.atomic import write_atomic
+from graph_estimation.evaluation import score
+from graph_estimation.log import SensorLog
+from graph_estimation.metrics import associate
+from graph_estimation.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from graph_estimation.trajectory import Trajectory, save_trajectory
+from graph_estimation.tum import write_tum
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON (NaN and inf become null), atomically."""
+    text = json.dumps(_json_safe(data), indent=2, sort_keys=False) + "\n"
+    return write_atomic(path, lambda tmp: tmp.write_text(text))
+
+
+def write_run(trajectory: Trajectory, log: SensorLog, out_dir: str | os.PathLike[str]
+              ) -> dict[str, Any]:
+    """Write a run's folder (module docstring); returns the metrics written.
+
+    Args:
+        trajectory: the estimate.
+        log: the log it was estimated on.
+        out_dir: the folder (created if needed).
+
+    Returns:
+        The content of ``metrics.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_trajectory(trajectory, out / "trajectory.h5")
+    write_atomic(out / "base.tum", lambda tmp: write_tum(
+        tmp, trajectory.t_s, trajectory.base_position_m, trajectory.base_quat_wxyz,
+        comment=f"{trajectory.info.get('estimator', '')} base pose on {log.metadata.name}"))
+    if trajectory.com_position_m is not None:
+        finite = np.isfinite(trajectory.com_position_m).all(axis=1)
+        identity = np.tile([1.0, 0.0, 0.0, 0.0], (int(finite.sum()), 1))
+        write_atomic(out / "com.tum", lambda tmp: write_tum(
+            tmp, trajectory.t_s[finite], trajectory.com_position_m[finite], identity,
+            comment="CoM position (orientation unused)"))
+    truth = log.truth
+    if truth is not None and truth.base_position_m is not None:
+        assert truth.base_quat_wxyz is not None
+        assoc = associate(trajectory.t_s, truth.t_s, truth.base_position_m,
+                          quat_wxyz_to_matrix(truth.base_quat_wxyz))
+        if assoc.t_s.size:
+            assert assoc.true_position_m is not None and assoc.true_rotation is not None
+            write_atomic(out / "truth.tum", lambda tmp: write_tum(
+                tmp, assoc.t_s, assoc.true_position_m, matrix_to_quat_wxyz(assoc.true_rotation),
+                comment=f"true base pose ({truth.sources.get('base_position_m', '')})"))
+    metrics = {"log": log.metadata.name, "estimator": trajectory.info.get("estimator"),
+               "figures": score(trajectory, log), "info": dict(trajectory.info)}
+    write_json(out / "metrics.json", metrics)
+    return metrics

@@ -1,0 +1,73 @@
+"""The command line: one clear line and exit status 2 for bad input, outputs for good input."""
+
+import json
+
+import pytest
+
+from graph_estimation.cli import EXIT_ERROR, main
+from graph_estimation.log_io import save_log
+from graph_estimation.testing import standing_log
+
+
+@pytest.fixture()
+def log_path(tmp_path):
+    return save_log(standing_log(duration_s=1.0), tmp_path / "standing.h5")
+
+
+def test_info_describes_streams(log_path, capsys):
+    assert main(["info", str(log_path)]) == 0
+    out = capsys.readouterr().out
+    assert "imu          1000 samples, 1000.0 Hz" in out
+    assert "vision       24 samples, 30.0 Hz" in out and "delay 200-200 ms" in out
+    assert "truth        100 samples" in out and "base_position_m (simulator)" in out
+
+
+def test_truncated_log_gives_one_line_and_exit_2(log_path, capsys):
+    data = log_path.read_bytes()
+    log_path.write_bytes(data[: len(data) // 2])
+    assert main(["info", str(log_path)]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("graph-estimation: error: ")
+    assert "unreadable HDF5 log" in err and "Traceback" not in err
+
+
+def test_missing_log(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "none.h5"), "-o", str(tmp_path / "out")]) == EXIT_ERROR
+    assert "none.h5: no such file" in capsys.readouterr().err
+
+
+def test_corrupt_icub_file(tmp_path, capsys):
+    bad = tmp_path / "walk.mat"
+    bad.write_bytes(b"MATLAB 5.0 MAT-file, not HDF5" * 10)
+    assert main(["import", "icub", str(bad), "-o", str(tmp_path / "x.h5")]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "walk.mat" in err
+
+
+def test_import_icub_then_info(icub_dir, tmp_path, capsys):
+    out = tmp_path / "walk.h5"
+    assert main(["import", "icub", str(icub_dir / "walk_1m.mat"), "-o", str(out)]) == 0
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "icub/walk_1m" in text and "base_position_m (vicon)" in text
+
+
+def test_run_writes_outputs(log_path, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
+                 str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["base.tum", "metrics.json",
+                                                     "trajectory.h5", "truth.tum"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["figures"]["base_position_ate_m"] < 1e-3  # standing still, noiseless
+    assert metrics["info"]["diagnostics"]["vision_ignored"] == 24
+
+
+def test_unknown_estimator(log_path, tmp_path, capsys):
+    assert main(["run", str(log_path), "--estimator", "kalman", "-o", str(tmp_path)]) == 2
+    assert "unknown estimator 'kalman'" in capsys.readouterr().err
+
+
+def test_offline_ekf_is_refused(log_path, tmp_path, capsys):
+    assert main(["run", str(log_path), "--mode", "offline", "-o", str(tmp_path)]) == 2
+    assert "--mode offline is for --estimator smoother" in capsys.readouterr().err
