@@ -104,7 +104,7 @@ class NoiseParams:
     vision_position_noise_m: float = 0.01
     vision_rotation_noise_rad: float = math.radians(1.0)
     foot_position_random_walk_m_sqrt_s: float = 1.0e-3
-    foot_rotation_random_walk_rad_sqrt_s: float = 1.0e-3
+    foot_rotation_random_walk_rad_sqrt_s: float = 0.05
 
     def __post_init__(self) -> None:
         _positive(self, "gyro_noise_density_rad_s_sqrt_hz", "accel_noise_density_m_s2_sqrt_hz",
@@ -251,6 +251,14 @@ class RigidBodyEkfParams:
             rejected and counted.
         vision_delay_buffer_s: how far back the replay buffer reaches [s]; older visual
             measurements are skipped and counted.
+        standing_time_constant_s: time constant of the low-passed gyro of the standing
+            detector [s].
+        standing_rate_threshold_rad_s: the robot stands when the low-passed, bias-corrected
+            gyro stays below this [rad/s] ...
+        standing_after_s: ... for this long [s].
+        standing_foot_rotation_random_walk_rad_sqrt_s: the support foot's rotation random
+            walk while standing [rad/√s] (the feet are flat then; while walking the soles
+            roll at heel-strike and toe-off, so ``NoiseParams``' walking value is larger).
         gyro_bias_from_standing_s: when > 0, :meth:`EkfCascade.from_log` initialises the
             gyro bias with the mean gyro over the log's first seconds (IMU data only; the
             robot must stand still there), as the peers of PEERS.md do [s].
@@ -259,20 +267,26 @@ class RigidBodyEkfParams:
     initial_rotation_sigma_rad: float = math.radians(1.0)
     initial_position_sigma_m: float = 0.01
     initial_velocity_sigma_m_s: float = 0.05
-    initial_gyro_bias_sigma_rad_s: float = 0.005
+    initial_gyro_bias_sigma_rad_s: float = 0.01
     initial_accel_bias_sigma_m_s2: float = 0.1
     kinematic_position_floor_m: float = 0.005
     kinematic_rotation_floor_rad: float = math.radians(1.0)
     vision_gate_probability: float = 0.999
     vision_delay_buffer_s: float = 1.0
+    standing_time_constant_s: float = 0.2
+    standing_rate_threshold_rad_s: float = 0.02
+    standing_after_s: float = 0.5
+    standing_foot_rotation_random_walk_rad_sqrt_s: float = 1.0e-3
     gyro_bias_from_standing_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "initial_rotation_sigma_rad", "initial_position_sigma_m",
                   "initial_velocity_sigma_m_s", "initial_gyro_bias_sigma_rad_s",
-                  "initial_accel_bias_sigma_m_s2", "vision_delay_buffer_s")
+                  "initial_accel_bias_sigma_m_s2", "vision_delay_buffer_s",
+                  "standing_time_constant_s", "standing_rate_threshold_rad_s")
         _non_negative(self, "kinematic_position_floor_m", "kinematic_rotation_floor_rad",
-                      "gyro_bias_from_standing_s")
+                      "gyro_bias_from_standing_s", "standing_after_s",
+                      "standing_foot_rotation_random_walk_rad_sqrt_s")
         _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",
                self.vision_gate_probability, "in (0, 1] (1 disables the gate)")
 
@@ -310,7 +324,8 @@ class ComEkfParams:
     min_com_height_m: float = 0.05
 
     def __post_init__(self) -> None:
-        _positive(self, "com_accel_noise_density_m_s2_sqrt_hz", "zmp_sigma_m", "normal_force_sigma_n",
+        _positive(self, "com_accel_noise_density_m_s2_sqrt_hz", "zmp_sigma_m",
+                  "normal_force_sigma_n",
                   "angular_accel_sigma_rad_s2", "com_accel_model_sigma_m_s2",
                   "initial_velocity_sigma_m_s", "initial_external_force_sigma_n",
                   "min_com_height_m")

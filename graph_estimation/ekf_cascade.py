@@ -1,0 +1,214 @@
+"""The paper's cascade: the rigid-body EKF (stage 1) feeding the CoM EKF (stage 2).
+
+:class:`EkfCascade` implements :class:`~graph_estimation.estimator.OnlineCascade`. In
+arrival order it
+
+- propagates stage 1 with every IMU sample (through the extrinsic, with the lever arm's
+  ω̇ from stage 2's gyro differentiator) and feeds the sample to stage 2;
+- feeds every foot sample to the contact front-end (Schmitt triggers);
+- on every encoder sample (a keyframe): one forward-kinematics pass; the contact decision
+  (:meth:`~graph_estimation.contacts.ContactDetector.decide`); on a support switch the new
+  foot is initialised, else the support foot's kinematic pose is fused; then stage 2 runs
+  on stage 1's estimate and the keyframe's :class:`~graph_estimation.estimator.Estimate`
+  is returned;
+- on a visual pose (when ``use_vision``): stage 1's delayed update, ``'replay'`` (roll back
+  to the capture time) or ``'naive'`` (apply on arrival).
+
+:attr:`EkfCascade.diagnostics` counts what was skipped or gated (``vision_gated``,
+``vision_older_than_buffer``, ``vision_unused``, ``keyframes_without_support``...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from graph_estimation.com_stage import ComStage
+from graph_estimation.config import CascadeConfig
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
+from graph_estimation.log import SensorLog
+from graph_estimation.measurements import (
+    EncoderSample,
+    FootSample,
+    ImuSample,
+    Measurement,
+    VisionSample,
+)
+from graph_estimation.replay import initial_state
+from graph_estimation.rigid_body_ekf import DelayMode, RigidBodyEkf
+from graph_estimation.robot import RobotModel
+
+_log = logging.getLogger(__name__)
+
+
+def standing_gyro_bias(log: SensorLog, window_s: float) -> np.ndarray:
+    """Mean gyro over the log's first ``window_s`` seconds [rad/s], IMU frame.
+
+    IMU data only (no ground truth): the gyro bias when the robot stands still there, as
+    the peers of PEERS.md are initialised. Earth rotation (7e-5 rad/s) is neglected.
+    """
+    t = log.imu.t_s
+    still = t <= t[0] + window_s
+    return log.imu.gyro_rad_s[still].mean(axis=0)
+
+
+class EkfCascade(OnlineCascade):
+    """Stage 1 rigid-body EKF + stage 2 CoM EKF, online (module docstring).
+
+    Attributes:
+        ekf: stage 1.
+        stage2: stage 2 (contacts, gyro differentiator, CoM EKF); None when not run.
+        use_vision: whether visual poses are fused.
+    """
+
+    def __init__(self, robot: RobotModel, stage2: ComStage, ekf: RigidBodyEkf,
+                 use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
+                 encoder_noise_rad: float = 0.0, run_com: bool = True) -> None:
+        """Assemble a cascade from its parts (see :meth:`from_log` for the usual way).
+
+        Args:
+            robot: the robot model.
+            stage2: stage 2 (it also owns the contact front-end stage 1 uses).
+            ekf: stage 1.
+            use_vision: fuse the visual poses.
+            vision_base_T_frame: the measured frame's pose in the base (default identity).
+            encoder_noise_rad: encoder σ for the kinematic covariance [rad].
+            run_com: run stage 2 (else ``Estimate.com`` is None).
+        """
+        self.robot = robot
+        self.stage2 = stage2
+        self.ekf = ekf
+        self.use_vision = use_vision
+        self._vision_b_T_f = (np.eye(4) if vision_base_T_frame is None
+                              else np.asarray(vision_base_T_frame, dtype=float))
+        self._encoder_noise = encoder_noise_rad
+        self._run_com = run_com
+        self._counts: dict[str, int] = {}
+        self._still_since_s: float | None = None
+        self._standing = False
+        self._rate_lowpass = np.zeros(3)
+        self._last_imu_t_s: float | None = None
+
+    @classmethod
+    def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
+                 delay_mode: DelayMode = "replay", use_vision: bool = True,
+                 initial: InitialState | None = None, robot: RobotModel | None = None,
+                 run_com: bool = True) -> EkfCascade:
+        """A cascade for ``log``.
+
+        Args:
+            log: the log (its metadata, extrinsics and noise are used; samples are fed
+                separately, e.g. by :func:`~graph_estimation.replay.run_online`).
+            config: configuration (default: defaults with the log's noise).
+            delay_mode: ``'replay'`` or ``'naive'`` for the delayed visual poses.
+            use_vision: fuse the visual poses (when the log has them).
+            initial: where to start (default :func:`~graph_estimation.replay.initial_state`).
+            robot: the robot model when already loaded.
+            run_com: run stage 2.
+
+        Returns:
+            The cascade, before any measurement.
+        """
+        config = config or CascadeConfig()
+        if delay_mode not in ("replay", "naive"):
+            raise InvalidParameter(f"delay_mode '{delay_mode}': expected 'replay' or 'naive'")
+        noise = config.noise_for(log)
+        if robot is None:
+            robot = RobotModel.from_source(log.metadata.robot)
+        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        initial = initial or initial_state(log)
+        params = config.rigid_body_ekf
+        gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
+                     if params.gyro_bias_from_standing_s > 0 else None)
+        has_vision = use_vision and log.vision is not None
+        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s=gyro_bias,
+                           gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
+                           buffer_history=has_vision)
+        b_T_f = log.vision.base_T_frame if log.vision is not None else None
+        return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com)
+
+    def _count(self, reason: str) -> None:
+        self._counts[reason] = self._counts.get(reason, 0) + 1
+
+    @property
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts by reason: the cascade's and stage 1's (gated, skipped, replayed...)."""
+        return {**self._counts, **self.ekf.diagnostics}
+
+    def feed(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (module docstring); an encoder sample closes a keyframe."""
+        if isinstance(measurement, ImuSample):
+            self.stage2.observe_imu(measurement)
+            self._observe_stillness(measurement)
+            self.ekf.propagate(measurement.t_s, measurement.gyro_rad_s,
+                               measurement.specific_force_m_s2,
+                               self.stage2.angular_accel_imu_rad_s2)
+            return None
+        if isinstance(measurement, FootSample):
+            self.stage2.observe_foot(measurement)
+            return None
+        if isinstance(measurement, EncoderSample):
+            return self._keyframe(measurement)
+        if isinstance(measurement, VisionSample):
+            if not self.use_vision:
+                self._count("vision_unused")
+                return None
+            self.ekf.update_vision(measurement.t_capture_s, measurement.position_m,
+                                   measurement.quat_wxyz, measurement.covariance,
+                                   self._vision_b_T_f)
+            return None
+        raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _observe_stillness(self, sample: ImuSample) -> None:
+        """Low-pass the bias-corrected gyro: ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``."""
+        if self._last_imu_t_s is not None:
+            dt = sample.t_s - self._last_imu_t_s
+            alpha = 1.0 - math.exp(-max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
+            self._rate_lowpass += alpha * (sample.gyro_rad_s - self.ekf.x.gyro_bias_rad_s
+                                           - self._rate_lowpass)
+        self._last_imu_t_s = sample.t_s
+
+    def _update_standing(self, t_s: float) -> None:
+        """Standing: the low-passed rate stayed small for ``standing_after_s``.
+
+        Then the feet are flat and the support foot's rotation random walk is tightened to
+        ``standing_foot_rotation_random_walk_rad_sqrt_s``, which makes the gyro bias
+        observable from the kinematic foot orientation (the walking value lets the soles
+        roll at heel-strike and toe-off).
+        """
+        params = self.ekf.params
+        still = float(np.linalg.norm(self._rate_lowpass)) < params.standing_rate_threshold_rad_s
+        if not still:
+            self._still_since_s = None
+        elif self._still_since_s is None:
+            self._still_since_s = t_s
+        standing = (self._still_since_s is not None
+                    and t_s - self._still_since_s >= params.standing_after_s)
+        if standing != self._standing:
+            self._standing = standing
+            self.ekf.set_foot_rotation_random_walk(
+                params.standing_foot_rotation_random_walk_rad_sqrt_s if standing
+                else self.ekf.noise.foot_rotation_random_walk_rad_sqrt_s)
+
+    def _keyframe(self, sample: EncoderSample) -> Estimate:
+        kin = self.stage2.kinematics(sample.position_rad)
+        contact = self.stage2.contacts.decide()
+        foot = contact.support_foot
+        self._update_standing(sample.t_s)
+        if foot is None:
+            self._count("keyframes_without_support")
+        else:
+            z, cov = kin.foot_measurement(foot, self._encoder_noise)
+            if self.ekf.x.support_foot != foot:
+                self.ekf.set_support_foot(foot, z, cov)
+            else:
+                self.ekf.update_kinematics(z, cov)
+        base = dataclasses.replace(self.ekf.base_estimate(), t_s=sample.t_s)
+        com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
+            else None
+        return Estimate(base, com)

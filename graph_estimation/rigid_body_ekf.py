@@ -1,0 +1,654 @@
+"""Stage 1, the reference: the rigid-body error-state EKF of the paper (eqs. 1-3, MODELS.md).
+
+Nominal state ``x = (b_v, w_R_b, w_r_b, w_R_s, w_r_s, b_ω, b_a)``: base velocity in the base
+frame [m/s], base orientation and position in the world, support-foot (sole) orientation
+and position in the world, gyro and accelerometer biases (IMU frame, [rad/s], [m/s²]).
+Error state, 21 dimensions, in this order::
+
+    δx = (δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a)
+    b_v = b_v̂ + δv,  w_R_b = R̂ Exp(δθ),  w_r_b = r̂ + δr,
+    w_R_s = R̂_s Exp(δθ_s),  w_r_s = r̂_s + δr_s,  b = b̂ + δb
+
+IMU inputs through the extrinsic ``(b_R_i, b_p_i)`` (the IMU's pose in the base) with the
+lever-arm terms (ω̇ from the low-pass gyro differentiator)::
+
+    ω = b_R_i (ω_m - b_ω - n_ω)
+    a = b_R_i (a_m - b_a - n_a) - ω̇ × b_p_i - ω × (ω × b_p_i)     (specific force at the base)
+    d/dt b_v = -ω × b_v + w_R_bᵀ g + a,   d/dt w_R_b = w_R_b [ω]×,   d/dt w_r_b = w_R_b b_v
+    d/dt w_R_s = w_R_s [n_Rs]×,   d/dt w_r_s = n_rs,   d/dt b = n_b
+
+The mean is integrated with the world velocity ``w = R b_v`` (exact for inputs held over
+a step): ``r⁺ = r + w Δt + ½ (R a + g) Δt²``, ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``.
+The error dynamics ``δẋ = A δx + G n`` (first-order discretisation ``F = I + A Δt``,
+``Q = G Q_c Gᵀ Δt``) have, with ``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ = ∂(ω×(ω×p))/∂ω``::
+
+    δv̇  = -[ω]× δv + [R̂ᵀ g]× δθ + (-[v]× + J_l) b_R_i (-δb_ω - n_ω)... i.e.
+           A_v,bω = (-[v]× + J_l) b_R_i,  A_v,ba = -b_R_i
+    δθ̇  = -[ω]× δθ - b_R_i (δb_ω + n_ω)
+    δṙ  = R̂ δv - R̂ [v]× δθ
+
+Measurements (Joseph-form updates; innovation, its covariance and the Mahalanobis
+distance of each update kept in :attr:`RigidBodyEkf.last_update`):
+
+- kinematics (every encoder sample), ``z = b_T_s(q)`` with covariance ``J Σ_q Jᵀ``
+  (:meth:`~graph_estimation.robot.Kinematics.foot_measurement`) plus a floor::
+
+      y_θ = Log((R̂ᵀ R̂_s)ᵀ z_R) ≈ -R̂_sᵀ R̂ δθ + δθ_s + n_θ
+      y_p = z_p - R̂ᵀ (r̂_s - r̂) ≈ [p̂]× δθ - R̂ᵀ δr + R̂ᵀ δr_s + n_p
+
+- vision: the measured frame's pose in the vision world, ``z = v_T_w · w_T_b · b_T_f``.
+  The vision-world alignment ``v_T_w`` is taken **from the first visual measurement**
+  (full SE(3): ``v_T_w = z_0 · b_T_f⁻¹ · (w_T̂_b(t_capture))⁻¹``, that measurement being used
+  only to align), then held fixed. The measurement is turned into a base pose in the world
+  and fused as ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance
+  carried from ``[δθ_f, δp_vision]`` to ``[δθ_b, δp_world]`` by
+  ``J = [[b_R_f, 0], [R̂ [b_p_f]× b_R_f, v_R_wᵀ]]``. A χ²(6) gate rejects outliers
+  (counted in :attr:`RigidBodyEkf.diagnostics`).
+
+Support switches re-initialise the new foot from the current estimate and the kinematics,
+``R_s' = R̂ z_R``, ``r_s' = r̂ + R̂ z_p``, with the covariance propagated through
+``δθ_s' = z_Rᵀ δθ + n_θ``, ``δr_s' = δr - R̂ [z_p]× δθ + R̂ n_p`` (cross terms included).
+
+Delayed vision, ``delay_mode``:
+
+- ``'replay'``: the filter keeps a buffer of segments (one per measurement event: the
+  state and covariance at its start, the raw IMU samples, their preintegrated increments
+  ``ΔR, Δw, Δp``, the transition ``Φ`` and process noise ``Q``, and the event that closed
+  it). A visual pose captured at ``t_c`` rolls the filter back to the segment holding
+  ``t_c``, re-propagates sample by sample to ``t_c``, applies the update, then
+  re-applies every later event. Later segments are re-propagated with their stored
+  increments (``R⁺ = R ΔR``, ``w⁺ = w + g T + R Δw``, ``r⁺ = r + w T + ½ g T² + R Δp``)
+  and ``P⁺ = Φ P Φᵀ + Q``: exact for the mean except for the bias correction inside the
+  buffer (an error of order ``δb T²``, below 0.1 mm for the 0.2 s delays here), and
+  ``Φ`` kept at its first linearisation point.
+- ``'naive'``: the pose is applied on arrival as if it described the current instant.
+
+Single rotations in the per-sample path use GTSAM's ``Rot3.Expmap``/``Logmap`` (about 1 µs
+each, 20x faster than the vectorised helpers of ``rotations.py``, which serve arrays).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from graph_estimation.config import NoiseParams, RigidBodyEkfParams
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.estimator import BaseEstimate, InitialState
+from graph_estimation.rotations import skew
+
+_log = logging.getLogger(__name__)
+
+DIM = 21
+V, TH, R, THS, RS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(7))
+"""Slices of the error state: δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a."""
+
+DelayMode = Literal["replay", "naive"]
+_I3 = np.eye(3)
+
+
+def _exp(phi: np.ndarray) -> np.ndarray:
+    return gtsam.Rot3.Expmap(phi).matrix()
+
+
+def _log_rot(rotation: np.ndarray) -> np.ndarray:
+    return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rotation)))
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """χ² quantile by the Wilson-Hilferty approximation (within 1% for dof >= 3).
+
+    ``x = k (1 - 2/(9k) + z √(2/(9k)))³`` with ``z`` the standard normal quantile.
+    """
+    if probability >= 1.0:
+        return math.inf
+    z = statistics.NormalDist().inv_cdf(probability)
+    k = float(dof)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+@dataclass
+class RigidBodyState:
+    """The nominal state (module docstring); mutable, owned by the filter.
+
+    Attributes:
+        t_s: time [s].
+        world_R_base, world_p_base: base pose.
+        world_v_base: base velocity in the world [m/s] (``b_v = Rᵀ w``).
+        world_R_foot, world_p_foot: support-foot sole pose.
+        gyro_bias_rad_s, accel_bias_m_s2: IMU-frame biases.
+        support_foot: the sole frame the foot states describe, or None before contact.
+    """
+
+    t_s: float
+    world_R_base: np.ndarray
+    world_p_base: np.ndarray
+    world_v_base: np.ndarray
+    world_R_foot: np.ndarray = field(default_factory=lambda: np.eye(3))
+    world_p_foot: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_bias_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    support_foot: str | None = None
+
+    @property
+    def body_velocity_m_s(self) -> np.ndarray:
+        """``b_v = w_R_bᵀ w`` [m/s]."""
+        return self.world_R_base.T @ self.world_v_base
+
+    def copy(self) -> RigidBodyState:
+        """A deep copy."""
+        return RigidBodyState(self.t_s, self.world_R_base.copy(), self.world_p_base.copy(),
+                              self.world_v_base.copy(), self.world_R_foot.copy(),
+                              self.world_p_foot.copy(), self.gyro_bias_rad_s.copy(),
+                              self.accel_bias_m_s2.copy(), self.support_foot)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """One measurement update (filterpy's habit).
+
+    Attributes:
+        kind: ``kinematics`` or ``vision``.
+        innovation: ``y`` (6,) over [rotation, position].
+        innovation_covariance: ``S = H P Hᵀ + R`` (6, 6).
+        mahalanobis: ``sqrt(yᵀ S⁻¹ y)``.
+        accepted: whether it passed the gate and was applied.
+    """
+
+    kind: str
+    innovation: np.ndarray
+    innovation_covariance: np.ndarray
+    mahalanobis: float
+    accepted: bool
+
+
+@dataclass
+class _Segment:
+    """Filter history between two events (replay buffer; module docstring)."""
+
+    start_state: RigidBodyState
+    start_P: np.ndarray
+    samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    d_rot: np.ndarray = field(default_factory=lambda: np.eye(3))
+    d_vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    d_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    duration_s: float = 0.0
+    phi: np.ndarray = field(default_factory=lambda: np.eye(DIM))
+    q: np.ndarray | None = None
+    event: tuple | None = None
+
+
+class RigidBodyEkf:
+    """The stage-1 EKF (module docstring).
+
+    Attributes:
+        x: the nominal state.
+        P: error-state covariance (21, 21), order ``(δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a)``.
+        last_update: the latest measurement update, or None.
+        diagnostics: counts by reason (gated or skipped measurements, replays, switches).
+    """
+
+    def __init__(self, params: RigidBodyEkfParams, noise: NoiseParams,
+                 base_T_imu: npt.ArrayLike, initial: InitialState,
+                 gyro_bias_rad_s: npt.ArrayLike | None = None,
+                 accel_bias_m_s2: npt.ArrayLike | None = None, gravity_m_s2: float = 9.81,
+                 delay_mode: DelayMode = "replay", buffer_history: bool = True) -> None:
+        """Start the filter.
+
+        Args:
+            params: filter parameters.
+            noise: sensor noise densities.
+            base_T_imu: IMU extrinsic (4, 4).
+            initial: initial base pose and world velocity.
+            gyro_bias_rad_s: initial gyro bias, IMU frame (default 0).
+            accel_bias_m_s2: initial accelerometer bias, IMU frame (default 0).
+            gravity_m_s2: g [m/s²].
+            delay_mode: ``'replay'`` or ``'naive'`` (module docstring).
+            buffer_history: keep the replay buffer (only useful with vision and replay).
+
+        Raises:
+            InvalidParameter: unknown ``delay_mode``.
+        """
+        if delay_mode not in ("replay", "naive"):
+            raise InvalidParameter(f"delay_mode '{delay_mode}': expected 'replay' or 'naive'")
+        self.params = params
+        self.noise = noise
+        self.delay_mode: DelayMode = delay_mode
+        self._buffer = buffer_history and delay_mode == "replay"
+        t = np.asarray(base_T_imu, dtype=float)
+        self._b_R_i = t[:3, :3].copy()
+        self._b_p_i = t[:3, 3].copy()
+        self._gravity = np.array([0.0, 0.0, -gravity_m_s2])
+        pose = np.asarray(initial.world_T_base, dtype=float)
+        self.x = RigidBodyState(
+            initial.t_s, pose[:3, :3].copy(), pose[:3, 3].copy(),
+            np.array(initial.velocity_world_m_s, dtype=float),
+            gyro_bias_rad_s=np.zeros(3) if gyro_bias_rad_s is None
+            else np.array(gyro_bias_rad_s, dtype=float),
+            accel_bias_m_s2=np.zeros(3) if accel_bias_m_s2 is None
+            else np.array(accel_bias_m_s2, dtype=float))
+        p = params
+        self.P = np.zeros((DIM, DIM))
+        self.P[V, V] = _I3 * p.initial_velocity_sigma_m_s ** 2
+        self.P[TH, TH] = _I3 * p.initial_rotation_sigma_rad ** 2
+        self.P[R, R] = _I3 * p.initial_position_sigma_m ** 2
+        self.P[THS, THS] = _I3 * p.initial_rotation_sigma_rad ** 2
+        self.P[RS, RS] = _I3 * p.initial_position_sigma_m ** 2
+        self.P[BG, BG] = _I3 * p.initial_gyro_bias_sigma_rad_s ** 2
+        self.P[BA, BA] = _I3 * p.initial_accel_bias_sigma_m_s2 ** 2
+        self.last_update: UpdateResult | None = None
+        self.diagnostics: dict[str, int] = {}
+        self.vision_world_T_world: np.ndarray | None = None
+        self._gate = chi2_quantile(p.vision_gate_probability, 6)
+        n = noise
+        self._q_diag = np.zeros(DIM)
+        self._q_diag[THS] = n.foot_rotation_random_walk_rad_sqrt_s ** 2
+        self._q_diag[RS] = n.foot_position_random_walk_m_sqrt_s ** 2
+        self._q_diag[BG] = n.gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
+        self._q_diag[BA] = n.accel_bias_random_walk_m_s3_sqrt_hz ** 2
+        self._var_g = n.gyro_noise_density_rad_s_sqrt_hz ** 2
+        self._var_a = n.accel_noise_density_m_s2_sqrt_hz ** 2
+        self._kin_floor = np.zeros((6, 6))
+        self._kin_floor[:3, :3] = _I3 * p.kinematic_rotation_floor_rad ** 2
+        self._kin_floor[3:, 3:] = _I3 * p.kinematic_position_floor_m ** 2
+        self._vision_cov = np.zeros((6, 6))
+        self._vision_cov[:3, :3] = _I3 * n.vision_rotation_noise_rad ** 2
+        self._vision_cov[3:, 3:] = _I3 * n.vision_position_noise_m ** 2
+        self._eye = np.eye(DIM)
+        self._F = np.eye(DIM)
+        self._Q = np.zeros((DIM, DIM))
+        self._segments: deque[_Segment] = deque()
+        if self._buffer:
+            self._segments.append(_Segment(self.x.copy(), self.P.copy()))
+        self._started = False
+        self._pre_event_P = self.P
+
+    def set_foot_rotation_random_walk(self, rad_sqrt_s: float) -> None:
+        """Change the support foot's rotation random walk [rad/√s] (e.g. standing vs walking)."""
+        self._q_diag[THS] = rad_sqrt_s ** 2
+
+    def _count(self, reason: str) -> None:
+        self.diagnostics[reason] = self.diagnostics.get(reason, 0) + 1
+
+    # ---- propagation --------------------------------------------------------------------
+
+    def propagate(self, t_s: float, gyro_rad_s: np.ndarray, specific_force_m_s2: np.ndarray,
+                  angular_accel_imu_rad_s2: np.ndarray | None = None) -> None:
+        """Propagate to ``t_s`` with one IMU sample held over ``(t_prev, t_s]``.
+
+        Args:
+            t_s: sample time [s].
+            gyro_rad_s: gyro, IMU frame [rad/s], (3,).
+            specific_force_m_s2: accelerometer, IMU frame [m/s²], (3,).
+            angular_accel_imu_rad_s2: filtered gyro derivative, IMU frame [rad/s²] (for the
+                lever arm), or None (taken as zero).
+        """
+        omega_dot = (np.zeros(3) if angular_accel_imu_rad_s2 is None
+                     else np.array(angular_accel_imu_rad_s2, dtype=float))
+        gyro = np.array(gyro_rad_s, dtype=float)
+        accel = np.array(specific_force_m_s2, dtype=float)
+        if not self._started:
+            # The first sample only starts the clock (the state is at initial.t_s).
+            self._started = True
+            if t_s <= self.x.t_s:
+                self.x.t_s = t_s
+                if self._buffer:
+                    self._segments[-1].start_state.t_s = t_s
+                return
+        dt = t_s - self.x.t_s
+        if dt <= 0.0:
+            self._count("imu_not_after_state")
+            return
+        segment = self._segments[-1] if self._buffer else None
+        self.x, self.P = self._step(self.x, self.P, t_s, dt, gyro, accel, omega_dot, segment)
+        if segment is not None:
+            segment.samples.append((t_s, gyro, accel, omega_dot))
+
+    def _inputs(self, state: RigidBodyState, gyro: np.ndarray, accel: np.ndarray,
+                omega_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Base-frame rate ω, specific force a at the base origin, and ``J_l``."""
+        b_R_i, p = self._b_R_i, self._b_p_i
+        omega = b_R_i @ (gyro - state.gyro_bias_rad_s)
+        omega_dot_b = b_R_i @ omega_dot
+        cross = np.cross(omega, p)
+        a = (b_R_i @ (accel - state.accel_bias_m_s2) - np.cross(omega_dot_b, p)
+             - np.cross(omega, cross))
+        j_l = float(omega @ p) * _I3 + np.outer(omega, p) - 2.0 * np.outer(p, omega)
+        return omega, a, j_l
+
+    def _step(self, state: RigidBodyState, P: np.ndarray, t_s: float, dt: float,
+              gyro: np.ndarray, accel: np.ndarray, omega_dot: np.ndarray,
+              segment: _Segment | None) -> tuple[RigidBodyState, np.ndarray]:
+        """One IMU step of the mean and the covariance (module docstring)."""
+        omega, a, j_l = self._inputs(state, gyro, accel, omega_dot)
+        rot = state.world_R_base
+        v_b = rot.T @ state.world_v_base
+        acc_w = rot @ a + self._gravity
+        d_rot = _exp(omega * dt)
+        if segment is not None:
+            segment.d_pos += segment.d_vel * dt + 0.5 * (segment.d_rot @ a) * dt * dt
+            segment.d_vel += (segment.d_rot @ a) * dt
+            segment.d_rot = segment.d_rot @ d_rot
+            segment.duration_s += dt
+        # Error-state transition F = I + A dt.
+        F = self._F
+        w_skew = skew(omega)
+        b_w = (-skew(v_b) + j_l) @ self._b_R_i
+        F[V, V] = _I3 - w_skew * dt
+        F[V, TH] = skew(rot.T @ self._gravity) * dt
+        F[V, BG] = b_w * dt
+        F[V, BA] = -self._b_R_i * dt
+        F[TH, TH] = d_rot.T
+        F[TH, BG] = -self._b_R_i * dt
+        F[R, V] = rot * dt
+        F[R, TH] = -rot @ skew(v_b) * dt
+        Q = self._Q
+        Q[:] = 0.0
+        Q[V, V] = (self._var_g * (b_w @ b_w.T) + self._var_a * _I3) * dt
+        Q[V, TH] = -self._var_g * (b_w @ self._b_R_i.T) * dt
+        Q[TH, V] = Q[V, TH].T
+        Q[TH, TH] = self._var_g * _I3 * dt
+        Q[np.diag_indices(DIM)] += self._q_diag * dt
+        P_new = F @ P @ F.T + Q
+        if segment is not None:
+            segment.phi = F @ segment.phi
+        new = RigidBodyState(
+            t_s, rot @ d_rot, state.world_p_base + state.world_v_base * dt + 0.5 * acc_w * dt * dt,
+            state.world_v_base + acc_w * dt, state.world_R_foot, state.world_p_foot,
+            state.gyro_bias_rad_s, state.accel_bias_m_s2, state.support_foot)
+        return new, P_new
+
+    # ---- events (kinematics, support switches, vision) ---------------------------------
+
+    def _close_segment(self, event: tuple) -> None:
+        """End the open segment with ``event`` (already applied) and open a new one."""
+        if not self._buffer:
+            return
+        segment = self._segments[-1]
+        segment.event = event
+        segment.q = self._segment_noise(segment)
+        self._segments.append(_Segment(self.x.copy(), self.P.copy()))
+        horizon = self.x.t_s - self.params.vision_delay_buffer_s
+        while len(self._segments) > 2 and self._segments[1].start_state.t_s < horizon:
+            self._segments.popleft()
+
+    def _segment_noise(self, segment: _Segment) -> np.ndarray:
+        """``Q = P_end⁻ - Φ P_start Φᵀ`` of a segment, from the current (pre-event) P."""
+        return self._pre_event_P - segment.phi @ segment.start_P @ segment.phi.T
+
+    def set_support_foot(self, frame: str, base_T_foot: npt.ArrayLike,
+                         covariance: npt.ArrayLike) -> None:
+        """(Re-)initialise the support foot from the estimate and the kinematics.
+
+        Args:
+            frame: the new support sole frame.
+            base_T_foot: kinematic ``b_T_s`` (4, 4).
+            covariance: its covariance (6, 6) over [δθ (foot), δp (base)].
+        """
+        self._pre_event_P = self.P
+        z = np.asarray(base_T_foot, dtype=float)
+        cov = np.asarray(covariance, dtype=float) + self._kin_floor
+        self._apply_switch(frame, z, cov)
+        self._close_segment(("switch", frame, z, cov))
+
+    def _apply_switch(self, frame: str, z: np.ndarray, cov: np.ndarray) -> None:
+        x = self.x
+        z_rot, z_pos = z[:3, :3], z[:3, 3]
+        rot = x.world_R_base
+        if x.support_foot is not None:
+            self._count("support_switches")
+        x.world_R_foot = rot @ z_rot
+        x.world_p_foot = x.world_p_base + rot @ z_pos
+        x.support_foot = frame
+        T = self._eye.copy()
+        T[THS, :] = 0.0
+        T[RS, :] = 0.0
+        T[THS, TH] = z_rot.T
+        T[RS, R] = _I3
+        T[RS, TH] = -rot @ skew(z_pos)
+        noise = np.zeros((DIM, DIM))
+        noise[THS, THS] = cov[:3, :3]
+        noise[THS, RS] = cov[:3, 3:] @ rot.T
+        noise[RS, THS] = noise[THS, RS].T
+        noise[RS, RS] = rot @ cov[3:, 3:] @ rot.T
+        self.P = T @ self.P @ T.T + noise
+        self.P = 0.5 * (self.P + self.P.T)
+
+    def update_kinematics(self, base_T_foot: npt.ArrayLike, covariance: npt.ArrayLike
+                          ) -> UpdateResult:
+        """Fuse the kinematic support-foot pose ``b_T_s`` (module docstring).
+
+        Args:
+            base_T_foot: (4, 4), of the current support foot.
+            covariance: (6, 6) over [δθ (foot), δp (base)] (the floor is added).
+
+        Returns:
+            The update.
+        """
+        self._pre_event_P = self.P
+        z = np.asarray(base_T_foot, dtype=float)
+        cov = np.asarray(covariance, dtype=float) + self._kin_floor
+        result = self._apply_kinematics(z, cov)
+        self._close_segment(("kinematics", z, cov))
+        return result
+
+    def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
+        x = self.x
+        rot, rot_s = x.world_R_base, x.world_R_foot
+        pred_rot = rot.T @ rot_s
+        pred_pos = rot.T @ (x.world_p_foot - x.world_p_base)
+        y = np.empty(6)
+        y[:3] = _log_rot(pred_rot.T @ z[:3, :3])
+        y[3:] = z[:3, 3] - pred_pos
+        H = np.zeros((6, DIM))
+        H[:3, TH] = -pred_rot.T
+        H[:3, THS] = _I3
+        H[3:, TH] = skew(pred_pos)
+        H[3:, R] = -rot.T
+        H[3:, RS] = rot.T
+        return self._joseph("kinematics", y, H, cov, gate=math.inf)
+
+    def _joseph(self, kind: str, y: np.ndarray, H: np.ndarray, cov: np.ndarray,
+                gate: float) -> UpdateResult:
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``."""
+        PHt = self.P @ H.T
+        S = H @ PHt + cov
+        S = 0.5 * (S + S.T)
+        S_inv_y = np.linalg.solve(S, y)
+        d2 = float(y @ S_inv_y)
+        accepted = d2 <= gate
+        if accepted:
+            K = np.linalg.solve(S, PHt.T).T
+            self._inject(K @ y)
+            IKH = self._eye - K @ H
+            self.P = IKH @ self.P @ IKH.T + K @ cov @ K.T
+            self.P = 0.5 * (self.P + self.P.T)
+        self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
+        return self.last_update
+
+    def _inject(self, dx: np.ndarray) -> None:
+        x = self.x
+        v_b = x.world_R_base.T @ x.world_v_base + dx[V]
+        x.world_R_base = x.world_R_base @ _exp(dx[TH])
+        x.world_p_base = x.world_p_base + dx[R]
+        x.world_v_base = x.world_R_base @ v_b
+        x.world_R_foot = x.world_R_foot @ _exp(dx[THS])
+        x.world_p_foot = x.world_p_foot + dx[RS]
+        x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
+        x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
+
+    def update_vision(self, t_capture_s: float, position_m: npt.ArrayLike,
+                      quat_wxyz: npt.ArrayLike, covariance: npt.ArrayLike | None = None,
+                      base_T_frame: npt.ArrayLike | None = None) -> UpdateResult | None:
+        """Fuse a (delayed) visual pose of the measured frame in the vision world.
+
+        With ``delay_mode='replay'`` the filter rolls back to ``t_capture_s``; with
+        ``'naive'`` the pose is applied now. The first measurement only sets the alignment.
+
+        Args:
+            t_capture_s: capture time [s].
+            position_m: ``v_p_f`` [m], (3,).
+            quat_wxyz: ``v_R_f`` (4,).
+            covariance: (6, 6) over [δθ_f, δp_v], or None (configured noise).
+            base_T_frame: camera extrinsic ``b_T_f`` (default identity).
+
+        Returns:
+            The update, or None when the measurement only aligned or was skipped.
+        """
+        z = np.eye(4)
+        q = np.asarray(quat_wxyz, dtype=float)
+        z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
+        z[:3, 3] = np.asarray(position_m, dtype=float)
+        cov = self._vision_cov if covariance is None else np.asarray(covariance, dtype=float)
+        b_T_f = np.eye(4) if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
+        event = ("vision", t_capture_s, z, cov, b_T_f)
+        if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self.x.t_s:
+            self._pre_event_P = self.P
+            result = self._apply_vision(z, cov, b_T_f)
+            self._close_segment(event)
+            return result
+        return self._replay(event)
+
+    def _apply_vision(self, z: np.ndarray, cov: np.ndarray, b_T_f: np.ndarray
+                      ) -> UpdateResult | None:
+        x = self.x
+        if self.vision_world_T_world is None:
+            world_T_base = np.eye(4)
+            world_T_base[:3, :3] = x.world_R_base
+            world_T_base[:3, 3] = x.world_p_base
+            self.vision_world_T_world = z @ np.linalg.inv(b_T_f) @ np.linalg.inv(world_T_base)
+            self._count("vision_alignment")
+            return None
+        w_T_v = np.linalg.inv(self.vision_world_T_world)
+        w_T_b = w_T_v @ z @ np.linalg.inv(b_T_f)
+        b_R_f, b_p_f = b_T_f[:3, :3], b_T_f[:3, 3]
+        J = np.zeros((6, 6))
+        J[:3, :3] = b_R_f
+        J[3:, :3] = w_T_b[:3, :3] @ skew(b_p_f) @ b_R_f
+        J[3:, 3:] = w_T_v[:3, :3]
+        noise = J @ cov @ J.T
+        y = np.empty(6)
+        y[:3] = _log_rot(x.world_R_base.T @ w_T_b[:3, :3])
+        y[3:] = w_T_b[:3, 3] - x.world_p_base
+        H = np.zeros((6, DIM))
+        H[:3, TH] = _I3
+        H[3:, R] = _I3
+        result = self._joseph("vision", y, H, noise, gate=self._gate)
+        self._count("vision_applied" if result.accepted else "vision_gated")
+        return result
+
+    def _apply_event(self, event: tuple) -> UpdateResult | None:
+        kind = event[0]
+        if kind == "kinematics":
+            return self._apply_kinematics(event[1], event[2])
+        if kind == "switch":
+            self._apply_switch(event[1], event[2], event[3])
+            return None
+        return self._apply_vision(event[2], event[3], event[4])
+
+    def _replay(self, vision_event: tuple) -> UpdateResult | None:
+        """Roll back to the capture time, apply the visual pose, re-apply what followed."""
+        t_c = vision_event[1]
+        segments = self._segments
+        index = next((i for i in range(len(segments) - 1, -1, -1)
+                      if segments[i].start_state.t_s <= t_c), None)
+        if index is None:
+            self._count("vision_older_than_buffer")
+            return None
+        self._count("vision_replays")
+        old = list(segments)[index:]
+        for _ in range(len(segments) - index):
+            segments.pop()
+        first = old[0]
+        # Close the open segment's noise so it can be replayed cheaply.
+        if old[-1].q is None:
+            old[-1].q = self.P - old[-1].phi @ old[-1].start_P @ old[-1].phi.T
+        self.x, self.P = first.start_state.copy(), first.start_P.copy()
+        segments.append(_Segment(self.x.copy(), self.P.copy()))
+        # The segment holding t_c: sample by sample, vision at t_c, then its own event.
+        before = [smp for smp in first.samples if smp[0] <= t_c]
+        after = first.samples[len(before):]
+        for sample in before:
+            self._replay_sample(sample)
+        result = self._replay_event(vision_event)
+        for sample in after:
+            self._replay_sample(sample)
+        if first.event is not None:
+            self._replay_event(first.event)
+        # Later segments: stored increments, Φ and Q, then their events.
+        for segment in old[1:]:
+            self._replay_segment(segment)
+            if segment.event is not None:
+                self._replay_event(segment.event)
+        return result
+
+    def _replay_sample(self, sample: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        t_s, gyro, accel, omega_dot = sample
+        segment = self._segments[-1]
+        self.x, self.P = self._step(self.x, self.P, t_s, t_s - self.x.t_s, gyro, accel,
+                                    omega_dot, segment)
+        segment.samples.append(sample)
+
+    def _replay_segment(self, old: _Segment) -> None:
+        x = self.x
+        rot, w, T = x.world_R_base, x.world_v_base, old.duration_s
+        g = self._gravity
+        new_rot = rot @ old.d_rot
+        x.world_p_base = x.world_p_base + w * T + 0.5 * g * T * T + rot @ old.d_pos
+        x.world_v_base = w + g * T + rot @ old.d_vel
+        x.world_R_base = new_rot
+        if old.samples:
+            x.t_s = old.samples[-1][0]
+        assert old.q is not None
+        self.P = old.phi @ self.P @ old.phi.T + old.q
+        segment = self._segments[-1]
+        segment.samples, segment.d_rot, segment.d_vel, segment.d_pos = (
+            old.samples, old.d_rot, old.d_vel, old.d_pos)
+        segment.duration_s, segment.phi, segment.q = old.duration_s, old.phi, old.q
+
+    def _replay_event(self, event: tuple) -> UpdateResult | None:
+        self._pre_event_P = self.P
+        result = self._apply_event(event)
+        self._close_segment(event)
+        return result
+
+    # ---- output -------------------------------------------------------------------------
+
+    def base_covariance(self) -> np.ndarray:
+        """The covariance in the project convention, 15x15 over [δθ, δp, δv_w, δb_a, δb_g].
+
+        ``δv_w = R̂ δv - R̂ [b_v]× δθ`` (from ``w = R b_v``); the other blocks are reordered.
+        """
+        x = self.x
+        rot = x.world_R_base
+        T = np.zeros((15, DIM))
+        T[0:3, TH] = _I3
+        T[3:6, R] = _I3
+        T[6:9, V] = rot
+        T[6:9, TH] = -rot @ skew(x.body_velocity_m_s)
+        T[9:12, BA] = _I3
+        T[12:15, BG] = _I3
+        return T @ self.P @ T.T
+
+    def base_estimate(self) -> BaseEstimate:
+        """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`."""
+        x = self.x
+        pose = np.eye(4)
+        pose[:3, :3] = x.world_R_base
+        pose[:3, 3] = x.world_p_base
+        feet = {}
+        if x.support_foot is not None:
+            foot = np.eye(4)
+            foot[:3, :3] = x.world_R_foot
+            foot[:3, 3] = x.world_p_foot
+            feet[x.support_foot] = foot
+        return BaseEstimate(x.t_s, pose, x.world_v_base.copy(), x.accel_bias_m_s2.copy(),
+                            x.gyro_bias_rad_s.copy(), self.base_covariance(), feet)
