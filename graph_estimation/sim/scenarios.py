@@ -41,6 +41,8 @@ class Scenario:
         push_duration_s: duration of each push [s].
         push_period_s: time between push onsets [s].
         push_start_s: onset of the first push [s].
+        com_lowering_m: how much lower than half-sitting the CoM walks [m] (more knee
+            bend, more reach: stairs need it).
     """
 
     name: str
@@ -58,6 +60,7 @@ class Scenario:
     push_duration_s: float = 0.2
     push_period_s: float = 4.0
     push_start_s: float = 3.0
+    com_lowering_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.turn_radius_m is not None and self.turn_radius_m <= 0.2:
@@ -72,6 +75,9 @@ class Scenario:
         for name in ("push_force_n", "push_duration_s", "push_period_s", "push_start_s"):
             if getattr(self, name) < 0:
                 raise InvalidParameter(f"{name} = {getattr(self, name)}, expected >= 0")
+        if not 0 <= self.com_lowering_m <= 0.15:
+            raise InvalidParameter(f"com_lowering_m = {self.com_lowering_m}, expected in "
+                                   "[0, 0.15] m")
         if self.push_force_n > 0 and self.push_duration_s >= self.push_period_s:
             raise InvalidParameter("push_duration_s must be shorter than push_period_s")
 
@@ -159,7 +165,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("push", "walk straight, pushed on the torso (100 N, 0.2 s) every 4 s",
                  push_force_n=100.0),
         Scenario("stairs", "walk up 3 steps of 4 cm, across, down again, then on",
-                 stair_count=3),
+                 stair_count=3, stair_tread_m=0.3, com_lowering_m=0.05),
         Scenario("slip", "walk straight across a low-friction patch (mu 0.05, x 0.8-1.6 m)",
                  slip_start_m=0.8, slip_end_m=1.6),
     )

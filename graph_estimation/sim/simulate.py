@@ -222,6 +222,7 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
     q_init = _initial_configuration(pmodel)
     pdata = pmodel.createData()
     com0 = pin.centerOfMass(pmodel, pdata, q_init).copy()
+    com0[2] -= scen.com_lowering_m
     gait = scen.gait
     gait = type(gait)(**{**asdict(gait), "com_height_m": float(com0[2])})
     path = straight_path if scen.turn_radius_m is None else arc_path(scen.turn_radius_m)
