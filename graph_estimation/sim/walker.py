@@ -29,9 +29,9 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-ROBOT_NAME = "talos"
-"""example-robot-data loader name; it loads ``talos_reduced.urdf`` (the loaders package has
-no loader called ``talos_reduced``)."""
+ROBOT_NAME = "talos_reduced"
+"""The robot's name in the logs' ``RobotSource``: example-robot-data's ``talos`` loader, which
+reads ``talos_reduced.urdf`` (``graph_estimation.robot`` resolves the alias)."""
 
 BASE_FRAME = "base_link"
 IMU_FRAME = "imu_link"
