@@ -280,3 +280,28 @@ def test_every_scenario_walks_30_s_without_falling(name: str) -> None:
         on_patch = stance & (left[:, 0] > 0.9) & (left[:, 0] < 1.5)
         steps = np.abs(np.diff(left[:, 0]))[on_patch[1:] & stance[:-1]]
         assert steps.sum() > 0.02  # the stance foot slid
+
+
+def test_log_survives_save_and_load(tmp_path, stand_log: SensorLog) -> None:
+    from graph_estimation.log_io import load_log, save_log
+
+    loaded = load_log(save_log(stand_log, tmp_path / "stand.h5"))
+    np.testing.assert_array_equal(loaded.imu.specific_force_m_s2,
+                                  stand_log.imu.specific_force_m_s2)
+    np.testing.assert_array_equal(loaded.truth.contact, stand_log.truth.contact)
+    assert loaded.metadata.robot == stand_log.metadata.robot
+    assert loaded.metadata.noise == stand_log.metadata.noise
+
+
+@pytest.mark.parametrize("name", ["sim_straight_10s", "sim_turn_10s", "sim_push_10s"])
+def test_shipped_logs_load(name: str) -> None:
+    from pathlib import Path
+
+    from graph_estimation.log_io import load_log
+
+    path = Path(__file__).parents[1] / "data" / f"{name}.h5"
+    log = load_log(path)
+    assert log.metadata.attributes["scenario"] == name.split("_")[1]
+    assert log.duration_s == pytest.approx(10.0, abs=0.01)
+    assert np.median(np.diff(log.imu.t_s)) == pytest.approx(0.002)
+    assert log.vision is not None and log.truth is not None

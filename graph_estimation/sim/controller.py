@@ -54,7 +54,7 @@ class ControllerGains:
 
     dcm_gain: float = 0.6
     max_offset_m: float = 0.05
-    ik_iterations: int = 3
+    ik_iterations: int = 2
     ik_damping: float = 1e-8
     stabilise: bool = True
 
@@ -150,7 +150,7 @@ def _feed_forward(model: pin.Model, data: pin.Data, foot_ids: list[int], q: np.n
 
 
 def plan_joints(model: pin.Model, pattern: WalkingPattern, q_guess: np.ndarray,
-                gains: ControllerGains | None = None, stride: int = 5) -> JointPlan:
+                gains: ControllerGains | None = None, stride: int = 10) -> JointPlan:
     """Whole-body IK and feed-forward torques along the whole pattern (module docstring).
 
     The IK runs on every ``stride``-th grid point; positions, velocities, torques and the
