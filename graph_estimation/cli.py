@@ -170,6 +170,66 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+DATA_DIR = Path(__file__).resolve().parents[1] / "data"
+"""The logs shipped with the repository (the demo's input)."""
+
+
+def _log_files(paths: Sequence[Path]) -> list[Path]:
+    """The log files named, with every ``*.h5`` of a named folder, sorted."""
+    files: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            found = sorted(path.glob("*.h5"))
+            if not found:
+                raise GraphEstimationError(f"{path}: no *.h5 logs in this folder")
+            files.extend(found)
+        else:
+            files.append(path)
+    return files
+
+
+def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
+                 config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
+                 quiet: bool = False) -> Path:
+    """Run the comparison on ``paths`` and write the report; returns the report's path."""
+    from graph_estimation.comparison import DEFAULT_ESTIMATORS, compare
+    from graph_estimation.estimators import ESTIMATORS
+    from graph_estimation.log_io import load_log
+    from graph_estimation.report import write_report
+
+    names = list(estimators) if estimators else list(DEFAULT_ESTIMATORS)
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown:
+        raise GraphEstimationError(f"unknown estimator(s) {unknown}; known: "
+                                   f"{', '.join(ESTIMATORS)}")
+    files = _log_files(paths)
+    logs = {str(path): load_log(path) for path in files}  # validate all before running any
+    bar = None if quiet else _progress_bar("comparing")
+
+    def progress(done: int, total: int, result: object) -> None:
+        if bar is not None:
+            bar(done / total)
+
+    results = compare(list(logs), names, config_path=None if config is None else str(config),
+                      lag_s=lag_s, jobs=jobs, progress=progress)
+    return write_report(results, logs, out_dir)
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    estimators = args.estimators.split(",") if args.estimators else None
+    report = compare_logs(args.logs, args.output, estimators, args.config, args.lag, args.jobs,
+                          args.quiet)
+    print(f"report: {report}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    report = compare_logs([DATA_DIR], args.output, jobs=args.jobs, quiet=args.quiet)
+    print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
+          f"{report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``graph-estimation`` command."""
     parser = argparse.ArgumentParser(
@@ -215,6 +275,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
+
+    cmp = sub.add_parser("compare", help="run the estimators on logs; write a report")
+    cmp.add_argument("logs", nargs="+", type=Path, metavar="LOG",
+                     help="log files, or folders of *.h5 logs")
+    cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
+    cmp.add_argument("--estimators", default=None,
+                     help="comma-separated names (default: all; see graph_estimation.estimators)")
+    cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
+    cmp.add_argument("--lag", type=float, default=None, help="smoother lag [s]")
+    cmp.add_argument("-j", "--jobs", type=int, default=1, help="worker processes")
+    cmp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    cmp.set_defaults(func=_cmd_compare)
+
+    demo = sub.add_parser("demo", help="compare every estimator on the logs shipped in data/")
+    demo.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="OUTDIR")
+    demo.add_argument("-j", "--jobs", type=int, default=2, help="worker processes")
+    demo.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    demo.set_defaults(func=_cmd_demo)
     return parser
 
 

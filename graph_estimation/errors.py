@@ -45,3 +45,7 @@ class RobotModelError(GraphEstimationError):
 
 class StaleMeasurement(GraphEstimationError):
     """A measurement older than what an online estimator can still use (e.g. outside the lag)."""
+
+
+class EstimatorFailure(GraphEstimationError):
+    """An estimator that could not go on (e.g. a peer's solver met an indeterminate system)."""

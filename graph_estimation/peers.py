@@ -34,7 +34,7 @@ import numpy as np
 
 from graph_estimation.config import CascadeConfig
 from graph_estimation.contacts import ContactDetector
-from graph_estimation.errors import InvalidParameter
+from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import (
@@ -54,8 +54,10 @@ CONTACT_SIGMA_M = 0.01
 """Contact-point noise given to the peers [m] (PEERS.md)."""
 FOOTHOLD_PROCESS_SIGMA = 1e-3
 """Foothold random-walk σ given to the peers (PEERS.md)."""
-FOOTHOLD_INIT_SIGMA_M = 0.5
-"""σ of a new foothold before its first contact measurement [m] (GTSAM's example value)."""
+FOOTHOLD_INIT_SIGMA_M = 0.01
+"""σ of a new foothold around its kinematic position [m]. GTSAM's example uses 0.5; with
+0.5 or 0.05 the fixed-lag smoother stops on iCub walk_1m with an indeterminate system at
+the first new foothold, with 0.01 both peers run (ATE 2.0 and 2.1 cm, PEERS.md: 1.9)."""
 FLS_LAG_S = 1.0
 """Lag of the peer fixed-lag smoother [s] (PEERS.md)."""
 STANDING_MAX_S = 4.0
@@ -242,7 +244,12 @@ class GtsamLeggedPeer(OnlineCascade):
                 contacts.append(contact)
             self._was_down[frame] = down
         if contacts:
-            self._estimator.processContacts(contacts)
+            try:
+                self._estimator.processContacts(contacts)
+            except RuntimeError as exc:  # GTSAM's IndeterminateLinearSystem and the like
+                first_line = next((ln for ln in str(exc).splitlines() if ln.strip()), "")
+                raise EstimatorFailure(f"{self.variant} peer failed at t = {sample.t_s:.3f} s: "
+                                       f"{first_line}") from exc
         else:
             self._diagnostics["keyframes_without_contact"] += 1
         state = self._estimator.estimate()  # ExtendedPose3: R, x(0) = position, x(1) = velocity

@@ -1,0 +1,203 @@
+"""The comparison report: ``metrics.json``, ``report.md`` and its figures, in one folder.
+
+Layout of ``OUTDIR``::
+
+    metrics.json            {"logs": [...], "estimators": {NAME: {...}},
+                             "per_log": {LOG: {NAME: {...}}}, "setup": {...}}
+    report.md               tables, setup, figures
+    figures/<log>/*.png     per-log figures (:data:`graph_estimation.plots.FIGURE_MAKERS`)
+    figures/latency.png     per-keyframe latency of every causal estimator, all logs
+    runs/<log>/<estimator>/ trajectory.h5, base.tum, ... (:func:`outputs.write_run`)
+
+Every file is written atomically. Figures come from the trajectories, so a log without
+ground truth still gets its trajectories and latencies (its error figures are null).
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graph_estimation import plots
+from graph_estimation.atomic import write_atomic
+from graph_estimation.comparison import RunResult, aggregate
+from graph_estimation.estimators import ESTIMATORS
+from graph_estimation.log import SensorLog
+from graph_estimation.outputs import write_json, write_run
+
+TABLE_COLUMNS = (
+    ("base_position_ate_m", "ATE [cm]", 100.0),
+    ("base_position_error_median_m", "median [cm]", 100.0),
+    ("base_final_position_error_m", "final [cm]", 100.0),
+    ("base_yaw_rmse_deg", "yaw RMSE [°]", 1.0),
+    ("base_roll_pitch_rmse_deg", "tilt RMSE [°]", 1.0),
+    ("base_velocity_rmse_mps", "vel. RMSE [cm/s]", 100.0),
+    ("drift_percent", "drift [%]", 1.0),
+    ("com_position_rmse_m", "CoM RMSE [cm]", 100.0),
+    ("com_velocity_rmse_mps", "CoM vel. [cm/s]", 100.0),
+    ("external_force_rmse_n", "f_e RMSE [N]", 1.0),
+    ("position_nees", "pos. NEES (3)", 1.0),
+    ("realtime_factor", "× real time", 1.0),
+    ("update_ms_p50", "p50 [ms]", 1.0),
+    ("update_ms_p99", "p99 [ms]", 1.0),
+)
+"""(figure, column title, scale) of the report's tables."""
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "log"
+
+
+def _cell(value: Any, scale: float, std: Any = None) -> str:
+    if not isinstance(value, int | float) or not np.isfinite(value):
+        return "–"
+    text = f"{value * scale:#.3g}" if abs(value * scale) < 1000 else f"{value * scale:.0f}"
+    if isinstance(std, int | float) and np.isfinite(std):
+        text += f" ± {std * scale:.2g}"
+    return text
+
+
+def table(rows: Mapping[str, Mapping[str, Any]], with_std: bool = False) -> str:
+    """A Markdown table: one row per estimator, the columns of :data:`TABLE_COLUMNS`."""
+    head = "| estimator | " + " | ".join(title for _, title, _ in TABLE_COLUMNS) + " |"
+    rule = "|---" * (len(TABLE_COLUMNS) + 1) + "|"
+    lines = [head, rule]
+    for name, figures in rows.items():
+        std = figures.get("std", {}) if with_std else {}
+        cells = [_cell(figures.get(key), scale, std.get(key)) for key, _, scale in TABLE_COLUMNS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def log_setup(log: SensorLog) -> dict[str, Any]:
+    """What a reader needs to know about a log to read its figures."""
+    meta = log.metadata
+    setup: dict[str, Any] = {
+        "name": meta.name, "source": meta.source, "duration_s": log.duration_s,
+        "imu_rate_hz": (log.imu.t_s.size - 1) / max(log.duration_s, 1e-9),
+        "attributes": dict(meta.attributes), "noise": dict(meta.noise),
+        "truth_sources": dict(log.truth.sources) if log.truth is not None else {},
+        "vision": None,
+    }
+    if log.vision is not None:
+        delay = log.vision.t_arrival_s - log.vision.t_capture_s
+        span = log.vision.t_capture_s[-1] - log.vision.t_capture_s[0]
+        setup["vision"] = {
+            "rate_hz": (log.vision.t_capture_s.size - 1) / span if span > 0 else None,
+            "delay_ms_min": 1e3 * float(delay.min()), "delay_ms_max": 1e3 * float(delay.max()),
+            "synthetic": "synthetic" in " ".join(meta.attributes.values()).lower()
+            or meta.source == "simulator",
+        }
+    return setup
+
+
+def _setup_text(setups: Sequence[dict[str, Any]]) -> str:
+    lines = ["## Setup", ""]
+    for s in setups:
+        vision = s["vision"]
+        vision_text = ("no vision stream (proprioceptive only)" if vision is None else
+                       f"vision {vision['rate_hz']:.0f} Hz, delay {vision['delay_ms_min']:.0f}-"
+                       f"{vision['delay_ms_max']:.0f} ms"
+                       + (" (synthetic)" if vision["synthetic"] else ""))
+        attrs = s["attributes"]
+        preset = ", ".join(f"{k} {attrs[k]}" for k in ("scenario", "imu_noise", "seed")
+                           if k in attrs)
+        truth = ", ".join(f"{k}: {v}" for k, v in s["truth_sources"].items()) or "none"
+        lines.append(f"- **{s['name']}** ({s['source']}{', ' + preset if preset else ''}): "
+                     f"{s['duration_s']:.1f} s, IMU {s['imu_rate_hz']:.0f} Hz, {vision_text}. "
+                     f"Truth: {truth}.")
+    lines += [
+        "",
+        "Alignment: none. Every estimator starts from the first true pose and velocity "
+        "(the origin, levelled by the accelerometer, on a log without truth) and is "
+        "compared with the truth interpolated at its keyframes. `smoother-online` is scored "
+        "on what it output at each keyframe (causal), `smoother-offline` on the batch "
+        "solution (not causal). A CoM reference labelled model-based is the Vicon base pose "
+        "through the encoders and the URDF inertias, not a measurement.",
+        "",
+        "Peers (`gtsam-legged-*`): GTSAM 4.3's legged estimators fed the same IMU and the "
+        "same Schmitt-trigger contacts, the sole origins from the same kinematics as point "
+        "contacts (σ 1 cm, foothold process σ 1e-3), `useFullContactInitialization=False`, "
+        "started at the same pose, their fixed gyro bias given as the mean gyro of the "
+        "standing start (IMU and foot data only). They have no vision, no CoM and no "
+        "covariance we can interpret, so their NEES and CoM columns are empty.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
+                 out_dir: str | os.PathLike[str], write_runs: bool = True) -> Path:
+    """Write the comparison folder (module docstring) and return the report's path.
+
+    Args:
+        results: from :func:`graph_estimation.comparison.compare`.
+        logs: the logs by path (the ``log_path`` of the results).
+        out_dir: the folder (created if needed).
+        write_runs: also write each run's own folder under ``runs/``.
+    """
+    out = Path(out_dir)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    log_paths = list(dict.fromkeys(r.log_path for r in results))
+    names = {path: logs[path].metadata.name for path in log_paths}
+    per_log = {names[p]: {r.estimator: r.figures for r in results if r.log_path == p}
+               for p in log_paths}
+    summary = aggregate(results)
+    setups = [log_setup(logs[p]) for p in log_paths]
+    write_json(out / "metrics.json", {
+        "logs": [names[p] for p in log_paths], "estimators": summary, "per_log": per_log,
+        "setup": {"logs": setups, "alignment": "none (started at the first true pose)"}})
+
+    lines = [f"# Estimator comparison on {len(log_paths)} log(s)", "",
+             f"Generated {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC on "
+             f"{platform.node() or 'this machine'} ({os.cpu_count()} cores, "
+             f"{platform.python_implementation()} {platform.python_version()}). Speeds are "
+             "wall-clock on this machine, shared and noisy: compare them as ratios within "
+             "this report.", ""]
+    lines += ["## Summary" + (" (mean ± std over the logs)" if len(log_paths) > 1 else ""), "",
+              table(summary, with_std=len(log_paths) > 1), ""]
+    failed = [f"- {r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
+    if failed:
+        lines += ["Failed runs:", "", *failed, ""]
+    lines += ["Estimators: " + "; ".join(f"`{n}` {ESTIMATORS[n].description}"
+                                         for n in summary if n in ESTIMATORS) + ".", ""]
+    lines.append(_setup_text(setups))
+    updates: dict[str, list[np.ndarray]] = {}
+    for path in log_paths:
+        log = logs[path]
+        slug = _slug(log.metadata.name)
+        runs = {r.estimator: r.trajectory for r in results
+                if r.log_path == path and r.trajectory is not None}
+        lines += [f"## {log.metadata.name}", "", table(per_log[names[path]]), ""]
+        fig_dir = out / "figures" / slug
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        for stem, make in plots.FIGURE_MAKERS.items():
+            figure = make(log, runs)
+            if figure is None:
+                continue
+            target = fig_dir / f"{stem}.png"
+            write_atomic(target, lambda tmp, f=figure: f.savefig(tmp, dpi=110, format="png"))
+            lines += [f"![{log.metadata.name}: {stem}](figures/{slug}/{stem}.png)", ""]
+        for name, trajectory in runs.items():
+            if trajectory.update_s is not None:
+                updates.setdefault(name, []).append(trajectory.update_s)
+            if write_runs:
+                write_run(trajectory, log, out / "runs" / slug / name)
+    latency = plots.latency({name: np.concatenate(u) for name, u in updates.items()},
+                            title="per-keyframe compute time, all logs")
+    if latency is not None:
+        write_atomic(out / "figures" / "latency.png",
+                     lambda tmp: latency.savefig(tmp, dpi=110, format="png"))
+        lines += ["## Latency", "", "![latency](figures/latency.png)", ""]
+    report = out / "report.md"
+    text = "\n".join(lines) + "\n"
+    write_atomic(report, lambda tmp: tmp.write_text(text))
+    return report
+
