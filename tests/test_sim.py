@@ -156,11 +156,14 @@ def test_truth_is_consistent_with_the_kinematics(walk_log: SensorLog) -> None:
         for frame in FOOT_FRAMES:
             pose = robot.world_frame_pose(world_T_base, q, frame)
             np.testing.assert_allclose(pose[:3, 3], truth.sole_position_m[frame][k], atol=0.005)
-    # the CoM acceleration (Newton) integrates to the CoM velocity
-    dt = np.diff(truth.t_s)
-    integrated = truth.com_velocity_m_s[0] + np.concatenate(
-        [[np.zeros(3)], np.cumsum(truth.com_acceleration_m_s2[:-1] * dt[:, None], axis=0)])
-    assert np.abs(integrated - truth.com_velocity_m_s).max() < 0.05
+    # the CoM acceleration (Newton's law on the contact and push forces) integrates to the
+    # CoM velocity (MuJoCo's subtree sensor): checked at the physics rate
+    fine = simulate("push", 4.0, seed=0, truth_rate_hz=1000.0).truth
+    dt = np.diff(fine.t_s)[:, None]
+    acc = fine.com_acceleration_m_s2
+    integrated = fine.com_velocity_m_s[0] + np.concatenate(
+        [np.zeros((1, 3)), np.cumsum(0.5 * (acc[1:] + acc[:-1]) * dt, axis=0)])
+    assert np.abs(integrated - fine.com_velocity_m_s).max() < 0.01
     assert truth.contact.any(axis=1).all()
     assert (~truth.contact).any(axis=0).all()  # each foot swings
 
