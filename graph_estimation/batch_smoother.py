@@ -1,0 +1,344 @@
+"""Stage 1 offline: the whole log as one factor graph, optimised in batch, with marginals.
+
+Every measurement is attached at its capture time (a visual pose to the keyframe of its
+capture, whenever it arrived), using the same factors as the online smoother
+(:class:`~graph_estimation.smoother_graph.KeyframeGraph`). Initial values: leg odometry
+(each new pose ``X_k = F · base_T_sole(q_k)⁻¹`` from a stance foot's initial value; the
+IMU prediction when no foot is down), which stays within centimetres of the truth where an
+IMU-only dead reckoning would drift by metres. The graph is optimised by
+Levenberg-Marquardt (or Gauss-Newton), and the joint marginal of ``X_k, V_k, B_k`` is read
+for every keyframe from one factorisation (``gtsam.Marginals``).
+
+Stage 2 then runs forward over the smoothed base (the shared
+:class:`~graph_estimation.com_stage.ComStage`), and a Rauch-Tung-Striebel backward pass
+smooths the CoM: with the filtered ``x_{k|k}, P_{k|k}``, the prediction
+``x_{k+1|k}, P_{k+1|k}`` and the transition Jacobian ``F_{k+1}`` of each step::
+
+    C_k     = P_{k|k} F_{k+1}ᵀ P_{k+1|k}⁻¹
+    x_{k|N} = x_{k|k} + C_k (x_{k+1|N} - x_{k+1|k})
+    P_{k|N} = P_{k|k} + C_k (P_{k+1|N} - P_{k+1|k}) C_kᵀ
+
+(the prediction is recomputed with the CoM EKF's own ``transition``/``predict`` from the
+previous filtered state; the measurement updates between are the EKF's.)
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from factors import state_covariance_from_gtsam
+from factors.keys import B, V, X
+from graph_estimation.com_stage import ComStage
+from graph_estimation.config import CascadeConfig
+from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
+from graph_estimation.log import SensorLog
+from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
+from graph_estimation.replay import initial_state
+from graph_estimation.robot import RobotModel
+from graph_estimation.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
+from graph_estimation.trajectory import Trajectory
+
+_log = logging.getLogger(__name__)
+
+__all__ = ["BatchResult", "build_graph", "optimise", "smooth_log", "rts_smooth_com"]
+
+
+@dataclass
+class BatchResult:
+    """The optimised whole-log graph.
+
+    Attributes:
+        times_s: keyframe times [s], (K,).
+        values: the optimised values.
+        bases: one :class:`BaseEstimate` per keyframe, with the batch marginal covariance.
+        info: iterations, initial and final error, timings [s], counts.
+    """
+
+    times_s: np.ndarray
+    values: gtsam.Values
+    bases: list[BaseEstimate]
+    info: dict[str, object]
+
+
+@dataclass
+class _Built:
+    batch: FactorBatch
+    graph: KeyframeGraph
+    times_s: list[float]
+    foot_keys: list[dict[str, int]]
+    counts: dict[str, int]
+
+
+def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
+                use_vision: bool, initial: InitialState, stage2: ComStage) -> _Built:
+    """All the factors of ``log`` with leg-odometry initial values (module docstring).
+
+    Args:
+        log: the log.
+        params: smoother parameters.
+        config: configuration (noise resolved).
+        use_vision: attach the visual poses.
+        initial: the initial state.
+        stage2: a fresh stage 2, used here only for its contact front-end and kinematics.
+
+    Returns:
+        The graph, values, keyframe times and per-keyframe stance keys.
+    """
+    from graph_estimation.smoother_cascade import stance_observations, standing_gyro_bias
+
+    noise = config.noise_for(log)
+    vision_frame = log.vision.base_T_frame if log.vision is not None else None
+    graph = KeyframeGraph(params, noise, log.imu.base_T_imu, log.metadata.foot_frames,
+                          log.metadata.gravity_m_s2, vision_frame)
+    gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
+                 if params.gyro_bias_from_standing_s > 0 else np.zeros(3))
+    bias = gtsam.imuBias.ConstantBias(np.zeros(3), gyro_bias)
+    batch = FactorBatch()
+    times: list[float] = []
+    foot_keys: list[dict[str, int]] = []
+    foot_poses: dict[int, gtsam.Pose3] = {}
+    nav: NavEstimate | None = None
+    counts = {"keyframes_without_support": 0, "vision_used": 0, "vision_outside_window": 0}
+    for m in arrival_order(log):
+        if isinstance(m, ImuSample):
+            graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2)
+        elif isinstance(m, FootSample):
+            stage2.observe_foot(m)
+        elif isinstance(m, EncoderSample):
+            kin = stage2.kinematics(m.position_rad)
+            contact = stage2.contacts.decide()
+            stance = {f: contact.confidence[f] for f in contact.stance_feet}
+            counts["keyframes_without_support"] += not stance
+            feet = stance_observations(kin, stance, noise.encoder_noise_rad)
+            if nav is None:
+                new = graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
+                                  bias, feet)
+                nav = NavEstimate(gtsam.Pose3(initial.world_T_base),
+                                  np.asarray(initial.velocity_world_m_s, dtype=float), bias)
+            else:
+                new, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
+                                              foot_poses=foot_poses)
+            active = graph.active_foot_keys()
+            for key in active.values():
+                if new.values.exists(key):
+                    foot_poses[key] = new.values.atPose3(key)
+            batch.merge(new)
+            times.append(m.t_s)
+            foot_keys.append(active)
+    if use_vision and log.vision is not None:
+        vision = log.vision
+        poses = transform(quat_wxyz_to_matrix(vision.quat_wxyz), vision.position_m)
+        for i, t_capture in enumerate(vision.t_capture_s):
+            k = graph.keyframe_at(float(t_capture))
+            if k is None:
+                counts["vision_outside_window"] += 1
+                continue
+            world_T_base = batch.values.atPose3(X(graph._keyframes[k].index))
+            cov = None if vision.covariance is None else vision.covariance[i]
+            batch.merge(graph.vision_factor(float(t_capture), poses[i], cov, -np.inf,
+                                            world_T_base))
+            counts["vision_used"] += 1
+    return _Built(batch, graph, times, foot_keys, counts)
+
+
+def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+             params: SmootherParams) -> tuple[gtsam.Values, dict[str, object]]:
+    """Levenberg-Marquardt or Gauss-Newton on the whole graph.
+
+    Returns:
+        The optimised values and ``{"iterations", "initial_error", "final_error"}``.
+    """
+    if params.offline_optimizer == "gauss_newton":
+        gn = gtsam.GaussNewtonParams()
+        gn.setMaxIterations(params.offline_max_iterations)
+        gn.setRelativeErrorTol(params.offline_relative_error_tol)
+        optimizer = gtsam.GaussNewtonOptimizer(graph, values, gn)
+    else:
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(params.offline_max_iterations)
+        lm.setRelativeErrorTol(params.offline_relative_error_tol)
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+    initial_error = graph.error(values)
+    result = optimizer.optimize()
+    return result, {"iterations": int(optimizer.iterations()),
+                    "initial_error": float(initial_error),
+                    "final_error": float(graph.error(result))}
+
+
+def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
+                initial: InitialState | None = None, robot: RobotModel | None = None,
+                params: SmootherParams | None = None) -> BatchResult:
+    """Stage 1 offline: build, optimise, and read every keyframe's estimate and marginal.
+
+    Args:
+        log: the log.
+        config: configuration (the smoother's section and the noise).
+        use_vision: attach the visual poses.
+        initial: initial state (default :func:`~graph_estimation.replay.initial_state`).
+        robot: robot model when already loaded.
+        params: smoother parameters (default: from ``config``).
+
+    Returns:
+        The optimised keyframes.
+    """
+    from graph_estimation.smoother_cascade import smoother_params
+
+    config = config or CascadeConfig()
+    config = dataclasses.replace(config, noise=config.noise_for(log))
+    params = params or smoother_params(config)
+    robot = robot or RobotModel.from_source(log.metadata.robot)
+    initial = initial or initial_state(log)
+    tic = time.perf_counter()
+    built = build_graph(log, params, config, use_vision, initial,
+                        ComStage.from_log(log, config, robot))
+    t_build = time.perf_counter() - tic
+    result, info = optimise(built.batch.graph, built.batch.values, params)
+    t_opt = time.perf_counter() - tic - t_build
+    marginals = gtsam.Marginals(built.batch.graph, result)
+    bases = []
+    for k, t in enumerate(built.times_s):
+        pose = result.atPose3(X(k))
+        bias = result.atConstantBias(B(k))
+        joint = marginals.jointMarginalCovariance([X(k), V(k), B(k)]).fullMatrix()
+        feet = {frame: result.atPose3(key).matrix()
+                for frame, key in built.foot_keys[k].items()}
+        bases.append(BaseEstimate(
+            t_s=t, world_T_base=pose.matrix(), velocity_world_m_s=result.atVector(V(k)),
+            accel_bias_m_s2=np.asarray(bias.accelerometer()),
+            gyro_bias_rad_s=np.asarray(bias.gyroscope()),
+            covariance=state_covariance_from_gtsam(pose.rotation().matrix(), joint),
+            world_T_feet=feet))
+    t_marg = time.perf_counter() - tic - t_build - t_opt
+    info.update({"build_s": t_build, "optimise_s": t_opt, "marginals_s": t_marg,
+                 "keyframes": len(bases), "factors": int(built.batch.graph.size()),
+                 "optimizer": params.offline_optimizer, **built.counts})
+    _log.info("batch smoother: %d keyframes, %d factors, %d iterations, error %.3g -> %.3g, "
+              "build %.2f s, optimise %.2f s, marginals %.2f s", len(bases),
+              built.batch.graph.size(), info["iterations"], info["initial_error"],
+              info["final_error"], t_build, t_opt, t_marg)
+    return BatchResult(np.array(built.times_s), result, bases, info)
+
+
+@dataclass
+class _ComStep:
+    filtered: ComEstimate
+    predicted_x: np.ndarray | None = None
+    predicted_p: np.ndarray | None = None
+    transition: np.ndarray | None = None
+
+
+def rts_smooth_com(steps: Sequence[_ComStep]) -> list[ComEstimate]:
+    """The Rauch-Tung-Striebel backward pass over the forward CoM EKF (module docstring)."""
+    out = [s.filtered for s in steps]
+    if not out:
+        return out
+    x_s = out[-1].position_m, out[-1].velocity_m_s, out[-1].external_force_n
+    x_next = np.concatenate(x_s)
+    p_next = out[-1].covariance
+    for k in range(len(steps) - 2, -1, -1):
+        step, ahead = steps[k], steps[k + 1]
+        if ahead.transition is None or ahead.predicted_p is None or ahead.predicted_x is None:
+            x_next = np.concatenate([step.filtered.position_m, step.filtered.velocity_m_s,
+                                     step.filtered.external_force_n])
+            p_next = step.filtered.covariance
+            continue
+        x_f = np.concatenate([step.filtered.position_m, step.filtered.velocity_m_s,
+                              step.filtered.external_force_n])
+        p_f = step.filtered.covariance
+        gain = np.linalg.solve(ahead.predicted_p.T, (p_f @ ahead.transition.T).T).T
+        x_k = x_f + gain @ (x_next - ahead.predicted_x)
+        p_k = p_f + gain @ (p_next - ahead.predicted_p) @ gain.T
+        p_k = 0.5 * (p_k + p_k.T)
+        out[k] = ComEstimate(step.filtered.t_s, x_k[:3].copy(), x_k[3:6].copy(),
+                             x_k[6:].copy(), p_k)
+        x_next, p_next = x_k, p_k
+    return out
+
+
+def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
+             robot: RobotModel, smooth: bool = True) -> list[ComEstimate | None]:
+    """Stage 2 forward over the smoothed base (and RTS backward when ``smooth``).
+
+    Args:
+        log: the log.
+        bases: the smoothed stage-1 estimate of every keyframe (encoder sample) in order.
+        config: configuration.
+        robot: the robot model.
+        smooth: run the backward pass.
+
+    Returns:
+        One CoM estimate per keyframe.
+    """
+    stage2 = ComStage.from_log(log, config, robot)
+    steps: list[_ComStep] = []
+    k = 0
+    for m in arrival_order(log):
+        if isinstance(m, ImuSample):
+            stage2.observe_imu(m)
+        elif isinstance(m, FootSample):
+            stage2.observe_foot(m)
+        elif isinstance(m, EncoderSample):
+            if k >= len(bases):
+                break
+            ekf = stage2.ekf
+            before = None if ekf is None else (ekf.x.copy(), ekf.P.copy(), stage2._last_t_s)
+            com = stage2.update(bases[k], m.position_rad)
+            step = _ComStep(com)
+            if before is not None and stage2.last_inputs is not None and before[2] is not None:
+                probe = copy.copy(stage2.ekf)
+                probe.x, probe.P = before[0].copy(), before[1].copy()
+                dt = bases[k].t_s - before[2]
+                _, step.transition, _ = probe.transition(stage2.last_inputs, dt)
+                probe.predict(stage2.last_inputs, dt)
+                step.predicted_x, step.predicted_p = probe.x.copy(), probe.P.copy()
+            steps.append(step)
+            k += 1
+    result: list[ComEstimate | None] = list(rts_smooth_com(steps) if smooth
+                                            else [s.filtered for s in steps])
+    return result + [None] * (len(bases) - len(result))
+
+
+def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
+               initial: InitialState | None = None, robot: RobotModel | None = None,
+               run_com: bool = True, params: SmootherParams | None = None,
+               smooth_com: bool = True) -> Trajectory:
+    """Offline cascade: :func:`smooth_base`, then stage 2 forward and RTS backward.
+
+    Args:
+        log: the log.
+        config: configuration.
+        use_vision: attach the visual poses.
+        initial: the initial state.
+        robot: the robot model when already loaded.
+        run_com: run stage 2.
+        params: smoother parameters.
+        smooth_com: run the CoM RTS backward pass (else the forward EKF's CoM).
+
+    Returns:
+        The trajectory; ``info`` holds the optimiser's figures and ``runtime_s`` splits.
+    """
+    config = config or CascadeConfig()
+    config = dataclasses.replace(config, noise=config.noise_for(log))
+    robot = robot or RobotModel.from_source(log.metadata.robot)
+    tic = time.perf_counter()
+    result = smooth_base(log, config, use_vision, initial, robot, params)
+    t_stage1 = time.perf_counter() - tic
+    coms: list[ComEstimate | None] = [None] * len(result.bases)
+    if run_com:
+        coms = com_pass(log, result.bases, config, robot, smooth=smooth_com)
+    t_stage2 = time.perf_counter() - tic - t_stage1
+    info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
+            "com_smoothed": bool(run_com and smooth_com),
+            "diagnostics": {k: v for k, v in result.info.items()
+                            if k.startswith(("vision_", "keyframes_"))}}
+    estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
+    return Trajectory.from_estimates(estimates, None, info)

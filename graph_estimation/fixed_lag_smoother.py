@@ -1,0 +1,230 @@
+"""Stage 1 online: an iSAM2 fixed-lag smoother over the keyframe graph.
+
+Measurements are fed in arrival order. IMU samples are preintegrated; each encoder sample
+closes a keyframe (:meth:`FixedLagSmoother.add_keyframe`), which adds that keyframe's
+factors and every visual factor that arrived since, then runs one iSAM2 update and returns
+the causal estimate of the new keyframe with the joint marginal covariance of its pose,
+velocity and bias. Variables older than ``lag_s`` are marginalised by GTSAM's
+``IncrementalFixedLagSmoother``.
+
+Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
+
+- a factor on a key that has already been marginalised raises inside ``update`` and leaves
+  the smoother broken. Every visual factor's keyframe is therefore checked against the
+  window before it is added (it must stay ``window_margin_s`` inside the window after the
+  update); older measurements raise :class:`StaleMeasurement` from :meth:`add_vision`, or,
+  if they aged out while pending, are counted in :attr:`diagnostics`.
+- ``findUnusedFactorSlots = True``, else the factor slots grow without bound.
+- the timestamps of the stance-foot keys (and of the vision alignment) are refreshed at
+  every keyframe, so a long stance is not marginalised and updates stay small.
+- the marginal covariance is asked for once per keyframe, jointly for ``X, V, B``.
+
+Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from factors import state_covariance_from_gtsam
+from factors.keys import B, V, X
+from graph_estimation.config import NoiseParams
+from graph_estimation.errors import StaleMeasurement
+from graph_estimation.estimator import BaseEstimate
+from graph_estimation.smoother_graph import (
+    FactorBatch,
+    FootObservation,
+    KeyframeGraph,
+    NavEstimate,
+    SmootherParams,
+)
+
+_log = logging.getLogger(__name__)
+
+__all__ = ["FixedLagSmoother", "SmootherParams", "FootObservation"]
+
+
+@dataclass(frozen=True, slots=True)
+class _PendingVision:
+    t_capture_s: float
+    vision_T_frame: np.ndarray
+    covariance: np.ndarray | None
+
+
+def isam2_params(params: SmootherParams) -> gtsam.ISAM2Params:
+    """iSAM2 parameters: relinearisation from ``params``, unused factor slots reused."""
+    isam = gtsam.ISAM2Params()
+    isam.setRelinearizeThreshold(params.relinearize_threshold)
+    isam.relinearizeSkip = params.relinearize_skip
+    isam.findUnusedFactorSlots = True
+    isam.setFactorization(params.isam2_factorization)
+    return isam
+
+
+class FixedLagSmoother:
+    """Online stage 1 (module docstring).
+
+    Attributes:
+        graph: the factor front end.
+        params: smoother parameters.
+        estimate: the latest keyframe's estimate (None before the first keyframe).
+        nav: the latest keyframe's state as GTSAM objects.
+    """
+
+    def __init__(self, params: SmootherParams, noise: NoiseParams, base_T_imu: npt.ArrayLike,
+                 foot_frames: tuple[str, ...], gravity_m_s2: float = 9.81,
+                 base_T_vision_frame: npt.ArrayLike | None = None) -> None:
+        """Set up the smoother; call :meth:`start` with the initial state next.
+
+        Args:
+            params: smoother parameters (``lag_s`` is the window).
+            noise: sensor noise.
+            base_T_imu: IMU extrinsic, (4, 4).
+            foot_frames: sole frames (at most two).
+            gravity_m_s2: gravity magnitude [m/s²].
+            base_T_vision_frame: camera extrinsic (identity: the base is measured).
+        """
+        self.params = params
+        self.graph = KeyframeGraph(params, noise, base_T_imu, foot_frames, gravity_m_s2,
+                                   base_T_vision_frame)
+        self._smoother = gtsam.IncrementalFixedLagSmoother(params.lag_s, isam2_params(params))
+        self._pending: list[_PendingVision] = []
+        self._counts: Counter[str] = Counter()
+        self.estimate: BaseEstimate | None = None
+        self.nav: NavEstimate | None = None
+        self._foot_poses: dict[int, gtsam.Pose3] = {}
+
+    @property
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts by reason: ``vision_used``, ``vision_outside_window``, ..."""
+        return dict(self._counts)
+
+    def start(self, t_s: float, world_T_base: npt.ArrayLike, velocity_world_m_s: npt.ArrayLike,
+              bias: gtsam.imuBias.ConstantBias | None = None,
+              feet: Mapping[str, FootObservation] | None = None) -> BaseEstimate:
+        """Put the priors (and the feet's factors) of the first keyframe; return its estimate.
+
+        Args:
+            t_s: time of the first keyframe [s].
+            world_T_base: initial pose, (4, 4).
+            velocity_world_m_s: initial velocity, world [m/s].
+            bias: initial IMU bias (zero by default).
+            feet: the feet in contact and their kinematic measurements.
+        """
+        batch = self.graph.start(t_s, world_T_base, velocity_world_m_s, bias, feet)
+        self._update(batch)
+        return self._read(t_s)
+
+    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike,
+                specific_force_m_s2: npt.ArrayLike) -> None:
+        """Preintegrate one IMU sample (IMU frame)."""
+        self.graph.add_imu(t_s, gyro_rad_s, specific_force_m_s2)
+
+    def earliest_usable_t_s(self, t_next_s: float | None = None) -> float:
+        """Oldest keyframe time a factor can still be added at the next update [s].
+
+        Args:
+            t_next_s: time of the next keyframe (default: newest plus one period).
+        """
+        if t_next_s is None:
+            t_next_s = self.graph.newest_t_s + self.graph.period_s
+        return t_next_s - self.params.lag_s + self.params.window_margin_s
+
+    def add_vision(self, t_capture_s: float, vision_T_frame: npt.ArrayLike,
+                   covariance: npt.ArrayLike | None = None) -> None:
+        """Queue a (delayed) visual pose; it is added to its keyframe at the next update.
+
+        Args:
+            t_capture_s: capture time [s].
+            vision_T_frame: measured pose of the measured frame in the vision world, (4, 4).
+            covariance: (6, 6) over ``[δθ_frame, δp_vision]``, or None (NoiseParams).
+
+        Raises:
+            StaleMeasurement: its keyframe is (or will be at the next update) outside the
+                window; the smoother is unchanged and keeps working.
+        """
+        earliest = self.earliest_usable_t_s()
+        if t_capture_s < earliest:
+            self._counts["vision_outside_window"] += 1
+            raise StaleMeasurement(
+                f"stream 'vision', t_capture_s {t_capture_s:.4f} s: older than the window "
+                f"(lag {self.params.lag_s} s; earliest usable {earliest:.4f} s)")
+        self._pending.append(_PendingVision(
+            float(t_capture_s), np.asarray(vision_T_frame, dtype=float),
+            None if covariance is None else np.asarray(covariance, dtype=float)))
+
+    def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation]) -> BaseEstimate:
+        """Close a keyframe at ``t_s``, update, and return its causal estimate.
+
+        Args:
+            t_s: keyframe time [s] (the encoder sample's).
+            feet: the feet in contact with their kinematic measurements.
+
+        Returns:
+            The keyframe's estimate with the 15x15 marginal covariance.
+        """
+        assert self.nav is not None, "start() first"
+        batch, _ = self.graph.add_keyframe(t_s, feet, self.nav, foot_poses=self._foot_poses)
+        self._flush_vision(batch, t_s)
+        self._update(batch)
+        estimate = self._read(t_s)
+        self.graph.forget_before(t_s - self.params.lag_s - 1.0)
+        return estimate
+
+    def _flush_vision(self, batch: FactorBatch, t_s: float) -> None:
+        if not self._pending:
+            return
+        earliest = self.earliest_usable_t_s(t_s)
+        keep: list[_PendingVision] = []
+        for item in self._pending:
+            if item.t_capture_s > t_s + self.params.vision_time_tolerance_s:
+                keep.append(item)  # its keyframe does not exist yet
+                continue
+            try:
+                pose = None
+                m = self.graph.keyframe_at(item.t_capture_s)
+                if m is not None and self.graph.world_T_vision is None:
+                    index = self.graph._keyframes[m].index
+                    pose = (batch.values.atPose3(X(index)) if batch.values.exists(X(index))
+                            else self._smoother.calculateEstimatePose3(X(index)))
+                batch.merge(self.graph.vision_factor(item.t_capture_s, item.vision_T_frame,
+                                                     item.covariance, earliest, pose))
+                self._counts["vision_used"] += 1
+            except StaleMeasurement as exc:
+                self._counts["vision_outside_window"] += 1
+                _log.debug("%s", exc)
+        self._pending = keep
+
+    def _update(self, batch: FactorBatch) -> None:
+        self._smoother.update(batch.graph, batch.values, batch.timestamps)
+
+    def _read(self, t_s: float) -> BaseEstimate:
+        k = self.graph.k
+        smoother = self._smoother
+        pose = smoother.calculateEstimatePose3(X(k))
+        velocity = np.asarray(smoother.calculateEstimateVector(V(k)))
+        bias = smoother.calculateEstimateConstantBias(B(k))
+        isam = smoother.getISAM2()
+        marginal = isam.jointMarginalCovariance([X(k), V(k), B(k)]).fullMatrix()
+        rotation = pose.rotation().matrix()
+        covariance = state_covariance_from_gtsam(rotation, marginal)
+        feet = {}
+        self._foot_poses = {}
+        for frame, key in self.graph.active_foot_keys().items():
+            foot = smoother.calculateEstimatePose3(key)
+            self._foot_poses[key] = foot
+            feet[frame] = foot.matrix()
+        self.nav = NavEstimate(pose, velocity, bias)
+        self.estimate = BaseEstimate(
+            t_s=t_s, world_T_base=pose.matrix(), velocity_world_m_s=velocity,
+            accel_bias_m_s2=np.asarray(bias.accelerometer()),
+            gyro_bias_rad_s=np.asarray(bias.gyroscope()), covariance=covariance,
+            world_T_feet=feet)
+        return self.estimate

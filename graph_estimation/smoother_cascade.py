@@ -1,0 +1,250 @@
+"""The factor-graph cascade: the fixed-lag (or batch) smoother feeding the shared CoM EKF.
+
+:class:`SmootherCascade` implements :class:`~graph_estimation.estimator.OnlineCascade`, the
+interface of the EKF cascade, so scripts swap them. In arrival order it
+
+- preintegrates every IMU sample (stage 1) and feeds it to stage 2 (the gyro
+  differentiator and the keyframe's mean specific force);
+- feeds every foot sample to the shared contact front-end (Schmitt triggers);
+- on every encoder sample (a keyframe): one forward-kinematics pass, the contact decision,
+  a kinematic factor for **every** foot in contact (both in double support) weighted by
+  its contact confidence, one iSAM2 update, the causal estimate with its joint marginal
+  covariance, and stage 2 (:class:`~graph_estimation.com_stage.ComStage`) run on it;
+- on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
+  keyframe of its capture time, out of order; one older than the window is refused and
+  counted (``vision_outside_window``).
+
+:func:`smooth_offline` is the offline counterpart (``batch_smoother.py``): the same factors
+over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base.
+
+Parameters come from the ``[fixed_lag_smoother]`` section of the configuration
+(:class:`~graph_estimation.smoother_graph.SmootherParams`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections import Counter
+from collections.abc import Mapping
+
+import gtsam
+import numpy as np
+
+from graph_estimation.com_stage import ComStage
+from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapping
+from graph_estimation.errors import InvalidParameter, StaleMeasurement
+from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
+from graph_estimation.fixed_lag_smoother import FixedLagSmoother
+from graph_estimation.log import SensorLog
+from graph_estimation.measurements import (
+    EncoderSample,
+    FootSample,
+    ImuSample,
+    Measurement,
+    VisionSample,
+)
+from graph_estimation.replay import initial_state
+from graph_estimation.robot import Kinematics, RobotModel
+from graph_estimation.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.smoother_graph import FootObservation, SmootherParams
+from graph_estimation.trajectory import Trajectory
+
+_log = logging.getLogger(__name__)
+
+CONFIG_SECTION = "fixed_lag_smoother"
+"""The configuration section :class:`SmootherParams` is read from."""
+
+__all__ = ["SmootherCascade", "smooth_offline", "smoother_params", "CONFIG_SECTION"]
+
+
+def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
+    """The smoother's parameters from ``config`` (section ``[fixed_lag_smoother]``).
+
+    Args:
+        config: the configuration, or None for defaults.
+        lag_s: overrides ``lag_s`` when given [s].
+
+    Returns:
+        The validated parameters.
+    """
+    sections = config.sections if config is not None else {}
+    params = params_from_mapping(SmootherParams, sections, CONFIG_SECTION)
+    if lag_s is not None:
+        params = dataclasses.replace(params, lag_s=float(lag_s))
+    return params
+
+
+def standing_gyro_bias(log: SensorLog, window_s: float) -> np.ndarray:
+    """Mean gyro over the first ``window_s`` seconds [rad/s] (IMU data only)."""
+    from graph_estimation.ekf_cascade import standing_gyro_bias as ekf_standing_gyro_bias
+
+    return ekf_standing_gyro_bias(log, window_s)
+
+
+def stance_observations(kin: Kinematics, stance: Mapping[str, float],
+                        encoder_noise_rad: float) -> dict[str, FootObservation]:
+    """Kinematic measurements of the feet in contact, each with its confidence.
+
+    Args:
+        kin: the keyframe's forward-kinematics pass.
+        stance: sole frame -> contact confidence, for the feet in contact.
+        encoder_noise_rad: encoder σ [rad].
+
+    Returns:
+        Sole frame -> observation (``base_T_sole``, ``J Σ_q Jᵀ``, confidence).
+    """
+    feet = {}
+    for frame, confidence in stance.items():
+        base_T_sole, cov = kin.foot_measurement(frame, encoder_noise_rad)
+        feet[frame] = FootObservation(base_T_sole, cov, float(np.clip(confidence, 1e-3, 1.0)))
+    return feet
+
+
+class SmootherCascade(OnlineCascade):
+    """Stage 1 fixed-lag smoother + stage 2 CoM EKF, online (module docstring).
+
+    Attributes:
+        smoother: stage 1.
+        stage2: stage 2 (and the contact front-end).
+        use_vision: whether visual poses are used.
+    """
+
+    def __init__(self, smoother: FixedLagSmoother, stage2: ComStage, initial: InitialState,
+                 noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
+                 gyro_bias_rad_s: np.ndarray | None = None) -> None:
+        """Assemble a cascade (see :meth:`from_log` for the usual way).
+
+        Args:
+            smoother: stage 1, not yet started.
+            stage2: stage 2.
+            initial: the initial state (the first keyframe's prior).
+            noise: sensor noise (encoder σ for the kinematic covariances).
+            use_vision: fuse the visual poses.
+            run_com: run stage 2 (else ``Estimate.com`` is None).
+            gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
+        """
+        self.smoother = smoother
+        self.stage2 = stage2
+        self.use_vision = use_vision
+        self._initial = initial
+        self._noise = noise
+        self._run_com = run_com
+        self._gyro_bias = np.zeros(3) if gyro_bias_rad_s is None else np.asarray(
+            gyro_bias_rad_s, dtype=float)
+        self._started = False
+        self._counts: Counter[str] = Counter()
+
+    @classmethod
+    def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
+                 lag_s: float | None = None, use_vision: bool = True,
+                 initial: InitialState | None = None, robot: RobotModel | None = None,
+                 run_com: bool = True,
+                 params: SmootherParams | None = None) -> SmootherCascade:
+        """A cascade for ``log`` (its metadata, extrinsics and noise; samples come later).
+
+        Args:
+            log: the log.
+            config: configuration (default: defaults with the log's noise); the smoother
+                reads its ``[fixed_lag_smoother]`` section.
+            lag_s: the window [s] (default: the configuration's, 1 s).
+            use_vision: fuse the visual poses (when the log has them).
+            initial: where to start (default :func:`~graph_estimation.replay.initial_state`).
+            robot: the robot model when already loaded.
+            run_com: run stage 2.
+            params: smoother parameters (overrides the configuration's section).
+
+        Returns:
+            The cascade, before any measurement.
+        """
+        config = config or CascadeConfig()
+        params = params or smoother_params(config, lag_s)
+        if lag_s is not None:
+            params = dataclasses.replace(params, lag_s=float(lag_s))
+        noise = config.noise_for(log)
+        if robot is None:
+            robot = RobotModel.from_source(log.metadata.robot)
+        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        vision_frame = log.vision.base_T_frame if log.vision is not None else None
+        smoother = FixedLagSmoother(params, noise, log.imu.base_T_imu, log.metadata.foot_frames,
+                                    log.metadata.gravity_m_s2, vision_frame)
+        bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
+                if params.gyro_bias_from_standing_s > 0 else None)
+        return cls(smoother, stage2, initial or initial_state(log), noise,
+                   use_vision and log.vision is not None, run_com, bias)
+
+    @property
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts by reason: the cascade's and stage 1's (``vision_outside_window``...)."""
+        return {**self._counts, **self.smoother.diagnostics}
+
+    def feed(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (module docstring); an encoder sample closes a keyframe."""
+        if isinstance(measurement, ImuSample):
+            if self._run_com:
+                self.stage2.observe_imu(measurement)
+            self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
+                                  measurement.specific_force_m_s2)
+            return None
+        if isinstance(measurement, FootSample):
+            self.stage2.observe_foot(measurement)
+            return None
+        if isinstance(measurement, EncoderSample):
+            return self._keyframe(measurement)
+        if isinstance(measurement, VisionSample):
+            if not self.use_vision:
+                self._counts["vision_unused"] += 1
+                return None
+            if not self._started:
+                self._counts["vision_before_start"] += 1
+                return None
+            pose = transform(quat_wxyz_to_matrix(measurement.quat_wxyz), measurement.position_m)
+            try:
+                self.smoother.add_vision(measurement.t_capture_s, pose, measurement.covariance)
+            except StaleMeasurement as exc:
+                _log.debug("%s", exc)
+            return None
+        raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _keyframe(self, sample: EncoderSample) -> Estimate:
+        kin = self.stage2.kinematics(sample.position_rad)
+        contact = self.stage2.contacts.decide()
+        stance = {f: contact.confidence[f] for f in contact.stance_feet}
+        if not stance:
+            self._counts["keyframes_without_support"] += 1
+        feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
+        if not self._started:
+            init = self._initial
+            bias = gtsam.imuBias.ConstantBias(np.zeros(3), self._gyro_bias)
+            base = self.smoother.start(sample.t_s, init.world_T_base, init.velocity_world_m_s,
+                                       bias, feet)
+            self._started = True
+        else:
+            base = self.smoother.add_keyframe(sample.t_s, feet)
+        com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
+               if self._run_com else None)
+        return Estimate(base, com)
+
+
+def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
+                   initial: InitialState | None = None, robot: RobotModel | None = None,
+                   run_com: bool = True, params: SmootherParams | None = None) -> Trajectory:
+    """The whole log smoothed in batch, then stage 2 forward over the smoothed base.
+
+    Args:
+        log: the log.
+        config: configuration (default: defaults with the log's noise).
+        use_vision: use the visual poses (when the log has them).
+        initial: where to start (default :func:`~graph_estimation.replay.initial_state`).
+        robot: the robot model when already loaded.
+        run_com: run stage 2.
+        params: smoother parameters (overrides the configuration's section).
+
+    Returns:
+        The trajectory of every keyframe, with the batch marginals; ``info`` has the
+        optimiser's iterations, errors and timings.
+    """
+    from graph_estimation.batch_smoother import smooth_log
+
+    return smooth_log(log, config, use_vision=use_vision, initial=initial, robot=robot,
+                      run_com=run_com, params=params)

@@ -1,0 +1,550 @@
+"""Stage 1 as a factor graph: the parameters and the front end both smoothers share.
+
+The front end (:class:`KeyframeGraph`) turns the sensor streams into factors on keyframe
+variables (MODELS.md, "our variant"); the online smoother (``fixed_lag_smoother.py``)
+feeds them to iSAM2 as they come, the offline one (``batch_smoother.py``) collects them
+all and optimises in batch. Variables at keyframe ``k`` (time ``t_k``, one per encoder
+sample, 10 ms by default): ``X(k)`` = ``world_T_base``, ``V(k)`` = base-origin velocity
+(world) [m/s], ``B(k)`` = IMU bias (IMU frame, accelerometer then gyro); per stance foot
+``L(j)``/``R(j)`` = ``world_T_sole``; ``W(0)`` = ``world_T_vision``.
+
+Factors, each from :mod:`factors`:
+
+- priors on ``X(0), V(0), B(0)``;
+- ``CombinedImuFactor(k-1, k)``: the IMU samples preintegrated over ``[t_{k-1}, t_k]``,
+  each held constant until the next one arrives (zero-order hold);
+- a forward-kinematic factor ``X(k) — F`` for every foot the contact detector says is down
+  (both in double support), covariance ``J Σ_q Jᵀ`` plus a floor, divided by the contact
+  confidence;
+- stance: by default one foot variable per stance phase (``stance_model = "per_phase"``);
+  ``"slip"`` gives one per keyframe with a random-walk between factor (paper eq. 1);
+- a visual pose factor on the keyframe **nearest to the capture time** (within
+  ``vision_time_tolerance_s``; the measurement is first moved from ``t_c`` to ``t_k`` with
+  the keyframe's body velocity and gyro rate, ``T(t_k) ≈ T(t_c) Exp([ω Δt, v_b Δt])``,
+  ``|Δt| ≤ 5 ms``). The vision world is aligned by estimating ``W = world_T_vision``
+  (``vision_alignment = "estimated"``, the default: a variable initialised from the first
+  measurement, with a loose prior, refined by every later one) or held at the value the
+  first measurement gives (``"first"``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+import factors
+from factors.keys import B, V, X, foot_key
+from graph_estimation.config import NoiseParams
+from graph_estimation.errors import InvalidParameter, StaleMeasurement
+
+_log = logging.getLogger(__name__)
+
+VISION_ALIGNMENTS = ("estimated", "first")
+OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
+
+
+def _fail(name: str, value: object, expected: str) -> InvalidParameter:
+    return InvalidParameter(f"SmootherParams.{name} = {value!r}: expected {expected}")
+
+
+@dataclass(frozen=True)
+class SmootherParams:
+    """Parameters of the factor-graph stage 1 (both modes); sensor noise is in NoiseParams.
+
+    Read from the ``[fixed_lag_smoother]`` section of a configuration file
+    (``params_from_mapping(SmootherParams, config.sections, "fixed_lag_smoother")``).
+
+    Attributes:
+        lag_s: the online window [s]; keys older than the newest minus this are
+            marginalised.
+        stance_model: ``"per_phase"`` (default: one pose per foot per stance phase) or
+            ``"slip"`` (one per keyframe, random walk of NoiseParams' foot random walk).
+        kinematic_position_floor_m: σ added in quadrature to the encoder-propagated foot
+            position noise for model errors (compliance, sole deformation) [m].
+        kinematic_rotation_floor_rad: same for the foot orientation [rad].
+        foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
+        vision_huber_k: Huber threshold of the visual factors [σ], or None.
+        vision_alignment: ``"estimated"`` (default) or ``"first"`` (module docstring).
+        vision_alignment_rotation_sigma_rad: prior σ of the estimated alignment's rotation
+            about its first-measurement value [rad].
+        vision_alignment_position_sigma_m: same for its translation [m].
+        vision_time_tolerance_s: largest |capture time - keyframe time| a visual pose is
+            attached with [s]; farther ones are refused and counted.
+        window_margin_s: a measurement is added only if its keyframe stays at least this
+            far inside the window after the update [s].
+        initial_rotation_sigma_rad: prior σ of the first orientation [rad].
+        initial_position_sigma_m: prior σ of the first position [m].
+        initial_velocity_sigma_m_s: prior σ of the first velocity [m/s].
+        initial_accel_bias_sigma_m_s2: prior σ of the first accelerometer bias [m/s²].
+        initial_gyro_bias_sigma_rad_s: prior σ of the first gyro bias [rad/s].
+        gyro_bias_from_standing_s: when > 0, the gyro bias prior's mean is the mean gyro
+            over the log's first seconds (IMU data only, as the EKF and the peers may be
+            started) [s]; 0 starts from zero bias and lets the graph estimate it.
+        integration_sigma_m_s: preintegration regulariser (GTSAM's integration
+            covariance) [m/s/√s].
+        relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm).
+        relinearize_skip: iSAM2 checks relinearisation every this many updates.
+        isam2_factorization: ``"QR"`` (default) or ``"CHOLESKY"``. With a 1 kHz IMU the
+            preintegrated rotation of one 10 ms keyframe has σ ~ 3 µrad next to foot
+            factors of σ ~ mm: iSAM2's Cholesky then reports an indeterminate system at
+            the first keyframes, QR does not.
+        offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
+        offline_max_iterations: iteration cap of the batch optimiser.
+        offline_relative_error_tol: the batch optimiser stops when the error changes by
+            less than this fraction.
+    """
+
+    lag_s: float = 1.0
+    stance_model: str = "per_phase"
+    kinematic_position_floor_m: float = 0.002
+    kinematic_rotation_floor_rad: float = math.radians(0.5)
+    foot_huber_k: float | None = None
+    vision_huber_k: float | None = 3.0
+    vision_alignment: str = "estimated"
+    vision_alignment_rotation_sigma_rad: float = 0.1
+    vision_alignment_position_sigma_m: float = 1.0
+    vision_time_tolerance_s: float = 0.0055
+    window_margin_s: float = 0.03
+    initial_rotation_sigma_rad: float = math.radians(0.1)
+    initial_position_sigma_m: float = 0.001
+    initial_velocity_sigma_m_s: float = 0.02
+    initial_accel_bias_sigma_m_s2: float = 0.1
+    initial_gyro_bias_sigma_rad_s: float = 0.01
+    gyro_bias_from_standing_s: float = 0.0
+    integration_sigma_m_s: float = 1e-4
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    isam2_factorization: str = "QR"
+    offline_optimizer: str = "levenberg_marquardt"
+    offline_max_iterations: int = 30
+    offline_relative_error_tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        positive = ("lag_s", "vision_alignment_rotation_sigma_rad",
+                    "vision_alignment_position_sigma_m", "vision_time_tolerance_s",
+                    "initial_rotation_sigma_rad", "initial_position_sigma_m",
+                    "initial_velocity_sigma_m_s", "initial_accel_bias_sigma_m_s2",
+                    "initial_gyro_bias_sigma_rad_s", "integration_sigma_m_s",
+                    "relinearize_threshold", "offline_relative_error_tol")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise _fail(name, value, "a finite number > 0")
+        for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
+                     "window_margin_s", "gyro_bias_from_standing_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise _fail(name, value, "a finite number >= 0")
+        for name in ("foot_huber_k", "vision_huber_k"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise _fail(name, value, "None or a finite number > 0")
+        for name in ("relinearize_skip", "offline_max_iterations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise _fail(name, value, "an integer >= 1")
+        if self.stance_model not in factors.STANCE_MODELS:
+            raise _fail("stance_model", self.stance_model, f"one of {factors.STANCE_MODELS}")
+        if self.vision_alignment not in VISION_ALIGNMENTS:
+            raise _fail("vision_alignment", self.vision_alignment, f"one of {VISION_ALIGNMENTS}")
+        if self.isam2_factorization not in ("QR", "CHOLESKY"):
+            raise _fail("isam2_factorization", self.isam2_factorization, "'QR' or 'CHOLESKY'")
+        if self.offline_optimizer not in OFFLINE_OPTIMIZERS:
+            raise _fail("offline_optimizer", self.offline_optimizer,
+                        f"one of {OFFLINE_OPTIMIZERS}")
+        if self.window_margin_s >= self.lag_s:
+            raise _fail("window_margin_s", self.window_margin_s, f"below lag_s ({self.lag_s})")
+
+
+@dataclass(frozen=True, slots=True)
+class FootObservation:
+    """One stance foot's kinematic measurement at a keyframe.
+
+    Attributes:
+        base_T_sole: ``base_T_sole(q)``, (4, 4).
+        covariance: (6, 6) over ``[δθ_sole, δp_base]`` from the encoders.
+        confidence: contact confidence in (0, 1].
+    """
+
+    base_T_sole: np.ndarray
+    covariance: np.ndarray
+    confidence: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class NavEstimate:
+    """A keyframe's state as GTSAM objects (for prediction and initial values)."""
+
+    pose: gtsam.Pose3
+    velocity: np.ndarray
+    bias: gtsam.imuBias.ConstantBias
+
+
+@dataclass
+class FactorBatch:
+    """New factors, new initial values and key timestamps [s] for one smoother update."""
+
+    graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
+    values: gtsam.Values = field(default_factory=gtsam.Values)
+    timestamps: dict[int, float] = field(default_factory=dict)
+
+    def merge(self, other: FactorBatch) -> None:
+        """Append ``other``'s factors, values and timestamps."""
+        self.graph.push_back(other.graph)
+        self.values.insert(other.values)
+        self.timestamps.update(other.timestamps)
+
+
+@dataclass(slots=True)
+class _Keyframe:
+    index: int
+    t_s: float
+    omega_base_rad_s: np.ndarray
+    body_velocity_m_s: np.ndarray
+
+
+@dataclass(slots=True)
+class _FootTrack:
+    in_stance: bool = False
+    key: int | None = None
+    counter: int = 0
+    t_s: float = 0.0
+
+
+class KeyframeGraph:
+    """Builds the factors of stage 1, one keyframe at a time (see the module docstring).
+
+    Attributes:
+        params: the smoother parameters.
+        noise: sensor noise.
+        foot_frames: sole frames; foot ``i`` gets keys ``L(j)`` (i = 0) or ``R(j)`` (i = 1).
+        k: index of the newest keyframe (-1 before :meth:`start`).
+        world_T_vision: the alignment's first value, or None before the first visual pose.
+    """
+
+    def __init__(self, params: SmootherParams, noise: NoiseParams, base_T_imu: npt.ArrayLike,
+                 foot_frames: Sequence[str], gravity_m_s2: float = 9.81,
+                 base_T_vision_frame: npt.ArrayLike | None = None) -> None:
+        """Set up the preintegration and the per-foot bookkeeping.
+
+        Args:
+            params: smoother parameters.
+            noise: sensor noise densities.
+            base_T_imu: IMU extrinsic, (4, 4).
+            foot_frames: sole frames of the feet (at most two).
+            gravity_m_s2: gravity magnitude [m/s²].
+            base_T_vision_frame: pose of the visually measured frame in the base frame.
+        """
+        if len(foot_frames) > 2:
+            raise InvalidParameter(f"{len(foot_frames)} feet {list(foot_frames)}: the smoother "
+                                   "supports at most two (keys L and R)")
+        self.params = params
+        self.noise = noise
+        self.foot_frames = tuple(foot_frames)
+        base_T_imu = np.asarray(base_T_imu, dtype=float)
+        self.base_R_imu = base_T_imu[:3, :3].copy()
+        self.imu_params = factors.preintegration_params(
+            gravity_m_s2=gravity_m_s2,
+            accel_noise_density_m_s2_sqrt_hz=noise.accel_noise_density_m_s2_sqrt_hz,
+            gyro_noise_density_rad_s_sqrt_hz=noise.gyro_noise_density_rad_s_sqrt_hz,
+            accel_bias_random_walk_m_s3_sqrt_hz=max(noise.accel_bias_random_walk_m_s3_sqrt_hz,
+                                                    1e-6),
+            gyro_bias_random_walk_rad_s2_sqrt_hz=max(noise.gyro_bias_random_walk_rad_s2_sqrt_hz,
+                                                     1e-7),
+            base_T_imu=base_T_imu, integration_sigma_m_s=params.integration_sigma_m_s)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self.imu_params,
+                                                            gtsam.imuBias.ConstantBias())
+        self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
+                                    else np.asarray(base_T_vision_frame, dtype=float))
+        self.k = -1
+        self._t_integrated: float | None = None
+        self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._keyframes: list[_Keyframe] = []
+        self._keyframe_times: list[float] = []
+        self._feet = [_FootTrack() for _ in self.foot_frames]
+        self.world_T_vision: gtsam.Pose3 | None = None
+        self._floor = np.array([params.kinematic_rotation_floor_rad] * 3
+                               + [params.kinematic_position_floor_m] * 3) ** 2
+        self.period_s = 0.01
+
+    # ---- keyframes ---------------------------------------------------------------------
+
+    def start(self, t_s: float, world_T_base: npt.ArrayLike, velocity_world_m_s: npt.ArrayLike,
+              bias: gtsam.imuBias.ConstantBias | None = None,
+              feet: Mapping[str, FootObservation] | None = None) -> FactorBatch:
+        """The first keyframe ``k = 0``: its values and priors (params' initial σ).
+
+        Args:
+            t_s: its time [s].
+            world_T_base: initial pose, (4, 4).
+            velocity_world_m_s: initial velocity [m/s], (3,).
+            bias: initial bias (zero by default).
+            feet: the feet in contact at ``t_s`` and their kinematic measurements.
+
+        Returns:
+            The priors and initial values.
+        """
+        p = self.params
+        bias = bias if bias is not None else gtsam.imuBias.ConstantBias()
+        pose = np.asarray(world_T_base, dtype=float)
+        velocity = np.asarray(velocity_world_m_s, dtype=float)
+        batch = FactorBatch()
+        cov = np.diag([p.initial_rotation_sigma_rad**2] * 3 + [p.initial_position_sigma_m**2] * 3)
+        batch.graph.add(factors.pose_prior(X(0), pose, cov))
+        batch.graph.add(factors.velocity_prior(V(0), velocity, p.initial_velocity_sigma_m_s))
+        batch.graph.add(factors.bias_prior(B(0), bias.accelerometer(), bias.gyroscope(),
+                                           p.initial_accel_bias_sigma_m_s2,
+                                           p.initial_gyro_bias_sigma_rad_s))
+        batch.values.insert(X(0), gtsam.Pose3(pose))
+        batch.values.insert(V(0), velocity)
+        batch.values.insert(B(0), bias)
+        batch.timestamps.update({X(0): t_s, V(0): t_s, B(0): t_s})
+        self.k = 0
+        self._t_integrated = t_s
+        self._pim.resetIntegrationAndSetBias(bias)
+        self._remember(0, t_s, pose[:3, :3], velocity, bias)
+        self._add_feet(batch, 0, t_s, feet or {}, gtsam.Pose3(pose), {})
+        return batch
+
+    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike,
+                specific_force_m_s2: npt.ArrayLike) -> None:
+        """Integrate up to ``t_s`` with the previous sample, then hold this one.
+
+        Samples before :meth:`start` only set the held value.
+        """
+        if self._last_imu is not None and self._t_integrated is not None:
+            dt = t_s - self._t_integrated
+            if dt > 0:
+                self._pim.integrateMeasurement(self._last_imu[1], self._last_imu[0], dt)
+                self._t_integrated = t_s
+        self._last_imu = (np.asarray(gyro_rad_s, dtype=float),
+                          np.asarray(specific_force_m_s2, dtype=float))
+
+    def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
+                     previous: NavEstimate, kinematic_initialisation: bool = False,
+                     foot_poses: Mapping[int, gtsam.Pose3] | None = None
+                     ) -> tuple[FactorBatch, NavEstimate]:
+        """Close keyframe ``k + 1`` at ``t_s``: IMU factor, stance and kinematic factors.
+
+        Args:
+            t_s: keyframe time [s].
+            feet: the feet in contact and their kinematic measurements, by sole frame.
+            previous: the current estimate of keyframe ``k`` (the IMU prediction starts there).
+            kinematic_initialisation: initialise the new pose from a stance foot's value and
+                the kinematics (``X = F · base_T_sole⁻¹``) instead of the IMU prediction;
+                the batch smoother uses it, as its IMU-only prediction would drift.
+            foot_poses: current values of the active foot keys (``world_T_sole``), used
+                for initial values; missing keys use the kinematic prediction.
+
+        Returns:
+            The new factors/values/timestamps and the predicted state of the new keyframe.
+        """
+        assert self._t_integrated is not None, "start() first"
+        if self._last_imu is not None and t_s > self._t_integrated:
+            self._pim.integrateMeasurement(self._last_imu[1], self._last_imu[0],
+                                           t_s - self._t_integrated)
+            self._t_integrated = t_s
+        i, j = self.k, self.k + 1
+        batch = FactorBatch()
+        if self._pim.deltaTij() <= 0:
+            raise InvalidParameter(f"keyframe at {t_s} s has no IMU data since the last one")
+        batch.graph.add(factors.imu_factor(i, j, self._pim))
+        predicted = self._pim.predict(gtsam.NavState(previous.pose, previous.velocity),
+                                      previous.bias)
+        pose = predicted.pose()
+        velocity = np.asarray(predicted.velocity())
+        foot_poses = foot_poses or {}
+        if kinematic_initialisation:
+            anchor = self._anchor_pose(feet, foot_poses)
+            if anchor is not None:
+                dt = t_s - self._keyframe_times[-1]
+                velocity = (anchor.translation() - previous.pose.translation()) / dt
+                pose = anchor
+        batch.values.insert(X(j), pose)
+        batch.values.insert(V(j), velocity)
+        batch.values.insert(B(j), previous.bias)
+        batch.timestamps.update({X(j): t_s, V(j): t_s, B(j): t_s})
+        self._add_feet(batch, j, t_s, feet, pose, foot_poses)
+        if self.world_T_vision is not None and self.params.vision_alignment == "estimated":
+            batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
+        self.k = j
+        self._pim.resetIntegrationAndSetBias(previous.bias)
+        self.period_s = t_s - self._keyframe_times[-1]
+        self._remember(j, t_s, pose.rotation().matrix(), velocity, previous.bias)
+        return batch, NavEstimate(pose, velocity, previous.bias)
+
+    def _remember(self, k: int, t_s: float, world_R_base: np.ndarray, velocity: np.ndarray,
+                  bias: gtsam.imuBias.ConstantBias) -> None:
+        if self._last_imu is not None:
+            omega = self.base_R_imu @ (self._last_imu[0] - bias.gyroscope())
+        else:
+            omega = np.zeros(3)
+        self._keyframes.append(_Keyframe(k, t_s, omega, world_R_base.T @ velocity))
+        self._keyframe_times.append(t_s)
+
+    def forget_before(self, t_s: float) -> None:
+        """Drop keyframe records older than ``t_s`` (bounded memory in the online mode)."""
+        n = bisect.bisect_left(self._keyframe_times, t_s)
+        if n > 256:
+            del self._keyframes[:n]
+            del self._keyframe_times[:n]
+
+    def _anchor_pose(self, feet: Mapping[str, FootObservation],
+                     foot_poses: Mapping[int, gtsam.Pose3]) -> gtsam.Pose3 | None:
+        """``F · base_T_sole⁻¹`` for the most confident foot already in stance, or None."""
+        best = None
+        for index, frame in enumerate(self.foot_frames):
+            track = self._feet[index]
+            obs = feet.get(frame)
+            if obs is None or not track.in_stance or track.key not in foot_poses:
+                continue
+            if best is None or obs.confidence > best[0]:
+                best = (obs.confidence, foot_poses[track.key], obs.base_T_sole)
+        if best is None:
+            return None
+        return best[1].compose(gtsam.Pose3(best[2]).inverse())
+
+    def _add_feet(self, batch: FactorBatch, j: int, t_s: float,
+                  feet: Mapping[str, FootObservation], pose: gtsam.Pose3,
+                  foot_poses: Mapping[int, gtsam.Pose3]) -> None:
+        p = self.params
+        slip = p.stance_model == "slip"
+        for index, frame in enumerate(self.foot_frames):
+            track = self._feet[index]
+            obs = feet.get(frame)
+            if obs is None:
+                track.in_stance = False
+                continue
+            previous_key = track.key if track.in_stance else None
+            if slip or previous_key is None:
+                track.counter += 1
+                track.key = foot_key(index, track.counter)
+                if previous_key is not None and previous_key in foot_poses:
+                    value = foot_poses[previous_key]
+                else:
+                    value = pose.compose(gtsam.Pose3(obs.base_T_sole))
+                batch.values.insert(track.key, value)
+                if slip and previous_key is not None:
+                    batch.graph.add(factors.slip_factor(
+                        previous_key, track.key, t_s - track.t_s,
+                        slip_rotation_rad_sqrt_s=max(
+                            self.noise.foot_rotation_random_walk_rad_sqrt_s, 1e-9),
+                        slip_position_m_sqrt_s=max(
+                            self.noise.foot_position_random_walk_m_sqrt_s, 1e-9)))
+            assert track.key is not None
+            cov = np.asarray(obs.covariance, dtype=float) + np.diag(self._floor)
+            batch.graph.add(factors.foot_factor(X(j), track.key, obs.base_T_sole, cov,
+                                                confidence=max(obs.confidence, 1e-3),
+                                                huber_k=p.foot_huber_k))
+            batch.timestamps[track.key] = t_s
+            track.in_stance = True
+            track.t_s = t_s
+
+    def active_foot_keys(self) -> dict[str, int]:
+        """Key of each foot in stance at the newest keyframe, by sole frame."""
+        return {frame: track.key for frame, track in zip(self.foot_frames, self._feet,
+                                                           strict=True)
+                if track.in_stance and track.key is not None}
+
+    # ---- vision ------------------------------------------------------------------------
+
+    def keyframe_at(self, t_s: float) -> int | None:
+        """Index of the keyframe nearest ``t_s`` within the tolerance, or None."""
+        times = self._keyframe_times
+        n = bisect.bisect_left(times, t_s)
+        best = None
+        for m in (n - 1, n):
+            if 0 <= m < len(times) and (best is None or abs(times[m] - t_s) < abs(
+                    times[best] - t_s)):
+                best = m
+        if best is None or abs(times[best] - t_s) > self.params.vision_time_tolerance_s:
+            return None
+        return best
+
+    def vision_factor(self, t_capture_s: float, vision_T_frame: np.ndarray,
+                      covariance: np.ndarray | None, earliest_t_s: float,
+                      world_T_base: gtsam.Pose3 | None = None) -> FactorBatch:
+        """The visual pose factor on the keyframe nearest the capture time.
+
+        Args:
+            t_capture_s: capture time [s].
+            vision_T_frame: measured pose of the measured frame, (4, 4).
+            covariance: its (6, 6) covariance over ``[δθ_frame, δp_vision]``, or None for
+                NoiseParams' vision σ.
+            earliest_t_s: the oldest keyframe time that is still safely in the window.
+            world_T_base: current estimate of the keyframe's pose (needed for the first
+                measurement, which initialises the alignment).
+
+        Returns:
+            The factor (and the alignment's value and prior for the first measurement).
+
+        Raises:
+            StaleMeasurement: no keyframe within the tolerance of the capture time, or the
+                keyframe is older than ``earliest_t_s``.
+        """
+        m = self.keyframe_at(t_capture_s)
+        if m is None:
+            raise StaleMeasurement(
+                f"stream 'vision', t_capture_s {t_capture_s:.4f} s: no keyframe within "
+                f"{self.params.vision_time_tolerance_s * 1e3:.1f} ms (keyframes span "
+                f"{self._span()})")
+        keyframe = self._keyframes[m]
+        if keyframe.t_s < earliest_t_s:
+            raise StaleMeasurement(
+                f"stream 'vision', t_capture_s {t_capture_s:.4f} s: its keyframe at "
+                f"{keyframe.t_s:.4f} s is older than the window (earliest usable "
+                f"{earliest_t_s:.4f} s)")
+        if covariance is None:
+            n = self.noise
+            covariance = np.diag([n.vision_rotation_noise_rad**2] * 3
+                                 + [n.vision_position_noise_m**2] * 3)
+        # Move the measured base pose from t_c to t_k (|Δt| <= tolerance).
+        dt = keyframe.t_s - t_capture_s
+        shift = np.concatenate([keyframe.omega_base_rad_s, keyframe.body_velocity_m_s]) * dt
+        base_T_frame = self.base_T_vision_frame
+        measured_base = gtsam.Pose3(vision_T_frame).compose(
+            gtsam.Pose3(base_T_frame).inverse()).compose(gtsam.Pose3.Expmap(shift))
+        vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
+        batch = FactorBatch()
+        key = X(keyframe.index)
+        huber = self.params.vision_huber_k
+        if self.world_T_vision is None:
+            if world_T_base is None:
+                raise InvalidParameter("the first visual pose needs the keyframe's estimate")
+            self.world_T_vision = world_T_base.compose(measured_base.inverse())
+            if self.params.vision_alignment == "estimated":
+                p = self.params
+                cov = np.diag([p.vision_alignment_rotation_sigma_rad**2] * 3
+                              + [p.vision_alignment_position_sigma_m**2] * 3)
+                w = factors.VISION_ALIGNMENT_KEY
+                batch.values.insert(w, self.world_T_vision)
+                batch.graph.add(factors.pose_prior(w, self.world_T_vision.matrix(), cov))
+                batch.timestamps[w] = self._keyframe_times[-1]
+            _log.info("vision world aligned at t = %.3f s (%s)", t_capture_s,
+                      self.params.vision_alignment)
+        if self.params.vision_alignment == "estimated":
+            batch.graph.add(factors.vision_factor(factors.VISION_ALIGNMENT_KEY, key,
+                                                  vision_T_frame_k, base_T_frame, covariance,
+                                                  huber_k=huber))
+        else:
+            batch.graph.add(factors.vision_prior_factor(key, self.world_T_vision.matrix(),
+                                                        vision_T_frame_k, base_T_frame,
+                                                        covariance, huber_k=huber))
+        return batch
+
+    def _span(self) -> str:
+        if not self._keyframe_times:
+            return "nothing yet"
+        return f"{self._keyframe_times[0]:.4f}-{self._keyframe_times[-1]:.4f} s"
+
+    @property
+    def newest_t_s(self) -> float:
+        """Time of the newest keyframe [s]."""
+        return self._keyframe_times[-1]

@@ -1,0 +1,123 @@
+"""The offline smoother: whole-graph optimisation, agreement with the online mode, CoM RTS."""
+
+import gtsam
+import numpy as np
+import pytest
+from smoother_scenarios import (
+    BASE_T_IMU,
+    FEET,
+    noise_params,
+    position_errors,
+    run_fixed_lag,
+    walker,
+)
+
+from factors.keys import X
+from graph_estimation.batch_smoother import _ComStep, optimise, rts_smooth_com
+from graph_estimation.estimator import ComEstimate
+from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
+
+SEED = 4
+AGREEMENT_M = 2e-3
+"""Online (fixed lag, causal at its newest keyframe) and offline on the last keyframe."""
+AGREEMENT_RAD = 2e-3
+
+
+def _batch(scenario, params):
+    graph = KeyframeGraph(params, noise_params(), BASE_T_IMU, FEET)
+    batch = graph.start(0.0, scenario.truth_world_T_base[0], scenario.truth_velocity[0])
+    nav = NavEstimate(gtsam.Pose3(scenario.truth_world_T_base[0]), scenario.truth_velocity[0],
+                      gtsam.imuBias.ConstantBias())
+    foot_poses = {}
+    visions = []
+    for event in scenario.events:
+        if event.kind == "imu":
+            graph.add_imu(event.t_s, event.data["gyro"], event.data["acc"])
+        elif event.kind == "keyframe":
+            new, nav = graph.add_keyframe(event.t_s, event.data["feet"], nav,
+                                          kinematic_initialisation=True, foot_poses=foot_poses)
+            for key in graph.active_foot_keys().values():
+                if new.values.exists(key):
+                    foot_poses[key] = new.values.atPose3(key)
+            batch.merge(new)
+        else:
+            visions.append(event)
+    for event in visions:
+        m = graph.keyframe_at(event.t_s)
+        pose = batch.values.atPose3(X(graph._keyframes[m].index))
+        batch.merge(graph.vision_factor(event.t_s, event.data["pose"], event.data["cov"],
+                                        -np.inf, pose))
+    return graph, batch
+
+
+@pytest.mark.parametrize("optimizer", ["levenberg_marquardt", "gauss_newton"])
+def test_offline_agrees_with_online_on_last_keyframe_and_is_as_accurate(optimizer) -> None:
+    scenario = walker(duration_s=2.0, seed=SEED)
+    params = SmootherParams(offline_optimizer=optimizer)
+    online, estimates = run_fixed_lag(scenario, params=params)
+    graph, batch = _batch(scenario, params)
+    assert isinstance(batch, FactorBatch)
+    result, info = optimise(batch.graph, batch.values, params)
+    assert info["final_error"] < info["initial_error"]
+    k = graph.k
+    assert k == online.graph.k
+    last_online = estimates[k].world_T_base
+    last_offline = result.atPose3(X(k)).matrix()
+    assert np.linalg.norm(last_online[:3, 3] - last_offline[:3, 3]) < AGREEMENT_M
+    dtheta = gtsam.Rot3(last_online[:3, :3]).localCoordinates(gtsam.Rot3(last_offline[:3, :3]))
+    assert np.linalg.norm(dtheta) < AGREEMENT_RAD
+    offline_errors = np.array([np.linalg.norm(result.atPose3(X(i)).translation()
+                                              - scenario.truth_world_T_base[i, :3, 3])
+                               for i in range(k + 1)])
+    online_errors = position_errors(scenario, estimates)
+    # Smoothing uses the future too: at least as good as the causal estimate (RMSE).
+    assert np.sqrt(np.mean(offline_errors**2)) <= np.sqrt(np.mean(online_errors**2)) * 1.05
+
+
+def test_rts_matches_the_batch_least_squares_solution() -> None:
+    """A linear constant-velocity model: RTS equals the joint Gaussian's mean and marginals."""
+    rng = np.random.default_rng(SEED)
+    n, dt = 15, 0.1
+    f = np.eye(9)
+    f[:3, 3:6] = dt * np.eye(3)
+    q = np.diag([1e-4] * 3 + [1e-2] * 3 + [1e-1] * 3)
+    r = 1e-2 * np.eye(3)
+    h = np.zeros((3, 9))
+    h[:, :3] = np.eye(3)
+    x0, p0 = np.zeros(9), np.eye(9)
+    zs = [rng.normal(size=3) * 0.1 + 0.05 * k for k in range(n)]
+    steps, x, p = [], x0.copy(), p0.copy()
+    for k in range(n):
+        pred_x, pred_p = (x, p) if k == 0 else (f @ x, f @ p @ f.T + q)
+        s = h @ pred_p @ h.T + r
+        gain = pred_p @ h.T @ np.linalg.inv(s)
+        x = pred_x + gain @ (zs[k] - h @ pred_x)
+        p = (np.eye(9) - gain @ h) @ pred_p
+        est = ComEstimate(k * dt, x[:3].copy(), x[3:6].copy(), x[6:].copy(), p.copy())
+        steps.append(_ComStep(est) if k == 0 else _ComStep(est, pred_x, pred_p, f))
+    smoothed = rts_smooth_com(steps)
+    # Batch: information form over all states.
+    dim = 9 * n
+    info = np.zeros((dim, dim))
+    vec = np.zeros(dim)
+    p0_inv = np.linalg.inv(p0)
+    info[:9, :9] += p0_inv
+    vec[:9] += p0_inv @ x0
+    q_inv, r_inv = np.linalg.inv(q), np.linalg.inv(r)
+    for k in range(n):
+        sl = slice(9 * k, 9 * k + 9)
+        info[sl, sl] += h.T @ r_inv @ h
+        vec[sl] += h.T @ r_inv @ zs[k]
+        if k > 0:
+            a = np.zeros((9, dim))
+            a[:, 9 * (k - 1):9 * k] = -f
+            a[:, sl] = np.eye(9)
+            info += a.T @ q_inv @ a
+    cov = np.linalg.inv(info)
+    mean = cov @ vec
+    for k in (0, 7, n - 1):
+        got = np.concatenate([smoothed[k].position_m, smoothed[k].velocity_m_s,
+                              smoothed[k].external_force_n])
+        np.testing.assert_allclose(got, mean[9 * k:9 * k + 9], atol=1e-9)
+        np.testing.assert_allclose(smoothed[k].covariance, cov[9 * k:9 * k + 9, 9 * k:9 * k + 9],
+                                   atol=1e-9)
