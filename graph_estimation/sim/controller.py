@@ -19,10 +19,13 @@ CoM-shift Jacobian, so the loop costs microseconds.
    central differences of the converged solutions. The same square Jacobian gives the
    joint motion that shifts the CoM with the soles and pelvis orientation fixed,
    ``G = (J⁻¹)[legs, CoM]``, so the stabiliser's ``Δc`` becomes ``Δq = G Δc``.
-3. **Feed-forward** (offline): ``τ = RNEA(q_ref, v_ref, a_ref) - Σ_i J_iᵀ f_i`` (joint rows), with the
-   contact wrenches ``f_i`` (sole frame) making the free-flyer rows vanish: for each sole
-   ``f_i* = J_i,baseᵀ⁻¹ τ_base`` alone balances the base wrench, and the planned load share
-   ``α`` mixes them (``f_L = α f_L*``, ``f_R = (1 - α) f_R*``), which still balances it.
+3. **Feed-forward** (offline): ``τ = RNEA(q_ref, v_ref, a_ref) - Σ_i J_iᵀ f_i`` (joint
+   rows), with contact wrenches ``f_i`` (sole frame) that make the free-flyer rows vanish.
+   For each sole, ``f_i* = J_i,baseᵀ⁻¹ τ_base`` alone balances the base wrench; its moment
+   is then taken about the planned ZMP instead of the sole (``M -= r × F``, ``r`` from the
+   sole to the ZMP), and the planned load share ``α`` splits the result
+   (``f_L = α f_L'``, ``f_R = (1 - α) f_R'``): the two force shares supply the lever-arm
+   moment between the soles, so each sole's centre of pressure stays under it.
 4. The joint servos (MuJoCo position actuators, stiffness ``kp``, damping ``kd``, integrated
    implicitly) track ``q_ref``; ``τ + kd v_ref`` is added as a generalised force.
 
@@ -37,7 +40,7 @@ import numpy as np
 import pinocchio as pin
 
 from graph_estimation.sim.gait import GRAVITY_M_S2, WalkingPattern
-from graph_estimation.sim.walker import BASE_FRAME, FOOT_FRAMES
+from graph_estimation.sim.walker import FOOT_FRAMES
 
 
 @dataclass(frozen=True)

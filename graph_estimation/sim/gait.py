@@ -40,7 +40,8 @@ class GaitParameters:
         initial_stand_s: standing before the first step [s].
         foot_separation_m: lateral distance between the soles [m].
         swing_height_m: apex of the swing above the higher of lift-off and touch-down [m].
-        com_height_m: CoM height above the support [m].
+        com_height_m: CoM height above the support [m] (the simulator sets it from the
+            initial posture and the scenario's ``com_lowering_m``).
         preview_s: ZMP preview horizon [s].
     """
 

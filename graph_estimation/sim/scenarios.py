@@ -17,7 +17,6 @@ from graph_estimation.errors import InvalidParameter
 from graph_estimation.sim.gait import GaitParameters
 from graph_estimation.sim.walker import TerrainPatch
 
-
 SLIP_PATCH_HEIGHT_M = 0.0005
 """The slippery patch's top, just above the floor so that contacts are unambiguous [m]."""
 

@@ -139,8 +139,12 @@ def _initial_configuration(model: pin.Model) -> np.ndarray:
 
 def _contact_wrenches(walker: Walker, force6: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ground-on-sole wrenches (2, 6) in the sole frames about their origins, FSR cell
-    forces (2, 4), and the total ground force in the world frame (3,)."""
+    """The ground's action on each sole, from MuJoCo's contact list at ``t_k``.
+
+    Returns:
+        wrenches (2, 6), ground on foot, in the sole frames about their origins; FSR cell
+        forces (2, 4); the total ground force on the robot, world frame (3,).
+    """
     m, d = walker.model, walker.data
     wrench = np.zeros((2, 6))
     fsr = np.zeros((2, FSR_POSITIONS_M.shape[0]))
@@ -201,6 +205,9 @@ def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: 
     if imu_noise not in sn.IMU_PRESETS:
         raise InvalidParameter(f"imu_noise '{imu_noise}', expected one of "
                                f"{', '.join(sn.IMU_PRESETS)}")
+    if "com_height_m" in overrides:
+        raise InvalidParameter("com_height_m is set by the initial posture; override "
+                               "com_lowering_m instead")
     sensor_kw, vision_kw, scenario_kw = _split_overrides(dict(overrides))
     noise_kw = sensor_kw.pop("_noise")
     scen = resolve(scenario, **scenario_kw)

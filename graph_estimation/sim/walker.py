@@ -68,7 +68,7 @@ class TerrainPatch:
     Attributes:
         center_m: centre of the top face, world [m].
         half_size_m: half extents (x, y) of the top face [m].
-        pitch_rad: rotation about world y (positive: rising towards -x... see ``slope``).
+        pitch_rad: rotation of the box about world y [rad] (0: level).
         friction: sliding friction coefficient.
     """
 
