@@ -92,9 +92,11 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         trajectory = smooth_offline(log, config, use_vision=use_vision)
         trajectory = dataclasses.replace(trajectory, info={**trajectory.info, **info})
     else:
+        from graph_estimation.guard import GuardedCascade
         from graph_estimation.replay import run_online
 
-        cascade = _build_online(name, log, config, use_vision, lag_s)
+        cascade = GuardedCascade(_build_online(name, log, config, use_vision, lag_s),
+                                 n_joints=len(log.encoders.joint_names))
         trajectory = run_online(cascade, log, progress=progress, info=info)
     runtime = time.perf_counter() - tic
     info = {**trajectory.info, "runtime_s": runtime,
