@@ -454,6 +454,24 @@ class LogMetadata:
                            {str(k): str(v) for k, v in self.attributes.items()})
 
 
+def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
+    """Reject an accelerometer that is not in m/s² (a legged robot's |a| averages about g).
+
+    The median of ``|a_m|`` over the log is about ``g`` for a robot that stands or walks.
+    A median near 1 means the stream is in units of g; far from g either way, some other
+    unit or a broken sensor.
+    """
+    median = float(np.median(np.linalg.norm(imu.specific_force_m_s2, axis=1)))
+    if 0.5 <= median <= 1.5:
+        raise InvalidLog(f"median magnitude {median:.3f}: the accelerometer looks like it is in "
+                         f"g, not m/s² (multiply by {gravity_m_s2})", stream="imu",
+                         field="specific_force_m_s2")
+    if not 0.5 * gravity_m_s2 <= median <= 2.0 * gravity_m_s2:
+        raise InvalidLog(f"median magnitude {median:.3f} m/s², expected about {gravity_m_s2} "
+                         "for a robot on its feet: wrong unit or broken sensor", stream="imu",
+                         field="specific_force_m_s2")
+
+
 @dataclass(frozen=True)
 class SensorLog:
     """One run: metadata, IMU, encoders, feet, optional vision and ground truth.
@@ -486,6 +504,7 @@ class SensorLog:
         if frames != self.metadata.foot_frames:
             raise InvalidLog(f"foot streams {list(frames)} do not match metadata.foot_frames "
                              f"{list(self.metadata.foot_frames)}", stream="feet")
+        _check_accelerometer_units(self.imu, self.metadata.gravity_m_s2)
         truth = self.truth
         if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(
                 feet):

@@ -130,3 +130,18 @@ def test_metadata_checks():
 def test_imu_needs_samples():
     with pytest.raises(InvalidLog, match="stream 'imu', field 't_s': no samples"):
         ImuStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), "imu", np.eye(4))
+
+
+def test_accelerometer_in_g_is_detected(log):
+    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 / 9.81)
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log, imu=imu)
+    assert str(info.value) == ("stream 'imu', field 'specific_force_m_s2': median magnitude "
+                               "1.000: the accelerometer looks like it is in g, not m/s² "
+                               "(multiply by 9.81)")
+
+
+def test_implausible_accelerometer_scale(log):
+    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 100)
+    with pytest.raises(InvalidLog, match="median magnitude 981.000 m/s², expected about 9.81"):
+        dataclasses.replace(log, imu=imu)
