@@ -161,3 +161,14 @@ def test_fuzzed_files_give_typed_errors_only(tmp_path, edits, cut):
     except InvalidLog:
         return
     assert isinstance(log, SensorLog)
+
+
+def test_saved_file_has_the_usual_permissions(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644
