@@ -1,0 +1,181 @@
+"""Fault injection: a good log turned into what a real robot sometimes produces.
+
+Each injector takes a valid :class:`~graph_estimation.log.SensorLog` and returns a new,
+still valid log with one fault, seeded where random, between ``start_s`` and
+``start_s + duration_s`` (times from the start of the log). The fault-injection tests and
+``scripts/fault_table.py`` replay these through both cascades. Faults that make a log
+invalid (NaN, wrong shapes, backwards time...) are not representable as a ``SensorLog``
+by design; they are exercised on files and on the online guard instead.
+
+The outcome measure is :func:`recovery`: peak error during the fault and the time after
+the fault ends until the error is back to its pre-fault level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.log import FootStream, SensorLog, VisionStream
+from graph_estimation.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix, so3_exp
+
+
+def _window(t_s: np.ndarray, start_s: float, duration_s: float) -> np.ndarray:
+    t0 = float(t_s[0])
+    return (t_s >= t0 + start_s) & (t_s < t0 + start_s + duration_s)
+
+
+def _keep(stream: object, fields: tuple[str, ...], keep: np.ndarray) -> object:
+    return dataclasses.replace(stream, **{  # type: ignore[type-var]
+        f: getattr(stream, f)[keep] for f in fields if getattr(stream, f) is not None})
+
+
+def imu_gap(log: SensorLog, start_s: float, duration_s: float = 0.1) -> SensorLog:
+    """No IMU samples in the window (e.g. a 100 ms bus stall)."""
+    keep = ~_window(log.imu.t_s, start_s, duration_s)
+    return dataclasses.replace(log, imu=_keep(log.imu, ("t_s", "gyro_rad_s",
+                                                         "specific_force_m_s2"), keep))
+
+
+def encoder_gap(log: SensorLog, start_s: float, duration_s: float = 0.5) -> SensorLog:
+    """No encoder samples (hence no keyframes) in the window."""
+    keep = ~_window(log.encoders.t_s, start_s, duration_s)
+    return dataclasses.replace(log, encoders=_keep(
+        log.encoders, ("t_s", "position_rad", "velocity_rad_s"), keep))
+
+
+def dead_foot_sensor(log: SensorLog, foot: str, start_s: float,
+                     duration_s: float = 2.0) -> SensorLog:
+    """One foot's force sensor sends nothing in the window."""
+    feet = []
+    for stream in log.feet:
+        if stream.frame == foot:
+            keep = ~_window(stream.t_s, start_s, duration_s)
+            stream = _keep(stream, ("t_s", "wrench", "fsr_forces_n"), keep)  # type: ignore
+        feet.append(stream)
+    return dataclasses.replace(log, feet=tuple(feet))
+
+
+def _vision(log: SensorLog) -> VisionStream:
+    if log.vision is None:
+        raise InvalidParameter(f"log '{log.metadata.name}' has no vision stream to fault")
+    return log.vision
+
+
+_VISION_FIELDS = ("t_capture_s", "t_arrival_s", "position_m", "quat_wxyz", "covariance")
+
+
+def vision_outage(log: SensorLog, start_s: float, duration_s: float = 10.0) -> SensorLog:
+    """No visual poses captured in the window (``duration_s = inf``: vision never comes)."""
+    vision = _vision(log)
+    keep = ~_window(vision.t_capture_s, start_s, duration_s)
+    if not keep.any():
+        return dataclasses.replace(log, vision=None)
+    return dataclasses.replace(log, vision=_keep(vision, _VISION_FIELDS, keep))
+
+
+def vision_extra_delay(log: SensorLog, start_s: float, duration_s: float,
+                       extra_delay_s: float) -> SensorLog:
+    """Poses captured in the window arrive ``extra_delay_s`` later (e.g. beyond the lag)."""
+    vision = _vision(log)
+    late = _window(vision.t_capture_s, start_s, duration_s)
+    arrival = vision.t_arrival_s + np.where(late, extra_delay_s, 0.0)
+    return dataclasses.replace(log, vision=dataclasses.replace(vision, t_arrival_s=arrival))
+
+
+def vision_jitter(log: SensorLog, jitter_s: float, seed: int = 0) -> SensorLog:
+    """Each arrival delayed by a uniform ``[0, jitter_s]`` more, so arrivals reorder."""
+    vision = _vision(log)
+    rng = np.random.default_rng(seed)
+    arrival = vision.t_arrival_s + rng.uniform(0.0, jitter_s, vision.t_arrival_s.size)
+    return dataclasses.replace(log, vision=dataclasses.replace(vision, t_arrival_s=arrival))
+
+
+def vision_jump(log: SensorLog, start_s: float, duration_s: float = 0.5,
+                jump_m: float = 0.5, jump_deg: float = 30.0) -> SensorLog:
+    """Visual poses in the window displaced by ``jump_m`` (along x) and ``jump_deg`` of yaw."""
+    vision = _vision(log)
+    bad = _window(vision.t_capture_s, start_s, duration_s)
+    position = vision.position_m.copy()
+    position[bad, 0] += jump_m
+    rotation = quat_wxyz_to_matrix(vision.quat_wxyz)
+    rotation[bad] = so3_exp(np.array([0.0, 0.0, np.deg2rad(jump_deg)])) @ rotation[bad]
+    return dataclasses.replace(log, vision=dataclasses.replace(
+        vision, position_m=position, quat_wxyz=matrix_to_quat_wxyz(rotation)))
+
+
+def clock_offset(log: SensorLog, stream: str, offset_s: float) -> SensorLog:
+    """One proprioceptive stream's timestamps shifted by ``offset_s`` (``imu`` or ``encoders``)."""
+    if stream == "imu":
+        return dataclasses.replace(log, imu=dataclasses.replace(log.imu,
+                                                                t_s=log.imu.t_s + offset_s))
+    if stream == "encoders":
+        return dataclasses.replace(log, encoders=dataclasses.replace(
+            log.encoders, t_s=log.encoders.t_s + offset_s))
+    raise InvalidParameter(f"clock_offset: stream '{stream}' is not 'imu' or 'encoders'")
+
+
+def false_contact(log: SensorLog, foot: str, start_s: float, duration_s: float = 0.2,
+                  force_n: float | None = None) -> SensorLog:
+    """The foot's sensor reads a load (default half the weight) in the window, even in swing."""
+    weight = log.metadata.mass_kg * log.metadata.gravity_m_s2
+    force = 0.5 * weight if force_n is None else force_n
+    feet: list[FootStream] = []
+    for stream in log.feet:
+        if stream.frame == foot:
+            window = _window(stream.t_s, start_s, duration_s)
+            changes: dict[str, np.ndarray] = {}
+            if stream.wrench is not None:
+                wrench = stream.wrench.copy()
+                wrench[window, 2] = np.maximum(wrench[window, 2], force)
+                changes["wrench"] = wrench
+            if stream.fsr_forces_n is not None:
+                cells = stream.fsr_forces_n.copy()
+                cells[window] = np.maximum(cells[window], force / cells.shape[1])
+                changes["fsr_forces_n"] = cells
+            stream = dataclasses.replace(stream, **changes)
+        feet.append(stream)
+    return dataclasses.replace(log, feet=tuple(feet))
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """How an error signal behaved around a fault.
+
+    Attributes:
+        baseline: median error before the fault.
+        peak: largest error from the fault's start to the end of the log.
+        recovery_s: time after the fault's end until the error is back within
+            ``tolerance`` of the baseline and stays there for ``hold_s``; None if never.
+    """
+
+    baseline: float
+    peak: float
+    recovery_s: float | None
+
+
+def recovery(t_s: np.ndarray, error: np.ndarray, fault_start_s: float, fault_end_s: float,
+             tolerance: float, hold_s: float = 0.5) -> Recovery:
+    """Baseline, peak and recovery time of ``error`` around a fault.
+
+    Args:
+        t_s: times [s], (N,).
+        error: error magnitudes (any unit), (N,).
+        fault_start_s: when the fault began [s].
+        fault_end_s: when it ended [s].
+        tolerance: how far above the baseline still counts as recovered (same unit).
+        hold_s: how long the error must stay recovered [s].
+    """
+    before = error[t_s < fault_start_s]
+    baseline = float(np.median(before)) if before.size else 0.0
+    after_start = t_s >= fault_start_s
+    peak = float(error[after_start].max()) if after_start.any() else baseline
+    good = error <= baseline + tolerance
+    for i in np.flatnonzero((t_s >= fault_end_s) & good):
+        held = (t_s >= t_s[i]) & (t_s <= t_s[i] + hold_s)
+        if t_s[-1] >= t_s[i] + hold_s and good[held].all():
+            return Recovery(baseline, peak, float(max(t_s[i] - fault_end_s, 0.0)))
+    return Recovery(baseline, peak, None)
