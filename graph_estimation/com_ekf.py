@@ -40,6 +40,7 @@ import numpy.typing as npt
 from graph_estimation.config import ComEkfParams
 
 STATE_DIM = 9
+_I3 = np.eye(3)
 G0_M_S2 = 9.81
 
 
@@ -175,7 +176,7 @@ class ComEkf:
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
         cov = self._input_var.copy()
-        cov[:3, :3] = u.zmp_covariance_m2 + np.eye(3) * self.params.zmp_sigma_m ** 2
+        cov[:3, :3] = u.zmp_covariance_m2 + _I3 * self.params.zmp_sigma_m ** 2
         return cov
 
     def transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray,
@@ -194,10 +195,10 @@ class ComEkf:
         x_next[:3] += self.x[3:6] * dt_s + 0.5 * a * dt_s ** 2
         x_next[3:6] += a * dt_s
         gamma = np.zeros((STATE_DIM, 3))
-        gamma[:3] = np.eye(3) * 0.5 * dt_s ** 2
-        gamma[3:6] = np.eye(3) * dt_s
+        gamma[:3] = _I3 * 0.5 * dt_s ** 2
+        gamma[3:6] = _I3 * dt_s
         f = self._eye9.copy()
-        f[:3, 3:6] += np.eye(3) * dt_s
+        f[:3, 3:6] += _I3 * dt_s
         f += gamma @ jx
         return x_next, f, gamma @ ju
 
@@ -214,10 +215,10 @@ class ComEkf:
         p = self.params
         q = np.zeros((STATE_DIM, STATE_DIM))
         qa = p.com_accel_noise_density_m_s2_sqrt_hz ** 2
-        q[:3, :3] = np.eye(3) * qa * dt_s ** 3 / 3.0
-        q[:3, 3:6] = q[3:6, :3] = np.eye(3) * qa * dt_s ** 2 / 2.0
-        q[3:6, 3:6] = np.eye(3) * qa * dt_s
-        q[6:, 6:] = np.eye(3) * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
+        q[:3, :3] = _I3 * qa * dt_s ** 3 / 3.0
+        q[:3, 3:6] = q[3:6, :3] = _I3 * qa * dt_s ** 2 / 2.0
+        q[3:6, 3:6] = _I3 * qa * dt_s
+        q[6:, 6:] = _I3 * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
         self.x = x_next
         self.P = f @ self.P @ f.T + g @ self.input_covariance(u) @ g.T + q
         self.P = 0.5 * (self.P + self.P.T)
@@ -225,12 +226,13 @@ class ComEkf:
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``."""
-        s = h @ self.P @ h.T + r
+        pht = self.P @ h.T
+        s = h @ pht + r
         s_inv = np.linalg.inv(s)
         d = float(math.sqrt(max(residual @ s_inv @ residual, 0.0)))
         accepted = gate_mahalanobis is None or d <= gate_mahalanobis
         if accepted:
-            k = self.P @ h.T @ s_inv
+            k = pht @ s_inv
             self.x = self.x + k @ residual
             ikh = self._eye9 - k @ h
             self.P = ikh @ self.P @ ikh.T + k @ r @ k.T
@@ -242,9 +244,42 @@ class ComEkf:
                         ) -> UpdateResult:
         """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3)."""
         h = np.zeros((3, STATE_DIM))
-        h[:, :3] = np.eye(3)
+        h[:, :3] = _I3
         residual = np.asarray(com_m, dtype=float) - self.x[:3]
         return self._update(residual, h, np.asarray(covariance_m2, dtype=float))
+
+    def update_joint(self, com_m: npt.ArrayLike, com_covariance_m2: npt.ArrayLike,
+                     com_accel_m_s2: npt.ArrayLike, accel_covariance: npt.ArrayLike,
+                     cross_covariance: npt.ArrayLike, u: ComInputs) -> UpdateResult:
+        """Fuse both measurements in one update, with their cross-covariance.
+
+        Both come from stage 1's pose, so their noises are correlated through it:
+        ``R = [[Σ_c, Σ_ca], [Σ_caᵀ, Σ_a + B Σ_u Bᵀ]]`` with ``Σ_ca = J_c Σ_pose J_aᵀ``.
+
+        Args:
+            com_m: kinematic CoM, world [m], (3,).
+            com_covariance_m2: its covariance (3, 3).
+            com_accel_m_s2: IMU-derived CoM acceleration, world [m/s²], (3,).
+            accel_covariance: its covariance (3, 3) (input noise is added here).
+            cross_covariance: ``Σ_ca`` (3, 3).
+            u: the inputs of the acceleration model.
+        """
+        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
+                             self.gravity_m_s2)
+        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
+                                            self.params.min_com_height_m)
+        h = np.zeros((6, STATE_DIM))
+        h[:3, :3] = _I3
+        h[3:] = jx
+        r = np.empty((6, 6))
+        r[:3, :3] = com_covariance_m2
+        r[:3, 3:] = cross_covariance
+        r[3:, :3] = np.asarray(cross_covariance).T
+        r[3:, 3:] = np.asarray(accel_covariance) + ju @ self.input_covariance(u) @ ju.T
+        residual = np.empty(6)
+        residual[:3] = np.asarray(com_m) - self.x[:3]
+        residual[3:] = np.asarray(com_accel_m_s2) - a
+        return self._update(residual, h, r)
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
                             u: ComInputs) -> UpdateResult:

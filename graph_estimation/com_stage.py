@@ -67,6 +67,7 @@ from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import skew
 
 _log = logging.getLogger(__name__)
+_I3 = np.eye(3)
 
 
 class ComStage:
@@ -77,7 +78,8 @@ class ComStage:
         contacts: the contact detector (the support-foot decision stage 1 uses).
         ekf: the CoM EKF, None until the first :meth:`update`.
         last_inputs: the inputs of the latest update.
-        last_position_update, last_acceleration_update: the latest measurement updates.
+        last_update: the latest measurement update (both measurements, jointly: their
+            noises are correlated through stage 1's pose, ``Σ_ca = J_c Σ_15 J_aᵀ``).
     """
 
     def __init__(self, robot: RobotModel, joint_names: Sequence[str],
@@ -127,8 +129,7 @@ class ComStage:
         self._gravity = np.array([0.0, 0.0, -self.gravity_m_s2])
         self.ekf: ComEkf | None = None
         self.last_inputs: ComInputs | None = None
-        self.last_position_update: UpdateResult | None = None
-        self.last_acceleration_update: UpdateResult | None = None
+        self.last_update: UpdateResult | None = None
 
     @classmethod
     def from_log(cls, log: object, config: CascadeConfig | None = None,
@@ -207,7 +208,7 @@ class ComStage:
         base_p = rot.T @ (zmp - pos)
         jac = np.empty((3, 6))
         jac[:, :3] = -rot @ skew(base_p)
-        jac[:, 3:] = np.eye(3)
+        jac[:, 3:] = _I3
         zmp_cov = jac @ base.pose_covariance @ jac.T
         accel_world = rot @ (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2)
         inertia_base = self.robot.centroidal_inertia(kin.q)
@@ -258,27 +259,29 @@ class ComStage:
         com_world = pos + rot @ base_c
         jac_c = np.zeros((3, 15))
         jac_c[:, :3] = -rot @ skew(base_c)
-        jac_c[:, 3:6] = np.eye(3)
+        jac_c[:, 3:6] = _I3
         cov_c = (jac_c @ cov15 @ jac_c.T + rot @ com_cov_base @ rot.T
-                 + np.eye(3) * params.com_kinematic_floor_m ** 2)
+                 + _I3 * params.com_kinematic_floor_m ** 2)
 
         if self.ekf is None:
             omega_b = self._mean_rate_base(base)
-            velocity = base.velocity_world_m_s + rot @ np.cross(omega_b, base_c)
+            velocity = base.velocity_world_m_s + rot @ (skew(omega_b) @ base_c)
             x0 = np.concatenate([com_world, velocity, np.zeros(3)])
             p0 = np.zeros((9, 9))
             p0[:3, :3] = cov_c
-            p0[3:6, 3:6] = np.eye(3) * params.initial_velocity_sigma_m_s ** 2
-            p0[6:, 6:] = np.eye(3) * params.initial_external_force_sigma_n ** 2
+            p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
+            p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
             self.ekf = ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
         else:
             assert self._last_t_s is not None
             self.ekf.predict(u, base.t_s - self._last_t_s)
-            self.last_position_update = self.ekf.update_position(com_world, cov_c)
             accel = self._imu_com_acceleration(base, base_c, cov15)
-            if accel is not None:
-                self.last_acceleration_update = self.ekf.update_acceleration(
-                    accel[0], accel[1], u)
+            if accel is None:
+                self.last_update = self.ekf.update_position(com_world, cov_c)
+            else:
+                accel_w, cov_a, jac_a = accel
+                self.last_update = self.ekf.update_joint(
+                    com_world, cov_c, accel_w, cov_a, jac_c @ cov15 @ jac_a.T, u)
         self._last_t_s = base.t_s
         self._reset_imu_window()
         x = self.ekf.x
@@ -290,9 +293,9 @@ class ComStage:
             return np.zeros(3)
         return self._base_R_imu @ (self._imu_sum_w / self._imu_count - base.gyro_bias_rad_s)
 
-    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray,
-                              cov15: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """The IMU-derived CoM acceleration and its covariance (step 5), or None (no IMU)."""
+    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray, cov15: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The IMU CoM acceleration, its covariance and ``J_a`` (step 5), or None (no IMU)."""
         if self._imu_count == 0:
             return None
         rot = base.world_T_base[:3, :3]
@@ -300,8 +303,10 @@ class ComStage:
         omega_b = self._mean_rate_base(base)
         omega_dot_b = self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2
         lever = base_c - self._base_p_imu
+        w_skew = skew(omega_b)
+        # ω̇ × r + ω × (ω × r), with skew matrices (np.cross is slow on 3-vectors).
         accel_b = (self._base_R_imu @ (mean_f - base.accel_bias_m_s2)
-                   + np.cross(omega_dot_b, lever) + np.cross(omega_b, np.cross(omega_b, lever)))
+                   + skew(omega_dot_b) @ lever + w_skew @ (w_skew @ lever))
         accel_w = rot @ accel_b + self._gravity
         # The mean of n samples spaced Δt averages white noise over T = n Δt.
         averaging_s = self._imu_count * max(self._imu_step_s, 1e-4)
@@ -310,8 +315,8 @@ class ComStage:
         jac[:, :3] = -rot @ skew(accel_b)
         jac[:, 9:12] = -rot @ self._base_R_imu
         cov = (jac @ cov15 @ jac.T
-               + np.eye(3) * (accel_var + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2))
-        return accel_w, cov
+               + _I3 * (accel_var + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2))
+        return accel_w, cov, jac
 
     def _reset_imu_window(self) -> None:
         self._imu_sum_f[:] = 0.0

@@ -249,6 +249,10 @@ class RigidBodyEkfParams:
         vision_gate_probability: χ² gate of the visual update: an innovation whose
             Mahalanobis distance² exceeds the χ²(6) quantile of this probability is
             rejected and counted.
+        vision_alignment: how the vision world is aligned to the estimator's:
+            ``yaw_position`` (gravity-aligned vision world: yaw and translation averaged over
+            the first ``vision_alignment_count`` poses) or ``se3`` (from the first pose).
+        vision_alignment_count: poses averaged by ``yaw_position``.
         vision_delay_buffer_s: how far back the replay buffer reaches [s]; older visual
             measurements are skipped and counted.
         standing_time_constant_s: time constant of the low-passed gyro of the standing
@@ -272,6 +276,8 @@ class RigidBodyEkfParams:
     kinematic_position_floor_m: float = 0.005
     kinematic_rotation_floor_rad: float = math.radians(1.0)
     vision_gate_probability: float = 0.999
+    vision_alignment: str = "yaw_position"
+    vision_alignment_count: int = 10
     vision_delay_buffer_s: float = 1.0
     standing_time_constant_s: float = 0.2
     standing_rate_threshold_rad_s: float = 0.02
@@ -287,6 +293,10 @@ class RigidBodyEkfParams:
         _non_negative(self, "kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                       "gyro_bias_from_standing_s", "standing_after_s",
                       "standing_foot_rotation_random_walk_rad_sqrt_s")
+        _check(self.vision_alignment in ("yaw_position", "se3"), self, "vision_alignment",
+               self.vision_alignment, "'yaw_position' or 'se3'")
+        _check(isinstance(self.vision_alignment_count, int) and self.vision_alignment_count >= 1,
+               self, "vision_alignment_count", self.vision_alignment_count, "an integer >= 1")
         _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",
                self.vision_gate_probability, "in (0, 1] (1 disables the gate)")
 

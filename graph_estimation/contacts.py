@@ -332,6 +332,8 @@ class GyroDifferentiator:
             raise InvalidParameter(f"gyro differentiator cutoff {cutoff_hz} Hz: expected > 0")
         self._two_pi_fc = 2.0 * math.pi * cutoff_hz
         self._last_t_s: float | None = None
+        self._last_dt_s = -1.0
+        self._alpha = 0.0
         self._last_omega = np.zeros(3)
         self.angular_accel_rad_s2 = np.zeros(3)
 
@@ -346,7 +348,10 @@ class GyroDifferentiator:
         if self._last_t_s is not None:
             dt = t_s - self._last_t_s
             if dt > 0.0:
-                alpha = math.exp(-self._two_pi_fc * dt)
+                if dt != self._last_dt_s:  # the same Δt at a fixed rate: one exp
+                    self._last_dt_s = dt
+                    self._alpha = math.exp(-self._two_pi_fc * dt)
+                alpha = self._alpha
                 self.angular_accel_rad_s2 = (alpha * self.angular_accel_rad_s2
                                              + (1.0 - alpha) * (omega - self._last_omega) / dt)
         self._last_t_s = t_s

@@ -37,9 +37,13 @@ distance of each update kept in :attr:`RigidBodyEkf.last_update`):
       y_p = z_p - R̂ᵀ (r̂_s - r̂) ≈ [p̂]× δθ - R̂ᵀ δr + R̂ᵀ δr_s + n_p
 
 - vision: the measured frame's pose in the vision world, ``z = v_T_w · w_T_b · b_T_f``.
-  The vision-world alignment ``v_T_w`` is taken **from the first visual measurement**
-  (full SE(3): ``v_T_w = z_0 · b_T_f⁻¹ · (w_T̂_b(t_capture))⁻¹``, that measurement being used
-  only to align), then held fixed. The measurement is turned into a base pose in the world
+  The vision-world alignment ``v_T_w`` is **taken from the first measurements**, not
+  estimated: by default yaw and translation averaged over the first
+  ``vision_alignment_count`` poses against the estimate at their capture times (the
+  vision world taken as gravity-aligned), or the full SE(3) from the first pose
+  (``vision_alignment='se3'``); those poses only align, then ``v_T_w`` is held fixed
+  (:meth:`RigidBodyEkf._align`). A drifting vision world is therefore not tracked.
+  The measurement is turned into a base pose in the world
   and fused as ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance
   carried from ``[δθ_f, δp_vision]`` to ``[δθ_b, δp_world]`` by
   ``J = [[b_R_f, 0], [R̂ [b_p_f]× b_R_f, v_R_wᵀ]]``. A χ²(6) gate rejects outliers
@@ -193,6 +197,7 @@ class RigidBodyEkf:
         x: the nominal state.
         P: error-state covariance (21, 21), order ``(δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a)``.
         last_update: the latest measurement update, or None.
+        last_transition: the latest covariance step's Φ (21, 21).
         diagnostics: counts by reason (gated or skipped measurements, replays, switches).
     """
 
@@ -245,8 +250,10 @@ class RigidBodyEkf:
         self.P[BG, BG] = _I3 * p.initial_gyro_bias_sigma_rad_s ** 2
         self.P[BA, BA] = _I3 * p.initial_accel_bias_sigma_m_s2 ** 2
         self.last_update: UpdateResult | None = None
+        self.last_transition = np.eye(DIM)
         self.diagnostics: dict[str, int] = {}
         self.vision_world_T_world: np.ndarray | None = None
+        self._alignment_pairs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gate = chi2_quantile(p.vision_gate_probability, 6)
         n = noise
         self._q_diag = np.zeros(DIM)
@@ -263,13 +270,19 @@ class RigidBodyEkf:
         self._vision_cov[:3, :3] = _I3 * n.vision_rotation_noise_rad ** 2
         self._vision_cov[3:, 3:] = _I3 * n.vision_position_noise_m ** 2
         self._eye = np.eye(DIM)
-        self._F = np.eye(DIM)
-        self._Q = np.zeros((DIM, DIM))
+        self._diag_tail = (np.arange(9, DIM), np.arange(9, DIM))
+        self._p_skew = skew(self._b_p_i)
+        self._g_skew = skew(self._gravity)
         self._segments: deque[_Segment] = deque()
         if self._buffer:
             self._segments.append(_Segment(self.x.copy(), self.P.copy()))
         self._started = False
-        self._pre_event_P = self.P
+        self._A = np.zeros((DIM, DIM))
+        self._Qd = np.zeros((DIM, DIM))
+        self._pending_s = 0.0
+        self._pending_omega = np.zeros(3)
+        self._pending_rot = self.x.world_R_base
+        self._pending_v_b = np.zeros(3)
 
     def set_foot_rotation_random_walk(self, rad_sqrt_s: float) -> None:
         """Change the support foot's rotation random walk [rad/√s] (e.g. standing vs walking)."""
@@ -284,6 +297,9 @@ class RigidBodyEkf:
                   angular_accel_imu_rad_s2: np.ndarray | None = None) -> None:
         """Propagate to ``t_s`` with one IMU sample held over ``(t_prev, t_s]``.
 
+        The mean moves with every sample; the covariance is stepped at the next event (or
+        output) with the inputs averaged since (:meth:`_flush_covariance`).
+
         Args:
             t_s: sample time [s].
             gyro_rad_s: gyro, IMU frame [rad/s], (3,).
@@ -293,8 +309,8 @@ class RigidBodyEkf:
         """
         omega_dot = (np.zeros(3) if angular_accel_imu_rad_s2 is None
                      else np.array(angular_accel_imu_rad_s2, dtype=float))
-        gyro = np.array(gyro_rad_s, dtype=float)
-        accel = np.array(specific_force_m_s2, dtype=float)
+        sample = (float(t_s), np.array(gyro_rad_s, dtype=float),
+                  np.array(specific_force_m_s2, dtype=float), omega_dot)
         if not self._started:
             # The first sample only starts the clock (the state is at initial.t_s).
             self._started = True
@@ -303,68 +319,100 @@ class RigidBodyEkf:
                 if self._buffer:
                     self._segments[-1].start_state.t_s = t_s
                 return
-        dt = t_s - self.x.t_s
-        if dt <= 0.0:
+        if t_s <= self.x.t_s:
             self._count("imu_not_after_state")
             return
-        segment = self._segments[-1] if self._buffer else None
-        self.x, self.P = self._step(self.x, self.P, t_s, dt, gyro, accel, omega_dot, segment)
-        if segment is not None:
-            segment.samples.append((t_s, gyro, accel, omega_dot))
+        self._integrate(sample)
+        if self._buffer:
+            self._segments[-1].samples.append(sample)
 
-    def _inputs(self, state: RigidBodyState, gyro: np.ndarray, accel: np.ndarray,
-                omega_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Base-frame rate ω, specific force a at the base origin, and ``J_l``."""
-        b_R_i, p = self._b_R_i, self._b_p_i
-        omega = b_R_i @ (gyro - state.gyro_bias_rad_s)
-        omega_dot_b = b_R_i @ omega_dot
-        cross = np.cross(omega, p)
-        a = (b_R_i @ (accel - state.accel_bias_m_s2) - np.cross(omega_dot_b, p)
-             - np.cross(omega, cross))
-        j_l = float(omega @ p) * _I3 + np.outer(omega, p) - 2.0 * np.outer(p, omega)
-        return omega, a, j_l
+    def _integrate(self, sample: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
+        """Move the mean by one IMU sample and accumulate the inputs of the covariance step.
 
-    def _step(self, state: RigidBodyState, P: np.ndarray, t_s: float, dt: float,
-              gyro: np.ndarray, accel: np.ndarray, omega_dot: np.ndarray,
-              segment: _Segment | None) -> tuple[RigidBodyState, np.ndarray]:
-        """One IMU step of the mean and the covariance (module docstring)."""
-        omega, a, j_l = self._inputs(state, gyro, accel, omega_dot)
-        rot = state.world_R_base
-        v_b = rot.T @ state.world_v_base
-        acc_w = rot @ a + self._gravity
+        Cross products are written without ``np.cross`` (~50 µs on 3-vectors):
+        ``ω̇ × p = -[p]× ω̇`` and ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
+        """
+        t_s, gyro, accel, omega_dot = sample
+        x = self.x
+        dt = t_s - x.t_s
+        b_R_i = self._b_R_i
+        omega = b_R_i @ (gyro - x.gyro_bias_rad_s)
+        p = self._b_p_i
+        a = (b_R_i @ (accel - x.accel_bias_m_s2) - self._p_skew @ (b_R_i @ omega_dot)
+             - omega * float(omega @ p) + p * float(omega @ omega))
+        rot = x.world_R_base
+        if self._pending_s == 0.0:
+            self._pending_rot = rot
+            self._pending_v_b = rot.T @ x.world_v_base
         d_rot = _exp(omega * dt)
-        if segment is not None:
-            segment.d_pos += segment.d_vel * dt + 0.5 * (segment.d_rot @ a) * dt * dt
-            segment.d_vel += (segment.d_rot @ a) * dt
+        acc_w = rot @ a + self._gravity
+        x.world_p_base = x.world_p_base + x.world_v_base * dt + (0.5 * dt * dt) * acc_w
+        x.world_v_base = x.world_v_base + acc_w * dt
+        x.world_R_base = rot @ d_rot
+        x.t_s = t_s
+        self._pending_omega += omega * dt
+        self._pending_s += dt
+        if self._buffer:
+            segment = self._segments[-1]
+            rotated = segment.d_rot @ a
+            segment.d_pos += segment.d_vel * dt + (0.5 * dt * dt) * rotated
+            segment.d_vel += rotated * dt
             segment.d_rot = segment.d_rot @ d_rot
             segment.duration_s += dt
-        # Error-state transition F = I + A dt.
-        F = self._F
+
+    def _flush_covariance(self) -> None:
+        """Step the covariance over the samples integrated since the last step.
+
+        With the mean rate ω̄ over the interval T and the state at
+        its start, ``A`` the error dynamics of the module docstring and ``G Q_c Gᵀ`` its
+        noise::
+
+            Φ = I + A T + ½ (A T)²,    Q_d = G Q_c Gᵀ T,    Q = ½ (Φ Q_d Φᵀ + Q_d)
+            P⁺ = Φ P Φᵀ + Q
+
+        One step per keyframe (10 ms) instead of one per IMU sample: the first-order terms
+        neglected are of order ``|ω| T`` ≈ 0.01 while walking.
+        """
+        T = self._pending_s
+        if T <= 0.0:
+            return
+        omega = self._pending_omega / T
+        rot, v_b = self._pending_rot, self._pending_v_b
+        b_R_i, p = self._b_R_i, self._b_p_i
         w_skew = skew(omega)
-        b_w = (-skew(v_b) + j_l) @ self._b_R_i
-        F[V, V] = _I3 - w_skew * dt
-        F[V, TH] = skew(rot.T @ self._gravity) * dt
-        F[V, BG] = b_w * dt
-        F[V, BA] = -self._b_R_i * dt
-        F[TH, TH] = d_rot.T
-        F[TH, BG] = -self._b_R_i * dt
-        F[R, V] = rot * dt
-        F[R, TH] = -rot @ skew(v_b) * dt
-        Q = self._Q
-        Q[:] = 0.0
-        Q[V, V] = (self._var_g * (b_w @ b_w.T) + self._var_a * _I3) * dt
-        Q[V, TH] = -self._var_g * (b_w @ self._b_R_i.T) * dt
-        Q[TH, V] = Q[V, TH].T
-        Q[TH, TH] = self._var_g * _I3 * dt
-        Q[np.diag_indices(DIM)] += self._q_diag * dt
-        P_new = F @ P @ F.T + Q
-        if segment is not None:
-            segment.phi = F @ segment.phi
-        new = RigidBodyState(
-            t_s, rot @ d_rot, state.world_p_base + state.world_v_base * dt + 0.5 * acc_w * dt * dt,
-            state.world_v_base + acc_w * dt, state.world_R_foot, state.world_p_foot,
-            state.gyro_bias_rad_s, state.accel_bias_m_s2, state.support_foot)
-        return new, P_new
+        v_skew = skew(v_b)
+        # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ.
+        j_l = float(omega @ p) * _I3 + omega[:, None] * p[None, :] - 2.0 * p[:, None] * omega
+        b_w = (j_l - v_skew) @ b_R_i
+        A = self._A
+        A[V, V] = -w_skew
+        A[V, TH] = rot.T @ self._g_skew @ rot
+        A[V, BG] = b_w
+        A[V, BA] = -b_R_i
+        A[TH, TH] = -w_skew
+        A[TH, BG] = -b_R_i
+        A[R, V] = rot
+        A[R, TH] = -rot @ v_skew
+        AT = A * T
+        phi = self._eye + AT + 0.5 * (AT @ AT)
+        Qd = self._Qd
+        Qd[V, V] = (self._var_g * (b_w @ b_w.T) + self._var_a * _I3) * T
+        Qd[V, TH] = (b_w @ b_R_i.T) * (-self._var_g * T)
+        Qd[TH, V] = Qd[V, TH].T
+        Qd[TH, TH] = _I3 * (self._var_g * T)
+        Qd[self._diag_tail] = self._q_diag[9:] * T
+        Q = 0.5 * (phi @ Qd @ phi.T + Qd)
+        self.P = phi @ self.P @ phi.T + Q
+        self.last_transition = phi
+        if self._buffer:
+            segment = self._segments[-1]
+            if segment.q is None:
+                segment.phi, segment.q = phi, Q
+            else:
+                segment.phi = phi @ segment.phi
+                segment.q = phi @ segment.q @ phi.T + Q
+        self._pending_s = 0.0
+        self._pending_omega = np.zeros(3)
 
     # ---- events (kinematics, support switches, vision) ---------------------------------
 
@@ -374,15 +422,12 @@ class RigidBodyEkf:
             return
         segment = self._segments[-1]
         segment.event = event
-        segment.q = self._segment_noise(segment)
+        if segment.q is None:
+            segment.q = np.zeros((DIM, DIM))
         self._segments.append(_Segment(self.x.copy(), self.P.copy()))
         horizon = self.x.t_s - self.params.vision_delay_buffer_s
         while len(self._segments) > 2 and self._segments[1].start_state.t_s < horizon:
             self._segments.popleft()
-
-    def _segment_noise(self, segment: _Segment) -> np.ndarray:
-        """``Q = P_end⁻ - Φ P_start Φᵀ`` of a segment, from the current (pre-event) P."""
-        return self._pre_event_P - segment.phi @ segment.start_P @ segment.phi.T
 
     def set_support_foot(self, frame: str, base_T_foot: npt.ArrayLike,
                          covariance: npt.ArrayLike) -> None:
@@ -393,7 +438,9 @@ class RigidBodyEkf:
             base_T_foot: kinematic ``b_T_s`` (4, 4).
             covariance: its covariance (6, 6) over [δθ (foot), δp (base)].
         """
-        self._pre_event_P = self.P
+        self._flush_covariance()
+        if self.x.support_foot is not None:
+            self._count("support_switches")
         z = np.asarray(base_T_foot, dtype=float)
         cov = np.asarray(covariance, dtype=float) + self._kin_floor
         self._apply_switch(frame, z, cov)
@@ -403,8 +450,6 @@ class RigidBodyEkf:
         x = self.x
         z_rot, z_pos = z[:3, :3], z[:3, 3]
         rot = x.world_R_base
-        if x.support_foot is not None:
-            self._count("support_switches")
         x.world_R_foot = rot @ z_rot
         x.world_p_foot = x.world_p_base + rot @ z_pos
         x.support_foot = frame
@@ -433,27 +478,36 @@ class RigidBodyEkf:
         Returns:
             The update.
         """
-        self._pre_event_P = self.P
+        self._flush_covariance()
         z = np.asarray(base_T_foot, dtype=float)
         cov = np.asarray(covariance, dtype=float) + self._kin_floor
         result = self._apply_kinematics(z, cov)
         self._close_segment(("kinematics", z, cov))
         return result
 
-    def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
+    def kinematics_model(self, base_T_foot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residual ``y`` (6,) and Jacobian ``H`` (6, 21) of a kinematic foot pose.
+
+        ``y = [Log((R̂ᵀ R̂_s)ᵀ z_R); z_p - R̂ᵀ (r̂_s - r̂)]`` and ``y(x̂ ⊕ δx) ≈ y - H δx``
+        (module docstring).
+        """
         x = self.x
         rot, rot_s = x.world_R_base, x.world_R_foot
         pred_rot = rot.T @ rot_s
         pred_pos = rot.T @ (x.world_p_foot - x.world_p_base)
         y = np.empty(6)
-        y[:3] = _log_rot(pred_rot.T @ z[:3, :3])
-        y[3:] = z[:3, 3] - pred_pos
+        y[:3] = _log_rot(pred_rot.T @ base_T_foot[:3, :3])
+        y[3:] = base_T_foot[:3, 3] - pred_pos
         H = np.zeros((6, DIM))
         H[:3, TH] = -pred_rot.T
         H[:3, THS] = _I3
         H[3:, TH] = skew(pred_pos)
         H[3:, R] = -rot.T
         H[3:, RS] = rot.T
+        return y, H
+
+    def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
+        y, H = self.kinematics_model(z)
         return self._joseph("kinematics", y, H, cov, gate=math.inf)
 
     def _joseph(self, kind: str, y: np.ndarray, H: np.ndarray, cov: np.ndarray,
@@ -467,14 +521,16 @@ class RigidBodyEkf:
         accepted = d2 <= gate
         if accepted:
             K = np.linalg.solve(S, PHt.T).T
-            self._inject(K @ y)
+            self.retract(K @ y)
             IKH = self._eye - K @ H
             self.P = IKH @ self.P @ IKH.T + K @ cov @ K.T
             self.P = 0.5 * (self.P + self.P.T)
         self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
         return self.last_update
 
-    def _inject(self, dx: np.ndarray) -> None:
+    def retract(self, dx: npt.ArrayLike) -> None:
+        """Move the state by an error vector: ``x ← x̂ ⊕ δx`` (module docstring's errors)."""
+        dx = np.asarray(dx, dtype=float)
         x = self.x
         v_b = x.world_R_base.T @ x.world_v_base + dx[V]
         x.world_R_base = x.world_R_base @ _exp(dx[TH])
@@ -511,22 +567,55 @@ class RigidBodyEkf:
         b_T_f = np.eye(4) if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
         event = ("vision", t_capture_s, z, cov, b_T_f)
         if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self.x.t_s:
-            self._pre_event_P = self.P
-            result = self._apply_vision(z, cov, b_T_f)
+            self._flush_covariance()
+            result = self._apply_vision(t_capture_s, z, cov, b_T_f)
             self._close_segment(event)
             return result
         return self._replay(event)
 
-    def _apply_vision(self, z: np.ndarray, cov: np.ndarray, b_T_f: np.ndarray
-                      ) -> UpdateResult | None:
+    def _align(self, t_capture_s: float, z: np.ndarray, b_T_f: np.ndarray) -> None:
+        """Collect one alignment pair; fix ``v_T_w`` once enough are in (module docstring).
+
+        Pairs are keyed by capture time, so a replay that revisits one replaces it.
+        ``se3``: ``v_T_w = M_0 Ê_0⁻¹`` from the first pair (``M = z b_T_f⁻¹`` the vision
+        base pose, ``Ê`` the estimate at capture). ``yaw_position`` (the vision world taken
+        as gravity-aligned, as a visual-inertial odometry's is): the mean yaw offset
+        ``ψ = atan2(Σ sin ψ_k, Σ cos ψ_k)``, ``ψ_k = yaw(R_M,k R̂_kᵀ)``, and the mean
+        translation ``t = mean(p_M,k - Rz(ψ) p̂_k)``.
+        """
         x = self.x
-        if self.vision_world_T_world is None:
-            world_T_base = np.eye(4)
-            world_T_base[:3, :3] = x.world_R_base
-            world_T_base[:3, 3] = x.world_p_base
-            self.vision_world_T_world = z @ np.linalg.inv(b_T_f) @ np.linalg.inv(world_T_base)
-            self._count("vision_alignment")
-            return None
+        estimate = np.eye(4)
+        estimate[:3, :3] = x.world_R_base
+        estimate[:3, 3] = x.world_p_base
+        self._alignment_pairs[t_capture_s] = (z @ np.linalg.inv(b_T_f), estimate)
+        self._count("vision_alignment")
+        params = self.params
+        count = 1 if params.vision_alignment == "se3" else params.vision_alignment_count
+        if len(self._alignment_pairs) < count:
+            return
+        pairs = list(self._alignment_pairs.values())
+        if params.vision_alignment == "se3":
+            measured, est = pairs[0]
+            self.vision_world_T_world = measured @ np.linalg.inv(est)
+            return
+        offsets = [m[:3, :3] @ e[:3, :3].T for m, e in pairs]
+        yaw = math.atan2(sum(o[1, 0] for o in offsets), sum(o[0, 0] for o in offsets))
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        t = np.mean([m[:3, 3] - rz @ e[:3, 3] for m, e in pairs], axis=0)
+        aligned = np.eye(4)
+        aligned[:3, :3] = rz
+        aligned[:3, 3] = t
+        self.vision_world_T_world = aligned
+
+    def vision_base_pose(self, z: np.ndarray, cov: np.ndarray, b_T_f: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """A visual pose as a base pose in the world, and its covariance.
+
+        ``w_T_b = v_T_w⁻¹ z b_T_f⁻¹``, covariance over [δθ_b, δp_w] ``J Σ Jᵀ`` with
+        ``J = [[b_R_f, 0], [R [b_p_f]× b_R_f, v_R_wᵀ]]``.
+        """
+        assert self.vision_world_T_world is not None
         w_T_v = np.linalg.inv(self.vision_world_T_world)
         w_T_b = w_T_v @ z @ np.linalg.inv(b_T_f)
         b_R_f, b_p_f = b_T_f[:3, :3], b_T_f[:3, 3]
@@ -534,13 +623,27 @@ class RigidBodyEkf:
         J[:3, :3] = b_R_f
         J[3:, :3] = w_T_b[:3, :3] @ skew(b_p_f) @ b_R_f
         J[3:, 3:] = w_T_v[:3, :3]
-        noise = J @ cov @ J.T
+        return w_T_b, J @ cov @ J.T
+
+    def vision_model(self, world_T_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residual ``[Log(R̂ᵀ R_m); p_m - r̂]`` and Jacobian ``H`` (6, 21) of a base pose."""
+        x = self.x
         y = np.empty(6)
-        y[:3] = _log_rot(x.world_R_base.T @ w_T_b[:3, :3])
-        y[3:] = w_T_b[:3, 3] - x.world_p_base
+        y[:3] = _log_rot(x.world_R_base.T @ world_T_base[:3, :3])
+        y[3:] = world_T_base[:3, 3] - x.world_p_base
         H = np.zeros((6, DIM))
         H[:3, TH] = _I3
         H[3:, R] = _I3
+        return y, H
+
+    def _apply_vision(self, t_capture_s: float, z: np.ndarray, cov: np.ndarray,
+                      b_T_f: np.ndarray) -> UpdateResult | None:
+        if self.vision_world_T_world is None or t_capture_s in self._alignment_pairs:
+            if self.vision_world_T_world is None:
+                self._align(t_capture_s, z, b_T_f)
+            return None
+        w_T_b, noise = self.vision_base_pose(z, cov, b_T_f)
+        y, H = self.vision_model(w_T_b)
         result = self._joseph("vision", y, H, noise, gate=self._gate)
         self._count("vision_applied" if result.accepted else "vision_gated")
         return result
@@ -552,7 +655,7 @@ class RigidBodyEkf:
         if kind == "switch":
             self._apply_switch(event[1], event[2], event[3])
             return None
-        return self._apply_vision(event[2], event[3], event[4])
+        return self._apply_vision(event[1], event[2], event[3], event[4])
 
     def _replay(self, vision_event: tuple) -> UpdateResult | None:
         """Roll back to the capture time, apply the visual pose, re-apply what followed."""
@@ -564,13 +667,13 @@ class RigidBodyEkf:
             self._count("vision_older_than_buffer")
             return None
         self._count("vision_replays")
+        self._flush_covariance()
         old = list(segments)[index:]
         for _ in range(len(segments) - index):
             segments.pop()
         first = old[0]
-        # Close the open segment's noise so it can be replayed cheaply.
         if old[-1].q is None:
-            old[-1].q = self.P - old[-1].phi @ old[-1].start_P @ old[-1].phi.T
+            old[-1].q = np.zeros((DIM, DIM))
         self.x, self.P = first.start_state.copy(), first.start_P.copy()
         segments.append(_Segment(self.x.copy(), self.P.copy()))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
@@ -591,11 +694,8 @@ class RigidBodyEkf:
         return result
 
     def _replay_sample(self, sample: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        t_s, gyro, accel, omega_dot = sample
-        segment = self._segments[-1]
-        self.x, self.P = self._step(self.x, self.P, t_s, t_s - self.x.t_s, gyro, accel,
-                                    omega_dot, segment)
-        segment.samples.append(sample)
+        self._integrate(sample)
+        self._segments[-1].samples.append(sample)
 
     def _replay_segment(self, old: _Segment) -> None:
         x = self.x
@@ -615,7 +715,7 @@ class RigidBodyEkf:
         segment.duration_s, segment.phi, segment.q = old.duration_s, old.phi, old.q
 
     def _replay_event(self, event: tuple) -> UpdateResult | None:
-        self._pre_event_P = self.P
+        self._flush_covariance()
         result = self._apply_event(event)
         self._close_segment(event)
         return result
@@ -640,6 +740,7 @@ class RigidBodyEkf:
 
     def base_estimate(self) -> BaseEstimate:
         """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`."""
+        self._flush_covariance()
         x = self.x
         pose = np.eye(4)
         pose[:3, :3] = x.world_R_base
