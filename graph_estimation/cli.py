@@ -160,9 +160,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if figures["base_position_ate_m"] is not None:
         print(f"  base ATE {100 * figures['base_position_ate_m']:.2f} cm, yaw RMSE "
               f"{figures['base_yaw_rmse_deg']:.2f} deg")
-    skipped = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
-    if skipped:
-        print("  skipped or down-weighted: " + ", ".join(f"{k}={v}" for k, v in skipped.items()))
+    counts = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
+    if counts:
+        print("  diagnostics: " + ", ".join(f"{k}={v}" for k, v in counts.items()))
     if trajectory.info.get("interrupted"):
         print(f"  interrupted: the outputs hold the {len(trajectory)} keyframes processed")
         return EXIT_INTERRUPTED
