@@ -55,8 +55,8 @@ class ControllerGains:
         stabilise: whether the DCM feedback is on.
     """
 
-    dcm_gain: float = 0.6
-    max_offset_m: float = 0.05
+    dcm_gain: float = 3.0
+    max_offset_m: float = 0.08
     ik_iterations: int = 2
     ik_damping: float = 1e-8
     stabilise: bool = True

@@ -238,7 +238,7 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
     footsteps = plan_footsteps(gait, walk_duration, path, scen.height_m,
                                scen.footstep_arclengths(n_guess))
     pattern = walking_pattern(gait, footsteps, duration_s + 0.1, com0, dt_s=CONTROL_DT_S)
-    gains = ControllerGains(dcm_gain=1.0)
+    gains = ControllerGains()
     plan = plan_joints(pmodel, pattern, q_init, gains)
     stabiliser = Stabiliser(pattern, plan, gains)
     kd = float(-m.actuator_biasprm[0, 2])  # position servo: bias = -kp q - kv q̇
