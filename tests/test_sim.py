@@ -158,7 +158,10 @@ def test_truth_is_consistent_with_the_kinematics(walk_log: SensorLog) -> None:
             np.testing.assert_allclose(pose[:3, 3], truth.sole_position_m[frame][k], atol=0.005)
     # the CoM acceleration (Newton's law on the contact and push forces) integrates to the
     # CoM velocity (MuJoCo's subtree sensor): checked at the physics rate
-    fine = simulate("push", 4.0, seed=0, truth_rate_hz=1000.0).truth
+    fine = simulate("push", 4.5, seed=0, truth_rate_hz=1000.0).truth
+    pushed = np.linalg.norm(fine.external_force_n, axis=1) > 0
+    np.testing.assert_allclose(fine.t_s[pushed][[0, -1]], [3.0, 3.199], atol=1e-9)
+    np.testing.assert_allclose(fine.external_force_n[pushed] - [0.0, 100.0, 0.0], 0.0)
     dt = np.diff(fine.t_s)[:, None]
     acc = fine.com_acceleration_m_s2
     integrated = fine.com_velocity_m_s[0] + np.concatenate(
@@ -308,3 +311,10 @@ def test_shipped_logs_load(name: str) -> None:
     assert log.duration_s == pytest.approx(10.0, abs=0.01)
     assert np.median(np.diff(log.imu.t_s)) == pytest.approx(0.002)
     assert log.vision is not None and log.truth is not None
+
+
+def test_progress_is_reported() -> None:
+    seen: list[float] = []
+    simulate("stand", 0.5, seed=0, progress=seen.append)
+    assert seen[0] == 0.0 and seen[-1] == 1.0
+    assert len(seen) > 50 and all(b >= a for a, b in zip(seen, seen[1:]))
