@@ -251,7 +251,9 @@ class RigidBodyEkfParams:
             rejected and counted.
         vision_alignment: how the vision world is aligned to the estimator's:
             ``yaw_position`` (gravity-aligned vision world: yaw and translation averaged over
-            the first ``vision_alignment_count`` poses) or ``se3`` (from the first pose).
+            the first ``vision_alignment_count`` poses), ``se3`` (from the first pose), or
+            ``identity`` (the vision world is the estimator's world, e.g. a simulator whose
+            vision world is the true world and a filter started at the true pose).
         vision_alignment_count: poses averaged by ``yaw_position``.
         vision_delay_buffer_s: how far back the replay buffer reaches [s]; older visual
             measurements are skipped and counted.
@@ -293,8 +295,8 @@ class RigidBodyEkfParams:
         _non_negative(self, "kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                       "gyro_bias_from_standing_s", "standing_after_s",
                       "standing_foot_rotation_random_walk_rad_sqrt_s")
-        _check(self.vision_alignment in ("yaw_position", "se3"), self, "vision_alignment",
-               self.vision_alignment, "'yaw_position' or 'se3'")
+        _check(self.vision_alignment in ("yaw_position", "se3", "identity"), self,
+               "vision_alignment", self.vision_alignment, "'yaw_position', 'se3' or 'identity'")
         _check(isinstance(self.vision_alignment_count, int) and self.vision_alignment_count >= 1,
                self, "vision_alignment_count", self.vision_alignment_count, "an integer >= 1")
         _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",

@@ -41,7 +41,10 @@ distance of each update kept in :attr:`RigidBodyEkf.last_update`):
   estimated: by default yaw and translation averaged over the first
   ``vision_alignment_count`` poses against the estimate at their capture times (the
   vision world taken as gravity-aligned), or the full SE(3) from the first pose
-  (``vision_alignment='se3'``); those poses only align, then ``v_T_w`` is held fixed
+  (``vision_alignment='se3'``), or the identity when the vision world is known to be the
+  estimator's (``'identity'``: both start at the true pose, as in the simulator, whose
+  vision world is the world at t = 0); the aligning poses only align, then ``v_T_w`` is
+  held fixed
   (:meth:`RigidBodyEkf._align`). A drifting vision world is therefore not tracked.
   The measurement is turned into a base pose in the world
   and fused as ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance
@@ -155,6 +158,19 @@ class RigidBodyState:
                               self.accel_bias_m_s2.copy(), self.support_foot)
 
 
+def state_difference(a: RigidBodyState, b: RigidBodyState) -> np.ndarray:
+    """The error vector ``δx`` (21,) with ``b = a ⊕ δx`` (module docstring's errors)."""
+    dx = np.empty(DIM)
+    dx[V] = b.body_velocity_m_s - a.body_velocity_m_s
+    dx[TH] = _log_rot(a.world_R_base.T @ b.world_R_base)
+    dx[R] = b.world_p_base - a.world_p_base
+    dx[THS] = _log_rot(a.world_R_foot.T @ b.world_R_foot)
+    dx[RS] = b.world_p_foot - a.world_p_foot
+    dx[BG] = b.gyro_bias_rad_s - a.gyro_bias_rad_s
+    dx[BA] = b.accel_bias_m_s2 - a.accel_bias_m_s2
+    return dx
+
+
 @dataclass(frozen=True)
 class UpdateResult:
     """One measurement update (filterpy's habit).
@@ -252,7 +268,8 @@ class RigidBodyEkf:
         self.last_update: UpdateResult | None = None
         self.last_transition = np.eye(DIM)
         self.diagnostics: dict[str, int] = {}
-        self.vision_world_T_world: np.ndarray | None = None
+        self.vision_world_T_world: np.ndarray | None = (
+            np.eye(4) if params.vision_alignment == "identity" else None)
         self._alignment_pairs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gate = chi2_quantile(p.vision_gate_probability, 6)
         n = noise
@@ -364,7 +381,7 @@ class RigidBodyEkf:
         """Step the covariance over the samples integrated since the last step.
 
         With the mean rate ω̄ over the interval T and the state at
-        its start, ``A`` the error dynamics of the module docstring and ``G Q_c Gᵀ`` its
+        its midpoint, ``A`` the error dynamics of the module docstring and ``G Q_c Gᵀ`` its
         noise::
 
             Φ = I + A T + ½ (A T)²,    Q_d = G Q_c Gᵀ T,    Q = ½ (Φ Q_d Φᵀ + Q_d)
@@ -377,7 +394,11 @@ class RigidBodyEkf:
         if T <= 0.0:
             return
         omega = self._pending_omega / T
-        rot, v_b = self._pending_rot, self._pending_v_b
+        # Linearise at the interval's midpoint: with the start point, the change of b_v
+        # over T leaves a ½ [Δv]× T error in Φ as large as the second-order terms.
+        x = self.x
+        rot = self._pending_rot @ _exp(0.5 * T * omega)
+        v_b = 0.5 * (self._pending_v_b + x.world_R_base.T @ x.world_v_base)
         b_R_i, p = self._b_R_i, self._b_p_i
         w_skew = skew(omega)
         v_skew = skew(v_b)
@@ -450,15 +471,10 @@ class RigidBodyEkf:
         x = self.x
         z_rot, z_pos = z[:3, :3], z[:3, 3]
         rot = x.world_R_base
+        T = self.switch_jacobian(z)
         x.world_R_foot = rot @ z_rot
         x.world_p_foot = x.world_p_base + rot @ z_pos
         x.support_foot = frame
-        T = self._eye.copy()
-        T[THS, :] = 0.0
-        T[RS, :] = 0.0
-        T[THS, TH] = z_rot.T
-        T[RS, R] = _I3
-        T[RS, TH] = -rot @ skew(z_pos)
         noise = np.zeros((DIM, DIM))
         noise[THS, THS] = cov[:3, :3]
         noise[THS, RS] = cov[:3, 3:] @ rot.T
@@ -466,6 +482,20 @@ class RigidBodyEkf:
         noise[RS, RS] = rot @ cov[3:, 3:] @ rot.T
         self.P = T @ self.P @ T.T + noise
         self.P = 0.5 * (self.P + self.P.T)
+
+    def switch_jacobian(self, base_T_foot: np.ndarray) -> np.ndarray:
+        """``T = ∂δx'/∂δx`` (21, 21) of a foot re-initialisation from ``z = b_T_s``.
+
+        ``R_s' = R z_R``, ``r_s' = r + R z_p``.
+        Identity except the foot rows: ``δθ_s' = z_Rᵀ δθ``, ``δr_s' = δr - R̂ [z_p]× δθ``.
+        """
+        T = self._eye.copy()
+        T[THS, :] = 0.0
+        T[RS, :] = 0.0
+        T[THS, TH] = base_T_foot[:3, :3].T
+        T[RS, R] = _I3
+        T[RS, TH] = -self.x.world_R_base @ skew(base_T_foot[:3, 3])
+        return T
 
     def update_kinematics(self, base_T_foot: npt.ArrayLike, covariance: npt.ArrayLike
                           ) -> UpdateResult:
@@ -727,6 +757,14 @@ class RigidBodyEkf:
 
         ``δv_w = R̂ δv - R̂ [b_v]× δθ`` (from ``w = R b_v``); the other blocks are reordered.
         """
+        T = self.convention_jacobian()
+        return T @ self.P @ T.T
+
+    def convention_jacobian(self) -> np.ndarray:
+        """``∂[δθ, δp, δv_w, δb_a, δb_g]/∂δx`` (15, 21).
+
+        A reordering, and ``δv_w = R̂ δv - R̂ [b_v]× δθ``.
+        """
         x = self.x
         rot = x.world_R_base
         T = np.zeros((15, DIM))
@@ -736,7 +774,7 @@ class RigidBodyEkf:
         T[6:9, TH] = -rot @ skew(x.body_velocity_m_s)
         T[9:12, BA] = _I3
         T[12:15, BG] = _I3
-        return T @ self.P @ T.T
+        return T
 
     def base_estimate(self) -> BaseEstimate:
         """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`."""

@@ -1,0 +1,282 @@
+"""Stage 1 EKF: Jacobians against finite differences on the manifold, consistency on a known
+trajectory (gtsam.ScenarioRunner), delayed vision by replay against in-time processing."""
+
+import copy
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from graph_estimation.config import NoiseParams, RigidBodyEkfParams
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.estimator import InitialState
+from graph_estimation.rigid_body_ekf import (
+    DIM,
+    RigidBodyEkf,
+    chi2_quantile,
+    state_difference,
+)
+from graph_estimation.rotations import (
+    inverse_transform,
+    matrix_to_quat_wxyz,
+    so3_exp,
+    so3_log,
+    transform,
+)
+
+EPS = 1e-6
+JACOBIAN_ATOL = 1e-6
+FOOT = "foot"
+
+
+def _random_ekf(seed: int, buffer: bool = False) -> RigidBodyEkf:
+    rng = np.random.default_rng(seed)
+    base_T_imu = transform(so3_exp(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.1)
+    initial = InitialState(0.0, transform(so3_exp(rng.normal(size=3)), rng.normal(size=3)),
+                           rng.normal(size=3) * 0.3, True)
+    ekf = RigidBodyEkf(RigidBodyEkfParams(), NoiseParams(), base_T_imu, initial,
+                       gyro_bias_rad_s=rng.normal(size=3) * 0.01,
+                       accel_bias_m_s2=rng.normal(size=3) * 0.1, buffer_history=buffer)
+    z = transform(so3_exp(rng.normal(size=3) * 0.3), rng.normal(size=3) * 0.5)
+    ekf.set_support_foot(FOOT, z, np.eye(6) * 1e-4)
+    return ekf
+
+
+def _perturbed(ekf: RigidBodyEkf, dx: np.ndarray) -> RigidBodyEkf:
+    other = copy.deepcopy(ekf)
+    other.retract(dx)
+    return other
+
+
+def _numerical_jacobian(f, ekf: RigidBodyEkf, rows: int) -> np.ndarray:
+    jac = np.zeros((rows, DIM))
+    for i in range(DIM):
+        dx = np.zeros(DIM)
+        dx[i] = EPS
+        jac[:, i] = (f(_perturbed(ekf, dx)) - f(_perturbed(ekf, -dx))) / (2 * EPS)
+    return jac
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kinematics_jacobian_matches_finite_differences(seed):
+    ekf = _random_ekf(seed)
+    x = ekf.x
+    z = inverse_transform(transform(x.world_R_base, x.world_p_base)) @ transform(
+        x.world_R_foot, x.world_p_foot)
+    _, H = ekf.kinematics_model(z)
+    numerical = _numerical_jacobian(lambda e: -e.kinematics_model(z)[0], ekf, 6)
+    np.testing.assert_allclose(H, numerical, atol=JACOBIAN_ATOL)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_vision_jacobian_matches_finite_differences(seed):
+    ekf = _random_ekf(seed)
+    pose = transform(ekf.x.world_R_base, ekf.x.world_p_base)
+    _, H = ekf.vision_model(pose)
+    numerical = _numerical_jacobian(lambda e: -e.vision_model(pose)[0], ekf, 6)
+    np.testing.assert_allclose(H, numerical, atol=JACOBIAN_ATOL)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_switch_jacobian_matches_finite_differences(seed):
+    ekf = _random_ekf(seed)
+    z = transform(so3_exp([0.1, -0.2, 0.3]), [0.05, 0.1, -0.6])
+    T = ekf.switch_jacobian(z)
+
+    def foot_after_switch(e: RigidBodyEkf) -> np.ndarray:
+        rot_s = e.x.world_R_base @ z[:3, :3]
+        pos_s = e.x.world_p_base + e.x.world_R_base @ z[:3, 3]
+        nominal_rot = ekf.x.world_R_base @ z[:3, :3]
+        nominal_pos = ekf.x.world_p_base + ekf.x.world_R_base @ z[:3, 3]
+        return np.concatenate([so3_log(nominal_rot.T @ rot_s), pos_s - nominal_pos])
+
+    numerical = _numerical_jacobian(foot_after_switch, ekf, 6)
+    np.testing.assert_allclose(T[9:15], numerical, atol=JACOBIAN_ATOL)
+
+
+def test_convention_jacobian_matches_finite_differences():
+    ekf = _random_ekf(3)
+    T = ekf.convention_jacobian()
+
+    def convention(e: RigidBodyEkf) -> np.ndarray:
+        x, x0 = e.x, ekf.x
+        return np.concatenate([so3_log(x0.world_R_base.T @ x.world_R_base),
+                               x.world_p_base - x0.world_p_base,
+                               x.world_v_base - x0.world_v_base,
+                               x.accel_bias_m_s2 - x0.accel_bias_m_s2,
+                               x.gyro_bias_rad_s - x0.gyro_bias_rad_s])
+
+    np.testing.assert_allclose(T, _numerical_jacobian(convention, ekf, 15), atol=JACOBIAN_ATOL)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_transition_matches_finite_differences(seed):
+    """Φ of one covariance step over 10 IMU samples against perturbed mean propagations."""
+    rng = np.random.default_rng(seed)
+    ekf = _random_ekf(seed)
+    gyro = rng.normal(size=3) * 0.5
+    accel = rng.normal(size=3) + [0, 0, 9.81]
+    omega_dot = rng.normal(size=3)
+
+    def propagated(e: RigidBodyEkf) -> RigidBodyEkf:
+        e = copy.deepcopy(e)
+        for k in range(1, 11):
+            e.propagate(k * 1e-3, gyro, accel, omega_dot)
+        return e
+
+    nominal = propagated(ekf)
+    nominal.base_estimate()  # steps the covariance
+    phi = nominal.last_transition
+    numerical = np.zeros((DIM, DIM))
+    eps = 1e-5
+    for i in range(DIM):
+        dx = np.zeros(DIM)
+        dx[i] = eps
+        plus = propagated(_perturbed(ekf, dx)).x
+        minus = propagated(_perturbed(ekf, -dx)).x
+        numerical[:, i] = (state_difference(nominal.x, plus)
+                           - state_difference(nominal.x, minus)) / (2 * eps)
+    # Φ linearises over T = 10 ms with the inputs averaged: second-order in |ω| T.
+    np.testing.assert_allclose(phi, numerical, atol=2e-4)
+
+
+def test_chi2_quantile_and_bad_delay_mode():
+    assert chi2_quantile(0.999, 6) == pytest.approx(22.458, rel=0.01)
+    assert chi2_quantile(0.95, 3) == pytest.approx(7.815, rel=0.01)
+    with pytest.raises(InvalidParameter, match="delay_mode 'late': expected 'replay' or "
+                                               "'naive'"):
+        RigidBodyEkf(RigidBodyEkfParams(), NoiseParams(), np.eye(4),
+                     InitialState(0.0, np.eye(4), np.zeros(3), True), delay_mode="late")
+
+
+# ---- a known trajectory -------------------------------------------------------------------
+
+IMU_RATE_HZ = 200.0
+KIN_RATE_HZ = 100.0
+VISION_RATE_HZ = 10.0
+NOISE = NoiseParams(gyro_noise_density_rad_s_sqrt_hz=2e-3, accel_noise_density_m_s2_sqrt_hz=2e-2,
+                    gyro_bias_random_walk_rad_s2_sqrt_hz=1e-5,
+                    accel_bias_random_walk_m_s3_sqrt_hz=1e-4, vision_position_noise_m=0.01,
+                    vision_rotation_noise_rad=0.01, foot_position_random_walk_m_sqrt_s=1e-5,
+                    foot_rotation_random_walk_rad_sqrt_s=1e-5)
+KIN_SIGMA_ROT_RAD = 0.01
+KIN_SIGMA_POS_M = 0.005
+BIAS_SIGMA_GYRO = 0.005
+BIAS_SIGMA_ACCEL = 0.05
+
+
+def _scenario_run(seed: int, duration_s: float = 4.0, vision_delay_s: float | None = None,
+                  delay_mode: str = "replay", in_time: bool = False):
+    """Circle at 0.3 m/s with a fixed 'support foot'; returns (errors, covariances, ekf)."""
+    rng = np.random.default_rng(seed)
+    scenario = gtsam.ConstantTwistScenario(np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.0, 0.0]))
+    params = gtsam.PreintegrationParams.MakeSharedU(9.81)
+    runner = gtsam.ScenarioRunner(scenario, params, 1.0 / IMU_RATE_HZ,
+                                  gtsam.imuBias.ConstantBias())
+    true_bg = rng.normal(size=3) * BIAS_SIGMA_GYRO
+    true_ba = rng.normal(size=3) * BIAS_SIGMA_ACCEL
+    pose0 = scenario.pose(0.0).matrix()
+    initial = InitialState(0.0, pose0, scenario.velocity_n(0.0), True)
+    ekf_params = RigidBodyEkfParams(initial_rotation_sigma_rad=1e-3, initial_position_sigma_m=1e-3,
+                                    initial_velocity_sigma_m_s=1e-3,
+                                    initial_gyro_bias_sigma_rad_s=BIAS_SIGMA_GYRO,
+                                    initial_accel_bias_sigma_m_s2=BIAS_SIGMA_ACCEL,
+                                    kinematic_position_floor_m=0.0,
+                                    kinematic_rotation_floor_rad=0.0,
+                                    vision_alignment="identity")
+    ekf = RigidBodyEkf(ekf_params, NOISE, np.eye(4), initial, delay_mode=delay_mode,
+                       buffer_history=vision_delay_s is not None)
+    world_T_foot = transform(np.eye(3), [0.2, 0.1, -0.8])
+    kin_cov = np.diag([KIN_SIGMA_ROT_RAD ** 2] * 3 + [KIN_SIGMA_POS_M ** 2] * 3)
+    vision_cov = np.diag([NOISE.vision_rotation_noise_rad ** 2] * 3
+                         + [NOISE.vision_position_noise_m ** 2] * 3)
+    dt = 1.0 / IMU_RATE_HZ
+    sg = NOISE.gyro_noise_density_rad_s_sqrt_hz / math.sqrt(dt)
+    sa = NOISE.accel_noise_density_m_s2_sqrt_hz / math.sqrt(dt)
+    pending = []  # (arrival, capture, z)
+    errors, covariances = [], []
+    n = int(duration_s * IMU_RATE_HZ)
+    # Vision world = world, so the first pose aligns to (almost) identity.
+    for k in range(1, n + 1):
+        t = k * dt
+        gyro = runner.actualAngularVelocity(t) + true_bg + rng.normal(size=3) * sg
+        accel = runner.actualSpecificForce(t) + true_ba + rng.normal(size=3) * sa
+        ekf.propagate(t, gyro, accel)
+        true_pose = scenario.pose(t).matrix()
+        if k % int(IMU_RATE_HZ / KIN_RATE_HZ) == 0:
+            z = inverse_transform(true_pose) @ world_T_foot
+            z = transform(z[:3, :3] @ so3_exp(rng.normal(size=3) * KIN_SIGMA_ROT_RAD),
+                          z[:3, 3] + rng.normal(size=3) * KIN_SIGMA_POS_M)
+            if ekf.x.support_foot is None:
+                ekf.set_support_foot(FOOT, z, kin_cov)
+            else:
+                ekf.update_kinematics(z, kin_cov)
+        if vision_delay_s is not None and k % int(IMU_RATE_HZ / VISION_RATE_HZ) == 0:
+            rot = true_pose[:3, :3] @ so3_exp(rng.normal(size=3)
+                                              * NOISE.vision_rotation_noise_rad)
+            pos = true_pose[:3, 3] + rng.normal(size=3) * NOISE.vision_position_noise_m
+            pending.append((t if in_time else t + vision_delay_s, t, pos, rot))
+        while pending and pending[0][0] <= t + 1e-9:
+            _, capture, pos, rot = pending.pop(0)
+            ekf.update_vision(capture, pos, matrix_to_quat_wxyz(rot), vision_cov)
+        if k % int(IMU_RATE_HZ / KIN_RATE_HZ) == 0 and t > 1.0:
+            est = ekf.base_estimate()
+            e = np.concatenate([so3_log(est.world_T_base[:3, :3].T @ true_pose[:3, :3]),
+                                true_pose[:3, 3] - est.world_T_base[:3, 3]])
+            errors.append(e)
+            covariances.append(est.covariance[:6, :6])
+    return np.array(errors), np.array(covariances), ekf
+
+
+def _anees(errors: np.ndarray, covariances: np.ndarray) -> float:
+    return float(np.mean([e @ np.linalg.solve(P, e)
+                          for e, P in zip(errors, covariances, strict=True)]))
+
+
+ANEES_BAND_6DOF = (3.0, 10.0)
+"""Accepted average NEES of the 6-dof pose over seeds (expected 6): time-correlated errors
+make a single run's average noisy, so the band is wide but excludes gross over- or
+under-confidence."""
+
+
+def test_known_trajectory_converges_and_is_consistent():
+    anees = []
+    for seed in range(4):
+        errors, covariances, ekf = _scenario_run(seed, vision_delay_s=0.0, in_time=True)
+        position_rmse = float(np.sqrt(np.mean(np.sum(errors[:, 3:] ** 2, axis=1))))
+        assert position_rmse < 0.01, f"seed {seed}: position RMSE {position_rmse:.4f} m"
+        anees.append(_anees(errors, covariances))
+    mean = float(np.mean(anees))
+    assert ANEES_BAND_6DOF[0] < mean < ANEES_BAND_6DOF[1], f"ANEES {anees}"
+
+
+def test_replay_matches_in_time_processing_and_beats_naive():
+    in_time, _, ekf_in_time = _scenario_run(7, vision_delay_s=0.2, in_time=True)
+    replay, _, ekf_replay = _scenario_run(7, vision_delay_s=0.2, delay_mode="replay")
+    naive, _, _ = _scenario_run(7, vision_delay_s=0.2, delay_mode="naive")
+    # Same data, same final state (up to the bias correction replay leaves out).
+    np.testing.assert_allclose(ekf_replay.x.world_p_base, ekf_in_time.x.world_p_base, atol=2e-3)
+    rmse = {name: float(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1))))
+            for name, e in (("in_time", in_time), ("replay", replay), ("naive", naive))}
+    assert rmse["replay"] < 1.2 * rmse["in_time"] + 1e-3, rmse
+    assert rmse["naive"] > 1.15 * rmse["replay"], rmse
+    assert ekf_replay.diagnostics["vision_replays"] > 30
+
+
+def test_vision_outlier_is_gated_and_counted():
+    ekf = _random_ekf(4, buffer=False)
+    pose = transform(ekf.x.world_R_base, ekf.x.world_p_base)
+    quat = matrix_to_quat_wxyz(pose[:3, :3])
+    cov = np.eye(6) * 1e-4
+    count = RigidBodyEkfParams().vision_alignment_count
+    for k in range(count):  # these only align
+        assert ekf.update_vision(k * 1e-3, pose[:3, 3], quat, cov) is None
+    assert ekf.diagnostics["vision_alignment"] == count
+    np.testing.assert_allclose(ekf.vision_world_T_world, np.eye(4), atol=1e-9)
+    before = ekf.x.world_p_base.copy()
+    result = ekf.update_vision(1.0, pose[:3, 3] + [1.0, 0.0, 0.0], quat, cov)
+    assert result is not None and not result.accepted
+    assert result.mahalanobis ** 2 > chi2_quantile(0.999, 6)
+    np.testing.assert_array_equal(ekf.x.world_p_base, before)
+    assert ekf.diagnostics["vision_gated"] == 1
