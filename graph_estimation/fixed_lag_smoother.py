@@ -18,6 +18,12 @@ Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
 - the timestamps of the stance-foot keys (and of the vision alignment) are refreshed at
   every keyframe, so a long stance is not marginalised and updates stay small.
 - the marginal covariance is asked for once per keyframe, jointly for ``X, V, B``.
+- key timestamps are rounded down to blocks of ``marginalise_every_s`` (0.1 s), so keys
+  are marginalised ten at a time rather than at every update. In the updates between,
+  iSAM2 orders the keys of the new factors last, which puts the newest ``X, V, B`` in the
+  root clique: both the update and the marginal are then cheap (measured on the
+  simulator's 30 s ``straight`` log: 3.6 + 4.7 ms per keyframe without blocks). The
+  window therefore spans between ``lag_s`` and ``lag_s + marginalise_every_s``.
 
 Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
 """
@@ -25,6 +31,7 @@ Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -64,7 +71,10 @@ def isam2_params(params: SmootherParams) -> gtsam.ISAM2Params:
     isam.setRelinearizeThreshold(params.relinearize_threshold)
     isam.relinearizeSkip = params.relinearize_skip
     isam.findUnusedFactorSlots = True
-    isam.setFactorization(params.isam2_factorization)
+    factorization = params.isam2_factorization
+    if factorization == "auto":
+        factorization = "QR" if params.stance_model == "slip" else "CHOLESKY"
+    isam.setFactorization(factorization)
     return isam
 
 
@@ -135,7 +145,8 @@ class FixedLagSmoother:
         """
         if t_next_s is None:
             t_next_s = self.graph.newest_t_s + self.graph.period_s
-        return t_next_s - self.params.lag_s + self.params.window_margin_s
+        margin = self.params.window_margin_s + self.params.marginalise_every_s
+        return t_next_s - self.params.lag_s + margin
 
     def add_vision(self, t_capture_s: float, vision_T_frame: npt.ArrayLike,
                    covariance: npt.ArrayLike | None = None) -> None:
@@ -203,7 +214,13 @@ class FixedLagSmoother:
         self._pending = keep
 
     def _update(self, batch: FactorBatch) -> None:
-        self._smoother.update(batch.graph, batch.values, batch.timestamps)
+        block = self.params.marginalise_every_s
+        if block > 0:
+            stamps = {key: block * math.floor(t / block + 1e-9)
+                      for key, t in batch.timestamps.items()}
+        else:
+            stamps = batch.timestamps
+        self._smoother.update(batch.graph, batch.values, stamps)
 
     def _read(self, t_s: float) -> BaseEstimate:
         k = self.graph.k

@@ -77,6 +77,9 @@ class SmootherParams:
         vision_alignment_position_sigma_m: same for its translation [m].
         vision_time_tolerance_s: largest |capture time - keyframe time| a visual pose is
             attached with [s]; farther ones are refused and counted.
+        marginalise_every_s: key timestamps are rounded down to this block, so old keys
+            are marginalised a block at a time (``fixed_lag_smoother.py``) [s]; 0 rounds
+            nothing.
         window_margin_s: a measurement is added only if its keyframe stays at least this
             far inside the window after the update [s].
         initial_rotation_sigma_rad: prior σ of the first orientation [rad].
@@ -91,10 +94,11 @@ class SmootherParams:
             covariance) [m/s/√s].
         relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm).
         relinearize_skip: iSAM2 checks relinearisation every this many updates.
-        isam2_factorization: ``"QR"`` (default) or ``"CHOLESKY"``. With a 1 kHz IMU the
-            preintegrated rotation of one 10 ms keyframe has σ ~ 3 µrad next to foot
-            factors of σ ~ mm: iSAM2's Cholesky then reports an indeterminate system at
-            the first keyframes, QR does not.
+        isam2_factorization: ``"auto"`` (default), ``"CHOLESKY"`` or ``"QR"``. Auto is
+            Cholesky with the per-phase stance model (measured on the simulator's
+            ``straight`` log: same estimates, median update 2.3 ms against QR's 3.8 ms) and QR
+            with the slip model, whose chain of foot poses with σ ~ 0.1 mm per keyframe makes
+            iSAM2's Cholesky report an indeterminate system (synthetic walker, 1 kHz IMU).
         offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
@@ -112,16 +116,17 @@ class SmootherParams:
     vision_alignment_position_sigma_m: float = 1.0
     vision_time_tolerance_s: float = 0.0055
     window_margin_s: float = 0.03
+    marginalise_every_s: float = 0.1
     initial_rotation_sigma_rad: float = math.radians(0.1)
     initial_position_sigma_m: float = 0.001
     initial_velocity_sigma_m_s: float = 0.02
-    initial_accel_bias_sigma_m_s2: float = 0.1
-    initial_gyro_bias_sigma_rad_s: float = 0.01
+    initial_accel_bias_sigma_m_s2: float = 0.5
+    initial_gyro_bias_sigma_rad_s: float = 0.05
     gyro_bias_from_standing_s: float = 0.0
     integration_sigma_m_s: float = 1e-4
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
-    isam2_factorization: str = "QR"
+    isam2_factorization: str = "auto"
     offline_optimizer: str = "levenberg_marquardt"
     offline_max_iterations: int = 30
     offline_relative_error_tol: float = 1e-6
@@ -138,7 +143,7 @@ class SmootherParams:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise _fail(name, value, "a finite number > 0")
         for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
-                     "window_margin_s", "gyro_bias_from_standing_s"):
+                     "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise _fail(name, value, "a finite number >= 0")
@@ -154,13 +159,16 @@ class SmootherParams:
             raise _fail("stance_model", self.stance_model, f"one of {factors.STANCE_MODELS}")
         if self.vision_alignment not in VISION_ALIGNMENTS:
             raise _fail("vision_alignment", self.vision_alignment, f"one of {VISION_ALIGNMENTS}")
-        if self.isam2_factorization not in ("QR", "CHOLESKY"):
-            raise _fail("isam2_factorization", self.isam2_factorization, "'QR' or 'CHOLESKY'")
+        if self.isam2_factorization not in ("auto", "QR", "CHOLESKY"):
+            raise _fail("isam2_factorization", self.isam2_factorization,
+                        "'auto', 'QR' or 'CHOLESKY'")
         if self.offline_optimizer not in OFFLINE_OPTIMIZERS:
             raise _fail("offline_optimizer", self.offline_optimizer,
                         f"one of {OFFLINE_OPTIMIZERS}")
-        if self.window_margin_s >= self.lag_s:
-            raise _fail("window_margin_s", self.window_margin_s, f"below lag_s ({self.lag_s})")
+        if self.window_margin_s + self.marginalise_every_s >= self.lag_s:
+            raise _fail("window_margin_s", self.window_margin_s,
+                        f"plus marginalise_every_s ({self.marginalise_every_s}) below lag_s "
+                        f"({self.lag_s})")
 
 
 @dataclass(frozen=True, slots=True)

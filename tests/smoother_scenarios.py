@@ -106,8 +106,8 @@ def noise_params(imu_rate_hz: float = 1000.0, accel_sigma: float = 0.01,
 
     return NoiseParams(gyro_noise_density_rad_s_sqrt_hz=gyro_sigma / np.sqrt(imu_rate_hz),
                        accel_noise_density_m_s2_sqrt_hz=accel_sigma / np.sqrt(imu_rate_hz),
-                       gyro_bias_random_walk_rad_s2_sqrt_hz=1e-5,
-                       accel_bias_random_walk_m_s3_sqrt_hz=1e-4, encoder_noise_rad=0.0,
+                       gyro_bias_random_walk_rad_s2_sqrt_hz=2e-4,
+                       accel_bias_random_walk_m_s3_sqrt_hz=3e-3, encoder_noise_rad=0.0,
                        vision_position_noise_m=0.01, vision_rotation_noise_rad=0.01)
 
 

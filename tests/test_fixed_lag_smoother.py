@@ -117,8 +117,9 @@ def test_window_and_factor_slots_stay_bounded() -> None:
     smoother, _ = run_fixed_lag(scenario, params=params, noise=noise_params(imu_rate_hz=200.0))
     isam = smoother._smoother.getISAM2()
     keys = smoother._smoother.getLinearizationPoint().size()
-    # 0.5 s of keyframes (X, V, B) + the feet + the alignment, with one keyframe of slack.
-    assert keys <= 3 * 52 + 4
+    # 0.5 s of keyframes (X, V, B), plus up to one marginalisation block (0.1 s) and one
+    # keyframe of slack, plus the feet and the alignment.
+    assert keys <= 3 * (50 + 10 + 2) + 4
     assert isam.getFactorsUnsafe().size() < 600
 
 
