@@ -317,4 +317,22 @@ def test_progress_is_reported() -> None:
     seen: list[float] = []
     simulate("stand", 0.5, seed=0, progress=seen.append)
     assert seen[0] == 0.0 and seen[-1] == 1.0
-    assert len(seen) > 50 and all(b >= a for a, b in zip(seen, seen[1:]))
+    assert len(seen) > 50 and all(b >= a for a, b in zip(seen, seen[1:], strict=False))
+
+
+def test_vision_outliers_drift_and_dropouts() -> None:
+    rng = np.random.default_rng(4)
+    n = 3000
+    t = np.arange(n) / 30.0
+    position = np.zeros((n, 3))
+    rotation = np.repeat(np.eye(3)[None], n, axis=0)
+    model = sn.VisionNoise(position_noise_m=0.0, rotation_noise_rad=0.0, dropout_probability=0.1,
+                           outlier_probability=0.05, drift_position_m_sqrt_s=0.01)
+    out = sn.vision_measurements(rng, t, position, rotation, model)
+    assert out["t_capture_s"].size == pytest.approx(0.9 * n, rel=0.05)
+    assert out["outlier"].mean() == pytest.approx(0.05, abs=0.015)
+    jump = np.linalg.norm(out["position_m"] - out["drift_position_m"], axis=1)
+    np.testing.assert_allclose(jump[out["outlier"]], model.outlier_position_m)
+    np.testing.assert_allclose(jump[~out["outlier"]], 0.0, atol=1e-12)
+    # random walk of the vision world: spread ~ 0.01 m/sqrt(s) * sqrt(100 s)
+    assert 0.02 < np.abs(out["drift_position_m"][-1]).max() < 0.5
