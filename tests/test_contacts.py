@@ -1,0 +1,120 @@
+"""Contact front-end: Schmitt trigger, confidence, support foot, CoP/ZMP, gyro differentiator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from graph_estimation.config import ContactParams
+from graph_estimation.contacts import (
+    ContactDetector,
+    GyroDifferentiator,
+    SchmittTrigger,
+    combined_zmp,
+    contact_confidence,
+    cop_from_fsr,
+    cop_from_wrench,
+)
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.rotations import so3_exp, transform
+
+
+def test_schmitt_trigger_hysteresis_and_dwell():
+    trigger = SchmittTrigger(150.0, 120.0, 0.010)
+    assert trigger.update(0.000, 10.0) is False
+    assert trigger.update(0.005, 160.0) is False  # above make, not yet for 10 ms
+    assert trigger.update(0.010, 155.0) is False
+    assert trigger.update(0.015, 160.0) is True  # 10 ms above make
+    assert trigger.update(0.020, 130.0) is True  # inside the band: keeps its state
+    assert trigger.update(0.025, 100.0) is True  # below break, dwell starts
+    assert trigger.update(0.030, 125.0) is True  # back in the band: dwell reset
+    assert trigger.update(0.035, 100.0) is True
+    assert trigger.update(0.045, 100.0) is False
+
+
+def test_schmitt_trigger_first_sample_sets_state_and_bad_thresholds():
+    assert SchmittTrigger(150.0, 120.0, 0.01).update(0.0, 300.0) is True
+    with pytest.raises(InvalidParameter, match="break threshold 150.0 N must be below the "
+                                               "make threshold 120.0 N"):
+        SchmittTrigger(120.0, 150.0, 0.01)
+
+
+def test_contact_confidence_is_a_smooth_step():
+    make, brk = 150.0, 120.0
+    assert contact_confidence(0.0, make, brk) == 0.0
+    assert contact_confidence(500.0, make, brk) == 1.0
+    assert contact_confidence(135.0, make, brk) == pytest.approx(0.5)
+    values = contact_confidence(np.linspace(0, 300, 50), make, brk)
+    assert np.all(np.diff(values) >= 0)
+
+
+def test_support_foot_rule():
+    detector = ContactDetector(("l", "r"), ContactParams(min_switch_time_s=0.0), 33.08, 9.81)
+    assert detector.make_threshold_n == pytest.approx(150.0)
+    detector.observe("l", 0.0, 200.0)
+    detector.observe("r", 0.0, 250.0)
+    state = detector.decide()
+    assert state.support_foot == "r" and state.double_support and not state.switched
+    detector.observe("r", 0.01, 200.0)
+    detector.observe("l", 0.01, 300.0)
+    assert detector.decide().support_foot == "r"  # double support: no switch
+    detector.observe("r", 0.02, 50.0)
+    state = detector.decide()
+    assert state.support_foot == "l" and state.switched and state.stance_feet == ("l",)
+    assert not detector.decide().switched
+    with pytest.raises(InvalidParameter, match="unknown foot 'x'"):
+        detector.observe("x", 0.0, 1.0)
+
+
+def test_cop_from_wrench_recovers_a_point_force():
+    point = np.array([0.03, -0.02, 0.0])
+    force = np.array([5.0, -3.0, 400.0])
+    wrench = np.concatenate([force, np.cross(point, force)])
+    np.testing.assert_allclose(cop_from_wrench(wrench), point, atol=1e-12)
+    # The same force measured by a sensor 4 cm above the sole, rotated 90° about z.
+    sole_p_sensor = np.array([0.01, 0.0, 0.04])
+    sole_R_sensor = so3_exp([0.0, 0.0, math.pi / 2])
+    force_s = sole_R_sensor.T @ force
+    torque_s = sole_R_sensor.T @ np.cross(point - sole_p_sensor, force)
+    cop = cop_from_wrench(np.concatenate([force_s, torque_s]), sole_p_sensor, sole_R_sensor)
+    np.testing.assert_allclose(cop, point, atol=1e-12)
+    np.testing.assert_array_equal(cop_from_wrench(np.zeros(6)), np.zeros(3))
+
+
+def test_cop_from_fsr_is_the_weighted_mean():
+    cells = np.array([[0.1, 0.05, 0], [0.1, -0.05, 0], [-0.1, 0.05, 0], [-0.1, -0.05, 0]])
+    np.testing.assert_allclose(cop_from_fsr([10, 10, 10, 10], cells), [0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(cop_from_fsr([30, 10, 0, -5], cells), [0.1, 0.025, 0.0])
+
+
+def test_combined_zmp_and_normal_force():
+    left = transform(np.eye(3), [0.0, 0.1, 0.0])
+    right = transform(so3_exp([0.0, 0.0, 0.3]), [0.2, -0.1, 0.05])
+    zmp, fn = combined_zmp([left, right], [np.zeros(3), np.array([0.02, 0.0, 0.0])],
+                           [np.array([0, 0, 300.0]), np.array([0, 0, 100.0])])
+    right_cop = right[:3, :3] @ [0.02, 0, 0] + right[:3, 3]
+    np.testing.assert_allclose(zmp, (300 * left[:3, 3] + 100 * right_cop) / 400)
+    assert fn == pytest.approx(400.0)
+    _, fn_air = combined_zmp([left, right], [np.zeros(3)] * 2, [np.zeros(3)] * 2)
+    assert fn_air == 0.0
+
+
+GYRO_RATE_HZ = 1000.0
+CUTOFF_HZ = 10.0
+
+
+def test_gyro_differentiator_ramp_and_sinusoid():
+    diff = GyroDifferentiator(CUTOFF_HZ)
+    dt = 1.0 / GYRO_RATE_HZ
+    slope = np.array([0.5, -1.0, 2.0])
+    for k in range(500):
+        out = diff.update(k * dt, slope * k * dt)
+    np.testing.assert_allclose(out, slope, rtol=1e-6)  # a ramp: exact after settling
+    # A 1 Hz sinusoid: amplitude of the derivative within 1% (|H| = 1/sqrt(1 + (f/fc)²)).
+    diff = GyroDifferentiator(CUTOFF_HZ)
+    t = np.arange(0, 4, dt)
+    omega = np.sin(2 * np.pi * t)
+    est = np.array([diff.update(ti, [w, 0, 0])[0] for ti, w in zip(t, omega, strict=True)])
+    amplitude = np.abs(est[t > 2]).max()
+    expected = 2 * np.pi / math.sqrt(1 + (1.0 / CUTOFF_HZ) ** 2)
+    assert amplitude == pytest.approx(expected, rel=0.01)
