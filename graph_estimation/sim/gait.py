@@ -296,13 +296,15 @@ def walking_pattern(params: GaitParameters, footsteps: list[Footstep], duration_
     com = np.empty((n, 3))
     vel = np.empty((n, 3))
     acc = np.empty((n, 3))
-    for axis in (0, 1):
-        x = np.array([com_start_m[axis], 0.0, 0.0])
-        ref = zmp_ext[:, axis]
-        for i in range(n):
-            com[i, axis], vel[i, axis], acc[i, axis] = x
-            u = -(k @ x)[0] + f @ ref[i + 1:i + 1 + n_prev]
-            x = a @ x + b[:, 0] * u
+    # preview term Σ_j f_j p_ref[i + j] for every i, both axes at once
+    previewed = np.stack([np.correlate(zmp_ext[1:, axis], f, mode="valid")[:n]
+                          for axis in (0, 1)], axis=1)
+    closed = a - b @ k
+    x = np.zeros((3, 2))
+    x[0] = com_start_m[:2]
+    for i in range(n):
+        com[i, :2], vel[i, :2], acc[i, :2] = x
+        x = closed @ x + b * previewed[i]
     # Vertical: a smoothed support height plus the CoM height.
     ground = zmp_ext[:n, 2]
     width = max(1, int(round(0.4 / dt_s)))

@@ -148,35 +148,36 @@ def _contact_wrenches(walker: Walker, force6: np.ndarray
     m, d = walker.model, walker.data
     wrench = np.zeros((2, 6))
     fsr = np.zeros((2, FSR_POSITIONS_M.shape[0]))
-    total = np.zeros(3)
-    if d.ncon == 0:
-        return wrench, fsr, total
+    n = d.ncon
+    if n == 0:
+        return wrench, fsr, np.zeros(3)
     geom = d.contact.geom
-    frames = d.contact.frame
+    # which foot each contact touches, and whether the sole is geom2 (the force MuJoCo
+    # reports is the one geom1 exerts on geom2, along the normal from geom1 to geom2)
+    foot_of = walker.geom_foot
+    foot2 = foot_of[geom[:, 1]]
+    foot = np.where(foot2 >= 0, foot2, foot_of[geom[:, 0]])
+    sign = np.where(foot2 >= 0, 1.0, -1.0)
+    local = np.empty((n, 3))
+    for i in range(n):
+        mujoco.mj_contactForce(m, d, i, force6)
+        local[i] = force6[:3]
+    frames = d.contact.frame.reshape(n, 3, 3)  # rows: normal, tangent, tangent
+    forces = np.einsum("nji,nj->ni", frames, local) * sign[:, None]
+    forces[foot < 0] = 0.0
     points = d.contact.pos
-    for foot, sole in enumerate(walker.sole_geoms):
-        rows = np.flatnonzero((geom[:, 0] == sole) | (geom[:, 1] == sole))
-        if rows.size == 0:
+    for f in (0, 1):
+        rows = foot == f
+        if not rows.any():
             continue
-        forces = np.empty((rows.size, 3))
-        for j, i in enumerate(rows):
-            mujoco.mj_contactForce(m, d, int(i), force6)
-            # contact frame rows: normal (geom1 -> geom2), two tangents; the force is the
-            # one geom1 exerts on geom2
-            sign = 1.0 if geom[i, 1] == sole else -1.0
-            forces[j] = sign * (frames[i].reshape(3, 3).T @ force6[:3])
-        body = walker.sole_bodies[foot]
+        body = walker.sole_bodies[f]
         rot = d.xmat[body].reshape(3, 3)
         r = (points[rows] - d.xpos[body]) @ rot
-        f = forces @ rot
-        total += forces.sum(axis=0)
-        wrench[foot, :3] = f.sum(axis=0)
-        wrench[foot, 3] = (r[:, 1] * f[:, 2] - r[:, 2] * f[:, 1]).sum()
-        wrench[foot, 4] = (r[:, 2] * f[:, 0] - r[:, 0] * f[:, 2]).sum()
-        wrench[foot, 5] = (r[:, 0] * f[:, 1] - r[:, 1] * f[:, 0]).sum()
-        normal = np.maximum(f[:, 2], 0.0)
-        fsr[foot] = normal @ sn.fsr_weights(r[:, :2], FSR_POSITIONS_M)
-    return wrench, fsr, total
+        fs = forces[rows] @ rot
+        wrench[f, :3] = fs.sum(axis=0)
+        wrench[f, 3:] = np.cross(r, fs).sum(axis=0)
+        fsr[f] = np.maximum(fs[:, 2], 0.0) @ sn.fsr_weights(r[:, :2], FSR_POSITIONS_M)
+    return wrench, fsr, forces.sum(axis=0)
 
 
 def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: str = "nao",

@@ -225,7 +225,10 @@ class Walker:
         leg_dof: dof addresses of :data:`LEG_JOINTS`.
         sole_bodies: body ids of :data:`FOOT_FRAMES`.
         sole_geoms: geom ids of the sole boxes.
+        base_body: body id of the pelvis (the floating base).
         torso_body: body the push is applied to.
+        imu_site: site of the IMU sensors.
+        geom_foot: per geom, the foot (0 left, 1 right) whose sole it is, else -1.
     """
 
     model: mujoco.MjModel
@@ -237,6 +240,7 @@ class Walker:
     base_body: int
     torso_body: int
     imu_site: int
+    geom_foot: np.ndarray
 
 
 def build_walker(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0,
@@ -246,17 +250,21 @@ def build_walker(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000
     model = spec.compile()
     data = mujoco.MjData(model)
     jid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in LEG_JOINTS]
+    sole_geoms = tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_box")
+                       for f in FOOT_FRAMES)
+    geom_foot = np.full(model.ngeom, -1, dtype=int)
+    geom_foot[list(sole_geoms)] = [0, 1]
     return Walker(
         model=model, data=data,
         leg_qpos=np.array([model.jnt_qposadr[j] for j in jid]),
         leg_dof=np.array([model.jnt_dofadr[j] for j in jid]),
         sole_bodies=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f)
                           for f in FOOT_FRAMES),  # type: ignore[arg-type]
-        sole_geoms=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_box")
-                         for f in FOOT_FRAMES),  # type: ignore[arg-type]
+        sole_geoms=sole_geoms,  # type: ignore[arg-type]
         base_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, BASE_FRAME),
         torso_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso_2_link"),
         imu_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "imu_site"),
+        geom_foot=geom_foot,
     )
 
 
