@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.estimator import OnlineCascade
 from graph_estimation.log import SensorLog
+from graph_estimation.measurements import Measurement
 from graph_estimation.trajectory import Trajectory
 
 Progress = Callable[[float], None] | None
@@ -62,7 +64,8 @@ ESTIMATORS: dict[str, EstimatorSpec] = {spec.name: spec for spec in (
 
 
 def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | None = None,
-                  progress: Progress = None) -> Trajectory:
+                  progress: Progress = None,
+                  measurements: Iterable[Measurement] | None = None) -> Trajectory:
     """Run the estimator called ``name`` over ``log``.
 
     Args:
@@ -71,6 +74,8 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
         lag_s: the fixed-lag smoother's lag [s] (None: its default).
         progress: called with the fraction done.
+        measurements: for an online estimator, what to feed instead of the log's samples in
+            arrival order (e.g. a stream with injected faults).
 
     Returns:
         The trajectory, with ``info`` naming the estimator and its wall-clock runtime
@@ -92,30 +97,50 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         trajectory = smooth_offline(log, config, use_vision=use_vision)
         trajectory = dataclasses.replace(trajectory, info={**trajectory.info, **info})
     else:
-        from graph_estimation.guard import GuardedCascade
         from graph_estimation.replay import run_online
 
-        cascade = GuardedCascade(_build_online(name, log, config, use_vision, lag_s),
-                                 n_joints=len(log.encoders.joint_names))
-        trajectory = run_online(cascade, log, progress=progress, info=info)
+        cascade = build_online_cascade(name, log, config, lag_s)
+        trajectory = run_online(cascade, log, progress=progress, info=info,
+                                measurements=measurements)
     runtime = time.perf_counter() - tic
     info = {**trajectory.info, "runtime_s": runtime,
             "realtime_factor": log.duration_s / runtime if runtime > 0 else float("inf")}
     return dataclasses.replace(trajectory, info=info)
 
 
-def _build_online(name: str, log: SensorLog, config: Any, use_vision: bool,
-                  lag_s: float | None) -> Any:
+def build_online_cascade(name: str, log: SensorLog, config: Any = None,
+                         lag_s: float | None = None) -> OnlineCascade:
+    """The online estimator called ``name``, set up for ``log``, behind the input guard.
+
+    Args:
+        name: a causal key of :data:`ESTIMATORS`.
+        log: the log whose static information (robot, frames, extrinsics) to use.
+        config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
+        lag_s: the fixed-lag smoother's lag [s] (None: its default).
+
+    Raises:
+        InvalidParameter: an unknown or offline name.
+    """
+    from graph_estimation.guard import GuardedCascade
+
+    if name not in ESTIMATORS or not ESTIMATORS[name].causal:
+        raise InvalidParameter(f"'{name}' is not an online estimator; online ones: "
+                               f"{', '.join(n for n, s in ESTIMATORS.items() if s.causal)}")
+    use_vision = ESTIMATORS[name].uses_vision and log.vision is not None
+    cascade: OnlineCascade
     if name.startswith("ekf"):
         from graph_estimation.ekf_cascade import EkfCascade
 
         delay_mode = "naive" if name == "ekf-naive" else "replay"
-        return EkfCascade.from_log(log, config, delay_mode=delay_mode, use_vision=use_vision)
-    if name.startswith("smoother-online"):
+        cascade = EkfCascade.from_log(log, config, delay_mode=delay_mode, use_vision=use_vision)
+    elif name.startswith("smoother-online"):
         from graph_estimation.smoother_cascade import SmootherCascade
 
         options = {} if lag_s is None else {"lag_s": lag_s}
-        return SmootherCascade.from_log(log, config, use_vision=use_vision, **options)
-    from graph_estimation.peers import GtsamLeggedPeer
+        cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, **options)
+    else:
+        from graph_estimation.peers import GtsamLeggedPeer
 
-    return GtsamLeggedPeer.from_log(log, config, variant=name.removeprefix("gtsam-legged-"))
+        cascade = GtsamLeggedPeer.from_log(log, config,
+                                           variant=name.removeprefix("gtsam-legged-"))
+    return GuardedCascade(cascade, n_joints=len(log.encoders.joint_names))

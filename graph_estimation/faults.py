@@ -14,13 +14,28 @@ the fault ends until the error is back to its pre-fault level.
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log import FootStream, SensorLog, VisionStream
-from graph_estimation.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix, so3_exp
+from graph_estimation.measurements import (
+    EncoderSample,
+    FootSample,
+    ImuSample,
+    Measurement,
+    VisionSample,
+    arrival_order,
+)
+from graph_estimation.rotations import (
+    interpolate_vectors,
+    matrix_to_quat_wxyz,
+    quat_wxyz_to_matrix,
+    so3_exp,
+)
 
 
 def _window(t_s: np.ndarray, start_s: float, duration_s: float) -> np.ndarray:
@@ -179,3 +194,148 @@ def recovery(t_s: np.ndarray, error: np.ndarray, fault_start_s: float, fault_end
         if t_s[-1] >= t_s[i] + hold_s and good[held].all():
             return Recovery(baseline, peak, float(max(t_s[i] - fault_end_s, 0.0)))
     return Recovery(baseline, peak, None)
+
+
+def corrupted_stream(log: SensorLog, start_s: float, duration_s: float = 1.0, every: int = 7,
+                     seed: int = 0) -> Iterator[Measurement]:
+    """``arrival_order(log)`` with bad samples mixed in during the window, for the online guard.
+
+    In the window, every ``every``-th sample is followed by a corrupted copy of itself: a NaN
+    (IMU, foot, encoder), a duplicate with the same timestamp, a sample from 50 ms in the
+    past, or a visual pose with a non-unit quaternion; which one is drawn at random.
+    """
+    rng = np.random.default_rng(seed)
+    t0 = float(log.imu.t_s[0])
+    for index, m in enumerate(arrival_order(log)):
+        yield m
+        in_window = t0 + start_s <= m.t_arrival_s < t0 + start_s + duration_s
+        if not in_window or index % every:
+            continue
+        kind = rng.integers(3)
+        if isinstance(m, VisionSample):
+            yield dataclasses.replace(m, quat_wxyz=2.0 * m.quat_wxyz)
+        elif kind == 0:
+            field = {ImuSample: "gyro_rad_s", EncoderSample: "position_rad",
+                     FootSample: "wrench"}[type(m)]
+            value = getattr(m, field)
+            if value is not None:
+                yield dataclasses.replace(m, **{field: np.full_like(value, np.nan)})
+        elif kind == 1:
+            yield m
+        else:
+            yield dataclasses.replace(m, t_s=m.t_s - 0.05)
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One named fault on a base log.
+
+    Attributes:
+        name: short name for tables.
+        description: what happens.
+        scenario: the simulator scenario of the base log.
+        start_s: when the fault begins, from the log's start [s].
+        duration_s: how long it lasts [s] (inf: to the end).
+        inject: makes the faulted log from the base log, or None for a stream fault.
+        stream: makes the faulted measurement stream, or None.
+    """
+
+    name: str
+    description: str
+    scenario: str
+    start_s: float
+    duration_s: float
+    inject: Callable[[SensorLog], SensorLog] | None = None
+    stream: Callable[[SensorLog], Iterator[Measurement]] | None = None
+
+
+FAULT_LOG_DURATION_S = 20.0
+"""Length of the simulated base logs of :data:`FAULT_CASES` [s]."""
+
+
+def _left(log: SensorLog) -> str:
+    return log.feet[0].frame
+
+
+FAULT_CASES: tuple[FaultCase, ...] = (
+    FaultCase("none", "no fault (reference)", "straight", 8.0, 0.0, inject=lambda log: log),
+    FaultCase("imu_gap", "no IMU samples for 100 ms", "straight", 8.0, 0.1,
+              inject=lambda log: imu_gap(log, 8.0, 0.1)),
+    FaultCase("encoder_gap", "no encoder samples for 0.5 s", "straight", 8.0, 0.5,
+              inject=lambda log: encoder_gap(log, 8.0, 0.5)),
+    FaultCase("dead_foot", "left foot sensor silent for 2 s", "straight", 8.0, 2.0,
+              inject=lambda log: dead_foot_sensor(log, _left(log), 8.0, 2.0)),
+    FaultCase("vision_outage", "no visual pose for 10 s", "straight", 4.0, 10.0,
+              inject=lambda log: vision_outage(log, 4.0, 10.0)),
+    FaultCase("vision_never", "vision never comes", "straight", 0.0, math.inf,
+              inject=lambda log: vision_outage(log, 0.0, math.inf)),
+    FaultCase("vision_too_late", "poses of 2 s arrive 1.5 s late (beyond the lag)", "straight",
+              8.0, 2.0, inject=lambda log: vision_extra_delay(log, 8.0, 2.0, 1.5)),
+    FaultCase("vision_jitter", "arrivals jittered by up to 100 ms (reordered)", "straight",
+              0.0, math.inf, inject=lambda log: vision_jitter(log, 0.1)),
+    FaultCase("clock_offset", "encoder clock 20 ms ahead of the IMU", "straight", 0.0,
+              math.inf, inject=lambda log: clock_offset(log, "encoders", 0.02)),
+    FaultCase("vision_jump", "visual poses jump 0.5 m / 30 deg for 0.5 s", "straight", 8.0,
+              0.5, inject=lambda log: vision_jump(log, 8.0, 0.5)),
+    FaultCase("false_contact", "left foot reads half the weight for 0.2 s", "straight", 8.1,
+              0.2, inject=lambda log: false_contact(log, _left(log), 8.1, 0.2)),
+    FaultCase("corrupt_stream", "NaN, duplicate, backwards samples for 1 s", "straight", 8.0,
+              1.0, stream=lambda log: corrupted_stream(log, 8.0, 1.0)),
+    FaultCase("slip", "the stance foot slides on a low-friction patch", "slip", 0.0, math.inf,
+              inject=lambda log: log),
+    FaultCase("push", "100 N pushes on the torso every 4 s", "push", 3.0, math.inf,
+              inject=lambda log: log),
+)
+"""The fault-injection suite (tests and ``scripts/fault_table.py``)."""
+
+
+@dataclass(frozen=True)
+class FaultOutcome:
+    """What one estimator did through one fault.
+
+    Attributes:
+        case: the fault's name.
+        estimator: the estimator's name.
+        keyframes: estimates produced; ``finite``: whether all were finite.
+        expected_keyframes: encoder samples in the (faulted) input.
+        baseline_m, peak_m: position error before the fault (median) and its peak after [m].
+        recovery_s: from the fault's end until the error is back near the baseline [s].
+        diagnostics: the cascade's counts of what it skipped or down-weighted.
+    """
+
+    case: str
+    estimator: str
+    keyframes: int
+    expected_keyframes: int
+    finite: bool
+    baseline_m: float
+    peak_m: float
+    recovery_s: float | None
+    diagnostics: Mapping[str, int]
+
+
+RECOVERY_TOLERANCE_M = 0.01
+"""Back within 1 cm of the pre-fault median error counts as recovered."""
+
+
+def run_fault_case(case: FaultCase, base_log: SensorLog, estimator: str) -> FaultOutcome:
+    """Run ``estimator`` through ``case`` on ``base_log`` and measure the outcome."""
+    from graph_estimation.estimators import run_estimator
+
+    log = case.inject(base_log) if case.inject is not None else base_log
+    stream = case.stream(base_log) if case.stream is not None else None
+    trajectory = run_estimator(estimator, log, measurements=stream)
+    truth = log.truth
+    assert truth is not None and truth.base_position_m is not None
+    true_p = interpolate_vectors(truth.t_s, truth.base_position_m, trajectory.t_s)
+    error = np.linalg.norm(trajectory.base_position_m - true_p, axis=1)
+    finite = bool(np.isfinite(trajectory.base_position_m).all()
+                  and np.isfinite(trajectory.base_rotation).all())
+    t0 = float(log.imu.t_s[0])
+    end = t0 + case.start_s + case.duration_s
+    outcome = recovery(trajectory.t_s, np.nan_to_num(error, nan=np.inf), t0 + case.start_s,
+                       end, RECOVERY_TOLERANCE_M)
+    recovery_s = outcome.recovery_s if math.isfinite(end) else None
+    counts = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
+    return FaultOutcome(case.name, estimator, len(trajectory), int(log.encoders.t_s.size),
+                        finite, outcome.baseline, outcome.peak, recovery_s, counts)

@@ -7,6 +7,9 @@ one by one from a robot, where anything can happen. :class:`GuardedCascade` wrap
 - a sample with a NaN or infinite value (``nonfinite_<stream>``);
 - a proprioceptive sample not newer than the previous one of its stream: a duplicate or a
   timestamp going backwards (``duplicate_<stream>``, ``backwards_<stream>``);
+- a visual pose with the capture time of one already received (``duplicate_vision``).
+  Visual poses may arrive out of capture order (network jitter): that is the cascade's
+  business, not a fault;
 - a visual pose that arrives before it was captured, whose quaternion is not unit, or
   older than the cascade can still use, ``max_vision_age_s`` (``vision_invalid``,
   ``vision_too_old``);
@@ -19,6 +22,7 @@ the wrapped cascade's own counts, and logged once per reason at WARNING level.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Mapping
 
 import numpy as np
@@ -34,6 +38,8 @@ from graph_estimation.measurements import (
 
 _log = logging.getLogger(__name__)
 
+RECENT_CAPTURES = 256
+"""How many visual capture times are remembered to recognise a duplicate."""
 QUATERNION_NORM_TOLERANCE = 1e-3
 """A visual pose whose quaternion norm is further than this from 1 is dropped."""
 
@@ -64,6 +70,7 @@ class GuardedCascade(OnlineCascade):
         self._max_vision_age_s = float(max_vision_age_s)
         self._last_t: dict[str, float] = {}
         self._counts: dict[str, int] = {}
+        self._recent_captures: deque[float] = deque(maxlen=RECENT_CAPTURES)
 
     def _drop(self, reason: str, measurement: Measurement) -> None:
         if reason not in self._counts:
@@ -109,7 +116,11 @@ class GuardedCascade(OnlineCascade):
         if m.t_arrival_s - m.t_capture_s > self._max_vision_age_s:
             self._drop("vision_too_old", m)
             return False
-        return self._in_order("vision", m)
+        if m.t_capture_s in self._recent_captures:
+            self._drop("duplicate_vision", m)
+            return False
+        self._recent_captures.append(m.t_capture_s)
+        return True
 
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Pass ``measurement`` on to the cascade unless the guard drops it."""

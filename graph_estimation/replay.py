@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
-from graph_estimation.measurements import arrival_order
+from graph_estimation.measurements import Measurement, arrival_order
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.trajectory import Trajectory
 
@@ -65,7 +65,8 @@ def initial_state(log: SensorLog) -> InitialState:
 
 def run_online(cascade: OnlineCascade, log: SensorLog,
                progress: Callable[[float], None] | None = None,
-               info: dict[str, object] | None = None) -> Trajectory:
+               info: dict[str, object] | None = None,
+               measurements: Iterable[Measurement] | None = None) -> Trajectory:
     """Feed ``log`` to ``cascade`` in arrival order and collect its keyframe estimates.
 
     Args:
@@ -73,6 +74,8 @@ def run_online(cascade: OnlineCascade, log: SensorLog,
         log: the log to replay.
         progress: called now and then with the fraction of the log done, in [0, 1].
         info: description of the run, stored in the trajectory (diagnostics are added).
+        measurements: what to feed instead of ``arrival_order(log)`` (e.g. a stream with
+            injected faults); ``log`` then only gives the duration.
 
     Returns:
         The trajectory of keyframe estimates, with ``update_s`` the compute time spent on
@@ -85,7 +88,7 @@ def run_online(cascade: OnlineCascade, log: SensorLog,
     interrupted = False
     clock = time.perf_counter
     try:
-        for measurement in arrival_order(log):
+        for measurement in arrival_order(log) if measurements is None else measurements:
             tic = clock()
             estimate = cascade.feed(measurement)
             spent += clock() - tic

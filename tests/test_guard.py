@@ -51,8 +51,11 @@ def test_bad_samples_are_dropped_and_counted():
     guard.feed(VisionSample(0.3, 0.2, np.zeros(3), np.array([1.0, 0, 0, 0]), None))  # early
     guard.feed(VisionSample(0.0, 0.2, np.zeros(3), np.array([2.0, 0, 0, 0]), None))  # |q| = 2
     guard.feed(VisionSample(0.1, 1.5, np.zeros(3), np.array([1.0, 0, 0, 0]), None))  # too old
-    assert len(inner.seen) == 1
+    guard.feed(VisionSample(0.5, 0.7, np.zeros(3), np.array([1.0, 0, 0, 0]), None))  # good
+    guard.feed(VisionSample(0.4, 0.8, np.zeros(3), np.array([1.0, 0, 0, 0]), None))  # reordered
+    guard.feed(VisionSample(0.5, 0.9, np.zeros(3), np.array([1.0, 0, 0, 0]), None))  # duplicate
+    assert len(inner.seen) == 3
     assert guard.diagnostics == {
         "own_count": 1, "nonfinite_imu": 1, "duplicate_imu": 1, "backwards_imu": 1,
         "wrong_shape_encoders": 1, "nonfinite_encoders": 1, "nonfinite_foot_r_sole": 1,
-        "vision_invalid": 2, "vision_too_old": 1}
+        "vision_invalid": 2, "vision_too_old": 1, "duplicate_vision": 1}
