@@ -347,7 +347,7 @@ class RigidBodyEkf:
         """Move the mean by one IMU sample and accumulate the inputs of the covariance step.
 
         Cross products are written without ``np.cross`` (~50 µs on 3-vectors):
-        ``ω̇ × p = -[p]× ω̇`` and ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
+        ``-ω̇ × p = [p]× ω̇`` and ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
         """
         t_s, gyro, accel, omega_dot = sample
         x = self.x
@@ -355,7 +355,7 @@ class RigidBodyEkf:
         b_R_i = self._b_R_i
         omega = b_R_i @ (gyro - x.gyro_bias_rad_s)
         p = self._b_p_i
-        a = (b_R_i @ (accel - x.accel_bias_m_s2) - self._p_skew @ (b_R_i @ omega_dot)
+        a = (b_R_i @ (accel - x.accel_bias_m_s2) + self._p_skew @ (b_R_i @ omega_dot)
              - omega * float(omega @ p) + p * float(omega @ omega))
         rot = x.world_R_base
         if self._pending_s == 0.0:

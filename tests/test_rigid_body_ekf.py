@@ -280,3 +280,30 @@ def test_vision_outlier_is_gated_and_counted():
     assert result.mahalanobis ** 2 > chi2_quantile(0.999, 6)
     np.testing.assert_array_equal(ekf.x.world_p_base, before)
     assert ekf.diagnostics["vision_gated"] == 1
+
+
+LEVER_ARM_M = np.array([0.1, -0.05, 0.2])
+ANGULAR_ACCEL_RAD_S2 = 2.0
+LEVER_POSITION_ATOL_M = 1e-3
+
+
+def test_lever_arm_terms_keep_a_spinning_base_in_place():
+    """Base spinning up about its z axis at its origin, IMU off-centre: the IMU reads
+    ``ω̇ × p + ω × (ω × p) + Rᵀ g_up``; integrated with ω̇, the base must not move."""
+    base_T_imu = transform(np.eye(3), LEVER_ARM_M)
+    ekf = RigidBodyEkf(RigidBodyEkfParams(), NoiseParams(), base_T_imu,
+                       InitialState(0.0, np.eye(4), np.zeros(3), True), buffer_history=False)
+    dt = 1e-3
+    axis = np.array([0.0, 0.0, 1.0])
+    omega_dot = ANGULAR_ACCEL_RAD_S2 * axis
+    rotation = np.eye(3)
+    for k in range(1, 1001):
+        t = k * dt
+        omega = ANGULAR_ACCEL_RAD_S2 * t * axis
+        rotation = so3_exp(ANGULAR_ACCEL_RAD_S2 * t * t / 2 * axis)
+        specific_force = (np.cross(omega_dot, LEVER_ARM_M)
+                          + np.cross(omega, np.cross(omega, LEVER_ARM_M))
+                          + rotation.T @ [0.0, 0.0, 9.81])
+        ekf.propagate(t, omega, specific_force, omega_dot)
+    np.testing.assert_allclose(ekf.x.world_p_base, np.zeros(3), atol=LEVER_POSITION_ATOL_M)
+    np.testing.assert_allclose(ekf.x.world_R_base, rotation, atol=1e-3)
