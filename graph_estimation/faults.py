@@ -257,36 +257,47 @@ def _left(log: SensorLog) -> str:
     return log.feet[0].frame
 
 
-FAULT_CASES: tuple[FaultCase, ...] = (
-    FaultCase("none", "no fault (reference)", "straight", 8.0, 0.0, inject=lambda log: log),
-    FaultCase("imu_gap", "no IMU samples for 100 ms", "straight", 8.0, 0.1,
-              inject=lambda log: imu_gap(log, 8.0, 0.1)),
-    FaultCase("encoder_gap", "no encoder samples for 0.5 s", "straight", 8.0, 0.5,
-              inject=lambda log: encoder_gap(log, 8.0, 0.5)),
-    FaultCase("dead_foot", "left foot sensor silent for 2 s", "straight", 8.0, 2.0,
-              inject=lambda log: dead_foot_sensor(log, _left(log), 8.0, 2.0)),
-    FaultCase("vision_outage", "no visual pose for 10 s", "straight", 4.0, 10.0,
-              inject=lambda log: vision_outage(log, 4.0, 10.0)),
-    FaultCase("vision_never", "vision never comes", "straight", 0.0, math.inf,
-              inject=lambda log: vision_outage(log, 0.0, math.inf)),
-    FaultCase("vision_too_late", "poses of 2 s arrive 1.5 s late (beyond the lag)", "straight",
-              8.0, 2.0, inject=lambda log: vision_extra_delay(log, 8.0, 2.0, 1.5)),
-    FaultCase("vision_jitter", "arrivals jittered by up to 100 ms (reordered)", "straight",
-              0.0, math.inf, inject=lambda log: vision_jitter(log, 0.1)),
-    FaultCase("clock_offset", "encoder clock 20 ms ahead of the IMU", "straight", 0.0,
-              math.inf, inject=lambda log: clock_offset(log, "encoders", 0.02)),
-    FaultCase("vision_jump", "visual poses jump 0.5 m / 30 deg for 0.5 s", "straight", 8.0,
-              0.5, inject=lambda log: vision_jump(log, 8.0, 0.5)),
-    FaultCase("false_contact", "left foot reads half the weight for 0.2 s", "straight", 8.1,
-              0.2, inject=lambda log: false_contact(log, _left(log), 8.1, 0.2)),
-    FaultCase("corrupt_stream", "NaN, duplicate, backwards samples for 1 s", "straight", 8.0,
-              1.0, stream=lambda log: corrupted_stream(log, 8.0, 1.0)),
-    FaultCase("slip", "the stance foot slides on a low-friction patch", "slip", 0.0, math.inf,
-              inject=lambda log: log),
-    FaultCase("push", "100 N pushes on the torso every 4 s", "push", 3.0, math.inf,
-              inject=lambda log: log),
-)
-"""The fault-injection suite (tests and ``scripts/fault_table.py``)."""
+def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0) -> tuple[FaultCase, ...]:
+    """The fault-injection suite, faults starting at ``fault_s`` (the outage at its own start).
+
+    Args:
+        fault_s: when the short faults begin [s] (the robot is walking by then).
+        outage_start_s: when the 10 s vision outage begins [s].
+    """
+    t = fault_s
+    return (
+        FaultCase("none", "no fault (reference)", "straight", t, 0.0, inject=lambda log: log),
+        FaultCase("imu_gap", "no IMU samples for 100 ms", "straight", t, 0.1,
+                  inject=lambda log: imu_gap(log, t, 0.1)),
+        FaultCase("encoder_gap", "no encoder samples for 0.5 s", "straight", t, 0.5,
+                  inject=lambda log: encoder_gap(log, t, 0.5)),
+        FaultCase("dead_foot", "left foot sensor silent for 2 s", "straight", t, 2.0,
+                  inject=lambda log: dead_foot_sensor(log, _left(log), t, 2.0)),
+        FaultCase("vision_outage", "no visual pose for 10 s", "straight", outage_start_s, 10.0,
+                  inject=lambda log: vision_outage(log, outage_start_s, 10.0)),
+        FaultCase("vision_never", "vision never comes", "straight", 0.0, math.inf,
+                  inject=lambda log: vision_outage(log, 0.0, math.inf)),
+        FaultCase("vision_too_late", "poses of 2 s arrive 1.5 s late (beyond the lag)",
+                  "straight", t, 2.0, inject=lambda log: vision_extra_delay(log, t, 2.0, 1.5)),
+        FaultCase("vision_jitter", "arrivals jittered by up to 100 ms (reordered)", "straight",
+                  0.0, math.inf, inject=lambda log: vision_jitter(log, 0.1)),
+        FaultCase("clock_offset", "encoder clock 20 ms ahead of the IMU", "straight", 0.0,
+                  math.inf, inject=lambda log: clock_offset(log, "encoders", 0.02)),
+        FaultCase("vision_jump", "visual poses jump 0.5 m / 30 deg for 0.5 s", "straight", t,
+                  0.5, inject=lambda log: vision_jump(log, t, 0.5)),
+        FaultCase("false_contact", "left foot reads half the weight for 0.2 s", "straight",
+                  t + 0.1, 0.2, inject=lambda log: false_contact(log, _left(log), t + 0.1, 0.2)),
+        FaultCase("corrupt_stream", "NaN, duplicate, backwards samples for 1 s", "straight", t,
+                  1.0, stream=lambda log: corrupted_stream(log, t, 1.0)),
+        FaultCase("slip", "the stance foot slides on a low-friction patch", "slip", 0.0,
+                  math.inf, inject=lambda log: log),
+        FaultCase("push", "100 N pushes on the torso every 4 s", "push", 3.0, math.inf,
+                  inject=lambda log: log),
+    )
+
+
+FAULT_CASES = fault_cases()
+"""The suite on :data:`FAULT_LOG_DURATION_S` logs (``scripts/fault_table.py``)."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,76 @@
+"""Fault injection through both online cascades: they keep estimating, say what they skipped,
+and recover (graph_estimation.faults; the full table is scripts/fault_table.py)."""
+
+import math
+
+import pytest
+
+from graph_estimation import sim
+from graph_estimation.faults import fault_cases, run_fault_case
+
+pytestmark = pytest.mark.slow
+
+LOG_DURATION_S = 14.0
+FAULT_S = 6.0
+CASES = {c.name: c for c in fault_cases(fault_s=FAULT_S, outage_start_s=2.0)}
+CASCADES = ("ekf", "smoother-online")
+
+# Bounds on the peak base-position error after the fault starts [m] and the recovery time
+# after it ends [s] (back within 1 cm of the pre-fault median). Measured on seed-0 logs
+# (scripts/fault_table.py) and given about 1.5-2x margin; a fault that makes an estimator
+# diverge or never recover fails here.
+PEAK_M = {"none": 0.05, "imu_gap": 0.05, "encoder_gap": 0.05, "dead_foot": 0.08,
+          "vision_outage": 0.10, "vision_never": 0.25, "vision_too_late": 0.05,
+          "vision_jitter": 0.05, "clock_offset": 0.06, "vision_jump": 0.06,
+          "false_contact": 0.05, "corrupt_stream": 0.05, "slip": 0.12, "push": 0.10}
+RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.5, "dead_foot": 2.0, "vision_outage": 2.0,
+              "vision_too_late": 1.0, "vision_jump": 1.5, "false_contact": 1.0,
+              "corrupt_stream": 1.0}
+
+
+@pytest.fixture(scope="module")
+def base_logs():
+    return {name: sim.simulate(name, LOG_DURATION_S, seed=0) for name in ("straight", "slip",
+                                                                          "push")}
+
+
+@pytest.fixture(scope="module")
+def outcomes(base_logs):
+    return {(case, cascade): run_fault_case(CASES[case], base_logs[CASES[case].scenario],
+                                            cascade)
+            for case in CASES for cascade in CASCADES}
+
+
+@pytest.mark.parametrize("cascade", CASCADES)
+@pytest.mark.parametrize("case", list(CASES))
+def test_fault_outcome(outcomes, case, cascade):
+    outcome = outcomes[(case, cascade)]
+    assert outcome.finite, "non-finite estimate"
+    assert outcome.keyframes == outcome.expected_keyframes, "a keyframe without an estimate"
+    assert outcome.peak_m < PEAK_M[case], f"peak error {100 * outcome.peak_m:.1f} cm"
+    if case in RECOVERY_S:
+        assert outcome.recovery_s is not None, "never recovered"
+        assert outcome.recovery_s < RECOVERY_S[case]
+
+
+@pytest.mark.parametrize("cascade", CASCADES)
+def test_what_was_skipped_is_reported(outcomes, cascade):
+    corrupt = outcomes[("corrupt_stream", cascade)].diagnostics
+    for reason in ("nonfinite_imu", "nonfinite_encoders", "duplicate_imu", "backwards_imu",
+                   "vision_invalid"):
+        assert corrupt.get(reason, 0) > 0, reason
+    late = outcomes[("vision_too_late", cascade)].diagnostics
+    assert any(("old" in k or "window" in k or "buffer" in k) and v > 0 for k, v in late.items())
+    jitter = outcomes[("vision_jitter", cascade)].diagnostics
+    assert not any("backwards_vision" in k for k in jitter)  # reordering is not a fault
+
+
+def test_ekf_gates_the_visual_jump(outcomes):
+    assert outcomes[("vision_jump", "ekf")].diagnostics.get("vision_gated", 0) >= 10
+
+
+def test_cases_cover_the_issue_list():
+    assert set(CASES) >= {"imu_gap", "encoder_gap", "dead_foot", "vision_outage", "vision_never",
+                          "vision_too_late", "vision_jitter", "clock_offset", "vision_jump",
+                          "slip", "false_contact", "push", "corrupt_stream"}
+    assert all(math.isfinite(CASES[c].start_s) for c in CASES)
