@@ -235,7 +235,7 @@ def test_fsr_weights_preserve_force_and_cop() -> None:
 
 
 def test_scenarios_are_listed_with_descriptions() -> None:
-    assert {"straight", "turn", "stand", "push", "stairs", "slip"} <= set(SCENARIOS)
+    assert {"straight", "turn", "stand", "push", "stairs", "slope", "slip"} <= set(SCENARIOS)
     for name, scenario in SCENARIOS.items():
         assert scenario.name == name
         assert scenario.description and "\n" not in scenario.description
@@ -266,7 +266,9 @@ def test_overrides_reach_the_streams() -> None:
 def test_every_scenario_walks_30_s_without_falling(name: str) -> None:
     log = simulate(name, 30.0, seed=0)  # raises RobotFell if the base leaves its band
     truth = log.truth
-    height = truth.base_position_m[:, 2]
+    scenario = SCENARIOS[name]
+    ground = np.array([scenario.height_m(x, y) for x, y in truth.base_position_m[:, :2]])
+    height = truth.base_position_m[:, 2] - ground
     assert height.min() > 0.85 and height.max() < 1.15
     travelled = np.linalg.norm(truth.base_position_m[-1, :2] - truth.base_position_m[0, :2])
     if name == "stand":
@@ -278,7 +280,7 @@ def test_every_scenario_walks_30_s_without_falling(name: str) -> None:
         assert yaw[-1] - yaw[0] > np.deg2rad(90)
     if name == "push":
         assert np.linalg.norm(truth.external_force_n, axis=1).max() == pytest.approx(100.0)
-    if name == "stairs":
+    if name in ("stairs", "slope"):
         assert np.ptp(truth.com_position_m[:, 2]) > 0.1
     if name == "slip":
         left = truth.sole_position_m[FOOT_FRAMES[0]]

@@ -125,8 +125,14 @@ class _Ik:
         return np.linalg.solve(self.jac, self.com_columns)[6:]
 
 
+def _rot_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
 def _targets(pattern: WalkingPattern, i: int) -> tuple[np.ndarray, list[pin.SE3], np.ndarray]:
-    feet = [pin.SE3(_rot_z(pattern.foot_yaw_rad[f, i]), pattern.foot_position_m[f, i])
+    ground = _rot_y(-pattern.ground_pitch_rad)
+    feet = [pin.SE3(ground @ _rot_z(pattern.foot_yaw_rad[f, i]), pattern.foot_position_m[f, i])
             for f in (0, 1)]
     yaw = 0.5 * (pattern.foot_yaw_rad[0, i] + pattern.foot_yaw_rad[1, i])
     return pattern.com_m[i], feet, _rot_z(yaw)

@@ -205,6 +205,8 @@ class WalkingPattern:
         support: planned contact of each foot, (T, 2) bool.
         load_left: share of the weight planned on the left foot, (T,) in [0, 1].
         footsteps: the plan.
+        ground_pitch_rad: incline of the ground the soles lie flat on (rising along +x)
+            [rad]; a sole's orientation is ``Ry(-pitch) Rz(yaw)``.
     """
 
     t_s: np.ndarray
@@ -217,6 +219,7 @@ class WalkingPattern:
     support: np.ndarray
     load_left: np.ndarray
     footsteps: tuple[Footstep, ...]
+    ground_pitch_rad: float = 0.0
 
     def index(self, t: float) -> int:
         """Grid index of time ``t`` [s] (clamped)."""
@@ -225,7 +228,8 @@ class WalkingPattern:
 
 
 def walking_pattern(params: GaitParameters, footsteps: list[Footstep], duration_s: float,
-                    com_start_m: np.ndarray, dt_s: float = 0.005) -> WalkingPattern:
+                    com_start_m: np.ndarray, dt_s: float = 0.005,
+                    ground_pitch_rad: float = 0.0) -> WalkingPattern:
     """Sample the CoM, ZMP and feet references of a footstep plan on a grid of ``dt_s``."""
     n = int(np.ceil(duration_s / dt_s)) + 1
     t = np.arange(n) * dt_s
@@ -317,4 +321,4 @@ def walking_pattern(params: GaitParameters, footsteps: list[Footstep], duration_
     vel[:, 2] = np.gradient(com[:, 2], dt_s)
     acc[:, 2] = np.gradient(vel[:, 2], dt_s)
     return WalkingPattern(t, com, vel, acc, zmp_ext[:n], feet_pos, feet_yaw, support,
-                          load_left, tuple(footsteps))
+                          load_left, tuple(footsteps), ground_pitch_rad)

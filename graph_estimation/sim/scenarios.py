@@ -40,6 +40,8 @@ class Scenario:
         push_duration_s: duration of each push [s].
         push_period_s: time between push onsets [s].
         push_start_s: onset of the first push [s].
+        slope_rad: incline of the whole floor, rising along +x [rad] (the robot starts on
+            it).
         com_lowering_m: how much lower than half-sitting the CoM walks [m] (more knee
             bend, more reach: stairs need it).
     """
@@ -59,6 +61,7 @@ class Scenario:
     push_duration_s: float = 0.2
     push_period_s: float = 4.0
     push_start_s: float = 3.0
+    slope_rad: float = 0.0
     com_lowering_m: float = 0.0
 
     def __post_init__(self) -> None:
@@ -74,6 +77,11 @@ class Scenario:
         for name in ("push_force_n", "push_duration_s", "push_period_s", "push_start_s"):
             if getattr(self, name) < 0:
                 raise InvalidParameter(f"{name} = {getattr(self, name)}, expected >= 0")
+        if not 0 <= self.slope_rad <= np.deg2rad(12):
+            raise InvalidParameter(f"slope_rad = {self.slope_rad}, expected in [0, 0.21] rad")
+        if self.slope_rad and (self.stair_count or self.turn_radius_m is not None
+                               or self.slip_end_m > self.slip_start_m):
+            raise InvalidParameter("a slope is walked straight, without stairs or a slip patch")
         if not 0 <= self.com_lowering_m <= 0.15:
             raise InvalidParameter(f"com_lowering_m = {self.com_lowering_m}, expected in "
                                    "[0, 0.15] m")
@@ -107,6 +115,8 @@ class Scenario:
     def height_m(self, x: float, y: float) -> float:
         """Terrain height at (x, y) [m], as the footstep planner sees it."""
         del y
+        if self.slope_rad:
+            return float(x * np.tan(self.slope_rad))
         if self.slip_start_m <= x <= self.slip_end_m and self.slip_end_m > self.slip_start_m:
             return SLIP_PATCH_HEIGHT_M
         if not self.stair_count:
@@ -165,6 +175,8 @@ SCENARIOS: dict[str, Scenario] = {
                  push_force_n=100.0),
         Scenario("stairs", "walk up 3 steps of 4 cm, across, down again, then on",
                  stair_count=3, stair_tread_m=0.3, com_lowering_m=0.05),
+        Scenario("slope", "walk straight up a 5 degree incline (the floor is tilted)",
+                 slope_rad=float(np.deg2rad(5.0))),
         Scenario("slip", "walk straight across a low-friction patch (mu 0.05, x 0.8-1.6 m)",
                  slip_start_m=0.8, slip_end_m=1.6),
     )

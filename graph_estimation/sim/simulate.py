@@ -224,7 +224,8 @@ def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: 
 
 def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
                  progress: Callable[[float], None] | None) -> dict[str, Any]:
-    walker = build_walker(scen.terrain(), timestep_s=PHYSICS_DT_S)
+    walker = build_walker(scen.terrain(), timestep_s=PHYSICS_DT_S,
+                          floor_pitch_rad=scen.slope_rad)
     m, d = walker.model, walker.data
     pmodel = build_pinocchio_model()
     q_init = _initial_configuration(pmodel)
@@ -238,7 +239,8 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
     n_guess = int(duration_s / gait.step_period_s) + 4
     footsteps = plan_footsteps(gait, walk_duration, path, scen.height_m,
                                scen.footstep_arclengths(n_guess))
-    pattern = walking_pattern(gait, footsteps, duration_s + 0.1, com0, dt_s=CONTROL_DT_S)
+    pattern = walking_pattern(gait, footsteps, duration_s + 0.1, com0, dt_s=CONTROL_DT_S,
+                              ground_pitch_rad=scen.slope_rad)
     gains = ControllerGains()
     plan = plan_joints(pmodel, pattern, q_init, gains)
     stabiliser = Stabiliser(pattern, plan, gains)

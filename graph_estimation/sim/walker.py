@@ -135,15 +135,17 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def build_spec(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0,
-               kd_nm_s_rad: float = 60.0, timestep_s: float = 0.001) -> mujoco.MjSpec:
+               kd_nm_s_rad: float = 60.0, timestep_s: float = 0.001,
+               floor_pitch_rad: float = 0.0) -> mujoco.MjSpec:
     """The walker and its world as an editable :class:`mujoco.MjSpec`.
 
     Args:
-        terrain: boxes to walk on besides the flat floor at z = 0 (slopes, steps, a
-            slippery patch).
+        terrain: boxes to walk on besides the floor (steps, a slippery patch).
         kp_nm_rad: stiffness of the leg joints' position servos [N m/rad].
         kd_nm_s_rad: their damping [N m s/rad] (integrated implicitly).
         timestep_s: physics step [s].
+        floor_pitch_rad: incline of the floor plane through the origin, rising along +x
+            (``z = x tan(pitch)``) [rad].
     """
     spec = mujoco.MjSpec.from_string(_urdf_for_mujoco())
     spec.option.timestep = timestep_s
@@ -178,6 +180,7 @@ def build_spec(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0
 
     world = spec.worldbody
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                   quat=_axis_angle_quat(np.array([0.0, 1.0, 0.0]), -floor_pitch_rad),
                    contype=0, conaffinity=1, friction=[1.0, 0.005, 0.0001], condim=3)
     for i, patch in enumerate(terrain):
         thickness = 0.5
@@ -244,9 +247,10 @@ class Walker:
 
 
 def build_walker(terrain: tuple[TerrainPatch, ...] = (), kp_nm_rad: float = 3000.0,
-                 kd_nm_s_rad: float = 60.0, timestep_s: float = 0.001) -> Walker:
+                 kd_nm_s_rad: float = 60.0, timestep_s: float = 0.001,
+                 floor_pitch_rad: float = 0.0) -> Walker:
     """Compile :func:`build_spec` and look up the indices."""
-    spec = build_spec(terrain, kp_nm_rad, kd_nm_s_rad, timestep_s)
+    spec = build_spec(terrain, kp_nm_rad, kd_nm_s_rad, timestep_s, floor_pitch_rad)
     model = spec.compile()
     data = mujoco.MjData(model)
     jid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in LEG_JOINTS]
