@@ -110,18 +110,18 @@ def _decimation(rate_hz: float) -> int:
     return int(round(1.0 / (rate_hz * PHYSICS_DT_S)))
 
 
-def _split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any],
-                                                         dict[str, Any]]:
-    sensor_fields = {"imu_rate_hz", "encoder_rate_hz", "feet_rate_hz", "truth_rate_hz"}
-    vision_fields = {f"vision_{k}" for k in asdict(sn.VisionNoise())}
-    encoder_fields = set(asdict(sn.EncoderNoise()))
-    feet_fields = set(asdict(sn.FootNoise()))
-    sensor = {k: overrides.pop(k) for k in list(overrides) if k in sensor_fields}
-    vision = {k[len("vision_"):]: overrides.pop(k) for k in list(overrides)
-              if k in vision_fields}
-    noise = {k: overrides.pop(k) for k in list(overrides) if k in encoder_fields | feet_fields}
-    sensor["_noise"] = noise
-    return sensor, vision, overrides
+def _sensor_settings(imu_noise: str, overrides: dict[str, Any]) -> SensorSettings:
+    """Sensor settings from the preset and the sensor overrides, which are popped."""
+    def take(names: set[str], prefix: str = "") -> dict[str, Any]:
+        return {k[len(prefix):]: overrides.pop(k) for k in list(overrides)
+                if k.startswith(prefix) and k[len(prefix):] in names}
+
+    rates = take({"imu_rate_hz", "encoder_rate_hz", "feet_rate_hz", "truth_rate_hz"})
+    vision = take(set(asdict(sn.VisionNoise())), prefix="vision_")
+    encoders = take(set(asdict(sn.EncoderNoise())))
+    feet = take(set(asdict(sn.FootNoise())))
+    return SensorSettings(imu=sn.IMU_PRESETS[imu_noise], encoders=sn.EncoderNoise(**encoders),
+                          feet=sn.FootNoise(**feet), vision=sn.VisionNoise(**vision), **rates)
 
 
 def _initial_configuration(model: pin.Model) -> np.ndarray:
@@ -209,15 +209,9 @@ def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: 
     if "com_height_m" in overrides:
         raise InvalidParameter("com_height_m is set by the initial posture; override "
                                "com_lowering_m instead")
-    sensor_kw, vision_kw, scenario_kw = _split_overrides(dict(overrides))
-    noise_kw = sensor_kw.pop("_noise")
+    scenario_kw = dict(overrides)
+    settings = _sensor_settings(imu_noise, scenario_kw)
     scen = resolve(scenario, **scenario_kw)
-    settings = SensorSettings(
-        imu=sn.IMU_PRESETS[imu_noise],
-        encoders=sn.EncoderNoise(**{k: v for k, v in noise_kw.items()
-                                    if k in asdict(sn.EncoderNoise())}),
-        feet=sn.FootNoise(**{k: v for k, v in noise_kw.items() if k in asdict(sn.FootNoise())}),
-        vision=sn.VisionNoise(**vision_kw), **sensor_kw)
     run = _run_physics(scen, duration_s, settings, progress)
     return _make_log(scen, duration_s, seed, imu_noise, settings, run)
 
