@@ -160,7 +160,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if figures["base_position_ate_m"] is not None:
         print(f"  base ATE {100 * figures['base_position_ate_m']:.2f} cm, yaw RMSE "
               f"{figures['base_yaw_rmse_deg']:.2f} deg")
-    counts = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
+    diagnostics = trajectory.info.get("diagnostics", {})
+    assert isinstance(diagnostics, dict)
+    counts = {k: v for k, v in diagnostics.items() if v}
     if counts:
         print("  diagnostics: " + ", ".join(f"{k}={v}" for k, v in counts.items()))
     if trajectory.info.get("interrupted"):

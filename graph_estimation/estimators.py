@@ -131,13 +131,16 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
     if name.startswith("ekf"):
         from graph_estimation.ekf_cascade import EkfCascade
 
-        delay_mode = "naive" if name == "ekf-naive" else "replay"
-        cascade = EkfCascade.from_log(log, config, delay_mode=delay_mode, use_vision=use_vision)
+        cascade = EkfCascade.from_log(log, config,
+                                      delay_mode="naive" if name == "ekf-naive" else "replay",
+                                      use_vision=use_vision)
     elif name.startswith("smoother-online"):
         from graph_estimation.smoother_cascade import SmootherCascade
 
-        options = {} if lag_s is None else {"lag_s": lag_s}
-        cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, **options)
+        if lag_s is None:
+            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision)
+        else:
+            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, lag_s=lag_s)
     else:
         from graph_estimation.peers import GtsamLeggedPeer
 

@@ -17,6 +17,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -38,12 +39,15 @@ from graph_estimation.rotations import (
 )
 
 
+T = TypeVar("T")
+
+
 def _window(t_s: np.ndarray, start_s: float, duration_s: float) -> np.ndarray:
     t0 = float(t_s[0])
     return (t_s >= t0 + start_s) & (t_s < t0 + start_s + duration_s)
 
 
-def _keep(stream: object, fields: tuple[str, ...], keep: np.ndarray) -> object:
+def _keep(stream: T, fields: tuple[str, ...], keep: np.ndarray) -> T:
     return dataclasses.replace(stream, **{  # type: ignore[type-var]
         f: getattr(stream, f)[keep] for f in fields if getattr(stream, f) is not None})
 
@@ -69,7 +73,7 @@ def dead_foot_sensor(log: SensorLog, foot: str, start_s: float,
     for stream in log.feet:
         if stream.frame == foot:
             keep = ~_window(stream.t_s, start_s, duration_s)
-            stream = _keep(stream, ("t_s", "wrench", "fsr_forces_n"), keep)  # type: ignore
+            stream = _keep(stream, ("t_s", "wrench", "fsr_forces_n"), keep)
         feet.append(stream)
     return dataclasses.replace(log, feet=tuple(feet))
 
@@ -151,7 +155,7 @@ def false_contact(log: SensorLog, foot: str, start_s: float, duration_s: float =
                 cells = stream.fsr_forces_n.copy()
                 cells[window] = np.maximum(cells[window], force / cells.shape[1])
                 changes["fsr_forces_n"] = cells
-            stream = dataclasses.replace(stream, **changes)
+            stream = dataclasses.replace(stream, **changes)  # type: ignore[arg-type]
         feet.append(stream)
     return dataclasses.replace(log, feet=tuple(feet))
 
@@ -347,6 +351,8 @@ def run_fault_case(case: FaultCase, base_log: SensorLog, estimator: str) -> Faul
     outcome = recovery(trajectory.t_s, np.nan_to_num(error, nan=np.inf), t0 + case.start_s,
                        end, RECOVERY_TOLERANCE_M)
     recovery_s = outcome.recovery_s if math.isfinite(end) else None
-    counts = {k: v for k, v in trajectory.info.get("diagnostics", {}).items() if v}
+    diagnostics = trajectory.info.get("diagnostics", {})
+    assert isinstance(diagnostics, dict)
+    counts = {k: v for k, v in diagnostics.items() if v}
     return FaultOutcome(case.name, estimator, len(trajectory), int(log.encoders.t_s.size),
                         finite, outcome.baseline, outcome.peak, recovery_s, counts)

@@ -34,7 +34,7 @@ TRUTH_SOURCES = ("simulator", "vicon", "model-based")
 
 def _as_array(value: Any, stream: str, name: str, dtype: type = np.float64) -> np.ndarray:
     try:
-        array = np.ascontiguousarray(value, dtype=dtype)
+        array: np.ndarray = np.ascontiguousarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise InvalidLog(f"cannot be read as {dtype.__name__}: {exc}", stream=stream,
                          field=name) from None

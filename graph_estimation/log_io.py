@@ -203,8 +203,11 @@ def _read(f: h5py.File) -> SensorLog:
         soles_pos = {}
         soles_quat = {}
         soles = _group(truth_group, "soles", required=False)
-        for sole in soles or ():
-            arrays = _read_arrays(soles[sole], ("position_m", "quat_wxyz"), f"truth/soles/{sole}")
+        for sole in [] if soles is None else list(soles):
+            assert soles is not None
+            group = _group(soles, sole)
+            assert group is not None
+            arrays = _read_arrays(group, ("position_m", "quat_wxyz"), f"truth/soles/{sole}")
             soles_pos[sole] = arrays.get("position_m")
             soles_quat[sole] = arrays.get("quat_wxyz")
         truth = _build(GroundTruth, "truth",

@@ -67,21 +67,22 @@ def write_run(trajectory: Trajectory, log: SensorLog, out_dir: str | os.PathLike
     write_atomic(out / "base.tum", lambda tmp: write_tum(
         tmp, trajectory.t_s, trajectory.base_position_m, trajectory.base_quat_wxyz,
         comment=f"{trajectory.info.get('estimator', '')} base pose on {log.metadata.name}"))
-    if trajectory.com_position_m is not None:
-        finite = np.isfinite(trajectory.com_position_m).all(axis=1)
+    com = trajectory.com_position_m
+    if com is not None:
+        finite = np.isfinite(com).all(axis=1)
         identity = np.tile([1.0, 0.0, 0.0, 0.0], (int(finite.sum()), 1))
         write_atomic(out / "com.tum", lambda tmp: write_tum(
-            tmp, trajectory.t_s[finite], trajectory.com_position_m[finite], identity,
+            tmp, trajectory.t_s[finite], com[finite], identity,
             comment="CoM position (orientation unused)"))
     truth = log.truth
     if truth is not None and truth.base_position_m is not None:
         assert truth.base_quat_wxyz is not None
         assoc = associate(trajectory.t_s, truth.t_s, truth.base_position_m,
                           quat_wxyz_to_matrix(truth.base_quat_wxyz))
-        if assoc.t_s.size:
-            assert assoc.true_position_m is not None and assoc.true_rotation is not None
+        true_p, true_R = assoc.true_position_m, assoc.true_rotation
+        if assoc.t_s.size and true_p is not None and true_R is not None:
             write_atomic(out / "truth.tum", lambda tmp: write_tum(
-                tmp, assoc.t_s, assoc.true_position_m, matrix_to_quat_wxyz(assoc.true_rotation),
+                tmp, assoc.t_s, true_p, matrix_to_quat_wxyz(true_R),
                 comment=f"true base pose ({truth.sources.get('base_position_m', '')})"))
     metrics = {"log": log.metadata.name, "estimator": trajectory.info.get("estimator"),
                "figures": score(trajectory, log), "info": dict(trajectory.info)}

@@ -193,6 +193,7 @@ class GtsamLeggedPeer(OnlineCascade):
             (initial.world_T_base @ kin.base_T_frame(f))[:3, 3] for f in meta.foot_frames])
         n_feet = len(meta.foot_frames)
         base_cov = np.diag([1e-6] * 3 + [1e-6] * 3 + [1e-4] * 3)
+        estimator: Any
         if variant == "ekf":
             cov = np.eye(9 + 3 * n_feet) * 1e-4
             cov[:9, :9] = base_cov
@@ -220,8 +221,11 @@ class GtsamLeggedPeer(OnlineCascade):
             self._last_imu = measurement
             return None
         if isinstance(measurement, FootSample):
-            force = (measurement.wrench[2] if measurement.wrench is not None
-                     else float(np.sum(measurement.fsr_forces_n)))
+            if measurement.wrench is not None:
+                force = float(measurement.wrench[2])
+            else:
+                assert measurement.fsr_forces_n is not None  # a foot has one or the other
+                force = float(np.sum(measurement.fsr_forces_n))
             self._detector.observe(measurement.frame, measurement.t_s, float(force))
             return None
         if isinstance(measurement, VisionSample):

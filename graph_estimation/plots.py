@@ -23,7 +23,8 @@ from graph_estimation.trajectory import Trajectory
 
 Runs = Mapping[str, Trajectory]
 
-_COLOURS = dict(zip(ESTIMATORS, matplotlib.colormaps["tab10"].colors, strict=False))
+_COLOURS = dict(zip(ESTIMATORS, matplotlib.colormaps["tab10"].colors,  # type: ignore[attr-defined]
+                    strict=False))
 
 
 def _subplots(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Figure, Any]:
@@ -116,6 +117,7 @@ def yaw(log: SensorLog, runs: Runs) -> Figure:
             assert log.truth is not None
             assoc = associate(tr.t_s, log.truth.t_s, true_rotation=true_R)
             if assoc.t_s.size:
+                assert assoc.true_rotation is not None
                 axes[1, 0].plot(assoc.t_s, np.rad2deg(yaw_errors_rad(
                     tr.base_rotation[assoc.mask], assoc.true_rotation)), color=colour(name),
                     lw=1.0)

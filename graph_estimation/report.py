@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from graph_estimation import plots
 from graph_estimation.atomic import write_atomic
@@ -133,6 +134,15 @@ def _setup_text(setups: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def save_png(figure: Figure, path: Path) -> Path:
+    """Save ``figure`` as a PNG at ``path``, atomically."""
+
+    def write(tmp: Path) -> None:
+        figure.savefig(tmp, dpi=110, format="png")
+
+    return write_atomic(path, write)
+
+
 def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
                  out_dir: str | os.PathLike[str], write_runs: bool = True) -> Path:
     """Write the comparison folder (module docstring) and return the report's path.
@@ -182,8 +192,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
             figure = make(log, runs)
             if figure is None:
                 continue
-            target = fig_dir / f"{stem}.png"
-            write_atomic(target, lambda tmp, f=figure: f.savefig(tmp, dpi=110, format="png"))
+            save_png(figure, fig_dir / f"{stem}.png")
             lines += [f"![{log.metadata.name}: {stem}](figures/{slug}/{stem}.png)", ""]
         for name, trajectory in runs.items():
             if trajectory.update_s is not None:
@@ -193,8 +202,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
     latency = plots.latency({name: np.concatenate(u) for name, u in updates.items()},
                             title="per-keyframe compute time, all logs")
     if latency is not None:
-        write_atomic(out / "figures" / "latency.png",
-                     lambda tmp: latency.savefig(tmp, dpi=110, format="png"))
+        save_png(latency, out / "figures" / "latency.png")
         lines += ["## Latency", "", "![latency](figures/latency.png)", ""]
     report = out / "report.md"
     text = "\n".join(lines) + "\n"
