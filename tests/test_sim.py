@@ -338,3 +338,29 @@ def test_vision_outliers_drift_and_dropouts() -> None:
     np.testing.assert_allclose(jump[~out["outlier"]], 0.0, atol=1e-12)
     # random walk of the vision world: spread ~ 0.01 m/sqrt(s) * sqrt(100 s)
     assert 0.02 < np.abs(out["drift_position_m"][-1]).max() < 0.5
+
+
+def test_accelerometer_matches_the_truth_while_walking() -> None:
+    """Specific force = imu_R_world (p̈_imu - g), p_imu from the true base pose."""
+    log = simulate("straight", 4.5, seed=1, imu_noise="commercial", imu_rate_hz=1000.0,
+                   truth_rate_hz=1000.0)
+    imu, truth = log.imu, log.truth
+    np.testing.assert_array_equal(imu.t_s, truth.t_s)
+    world_R_base = quat_wxyz_to_matrix(truth.base_quat_wxyz)
+    base_T_imu = imu.base_T_imu
+    p_imu = truth.base_position_m + world_R_base @ base_T_imu[:3, 3]
+    dt = 1e-3
+    acc = np.zeros_like(p_imu)
+    acc[1:-1] = (p_imu[2:] - 2 * p_imu[1:-1] + p_imu[:-2]) / dt ** 2
+    world_R_imu = world_R_base @ base_T_imu[:3, :3]
+    expected = np.einsum("nji,nj->ni", world_R_imu, acc - [0.0, 0.0, -GRAVITY])
+    bias = np.array(json.loads(log.metadata.attributes["imu_accel_bias_initial_m_s2"]))
+    measured = imu.specific_force_m_s2 - bias
+
+    def smooth(x: np.ndarray) -> np.ndarray:  # 50 ms moving average
+        kernel = np.ones(50) / 50
+        return np.stack([np.convolve(x[:, i], kernel, mode="valid") for i in range(3)], 1)
+
+    error = smooth(measured[1:-1]) - smooth(expected[1:-1])
+    assert np.sqrt((error ** 2).mean()) < 0.05
+    assert np.abs(smooth(expected[1:-1]) - smooth(expected[1:-1]).mean(0)).max() > 0.3
