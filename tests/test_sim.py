@@ -364,3 +364,18 @@ def test_accelerometer_matches_the_truth_while_walking() -> None:
     error = smooth(measured[1:-1]) - smooth(expected[1:-1])
     assert np.sqrt((error ** 2).mean()) < 0.05
     assert np.abs(smooth(expected[1:-1]) - smooth(expected[1:-1]).mean(0)).max() > 0.3
+
+
+def test_shipped_straight_log_is_current() -> None:
+    """data/ is what scripts/make_data.py makes today (else: re-run it)."""
+    from pathlib import Path
+
+    from graph_estimation.log_io import load_log
+
+    shipped = load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5")
+    fresh = simulate("straight", 10.0, seed=0, imu_noise="nao")
+    for a, b in ((shipped.imu.specific_force_m_s2, fresh.imu.specific_force_m_s2),
+                 (shipped.truth.com_position_m, fresh.truth.com_position_m),
+                 (shipped.feet[0].wrench, fresh.feet[0].wrench)):
+        np.testing.assert_allclose(a, b, atol=1e-9, err_msg="data/ is stale: run "
+                                   "scripts/make_data.py")
