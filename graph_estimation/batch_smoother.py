@@ -88,7 +88,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         config: configuration (noise resolved).
         use_vision: attach the visual poses.
         initial: the initial state.
-        stage2: a fresh stage 2, used here only for its contact front-end and kinematics.
+        stage2: a fresh stage 2, used here only for its contact front-end, kinematics and
+            gyro differentiator.
 
     Returns:
         The graph, values, keyframe times and per-keyframe stance keys.
@@ -110,7 +111,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     counts = {"keyframes_without_support": 0, "vision_used": 0, "vision_outside_window": 0}
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
-            graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2)
+            stage2.observe_imu(m)
+            graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2,
+                          stage2.angular_accel_imu_rad_s2)
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):

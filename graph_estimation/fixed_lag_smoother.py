@@ -71,10 +71,7 @@ def isam2_params(params: SmootherParams) -> gtsam.ISAM2Params:
     isam.setRelinearizeThreshold(params.relinearize_threshold)
     isam.relinearizeSkip = params.relinearize_skip
     isam.findUnusedFactorSlots = True
-    factorization = params.isam2_factorization
-    if factorization == "auto":
-        factorization = "QR" if params.stance_model == "slip" else "CHOLESKY"
-    isam.setFactorization(factorization)
+    isam.setFactorization(params.isam2_factorization)
     return isam
 
 
@@ -132,10 +129,10 @@ class FixedLagSmoother:
         self._update(batch)
         return self._read(t_s)
 
-    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike,
-                specific_force_m_s2: npt.ArrayLike) -> None:
-        """Preintegrate one IMU sample (IMU frame)."""
-        self.graph.add_imu(t_s, gyro_rad_s, specific_force_m_s2)
+    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
+                angular_accel_imu_rad_s2: npt.ArrayLike | None = None) -> None:
+        """Preintegrate one IMU sample (IMU frame; see :meth:`KeyframeGraph.add_imu`)."""
+        self.graph.add_imu(t_s, gyro_rad_s, specific_force_m_s2, angular_accel_imu_rad_s2)
 
     def earliest_usable_t_s(self, t_next_s: float | None = None) -> float:
         """Oldest keyframe time a factor can still be added at the next update [s].

@@ -181,10 +181,10 @@ class SmootherCascade(OnlineCascade):
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
-            if self._run_com:
-                self.stage2.observe_imu(measurement)
+            self.stage2.observe_imu(measurement)
             self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
-                                  measurement.specific_force_m_s2)
+                                  measurement.specific_force_m_s2,
+                                  self.stage2.angular_accel_imu_rad_s2)
             return None
         if isinstance(measurement, FootSample):
             self.stage2.observe_foot(measurement)

@@ -11,8 +11,9 @@ sample, 10 ms by default): ``X(k)`` = ``world_T_base``, ``V(k)`` = base-origin v
 Factors, each from :mod:`factors`:
 
 - priors on ``X(0), V(0), B(0)``;
-- ``CombinedImuFactor(k-1, k)``: the IMU samples preintegrated over ``[t_{k-1}, t_k]``,
-  each held constant until the next one arrives (zero-order hold);
+- ``CombinedImuFactor(k-1, k)``: the IMU samples, moved to the base origin (lever arm,
+  centripetal and tangential terms, :meth:`KeyframeGraph.add_imu`), preintegrated over
+  ``[t_{k-1}, t_k]``, each held constant until the next one arrives (zero-order hold);
 - a forward-kinematic factor ``X(k) — F`` for every foot the contact detector says is down
   (both in double support), covariance ``J Σ_q Jᵀ`` plus a floor, divided by the contact
   confidence;
@@ -94,11 +95,11 @@ class SmootherParams:
             covariance) [m/s/√s].
         relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm).
         relinearize_skip: iSAM2 checks relinearisation every this many updates.
-        isam2_factorization: ``"auto"`` (default), ``"CHOLESKY"`` or ``"QR"``. Auto is
-            Cholesky with the per-phase stance model (measured on the simulator's
-            ``straight`` log: same estimates, median update 2.3 ms against QR's 3.8 ms) and QR
-            with the slip model, whose chain of foot poses with σ ~ 0.1 mm per keyframe makes
-            iSAM2's Cholesky report an indeterminate system (synthetic walker, 1 kHz IMU).
+        isam2_factorization: ``"QR"`` (default) or ``"CHOLESKY"``. Cholesky is faster
+            (simulator's 30 s ``straight`` log: median keyframe 2.3 ms against QR's 3.8 ms,
+            same estimates) but iSAM2 then reported an indeterminate system, which leaves
+            the smoother unusable, on the iCub ``walk_1m`` log (keyframe 974) and with the
+            slip stance model on the synthetic 1 kHz walker; QR ran everything measured.
         offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
@@ -126,7 +127,7 @@ class SmootherParams:
     integration_sigma_m_s: float = 1e-4
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
-    isam2_factorization: str = "auto"
+    isam2_factorization: str = "QR"
     offline_optimizer: str = "levenberg_marquardt"
     offline_max_iterations: int = 30
     offline_relative_error_tol: float = 1e-6
@@ -159,9 +160,8 @@ class SmootherParams:
             raise _fail("stance_model", self.stance_model, f"one of {factors.STANCE_MODELS}")
         if self.vision_alignment not in VISION_ALIGNMENTS:
             raise _fail("vision_alignment", self.vision_alignment, f"one of {VISION_ALIGNMENTS}")
-        if self.isam2_factorization not in ("auto", "QR", "CHOLESKY"):
-            raise _fail("isam2_factorization", self.isam2_factorization,
-                        "'auto', 'QR' or 'CHOLESKY'")
+        if self.isam2_factorization not in ("QR", "CHOLESKY"):
+            raise _fail("isam2_factorization", self.isam2_factorization, "'QR' or 'CHOLESKY'")
         if self.offline_optimizer not in OFFLINE_OPTIMIZERS:
             raise _fail("offline_optimizer", self.offline_optimizer,
                         f"one of {OFFLINE_OPTIMIZERS}")
@@ -258,6 +258,10 @@ class KeyframeGraph:
         self.foot_frames = tuple(foot_frames)
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self.base_R_imu = base_T_imu[:3, :3].copy()
+        self.base_p_imu = base_T_imu[:3, 3].copy()
+        # The lever arm is removed here (add_imu), GTSAM only rotates the samples.
+        rotation_only = np.eye(4)
+        rotation_only[:3, :3] = self.base_R_imu
         self.imu_params = factors.preintegration_params(
             gravity_m_s2=gravity_m_s2,
             accel_noise_density_m_s2_sqrt_hz=noise.accel_noise_density_m_s2_sqrt_hz,
@@ -266,13 +270,14 @@ class KeyframeGraph:
                                                     1e-6),
             gyro_bias_random_walk_rad_s2_sqrt_hz=max(noise.gyro_bias_random_walk_rad_s2_sqrt_hz,
                                                      1e-7),
-            base_T_imu=base_T_imu, integration_sigma_m_s=params.integration_sigma_m_s)
+            base_T_imu=rotation_only, integration_sigma_m_s=params.integration_sigma_m_s)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self.imu_params,
                                                             gtsam.imuBias.ConstantBias())
         self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
                                     else np.asarray(base_T_vision_frame, dtype=float))
         self.k = -1
         self._t_integrated: float | None = None
+        self._gyro_bias = np.zeros(3)
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self._keyframes: list[_Keyframe] = []
         self._keyframe_times: list[float] = []
@@ -317,23 +322,44 @@ class KeyframeGraph:
         self.k = 0
         self._t_integrated = t_s
         self._pim.resetIntegrationAndSetBias(bias)
+        self._gyro_bias = np.asarray(bias.gyroscope())
         self._remember(0, t_s, pose[:3, :3], velocity, bias)
         self._add_feet(batch, 0, t_s, feet or {}, gtsam.Pose3(pose), {})
         return batch
 
-    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike,
-                specific_force_m_s2: npt.ArrayLike) -> None:
+    def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
+                angular_accel_imu_rad_s2: npt.ArrayLike | None = None) -> None:
         """Integrate up to ``t_s`` with the previous sample, then hold this one.
 
+        The specific force is moved from the IMU to the base origin first (the IMU is
+        ``r = base_p_imu`` off it; ``b_R_s`` its rotation; ``ω_b = b_R_s (ω_m - b̂_g)``)::
+
+            f_base = f_imu - b_R_sᵀ (ω̇_b × r + ω_b × (ω_b × r))
+
+        (GTSAM's own ``body_P_sensor`` removes only the centripetal term.) ``ω̇`` is the
+        low-pass derivative of the gyro (stage 2's differentiator), or zero when not given.
         Samples before :meth:`start` only set the held value.
+
+        Args:
+            t_s: sample time [s].
+            gyro_rad_s: angular rate, IMU frame [rad/s].
+            specific_force_m_s2: specific force, IMU frame [m/s²].
+            angular_accel_imu_rad_s2: ω̇ in the IMU frame [rad/s²], or None.
         """
         if self._last_imu is not None and self._t_integrated is not None:
             dt = t_s - self._t_integrated
             if dt > 0:
                 self._pim.integrateMeasurement(self._last_imu[1], self._last_imu[0], dt)
                 self._t_integrated = t_s
-        self._last_imu = (np.asarray(gyro_rad_s, dtype=float),
-                          np.asarray(specific_force_m_s2, dtype=float))
+        gyro = np.asarray(gyro_rad_s, dtype=float)
+        force = np.asarray(specific_force_m_s2, dtype=float)
+        r_bs, lever = self.base_R_imu, self.base_p_imu
+        omega = r_bs @ (gyro - self._gyro_bias)
+        lever_accel = np.cross(omega, np.cross(omega, lever))
+        if angular_accel_imu_rad_s2 is not None:
+            lever_accel += np.cross(r_bs @ np.asarray(angular_accel_imu_rad_s2, dtype=float),
+                                    lever)
+        self._last_imu = (gyro, force - r_bs.T @ lever_accel)
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,
@@ -384,6 +410,7 @@ class KeyframeGraph:
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
         self._pim.resetIntegrationAndSetBias(previous.bias)
+        self._gyro_bias = np.asarray(previous.bias.gyroscope())
         self.period_s = t_s - self._keyframe_times[-1]
         self._remember(j, t_s, pose.rotation().matrix(), velocity, previous.bias)
         return batch, NavEstimate(pose, velocity, previous.bias)

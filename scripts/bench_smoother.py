@@ -1,0 +1,154 @@
+"""Benchmark the factor-graph cascade: per-keyframe time, real-time factors, peak memory.
+
+Prints one table. Online rows: the time spent on all the measurements that led to each
+keyframe (IMU preintegration, kinematics, the iSAM2 update, the joint marginal covariance
+of X, V, B, and stage 2 unless ``--stage1-only``), median / p99 / max, and the real-time
+factor (log duration / compute time). ``--imu-rate`` resamples the log's IMU (linear
+interpolation) to test a faster IMU at the same keyframe rate. Offline rows: the batch
+smoother's build / optimise / marginals times, stage 2 (forward + RTS), and the real-time
+factor of stage 1 alone and of the whole offline cascade. Each row runs in its own process;
+``peak RSS`` is that process' peak resident memory (the robot model and the log included),
+and for a long log the RSS is also sampled along the run to show that it stays bounded.
+
+Example::
+
+    python scripts/bench_smoother.py /tmp/straight.h5 --imu-rate 1000 --long /tmp/long.h5
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import multiprocessing as mp
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def resample_imu(log, rate_hz: float):
+    """The log with its IMU linearly resampled to ``rate_hz`` (same span)."""
+    from graph_estimation.log import ImuStream
+
+    imu = log.imu
+    t = np.arange(imu.t_s[0], imu.t_s[-1], 1.0 / rate_hz)
+    gyro = np.stack([np.interp(t, imu.t_s, imu.gyro_rad_s[:, i]) for i in range(3)], axis=1)
+    acc = np.stack([np.interp(t, imu.t_s, imu.specific_force_m_s2[:, i]) for i in range(3)],
+                   axis=1)
+    return dataclasses.replace(log, imu=ImuStream(t, gyro, acc, imu.frame, imu.base_T_imu))
+
+
+def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision: bool,
+            queue: mp.Queue) -> None:
+    from graph_estimation.log_io import load_log
+    from graph_estimation.measurements import arrival_order
+    from graph_estimation.smoother_cascade import SmootherCascade
+
+    log = load_log(path)
+    if imu_rate_hz:
+        log = resample_imu(log, imu_rate_hz)
+    cascade = SmootherCascade.from_log(log, use_vision=use_vision, run_com=not stage1_only)
+    times, rss, spent = [], [], 0.0
+    clock = time.perf_counter
+    total = 0.0
+    for m in arrival_order(log):
+        tic = clock()
+        out = cascade.feed(m)
+        dt = clock() - tic
+        spent += dt
+        total += dt
+        if out is not None:
+            times.append(spent)
+            spent = 0.0
+            if len(times) % 1000 == 0:
+                rss.append((out.base.t_s, _rss_mb()))
+    queue.put({"times": np.array(times), "total_s": total, "duration_s": log.duration_s,
+               "rss": rss, "peak_mb": _peak_mb(), "imu_hz": (log.imu.t_s.size - 1)
+               / log.duration_s, "diagnostics": dict(cascade.diagnostics)})
+
+
+def _offline(path: str, use_vision: bool, queue: mp.Queue) -> None:
+    from graph_estimation.log_io import load_log
+    from graph_estimation.robot import RobotModel
+    from graph_estimation.smoother_cascade import smooth_offline
+
+    log = load_log(path)
+    robot = RobotModel.from_source(log.metadata.robot)
+    tic = time.perf_counter()
+    traj = smooth_offline(log, use_vision=use_vision, robot=robot)
+    total = time.perf_counter() - tic
+    queue.put({"info": dict(traj.info), "total_s": total, "duration_s": log.duration_s,
+               "peak_mb": _peak_mb(), "keyframes": len(traj)})
+
+
+def _run(target, *args):
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=target, args=(*args, queue))
+    proc.start()
+    result = queue.get()
+    proc.join()
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("log", type=Path, help="a log (e.g. the simulator's 30 s straight)")
+    parser.add_argument("--imu-rate", type=float, default=1000.0,
+                        help="also run with the IMU resampled to this rate [Hz] (0: skip)")
+    parser.add_argument("--long", type=Path, default=None, help="a long log for memory")
+    parser.add_argument("--no-vision", action="store_true")
+    parser.add_argument("--stage1-only", action="store_true", help="online without stage 2")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    vision = not args.no_vision
+    header = (f"{'run':34s} {'log s':>6s} {'IMU Hz':>6s} {'keyfr':>6s} {'median ms':>9s} "
+              f"{'p99 ms':>7s} {'max ms':>7s} {'RTF':>6s} {'peak RSS MB':>11s}")
+    print(header)
+    print("-" * len(header))
+    runs = [("online", str(args.log), None)]
+    if args.imu_rate:
+        runs.append(("online", str(args.log), args.imu_rate))
+    if args.long is not None:
+        runs.append(("online", str(args.long), None))
+    long_rss = None
+    for _, path, rate in runs:
+        r = _run(_online, path, rate, args.stage1_only, vision)
+        ms = r["times"] * 1e3
+        label = f"online {Path(path).stem}" + (" (stage 1)" if args.stage1_only else "")
+        print(f"{label:34s} {r['duration_s']:6.0f} {r['imu_hz']:6.0f} {ms.size:6d} "
+              f"{np.median(ms):9.2f} {np.percentile(ms, 99):7.2f} {ms.max():7.2f} "
+              f"{r['duration_s'] / r['total_s']:6.1f} {r['peak_mb']:11.0f}")
+        if args.long is not None and path == str(args.long):
+            long_rss = r["rss"]
+    r = _run(_offline, str(args.log), vision)
+    info = r["info"]
+    stage1 = info["stage1_s"]
+    print(f"{'offline ' + args.log.stem + ' (whole)':34s} {r['duration_s']:6.0f} {'':6s} "
+          f"{r['keyframes']:6d} {'':9s} {'':7s} {'':7s} {r['duration_s'] / r['total_s']:6.1f} "
+          f"{r['peak_mb']:11.0f}")
+    print(f"{'offline ' + args.log.stem + ' (stage 1)':34s} {r['duration_s']:6.0f} {'':6s} "
+          f"{r['keyframes']:6d} {'':9s} {'':7s} {'':7s} {r['duration_s'] / stage1:6.1f}")
+    print(f"\noffline split: build {info['build_s']:.2f} s, optimise {info['optimise_s']:.2f} s "
+          f"({info['iterations']} {info['optimizer']} iterations), marginals "
+          f"{info['marginals_s']:.2f} s, stage 2 forward + RTS {info['stage2_s']:.2f} s")
+    if long_rss:
+        print("\nRSS along the long run (t [s]: MB): "
+              + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in long_rss[::max(1, len(long_rss) // 8)]))
+
+
+if __name__ == "__main__":
+    main()
