@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -212,8 +213,15 @@ def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: 
     scenario_kw = dict(overrides)
     settings = _sensor_settings(imu_noise, scenario_kw)
     scen = resolve(scenario, **scenario_kw)
+    if progress is not None:
+        progress(0.0)
+    start = time.perf_counter()
     run = _run_physics(scen, duration_s, settings, progress)
-    return _make_log(scen, duration_s, seed, imu_noise, settings, run)
+    log = _make_log(scen, duration_s, seed, imu_noise, settings, run)
+    wall = time.perf_counter() - start
+    logger.info("simulated '%s' for %.1f s in %.1f s (%.1fx real time), %d footsteps",
+                scen.name, duration_s, wall, duration_s / wall, len(run["footsteps"]) - 2)
+    return log
 
 
 def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
