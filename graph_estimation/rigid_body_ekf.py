@@ -76,6 +76,7 @@ each, 20x faster than the vectorised helpers of ``rotations.py``, which serve ar
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import statistics
@@ -98,8 +99,15 @@ DIM = 21
 V, TH, R, THS, RS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(7))
 """Slices of the error state: δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a."""
 
+_KIN_COLS = slice(3, 15)
+"""The kinematic H touches δθ, δr, δθ_s, δr_s only."""
+_VISION_COLS = slice(3, 9)
+"""The visual H touches δθ, δr only."""
+
 DelayMode = Literal["replay", "naive"]
 _I3 = np.eye(3)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 
 
 def _exp(phi: np.ndarray) -> np.ndarray:
@@ -149,6 +157,10 @@ class RigidBodyState:
     def body_velocity_m_s(self) -> np.ndarray:
         """``b_v = w_R_bᵀ w`` [m/s]."""
         return self.world_R_base.T @ self.world_v_base
+
+    def snapshot(self) -> RigidBodyState:
+        """A shallow copy: the filter never writes into the state's arrays, it rebinds them."""
+        return dataclasses.replace(self)
 
     def copy(self) -> RigidBodyState:
         """A deep copy."""
@@ -324,10 +336,10 @@ class RigidBodyEkf:
             angular_accel_imu_rad_s2: filtered gyro derivative, IMU frame [rad/s²] (for the
                 lever arm), or None (taken as zero).
         """
-        omega_dot = (np.zeros(3) if angular_accel_imu_rad_s2 is None
-                     else np.array(angular_accel_imu_rad_s2, dtype=float))
-        sample = (float(t_s), np.array(gyro_rad_s, dtype=float),
-                  np.array(specific_force_m_s2, dtype=float), omega_dot)
+        # Inputs are kept by reference in the replay buffer: callers pass fresh or
+        # read-only arrays (a log's rows, the differentiator's new output).
+        omega_dot = _ZERO3 if angular_accel_imu_rad_s2 is None else angular_accel_imu_rad_s2
+        sample = (t_s, gyro_rad_s, specific_force_m_s2, omega_dot)
         if not self._started:
             # The first sample only starts the clock (the state is at initial.t_s).
             self._started = True
@@ -445,7 +457,8 @@ class RigidBodyEkf:
         segment.event = event
         if segment.q is None:
             segment.q = np.zeros((DIM, DIM))
-        self._segments.append(_Segment(self.x.copy(), self.P.copy()))
+        # Snapshots share arrays: the filter rebinds state arrays and P, never writes in them.
+        self._segments.append(_Segment(self.x.snapshot(), self.P))
         horizon = self.x.t_s - self.params.vision_delay_buffer_s
         while len(self._segments) > 2 and self._segments[1].start_state.t_s < horizon:
             self._segments.popleft()
@@ -538,23 +551,29 @@ class RigidBodyEkf:
 
     def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
         y, H = self.kinematics_model(z)
-        return self._joseph("kinematics", y, H, cov, gate=math.inf)
+        return self._joseph("kinematics", y, H, cov, gate=math.inf, cols=_KIN_COLS)
 
     def _joseph(self, kind: str, y: np.ndarray, H: np.ndarray, cov: np.ndarray,
-                gate: float) -> UpdateResult:
-        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``."""
-        PHt = self.P @ H.T
-        S = H @ PHt + cov
+                gate: float, cols: slice = slice(0, DIM)) -> UpdateResult:
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``.
+
+        ``H`` is zero outside the columns ``cols``, so the products are formed on them:
+        ``(I-KH) P = P - K (P Hᵀ)ᵀ = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ`` (the same
+        Joseph form, without 21x21x21 products).
+        """
+        Hc = H[:, cols]
+        PHt = self.P[:, cols] @ Hc.T
+        S = Hc @ PHt[cols] + cov
         S = 0.5 * (S + S.T)
-        S_inv_y = np.linalg.solve(S, y)
-        d2 = float(y @ S_inv_y)
+        S_inv = np.linalg.inv(S)
+        d2 = float(y @ S_inv @ y)
         accepted = d2 <= gate
         if accepted:
-            K = np.linalg.solve(S, PHt.T).T
+            K = PHt @ S_inv
             self.retract(K @ y)
-            IKH = self._eye - K @ H
-            self.P = IKH @ self.P @ IKH.T + K @ cov @ K.T
-            self.P = 0.5 * (self.P + self.P.T)
+            M = self.P - K @ PHt.T
+            P = M - (M[:, cols] @ Hc.T) @ K.T + K @ cov @ K.T
+            self.P = 0.5 * (P + P.T)
         self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
         return self.last_update
 
@@ -674,7 +693,7 @@ class RigidBodyEkf:
             return None
         w_T_b, noise = self.vision_base_pose(z, cov, b_T_f)
         y, H = self.vision_model(w_T_b)
-        result = self._joseph("vision", y, H, noise, gate=self._gate)
+        result = self._joseph("vision", y, H, noise, gate=self._gate, cols=_VISION_COLS)
         self._count("vision_applied" if result.accepted else "vision_gated")
         return result
 
@@ -704,8 +723,8 @@ class RigidBodyEkf:
         first = old[0]
         if old[-1].q is None:
             old[-1].q = np.zeros((DIM, DIM))
-        self.x, self.P = first.start_state.copy(), first.start_P.copy()
-        segments.append(_Segment(self.x.copy(), self.P.copy()))
+        self.x, self.P = first.start_state.snapshot(), first.start_P
+        segments.append(_Segment(self.x.snapshot(), self.P))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
         before = [smp for smp in first.samples if smp[0] <= t_c]
         after = first.samples[len(before):]
