@@ -250,11 +250,19 @@ class RigidBodyEkfParams:
             Mahalanobis distance² exceeds the χ²(6) quantile of this probability is
             rejected and counted.
         vision_alignment: how the vision world is aligned to the estimator's:
-            ``yaw_position`` (gravity-aligned vision world: yaw and translation averaged over
-            the first ``vision_alignment_count`` poses), ``se3`` (from the first pose), or
+            ``estimated`` (six more filter states ``w_T_v``, initialised from the first pose
+            with the prior σ below, as the smoother's alignment variable), ``yaw_position``
+            (gravity-aligned vision world: yaw and translation averaged over the first
+            ``vision_alignment_count`` poses, then fixed), ``se3`` (from the first pose), or
             ``identity`` (the vision world is the estimator's world, e.g. a simulator whose
             vision world is the true world and a filter started at the true pose).
         vision_alignment_count: poses averaged by ``yaw_position``.
+        vision_alignment_rotation_sigma_rad: prior σ of the estimated alignment's rotation
+            [rad] (the smoother's default).
+        vision_alignment_position_sigma_m: prior σ of its translation [m].
+        vision_alignment_gravity_aligned: the vision world's z is up (a visual-inertial
+            odometry's is), so only the alignment's yaw and translation are estimated (its
+            roll and pitch would trade against the base tilt and the accelerometer bias).
         vision_delay_buffer_s: how far back the replay buffer reaches [s]; older visual
             measurements are skipped and counted.
         standing_time_constant_s: time constant of the low-passed gyro of the standing
@@ -278,8 +286,11 @@ class RigidBodyEkfParams:
     kinematic_position_floor_m: float = 0.005
     kinematic_rotation_floor_rad: float = math.radians(1.0)
     vision_gate_probability: float = 0.999
-    vision_alignment: str = "yaw_position"
+    vision_alignment: str = "estimated"
     vision_alignment_count: int = 10
+    vision_alignment_rotation_sigma_rad: float = 0.1
+    vision_alignment_position_sigma_m: float = 1.0
+    vision_alignment_gravity_aligned: bool = True
     vision_delay_buffer_s: float = 1.0
     standing_time_constant_s: float = 0.2
     standing_rate_threshold_rad_s: float = 0.02
@@ -295,8 +306,11 @@ class RigidBodyEkfParams:
         _non_negative(self, "kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                       "gyro_bias_from_standing_s", "standing_after_s",
                       "standing_foot_rotation_random_walk_rad_sqrt_s")
-        _check(self.vision_alignment in ("yaw_position", "se3", "identity"), self,
-               "vision_alignment", self.vision_alignment, "'yaw_position', 'se3' or 'identity'")
+        _check(self.vision_alignment in ("estimated", "yaw_position", "se3", "identity"), self,
+               "vision_alignment", self.vision_alignment,
+               "'estimated', 'yaw_position', 'se3' or 'identity'")
+        _positive(self, "vision_alignment_rotation_sigma_rad",
+                  "vision_alignment_position_sigma_m")
         _check(isinstance(self.vision_alignment_count, int) and self.vision_alignment_count >= 1,
                self, "vision_alignment_count", self.vision_alignment_count, "an integer >= 1")
         _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",

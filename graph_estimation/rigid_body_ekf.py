@@ -91,13 +91,17 @@ import numpy.typing as npt
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
-from graph_estimation.rotations import skew
+from graph_estimation.rotations import inverse_transform, skew
 
 _log = logging.getLogger(__name__)
 
 DIM = 21
 V, TH, R, THS, RS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(7))
 """Slices of the error state: δv, δθ, δr, δθ_s, δr_s, δb_ω, δb_a."""
+ALIGNED_DIM = 27
+AL_TH, AL_P = slice(21, 24), slice(24, 27)
+"""With ``vision_alignment='estimated'`` the state also holds ``w_T_v = (R_W, t_W)`` (the
+vision world in the estimator's), ``R_W = R̂_W Exp(δφ)``, ``t_W = t̂_W + δt``."""
 
 _KIN_COLS = slice(3, 15)
 """The kinematic H touches δθ, δr, δθ_s, δr_s only."""
@@ -152,6 +156,8 @@ class RigidBodyState:
     gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     accel_bias_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     support_foot: str | None = None
+    world_R_vision: np.ndarray = field(default_factory=lambda: np.eye(3))
+    world_p_vision: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def body_velocity_m_s(self) -> np.ndarray:
@@ -167,12 +173,16 @@ class RigidBodyState:
         return RigidBodyState(self.t_s, self.world_R_base.copy(), self.world_p_base.copy(),
                               self.world_v_base.copy(), self.world_R_foot.copy(),
                               self.world_p_foot.copy(), self.gyro_bias_rad_s.copy(),
-                              self.accel_bias_m_s2.copy(), self.support_foot)
+                              self.accel_bias_m_s2.copy(), self.support_foot,
+                              self.world_R_vision.copy(), self.world_p_vision.copy())
 
 
-def state_difference(a: RigidBodyState, b: RigidBodyState) -> np.ndarray:
-    """The error vector ``δx`` (21,) with ``b = a ⊕ δx`` (module docstring's errors)."""
-    dx = np.empty(DIM)
+def state_difference(a: RigidBodyState, b: RigidBodyState, dim: int = DIM) -> np.ndarray:
+    """The error vector ``δx`` (``dim``,) with ``b = a ⊕ δx`` (module docstring's errors)."""
+    dx = np.empty(dim)
+    if dim == ALIGNED_DIM:
+        dx[AL_TH] = _log_rot(a.world_R_vision.T @ b.world_R_vision)
+        dx[AL_P] = b.world_p_vision - a.world_p_vision
     dx[V] = b.body_velocity_m_s - a.body_velocity_m_s
     dx[TH] = _log_rot(a.world_R_base.T @ b.world_R_base)
     dx[R] = b.world_p_base - a.world_p_base
@@ -213,7 +223,7 @@ class _Segment:
     d_vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
     d_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
     duration_s: float = 0.0
-    phi: np.ndarray = field(default_factory=lambda: np.eye(DIM))
+    phi: np.ndarray | None = None
     q: np.ndarray | None = None
     event: tuple | None = None
 
@@ -269,7 +279,9 @@ class RigidBodyEkf:
             accel_bias_m_s2=np.zeros(3) if accel_bias_m_s2 is None
             else np.array(accel_bias_m_s2, dtype=float))
         p = params
-        self.P = np.zeros((DIM, DIM))
+        self.estimates_alignment = params.vision_alignment == "estimated"
+        self.dim = dim = ALIGNED_DIM if self.estimates_alignment else DIM
+        self.P = np.zeros((dim, dim))
         self.P[V, V] = _I3 * p.initial_velocity_sigma_m_s ** 2
         self.P[TH, TH] = _I3 * p.initial_rotation_sigma_rad ** 2
         self.P[R, R] = _I3 * p.initial_position_sigma_m ** 2
@@ -277,15 +289,22 @@ class RigidBodyEkf:
         self.P[RS, RS] = _I3 * p.initial_position_sigma_m ** 2
         self.P[BG, BG] = _I3 * p.initial_gyro_bias_sigma_rad_s ** 2
         self.P[BA, BA] = _I3 * p.initial_accel_bias_sigma_m_s2 ** 2
+        if self.estimates_alignment:
+            # Gravity-aligned vision world: only the yaw of w_R_v is free (its roll and
+            # pitch, the local x and y of δφ about a pure yaw, have zero variance).
+            rotation_var = p.vision_alignment_rotation_sigma_rad ** 2
+            self.P[AL_TH, AL_TH] = np.diag([0.0, 0.0, rotation_var]
+                                           if p.vision_alignment_gravity_aligned
+                                           else [rotation_var] * 3)
+            self.P[AL_P, AL_P] = _I3 * p.vision_alignment_position_sigma_m ** 2
         self.last_update: UpdateResult | None = None
-        self.last_transition = np.eye(DIM)
+        self.last_transition = np.eye(dim)
         self.diagnostics: dict[str, int] = {}
-        self.vision_world_T_world: np.ndarray | None = (
-            np.eye(4) if params.vision_alignment == "identity" else None)
+        self._aligned = params.vision_alignment == "identity"
         self._alignment_pairs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gate = chi2_quantile(p.vision_gate_probability, 6)
         n = noise
-        self._q_diag = np.zeros(DIM)
+        self._q_diag = np.zeros(dim)
         self._q_diag[THS] = n.foot_rotation_random_walk_rad_sqrt_s ** 2
         self._q_diag[RS] = n.foot_position_random_walk_m_sqrt_s ** 2
         self._q_diag[BG] = n.gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
@@ -298,16 +317,16 @@ class RigidBodyEkf:
         self._vision_cov = np.zeros((6, 6))
         self._vision_cov[:3, :3] = _I3 * n.vision_rotation_noise_rad ** 2
         self._vision_cov[3:, 3:] = _I3 * n.vision_position_noise_m ** 2
-        self._eye = np.eye(DIM)
-        self._diag_tail = (np.arange(9, DIM), np.arange(9, DIM))
+        self._eye = np.eye(dim)
+        self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
         self._p_skew = skew(self._b_p_i)
         self._g_skew = skew(self._gravity)
         self._segments: deque[_Segment] = deque()
         if self._buffer:
             self._segments.append(_Segment(self.x.copy(), self.P.copy()))
         self._started = False
-        self._A = np.zeros((DIM, DIM))
-        self._Qd = np.zeros((DIM, DIM))
+        self._A = np.zeros((dim, dim))
+        self._Qd = np.zeros((dim, dim))
         self._pending_s = 0.0
         self._pending_omega = np.zeros(3)
         self._pending_rot = self.x.world_R_base
@@ -455,8 +474,6 @@ class RigidBodyEkf:
             return
         segment = self._segments[-1]
         segment.event = event
-        if segment.q is None:
-            segment.q = np.zeros((DIM, DIM))
         # Snapshots share arrays: the filter rebinds state arrays and P, never writes in them.
         self._segments.append(_Segment(self.x.snapshot(), self.P))
         horizon = self.x.t_s - self.params.vision_delay_buffer_s
@@ -488,7 +505,7 @@ class RigidBodyEkf:
         x.world_R_foot = rot @ z_rot
         x.world_p_foot = x.world_p_base + rot @ z_pos
         x.support_foot = frame
-        noise = np.zeros((DIM, DIM))
+        noise = np.zeros((self.dim, self.dim))
         noise[THS, THS] = cov[:3, :3]
         noise[THS, RS] = cov[:3, 3:] @ rot.T
         noise[RS, THS] = noise[THS, RS].T
@@ -541,7 +558,7 @@ class RigidBodyEkf:
         y = np.empty(6)
         y[:3] = _log_rot(pred_rot.T @ base_T_foot[:3, :3])
         y[3:] = base_T_foot[:3, 3] - pred_pos
-        H = np.zeros((6, DIM))
+        H = np.zeros((6, self.dim))
         H[:3, TH] = -pred_rot.T
         H[:3, THS] = _I3
         H[3:, TH] = skew(pred_pos)
@@ -554,7 +571,7 @@ class RigidBodyEkf:
         return self._joseph("kinematics", y, H, cov, gate=math.inf, cols=_KIN_COLS)
 
     def _joseph(self, kind: str, y: np.ndarray, H: np.ndarray, cov: np.ndarray,
-                gate: float, cols: slice = slice(0, DIM)) -> UpdateResult:
+                gate: float, cols: slice = slice(0, ALIGNED_DIM)) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``.
 
         ``H`` is zero outside the columns ``cols``, so the products are formed on them:
@@ -589,6 +606,9 @@ class RigidBodyEkf:
         x.world_p_foot = x.world_p_foot + dx[RS]
         x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
         x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
+        if self.estimates_alignment:
+            x.world_R_vision = x.world_R_vision @ _exp(dx[AL_TH])
+            x.world_p_vision = x.world_p_vision + dx[AL_P]
 
     def update_vision(self, t_capture_s: float, position_m: npt.ArrayLike,
                       quat_wxyz: npt.ArrayLike, covariance: npt.ArrayLike | None = None,
@@ -623,77 +643,121 @@ class RigidBodyEkf:
         return self._replay(event)
 
     def _align(self, t_capture_s: float, z: np.ndarray, b_T_f: np.ndarray) -> None:
-        """Collect one alignment pair; fix ``v_T_w`` once enough are in (module docstring).
+        """Collect one alignment pair; fix the alignment once enough are in.
 
-        Pairs are keyed by capture time, so a replay that revisits one replaces it.
-        ``se3``: ``v_T_w = M_0 Ê_0⁻¹`` from the first pair (``M = z b_T_f⁻¹`` the vision
-        base pose, ``Ê`` the estimate at capture). ``yaw_position`` (the vision world taken
-        as gravity-aligned, as a visual-inertial odometry's is): the mean yaw offset
-        ``ψ = atan2(Σ sin ψ_k, Σ cos ψ_k)``, ``ψ_k = yaw(R_M,k R̂_kᵀ)``, and the mean
-        translation ``t = mean(p_M,k - Rz(ψ) p̂_k)``.
+        ``estimated``: ``w_T_v = Ê M⁻¹`` from the first pose (``M = z b_T_f⁻¹`` the vision
+        base pose, ``Ê`` the estimate at capture), reduced to its yaw when the vision world
+        is gravity-aligned, with the prior covariance set in the constructor; the pose is
+        then fused like any other. ``se3``: the same, held fixed.
+        ``yaw_position`` (the vision world taken as gravity-aligned, as a visual-inertial
+        odometry's is): the mean yaw offset ``ψ = atan2(Σ sin ψ_k, Σ cos ψ_k)``,
+        ``ψ_k = yaw(R̂_k R_M,kᵀ)``, and the mean translation ``t = mean(p̂_k - Rz(ψ) p_M,k)``
+        over the first ``vision_alignment_count`` poses (keyed by capture time, so a replay
+        that revisits one replaces it).
         """
         x = self.x
         estimate = np.eye(4)
         estimate[:3, :3] = x.world_R_base
         estimate[:3, 3] = x.world_p_base
-        self._alignment_pairs[t_capture_s] = (z @ np.linalg.inv(b_T_f), estimate)
-        self._count("vision_alignment")
+        measured = z @ inverse_transform(b_T_f)
         params = self.params
-        count = 1 if params.vision_alignment == "se3" else params.vision_alignment_count
-        if len(self._alignment_pairs) < count:
-            return
-        pairs = list(self._alignment_pairs.values())
-        if params.vision_alignment == "se3":
-            measured, est = pairs[0]
-            self.vision_world_T_world = measured @ np.linalg.inv(est)
-            return
-        offsets = [m[:3, :3] @ e[:3, :3].T for m, e in pairs]
-        yaw = math.atan2(sum(o[1, 0] for o in offsets), sum(o[0, 0] for o in offsets))
-        c, s_ = math.cos(yaw), math.sin(yaw)
-        rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        t = np.mean([m[:3, 3] - rz @ e[:3, 3] for m, e in pairs], axis=0)
-        aligned = np.eye(4)
-        aligned[:3, :3] = rz
-        aligned[:3, 3] = t
-        self.vision_world_T_world = aligned
+        if params.vision_alignment in ("estimated", "se3"):
+            aligned = estimate @ inverse_transform(measured)
+            if params.vision_alignment == "estimated" and params.vision_alignment_gravity_aligned:
+                yaw = math.atan2(aligned[1, 0], aligned[0, 0])
+                aligned[:3, :3] = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
+                                            [math.sin(yaw), math.cos(yaw), 0.0],
+                                            [0.0, 0.0, 1.0]])
+                aligned[:3, 3] = estimate[:3, 3] - aligned[:3, :3] @ measured[:3, 3]
+            if params.vision_alignment == "se3":
+                self._alignment_pairs[t_capture_s] = (measured, estimate)
+            self._count("vision_alignment")
+        else:
+            self._alignment_pairs[t_capture_s] = (measured, estimate)
+            self._count("vision_alignment")
+            if len(self._alignment_pairs) < params.vision_alignment_count:
+                return
+            pairs = list(self._alignment_pairs.values())
+            offsets = [e[:3, :3] @ m[:3, :3].T for m, e in pairs]
+            yaw = math.atan2(sum(o[1, 0] for o in offsets), sum(o[0, 0] for o in offsets))
+            c, s_ = math.cos(yaw), math.sin(yaw)
+            rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            aligned = np.eye(4)
+            aligned[:3, :3] = rz
+            aligned[:3, 3] = np.mean([e[:3, 3] - rz @ m[:3, 3] for m, e in pairs], axis=0)
+        x.world_R_vision = aligned[:3, :3].copy()
+        x.world_p_vision = aligned[:3, 3].copy()
+        self._aligned = True
+        # The replay buffer's snapshots predate the alignment: give them its value (its
+        # covariance block there is still the untouched prior).
+        for segment in self._segments:
+            segment.start_state.world_R_vision = x.world_R_vision
+            segment.start_state.world_p_vision = x.world_p_vision
+
+    @property
+    def vision_world_T_world(self) -> np.ndarray | None:
+        """``v_T_w``, the alignment in use (the estimate when estimated), or None before it."""
+        if not self._aligned:
+            return None
+        x = self.x
+        rot = x.world_R_vision.T
+        out = np.eye(4)
+        out[:3, :3] = rot
+        out[:3, 3] = -rot @ x.world_p_vision
+        return out
 
     def vision_base_pose(self, z: np.ndarray, cov: np.ndarray, b_T_f: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray]:
-        """A visual pose as a base pose in the world, and its covariance.
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A visual pose as a base pose in the world, its covariance, and ``M = z b_T_f⁻¹``.
 
-        ``w_T_b = v_T_w⁻¹ z b_T_f⁻¹``, covariance over [δθ_b, δp_w] ``J Σ Jᵀ`` with
-        ``J = [[b_R_f, 0], [R [b_p_f]× b_R_f, v_R_wᵀ]]``.
+        ``w_T_b = w_T_v M``, covariance over [δθ_b, δp_w] ``J Σ Jᵀ`` with
+        ``J = [[b_R_f, 0], [R [b_p_f]× b_R_f, w_R_v]]``.
         """
-        assert self.vision_world_T_world is not None
-        w_T_v = np.linalg.inv(self.vision_world_T_world)
-        w_T_b = w_T_v @ z @ np.linalg.inv(b_T_f)
+        x = self.x
+        vision_T_base = z @ inverse_transform(b_T_f)
+        w_T_b = np.eye(4)
+        w_T_b[:3, :3] = x.world_R_vision @ vision_T_base[:3, :3]
+        w_T_b[:3, 3] = x.world_R_vision @ vision_T_base[:3, 3] + x.world_p_vision
         b_R_f, b_p_f = b_T_f[:3, :3], b_T_f[:3, 3]
         J = np.zeros((6, 6))
         J[:3, :3] = b_R_f
         J[3:, :3] = w_T_b[:3, :3] @ skew(b_p_f) @ b_R_f
-        J[3:, 3:] = w_T_v[:3, :3]
-        return w_T_b, J @ cov @ J.T
+        J[3:, 3:] = x.world_R_vision
+        return w_T_b, J @ cov @ J.T, vision_T_base
 
-    def vision_model(self, world_T_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residual ``[Log(R̂ᵀ R_m); p_m - r̂]`` and Jacobian ``H`` (6, 21) of a base pose."""
+    def vision_model(self, world_T_base: np.ndarray, vision_T_base: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Residual ``[Log(R̂ᵀ R_m); p_m - r̂]`` and Jacobian ``H`` (6, dim) of a base pose.
+
+        With the alignment estimated, ``R_m = R_W M_R``, ``p_m = R_W M_p + t_W`` also depend
+        on it: ``∂y_θ/∂δφ = M_Rᵀ``, ``∂y_p/∂δφ = -R̂_W [M_p]×``, ``∂y_p/∂δt = I`` (so
+        ``H`` holds their negatives, ``y(x̂ ⊕ δx) ≈ y - H δx``).
+        """
         x = self.x
         y = np.empty(6)
         y[:3] = _log_rot(x.world_R_base.T @ world_T_base[:3, :3])
         y[3:] = world_T_base[:3, 3] - x.world_p_base
-        H = np.zeros((6, DIM))
+        H = np.zeros((6, self.dim))
         H[:3, TH] = _I3
         H[3:, R] = _I3
+        if self.estimates_alignment and vision_T_base is not None:
+            H[:3, AL_TH] = -vision_T_base[:3, :3].T
+            H[3:, AL_TH] = x.world_R_vision @ skew(vision_T_base[:3, 3])
+            H[3:, AL_P] = -_I3
         return y, H
 
     def _apply_vision(self, t_capture_s: float, z: np.ndarray, cov: np.ndarray,
                       b_T_f: np.ndarray) -> UpdateResult | None:
-        if self.vision_world_T_world is None or t_capture_s in self._alignment_pairs:
-            if self.vision_world_T_world is None:
-                self._align(t_capture_s, z, b_T_f)
+        if not self._aligned:
+            self._align(t_capture_s, z, b_T_f)
+            if not self.estimates_alignment:
+                return None
+        elif t_capture_s in self._alignment_pairs:
             return None
-        w_T_b, noise = self.vision_base_pose(z, cov, b_T_f)
-        y, H = self.vision_model(w_T_b)
-        result = self._joseph("vision", y, H, noise, gate=self._gate, cols=_VISION_COLS)
+        w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
+        y, H = self.vision_model(w_T_b, vision_T_base)
+        cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
+        result = self._joseph("vision", y, H, noise, gate=self._gate, cols=cols)
         self._count("vision_applied" if result.accepted else "vision_gated")
         return result
 
@@ -721,8 +785,6 @@ class RigidBodyEkf:
         for _ in range(len(segments) - index):
             segments.pop()
         first = old[0]
-        if old[-1].q is None:
-            old[-1].q = np.zeros((DIM, DIM))
         self.x, self.P = first.start_state.snapshot(), first.start_P
         segments.append(_Segment(self.x.snapshot(), self.P))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
@@ -756,8 +818,8 @@ class RigidBodyEkf:
         x.world_R_base = new_rot
         if old.samples:
             x.t_s = old.samples[-1][0]
-        assert old.q is not None
-        self.P = old.phi @ self.P @ old.phi.T + old.q
+        if old.phi is not None and old.q is not None:
+            self.P = old.phi @ self.P @ old.phi.T + old.q
         segment = self._segments[-1]
         segment.samples, segment.d_rot, segment.d_vel, segment.d_pos = (
             old.samples, old.d_rot, old.d_vel, old.d_pos)
@@ -786,7 +848,7 @@ class RigidBodyEkf:
         """
         x = self.x
         rot = x.world_R_base
-        T = np.zeros((15, DIM))
+        T = np.zeros((15, self.dim))
         T[0:3, TH] = _I3
         T[3:6, R] = _I3
         T[6:9, V] = rot

@@ -14,7 +14,7 @@ from graph_estimation.com_ekf import (
     com_acceleration,
     com_acceleration_jacobians,
 )
-from graph_estimation.config import CascadeConfig, ComEkfParams, RigidBodyEkfParams
+from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.contacts import combined_zmp, cop_from_wrench
 from graph_estimation.ekf_cascade import EkfCascade
 from graph_estimation.replay import run_online
@@ -212,8 +212,7 @@ def test_model_with_true_inputs_against_simulator_truth(push_log, sim_robot):
 
 
 def test_external_force_recovered_on_pushes(push_log, sim_robot):
-    config = CascadeConfig(rigid_body_ekf=RigidBodyEkfParams(vision_alignment="identity"))
-    traj = run_online(EkfCascade.from_log(push_log, config, robot=sim_robot), push_log)
+    traj = run_online(EkfCascade.from_log(push_log, CascadeConfig(), robot=sim_robot), push_log)
     truth = push_log.truth
     true_force = np.column_stack([np.interp(traj.t_s, truth.t_s, truth.external_force_n[:, i])
                                   for i in range(3)])

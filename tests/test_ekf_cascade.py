@@ -92,11 +92,11 @@ def straight_log():
     return simulate("straight", 8.0, seed=1, imu_noise="nao")
 
 
-SIM_CONFIG = CascadeConfig(rigid_body_ekf=RigidBodyEkfParams(vision_alignment="identity"))
-"""The simulator's vision world is its world at t = 0 and the filter starts at the true pose."""
+SIM_CONFIG = CascadeConfig()
+"""Defaults: the vision alignment (yaw and translation) is estimated by the filter."""
 
 SIM_REPLAY_ATE_MAX_M = 0.012
-"""Measured 0.70 cm (replay) against 2.5 cm (naive) on this 8 s log."""
+"""Measured 0.79 cm (replay) against 2.7 cm (naive) on this 8 s log, NEES 3.1 against 12.9."""
 
 
 def test_sim_replay_beats_naive(straight_log):

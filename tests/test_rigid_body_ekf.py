@@ -12,7 +12,6 @@ from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import InitialState
 from graph_estimation.rigid_body_ekf import (
-    DIM,
     RigidBodyEkf,
     chi2_quantile,
     state_difference,
@@ -50,9 +49,9 @@ def _perturbed(ekf: RigidBodyEkf, dx: np.ndarray) -> RigidBodyEkf:
 
 
 def _numerical_jacobian(f, ekf: RigidBodyEkf, rows: int) -> np.ndarray:
-    jac = np.zeros((rows, DIM))
-    for i in range(DIM):
-        dx = np.zeros(DIM)
+    jac = np.zeros((rows, ekf.dim))
+    for i in range(ekf.dim):
+        dx = np.zeros(ekf.dim)
         dx[i] = EPS
         jac[:, i] = (f(_perturbed(ekf, dx)) - f(_perturbed(ekf, -dx))) / (2 * EPS)
     return jac
@@ -71,10 +70,24 @@ def test_kinematics_jacobian_matches_finite_differences(seed):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_vision_jacobian_matches_finite_differences(seed):
+    """Through the estimated alignment w_T_v and a camera extrinsic b_T_f."""
+    rng = np.random.default_rng(seed)
     ekf = _random_ekf(seed)
-    pose = transform(ekf.x.world_R_base, ekf.x.world_p_base)
-    _, H = ekf.vision_model(pose)
-    numerical = _numerical_jacobian(lambda e: -e.vision_model(pose)[0], ekf, 6)
+    assert ekf.dim == 27  # the default estimates the alignment
+    ekf.x.world_R_vision = so3_exp(rng.normal(size=3) * 0.3)
+    ekf.x.world_p_vision = rng.normal(size=3)
+    b_T_f = transform(so3_exp(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.2)
+    w_T_v = transform(ekf.x.world_R_vision, ekf.x.world_p_vision)
+    z = inverse_transform(w_T_v) @ transform(ekf.x.world_R_base, ekf.x.world_p_base) @ b_T_f
+
+    def residual(e: RigidBodyEkf) -> np.ndarray:
+        w_T_b, _, vision_T_base = e.vision_base_pose(z, np.eye(6), b_T_f)
+        return e.vision_model(w_T_b, vision_T_base)[0]
+
+    w_T_b, _, vision_T_base = ekf.vision_base_pose(z, np.eye(6), b_T_f)
+    y, H = ekf.vision_model(w_T_b, vision_T_base)
+    np.testing.assert_allclose(y, 0.0, atol=1e-9)
+    numerical = _numerical_jacobian(lambda e: -residual(e), ekf, 6)
     np.testing.assert_allclose(H, numerical, atol=JACOBIAN_ATOL)
 
 
@@ -128,15 +141,16 @@ def test_transition_matches_finite_differences(seed):
     nominal = propagated(ekf)
     nominal.base_estimate()  # steps the covariance
     phi = nominal.last_transition
-    numerical = np.zeros((DIM, DIM))
+    dim = ekf.dim
+    numerical = np.zeros((dim, dim))
     eps = 1e-5
-    for i in range(DIM):
-        dx = np.zeros(DIM)
+    for i in range(dim):
+        dx = np.zeros(dim)
         dx[i] = eps
         plus = propagated(_perturbed(ekf, dx)).x
         minus = propagated(_perturbed(ekf, -dx)).x
-        numerical[:, i] = (state_difference(nominal.x, plus)
-                           - state_difference(nominal.x, minus)) / (2 * eps)
+        numerical[:, i] = (state_difference(nominal.x, plus, dim)
+                           - state_difference(nominal.x, minus, dim)) / (2 * eps)
     # Φ linearises over T = 10 ms with the inputs averaged: second-order in |ω| T.
     np.testing.assert_allclose(phi, numerical, atol=2e-4)
 
@@ -264,15 +278,20 @@ def test_replay_matches_in_time_processing_and_beats_naive():
     assert ekf_replay.diagnostics["vision_replays"] > 30
 
 
-def test_vision_outlier_is_gated_and_counted():
-    ekf = _random_ekf(4, buffer=False)
+@pytest.mark.parametrize("alignment", ["estimated", "yaw_position"])
+def test_vision_outlier_is_gated_and_counted(alignment):
+    start = _random_ekf(4).x
+    ekf = RigidBodyEkf(RigidBodyEkfParams(vision_alignment=alignment), NoiseParams(), np.eye(4),
+                       InitialState(0.0, transform(start.world_R_base, start.world_p_base),
+                                    np.zeros(3), True), buffer_history=False)
     pose = transform(ekf.x.world_R_base, ekf.x.world_p_base)
     quat = matrix_to_quat_wxyz(pose[:3, :3])
     cov = np.eye(6) * 1e-4
     count = RigidBodyEkfParams().vision_alignment_count
-    for k in range(count):  # these only align
-        assert ekf.update_vision(k * 1e-3, pose[:3, 3], quat, cov) is None
-    assert ekf.diagnostics["vision_alignment"] == count
+    for k in range(count):
+        result = ekf.update_vision(k * 1e-3, pose[:3, 3], quat, cov)
+        # yaw_position: these only align; estimated: fused from the first on
+        assert (result is None) == (alignment == "yaw_position")
     np.testing.assert_allclose(ekf.vision_world_T_world, np.eye(4), atol=1e-9)
     before = ekf.x.world_p_base.copy()
     result = ekf.update_vision(1.0, pose[:3, 3] + [1.0, 0.0, 0.0], quat, cov)
