@@ -28,7 +28,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from graph_estimation.com_stage import ComStage
-from graph_estimation.config import CascadeConfig
+from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
@@ -55,6 +55,19 @@ def standing_gyro_bias(log: SensorLog, window_s: float) -> np.ndarray:
     t = log.imu.t_s
     still = t <= t[0] + window_s
     return log.imu.gyro_rad_s[still].mean(axis=0)
+
+
+def _with_turn_on_bias(params: RigidBodyEkfParams, noise: Mapping[str, float]
+                       ) -> RigidBodyEkfParams:
+    """Widen the initial bias σ to the turn-on bias σ the log states, never narrow it.
+
+    The simulator's metadata give ``gyro_bias_initial_rad_s`` and ``accel_bias_initial_m_s2``.
+    """
+    gyro = max(params.initial_gyro_bias_sigma_rad_s, noise.get("gyro_bias_initial_rad_s", 0.0))
+    accel = max(params.initial_accel_bias_sigma_m_s2,
+                noise.get("accel_bias_initial_m_s2", 0.0))
+    return dataclasses.replace(params, initial_gyro_bias_sigma_rad_s=gyro,
+                               initial_accel_bias_sigma_m_s2=accel)
 
 
 class EkfCascade(OnlineCascade):
@@ -122,7 +135,7 @@ class EkfCascade(OnlineCascade):
             robot = RobotModel.from_source(log.metadata.robot)
         stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
         initial = initial or initial_state(log)
-        params = config.rigid_body_ekf
+        params = _with_turn_on_bias(config.rigid_body_ekf, log.metadata.noise)
         gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
                      if params.gyro_bias_from_standing_s > 0 else None)
         has_vision = use_vision and log.vision is not None
