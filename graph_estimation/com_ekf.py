@@ -172,6 +172,9 @@ class ComEkf:
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
         self._eye9 = np.eye(STATE_DIM)
+        self._cached_dt_s = -1.0
+        self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] = (
+            np.zeros((STATE_DIM, 3)), self._eye9, np.zeros((STATE_DIM, STATE_DIM)))
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
@@ -194,13 +197,30 @@ class ComEkf:
         x_next = self.x.copy()
         x_next[:3] += self.x[3:6] * dt_s + 0.5 * a * dt_s ** 2
         x_next[3:6] += a * dt_s
-        gamma = np.zeros((STATE_DIM, 3))
-        gamma[:3] = _I3 * 0.5 * dt_s ** 2
-        gamma[3:6] = _I3 * dt_s
-        f = self._eye9.copy()
-        f[:3, 3:6] += _I3 * dt_s
-        f += gamma @ jx
-        return x_next, f, gamma @ ju
+        gamma, f0, _ = self._step_constants(dt_s)
+        return x_next, f0 + gamma @ jx, gamma @ ju
+
+    def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Γ``, the constant part of ``F`` and ``Q`` for a step ``dt_s``.
+
+        Cached: keyframes come at a fixed rate.
+        """
+        if dt_s != self._cached_dt_s:
+            gamma = np.zeros((STATE_DIM, 3))
+            gamma[:3] = _I3 * 0.5 * dt_s ** 2
+            gamma[3:6] = _I3 * dt_s
+            f0 = self._eye9.copy()
+            f0[:3, 3:6] += _I3 * dt_s
+            p = self.params
+            q = np.zeros((STATE_DIM, STATE_DIM))
+            qa = p.com_accel_noise_density_m_s2_sqrt_hz ** 2
+            q[:3, :3] = _I3 * qa * dt_s ** 3 / 3.0
+            q[:3, 3:6] = q[3:6, :3] = _I3 * qa * dt_s ** 2 / 2.0
+            q[3:6, 3:6] = _I3 * qa * dt_s
+            q[6:, 6:] = _I3 * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
+            self._cached = (gamma, f0, q)
+            self._cached_dt_s = dt_s
+        return self._cached
 
     def predict(self, u: ComInputs, dt_s: float) -> None:
         """Propagate by ``dt_s`` [s] with inputs ``u``.
@@ -212,13 +232,7 @@ class ComEkf:
         if dt_s <= 0.0:
             return
         x_next, f, g = self.transition(u, dt_s)
-        p = self.params
-        q = np.zeros((STATE_DIM, STATE_DIM))
-        qa = p.com_accel_noise_density_m_s2_sqrt_hz ** 2
-        q[:3, :3] = _I3 * qa * dt_s ** 3 / 3.0
-        q[:3, 3:6] = q[3:6, :3] = _I3 * qa * dt_s ** 2 / 2.0
-        q[3:6, 3:6] = _I3 * qa * dt_s
-        q[6:, 6:] = _I3 * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
+        q = self._step_constants(dt_s)[2]
         self.x = x_next
         self.P = f @ self.P @ f.T + g @ self.input_covariance(u) @ g.T + q
         self.P = 0.5 * (self.P + self.P.T)

@@ -76,7 +76,7 @@ each, 20x faster than the vectorised helpers of ``rotations.py``, which serve ar
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import logging
 import math
 import statistics
@@ -166,7 +166,7 @@ class RigidBodyState:
 
     def snapshot(self) -> RigidBodyState:
         """A shallow copy: the filter never writes into the state's arrays, it rebinds them."""
-        return dataclasses.replace(self)
+        return copy.copy(self)
 
     def copy(self) -> RigidBodyState:
         """A deep copy."""
@@ -320,6 +320,7 @@ class RigidBodyEkf:
         self._eye = np.eye(dim)
         self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
         self._p_skew = skew(self._b_p_i)
+        self._p_skew_b_R_i = self._p_skew @ self._b_R_i
         self._g_skew = skew(self._gravity)
         self._segments: deque[_Segment] = deque()
         if self._buffer:
@@ -386,7 +387,7 @@ class RigidBodyEkf:
         b_R_i = self._b_R_i
         omega = b_R_i @ (gyro - x.gyro_bias_rad_s)
         p = self._b_p_i
-        a = (b_R_i @ (accel - x.accel_bias_m_s2) + self._p_skew @ (b_R_i @ omega_dot)
+        a = (b_R_i @ (accel - x.accel_bias_m_s2) + self._p_skew_b_R_i @ omega_dot
              - omega * float(omega @ p) + p * float(omega @ omega))
         rot = x.world_R_base
         if self._pending_s == 0.0:

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
+from graph_estimation.config import CascadeConfig
 from graph_estimation.ekf_cascade import EkfCascade
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import arrival_order
@@ -68,7 +68,7 @@ def main() -> None:
           f"{0 if log.vision is None else log.vision.t_capture_s.size / log.duration_s:.0f} Hz")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}")
-    config = CascadeConfig(rigid_body_ekf=RigidBodyEkfParams(vision_alignment="identity"))
+    config = CascadeConfig()
     header = (f"{'mode':10s} {'RTF wall':>9s} {'RTF cpu':>8s} {'keyframe med':>13s} "
               f"{'keyframe p99':>13s} {'IMU med':>8s} {'enc med':>8s} {'vision med':>11s} "
               f"{'vision p99':>11s}")
