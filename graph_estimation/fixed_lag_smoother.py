@@ -17,6 +17,9 @@ Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
 - ``findUnusedFactorSlots = True``, else the factor slots grow without bound.
 - the timestamps of the stance-foot keys (and of the vision alignment) are refreshed at
   every keyframe, so a long stance is not marginalised and updates stay small.
+- an update that raises anyway (iSAM2's Cholesky reporting an indeterminate system) is
+  not fatal: :meth:`FixedLagSmoother._restart` starts a fresh QR smoother from the last
+  estimate and counts ``isam2_restarts``.
 - the marginal covariance is asked for once per keyframe, jointly for ``X, V, B``.
 - key timestamps are rounded down to blocks of ``marginalise_every_s`` (0.1 s), so keys
   are marginalised ten at a time rather than at every update. In the updates between,
@@ -30,6 +33,7 @@ Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import Counter
@@ -40,6 +44,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+import factors
 from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.config import NoiseParams
@@ -107,6 +112,7 @@ class FixedLagSmoother:
         self.estimate: BaseEstimate | None = None
         self.nav: NavEstimate | None = None
         self._foot_poses: dict[int, gtsam.Pose3] = {}
+        self._restart_t_s = -math.inf
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
@@ -143,7 +149,7 @@ class FixedLagSmoother:
         if t_next_s is None:
             t_next_s = self.graph.newest_t_s + self.graph.period_s
         margin = self.params.window_margin_s + self.params.marginalise_every_s
-        return t_next_s - self.params.lag_s + margin
+        return max(t_next_s - self.params.lag_s + margin, self._restart_t_s)
 
     def add_vision(self, t_capture_s: float, vision_T_frame: npt.ArrayLike,
                    covariance: npt.ArrayLike | None = None) -> None:
@@ -217,7 +223,72 @@ class FixedLagSmoother:
                       for key, t in batch.timestamps.items()}
         else:
             stamps = batch.timestamps
-        self._smoother.update(batch.graph, batch.values, stamps)
+        try:
+            self._smoother.update(batch.graph, batch.values, stamps)
+        except RuntimeError as exc:
+            if self.estimate is None or self.nav is None:
+                raise
+            self._restart(batch, stamps, exc)
+
+    def _restart(self, batch: FactorBatch, stamps: Mapping[int, float],
+                 exc: RuntimeError) -> None:
+        """Start a fresh iSAM2 (QR) from the last estimate after a failed update.
+
+        iSAM2 raises (e.g. an indeterminate system under Cholesky) and is unusable after.
+        The new smoother gets priors on the previous keyframe's ``X, V, B`` (the blocks of
+        its 15x15 marginal; their correlations are dropped), on the stance feet (the base
+        pose covariance) and on the vision alignment (the vision noise), then the failed
+        update's factors that only touch those keys and the new ones. Visual poses captured
+        before the restart can no longer be attached; they are counted as outside the
+        window.
+        """
+        self._counts["isam2_restarts"] += 1
+        _log.warning("iSAM2 update failed at keyframe %d (%s); restarting from the last "
+                     "estimate with QR", self.graph.k, str(exc).strip().splitlines()[0])
+        params = dataclasses.replace(self.params, isam2_factorization="QR")
+        old = self._smoother
+        self._smoother = gtsam.IncrementalFixedLagSmoother(params.lag_s, isam2_params(params))
+        prev, nav = self.estimate, self.nav
+        assert prev is not None and nav is not None
+        k = self.graph.k - 1
+        seed = FactorBatch()
+        cov = prev.covariance
+        seed.graph.add(factors.pose_prior(X(k), prev.world_T_base, cov[:6, :6]))
+        seed.graph.add(gtsam.PriorFactorVector(V(k), nav.velocity,
+                                               gtsam.noiseModel.Gaussian.Covariance(cov[6:9, 6:9])))
+        seed.graph.add(gtsam.PriorFactorConstantBias(
+            B(k), nav.bias, gtsam.noiseModel.Gaussian.Covariance(cov[9:, 9:])))
+        seed.values.insert(X(k), nav.pose)
+        seed.values.insert(V(k), nav.velocity)
+        seed.values.insert(B(k), nav.bias)
+        for key, pose in self._foot_poses.items():
+            if not batch.values.exists(key):
+                seed.graph.add(factors.pose_prior(key, pose.matrix(), cov[:6, :6]))
+                seed.values.insert(key, pose)
+        w = factors.VISION_ALIGNMENT_KEY
+        if self.graph.world_T_vision is not None and self.params.vision_alignment == "estimated":
+            try:
+                alignment = old.calculateEstimatePose3(w)
+            except RuntimeError:
+                alignment = self.graph.world_T_vision
+            n = self.graph.noise
+            seed.graph.add(factors.pose_prior(w, alignment.matrix(), np.diag(
+                [n.vision_rotation_noise_rad**2] * 3 + [n.vision_position_noise_m**2] * 3)))
+            seed.values.insert(w, alignment)
+        known = set(seed.values.keys()) | set(batch.values.keys())
+        for i in range(batch.graph.size()):
+            factor = batch.graph.at(i)
+            if factor is not None and set(factor.keys()) <= known:
+                seed.graph.add(factor)
+            else:
+                self._counts["vision_outside_window"] += 1
+        seed.values.insert(batch.values)
+        t_prev = min(stamps.values())
+        timestamps = dict(stamps)
+        for key in seed.values.keys():
+            timestamps.setdefault(key, t_prev)
+        self._restart_t_s = self.graph.newest_t_s
+        self._smoother.update(seed.graph, seed.values, timestamps)
 
     def _read(self, t_s: float) -> BaseEstimate:
         k = self.graph.k

@@ -95,11 +95,12 @@ class SmootherParams:
             covariance) [m/s/√s].
         relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm).
         relinearize_skip: iSAM2 checks relinearisation every this many updates.
-        isam2_factorization: ``"QR"`` (default) or ``"CHOLESKY"``. Cholesky is faster
+        isam2_factorization: ``"CHOLESKY"`` (default) or ``"QR"``. Cholesky is faster
             (simulator's 30 s ``straight`` log: median keyframe 2.3 ms against QR's 3.8 ms,
-            same estimates) but iSAM2 then reported an indeterminate system, which leaves
-            the smoother unusable, on the iCub ``walk_1m`` log (keyframe 974) and with the
-            slip stance model on the synthetic 1 kHz walker; QR ran everything measured.
+            same estimates) but iSAM2 may report an indeterminate system (measured: iCub
+            ``walk_1m`` at keyframe 974; the slip stance model on the synthetic 1 kHz
+            walker). The fixed-lag smoother then restarts with QR from its last estimate
+            (``isam2_restarts`` in the diagnostics).
         offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
@@ -127,7 +128,7 @@ class SmootherParams:
     integration_sigma_m_s: float = 1e-4
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
-    isam2_factorization: str = "QR"
+    isam2_factorization: str = "CHOLESKY"
     offline_optimizer: str = "levenberg_marquardt"
     offline_max_iterations: int = 30
     offline_relative_error_tol: float = 1e-6

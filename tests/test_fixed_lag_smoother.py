@@ -150,3 +150,14 @@ def test_slip_stance_model_runs_and_is_accurate(scenario) -> None:
     smoother, estimates = run_fixed_lag(scenario, params=SmootherParams(stance_model="slip"),
                                         stop_s=1.5, skip_vision=lambda e: True)
     assert np.sqrt(np.mean(position_errors(scenario, estimates) ** 2)) < PROPRIO_RMSE_M
+
+
+def test_failed_isam2_update_restarts_and_keeps_estimating(scenario) -> None:
+    """The slip model under Cholesky hits an indeterminate system on this walker (measured);
+    the smoother restarts from its last estimate with QR and stays accurate."""
+    params = SmootherParams(stance_model="slip", isam2_factorization="CHOLESKY")
+    smoother, estimates = run_fixed_lag(scenario, params=params, stop_s=1.5,
+                                        skip_vision=lambda e: True)
+    assert smoother.diagnostics.get("isam2_restarts", 0) >= 1
+    assert max(estimates) == 150  # every keyframe up to 1.5 s estimated
+    assert np.sqrt(np.mean(position_errors(scenario, estimates) ** 2)) < PROPRIO_RMSE_M
