@@ -6,10 +6,13 @@ Continuous-time model (IMU frame ``s``, base ``b``, world ``w``; paper eq. 1, MO
     a_m = s_R_w (ẅ_p_s - g) + b_a + n_a,  n_a ~ N(0, σ_a² / Δt)  (σ_a [m/s²/√Hz])
     ḃ_g = w_g,  ḃ_a = w_a           (random walks, σ_bg [rad/s²/√Hz], σ_ba [m/s³/√Hz])
 
-The IMU is not at the base origin: GTSAM's ``body_P_sensor`` (= ``base_T_imu``) rotates the
-measurements into the base frame and removes the centripetal lever-arm term
-``ω × (ω × r)``; the tangential term ``ω̇ × r`` is neglected (|ω̇| |r| is below 0.05 m/s² for
-a walking humanoid with r ~ 10 cm). The biases stay in the IMU frame.
+The IMU is not at the base origin. With the full extrinsic as ``body_P_sensor``
+(= ``base_T_imu``) GTSAM rotates the measurements into the base frame and removes the
+centripetal lever-arm term ``ω × (ω × r)`` only; the tangential term ``ω̇ × r`` is left in
+(it reaches ~0.5 m/s² on a walking humanoid with r ~ 14 cm). The smoothers therefore pass
+the rotation only and move the specific force to the base origin themselves, both terms,
+with ω̇ from the filtered gyro derivative (``KeyframeGraph.add_imu``). The biases stay in
+the IMU frame either way.
 
 ``CombinedImuFactor`` (Forster et al., TRO 2017; the bias random walk is inside the factor)
 is used instead of ``ImuFactor`` plus a ``BetweenFactor`` on the bias: as accurate, one
