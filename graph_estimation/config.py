@@ -492,7 +492,7 @@ def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:
         if not isinstance(table, Mapping):
             raise InvalidParameter(f"top-level key '{name}': expected a [section] table, got "
                                    f"{type(table).__name__}")
-    parsed = {name: params_from_mapping(kind, mapping, name)
+    parsed: dict[str, Any] = {name: params_from_mapping(kind, mapping, name)
               for name, kind in _KNOWN_SECTIONS.items() if name != "noise" or name in mapping}
     other = {k: v for k, v in mapping.items() if k not in _KNOWN_SECTIONS}
     return CascadeConfig(sections=other, **parsed)

@@ -122,9 +122,9 @@ def contact_confidence(normal_force_n: float | npt.ArrayLike, make_threshold_n: 
     """
     width = make_threshold_n - break_threshold_n
     if isinstance(normal_force_n, float | int):  # the per-sample path, without numpy
-        s = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width),
+        u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width),
                     0.0), 1.0)
-        return s * s * (3.0 - 2.0 * s)
+        return u * u * (3.0 - 2.0 * u)
     s = np.clip((np.asarray(normal_force_n, dtype=float) - (break_threshold_n - 0.5 * width))
                 / (2.0 * width), 0.0, 1.0)
     out = s * s * (3.0 - 2.0 * s)

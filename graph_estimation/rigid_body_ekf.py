@@ -17,13 +17,15 @@ lever-arm terms (ω̇ from the low-pass gyro differentiator)::
     d/dt b_v = -ω × b_v + w_R_bᵀ g + a,   d/dt w_R_b = w_R_b [ω]×,   d/dt w_r_b = w_R_b b_v
     d/dt w_R_s = w_R_s [n_Rs]×,   d/dt w_r_s = n_rs,   d/dt b = n_b
 
-The mean is integrated with the world velocity ``w = R b_v`` (exact for inputs held over
-a step): ``r⁺ = r + w Δt + ½ (R a + g) Δt²``, ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``.
-The error dynamics ``δẋ = A δx + G n`` (first-order discretisation ``F = I + A Δt``,
-``Q = G Q_c Gᵀ Δt``) have, with ``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ = ∂(ω×(ω×p))/∂ω``::
+The mean moves with every IMU sample, integrated with the world velocity ``w = R b_v``
+(exact for inputs held over a step): ``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
+``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``. The covariance is stepped once per event
+(keyframe, vision) over the interval T since the last step, with the mean rate and the
+state at the interval's midpoint (:meth:`RigidBodyEkf._flush_covariance`):
+``Φ = I + A T + ½ (A T)²``. The error dynamics ``δẋ = A δx + G n`` have, with
+``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ = ∂(ω×(ω×p))/∂ω``::
 
-    δv̇  = -[ω]× δv + [R̂ᵀ g]× δθ + (-[v]× + J_l) b_R_i (-δb_ω - n_ω)... i.e.
-           A_v,bω = (-[v]× + J_l) b_R_i,  A_v,ba = -b_R_i
+    δv̇  = -[ω]× δv + [R̂ᵀ g]× δθ + (J_l - [v]×) b_R_i (-δb_ω - n_ω) - b_R_i (δb_a + n_a)
     δθ̇  = -[ω]× δθ - b_R_i (δb_ω + n_ω)
     δṙ  = R̂ δv - R̂ [v]× δθ
 
@@ -36,21 +38,24 @@ distance of each update kept in :attr:`RigidBodyEkf.last_update`):
       y_θ = Log((R̂ᵀ R̂_s)ᵀ z_R) ≈ -R̂_sᵀ R̂ δθ + δθ_s + n_θ
       y_p = z_p - R̂ᵀ (r̂_s - r̂) ≈ [p̂]× δθ - R̂ᵀ δr + R̂ᵀ δr_s + n_p
 
-- vision: the measured frame's pose in the vision world, ``z = v_T_w · w_T_b · b_T_f``.
-  The vision-world alignment ``v_T_w`` is **taken from the first measurements**, not
-  estimated: by default yaw and translation averaged over the first
-  ``vision_alignment_count`` poses against the estimate at their capture times (the
-  vision world taken as gravity-aligned), or the full SE(3) from the first pose
-  (``vision_alignment='se3'``), or the identity when the vision world is known to be the
-  estimator's (``'identity'``: both start at the true pose, as in the simulator, whose
-  vision world is the world at t = 0); the aligning poses only align, then ``v_T_w`` is
-  held fixed
-  (:meth:`RigidBodyEkf._align`). A drifting vision world is therefore not tracked.
-  The measurement is turned into a base pose in the world
-  and fused as ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance
-  carried from ``[δθ_f, δp_vision]`` to ``[δθ_b, δp_world]`` by
-  ``J = [[b_R_f, 0], [R̂ [b_p_f]× b_R_f, v_R_wᵀ]]``. A χ²(6) gate rejects outliers
-  (counted in :attr:`RigidBodyEkf.diagnostics`).
+- vision: the measured frame's pose in the vision world, ``z = v_T_w · w_T_b · b_T_f``,
+  turned into a base pose in the world ``w_T_b = w_T_v z b_T_f⁻¹`` and fused as
+  ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance carried from
+  ``[δθ_f, δp_vision]`` to ``[δθ_b, δp_world]`` by ``J = [[b_R_f, 0], [R̂ [b_p_f]× b_R_f,
+  w_R_v]]``. A χ²(6) gate rejects outliers (counted in :attr:`RigidBodyEkf.diagnostics`).
+  The vision-world alignment ``w_T_v`` (``vision_alignment``, :meth:`RigidBodyEkf._align`):
+
+  - ``'estimated'`` (default): **estimated** by the filter, six more error states
+    ``(δφ, δt)`` (27 in all), initialised from the first pose against the estimate at its
+    capture time, prior σ 0.1 rad / 1 m as the smoother's alignment variable. With a
+    gravity-aligned vision world (default) only its yaw and translation are free (the
+    roll and pitch variances are zero), since they would trade against the base tilt and
+    the accelerometer bias.
+  - ``'yaw_position'``: taken from the first ``vision_alignment_count`` poses (mean yaw
+    and translation offsets), then fixed; ``'se3'``: from the first pose, fixed;
+    ``'identity'``: the vision world is the estimator's (a simulator whose vision world
+    is its world, with the filter started at the true pose). A drifting vision world is
+    not tracked by any of them.
 
 Support switches re-initialise the new foot from the current estimate and the kinematics,
 ``R_s' = R̂ z_R``, ``r_s' = r̂ + R̂ z_p``, with the covariance propagated through
@@ -459,7 +464,7 @@ class RigidBodyEkf:
         self.last_transition = phi
         if self._buffer:
             segment = self._segments[-1]
-            if segment.q is None:
+            if segment.q is None or segment.phi is None:
                 segment.phi, segment.q = phi, Q
             else:
                 segment.phi = phi @ segment.phi
