@@ -44,6 +44,7 @@ import factors
 from factors.keys import B, V, X, foot_key
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
+from graph_estimation.rotations import skew
 
 _log = logging.getLogger(__name__)
 
@@ -260,6 +261,8 @@ class KeyframeGraph:
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self.base_R_imu = base_T_imu[:3, :3].copy()
         self.base_p_imu = base_T_imu[:3, 3].copy()
+        self._imu_R_base = self.base_R_imu.T.copy()
+        self._skew_lever = skew(self.base_p_imu)
         # The lever arm is removed here (add_imu), GTSAM only rotates the samples.
         rotation_only = np.eye(4)
         rotation_only[:3, :3] = self.base_R_imu
@@ -354,13 +357,14 @@ class KeyframeGraph:
                 self._t_integrated = t_s
         gyro = np.asarray(gyro_rad_s, dtype=float)
         force = np.asarray(specific_force_m_s2, dtype=float)
-        r_bs, lever = self.base_R_imu, self.base_p_imu
-        omega = r_bs @ (gyro - self._gyro_bias)
-        lever_accel = np.cross(omega, np.cross(omega, lever))
+        # ω × (ω × r) = ω (ω·r) - r |ω|²,  ω̇ × r = -[r]× ω̇ (3-vectors: plain products are
+        # ~10x faster than np.cross here, which runs at the IMU rate).
+        omega = self.base_R_imu @ (gyro - self._gyro_bias)
+        lever = self.base_p_imu
+        lever_accel = omega * float(omega @ lever) - lever * float(omega @ omega)
         if angular_accel_imu_rad_s2 is not None:
-            lever_accel += np.cross(r_bs @ np.asarray(angular_accel_imu_rad_s2, dtype=float),
-                                    lever)
-        self._last_imu = (gyro, force - r_bs.T @ lever_accel)
+            lever_accel -= self._skew_lever @ (self.base_R_imu @ angular_accel_imu_rad_s2)
+        self._last_imu = (gyro, force - self._imu_R_base @ lever_accel)
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,
