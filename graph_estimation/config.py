@@ -183,6 +183,8 @@ class ContactParams:
         make_fraction_of_weight: make threshold as a fraction of m·g.
         break_fraction_of_weight: break threshold as a fraction of m·g.
         min_switch_time_s: how long a threshold must be crossed before the state flips [s].
+        stale_after_s: a foot sensor silent for longer is not trusted (its contact state is
+            unknown) [s]; 5 samples at 100 Hz.
     """
 
     make_threshold_n: float | None = None
@@ -190,9 +192,10 @@ class ContactParams:
     make_fraction_of_weight: float = 150.0 / _ICUB_WEIGHT_N
     break_fraction_of_weight: float = 120.0 / _ICUB_WEIGHT_N
     min_switch_time_s: float = 0.010
+    stale_after_s: float = 0.05
 
     def __post_init__(self) -> None:
-        _positive(self, "make_fraction_of_weight", "break_fraction_of_weight")
+        _positive(self, "make_fraction_of_weight", "break_fraction_of_weight", "stale_after_s")
         _non_negative(self, "min_switch_time_s")
         _check(self.break_fraction_of_weight < self.make_fraction_of_weight, self,
                "break_fraction_of_weight", self.break_fraction_of_weight,

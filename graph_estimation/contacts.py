@@ -138,15 +138,16 @@ class ContactState:
     Attributes:
         in_contact: per sole frame, the trigger's state.
         confidence: per sole frame, :func:`contact_confidence` of the latest force.
-        support_foot: the foot stage 1 anchors to (in contact, or the last one that was),
-            or None before any foot touched the ground.
+        support_foot: the foot stage 1 anchors to, or None when no foot is (known to be) down.
         switched: whether ``support_foot`` changed at this decision.
+        stale: the feet whose sensor has been silent too long (:meth:`ContactDetector.decide`).
     """
 
     in_contact: Mapping[str, bool]
     confidence: Mapping[str, float]
     support_foot: str | None
     switched: bool
+    stale: tuple[str, ...] = ()
 
     @property
     def double_support(self) -> bool:
@@ -165,7 +166,8 @@ class ContactDetector:
     Support foot rule: keep the current support foot while it is in contact (so double
     support does not switch); when it leaves the ground, switch to the foot in contact
     with the largest normal force; at the start, take the foot in contact with the largest
-    force. A switch is reported once, by the :meth:`decide` call that makes it.
+    force. A foot whose sensor falls silent is not trusted (see :meth:`decide`). A switch is
+    reported once, by the :meth:`decide` call that makes it.
     """
 
     def __init__(self, foot_frames: Sequence[str], params: ContactParams, mass_kg: float,
@@ -185,6 +187,8 @@ class ContactDetector:
         self._triggers = {f: SchmittTrigger(make, brk, params.min_switch_time_s)
                           for f in self.foot_frames}
         self._force_n = dict.fromkeys(self.foot_frames, 0.0)
+        self._last_t_s: dict[str, float | None] = dict.fromkeys(self.foot_frames, None)
+        self.stale_after_s = params.stale_after_s
         self.support_foot: str | None = None
 
     def observe(self, frame: str, t_s: float, normal_force_n: float) -> bool:
@@ -197,6 +201,7 @@ class ContactDetector:
         if trigger is None:
             raise InvalidParameter(f"unknown foot '{frame}'; feet are {list(self.foot_frames)}")
         self._force_n[frame] = float(normal_force_n)
+        self._last_t_s[frame] = t_s
         return trigger.update(t_s, normal_force_n)
 
     def in_contact(self, frame: str) -> bool:
@@ -207,19 +212,37 @@ class ContactDetector:
         """The latest normal force of ``frame`` [N]."""
         return self._force_n[frame]
 
-    def decide(self) -> ContactState:
-        """Choose the support foot from the current trigger states (the class rule)."""
-        contact = {f: t.in_contact for f, t in self._triggers.items()}
+    def decide(self, t_s: float | None = None) -> ContactState:
+        """Choose the support foot from the current trigger states (the class rule).
+
+        When the support foot leaves the ground and no other foot is down there is no
+        support foot (None) until one lands: the kinematics of a foot in the air say nothing
+        about the base. (While walking the new foot makes contact before the old one breaks,
+        since ``make + break < m g``.)
+
+        Args:
+            t_s: the decision time [s]. When given, a foot whose sensor has sent nothing for
+                ``stale_after_s`` is *stale*: its state is unknown, so it is not counted as
+                in contact. Without ``t_s`` staleness is ignored.
+
+        Returns:
+            The decision.
+        """
+        stale = () if t_s is None else tuple(
+            f for f in self.foot_frames
+            if self._last_t_s[f] is None or t_s - self._last_t_s[f] > self.stale_after_s)
+        contact = {f: t.in_contact and f not in stale for f, t in self._triggers.items()}
         previous = self.support_foot
         if previous is None or not contact[previous]:
             down = [f for f in self.foot_frames if contact[f]]
-            if down:
-                self.support_foot = max(down, key=lambda f: self._force_n[f])
-        confidence = {f: float(contact_confidence(self._force_n[f], self.make_threshold_n,
-                                                  self.break_threshold_n))
-                      for f in self.foot_frames}
+            # No foot down (or only silent ones): nothing to anchor to until one lands.
+            self.support_foot = max(down, key=lambda f: self._force_n[f]) if down else None
+        confidence = {f: 0.0 if f in stale else float(contact_confidence(
+            self._force_n[f], self.make_threshold_n, self.break_threshold_n))
+            for f in self.foot_frames}
         return ContactState(contact, confidence, self.support_foot,
-                            switched=previous is not None and self.support_foot != previous)
+                            switched=previous is not None and self.support_foot != previous,
+                            stale=stale)
 
 
 def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,

@@ -210,7 +210,7 @@ class EkfCascade(OnlineCascade):
 
     def _keyframe(self, sample: EncoderSample) -> Estimate:
         kin = self.stage2.kinematics(sample.position_rad)
-        contact = self.stage2.contacts.decide()
+        contact = self.stage2.contacts.decide(sample.t_s)
         foot = contact.support_foot
         self._update_standing(sample.t_s)
         if foot is None:

@@ -118,3 +118,21 @@ def test_gyro_differentiator_ramp_and_sinusoid():
     amplitude = np.abs(est[t > 2]).max()
     expected = 2 * np.pi / math.sqrt(1 + (1.0 / CUTOFF_HZ) ** 2)
     assert amplitude == pytest.approx(expected, rel=0.01)
+
+
+def test_silent_foot_is_not_trusted_and_a_lifted_foot_is_no_support():
+    detector = ContactDetector(("l", "r"), ContactParams(min_switch_time_s=0.0,
+                                                         stale_after_s=0.05), 33.08, 9.81)
+    detector.observe("l", 0.0, 300.0)
+    detector.observe("r", 0.0, 200.0)
+    assert detector.decide(0.0).support_foot == "l"
+    # The left sensor falls silent (its trigger still says contact): the right foot takes over.
+    detector.observe("r", 0.10, 250.0)
+    state = detector.decide(0.10)
+    assert state.stale == ("l",) and state.support_foot == "r" and state.switched
+    assert state.confidence["l"] == 0.0
+    # The right foot lifts while the left is silent: no support foot at all.
+    detector.observe("r", 0.12, 10.0)
+    assert detector.decide(0.12).support_foot is None
+    # Without a time, staleness is not judged.
+    assert detector.decide().support_foot == "l"
