@@ -25,7 +25,8 @@ Factors, each from :mod:`factors`:
   ``|Δt| ≤ 5 ms``). The vision world is aligned by estimating ``W = world_T_vision``
   (``vision_alignment = "estimated"``, the default: a variable initialised from the first
   measurement, with a loose prior, refined by every later one) or held at the value the
-  first measurement gives (``"first"``).
+  first measurement gives (``"first"``). By default the vision world is taken as
+  gravity-aligned: only the alignment's yaw and translation are free.
 """
 
 from __future__ import annotations
@@ -44,11 +45,13 @@ import factors
 from factors.keys import B, V, X, foot_key
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
-from graph_estimation.rotations import skew
+from graph_estimation.rotations import skew, yaw_of
 
 _log = logging.getLogger(__name__)
 
 VISION_ALIGNMENTS = ("estimated", "first")
+GRAVITY_ALIGNED_TILT_SIGMA_RAD = 1e-5
+"""Prior σ of a gravity-aligned vision world's roll and pitch [rad] (held at zero)."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
 
 
@@ -70,12 +73,20 @@ class SmootherParams:
             ``"slip"`` (one per keyframe, random walk of NoiseParams' foot random walk).
         kinematic_position_floor_m: σ added in quadrature to the encoder-propagated foot
             position noise for model errors (compliance, sole deformation) [m].
-        kinematic_rotation_floor_rad: same for the foot orientation [rad].
+        kinematic_rotation_floor_rad: same for the foot orientation [rad]. The defaults
+            (1 mm, 0.23°) are those measured best on the simulator's ``straight`` log (ATE
+            0.44 cm against 0.89 cm with 2 mm / 0.5°); on the real iCub, whose soles roll
+            and twist, 0.1 rad did better (``walk_1m``: yaw RMSE 0.9° against 2.6°).
         foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
         vision_huber_k: Huber threshold of the visual factors [σ], or None.
         vision_alignment: ``"estimated"`` (default) or ``"first"`` (module docstring).
         vision_alignment_rotation_sigma_rad: prior σ of the estimated alignment's rotation
-            about its first-measurement value [rad].
+            (its yaw only, when gravity-aligned) about its first-measurement value [rad].
+        vision_gravity_aligned: the vision world's z is up (visual-inertial odometry, the
+            simulator): the alignment's roll and pitch are zero and only yaw and
+            translation are estimated. A free tilt trades against the base tilt and the
+            accelerometer bias (measured on the simulator's ``straight`` log: ATE 1.0 cm
+            with a free tilt).
         vision_alignment_position_sigma_m: same for its translation [m].
         vision_time_tolerance_s: largest |capture time - keyframe time| a visual pose is
             attached with [s]; farther ones are refused and counted.
@@ -110,12 +121,13 @@ class SmootherParams:
 
     lag_s: float = 1.0
     stance_model: str = "per_phase"
-    kinematic_position_floor_m: float = 0.002
-    kinematic_rotation_floor_rad: float = math.radians(0.5)
+    kinematic_position_floor_m: float = 0.001
+    kinematic_rotation_floor_rad: float = 0.004
     foot_huber_k: float | None = None
     vision_huber_k: float | None = 3.0
     vision_alignment: str = "estimated"
     vision_alignment_rotation_sigma_rad: float = 0.1
+    vision_gravity_aligned: bool = True
     vision_alignment_position_sigma_m: float = 1.0
     vision_time_tolerance_s: float = 0.0055
     window_margin_s: float = 0.03
@@ -558,10 +570,16 @@ class KeyframeGraph:
         if self.world_T_vision is None:
             if world_T_base is None:
                 raise InvalidParameter("the first visual pose needs the keyframe's estimate")
-            self.world_T_vision = world_T_base.compose(measured_base.inverse())
-            if self.params.vision_alignment == "estimated":
-                p = self.params
-                cov = np.diag([p.vision_alignment_rotation_sigma_rad**2] * 3
+            p = self.params
+            alignment = world_T_base.compose(measured_base.inverse())
+            tilt_var = p.vision_alignment_rotation_sigma_rad**2
+            if p.vision_gravity_aligned:
+                yaw = yaw_of(alignment.rotation().matrix())
+                alignment = gtsam.Pose3(gtsam.Rot3.Yaw(yaw), alignment.translation())
+                tilt_var = GRAVITY_ALIGNED_TILT_SIGMA_RAD**2
+            self.world_T_vision = alignment
+            if p.vision_alignment == "estimated":
+                cov = np.diag([tilt_var, tilt_var, p.vision_alignment_rotation_sigma_rad**2]
                               + [p.vision_alignment_position_sigma_m**2] * 3)
                 w = factors.VISION_ALIGNMENT_KEY
                 batch.values.insert(w, self.world_T_vision)
