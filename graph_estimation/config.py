@@ -252,6 +252,9 @@ class RigidBodyEkfParams:
         vision_gate_probability: χ² gate of the visual update: an innovation whose
             Mahalanobis distance² exceeds the χ²(6) quantile of this probability is
             rejected and counted.
+        vision_max_consecutive_rejections: after this many gated poses in a row the next one
+            is let in with the base covariance widened (recovery from a filter that is off;
+            30 is 1 s at 30 Hz, longer than a burst of outliers should last).
         vision_alignment: how the vision world is aligned to the estimator's:
             ``estimated`` (six more filter states ``w_T_v``, initialised from the first pose
             with the prior σ below, as the smoother's alignment variable), ``yaw_position``
@@ -289,6 +292,7 @@ class RigidBodyEkfParams:
     kinematic_position_floor_m: float = 0.005
     kinematic_rotation_floor_rad: float = math.radians(1.0)
     vision_gate_probability: float = 0.999
+    vision_max_consecutive_rejections: int = 30
     vision_alignment: str = "estimated"
     vision_alignment_count: int = 10
     vision_alignment_rotation_sigma_rad: float = 0.1
@@ -314,6 +318,10 @@ class RigidBodyEkfParams:
                "'estimated', 'yaw_position', 'se3' or 'identity'")
         _positive(self, "vision_alignment_rotation_sigma_rad",
                   "vision_alignment_position_sigma_m")
+        _check(isinstance(self.vision_max_consecutive_rejections, int)
+               and self.vision_max_consecutive_rejections >= 1, self,
+               "vision_max_consecutive_rejections", self.vision_max_consecutive_rejections,
+               "an integer >= 1")
         _check(isinstance(self.vision_alignment_count, int) and self.vision_alignment_count >= 1,
                self, "vision_alignment_count", self.vision_alignment_count, "an integer >= 1")
         _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",

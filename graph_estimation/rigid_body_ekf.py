@@ -42,7 +42,10 @@ distance of each update kept in :attr:`RigidBodyEkf.last_update`):
   turned into a base pose in the world ``w_T_b = w_T_v z b_T_f⁻¹`` and fused as
   ``y_θ = Log(R̂ᵀ R_m) ≈ δθ``, ``y_p = p_m - r̂ ≈ δr``, its covariance carried from
   ``[δθ_f, δp_vision]`` to ``[δθ_b, δp_world]`` by ``J = [[b_R_f, 0], [R̂ [b_p_f]× b_R_f,
-  w_R_v]]``. A χ²(6) gate rejects outliers (counted in :attr:`RigidBodyEkf.diagnostics`).
+  w_R_v]]``. A χ²(6) gate rejects outliers (counted in :attr:`RigidBodyEkf.diagnostics`);
+  after ``vision_max_consecutive_rejections`` rejections in a row the filter is taken to
+  be the one that is wrong: the base pose and velocity covariance are widened by the
+  disagreement and the pose is let in (``vision_gate_resets``).
   The vision-world alignment ``w_T_v`` (``vision_alignment``, :meth:`RigidBodyEkf._align`):
 
   - ``'estimated'`` (default): **estimated** by the filter, six more error states
@@ -306,6 +309,7 @@ class RigidBodyEkf:
         self.last_transition = np.eye(dim)
         self.diagnostics: dict[str, int] = {}
         self._aligned = params.vision_alignment == "identity"
+        self._vision_rejections = 0
         self._alignment_pairs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gate = chi2_quantile(p.vision_gate_probability, 6)
         n = noise
@@ -763,7 +767,20 @@ class RigidBodyEkf:
         w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
         y, H = self.vision_model(w_T_b, vision_T_base)
         cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
-        result = self._joseph("vision", y, H, noise, gate=self._gate, cols=cols)
+        gate = self._gate
+        if self._vision_rejections >= self.params.vision_max_consecutive_rejections:
+            # Every pose for a while disagrees: the filter, not vision, is likely wrong
+            # (e.g. after a fault). Widen the base pose and velocity by the disagreement
+            # and let this pose in.
+            self._count("vision_gate_resets")
+            rot_var, pos_var = float(y[:3] @ y[:3]), float(y[3:] @ y[3:])
+            self.P = self.P.copy()
+            self.P[TH, TH] += _I3 * rot_var
+            self.P[R, R] += _I3 * pos_var
+            self.P[V, V] += _I3 * pos_var
+            gate = math.inf
+        result = self._joseph("vision", y, H, noise, gate=gate, cols=cols)
+        self._vision_rejections = 0 if result.accepted else self._vision_rejections + 1
         self._count("vision_applied" if result.accepted else "vision_gated")
         return result
 

@@ -326,3 +326,18 @@ def test_lever_arm_terms_keep_a_spinning_base_in_place():
         ekf.propagate(t, omega, specific_force, omega_dot)
     np.testing.assert_allclose(ekf.x.world_p_base, np.zeros(3), atol=LEVER_POSITION_ATOL_M)
     np.testing.assert_allclose(ekf.x.world_R_base, rotation, atol=1e-3)
+
+
+def test_vision_gate_resets_after_a_run_of_rejections():
+    """A filter confidently 1 m off: the gate rejects, then lets vision in and recovers."""
+    params = RigidBodyEkfParams(vision_alignment="identity", initial_position_sigma_m=1e-3)
+    ekf = RigidBodyEkf(params, NoiseParams(), np.eye(4),
+                       InitialState(0.0, np.eye(4), np.zeros(3), True), buffer_history=False)
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    cov = np.eye(6) * 1e-4
+    results = [ekf.update_vision(k * 0.033, [1.0, 0.0, 0.0], quat, cov)
+               for k in range(params.vision_max_consecutive_rejections + 5)]
+    assert not any(r.accepted for r in results[:params.vision_max_consecutive_rejections])
+    assert all(r.accepted for r in results[params.vision_max_consecutive_rejections:])
+    assert ekf.diagnostics["vision_gate_resets"] == 1
+    assert ekf.x.world_p_base[0] == pytest.approx(1.0, abs=0.02)
