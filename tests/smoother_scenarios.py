@@ -85,7 +85,7 @@ def walker(duration_s: float = 3.0, seed: int = 0, imu_rate_hz: float = 1000.0,
             feet[frame] = FootObservation(noisy, cov, 1.0)
         if t > 0:
             events.append(Event("keyframe", t, t, {"feet": feet}))
-    world_T_vision = transform(so3_exp([0.01, -0.02, 0.5]), [1.0, -2.0, 0.05])
+    world_T_vision = transform(so3_exp([0.0, 0.0, 0.5]), [1.0, -2.0, 0.05])  # gravity-aligned
     if vision_rate_hz is not None:
         s_rot, s_pos = vision_sigma
         for t in np.arange(0.013, duration_s - vision_delay_s, 1.0 / vision_rate_hz):
