@@ -38,6 +38,7 @@ from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig
+from graph_estimation.errors import GraphEstimationError
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
@@ -206,7 +207,14 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     t_build = time.perf_counter() - tic
     result, info = optimise(built.batch.graph, built.batch.values, params)
     t_opt = time.perf_counter() - tic - t_build
-    marginals = gtsam.Marginals(built.batch.graph, result)
+    try:
+        marginals = gtsam.Marginals(built.batch.graph, result)
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise GraphEstimationError(
+            f"batch smoother on '{log.metadata.name}': the marginals failed ({first}; "
+            f"{info['iterations']} optimiser iterations, final error "
+            f"{info['final_error']:.4g})") from None
     bases = []
     for k, t in enumerate(built.times_s):
         pose = result.atPose3(X(k))
