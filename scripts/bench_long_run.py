@@ -1,0 +1,88 @@
+"""A long online run: memory stays bounded and latency steady (both cascades).
+
+Simulates a long walk (default 10 minutes of the `turn` scenario: laps of a 1.5 m circle,
+which never leaves the floor), then runs each online cascade on it in
+its own process and prints, per minute of log: resident memory (RSS) at the end of the
+minute and the median / p99 / max per-keyframe compute time; then the peak RSS and the
+whole-run real-time factor.
+
+    python scripts/bench_long_run.py [--minutes 10] [--estimators ekf,smoother-online]
+                                     [--log LONG.h5]
+"""
+
+import argparse
+import multiprocessing as mp
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def _run(path: str, name: str, queue) -> None:
+    from graph_estimation.estimators import build_online_cascade
+    from graph_estimation.log_io import load_log
+    from graph_estimation.replay import run_online
+
+    log = load_log(path)
+    samples = []  # (fraction of the log, RSS MiB)
+    tic = time.perf_counter()
+    trajectory = run_online(build_online_cascade(name, log), log,
+                            progress=lambda f: samples.append((f, _rss_mb())))
+    wall = time.perf_counter() - tic
+    queue.put({"t_s": trajectory.t_s, "update_s": trajectory.update_s, "rss": samples,
+               "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+               "wall_s": wall, "duration_s": log.duration_s,
+               "diagnostics": trajectory.info["diagnostics"]})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=10.0)
+    parser.add_argument("--estimators", default="ekf,smoother-online")
+    parser.add_argument("--log", type=Path, default=None, help="use this log, do not simulate")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.log
+        if path is None:
+            from graph_estimation import sim
+            from graph_estimation.log_io import save_log
+
+            tic = time.perf_counter()
+            log = sim.simulate("turn", 60.0 * args.minutes, seed=0)
+            path = save_log(log, Path(tmp) / "long.h5")
+            spent = time.perf_counter() - tic
+            print(f"simulated {args.minutes:.0f} min of 'turn' in {spent:.0f} s")
+        ctx = mp.get_context("spawn")
+        for name in args.estimators.split(","):
+            queue = ctx.Queue()
+            proc = ctx.Process(target=_run, args=(str(path), name, queue))
+            proc.start()
+            r = queue.get()
+            proc.join()
+            t, update = r["t_s"], 1e3 * r["update_s"]
+            rss = np.array(r["rss"])
+            print(f"\n{name}: {r['duration_s'] / 60:.1f} min of log in {r['wall_s']:.0f} s "
+                  f"({r['duration_s'] / r['wall_s']:.1f}x real time), peak RSS "
+                  f"{r['peak_mb']:.0f} MiB; diagnostics {r['diagnostics']}")
+            print(f"{'minute':>6s} {'RSS [MiB]':>10s} {'p50 [ms]':>9s} {'p99 [ms]':>9s} "
+                  f"{'max [ms]':>9s}")
+            minutes = int(np.ceil(r["duration_s"] / 60.0))
+            for m in range(minutes):
+                sel = (t >= t[0] + 60 * m) & (t < t[0] + 60 * (m + 1))
+                if not sel.any():
+                    continue
+                at = rss[rss[:, 0] <= (m + 1) / minutes]
+                mem = at[-1, 1] if at.size else float("nan")
+                print(f"{m + 1:6d} {mem:10.0f} {np.median(update[sel]):9.3f} "
+                      f"{np.percentile(update[sel], 99):9.3f} {update[sel].max():9.2f}")
+
+
+if __name__ == "__main__":
+    main()
