@@ -165,7 +165,7 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         gn = gtsam.GaussNewtonParams()
         gn.setMaxIterations(params.offline_max_iterations)
         gn.setRelativeErrorTol(params.offline_relative_error_tol)
-        optimizer = gtsam.GaussNewtonOptimizer(graph, values, gn)
+        optimizer: gtsam.NonlinearOptimizer = gtsam.GaussNewtonOptimizer(graph, values, gn)
     else:
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(params.offline_max_iterations)
@@ -301,13 +301,13 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
             if k >= len(bases):
                 break
             ekf = stage2.ekf
-            before = None if ekf is None else (ekf.x.copy(), ekf.P.copy(), stage2._last_t_s)
+            before = None if ekf is None else (ekf.x.copy(), ekf.P.copy())
             com = stage2.update(bases[k], m.position_rad)
             step = _ComStep(com)
-            if before is not None and stage2.last_inputs is not None and before[2] is not None:
+            if before is not None and stage2.last_inputs is not None and stage2.ekf is not None:
                 probe = copy.copy(stage2.ekf)
                 probe.x, probe.P = before[0].copy(), before[1].copy()
-                dt = bases[k].t_s - before[2]
+                dt = bases[k].t_s - bases[k - 1].t_s
                 _, step.transition, _ = probe.transition(stage2.last_inputs, dt)
                 probe.predict(stage2.last_inputs, dt)
                 step.predicted_x, step.predicted_p = probe.x.copy(), probe.P.copy()

@@ -219,12 +219,12 @@ class FixedLagSmoother:
     def _update(self, batch: FactorBatch) -> None:
         block = self.params.marginalise_every_s
         if block > 0:
-            stamps = {key: block * math.floor(t / block + 1e-9)
-                      for key, t in batch.timestamps.items()}
+            stamps: Mapping[int, float] = {key: block * math.floor(t / block + 1e-9)
+                                           for key, t in batch.timestamps.items()}
         else:
             stamps = batch.timestamps
         try:
-            self._smoother.update(batch.graph, batch.values, stamps)
+            self._smoother.update(batch.graph, batch.values, stamps)  # type: ignore[arg-type]
         except RuntimeError as exc:
             if self.estimate is None or self.nav is None:
                 raise
@@ -288,7 +288,7 @@ class FixedLagSmoother:
         for key in seed.values.keys():
             timestamps.setdefault(key, t_prev)
         self._restart_t_s = self.graph.newest_t_s
-        self._smoother.update(seed.graph, seed.values, timestamps)
+        self._smoother.update(seed.graph, seed.values, timestamps)  # type: ignore[arg-type]
 
     def _read(self, t_s: float) -> BaseEstimate:
         k = self.graph.k

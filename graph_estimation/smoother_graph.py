@@ -375,7 +375,8 @@ class KeyframeGraph:
         lever = self.base_p_imu
         lever_accel = omega * float(omega @ lever) - lever * float(omega @ omega)
         if angular_accel_imu_rad_s2 is not None:
-            lever_accel -= self._skew_lever @ (self.base_R_imu @ angular_accel_imu_rad_s2)
+            omega_dot = self.base_R_imu @ np.asarray(angular_accel_imu_rad_s2, dtype=float)
+            lever_accel = lever_accel - self._skew_lever @ omega_dot
         self._last_imu = (gyro, force - self._imu_R_base @ lever_accel)
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
@@ -455,7 +456,8 @@ class KeyframeGraph:
         for index, frame in enumerate(self.foot_frames):
             track = self._feet[index]
             obs = feet.get(frame)
-            if obs is None or not track.in_stance or track.key not in foot_poses:
+            if obs is None or not track.in_stance or track.key is None \
+                    or track.key not in foot_poses:
                 continue
             if best is None or obs.confidence > best[0]:
                 best = (obs.confidence, foot_poses[track.key], obs.base_T_sole)
