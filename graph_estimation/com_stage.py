@@ -39,6 +39,10 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
    accelerometer density, T the averaging time, ``J_a = [-R [a_b]×, 0, 0, -R b_R_imu, 0]``
    (the gyro bias' small effect through the lever arm is left out).
 
+6. Both measurements are fused in one update
+   (:meth:`~graph_estimation.com_ekf.ComEkf.update_joint`) with their
+   cross-covariance ``Σ_ca = J_c Σ_15 J_aᵀ``: both come from the same stage-1 pose.
+
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
 """
