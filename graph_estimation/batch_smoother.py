@@ -119,7 +119,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):
             kin = stage2.kinematics(m.position_rad)
-            contact = stage2.contacts.decide()
+            contact = stage2.contacts.decide(m.t_s)
             stance = {f: contact.confidence[f] for f in contact.stance_feet}
             counts["keyframes_without_support"] += not stance
             feet = stance_observations(kin, stance, noise.encoder_noise_rad)

@@ -208,7 +208,7 @@ class SmootherCascade(OnlineCascade):
 
     def _keyframe(self, sample: EncoderSample) -> Estimate:
         kin = self.stage2.kinematics(sample.position_rad)
-        contact = self.stage2.contacts.decide()
+        contact = self.stage2.contacts.decide(sample.t_s)
         stance = {f: contact.confidence[f] for f in contact.stance_feet}
         if not stance:
             self._counts["keyframes_without_support"] += 1
