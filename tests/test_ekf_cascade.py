@@ -53,6 +53,9 @@ ICUB_BOUNDS_STANDING_BIAS = {"ate_m": 0.017, "yaw_rmse_deg": 0.6, "final_m": 0.0
 ICUB_BOUNDS_ONLINE = {"ate_m": 0.018, "yaw_rmse_deg": 0.9, "final_m": 0.065}
 """Fully online (bias learnt by the filter while standing): measured 1.34 cm, 0.67°, 4.4 cm."""
 
+ICUB_COM_RMSE_MAX_M = 0.02
+"""CoM position RMSE against the model-based reference, measured 1.33-1.38 cm."""
+
 ICUB_NEES_MAX = 6.0
 """Pose NEES (6 dof): measured 1.26-1.33, i.e. the filter is cautious (never overconfident);
 the bound catches a covariance that collapses."""
@@ -75,6 +78,12 @@ def test_icub_walk_without_vision_against_vicon(walk_1m, standing_bias_s, bounds
     for key, bound in bounds.items():
         assert score[key] < bound, (key, score)
     assert score["nees"] < ICUB_NEES_MAX
+    # CoM against the model-based reference (Vicon base pose + encoders + URDF inertias;
+    # iCub has no CoM measurement): measured 1.33-1.38 cm.
+    truth = walk_1m.truth
+    reference = np.column_stack([np.interp(traj.t_s, truth.t_s, truth.com_position_m[:, i])
+                                 for i in range(3)])
+    assert metrics.rmse(traj.com_position_m, reference) < ICUB_COM_RMSE_MAX_M
     assert cascade.diagnostics["support_switches"] >= 6  # the walk has 8 steps
 
 
