@@ -228,9 +228,11 @@ class ContactDetector:
         Returns:
             The decision.
         """
-        stale = () if t_s is None else tuple(
-            f for f in self.foot_frames
-            if self._last_t_s[f] is None or t_s - self._last_t_s[f] > self.stale_after_s)
+        stale: tuple[str, ...] = ()
+        if t_s is not None:
+            last = self._last_t_s
+            stale = tuple(f for f in self.foot_frames
+                          if (seen := last[f]) is None or t_s - seen > self.stale_after_s)
         contact = {f: t.in_contact and f not in stale for f, t in self._triggers.items()}
         previous = self.support_foot
         if previous is None or not contact[previous]:
