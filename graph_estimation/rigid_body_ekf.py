@@ -118,6 +118,7 @@ _VISION_COLS = slice(3, 9)
 
 DelayMode = Literal["replay", "naive"]
 _I3 = np.eye(3)
+_I3.setflags(write=False)
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
@@ -227,9 +228,9 @@ class _Segment:
     start_state: RigidBodyState
     start_P: np.ndarray
     samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
-    d_rot: np.ndarray = field(default_factory=lambda: np.eye(3))
-    d_vel: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    d_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    d_rot: np.ndarray = field(default_factory=lambda: _I3)
+    d_vel: np.ndarray = field(default_factory=lambda: _ZERO3)
+    d_pos: np.ndarray = field(default_factory=lambda: _ZERO3)
     duration_s: float = 0.0
     phi: np.ndarray | None = None
     q: np.ndarray | None = None
@@ -413,8 +414,8 @@ class RigidBodyEkf:
         if self._buffer:
             segment = self._segments[-1]
             rotated = segment.d_rot @ a
-            segment.d_pos += segment.d_vel * dt + (0.5 * dt * dt) * rotated
-            segment.d_vel += rotated * dt
+            segment.d_pos = segment.d_pos + segment.d_vel * dt + (0.5 * dt * dt) * rotated
+            segment.d_vel = segment.d_vel + rotated * dt
             segment.d_rot = segment.d_rot @ d_rot
             segment.duration_s += dt
 
