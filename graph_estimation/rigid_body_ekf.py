@@ -650,8 +650,12 @@ class RigidBodyEkf:
             self._flush_covariance()
             result = self._apply_vision(t_capture_s, z, cov, b_T_f)
             self._close_segment(event)
-            return result
-        return self._replay(event)
+        else:
+            result = self._replay(event)
+        # Counted here, once per pose (a replay re-applies later poses without recounting).
+        if result is not None:
+            self._count("vision_applied" if result.accepted else "vision_gated")
+        return result
 
     def _align(self, t_capture_s: float, z: np.ndarray, b_T_f: np.ndarray) -> None:
         """Collect one alignment pair; fix the alignment once enough are in.
@@ -782,7 +786,6 @@ class RigidBodyEkf:
             gate = math.inf
         result = self._joseph("vision", y, H, noise, gate=gate, cols=cols)
         self._vision_rejections = 0 if result.accepted else self._vision_rejections + 1
-        self._count("vision_applied" if result.accepted else "vision_gated")
         return result
 
     def _apply_event(self, event: tuple) -> UpdateResult | None:
