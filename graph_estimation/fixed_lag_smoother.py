@@ -164,6 +164,10 @@ class FixedLagSmoother:
             StaleMeasurement: its keyframe is (or will be at the next update) outside the
                 window; the smoother is unchanged and keeps working.
         """
+        if self.nav is None:
+            self._counts["vision_before_start"] += 1
+            raise StaleMeasurement(f"stream 'vision', t_capture_s {t_capture_s:.4f} s: the "
+                                   "smoother has no keyframe yet (call start() first)")
         earliest = self.earliest_usable_t_s()
         if t_capture_s < earliest:
             self._counts["vision_outside_window"] += 1
