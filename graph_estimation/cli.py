@@ -131,10 +131,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
         return "ekf-naive" if args.delay_mode == "naive" else "ekf"
     if args.estimator == "smoother":
         if args.mode == "offline":
-            if args.no_vision:
-                raise GraphEstimationError("the offline smoother always uses the vision it has; "
-                                           "drop --no-vision or use --mode online")
-            return "smoother-offline"
+            return "smoother-offline-proprio" if args.no_vision else "smoother-offline"
         return "smoother-online-proprio" if args.no_vision else "smoother-online"
     return args.estimator
 

@@ -19,13 +19,16 @@ from typing import Any
 import numpy as np
 
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.estimators import ESTIMATORS, run_estimator
+from graph_estimation.estimators import run_estimator
 from graph_estimation.evaluation import FIGURES, score
 from graph_estimation.log_io import load_log
 from graph_estimation.trajectory import Trajectory
 
-DEFAULT_ESTIMATORS = tuple(ESTIMATORS)
-"""All of them: our cascades in their variants and the two GTSAM peers."""
+DEFAULT_ESTIMATORS = ("ekf", "ekf-naive", "ekf-proprio", "smoother-online",
+                      "smoother-online-proprio", "smoother-offline", "gtsam-legged-ekf",
+                      "gtsam-legged-fls")
+"""Our cascades in their variants and the two GTSAM peers (``smoother-offline-proprio`` on
+request)."""
 
 
 @dataclass(frozen=True)

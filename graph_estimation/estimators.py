@@ -11,6 +11,7 @@ Each name stands for one cascade with one set of options, so scripts, the ``run`
 | ``smoother-online`` | fixed-lag iSAM2 cascade, scored on its causal per-keyframe outputs |
 | ``smoother-online-proprio`` | the same without vision |
 | ``smoother-offline`` | batch-smoothed whole log (not causal: the accuracy ceiling) |
+| ``smoother-offline-proprio`` | the same without vision |
 | ``gtsam-legged-ekf`` | peer: GTSAM 4.3's ``LeggedInvariantEKF``, proprioceptive |
 | ``gtsam-legged-fls`` | peer: GTSAM 4.3's ``LeggedFixedLagSmoother``, proprioceptive |
 """
@@ -56,6 +57,7 @@ ESTIMATORS: dict[str, EstimatorSpec] = {spec.name: spec for spec in (
     EstimatorSpec("smoother-online", "fixed-lag iSAM2 cascade, causal outputs", True, True),
     EstimatorSpec("smoother-online-proprio", "fixed-lag iSAM2 cascade, no vision", True, False),
     EstimatorSpec("smoother-offline", "batch smoother over the whole log", False, True),
+    EstimatorSpec("smoother-offline-proprio", "batch smoother, no vision", False, False),
     EstimatorSpec("gtsam-legged-ekf", "peer: GTSAM LeggedInvariantEKF (point contacts)", True,
                   False),
     EstimatorSpec("gtsam-legged-fls", "peer: GTSAM LeggedFixedLagSmoother (point contacts)",
@@ -91,7 +93,7 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     info: dict[str, object] = {"estimator": name, "description": spec.description,
                                "uses_vision": use_vision, "causal": spec.causal}
     tic = time.perf_counter()
-    if name == "smoother-offline":
+    if name.startswith("smoother-offline"):
         from graph_estimation.smoother_cascade import smooth_offline
 
         trajectory = smooth_offline(log, config, use_vision=use_vision)
