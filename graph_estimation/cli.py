@@ -189,8 +189,12 @@ def _log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False) -> Path:
-    """Run the comparison on ``paths`` and write the report; returns the report's path."""
+                 quiet: bool = False) -> tuple[Path, bool]:
+    """Run the comparison on ``paths`` and write the report.
+
+    Returns:
+        The report's path, and whether the comparison was interrupted (Ctrl-C).
+    """
     from graph_estimation.comparison import DEFAULT_ESTIMATORS, compare
     from graph_estimation.estimators import ESTIMATORS
     from graph_estimation.log_io import load_log
@@ -211,19 +215,27 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
 
     results = compare(list(logs), names, config_path=None if config is None else str(config),
                       lag_s=lag_s, jobs=jobs, progress=progress)
-    return write_report(results, logs, out_dir)
+    planned = len(logs) * len(names)
+    interrupted = len(results) < planned or any(r.interrupted for r in results)
+    return write_report(results, logs, out_dir, planned_runs=planned), interrupted
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     estimators = args.estimators.split(",") if args.estimators else None
-    report = compare_logs(args.logs, args.output, estimators, args.config, args.lag, args.jobs,
-                          args.quiet)
+    report, interrupted = compare_logs(args.logs, args.output, estimators, args.config,
+                                       args.lag, args.jobs, args.quiet)
+    if interrupted:
+        print(f"interrupted: the report of what was processed is in {report}")
+        return EXIT_INTERRUPTED
     print(f"report: {report}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    report = compare_logs([DATA_DIR], args.output, jobs=args.jobs, quiet=args.quiet)
+    report, interrupted = compare_logs([DATA_DIR], args.output, jobs=args.jobs, quiet=args.quiet)
+    if interrupted:
+        print(f"demo interrupted: the report of what was processed is in {report}")
+        return EXIT_INTERRUPTED
     print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
           f"{report}")
     return 0

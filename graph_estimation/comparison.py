@@ -9,6 +9,7 @@ go on; any other exception is a bug and propagates.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,6 +24,8 @@ from graph_estimation.estimators import run_estimator
 from graph_estimation.evaluation import FIGURES, score
 from graph_estimation.log_io import load_log
 from graph_estimation.trajectory import Trajectory
+
+_log = logging.getLogger(__name__)
 
 DEFAULT_ESTIMATORS = ("ekf", "ekf-naive", "ekf-proprio", "smoother-online",
                       "smoother-online-proprio", "smoother-offline", "gtsam-legged-ekf",
@@ -50,6 +53,11 @@ class RunResult:
     trajectory: Trajectory | None
     figures: dict[str, Any]
     error: str | None = None
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether the run was cut short by an interrupt (its trajectory is partial)."""
+        return self.trajectory is not None and bool(self.trajectory.info.get("interrupted"))
 
 
 def run_one(log_path: str, estimator: str, config_path: str | None = None,
@@ -85,6 +93,8 @@ def compare(log_paths: Sequence[str | os.PathLike[str]],
 
     Returns:
         One result per (log, estimator), in the order of ``log_paths`` then ``estimators``.
+        After an interrupt (Ctrl-C) only the runs that finished, and the one that was
+        running (its trajectory marked ``interrupted``), are returned.
     """
     tasks = [(str(Path(p)), name) for p in log_paths for name in estimators]
     results: dict[tuple[str, str], RunResult] = {}
@@ -93,15 +103,24 @@ def compare(log_paths: Sequence[str | os.PathLike[str]],
             results[(path, name)] = result = run_one(path, name, config_path, lag_s)
             if progress is not None:
                 progress(len(results), len(tasks), result)
+            if result.interrupted:
+                break
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_one, path, name, config_path, lag_s): (path, name)
-                       for path, name in tasks}
+        pool = ProcessPoolExecutor(max_workers=jobs)
+        futures = {pool.submit(run_one, path, name, config_path, lag_s): (path, name)
+                   for path, name in tasks}
+        try:
             for future in as_completed(futures):
                 results[futures[future]] = result = future.result()
                 if progress is not None:
                     progress(len(results), len(tasks), result)
-    return [results[task] for task in tasks]
+        except KeyboardInterrupt:
+            _log.warning("interrupted: keeping the %d finished runs of %d", len(results),
+                         len(tasks))
+            pool.shutdown(wait=False, cancel_futures=True)
+        else:
+            pool.shutdown()
+    return [results[task] for task in tasks if task in results]
 
 
 def aggregate(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:

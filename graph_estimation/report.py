@@ -144,7 +144,8 @@ def save_png(figure: Figure, path: Path) -> Path:
 
 
 def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
-                 out_dir: str | os.PathLike[str], write_runs: bool = True) -> Path:
+                 out_dir: str | os.PathLike[str], write_runs: bool = True,
+                 planned_runs: int | None = None) -> Path:
     """Write the comparison folder (module docstring) and return the report's path.
 
     Args:
@@ -152,6 +153,8 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
         logs: the logs by path (the ``log_path`` of the results).
         out_dir: the folder (created if needed).
         write_runs: also write each run's own folder under ``runs/``.
+        planned_runs: how many runs were asked for; when more than ``results`` (or a run
+            was interrupted), the report says the comparison was interrupted.
     """
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -163,6 +166,8 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
     setups = [log_setup(logs[p]) for p in log_paths]
     write_json(out / "metrics.json", {
         "logs": [names[p] for p in log_paths], "estimators": summary, "per_log": per_log,
+        "interrupted": any(r.interrupted for r in results)
+        or (planned_runs is not None and len(results) < planned_runs),
         "setup": {"logs": setups, "alignment": "none (started at the first true pose)"}})
 
     lines = [f"# Estimator comparison on {len(log_paths)} log(s)", "",
@@ -173,6 +178,12 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
              "this report.", ""]
     lines += ["## Summary" + (" (mean ± std over the logs)" if len(log_paths) > 1 else ""), "",
               table(summary, with_std=len(log_paths) > 1), ""]
+    partial = [f"{r.estimator} on {r.log_name}" for r in results if r.interrupted]
+    if partial or (planned_runs is not None and len(results) < planned_runs):
+        lines += [f"**Interrupted**: {len(results) - len(partial)} of "
+                  f"{planned_runs or len(results)} runs finished"
+                  + (f"; cut short: {', '.join(partial)}" if partial else "")
+                  + ". The figures are those of what was processed.", ""]
     failed = [f"- {r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
     if failed:
         lines += ["Failed runs:", "", *failed, ""]

@@ -71,3 +71,49 @@ def test_unknown_estimator(log_path, tmp_path, capsys):
 def test_offline_ekf_is_refused(log_path, tmp_path, capsys):
     assert main(["run", str(log_path), "--mode", "offline", "-o", str(tmp_path)]) == 2
     assert "--mode offline is for --estimator smoother" in capsys.readouterr().err
+
+
+def _interrupt_after(count):
+    """An arrival_order that raises KeyboardInterrupt (as Ctrl-C does) after ``count`` samples."""
+    from graph_estimation.measurements import arrival_order
+
+    def replay(log):
+        for index, sample in enumerate(arrival_order(log)):
+            if index == count:
+                raise KeyboardInterrupt
+            yield sample
+
+    return replay
+
+
+def test_ctrl_c_in_run_keeps_complete_outputs(log_path, tmp_path, monkeypatch, capsys):
+    from graph_estimation import replay
+    from graph_estimation.cli import EXIT_INTERRUPTED
+    from graph_estimation.trajectory import load_trajectory
+
+    monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))
+    out = tmp_path / "run"
+    status = main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o", str(out)])
+    assert status == EXIT_INTERRUPTED
+    assert "interrupted: the outputs hold the" in capsys.readouterr().out
+    trajectory = load_trajectory(out / "trajectory.h5")
+    assert 0 < len(trajectory) < 100  # 700 of 1300 samples: about half the 100 keyframes
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["info"]["interrupted"] is True
+    assert metrics["figures"]["keyframes"] == len(trajectory)
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_ctrl_c_in_compare_reports_what_was_done(log_path, tmp_path, monkeypatch, capsys):
+    from graph_estimation import replay
+    from graph_estimation.cli import EXIT_INTERRUPTED
+
+    monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))
+    out = tmp_path / "cmp"
+    status = main(["compare", str(log_path), "-o", str(out), "-q", "--estimators",
+                   "gtsam-legged-ekf,gtsam-legged-fls"])
+    assert status == EXIT_INTERRUPTED
+    data = json.loads((out / "metrics.json").read_text())
+    assert data["interrupted"] is True
+    assert list(data["estimators"]) == ["gtsam-legged-ekf"]  # the second never started
+    assert "**Interrupted**: 0 of 2 runs finished" in (out / "report.md").read_text()
