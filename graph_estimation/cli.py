@@ -222,7 +222,22 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     estimators = args.estimators.split(",") if args.estimators else None
-    report, interrupted = compare_logs(args.logs, args.output, estimators, args.config,
+    logs = list(args.logs)
+    if args.simulate:
+        from graph_estimation.sim.sweep import simulate_sweep
+
+        try:
+            seeds = [int(s) for s in args.seeds.split(",")]
+        except ValueError:
+            raise GraphEstimationError(f"--seeds '{args.seeds}': expected integers like 0,1,2"
+                                       ) from None
+        bar = None if args.quiet else _progress_bar("simulating")
+        logs += simulate_sweep(args.simulate.split(","), seeds, args.duration,
+                               args.output / "logs", imu_noise=args.imu_noise, jobs=args.jobs,
+                               progress=None if bar is None else lambda d, n: bar(d / n))
+    if not logs:
+        raise GraphEstimationError("compare needs LOG files or folders, or --simulate")
+    report, interrupted = compare_logs(logs, args.output, estimators, args.config,
                                        args.lag, args.jobs, args.quiet)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
@@ -288,8 +303,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     cmp = sub.add_parser("compare", help="run the estimators on logs; write a report")
-    cmp.add_argument("logs", nargs="+", type=Path, metavar="LOG",
+    cmp.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                      help="log files, or folders of *.h5 logs")
+    cmp.add_argument("--simulate", default=None, metavar="SCENARIOS",
+                     help="also simulate these scenarios (comma-separated) for every --seeds")
+    cmp.add_argument("--seeds", default="0", help="seeds of the simulated sweep, e.g. 0,1,2")
+    cmp.add_argument("--duration", type=float, default=30.0, help="simulated log length [s]")
+    cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
     cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     cmp.add_argument("--estimators", default=None,
                      help="comma-separated names (default: all; see graph_estimation.estimators)")

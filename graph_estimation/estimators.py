@@ -80,8 +80,10 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
             arrival order (e.g. a stream with injected faults).
 
     Returns:
-        The trajectory, with ``info`` naming the estimator and its wall-clock runtime
-        (``runtime_s``).
+        The trajectory, with ``info`` naming the estimator, its wall-clock processing time
+        ``runtime_s`` (for an online estimator the replay, without ``setup_s``, the time to
+        build it: robot model, parameters) and ``realtime_factor`` = log duration /
+        ``runtime_s``.
 
     Raises:
         InvalidParameter: unknown name.
@@ -93,6 +95,7 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     info: dict[str, object] = {"estimator": name, "description": spec.description,
                                "uses_vision": use_vision, "causal": spec.causal}
     tic = time.perf_counter()
+    setup_s = 0.0
     if name.startswith("smoother-offline"):
         from graph_estimation.smoother_cascade import smooth_offline
 
@@ -102,10 +105,12 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         from graph_estimation.replay import run_online
 
         cascade = build_online_cascade(name, log, config, lag_s)
+        setup_s = time.perf_counter() - tic
+        tic = time.perf_counter()
         trajectory = run_online(cascade, log, progress=progress, info=info,
                                 measurements=measurements)
     runtime = time.perf_counter() - tic
-    info = {**trajectory.info, "runtime_s": runtime,
+    info = {**trajectory.info, "runtime_s": runtime, "setup_s": setup_s,
             "realtime_factor": log.duration_s / runtime if runtime > 0 else float("inf")}
     return dataclasses.replace(trajectory, info=info)
 
