@@ -117,3 +117,23 @@ def test_ctrl_c_in_compare_reports_what_was_done(log_path, tmp_path, monkeypatch
     assert data["interrupted"] is True
     assert list(data["estimators"]) == ["gtsam-legged-ekf"]  # the second never started
     assert "**Interrupted**: 0 of 2 runs finished" in (out / "report.md").read_text()
+
+
+def test_compare_simulated_sweep_aggregates_over_seeds(tmp_path):
+    out = tmp_path / "sweep"
+    assert main(["compare", "--simulate", "stand", "--seeds", "0,1", "--duration", "2", "-q",
+                 "--estimators", "gtsam-legged-ekf", "-o", str(out)]) == 0
+    assert sorted(p.name for p in (out / "logs").iterdir()) == [
+        "stand_2s_nao_seed0.h5", "stand_2s_nao_seed1.h5"]
+    data = json.loads((out / "metrics.json").read_text())
+    assert len(data["logs"]) == 2
+    summary = data["estimators"]["gtsam-legged-ekf"]
+    per_log = [data["per_log"][name]["gtsam-legged-ekf"]["base_position_ate_m"]
+               for name in data["per_log"]]
+    assert summary["base_position_ate_m"] == pytest.approx(sum(per_log) / 2)
+    assert summary["std"]["base_position_ate_m"] is not None
+
+
+def test_compare_unknown_scenario(tmp_path, capsys):
+    assert main(["compare", "--simulate", "moonwalk", "-o", str(tmp_path)]) == EXIT_ERROR
+    assert "unknown scenario(s) ['moonwalk']" in capsys.readouterr().err
