@@ -182,7 +182,7 @@ class EkfCascade(OnlineCascade):
         if self._last_imu_t_s is not None:
             dt = sample.t_s - self._last_imu_t_s
             alpha = 1.0 - math.exp(-max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
-            self._rate_lowpass += alpha * (sample.gyro_rad_s - self.ekf.x.gyro_bias_rad_s
+            self._rate_lowpass += alpha * (sample.gyro_rad_s - self.ekf.gyro_bias_rad_s
                                            - self._rate_lowpass)
         self._last_imu_t_s = sample.t_s
 

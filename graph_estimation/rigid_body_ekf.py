@@ -19,7 +19,9 @@ lever-arm terms (ω̇ from the low-pass gyro differentiator)::
 
 The mean moves with every IMU sample, integrated with the world velocity ``w = R b_v``
 (exact for inputs held over a step): ``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
-``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``. The covariance is stepped once per event
+``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``; the samples are queued and integrated
+together (vectorised, the same arithmetic) at the next event or read of the state
+(:meth:`RigidBodyEkf._preintegrate`). The covariance is stepped once per event
 (keyframe, vision) over the interval T since the last step, with the mean rate and the
 state at the interval's midpoint (:meth:`RigidBodyEkf._flush_covariance`):
 ``Φ = I + A T + ½ (A T)²``. The error dynamics ``δẋ = A δx + G n`` have, with
@@ -68,14 +70,21 @@ Delayed vision, ``delay_mode``:
 
 - ``'replay'``: the filter keeps a buffer of segments (one per measurement event: the
   state and covariance at its start, the raw IMU samples, their preintegrated increments
-  ``ΔR, Δw, Δp``, the transition ``Φ`` and process noise ``Q``, and the event that closed
-  it). A visual pose captured at ``t_c`` rolls the filter back to the segment holding
-  ``t_c``, re-propagates sample by sample to ``t_c``, applies the update, then
-  re-applies every later event. Later segments are re-propagated with their stored
-  increments (``R⁺ = R ΔR``, ``w⁺ = w + g T + R Δw``, ``r⁺ = r + w T + ½ g T² + R Δp``)
-  and ``P⁺ = Φ P Φᵀ + Q``: exact for the mean except for the bias correction inside the
-  buffer (an error of order ``δb T²``, below 0.1 mm for the 0.2 s delays here), and
-  ``Φ`` kept at its first linearisation point.
+  ``ΔR, Δw, Δp``, the transition ``Φ`` and process noise ``Q``, the event that closed it
+  and the closed-loop error transition ``L = F Φ`` over it, ``F = I - K H`` for an update,
+  the switch Jacobian ``T`` for a support switch). A visual pose captured at ``t_c``
+  inside the buffer is fused without re-running the filter: its innovation at ``t_c``
+  corrects every later buffered state and the current one through the products of ``L``
+  (:meth:`RigidBodyEkf._apply_delayed_vision`, Alexander 1991 / Larsen et al. 1998,
+  exact for a linear system with the gains the filter used). Before the alignment is
+  set, and when the gate lets a pose in after a run of rejections, the filter instead
+  rolls back to the segment holding ``t_c``, re-propagates sample by sample to ``t_c``,
+  applies the update, then re-applies every later event (:meth:`RigidBodyEkf._replay`).
+  Later segments are re-propagated with their stored increments (``R⁺ = R ΔR``,
+  ``w⁺ = w + g T + R Δw``, ``r⁺ = r + w T + ½ g T² + R Δp``) and ``P⁺ = Φ P Φᵀ + Q``:
+  exact for the mean except for the bias correction inside the buffer (an error of order
+  ``δb T²``, below 0.1 mm for the 0.2 s delays here), and ``Φ`` kept at its first
+  linearisation point.
 - ``'naive'``: the pose is applied on arrival as if it described the current instant.
 
 Single rotations in the per-sample path use GTSAM's ``Rot3.Expmap``/``Logmap`` (about 1 µs
@@ -129,6 +138,21 @@ def _exp(phi: np.ndarray) -> np.ndarray:
 
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
     return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rotation)))
+
+
+def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
+    """``x ← x ⊕ δx`` (module docstring's errors), rebinding the arrays, never writing in them."""
+    v_b = x.world_R_base.T @ x.world_v_base + dx[V]
+    x.world_R_base = x.world_R_base @ _exp(dx[TH])
+    x.world_p_base = x.world_p_base + dx[R]
+    x.world_v_base = x.world_R_base @ v_b
+    x.world_R_foot = x.world_R_foot @ _exp(dx[THS])
+    x.world_p_foot = x.world_p_foot + dx[RS]
+    x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
+    x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
+    if with_alignment:
+        x.world_R_vision = x.world_R_vision @ _exp(dx[AL_TH])
+        x.world_p_vision = x.world_p_vision + dx[AL_P]
 
 
 def chi2_quantile(probability: float, dof: int) -> float:
@@ -235,6 +259,8 @@ class _Segment:
     phi: np.ndarray | None = None
     q: np.ndarray | None = None
     event: tuple | None = None
+    transfer: np.ndarray | None = None
+    """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
 
 
 class RigidBodyEkf:
@@ -280,6 +306,7 @@ class RigidBodyEkf:
         self._b_p_i = t[:3, 3].copy()
         self._gravity = np.array([0.0, 0.0, -gravity_m_s2])
         pose = np.asarray(initial.world_T_base, dtype=float)
+        self._queue: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         self.x = RigidBodyState(
             initial.t_s, pose[:3, :3].copy(), pose[:3, 3].copy(),
             np.array(initial.velocity_world_m_s, dtype=float),
@@ -342,6 +369,24 @@ class RigidBodyEkf:
         self._pending_omega = np.zeros(3)
         self._pending_rot = self.x.world_R_base
         self._pending_v_b = np.zeros(3)
+        self._event_gain: tuple[np.ndarray, np.ndarray, slice] | np.ndarray | None = None
+        self._t_latest_s = self._x.t_s
+
+    @property
+    def x(self) -> RigidBodyState:
+        """The nominal state, with every IMU sample fed so far integrated."""
+        if self._queue:
+            self._catch_up()
+        return self._x
+
+    @x.setter
+    def x(self, state: RigidBodyState) -> None:
+        self._x = state
+
+    @property
+    def gyro_bias_rad_s(self) -> np.ndarray:
+        """The gyro bias estimate, IMU frame [rad/s] (it only changes at updates)."""
+        return self._x.gyro_bias_rad_s
 
     def set_foot_rotation_random_walk(self, rad_sqrt_s: float) -> None:
         """Change the support foot's rotation random walk [rad/√s] (e.g. standing vs walking)."""
@@ -373,51 +418,91 @@ class RigidBodyEkf:
         if not self._started:
             # The first sample only starts the clock (the state is at initial.t_s).
             self._started = True
-            if t_s <= self.x.t_s:
-                self.x.t_s = t_s
+            if t_s <= self._t_latest_s:
+                self._x.t_s = self._t_latest_s = t_s
                 if self._buffer:
                     self._segments[-1].start_state.t_s = t_s
                 return
-        if t_s <= self.x.t_s:
+        if t_s <= self._t_latest_s:
             self._count("imu_not_after_state")
             return
-        self._integrate(sample)
+        self._t_latest_s = t_s
+        self._queue.append(sample)
         if self._buffer:
             self._segments[-1].samples.append(sample)
 
-    def _integrate(self, sample: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        """Move the mean by one IMU sample and accumulate the inputs of the covariance step.
+    def _catch_up(self) -> None:
+        """Integrate the queued IMU samples (:meth:`_preintegrate`, :meth:`_advance`).
 
-        Cross products are written without ``np.cross`` (~50 µs on 3-vectors):
-        ``-ω̇ × p = [p]× ω̇`` and ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
+        Also accumulates the inputs of the next covariance step and the open segment's
+        increments (``d_p ← d_p + d_v T + D Δp``, ``d_v ← d_v + D Δv``, ``D ← D ΔR``).
         """
-        t_s, gyro, accel, omega_dot = sample
-        x = self.x
-        dt = t_s - x.t_s
-        b_R_i = self._b_R_i
-        omega = b_R_i @ (gyro - x.gyro_bias_rad_s)
-        p = self._b_p_i
-        a = (b_R_i @ (accel - x.accel_bias_m_s2) + self._p_skew_b_R_i @ omega_dot
-             - omega * float(omega @ p) + p * float(omega @ omega))
-        rot = x.world_R_base
+        samples = self._queue
+        self._queue = []
+        x = self._x
         if self._pending_s == 0.0:
-            self._pending_rot = rot
-            self._pending_v_b = rot.T @ x.world_v_base
-        d_rot = _exp(omega * dt)
-        acc_w = rot @ a + self._gravity
-        x.world_p_base = x.world_p_base + x.world_v_base * dt + (0.5 * dt * dt) * acc_w
-        x.world_v_base = x.world_v_base + acc_w * dt
-        x.world_R_base = rot @ d_rot
-        x.t_s = t_s
-        self._pending_omega += omega * dt
-        self._pending_s += dt
+            self._pending_rot = x.world_R_base
+            self._pending_v_b = x.world_R_base.T @ x.world_v_base
+        T, d_rot, d_vel, d_pos, omega_dt = self._preintegrate(x, samples)
+        self._advance(x, samples[-1][0], T, d_rot, d_vel, d_pos)
+        self._pending_omega = self._pending_omega + omega_dt
+        self._pending_s += T
         if self._buffer:
             segment = self._segments[-1]
-            rotated = segment.d_rot @ a
-            segment.d_pos = segment.d_pos + segment.d_vel * dt + (0.5 * dt * dt) * rotated
-            segment.d_vel = segment.d_vel + rotated * dt
+            segment.d_pos = segment.d_pos + segment.d_vel * T + segment.d_rot @ d_pos
+            segment.d_vel = segment.d_vel + segment.d_rot @ d_vel
             segment.d_rot = segment.d_rot @ d_rot
-            segment.duration_s += dt
+            segment.duration_s += T
+
+    def _preintegrate(self, x: RigidBodyState,
+                      samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]
+                      ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Increments of IMU samples held over ``(t_{k-1}, t_k]`` from ``x.t_s``, vectorised.
+
+        With ``C_k = Exp(ω_1 Δt_1) ⋯ Exp(ω_k Δt_k)`` and ``b_k = C_{k-1} a_k``::
+
+            ΔR = C_n,   Δv = Σ b_k Δt_k,   Δp = Σ (Σ_{j<k} b_j Δt_j) Δt_k + ½ b_k Δt_k²
+
+        so that sample-by-sample integration (``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
+        ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``) gives exactly
+        ``R_n = R ΔR``, ``w_n = w + g T + R Δv``, ``r_n = r + w T + ½ g T² + R Δp``.
+        Cross products without ``np.cross`` (slow on small arrays): ``-ω̇ × p = [p]× ω̇``,
+        ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
+
+        Returns:
+            ``(T, ΔR, Δv, Δp, Σ ω_k Δt_k)``.
+        """
+        prev = x.t_s
+        dts = []
+        for smp in samples:
+            dts.append(smp[0] - prev)
+            prev = smp[0]
+        dt = np.array(dts)[:, None]
+        inputs = np.array([(smp[1], smp[2], smp[3]) for smp in samples])
+        omega = (inputs[:, 0] - x.gyro_bias_rad_s) @ self._b_R_i.T
+        p = self._b_p_i
+        a = ((inputs[:, 1] - x.accel_bias_m_s2) @ self._b_R_i.T
+             + inputs[:, 2] @ self._p_skew_b_R_i.T
+             - omega * (omega @ p)[:, None] + p * np.einsum("ij,ij->i", omega, omega)[:, None])
+        omega_dt = omega * dt
+        rot = gtsam.Rot3()
+        prefix = []
+        for phi in omega_dt:
+            prefix.append(rot.matrix())
+            rot = rot.compose(gtsam.Rot3.Expmap(phi))
+        b_dt = np.einsum("kij,kj->ki", np.array(prefix), a) * dt
+        cumulative = np.cumsum(b_dt, axis=0)
+        d_pos = ((cumulative - 0.5 * b_dt) * dt).sum(axis=0)
+        return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, omega_dt.sum(axis=0)
+
+    def _advance(self, x: RigidBodyState, t_s: float, T: float, d_rot: np.ndarray,
+                 d_vel: np.ndarray, d_pos: np.ndarray) -> None:
+        """``x`` moved by increments over ``T`` (:meth:`_preintegrate`) to ``t_s``."""
+        rot, g = x.world_R_base, self._gravity
+        x.world_p_base = x.world_p_base + x.world_v_base * T + (0.5 * T * T) * g + rot @ d_pos
+        x.world_v_base = x.world_v_base + g * T + rot @ d_vel
+        x.world_R_base = rot @ d_rot
+        x.t_s = t_s
 
     def _flush_covariance(self) -> None:
         """Step the covariance over the samples integrated since the last step.
@@ -432,6 +517,8 @@ class RigidBodyEkf:
         One step per keyframe (10 ms) instead of one per IMU sample: the first-order terms
         neglected are of order ``|ω| T`` ≈ 0.01 while walking.
         """
+        if self._queue:
+            self._catch_up()
         T = self._pending_s
         if T <= 0.0:
             return
@@ -485,11 +572,29 @@ class RigidBodyEkf:
             return
         segment = self._segments[-1]
         segment.event = event
+        segment.transfer = self._transfer(segment.phi)
+        self._event_gain = None
         # Snapshots share arrays: the filter rebinds state arrays and P, never writes in them.
         self._segments.append(_Segment(self.x.snapshot(), self.P))
         horizon = self.x.t_s - self.params.vision_delay_buffer_s
         while len(self._segments) > 2 and self._segments[1].start_state.t_s < horizon:
             self._segments.popleft()
+
+    def _transfer(self, phi: np.ndarray | None) -> np.ndarray | None:
+        """``L = F Φ`` of a segment closed by the event just applied (None for the identity).
+
+        ``F = I - K H`` after a measurement update (``H`` on the columns ``cols``:
+        ``L = Φ - K (H_c Φ[cols])``), ``F = T`` after a support switch, ``F = I`` after a
+        gated measurement.
+        """
+        gain = self._event_gain
+        if gain is None:
+            return phi
+        if isinstance(gain, tuple):
+            K, Hc, cols = gain
+            base = self._eye if phi is None else phi
+            return base - K @ (Hc @ base[cols])
+        return gain if phi is None else gain @ phi
 
     def set_support_foot(self, frame: str, base_T_foot: npt.ArrayLike,
                          covariance: npt.ArrayLike) -> None:
@@ -523,6 +628,7 @@ class RigidBodyEkf:
         noise[RS, RS] = rot @ cov[3:, 3:] @ rot.T
         self.P = T @ self.P @ T.T + noise
         self.P = 0.5 * (self.P + self.P.T)
+        self._event_gain = T
 
     def switch_jacobian(self, base_T_foot: np.ndarray) -> np.ndarray:
         """``T = ∂δx'/∂δx`` (21, 21) of a foot re-initialisation from ``z = b_T_s``.
@@ -598,6 +704,7 @@ class RigidBodyEkf:
         accepted = d2 <= gate
         if accepted:
             K = PHt @ S_inv
+            self._event_gain = (K, Hc, cols)
             self.retract(K @ y)
             M = self.P - K @ PHt.T
             P = M - (M[:, cols] @ Hc.T) @ K.T + K @ cov @ K.T
@@ -607,19 +714,7 @@ class RigidBodyEkf:
 
     def retract(self, dx: npt.ArrayLike) -> None:
         """Move the state by an error vector: ``x ← x̂ ⊕ δx`` (module docstring's errors)."""
-        dx = np.asarray(dx, dtype=float)
-        x = self.x
-        v_b = x.world_R_base.T @ x.world_v_base + dx[V]
-        x.world_R_base = x.world_R_base @ _exp(dx[TH])
-        x.world_p_base = x.world_p_base + dx[R]
-        x.world_v_base = x.world_R_base @ v_b
-        x.world_R_foot = x.world_R_foot @ _exp(dx[THS])
-        x.world_p_foot = x.world_p_foot + dx[RS]
-        x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
-        x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
-        if self.estimates_alignment:
-            x.world_R_vision = x.world_R_vision @ _exp(dx[AL_TH])
-            x.world_p_vision = x.world_p_vision + dx[AL_P]
+        _retract(self.x, np.asarray(dx, dtype=float), self.estimates_alignment)
 
     def update_vision(self, t_capture_s: float, position_m: npt.ArrayLike,
                       quat_wxyz: npt.ArrayLike, covariance: npt.ArrayLike | None = None,
@@ -650,8 +745,13 @@ class RigidBodyEkf:
             self._flush_covariance()
             result = self._apply_vision(t_capture_s, z, cov, b_T_f)
             self._close_segment(event)
-        else:
+        elif (not self._aligned
+              or self._vision_rejections >= self.params.vision_max_consecutive_rejections):
+            # The alignment and the gate reset change the state or P at the capture time
+            # beyond a measurement update: re-run the filter from there.
             result = self._replay(event)
+        else:
+            result = self._apply_delayed_vision(event)
         # Counted here, once per pose (a replay re-applies later poses without recounting).
         if result is not None:
             self._count("vision_applied" if result.accepted else "vision_gated")
@@ -797,6 +897,92 @@ class RigidBodyEkf:
             return None
         return self._apply_vision(event[1], event[2], event[3], event[4])
 
+    def _apply_delayed_vision(self, vision_event: tuple) -> UpdateResult | None:
+        """Fuse a visual pose captured at ``t_c`` inside the buffer, without re-running it.
+
+        The buffer holds, per segment ``k`` (between two events), the state and covariance at
+        its start and its closed-loop error transition ``L_k = F_k Φ_k`` (``F_k = I - K_k
+        H_k`` for an update, ``T`` for a switch). With the gains the filter used held fixed,
+        the error after each later event obeys ``e_{k+1} = L_k e_k + (noise after t_c)``, so
+        the pose's innovation ``ν`` (from the mean at ``t_c``) corrects every later state
+        linearly (Alexander 1991; Larsen et al. 1998, without their step at ``t_c``)::
+
+            P_c = Φ_a P_j Φ_aᵀ + Q_a       (segment j holds t_c: Φ_a ≈ I + f (Φ_j - I),
+                                            Q_a ≈ f Q_j, f = (t_c - t_j) / T_j)
+            S = H P_c Hᵀ + R,   S = C Cᵀ (Cholesky),   ν = y(x̂(t_c))
+            U_{j+1} = L_j (P_j Φ_aᵀ + Q_a) Hᵀ C⁻ᵀ,    U_{k+1} = L_k U_k
+            x̂_k ← x̂_k ⊕ U_k C⁻¹ ν,   P_k ← P_k - U_k U_kᵀ       (every k > j and now)
+
+        This is the Kalman update of ``x_k`` on ``ν`` with ``Cov(e_k, ν) = U_k Cᵀ`` (exact
+        for a linear system with those gains), and it keeps ``e_{k+1} = L_k e_k + n`` true
+        for the corrected states, so later delayed poses correct them the same way. Against
+        re-running the filter from ``t_c`` (:meth:`_replay`) it leaves out the re-tuning of
+        the later gains to the smaller covariance and the re-linearisation at the corrected
+        states (both second order at these delays; the test compares the two). The χ² gate
+        uses ``S``. Cost: one 27x27 by 27x6 product per later segment.
+        """
+        t_c = vision_event[1]
+        segments = self._segments
+        index = next((i for i in range(len(segments) - 1, -1, -1)
+                      if segments[i].start_state.t_s <= t_c), None)
+        if index is None:
+            self._count("vision_older_than_buffer")
+            return None
+        self._count("vision_replays")
+        self._flush_covariance()
+        first = segments[index]
+        state = first.start_state.snapshot()
+        before = [smp for smp in first.samples if smp[0] <= t_c]
+        if before:
+            T, d_rot, d_vel, d_pos, _ = self._preintegrate(state, before)
+            self._advance(state, before[-1][0], T, d_rot, d_vel, d_pos)
+        P_j = first.start_P
+        if first.phi is None or first.q is None or first.duration_s <= 0.0:
+            phi_a, q_a = self._eye, None
+        else:
+            f = (state.t_s - first.start_state.t_s) / first.duration_s
+            phi_a = self._eye + f * (first.phi - self._eye)
+            q_a = f * first.q
+        _, t_c, z, cov, b_T_f = vision_event
+        current = self._x
+        self._x = state  # the measurement model reads the filter's state
+        w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
+        y, H = self.vision_model(w_T_b, vision_T_base)
+        self._x = current
+        cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
+        Hc = H[:, cols]
+        cross = P_j @ phi_a.T
+        P_c = phi_a @ cross
+        if q_a is not None:
+            cross = cross + q_a
+            P_c = P_c + q_a
+        S = Hc @ P_c[cols, cols] @ Hc.T + noise
+        S = 0.5 * (S + S.T)
+        chol = np.linalg.cholesky(S)
+        chol_inv = np.linalg.inv(chol)
+        whitened = chol_inv @ y
+        d2 = float(whitened @ whitened)
+        accepted = d2 <= self._gate
+        self._vision_rejections = 0 if accepted else self._vision_rejections + 1
+        self.last_update = UpdateResult("vision", y, S, math.sqrt(max(d2, 0.0)), accepted)
+        if not accepted:
+            return self.last_update
+        U = cross[:, cols] @ (Hc.T @ chol_inv.T)
+        correction = U @ whitened
+        with_alignment = self.estimates_alignment
+        for k in range(index, len(segments)):
+            transfer = segments[k].transfer if k + 1 < len(segments) else segments[k].phi
+            if transfer is not None:
+                U = transfer @ U
+                correction = transfer @ correction
+            if k + 1 < len(segments):
+                later = segments[k + 1]
+                _retract(later.start_state, correction, with_alignment)
+                later.start_P = later.start_P - U @ U.T
+        _retract(self.x, correction, with_alignment)
+        self.P = self.P - U @ U.T
+        return self.last_update
+
     def _replay(self, vision_event: tuple) -> UpdateResult | None:
         """Roll back to the capture time, apply the visual pose, re-apply what followed."""
         t_c = vision_event[1]
@@ -832,7 +1018,7 @@ class RigidBodyEkf:
         return result
 
     def _replay_sample(self, sample: tuple[float, np.ndarray, np.ndarray, np.ndarray]) -> None:
-        self._integrate(sample)
+        self._queue.append(sample)
         self._segments[-1].samples.append(sample)
 
     def _replay_segment(self, old: _Segment) -> None:
