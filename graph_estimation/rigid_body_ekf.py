@@ -261,6 +261,15 @@ class _Segment:
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
+    start_dx: np.ndarray | None = None
+    """A correction of ``start_state`` not applied yet (delayed poses; applied when read)."""
+
+    def corrected_start(self, with_alignment: bool) -> RigidBodyState:
+        """``start_state`` with the pending correction applied: ``x ← x ⊕ δx``."""
+        if self.start_dx is not None:
+            _retract(self.start_state, self.start_dx, with_alignment)
+            self.start_dx = None
+        return self.start_state
 
 
 class RigidBodyEkf:
@@ -931,7 +940,7 @@ class RigidBodyEkf:
         self._count("vision_replays")
         self._flush_covariance()
         first = segments[index]
-        state = first.start_state.snapshot()
+        state = first.corrected_start(self.estimates_alignment).snapshot()
         before = [smp for smp in first.samples if smp[0] <= t_c]
         if before:
             T, d_rot, d_vel, d_pos, _ = self._preintegrate(state, before)
@@ -977,7 +986,9 @@ class RigidBodyEkf:
                 correction = transfer @ correction
             if k + 1 < len(segments):
                 later = segments[k + 1]
-                _retract(later.start_state, correction, with_alignment)
+                # Corrections of one state add up (to first order); applied when it is read.
+                later.start_dx = (correction if later.start_dx is None
+                                  else later.start_dx + correction)
                 later.start_P = later.start_P - U @ U.T
         _retract(self.x, correction, with_alignment)
         self.P = self.P - U @ U.T
@@ -998,7 +1009,8 @@ class RigidBodyEkf:
         for _ in range(len(segments) - index):
             segments.pop()
         first = old[0]
-        self.x, self.P = first.start_state.snapshot(), first.start_P
+        self.x = first.corrected_start(self.estimates_alignment).snapshot()
+        self.P = first.start_P
         segments.append(_Segment(self.x.snapshot(), self.P))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
         before = [smp for smp in first.samples if smp[0] <= t_c]
