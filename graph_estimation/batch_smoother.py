@@ -95,7 +95,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     Returns:
         The graph, values, keyframe times and per-keyframe stance keys.
     """
-    from graph_estimation.smoother_cascade import stance_observations, standing_gyro_bias
+    from graph_estimation.smoother_cascade import (
+        StandingDetector,
+        anchoring_feet,
+        stance_observations,
+        standing_gyro_bias,
+    )
 
     noise = config.noise_for(log)
     vision_frame = log.vision.base_T_frame if log.vision is not None else None
@@ -109,10 +114,13 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     foot_keys: list[dict[str, int]] = []
     foot_poses: dict[int, gtsam.Pose3] = {}
     nav: NavEstimate | None = None
-    counts = {"keyframes_without_support": 0, "vision_used": 0, "vision_outside_window": 0}
+    counts = {"keyframes_without_support": 0, "keyframes_standing": 0, "vision_used": 0,
+              "vision_outside_window": 0}
+    detector = StandingDetector(params)
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
             stage2.observe_imu(m)
+            detector.observe_imu(m.t_s, m.gyro_rad_s, gyro_bias)
             graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2,
                           stage2.angular_accel_imu_rad_s2)
         elif isinstance(m, FootSample):
@@ -120,8 +128,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         elif isinstance(m, EncoderSample):
             kin = stage2.kinematics(m.position_rad)
             contact = stage2.contacts.decide(m.t_s)
-            stance = {f: contact.confidence[f] for f in contact.stance_feet}
+            standing = detector.update(m.t_s, len(contact.stance_feet), len(contact.in_contact))
+            stance = anchoring_feet(contact, standing, params.walking_anchor)
             counts["keyframes_without_support"] += not stance
+            counts["keyframes_standing"] += standing
             feet = stance_observations(kin, stance, noise.encoder_noise_rad)
             if nav is None:
                 new = graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
@@ -130,7 +140,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                                   np.asarray(initial.velocity_world_m_s, dtype=float), bias)
             else:
                 new, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
-                                              foot_poses=foot_poses)
+                                              foot_poses=foot_poses, walking=not standing)
             active = graph.active_foot_keys()
             for key in active.values():
                 if new.values.exists(key):

@@ -178,18 +178,22 @@ class FixedLagSmoother:
             float(t_capture_s), np.asarray(vision_T_frame, dtype=float),
             None if covariance is None else np.asarray(covariance, dtype=float)))
 
-    def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation]) -> BaseEstimate:
+    def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
+                     walking: bool = False) -> BaseEstimate:
         """Close a keyframe at ``t_s``, update, and return its causal estimate.
 
         Args:
             t_s: keyframe time [s] (the encoder sample's).
             feet: the feet in contact with their kinematic measurements.
+            walking: the robot walks: the soles' rotation is trusted less
+                (:meth:`KeyframeGraph.add_keyframe`).
 
         Returns:
             The keyframe's estimate with the 15x15 marginal covariance.
         """
         assert self.nav is not None, "start() first"
-        batch, _ = self.graph.add_keyframe(t_s, feet, self.nav, foot_poses=self._foot_poses)
+        batch, _ = self.graph.add_keyframe(t_s, feet, self.nav, foot_poses=self._foot_poses,
+                                           walking=walking)
         self._flush_vision(batch, t_s)
         self._update(batch)
         estimate = self._read(t_s)

@@ -6,10 +6,13 @@ interface of the EKF cascade, so scripts swap them. In arrival order it
 - preintegrates every IMU sample (stage 1) and feeds it to stage 2 (the gyro
   differentiator and the keyframe's mean specific force);
 - feeds every foot sample to the shared contact front-end (Schmitt triggers);
-- on every encoder sample (a keyframe): one forward-kinematics pass, the contact decision,
-  a kinematic factor for **every** foot in contact (both in double support) weighted by
-  its contact confidence, one iSAM2 update, the causal estimate with its joint marginal
-  covariance, and stage 2 (:class:`~graph_estimation.com_stage.ComStage`) run on it;
+- on every encoder sample (a keyframe): one forward-kinematics pass, the contact decision
+  (:meth:`~graph_estimation.contacts.ContactDetector.decide`, the EKF's front end), the
+  standing decision (:class:`StandingDetector`, the EKF's rule), a kinematic factor for
+  the anchoring feet (:func:`anchoring_feet`) weighted by their contact confidence, with
+  the soles' rotation trusted only while standing, one iSAM2 update, the causal estimate
+  with its joint marginal covariance, and stage 2
+  (:class:`~graph_estimation.com_stage.ComStage`) run on it;
 - on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
   keyframe of its capture time, out of order; one older than the window is refused and
   counted (``vision_outside_window``).
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections import Counter
 from collections.abc import Mapping
 
@@ -47,6 +51,7 @@ from graph_estimation.measurements import (
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.contacts import ContactState
 from graph_estimation.smoother_graph import FootObservation, SmootherParams
 from graph_estimation.trajectory import Trajectory
 
@@ -55,7 +60,8 @@ _log = logging.getLogger(__name__)
 CONFIG_SECTION = "fixed_lag_smoother"
 """The configuration section :class:`SmootherParams` is read from."""
 
-__all__ = ["SmootherCascade", "smooth_offline", "smoother_params", "CONFIG_SECTION"]
+__all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
+           "smoother_params", "CONFIG_SECTION"]
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -101,6 +107,76 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
     return feet
 
 
+class StandingDetector:
+    """Whether the robot stands, i.e. its soles are flat and held, not rolling or twisting.
+
+    Two signs, each of which must hold for ``standing_after_s`` (longer than a walking
+    double-support phase, 0.1-0.3 s):
+
+    - every foot is in contact (a robot that shifts its weight on both feet, e.g. the
+      iCub ``com_sinusoid`` log, whose base sways at 0.04-0.09 rad/s), or
+    - a foot is in contact and the bias-corrected gyro is quiet (the EKF cascade's rule):
+      ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``, ``|ω̄| < standing_rate_threshold_rad_s``.
+
+    A robot with every foot down at the first keyframe is taken to have stood before it
+    (the estimators start from a known standing pose): it stands from the start. (Not
+    doing so cost the iCub ``com_sinusoid`` log 0.18 -> 0.34 cm: the feet's phase poses
+    are fixed in the first half second, with the rotation untrusted.)
+
+    Attributes:
+        standing: the latest decision.
+    """
+
+    def __init__(self, params: SmootherParams) -> None:
+        """Set up the low-pass (``params.standing_*``)."""
+        self._tau_s = params.standing_time_constant_s
+        self._threshold_rad_s = params.standing_rate_threshold_rad_s
+        self._after_s = params.standing_after_s
+        self._rate = np.zeros(3)
+        self._last_t_s: float | None = None
+        self._still_since_s: float | None = None
+        self._all_down_since_s: float | None = None
+        self._first = True
+        self.standing = False
+
+    def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray, gyro_bias_rad_s: np.ndarray) -> None:
+        """Low-pass one gyro sample [rad/s] (IMU frame) minus the current bias estimate."""
+        if self._last_t_s is not None:
+            alpha = 1.0 - math.exp(-max(t_s - self._last_t_s, 0.0) / self._tau_s)
+            self._rate += alpha * (gyro_rad_s - gyro_bias_rad_s - self._rate)
+        self._last_t_s = t_s
+
+    def update(self, t_s: float, feet_down: int, feet: int) -> bool:
+        """The decision at keyframe time ``t_s`` [s], with ``feet_down`` of ``feet`` in contact."""
+        still = feet_down > 0 and float(np.linalg.norm(self._rate)) < self._threshold_rad_s
+        self._still_since_s = (None if not still
+                               else t_s if self._still_since_s is None else self._still_since_s)
+        all_down = feet_down == feet > 0
+        if self._first:
+            self._first = False
+            self._all_down_since_s = t_s - self._after_s if all_down else None
+        elif not all_down:
+            self._all_down_since_s = None
+        elif self._all_down_since_s is None:
+            self._all_down_since_s = t_s
+        self.standing = any(since is not None and t_s - since >= self._after_s
+                            for since in (self._still_since_s, self._all_down_since_s))
+        return self.standing
+
+
+def anchoring_feet(contact: ContactState, standing: bool, walking_anchor: str
+                   ) -> dict[str, float]:
+    """The feet whose kinematics anchor the base, with their contact confidence.
+
+    Standing: every foot in contact. Walking: every foot in contact (``"all"``), or only
+    the support foot (``"support"``).
+    """
+    if standing or walking_anchor == "all":
+        return {f: contact.confidence[f] for f in contact.stance_feet}
+    foot = contact.support_foot
+    return {} if foot is None else {foot: contact.confidence[foot]}
+
+
 class SmootherCascade(OnlineCascade):
     """Stage 1 fixed-lag smoother + stage 2 CoM EKF, online (module docstring).
 
@@ -134,6 +210,7 @@ class SmootherCascade(OnlineCascade):
             gyro_bias_rad_s, dtype=float)
         self._started = False
         self._counts: Counter[str] = Counter()
+        self.standing = StandingDetector(smoother.params)
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -182,6 +259,10 @@ class SmootherCascade(OnlineCascade):
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
             self.stage2.observe_imu(measurement)
+            nav = self.smoother.nav
+            self.standing.observe_imu(measurement.t_s, measurement.gyro_rad_s,
+                                      self._gyro_bias if nav is None
+                                      else nav.bias.gyroscope())
             self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
                                   measurement.specific_force_m_s2,
                                   self.stage2.angular_accel_imu_rad_s2)
@@ -209,9 +290,12 @@ class SmootherCascade(OnlineCascade):
     def _keyframe(self, sample: EncoderSample) -> Estimate:
         kin = self.stage2.kinematics(sample.position_rad)
         contact = self.stage2.contacts.decide(sample.t_s)
-        stance = {f: contact.confidence[f] for f in contact.stance_feet}
+        standing = self.standing.update(sample.t_s, len(contact.stance_feet),
+                                        len(contact.in_contact))
+        stance = anchoring_feet(contact, standing, self.smoother.params.walking_anchor)
         if not stance:
             self._counts["keyframes_without_support"] += 1
+        self._counts["keyframes_standing"] += standing
         feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
         if not self._started:
             init = self._initial
@@ -220,7 +304,7 @@ class SmootherCascade(OnlineCascade):
                                        bias, feet)
             self._started = True
         else:
-            base = self.smoother.add_keyframe(sample.t_s, feet)
+            base = self.smoother.add_keyframe(sample.t_s, feet, walking=not standing)
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)

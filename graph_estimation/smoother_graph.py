@@ -50,6 +50,7 @@ from graph_estimation.rotations import skew, yaw_of
 _log = logging.getLogger(__name__)
 
 VISION_ALIGNMENTS = ("estimated", "first")
+WALKING_ANCHORS = ("all", "support")
 GRAVITY_ALIGNED_TILT_SIGMA_RAD = 1e-5
 """Prior σ of a gravity-aligned vision world's roll and pitch [rad] (held at zero)."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
@@ -73,10 +74,36 @@ class SmootherParams:
             ``"slip"`` (one per keyframe, random walk of NoiseParams' foot random walk).
         kinematic_position_floor_m: σ added in quadrature to the encoder-propagated foot
             position noise for model errors (compliance, sole deformation) [m].
-        kinematic_rotation_floor_rad: same for the foot orientation [rad]. The defaults
-            (1 mm, 0.23°) are those measured best on the simulator's ``straight`` log (ATE
-            0.44 cm against 0.89 cm with 2 mm / 0.5°); on the real iCub, whose soles roll
-            and twist, 0.1 rad did better (``walk_1m``: yaw RMSE 0.9° against 2.6°).
+        kinematic_rotation_floor_rad: same for the foot orientation while the robot
+            stands (or when the caller does not say it walks) [rad]: the soles are flat and
+            held, so their orientation is trusted and the gyro bias becomes observable.
+            The defaults (1 mm, 0.23°) are those measured best on the simulator's
+            ``straight`` log (ATE 0.44 cm against 0.89 cm with 2 mm / 0.5°).
+        walking_foot_roll_pitch_sigma_rad: σ of a stance sole's roll and pitch (sole
+            frame) while walking, added in quadrature to each kinematic factor [rad]. A
+            walking sole is not held flat: it rolls about its heel at touch-down and about
+            its toe at push-off (Vicon + encoders on iCub ``walk_1m``: 1.3-3.1° within a
+            stance phase; MuJoCo: 0.2°). The error is correlated over the phase while the
+            factors are independent and share one foot variable, so the phase's
+            orientation is known to about ``σ/√N`` from its N keyframes: 0.5 rad over the
+            ~100 keyframes of a 1 s stance at 100 Hz is 0.05 rad (3°), the size measured.
+        walking_foot_yaw_sigma_rad: same for its yaw [rad]. The sole twists under the
+            swing leg's yaw moment, or the leg's model (compliance) says it does: 3-4.5°
+            within each stance of ``walk_1m``, while the bias-corrected gyro stays within
+            1° of Vicon over the whole walk. While walking the yaw is therefore the gyro's,
+            as for the contact-point peers (PEERS.md).
+        walking_anchor: which feet in contact anchor the base while walking:
+            ``"support"`` (default: the contact detector's support foot, the EKF's rule)
+            or ``"all"`` (both in double support). In a walking double support the
+            trailing foot pushes off on its toe and the leading one is still landing;
+            their kinematics disagree by up to 2 cm on ``walk_1m`` (ATE 1.98 cm with
+            ``"all"``, 1.77 cm with ``"support"``; simulator ``straight`` 0.43 / 0.44 cm).
+            Standing, every foot down anchors.
+        standing_time_constant_s: time constant of the standing detector's low-passed,
+            bias-corrected gyro [s] (the EKF's detector, ``RigidBodyEkfParams``).
+        standing_rate_threshold_rad_s: the robot stands when that rate stays below this
+            [rad/s] ...
+        standing_after_s: ... for this long, with a foot in contact [s].
         foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
         vision_huber_k: Huber threshold of the visual factors [σ], or None.
         vision_alignment: ``"estimated"`` (default) or ``"first"`` (module docstring).
@@ -123,6 +150,12 @@ class SmootherParams:
     stance_model: str = "per_phase"
     kinematic_position_floor_m: float = 0.001
     kinematic_rotation_floor_rad: float = 0.004
+    walking_foot_roll_pitch_sigma_rad: float = 0.5
+    walking_foot_yaw_sigma_rad: float = 0.5
+    walking_anchor: str = "support"
+    standing_time_constant_s: float = 0.2
+    standing_rate_threshold_rad_s: float = 0.02
+    standing_after_s: float = 0.5
     foot_huber_k: float | None = None
     vision_huber_k: float | None = 3.0
     vision_alignment: str = "estimated"
@@ -152,13 +185,16 @@ class SmootherParams:
                     "initial_rotation_sigma_rad", "initial_position_sigma_m",
                     "initial_velocity_sigma_m_s", "initial_accel_bias_sigma_m_s2",
                     "initial_gyro_bias_sigma_rad_s", "integration_sigma_m_s",
-                    "relinearize_threshold", "offline_relative_error_tol")
+                    "relinearize_threshold", "offline_relative_error_tol",
+                    "standing_time_constant_s", "standing_rate_threshold_rad_s")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise _fail(name, value, "a finite number > 0")
         for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
-                     "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s"):
+                     "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s",
+                     "walking_foot_roll_pitch_sigma_rad", "walking_foot_yaw_sigma_rad",
+                     "standing_after_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise _fail(name, value, "a finite number >= 0")
@@ -172,6 +208,8 @@ class SmootherParams:
                 raise _fail(name, value, "an integer >= 1")
         if self.stance_model not in factors.STANCE_MODELS:
             raise _fail("stance_model", self.stance_model, f"one of {factors.STANCE_MODELS}")
+        if self.walking_anchor not in WALKING_ANCHORS:
+            raise _fail("walking_anchor", self.walking_anchor, f"one of {WALKING_ANCHORS}")
         if self.vision_alignment not in VISION_ALIGNMENTS:
             raise _fail("vision_alignment", self.vision_alignment, f"one of {VISION_ALIGNMENTS}")
         if self.isam2_factorization not in ("QR", "CHOLESKY"):
@@ -299,8 +337,11 @@ class KeyframeGraph:
         self._keyframe_times: list[float] = []
         self._feet = [_FootTrack() for _ in self.foot_frames]
         self.world_T_vision: gtsam.Pose3 | None = None
-        self._floor = np.array([params.kinematic_rotation_floor_rad] * 3
-                               + [params.kinematic_position_floor_m] * 3) ** 2
+        self._floor = np.diag(np.array([params.kinematic_rotation_floor_rad] * 3
+                                       + [params.kinematic_position_floor_m] * 3) ** 2)
+        walking = np.array([params.walking_foot_roll_pitch_sigma_rad] * 2
+                           + [params.walking_foot_yaw_sigma_rad] + [0.0] * 3) ** 2
+        self._walking_floor = self._floor + np.diag(walking)
         self.period_s = 0.01
 
     # ---- keyframes ---------------------------------------------------------------------
@@ -381,8 +422,8 @@ class KeyframeGraph:
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,
-                     foot_poses: Mapping[int, gtsam.Pose3] | None = None
-                     ) -> tuple[FactorBatch, NavEstimate]:
+                     foot_poses: Mapping[int, gtsam.Pose3] | None = None,
+                     walking: bool = False) -> tuple[FactorBatch, NavEstimate]:
         """Close keyframe ``k + 1`` at ``t_s``: IMU factor, stance and kinematic factors.
 
         Args:
@@ -394,6 +435,8 @@ class KeyframeGraph:
                 the batch smoother uses it, as its IMU-only prediction would drift.
             foot_poses: current values of the active foot keys (``world_T_sole``), used
                 for initial values; missing keys use the kinematic prediction.
+            walking: the robot walks (not standing): the soles' rotation noise is widened
+                (:meth:`_add_feet`).
 
         Returns:
             The new factors/values/timestamps and the predicted state of the new keyframe.
@@ -423,7 +466,7 @@ class KeyframeGraph:
         batch.values.insert(V(j), velocity)
         batch.values.insert(B(j), previous.bias)
         batch.timestamps.update({X(j): t_s, V(j): t_s, B(j): t_s})
-        self._add_feet(batch, j, t_s, feet, pose, foot_poses)
+        self._add_feet(batch, j, t_s, feet, pose, foot_poses, walking)
         if self.world_T_vision is not None and self.params.vision_alignment == "estimated":
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
@@ -467,9 +510,17 @@ class KeyframeGraph:
 
     def _add_feet(self, batch: FactorBatch, j: int, t_s: float,
                   feet: Mapping[str, FootObservation], pose: gtsam.Pose3,
-                  foot_poses: Mapping[int, gtsam.Pose3]) -> None:
+                  foot_poses: Mapping[int, gtsam.Pose3], walking: bool = False) -> None:
+        """Stance bookkeeping and one kinematic factor per foot in ``feet``.
+
+        The factor's covariance is ``J Σ_q Jᵀ`` (the observation's) plus the floor
+        ``diag(σ_θ², σ_θ², σ_θ², σ_p², σ_p², σ_p²)`` (``kinematic_*_floor``), plus, while
+        ``walking``, ``diag(σ_rp², σ_rp², σ_yaw², 0, 0, 0)`` on the rotation in the sole
+        frame (``walking_foot_*_sigma_rad``): a walking sole rolls and twists.
+        """
         p = self.params
         slip = p.stance_model == "slip"
+        floor = self._walking_floor if walking else self._floor
         for index, frame in enumerate(self.foot_frames):
             track = self._feet[index]
             obs = feet.get(frame)
@@ -493,7 +544,7 @@ class KeyframeGraph:
                         slip_position_m_sqrt_s=max(
                             self.noise.foot_position_random_walk_m_sqrt_s, 1e-9)))
             assert track.key is not None
-            cov = np.asarray(obs.covariance, dtype=float) + np.diag(self._floor)
+            cov = np.asarray(obs.covariance, dtype=float) + floor
             batch.graph.add(factors.foot_factor(X(j), track.key, obs.base_T_sole, cov,
                                                 confidence=max(obs.confidence, 1e-3),
                                                 huber_k=p.foot_huber_k))
