@@ -58,9 +58,11 @@ class BatchResult:
     """The optimised whole-log graph.
 
     Attributes:
-        times_s: keyframe times [s], (K,).
+        times_s: encoder sample times [s], (K,) (merged samples included, see
+            ``SmootherParams.min_keyframe_interval_s``).
         values: the optimised values.
-        bases: one :class:`BaseEstimate` per keyframe, with the batch marginal covariance.
+        bases: one :class:`BaseEstimate` per encoder sample, with the batch marginal
+            covariance of its keyframe.
         info: iterations, initial and final error, timings [s], counts.
     """
 
@@ -76,6 +78,8 @@ class _Built:
     graph: KeyframeGraph
     times_s: list[float]
     foot_keys: list[dict[str, int]]
+    sample_times_s: list[float]
+    sample_keyframes: list[int]
     counts: dict[str, int]
 
 
@@ -114,8 +118,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     foot_keys: list[dict[str, int]] = []
     foot_poses: dict[int, gtsam.Pose3] = {}
     nav: NavEstimate | None = None
-    counts = {"keyframes_without_support": 0, "keyframes_standing": 0, "vision_used": 0,
-              "vision_outside_window": 0}
+    counts = {"keyframes_without_support": 0, "keyframes_standing": 0, "keyframes_merged": 0,
+              "vision_used": 0, "vision_outside_window": 0}
+    sample_times: list[float] = []
+    sample_keyframes: list[int] = []
     detector = StandingDetector(params)
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
@@ -126,6 +132,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):
+            sample_times.append(m.t_s)
+            if times and m.t_s - times[-1] < params.min_keyframe_interval_s:
+                counts["keyframes_merged"] += 1  # see SmootherParams
+                sample_keyframes.append(len(times) - 1)
+                continue
+            sample_keyframes.append(len(times))
             kin = stage2.kinematics(m.position_rad)
             contact = stage2.contacts.decide(m.t_s)
             standing = detector.update(m.t_s, len(contact.stance_feet), len(contact.in_contact))
@@ -161,7 +173,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             batch.merge(graph.vision_factor(float(t_capture), poses[i], cov, -np.inf,
                                             world_T_base))
             counts["vision_used"] += 1
-    return _Built(batch, graph, times, foot_keys, counts)
+    return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes, counts)
 
 
 def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -225,19 +237,23 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
             f"batch smoother on '{log.metadata.name}': the marginals failed ({first}; "
             f"{info['iterations']} optimiser iterations, final error "
             f"{info['final_error']:.4g})") from None
-    bases = []
+    keyframe_bases = []
     for k, t in enumerate(built.times_s):
         pose = result.atPose3(X(k))
         bias = result.atConstantBias(B(k))
         joint = marginals.jointMarginalCovariance([X(k), V(k), B(k)]).fullMatrix()
         feet = {frame: result.atPose3(key).matrix()
                 for frame, key in built.foot_keys[k].items()}
-        bases.append(BaseEstimate(
+        keyframe_bases.append(BaseEstimate(
             t_s=t, world_T_base=pose.matrix(), velocity_world_m_s=result.atVector(V(k)),
             accel_bias_m_s2=np.asarray(bias.accelerometer()),
             gyro_bias_rad_s=np.asarray(bias.gyroscope()),
             covariance=state_covariance_from_gtsam(pose.rotation().matrix(), joint),
             world_T_feet=feet))
+    # One estimate per encoder sample: a merged sample gets its keyframe's (as online).
+    bases = [keyframe_bases[k] if keyframe_bases[k].t_s == t
+             else dataclasses.replace(keyframe_bases[k], t_s=t)
+             for t, k in zip(built.sample_times_s, built.sample_keyframes, strict=True)]
     t_marg = time.perf_counter() - tic - t_build - t_opt
     info.update({"build_s": t_build, "optimise_s": t_opt, "marginals_s": t_marg,
                  "keyframes": len(bases), "factors": int(built.batch.graph.size()),
@@ -246,7 +262,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
               "build %.2f s, optimise %.2f s, marginals %.2f s", len(bases),
               built.batch.graph.size(), info["iterations"], info["initial_error"],
               info["final_error"], t_build, t_opt, t_marg)
-    return BatchResult(np.array(built.times_s), result, bases, info)
+    return BatchResult(np.array(built.sample_times_s), result, bases, info)
 
 
 @dataclass

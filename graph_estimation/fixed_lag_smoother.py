@@ -189,9 +189,14 @@ class FixedLagSmoother:
                 (:meth:`KeyframeGraph.add_keyframe`).
 
         Returns:
-            The keyframe's estimate with the 15x15 marginal covariance.
+            The keyframe's estimate with the 15x15 marginal covariance; for a sample within
+            ``min_keyframe_interval_s`` of the newest keyframe, that keyframe's estimate
+            (no new keyframe, counted ``keyframes_merged``).
         """
-        assert self.nav is not None, "start() first"
+        assert self.nav is not None and self.estimate is not None, "start() first"
+        if t_s - self.graph.newest_t_s < self.params.min_keyframe_interval_s:
+            self._counts["keyframes_merged"] += 1
+            return dataclasses.replace(self.estimate, t_s=t_s)
         batch, _ = self.graph.add_keyframe(t_s, feet, self.nav, foot_poses=self._foot_poses,
                                            walking=walking)
         self._flush_vision(batch, t_s)

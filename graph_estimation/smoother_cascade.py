@@ -37,6 +37,7 @@ import numpy as np
 
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapping
+from graph_estimation.contacts import ContactState
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.fixed_lag_smoother import FixedLagSmoother
@@ -51,7 +52,6 @@ from graph_estimation.measurements import (
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
-from graph_estimation.contacts import ContactState
 from graph_estimation.smoother_graph import FootObservation, SmootherParams
 from graph_estimation.trajectory import Trajectory
 

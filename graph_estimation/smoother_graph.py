@@ -53,6 +53,8 @@ VISION_ALIGNMENTS = ("estimated", "first")
 WALKING_ANCHORS = ("all", "support")
 GRAVITY_ALIGNED_TILT_SIGMA_RAD = 1e-5
 """Prior σ of a gravity-aligned vision world's roll and pitch [rad] (held at zero)."""
+INIT_VELOCITY_TIME_CONSTANT_S = 0.1
+"""Time constant of the batch smoother's initial velocity, IMU pulled to the legs [s]."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
 
 
@@ -117,6 +119,13 @@ class SmootherParams:
         vision_alignment_position_sigma_m: same for its translation [m].
         vision_time_tolerance_s: largest |capture time - keyframe time| a visual pose is
             attached with [s]; farther ones are refused and counted.
+        min_keyframe_interval_s: an encoder sample closer than this to the newest keyframe
+            opens no keyframe [s]: its estimate is the newest keyframe's (at most this
+            much old; 0.6 mm at 0.3 m/s) and its kinematics are not used. The iCub logs'
+            timestamps step down to 0.2 ms; a keyframe that close makes its IMU factor
+            nearly rigid (σ_θ ~ 2e-4 rad, σ_p ~ 1e-6 m) beside 0.5 rad foot factors, and
+            Cholesky found the system indeterminate (``walk_1m`` keyframes 686, 793, 887,
+            1187, each 0.3-0.8 ms after the one before).
         marginalise_every_s: key timestamps are rounded down to this block, so old keys
             are marginalised a block at a time (``fixed_lag_smoother.py``) [s]; 0 rounds
             nothing.
@@ -164,6 +173,7 @@ class SmootherParams:
     vision_alignment_position_sigma_m: float = 1.0
     vision_time_tolerance_s: float = 0.0055
     window_margin_s: float = 0.03
+    min_keyframe_interval_s: float = 0.002
     marginalise_every_s: float = 0.1
     initial_rotation_sigma_rad: float = math.radians(0.1)
     initial_position_sigma_m: float = 0.001
@@ -194,6 +204,7 @@ class SmootherParams:
         for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                      "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s",
                      "walking_foot_roll_pitch_sigma_rad", "walking_foot_yaw_sigma_rad",
+                     "min_keyframe_interval_s",
                      "standing_after_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -459,8 +470,12 @@ class KeyframeGraph:
         if kinematic_initialisation:
             anchor = self._anchor_pose(feet, foot_poses)
             if anchor is not None:
-                dt = t_s - self._keyframe_times[-1]
-                velocity = (anchor.translation() - previous.pose.translation()) / dt
+                # A complementary filter: the IMU's velocity, pulled towards the legs'
+                # position over INIT_VELOCITY_TIME_CONSTANT_S (a finite difference of
+                # the kinematic positions, 1 mm of noise per 10 ms, is 0.1 m/s off).
+                correction = anchor.translation() - pose.translation()
+                velocity = velocity + correction / max(INIT_VELOCITY_TIME_CONSTANT_S,
+                                                       t_s - self._keyframe_times[-1])
                 pose = anchor
         batch.values.insert(X(j), pose)
         batch.values.insert(V(j), velocity)
