@@ -513,8 +513,10 @@ class RigidBodyEkf:
         x.world_R_base = rot @ d_rot
         x.t_s = t_s
 
-    def _flush_covariance(self) -> None:
+    def _flush_covariance(self, catch_up: bool = True) -> None:
         """Step the covariance over the samples integrated since the last step.
+
+        The queued samples are integrated first unless ``catch_up`` is False.
 
         With the mean rate ω̄ over the interval T and the state at
         its midpoint, ``A`` the error dynamics of the module docstring and ``G Q_c Gᵀ`` its
@@ -526,7 +528,7 @@ class RigidBodyEkf:
         One step per keyframe (10 ms) instead of one per IMU sample: the first-order terms
         neglected are of order ``|ω| T`` ≈ 0.01 while walking.
         """
-        if self._queue:
+        if catch_up and self._queue:
             self._catch_up()
         T = self._pending_s
         if T <= 0.0:
@@ -534,7 +536,7 @@ class RigidBodyEkf:
         omega = self._pending_omega / T
         # Linearise at the interval's midpoint: with the start point, the change of b_v
         # over T leaves a ½ [Δv]× T error in Φ as large as the second-order terms.
-        x = self.x
+        x = self._x
         rot = self._pending_rot @ _exp(0.5 * T * omega)
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T @ x.world_v_base)
         b_R_i, p = self._b_R_i, self._b_p_i
@@ -750,7 +752,7 @@ class RigidBodyEkf:
         cov = self._vision_cov if covariance is None else np.asarray(covariance, dtype=float)
         b_T_f = np.eye(4) if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
         event = ("vision", t_capture_s, z, cov, b_T_f)
-        if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self.x.t_s:
+        if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self._t_latest_s:
             self._flush_covariance()
             result = self._apply_vision(t_capture_s, z, cov, b_T_f)
             self._close_segment(event)
@@ -938,7 +940,9 @@ class RigidBodyEkf:
             self._count("vision_older_than_buffer")
             return None
         self._count("vision_replays")
-        self._flush_covariance()
+        # P is at the latest integrated sample; queued samples stay queued (the open
+        # segment's transfer covers what was integrated).
+        self._flush_covariance(catch_up=False)
         first = segments[index]
         state = first.corrected_start(self.estimates_alignment).snapshot()
         before = [smp for smp in first.samples if smp[0] <= t_c]
@@ -953,11 +957,12 @@ class RigidBodyEkf:
             phi_a = self._eye + f * (first.phi - self._eye)
             q_a = f * first.q
         _, t_c, z, cov, b_T_f = vision_event
-        current = self._x
-        self._x = state  # the measurement model reads the filter's state
+        # The measurement model reads the filter's state: that at t_c, queue set aside.
+        current, queue = self._x, self._queue
+        self._x, self._queue = state, []
         w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
         y, H = self.vision_model(w_T_b, vision_T_base)
-        self._x = current
+        self._x, self._queue = current, queue
         cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
         Hc = H[:, cols]
         cross = P_j @ phi_a.T
@@ -990,7 +995,7 @@ class RigidBodyEkf:
                 later.start_dx = (correction if later.start_dx is None
                                   else later.start_dx + correction)
                 later.start_P = later.start_P - U @ U.T
-        _retract(self.x, correction, with_alignment)
+        _retract(self._x, correction, with_alignment)
         self.P = self.P - U @ U.T
         return self.last_update
 

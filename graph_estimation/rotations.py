@@ -31,6 +31,9 @@ def skew(v: npt.ArrayLike) -> np.ndarray:
         (..., 3, 3).
     """
     v = np.asarray(v, dtype=float)
+    if v.shape == (3,):  # the per-sample path: one allocation instead of seven operations
+        x, y, z = v.tolist()
+        return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     out = np.zeros(v.shape[:-1] + (3, 3))
     out[..., 0, 1] = -v[..., 2]
     out[..., 0, 2] = v[..., 1]

@@ -181,8 +181,12 @@ BIAS_SIGMA_ACCEL = 0.05
 
 
 def _scenario_run(seed: int, duration_s: float = 4.0, vision_delay_s: float | None = None,
-                  delay_mode: str = "replay", in_time: bool = False):
-    """Circle at 0.3 m/s with a fixed 'support foot'; returns (errors, covariances, ekf)."""
+                  delay_mode: str = "replay", in_time: bool = False, rerun: bool = False):
+    """Circle at 0.3 m/s with a fixed 'support foot'; returns (errors, covariances, ekf).
+
+    ``rerun``: delayed poses re-run the buffer (``_replay``) instead of the correction
+    through the stored transitions.
+    """
     rng = np.random.default_rng(seed)
     scenario = gtsam.ConstantTwistScenario(np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.0, 0.0]))
     params = gtsam.PreintegrationParams.MakeSharedU(9.81)
@@ -201,6 +205,8 @@ def _scenario_run(seed: int, duration_s: float = 4.0, vision_delay_s: float | No
                                     vision_alignment="identity")
     ekf = RigidBodyEkf(ekf_params, NOISE, np.eye(4), initial, delay_mode=delay_mode,
                        buffer_history=vision_delay_s is not None)
+    if rerun:
+        ekf._apply_delayed_vision = ekf._replay
     world_T_foot = transform(np.eye(3), [0.2, 0.1, -0.8])
     kin_cov = np.diag([KIN_SIGMA_ROT_RAD ** 2] * 3 + [KIN_SIGMA_POS_M ** 2] * 3)
     vision_cov = np.diag([NOISE.vision_rotation_noise_rad ** 2] * 3
@@ -276,6 +282,27 @@ def test_replay_matches_in_time_processing_and_beats_naive():
     assert rmse["replay"] < 1.2 * rmse["in_time"] + 1e-3, rmse
     assert rmse["naive"] > 1.15 * rmse["replay"], rmse
     assert ekf_replay.diagnostics["vision_replays"] > 30
+
+
+DELAYED_POSITION_ATOL_M = 1.5e-3
+DELAYED_ROTATION_ATOL_RAD = 1.5e-3
+DELAYED_STD_RTOL = 0.02
+"""Measured on seeds 3 and 7: positions within 0.9 mm, rotations within 0.9 mrad, pose σ within
+0.7% (the re-run itself differs from in-time processing by up to 9% in σ)."""
+
+
+def test_delayed_correction_matches_rerunning_the_buffer():
+    """The correction through the stored transitions against re-running the filter from
+    the capture time: same estimates (within the second-order terms it leaves out) and
+    the same pose uncertainty."""
+    corrected, cov_corrected, ekf = _scenario_run(3, vision_delay_s=0.2)
+    rerun, cov_rerun, ekf_rerun = _scenario_run(3, vision_delay_s=0.2, rerun=True)
+    np.testing.assert_allclose(corrected[:, 3:], rerun[:, 3:], atol=DELAYED_POSITION_ATOL_M)
+    np.testing.assert_allclose(corrected[:, :3], rerun[:, :3], atol=DELAYED_ROTATION_ATOL_RAD)
+    std = np.sqrt(np.diagonal(cov_corrected, axis1=1, axis2=2))
+    std_rerun = np.sqrt(np.diagonal(cov_rerun, axis1=1, axis2=2))
+    np.testing.assert_allclose(std, std_rerun, rtol=DELAYED_STD_RTOL)
+    assert ekf.diagnostics["vision_replays"] == ekf_rerun.diagnostics["vision_replays"] > 30
 
 
 @pytest.mark.parametrize("alignment", ["estimated", "yaw_position"])
