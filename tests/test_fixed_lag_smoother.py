@@ -164,3 +164,16 @@ def test_failed_isam2_update_restarts_and_keeps_estimating(scenario) -> None:
     assert smoother.diagnostics.get("isam2_restarts", 0) >= 1
     assert max(estimates) == 150  # every keyframe up to 1.5 s estimated
     assert np.sqrt(np.mean(position_errors(scenario, estimates) ** 2)) < PROPRIO_RMSE_M
+
+
+def test_a_sample_right_after_a_keyframe_opens_none(scenario) -> None:
+    """0.4 ms after a keyframe (iCub's timestamps do that): the newest estimate, re-timed."""
+    smoother, estimates = run_fixed_lag(scenario, stop_s=0.5, skip_vision=lambda e: True)
+    k, newest = smoother.graph.k, estimates[max(estimates)]
+    feet = next(e for e in scenario.events if e.kind == "keyframe"
+                and e.t_s > 0.5).data["feet"]
+    merged = smoother.add_keyframe(newest.t_s + 4e-4, feet)
+    assert smoother.graph.k == k
+    assert smoother.diagnostics["keyframes_merged"] == 1
+    assert merged.t_s == pytest.approx(newest.t_s + 4e-4)
+    np.testing.assert_array_equal(merged.world_T_base, newest.world_T_base)

@@ -86,3 +86,78 @@ def test_offline_without_com(standing, talos) -> None:
     traj = smooth_offline(standing, robot=talos, run_com=False, use_vision=False)
     assert traj.com_position_m is None
     np.testing.assert_allclose(traj.base_position_m[-1], [0, 0, 1.0], atol=STANDING_TOL_M)
+
+
+# ---- the real iCub (datasets/icub), proprioceptive ---------------------------------------
+
+ICUB_WALK_ATE_M = 0.018
+"""walk_1m online: 1.47 cm measured; the GTSAM peers reach 1.9 cm (PEERS.md)."""
+ICUB_WALK_YAW_RMSE_DEG = 0.6
+"""walk_1m online: 0.49° measured; the peers 0.49-0.50° with the standing gyro bias given."""
+ICUB_WALK_FINAL_YAW_DEG = 1.5
+"""walk_1m online: +1.0° after 12 s (the graph learns the gyro bias while standing)."""
+ICUB_STILL_ATE_M = 0.004
+"""com_sinusoid (feet fixed, CoM sinusoid): 0.20 cm measured."""
+ICUB_STILL_YAW_RMSE_DEG = 0.3
+"""com_sinusoid: 0.18° measured over 20 s."""
+
+
+def _icub_scores(log, robot) -> tuple[dict[str, float], dict[str, int]]:
+    from graph_estimation import metrics
+    from graph_estimation.rotations import quat_wxyz_to_matrix
+
+    traj = run_online(SmootherCascade.from_log(log, robot=robot, run_com=False), log)
+    truth = log.truth
+    assoc = metrics.associate(traj.t_s, truth.t_s, truth.base_position_m,
+                              quat_wxyz_to_matrix(truth.base_quat_wxyz))
+    est_p, est_r = traj.base_position_m[assoc.mask], traj.base_rotation[assoc.mask]
+    return {"ate_m": metrics.ate_rmse(est_p, assoc.true_position_m),
+            "yaw_rmse_deg": metrics.yaw_rmse_deg(est_r, assoc.true_rotation),
+            "final_yaw_deg": float(np.degrees(metrics.yaw_errors_rad(
+                est_r[-1:], assoc.true_rotation[-1:])[0]))}, dict(traj.info["diagnostics"])
+
+
+def test_icub_walk_is_as_good_as_the_peers(icub_dir, icub) -> None:
+    """Real iCub walk_1m without vision: stands 5 s (bias learnt), then walks 1 m."""
+    from graph_estimation.icub import import_icub
+
+    scores, diagnostics = _icub_scores(import_icub(icub_dir / "walk_1m.mat"), icub)
+    assert scores["ate_m"] < ICUB_WALK_ATE_M
+    assert scores["yaw_rmse_deg"] < ICUB_WALK_YAW_RMSE_DEG
+    assert abs(scores["final_yaw_deg"]) < ICUB_WALK_FINAL_YAW_DEG
+    # Four samples come < 1 ms after the one before (see min_keyframe_interval_s).
+    assert diagnostics["keyframes_merged"] >= 4
+    assert diagnostics.get("isam2_restarts", 0) == 0
+    assert diagnostics["keyframes_standing"] > 300  # the first ~5 s
+
+
+def test_icub_feet_fixed_base_barely_drifts(icub_dir, icub) -> None:
+    from graph_estimation.icub import import_icub
+
+    scores, diagnostics = _icub_scores(import_icub(icub_dir / "com_sinusoid.mat"), icub)
+    assert scores["ate_m"] < ICUB_STILL_ATE_M
+    assert scores["yaw_rmse_deg"] < ICUB_STILL_YAW_RMSE_DEG
+    # Both feet are down throughout: it stands from the first keyframe on.
+    assert diagnostics["keyframes_standing"] > 1900
+
+
+def test_standing_detector_needs_quiet_gyro_or_every_foot_down() -> None:
+    from graph_estimation.smoother_cascade import StandingDetector
+    from graph_estimation.smoother_graph import SmootherParams
+
+    params = SmootherParams()  # 0.5 s, 0.02 rad/s, tau 0.2 s
+    bias = np.zeros(3)
+    walking = StandingDetector(params)
+    still = StandingDetector(params)
+    t_s = 0.0
+    for i in range(200):  # 2 s at 100 Hz, one foot down
+        t_s = 0.01 * i
+        walking.observe_imu(t_s, np.array([0.0, 0.0, 0.5 * np.sin(6.0 * t_s)]), bias)
+        still.observe_imu(t_s, np.array([0.001, 0.0, 0.0]), bias)
+        assert not walking.update(t_s, 1, 2)
+        assert still.update(t_s, 1, 2) == (t_s >= params.standing_after_s)
+    # Every foot down from the first keyframe: standing at once, gyro or not.
+    both = StandingDetector(params)
+    both.observe_imu(0.0, np.array([0.5, 0.0, 0.0]), bias)
+    assert both.update(0.0, 2, 2)
+    assert not both.update(0.01, 1, 2)  # a foot lifts: walking
