@@ -141,7 +141,10 @@ class SmootherParams:
             started) [s]; 0 starts from zero bias and lets the graph estimate it.
         integration_sigma_m_s: preintegration regulariser (GTSAM's integration
             covariance) [m/s/√s].
-        relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm).
+        relinearize_threshold: iSAM2 relinearisation threshold (tangent-space norm; 0.1 is
+            GTSAM's default). Measured on the simulator's 20 s ``straight`` log at 1 kHz
+            IMU: median keyframe 2.55 ms with 0.01, 1.60 ms with 0.1, the same ATE
+            (0.44 cm) and the same ``walk_1m`` figures.
         relinearize_skip: iSAM2 checks relinearisation every this many updates.
         isam2_factorization: ``"CHOLESKY"`` (default) or ``"QR"``. Cholesky is faster
             (simulator's 30 s ``straight`` log: median keyframe 2.3 ms against QR's 3.8 ms,
@@ -182,7 +185,7 @@ class SmootherParams:
     initial_gyro_bias_sigma_rad_s: float = 0.05
     gyro_bias_from_standing_s: float = 0.0
     integration_sigma_m_s: float = 1e-4
-    relinearize_threshold: float = 0.01
+    relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
     isam2_factorization: str = "CHOLESKY"
     offline_optimizer: str = "levenberg_marquardt"
