@@ -156,9 +156,11 @@ def test_slip_stance_model_runs_and_is_accurate(scenario) -> None:
 
 
 def test_failed_isam2_update_restarts_and_keeps_estimating(scenario) -> None:
-    """The slip model under Cholesky hits an indeterminate system on this walker (measured);
-    the smoother restarts from its last estimate with QR and stays accurate."""
-    params = SmootherParams(stance_model="slip", isam2_factorization="CHOLESKY")
+    """The slip model under Cholesky, relinearised at 0.01, hits an indeterminate system on
+    this walker (measured); the smoother restarts from its last estimate with QR and stays
+    accurate."""
+    params = SmootherParams(stance_model="slip", isam2_factorization="CHOLESKY",
+                            relinearize_threshold=0.01)
     smoother, estimates = run_fixed_lag(scenario, params=params, stop_s=1.5,
                                         skip_vision=lambda e: True)
     assert smoother.diagnostics.get("isam2_restarts", 0) >= 1
