@@ -263,6 +263,17 @@ class _Segment:
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
     start_dx: np.ndarray | None = None
     """A correction of ``start_state`` not applied yet (delayed poses; applied when read)."""
+    start_factors: list[np.ndarray] = field(default_factory=list)
+    """Pending reductions of ``start_P``, ``P ← P - Σ U Uᵀ`` (delayed poses; applied when read)."""
+
+    def corrected_P(self) -> np.ndarray:
+        """``start_P`` with the pending reductions applied."""
+        if self.start_factors:
+            W = np.hstack(self.start_factors) if len(self.start_factors) > 1 \
+                else self.start_factors[0]
+            self.start_P = self.start_P - W @ W.T
+            self.start_factors = []
+        return self.start_P
 
     def corrected_start(self, with_alignment: bool) -> RigidBodyState:
         """``start_state`` with the pending correction applied: ``x ← x ⊕ δx``."""
@@ -949,7 +960,7 @@ class RigidBodyEkf:
         if before:
             T, d_rot, d_vel, d_pos, _ = self._preintegrate(state, before)
             self._advance(state, before[-1][0], T, d_rot, d_vel, d_pos)
-        P_j = first.start_P
+        P_j = first.corrected_P()
         if first.phi is None or first.q is None or first.duration_s <= 0.0:
             phi_a, q_a = self._eye, None
         else:
@@ -981,20 +992,25 @@ class RigidBodyEkf:
         self.last_update = UpdateResult("vision", y, S, math.sqrt(max(d2, 0.0)), accepted)
         if not accepted:
             return self.last_update
+        # [U | U C⁻¹ ν] carried together: one product per later segment.
         U = cross[:, cols] @ (Hc.T @ chol_inv.T)
-        correction = U @ whitened
+        carried = np.empty((U.shape[0], 7))
+        carried[:, :6] = U
+        carried[:, 6] = U @ whitened
         with_alignment = self.estimates_alignment
-        for k in range(index, len(segments)):
-            transfer = segments[k].transfer if k + 1 < len(segments) else segments[k].phi
+        last = len(segments) - 1
+        for k in range(index, last):
+            transfer = segments[k].transfer
             if transfer is not None:
-                U = transfer @ U
-                correction = transfer @ correction
-            if k + 1 < len(segments):
-                later = segments[k + 1]
-                # Corrections of one state add up (to first order); applied when it is read.
-                later.start_dx = (correction if later.start_dx is None
-                                  else later.start_dx + correction)
-                later.start_P = later.start_P - U @ U.T
+                carried = transfer @ carried
+            later = segments[k + 1]
+            # Corrections of one state add up (to first order); applied when it is read.
+            later.start_dx = (carried[:, 6] if later.start_dx is None
+                              else later.start_dx + carried[:, 6])
+            later.start_factors.append(carried[:, :6])
+        if segments[last].phi is not None:
+            carried = segments[last].phi @ carried
+        U, correction = carried[:, :6], carried[:, 6]
         _retract(self._x, correction, with_alignment)
         self.P = self.P - U @ U.T
         return self.last_update
@@ -1015,7 +1031,7 @@ class RigidBodyEkf:
             segments.pop()
         first = old[0]
         self.x = first.corrected_start(self.estimates_alignment).snapshot()
-        self.P = first.start_P
+        self.P = first.corrected_P()
         segments.append(_Segment(self.x.snapshot(), self.P))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
         before = [smp for smp in first.samples if smp[0] <= t_c]
