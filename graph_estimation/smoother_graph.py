@@ -14,9 +14,15 @@ Factors, each from :mod:`factors`:
 - ``CombinedImuFactor(k-1, k)``: the IMU samples, moved to the base origin (lever arm,
   centripetal and tangential terms, :meth:`KeyframeGraph.add_imu`), preintegrated over
   ``[t_{k-1}, t_k]``, each held constant until the next one arrives (zero-order hold);
-- a forward-kinematic factor ``X(k) — F`` for every foot the contact detector says is down
-  (both in double support), covariance ``J Σ_q Jᵀ`` plus a floor, divided by the contact
-  confidence;
+- a forward-kinematic factor ``X(k) — F`` for every anchoring foot (the cascade chooses:
+  every foot down while standing, the support foot while walking, see
+  ``SmootherParams.walking_anchor``), covariance ``J Σ_q Jᵀ`` plus a floor, plus, while
+  walking, a wide roll/pitch/yaw σ in the sole frame (a walking sole rolls and twists;
+  standing, it is flat and held, and its orientation makes the gyro bias observable),
+  divided by the contact confidence. MODELS.md's graph has both feet in double support
+  and one rigid foot pose per phase; on the real iCub that made the smoother worse than
+  the EKF (``walk_1m`` 2.25 cm, yaw drift 8°) and this is why it differs;
+- an encoder sample less than ``min_keyframe_interval_s`` after a keyframe opens none;
 - stance: by default one foot variable per stance phase (``stance_model = "per_phase"``);
   ``"slip"`` gives one per keyframe with a random-walk between factor (paper eq. 1);
 - a visual pose factor on the keyframe **nearest to the capture time** (within
