@@ -15,13 +15,13 @@ Factors, each from :mod:`factors`:
   centripetal and tangential terms, :meth:`KeyframeGraph.add_imu`), preintegrated over
   ``[t_{k-1}, t_k]``, each held constant until the next one arrives (zero-order hold);
 - a forward-kinematic factor ``X(k) — F`` for every anchoring foot (the cascade chooses:
-  every foot down while standing, the support foot while walking, see
-  ``SmootherParams.walking_anchor``), covariance ``J Σ_q Jᵀ`` plus a floor, plus, while
+  every foot down, both in double support; ``SmootherParams.walking_anchor`` can keep
+  only the support foot while walking), covariance ``J Σ_q Jᵀ`` plus a floor, plus, while
   walking, a wide roll/pitch/yaw σ in the sole frame (a walking sole rolls and twists;
   standing, it is flat and held, and its orientation makes the gyro bias observable),
-  divided by the contact confidence. MODELS.md's graph has both feet in double support
-  and one rigid foot pose per phase; on the real iCub that made the smoother worse than
-  the EKF (``walk_1m`` 2.25 cm, yaw drift 8°) and this is why it differs;
+  divided by the contact confidence. MODELS.md's graph has one rigid foot pose per phase;
+  on the real iCub that made the smoother worse than the EKF (``walk_1m`` 2.25 cm, yaw
+  drift 8°), and this is why it differs;
 - an encoder sample less than ``min_keyframe_interval_s`` after a keyframe opens none;
 - stance: by default one foot variable per stance phase (``stance_model = "per_phase"``);
   ``"slip"`` gives one per keyframe with a random-walk between factor (paper eq. 1);
@@ -100,13 +100,16 @@ class SmootherParams:
             within each stance of ``walk_1m``, while the bias-corrected gyro stays within
             1° of Vicon over the whole walk. While walking the yaw is therefore the gyro's,
             as for the contact-point peers (PEERS.md).
-        walking_anchor: which feet in contact anchor the base while walking:
-            ``"support"`` (default: the contact detector's support foot, the EKF's rule)
-            or ``"all"`` (both in double support). In a walking double support the
-            trailing foot pushes off on its toe and the leading one is still landing;
-            their kinematics disagree by up to 2 cm on ``walk_1m`` (ATE 1.98 cm with
-            ``"all"``, 1.77 cm with ``"support"``; simulator ``straight`` 0.43 / 0.44 cm).
-            Standing, every foot down anchors.
+        walking_anchor: which feet in contact anchor the base while walking: ``"all"``
+            (default: both in double support, MODELS.md's graph) or ``"support"`` (only
+            the contact detector's support foot, the EKF's rule). In a walking double
+            support the trailing foot pushes off on its toe and the leading one is still
+            landing; on iCub ``walk_1m`` their kinematics disagree by up to 2 cm (online
+            ATE 1.64 cm with ``"all"``, 1.47 cm with ``"support"``). On a robot whose
+            legs' kinematics are exact the foot-to-foot vector of a double support holds
+            the yaw: the simulator's ``turn`` without vision has 1.35 cm / 0.15° yaw RMSE
+            with ``"all"``, 2.70 cm / 1.58° with ``"support"``. Standing, every foot down
+            anchors.
         standing_time_constant_s: time constant of the standing detector's low-passed,
             bias-corrected gyro [s] (the EKF's detector, ``RigidBodyEkfParams``).
         standing_rate_threshold_rad_s: the robot stands when that rate stays below this
@@ -170,7 +173,7 @@ class SmootherParams:
     kinematic_rotation_floor_rad: float = 0.004
     walking_foot_roll_pitch_sigma_rad: float = 0.5
     walking_foot_yaw_sigma_rad: float = 0.5
-    walking_anchor: str = "support"
+    walking_anchor: str = "all"
     standing_time_constant_s: float = 0.2
     standing_rate_threshold_rad_s: float = 0.02
     standing_after_s: float = 0.5

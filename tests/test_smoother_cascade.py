@@ -91,9 +91,9 @@ def test_offline_without_com(standing, talos) -> None:
 # ---- the real iCub (datasets/icub), proprioceptive ---------------------------------------
 
 ICUB_WALK_ATE_M = 0.018
-"""walk_1m online: 1.47 cm measured; the GTSAM peers reach 1.9 cm (PEERS.md)."""
+"""walk_1m online: 1.64 cm measured; the GTSAM peers reach 1.9 cm (PEERS.md)."""
 ICUB_WALK_YAW_RMSE_DEG = 0.6
-"""walk_1m online: 0.49° measured; the peers 0.49-0.50° with the standing gyro bias given."""
+"""walk_1m online: 0.50° measured; the peers 0.49-0.50° with the standing gyro bias given."""
 ICUB_WALK_FINAL_YAW_DEG = 1.5
 """walk_1m online: +1.0° after 12 s (the graph learns the gyro bias while standing)."""
 ICUB_STILL_ATE_M = 0.004
