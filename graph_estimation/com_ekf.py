@@ -83,17 +83,7 @@ class UpdateResult:
 def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
                      min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
     """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
-    x = np.asarray(x, dtype=float)
-    p = u.zmp_m
-    height = max(x[2] - p[2], min_height_m)
-    ix, iy = u.inertia_xy_kg_m2
-    wx, wy = u.angular_accel_xy_rad_s2
-    k = u.normal_force_n / (mass_kg * height)
-    return np.array([
-        (x[0] - p[0]) * k - iy * wy / (mass_kg * height) + x[6] / mass_kg,
-        (x[1] - p[1]) * k + ix * wx / (mass_kg * height) + x[7] / mass_kg,
-        (u.normal_force_n + x[8]) / mass_kg - gravity_m_s2,
-    ])
+    return _com_model(x, u, mass_kg, min_height_m, gravity_m_s2, False)[0]
 
 
 def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -111,34 +101,43 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    x = np.asarray(x, dtype=float)
-    p = u.zmp_m
-    raw_height = x[2] - p[2]
-    clamped = raw_height < min_height_m
-    height = max(raw_height, min_height_m)
-    ix, iy = u.inertia_xy_kg_m2
-    wx, wy = u.angular_accel_xy_rad_s2
-    m = mass_kg
-    k = u.normal_force_n / (m * height)
-    dx_dh = 0.0 if clamped else -(x[0] - p[0]) * k / height + iy * wy / (m * height ** 2)
-    dy_dh = 0.0 if clamped else -(x[1] - p[1]) * k / height - ix * wx / (m * height ** 2)
-    jx = np.zeros((3, STATE_DIM))
-    jx[0, 0] = k
-    jx[0, 2] = dx_dh
-    jx[1, 1] = k
-    jx[1, 2] = dy_dh
-    jx[0, 6] = jx[1, 7] = jx[2, 8] = 1.0 / m
-    ju = np.zeros((3, 6))
-    ju[0, 0] = -k
-    ju[0, 2] = -dx_dh
-    ju[1, 1] = -k
-    ju[1, 2] = -dy_dh
-    ju[0, 3] = (x[0] - p[0]) / (m * height)
-    ju[1, 3] = (x[1] - p[1]) / (m * height)
-    ju[2, 3] = 1.0 / m
-    ju[1, 4] = ix / (m * height)
-    ju[0, 5] = -iy / (m * height)
+    _, jx, ju = _com_model(x, u, mass_kg, min_height_m, G0_M_S2, True)
+    assert jx is not None and ju is not None
     return jx, ju
+
+
+def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: float,
+               gravity_m_s2: float, jacobians: bool
+               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``c̈`` and, when asked, its Jacobians (:func:`com_acceleration_jacobians`).
+
+    One pass over Python floats: the filter needs both at every step.
+    """
+    cx, cy, cz, _, _, _, fx, fy, fz = np.asarray(x, dtype=float).tolist()
+    px, py, pz = u.zmp_m.tolist()
+    ix, iy = u.inertia_xy_kg_m2.tolist()
+    wx, wy = u.angular_accel_xy_rad_s2.tolist()
+    m, f_n = mass_kg, u.normal_force_n
+    raw_height = cz - pz
+    height = max(raw_height, min_height_m)
+    mh = m * height
+    k = f_n / mh
+    accel = np.array([(cx - px) * k - iy * wy / mh + fx / m,
+                      (cy - py) * k + ix * wx / mh + fy / m,
+                      (f_n + fz) / m - gravity_m_s2])
+    if not jacobians:
+        return accel, None, None
+    clamped = raw_height < min_height_m
+    dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
+    dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
+    inv_m = 1.0 / m
+    jx = np.array([[k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0],
+                   [0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0],
+                   [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m]])
+    ju = np.array([[-k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh],
+                   [0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0],
+                   [0.0, 0.0, 0.0, inv_m, 0.0, 0.0]])
+    return accel, jx, ju
 
 
 class ComEkf:
@@ -176,6 +175,13 @@ class ComEkf:
         self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] = (
             np.zeros((STATE_DIM, 3)), self._eye9, np.zeros((STATE_DIM, STATE_DIM)))
 
+    def _model(self, u: ComInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``c̈``, ``∂c̈/∂x`` and ``∂c̈/∂u`` at the current state."""
+        a, jx, ju = _com_model(self.x, u, self.mass_kg, self.params.min_com_height_m,
+                               self.gravity_m_s2, True)
+        assert jx is not None and ju is not None
+        return a, jx, ju
+
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
         cov = self._input_var.copy()
@@ -190,10 +196,7 @@ class ComEkf:
 
             F = [[I, Δt I, 0], [0, I, 0], [0, 0, I]] + Γ A,    G = Γ B
         """
-        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
-                             self.gravity_m_s2)
-        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
-                                            self.params.min_com_height_m)
+        a, jx, ju = self._model(u)
         x_next = self.x.copy()
         x_next[:3] += self.x[3:6] * dt_s + 0.5 * a * dt_s ** 2
         x_next[3:6] += a * dt_s
@@ -278,10 +281,7 @@ class ComEkf:
             cross_covariance: ``Σ_ca`` (3, 3).
             u: the inputs of the acceleration model.
         """
-        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
-                             self.gravity_m_s2)
-        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
-                                            self.params.min_com_height_m)
+        a, jx, ju = self._model(u)
         h = np.zeros((6, STATE_DIM))
         h[:3, :3] = _I3
         h[3:] = jx
@@ -302,9 +302,6 @@ class ComEkf:
         The measurement noise is the given covariance plus the inputs' noise through
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
         """
-        a = com_acceleration(self.x, u, self.mass_kg, self.params.min_com_height_m,
-                             self.gravity_m_s2)
-        jx, ju = com_acceleration_jacobians(self.x, u, self.mass_kg,
-                                            self.params.min_com_height_m)
+        a, jx, ju = self._model(u)
         r = np.asarray(covariance, dtype=float) + ju @ self.input_covariance(u) @ ju.T
         return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jx, r)

@@ -216,9 +216,9 @@ class ComStage:
         zmp_cov = jac @ base.pose_covariance @ jac.T
         accel_world = rot @ (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2)
         inertia_base = self.robot.centroidal_inertia(kin.q)
-        inertia_world = rot @ inertia_base @ rot.T
-        return ComInputs(zmp, normal_force, accel_world[:2].copy(),
-                         np.array([inertia_world[0, 0], inertia_world[1, 1]]), zmp_cov)
+        # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
+        inertia_xy = np.einsum("ij,jk,ik->i", rot[:2], inertia_base, rot[:2])
+        return ComInputs(zmp, normal_force, accel_world[:2].copy(), inertia_xy, zmp_cov)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
                        base_T_sole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

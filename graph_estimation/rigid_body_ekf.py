@@ -384,6 +384,8 @@ class RigidBodyEkf:
             self._segments.append(_Segment(self.x.copy(), self.P.copy()))
         self._started = False
         self._A = np.zeros((dim, dim))
+        self._A[V, BA] = -self._b_R_i
+        self._A[TH, BG] = -self._b_R_i
         self._Qd = np.zeros((dim, dim))
         self._pending_s = 0.0
         self._pending_omega = np.zeros(3)
@@ -550,28 +552,26 @@ class RigidBodyEkf:
         x = self._x
         rot = self._pending_rot @ _exp(0.5 * T * omega)
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T @ x.world_v_base)
-        b_R_i, p = self._b_R_i, self._b_p_i
+        p = self._b_p_i
         w_skew = skew(omega)
         v_skew = skew(v_b)
-        # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ.
-        j_l = float(omega @ p) * _I3 + omega[:, None] * p[None, :] - 2.0 * p[:, None] * omega
-        b_w = (j_l - v_skew) @ b_R_i
-        A = self._A
-        A[V, V] = -w_skew
+        # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ; b_w = (J_l - [v]×) b_R_i, and
+        # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation).
+        j_v = float(omega @ p) * _I3 + np.outer(omega, p) - np.outer(2.0 * p, omega) - v_skew
+        b_w = j_v @ self._b_R_i
+        A = self._A  # A[V, BA] = -b_R_i and A[TH, BG] = -b_R_i are set once
+        A[V, V] = A[TH, TH] = -w_skew
         A[V, TH] = rot.T @ self._g_skew @ rot
         A[V, BG] = b_w
-        A[V, BA] = -b_R_i
-        A[TH, TH] = -w_skew
-        A[TH, BG] = -b_R_i
         A[R, V] = rot
-        A[R, TH] = -rot @ v_skew
+        A[R, TH] = rot @ -v_skew
         AT = A * T
         phi = self._eye + AT + 0.5 * (AT @ AT)
         Qd = self._Qd
-        Qd[V, V] = (self._var_g * (b_w @ b_w.T) + self._var_a * _I3) * T
-        Qd[V, TH] = (b_w @ b_R_i.T) * (-self._var_g * T)
+        Qd[V, V] = (self._var_g * T) * (b_w @ b_w.T) + (self._var_a * T) * _I3
+        Qd[V, TH] = (-self._var_g * T) * j_v
         Qd[TH, V] = Qd[V, TH].T
-        Qd[TH, TH] = _I3 * (self._var_g * T)
+        Qd[TH, TH] = (self._var_g * T) * _I3
         Qd[self._diag_tail] = self._q_diag[9:] * T
         Q = 0.5 * (phi @ Qd @ phi.T + Qd)
         self.P = phi @ self.P @ phi.T + Q
