@@ -110,6 +110,12 @@ class SmootherParams:
             the yaw: the simulator's ``turn`` without vision has 1.35 cm / 0.15° yaw RMSE
             with ``"all"``, 2.70 cm / 1.58° with ``"support"``. Standing, every foot down
             anchors.
+        walking_foot_position_sigma_m: σ added to a walking sole's position (base frame)
+            [m], 0 by default. The iCub legs' model error while walking is 5-6 mm RMS
+            within a stance (Vicon + encoders), correlated, so the 1 mm floor makes the
+            real robot overconfident: 3 mm gives ``walk_1m`` NEES 2.8 instead of 16 (ATE
+            1.67 against 1.64 cm), but costs the simulator (its legs: 1.7 mm RMS
+            within a stance) accuracy (``straight`` 0.43 -> 0.60 cm).
         standing_time_constant_s: time constant of the standing detector's low-passed,
             bias-corrected gyro [s] (the EKF's detector, ``RigidBodyEkfParams``).
         standing_rate_threshold_rad_s: the robot stands when that rate stays below this
@@ -174,6 +180,7 @@ class SmootherParams:
     walking_foot_roll_pitch_sigma_rad: float = 0.5
     walking_foot_yaw_sigma_rad: float = 0.5
     walking_anchor: str = "all"
+    walking_foot_position_sigma_m: float = 0.0
     standing_time_constant_s: float = 0.2
     standing_rate_threshold_rad_s: float = 0.02
     standing_after_s: float = 0.5
@@ -216,7 +223,7 @@ class SmootherParams:
         for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                      "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s",
                      "walking_foot_roll_pitch_sigma_rad", "walking_foot_yaw_sigma_rad",
-                     "min_keyframe_interval_s",
+                     "walking_foot_position_sigma_m", "min_keyframe_interval_s",
                      "standing_after_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
@@ -363,7 +370,8 @@ class KeyframeGraph:
         self._floor = np.diag(np.array([params.kinematic_rotation_floor_rad] * 3
                                        + [params.kinematic_position_floor_m] * 3) ** 2)
         walking = np.array([params.walking_foot_roll_pitch_sigma_rad] * 2
-                           + [params.walking_foot_yaw_sigma_rad] + [0.0] * 3) ** 2
+                           + [params.walking_foot_yaw_sigma_rad]
+                           + [params.walking_foot_position_sigma_m] * 3) ** 2
         self._walking_floor = self._floor + np.diag(walking)
         self.period_s = 0.01
 
