@@ -99,17 +99,19 @@ class SmootherParams:
             swing leg's yaw moment, or the leg's model (compliance) says it does: 3-4.5°
             within each stance of ``walk_1m``, while the bias-corrected gyro stays within
             1° of Vicon over the whole walk. While walking the yaw is therefore the gyro's,
-            as for the contact-point peers (PEERS.md).
+            as for the contact-point peers (PEERS.md). On a robot whose soles are held
+            rigidly (the simulator) the walking soles were a yaw reference, and without
+            vision it drifts more with the gyro bias learnt in its 1 s initial stand
+            (``turn``: 1.11 -> 2.14 cm, yaw RMSE 0.23 -> 1.25°; both σ at 0 restore it).
         walking_anchor: which feet in contact anchor the base while walking: ``"all"``
             (default: both in double support, MODELS.md's graph) or ``"support"`` (only
             the contact detector's support foot, the EKF's rule). In a walking double
             support the trailing foot pushes off on its toe and the leading one is still
             landing; on iCub ``walk_1m`` their kinematics disagree by up to 2 cm (online
-            ATE 1.64 cm with ``"all"``, 1.47 cm with ``"support"``). On a robot whose
-            legs' kinematics are exact the foot-to-foot vector of a double support holds
-            the yaw: the simulator's ``turn`` without vision has 1.35 cm / 0.15° yaw RMSE
-            with ``"all"``, 2.70 cm / 1.58° with ``"support"``. Standing, every foot down
-            anchors.
+            ATE 1.64 cm with ``"all"``, 1.47 cm with ``"support"``), but on the simulator,
+            whose legs' kinematics are exact, the second foot helps (``turn`` without
+            vision: 2.14 cm with ``"all"``, 2.70 cm with ``"support"``). Standing, every
+            foot down anchors.
         walking_foot_position_sigma_m: σ added to a walking sole's position (base frame)
             [m], 0 by default. The iCub legs' model error while walking is 5-6 mm RMS
             within a stance (Vicon + encoders), correlated, so the 1 mm floor makes the
