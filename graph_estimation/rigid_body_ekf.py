@@ -264,26 +264,21 @@ class _Segment:
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
-    start_dx: np.ndarray | None = None
-    """A correction of ``start_state`` not applied yet (delayed poses; applied when read)."""
-    start_factors: list[np.ndarray] = field(default_factory=list)
-    """Pending reductions of ``start_P``, ``P ← P - Σ U Uᵀ`` (delayed poses; applied when read)."""
+    pending: list[np.ndarray] = field(default_factory=list)
+    """Delayed-pose corrections not applied yet, each ``[U | δx]`` (dim, 7): the state
+    ``x ← x ⊕ Σ δx`` (corrections of one state add up to first order) and ``P ← P - Σ U Uᵀ``,
+    applied when read (:meth:`RigidBodyEkf._apply_delayed_vision`)."""
 
-    def corrected_P(self) -> np.ndarray:
-        """``start_P`` with the pending reductions applied."""
-        if self.start_factors:
-            W = np.hstack(self.start_factors) if len(self.start_factors) > 1 \
-                else self.start_factors[0]
-            self.start_P = self.start_P - W @ W.T
-            self.start_factors = []
-        return self.start_P
-
-    def corrected_start(self, with_alignment: bool) -> RigidBodyState:
-        """``start_state`` with the pending correction applied: ``x ← x ⊕ δx``."""
-        if self.start_dx is not None:
-            _retract(self.start_state, self.start_dx, with_alignment)
-            self.start_dx = None
-        return self.start_state
+    def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
+        """``start_state`` and ``start_P`` with the pending corrections applied."""
+        if self.pending:
+            W = np.hstack(self.pending) if len(self.pending) > 1 else self.pending[0]
+            dx = W[:, 6::7].sum(axis=1)
+            U = np.delete(W, np.s_[6::7], axis=1)
+            _retract(self.start_state, dx, with_alignment)
+            self.start_P = self.start_P - U @ U.T
+            self.pending = []
+        return self.start_state, self.start_P
 
 
 class RigidBodyEkf:
@@ -964,12 +959,12 @@ class RigidBodyEkf:
         # segment's transfer covers what was integrated).
         self._flush_covariance(catch_up=False)
         first = segments[index]
-        state = first.corrected_start(self.estimates_alignment).snapshot()
+        start, P_j = first.corrected(self.estimates_alignment)
+        state = start.snapshot()
         before = [smp for smp in first.samples if smp[0] <= t_c]
         if before:
             T, d_rot, d_vel, d_pos, _ = self._preintegrate(state, before)
             self._advance(state, before[-1][0], T, d_rot, d_vel, d_pos)
-        P_j = first.corrected_P()
         if first.phi is None or first.q is None or first.duration_s <= 0.0:
             phi_a, q_a = self._eye, None
         else:
@@ -1012,11 +1007,7 @@ class RigidBodyEkf:
             transfer = segments[k].transfer
             if transfer is not None:
                 carried = transfer @ carried
-            later = segments[k + 1]
-            # Corrections of one state add up (to first order); applied when it is read.
-            later.start_dx = (carried[:, 6] if later.start_dx is None
-                              else later.start_dx + carried[:, 6])
-            later.start_factors.append(carried[:, :6])
+            segments[k + 1].pending.append(carried)  # applied when read
         if segments[last].phi is not None:
             carried = segments[last].phi @ carried
         U, correction = carried[:, :6], carried[:, 6]
@@ -1039,8 +1030,8 @@ class RigidBodyEkf:
         for _ in range(len(segments) - index):
             segments.pop()
         first = old[0]
-        self.x = first.corrected_start(self.estimates_alignment).snapshot()
-        self.P = first.corrected_P()
+        start, self.P = first.corrected(self.estimates_alignment)
+        self.x = start.snapshot()
         segments.append(_Segment(self.x.snapshot(), self.P))
         # The segment holding t_c: sample by sample, vision at t_c, then its own event.
         before = [smp for smp in first.samples if smp[0] <= t_c]
