@@ -122,7 +122,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
               "vision_used": 0, "vision_outside_window": 0}
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
-    detector = StandingDetector(params)
+    detector = StandingDetector(config.rigid_body_ekf)
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
             stage2.observe_imu(m)

@@ -36,7 +36,12 @@ import gtsam
 import numpy as np
 
 from graph_estimation.com_stage import ComStage
-from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapping
+from graph_estimation.config import (
+    CascadeConfig,
+    NoiseParams,
+    RigidBodyEkfParams,
+    params_from_mapping,
+)
 from graph_estimation.contacts import ContactState
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
@@ -110,8 +115,9 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
 class StandingDetector:
     """Whether the robot stands, i.e. its soles are flat and held, not rolling or twisting.
 
-    Two signs, each of which must hold for ``standing_after_s`` (longer than a walking
-    double-support phase, 0.1-0.3 s):
+    The EKF cascade's detector and its numbers (``RigidBodyEkfParams.standing_*``: τ
+    0.2 s, 0.02 rad/s, 0.5 s), with one more sign. Either must hold for
+    ``standing_after_s`` (longer than a walking double-support phase, 0.1-0.3 s):
 
     - every foot is in contact (a robot that shifts its weight on both feet, e.g. the
       iCub ``com_sinusoid`` log, whose base sways at 0.04-0.09 rad/s), or
@@ -127,8 +133,15 @@ class StandingDetector:
         standing: the latest decision.
     """
 
-    def __init__(self, params: SmootherParams) -> None:
-        """Set up the low-pass (``params.standing_*``)."""
+    def __init__(self, params: RigidBodyEkfParams | None = None) -> None:
+        """Set up the low-pass.
+
+        Args:
+            params: where the thresholds are read (``standing_time_constant_s``,
+                ``standing_rate_threshold_rad_s``, ``standing_after_s``); the EKF's
+                defaults when None.
+        """
+        params = params or RigidBodyEkfParams()
         self._tau_s = params.standing_time_constant_s
         self._threshold_rad_s = params.standing_rate_threshold_rad_s
         self._after_s = params.standing_after_s
@@ -184,11 +197,13 @@ class SmootherCascade(OnlineCascade):
         smoother: stage 1.
         stage2: stage 2 (and the contact front-end).
         use_vision: whether visual poses are used.
+        standing: the standing detector (walking soles' rotation is not trusted).
     """
 
     def __init__(self, smoother: FixedLagSmoother, stage2: ComStage, initial: InitialState,
                  noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
-                 gyro_bias_rad_s: np.ndarray | None = None) -> None:
+                 gyro_bias_rad_s: np.ndarray | None = None,
+                 standing: StandingDetector | None = None) -> None:
         """Assemble a cascade (see :meth:`from_log` for the usual way).
 
         Args:
@@ -199,6 +214,7 @@ class SmootherCascade(OnlineCascade):
             use_vision: fuse the visual poses.
             run_com: run stage 2 (else ``Estimate.com`` is None).
             gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
+            standing: the standing detector (default: the EKF's default thresholds).
         """
         self.smoother = smoother
         self.stage2 = stage2
@@ -210,7 +226,7 @@ class SmootherCascade(OnlineCascade):
             gyro_bias_rad_s, dtype=float)
         self._started = False
         self._counts: Counter[str] = Counter()
-        self.standing = StandingDetector(smoother.params)
+        self.standing = standing or StandingDetector()
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -248,7 +264,8 @@ class SmootherCascade(OnlineCascade):
         bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
                 if params.gyro_bias_from_standing_s > 0 else None)
         return cls(smoother, stage2, initial or initial_state(log), noise,
-                   use_vision and log.vision is not None, run_com, bias)
+                   use_vision and log.vision is not None, run_com, bias,
+                   StandingDetector(config.rigid_body_ekf))
 
     @property
     def diagnostics(self) -> Mapping[str, int]:

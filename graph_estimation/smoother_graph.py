@@ -118,11 +118,6 @@ class SmootherParams:
             real robot overconfident: 3 mm gives ``walk_1m`` NEES 2.8 instead of 16 (ATE
             1.67 against 1.64 cm), but costs the simulator (its legs: 1.7 mm RMS
             within a stance) accuracy (``straight`` 0.43 -> 0.60 cm).
-        standing_time_constant_s: time constant of the standing detector's low-passed,
-            bias-corrected gyro [s] (the EKF's detector, ``RigidBodyEkfParams``).
-        standing_rate_threshold_rad_s: the robot stands when that rate stays below this
-            [rad/s] ...
-        standing_after_s: ... for this long, with a foot in contact [s].
         foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
         vision_huber_k: Huber threshold of the visual factors [σ], or None.
         vision_alignment: ``"estimated"`` (default) or ``"first"`` (module docstring).
@@ -183,9 +178,6 @@ class SmootherParams:
     walking_foot_yaw_sigma_rad: float = 0.5
     walking_anchor: str = "all"
     walking_foot_position_sigma_m: float = 0.0
-    standing_time_constant_s: float = 0.2
-    standing_rate_threshold_rad_s: float = 0.02
-    standing_after_s: float = 0.5
     foot_huber_k: float | None = None
     vision_huber_k: float | None = 3.0
     vision_alignment: str = "estimated"
@@ -216,8 +208,7 @@ class SmootherParams:
                     "initial_rotation_sigma_rad", "initial_position_sigma_m",
                     "initial_velocity_sigma_m_s", "initial_accel_bias_sigma_m_s2",
                     "initial_gyro_bias_sigma_rad_s", "integration_sigma_m_s",
-                    "relinearize_threshold", "offline_relative_error_tol",
-                    "standing_time_constant_s", "standing_rate_threshold_rad_s")
+                    "relinearize_threshold", "offline_relative_error_tol")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -225,8 +216,7 @@ class SmootherParams:
         for name in ("kinematic_position_floor_m", "kinematic_rotation_floor_rad",
                      "window_margin_s", "gyro_bias_from_standing_s", "marginalise_every_s",
                      "walking_foot_roll_pitch_sigma_rad", "walking_foot_yaw_sigma_rad",
-                     "walking_foot_position_sigma_m", "min_keyframe_interval_s",
-                     "standing_after_s"):
+                     "walking_foot_position_sigma_m", "min_keyframe_interval_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise _fail(name, value, "a finite number >= 0")

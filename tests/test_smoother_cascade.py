@@ -142,10 +142,10 @@ def test_icub_feet_fixed_base_barely_drifts(icub_dir, icub) -> None:
 
 
 def test_standing_detector_needs_quiet_gyro_or_every_foot_down() -> None:
+    from graph_estimation.config import RigidBodyEkfParams
     from graph_estimation.smoother_cascade import StandingDetector
-    from graph_estimation.smoother_graph import SmootherParams
 
-    params = SmootherParams()  # 0.5 s, 0.02 rad/s, tau 0.2 s
+    params = RigidBodyEkfParams()  # the EKF's detector: 0.5 s, 0.02 rad/s, tau 0.2 s
     bias = np.zeros(3)
     walking = StandingDetector(params)
     still = StandingDetector(params)
@@ -157,7 +157,7 @@ def test_standing_detector_needs_quiet_gyro_or_every_foot_down() -> None:
         assert not walking.update(t_s, 1, 2)
         assert still.update(t_s, 1, 2) == (t_s >= params.standing_after_s)
     # Every foot down from the first keyframe: standing at once, gyro or not.
-    both = StandingDetector(params)
+    both = StandingDetector()
     both.observe_imu(0.0, np.array([0.5, 0.0, 0.0]), bias)
     assert both.update(0.0, 2, 2)
     assert not both.update(0.01, 1, 2)  # a foot lifts: walking
