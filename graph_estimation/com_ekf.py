@@ -171,6 +171,8 @@ class ComEkf:
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
         self._eye9 = np.eye(STATE_DIM)
+        self._input_cov_for: ComInputs | None = None
+        self._input_cov = self._input_var
         self._cached_dt_s = -1.0
         self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] = (
             np.zeros((STATE_DIM, 3)), self._eye9, np.zeros((STATE_DIM, STATE_DIM)))
@@ -183,9 +185,15 @@ class ComEkf:
         return a, jx, ju
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
-        """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
+        """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
+
+        Kept for the latest ``u`` (a step's predict and update share their inputs).
+        """
+        if u is self._input_cov_for:
+            return self._input_cov
         cov = self._input_var.copy()
         cov[:3, :3] = u.zmp_covariance_m2 + _I3 * self.params.zmp_sigma_m ** 2
+        self._input_cov_for, self._input_cov = u, cov
         return cov
 
     def transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray,

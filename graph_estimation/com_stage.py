@@ -264,7 +264,8 @@ class ComStage:
         jac_c = np.zeros((3, 15))
         jac_c[:, :3] = -rot @ skew(base_c)
         jac_c[:, 3:6] = _I3
-        cov_c = (jac_c @ cov15 @ jac_c.T + rot @ com_cov_base @ rot.T
+        jac_c_cov = jac_c @ cov15
+        cov_c = (jac_c_cov @ jac_c.T + rot @ com_cov_base @ rot.T
                  + _I3 * params.com_kinematic_floor_m ** 2)
 
         if self.ekf is None:
@@ -285,7 +286,7 @@ class ComStage:
             else:
                 accel_w, cov_a, jac_a = accel
                 self.last_update = self.ekf.update_joint(
-                    com_world, cov_c, accel_w, cov_a, jac_c @ cov15 @ jac_a.T, u)
+                    com_world, cov_c, accel_w, cov_a, jac_c_cov @ jac_a.T, u)
         self._last_t_s = base.t_s
         self._reset_imu_window()
         x = self.ekf.x
