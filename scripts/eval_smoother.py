@@ -29,7 +29,7 @@ COLUMNS = ("ate_m", "final_err_m", "yaw_rmse_deg", "final_yaw_deg", "pose_nees",
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("logs", nargs="+", type=Path)
+    parser.add_argument("logs", nargs="+", type=Path, help="HDF5 logs or iCub .mat files")
     parser.add_argument("--config", type=Path, default=None)
     parser.add_argument("--no-vision", action="store_true")
     parser.add_argument("--lag", type=float, default=None)
@@ -41,7 +41,12 @@ def main() -> None:
     print(f"{'log':24s} {'estimator':9s} " + " ".join(f"{c:>16s}" for c in COLUMNS)
           + f" {'runtime_s':>9s} {'rtf':>6s}")
     for path in args.logs:
-        log = load_log(path)
+        if path.suffix == ".mat":
+            from graph_estimation.icub import import_icub
+
+            log = import_icub(path)
+        else:
+            log = load_log(path)
         for name in args.estimators.split(","):
             tic = time.perf_counter()
             if name == "ekf":
