@@ -87,6 +87,11 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     from graph_estimation.log_io import save_log
 
     log = import_icub(args.mat_file, urdf_path=args.urdf)
+    if args.synthetic_vision:
+        from graph_estimation.synthetic_vision import with_synthetic_vision
+
+        log = with_synthetic_vision(log, seed=args.seed)
+        print(f"added vision: {log.metadata.attributes['vision']}")
     save_log(log, args.output)
     print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
     return 0
@@ -275,6 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG")
     icub.add_argument("--urdf", type=Path, default=None,
                       help="robot URDF (default: iCubGenova04.urdf beside the .mat file)")
+    icub.add_argument("--synthetic-vision", action="store_true",
+                      help="add visual odometry made from the Vicon pose (labelled synthetic)")
+    icub.add_argument("--seed", type=int, default=0, help="seed of the synthetic vision")
     icub.set_defaults(func=_cmd_import_icub)
 
     simulate = sub.add_parser("simulate", help="simulate a humanoid walking in MuJoCo")
