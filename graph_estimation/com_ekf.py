@@ -40,6 +40,9 @@ import numpy.typing as npt
 from graph_estimation.config import ComEkfParams
 
 STATE_DIM = 9
+_STEP_TOLERANCE_S = 1e-12
+"""Steps closer than this share their cached constants [s] (``t_k - t_{k-1}`` of keyframes
+at a fixed rate varies by a few 1e-15 s from rounding)."""
 _I3 = np.eye(3)
 G0_M_S2 = 9.81
 
@@ -214,9 +217,10 @@ class ComEkf:
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Γ``, the constant part of ``F`` and ``Q`` for a step ``dt_s``.
 
-        Cached: keyframes come at a fixed rate.
+        Cached: keyframes come at a fixed rate (a step differing from the cached one by no
+        more than :data:`_STEP_TOLERANCE_S`, the rounding of time differences, reuses it).
         """
-        if dt_s != self._cached_dt_s:
+        if abs(dt_s - self._cached_dt_s) > _STEP_TOLERANCE_S:
             gamma = np.zeros((STATE_DIM, 3))
             gamma[:3] = _I3 * 0.5 * dt_s ** 2
             gamma[3:6] = _I3 * dt_s

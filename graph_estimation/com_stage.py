@@ -217,7 +217,7 @@ class ComStage:
         accel_world = rot @ (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2)
         inertia_base = self.robot.centroidal_inertia(kin.q)
         # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
-        inertia_xy = np.einsum("ij,jk,ik->i", rot[:2], inertia_base, rot[:2])
+        inertia_xy = ((rot[:2] @ inertia_base) * rot[:2]).sum(axis=1)
         return ComInputs(zmp, normal_force, accel_world[:2].copy(), inertia_xy, zmp_cov)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
