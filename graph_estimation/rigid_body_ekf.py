@@ -272,9 +272,9 @@ class _Segment:
     def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
         """``start_state`` and ``start_P`` with the pending corrections applied."""
         if self.pending:
-            W = np.hstack(self.pending) if len(self.pending) > 1 else self.pending[0]
-            dx = W[:, 6::7].sum(axis=1)
-            U = np.delete(W, np.s_[6::7], axis=1)
+            W = np.stack(self.pending, axis=1)  # (dim, n, 7)
+            dx = W[:, :, 6].sum(axis=1)
+            U = W[:, :, :6].reshape(W.shape[0], -1)
             _retract(self.start_state, dx, with_alignment)
             self.start_P = self.start_P - U @ U.T
             self.pending = []
