@@ -363,6 +363,7 @@ class GyroDifferentiator:
         self._last_t_s: float | None = None
         self._last_dt_s = -1.0
         self._alpha = 0.0
+        self._gain = 0.0
         self._last_omega = np.zeros(3)
         self.angular_accel_rad_s2 = np.zeros(3)
 
@@ -380,9 +381,10 @@ class GyroDifferentiator:
                 if dt != self._last_dt_s:  # the same Δt at a fixed rate: one exp
                     self._last_dt_s = dt
                     self._alpha = math.exp(-self._two_pi_fc * dt)
-                alpha = self._alpha
-                self.angular_accel_rad_s2 = (alpha * self.angular_accel_rad_s2
-                                             + (1.0 - alpha) * (omega - self._last_omega) / dt)
+                    self._gain = (1.0 - self._alpha) / dt
+                # ω̇_k = α ω̇_{k-1} + ((1 - α)/Δt) (ω_k - ω_{k-1})
+                self.angular_accel_rad_s2 = (self._alpha * self.angular_accel_rad_s2
+                                             + self._gain * (omega - self._last_omega))
         self._last_t_s = t_s
         self._last_omega = omega.copy()
         return self.angular_accel_rad_s2

@@ -94,7 +94,6 @@ Single rotations use GTSAM's ``Rot3.Rodrigues`` (its ``Expmap`` taking three flo
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import statistics
@@ -202,7 +201,9 @@ class RigidBodyState:
 
     def snapshot(self) -> RigidBodyState:
         """A shallow copy: the filter never writes into the state's arrays, it rebinds them."""
-        return copy.copy(self)
+        new = object.__new__(RigidBodyState)
+        new.__dict__.update(self.__dict__)
+        return new
 
     def copy(self) -> RigidBodyState:
         """A deep copy."""
