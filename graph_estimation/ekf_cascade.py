@@ -105,6 +105,8 @@ class EkfCascade(OnlineCascade):
         self._still_since_s: float | None = None
         self._standing = False
         self._rate_lowpass = np.zeros(3)
+        self._lowpass_dt_s = math.nan
+        self._lowpass_alpha = 0.0
         self._last_imu_t_s: float | None = None
 
     @classmethod
@@ -181,9 +183,12 @@ class EkfCascade(OnlineCascade):
         """Low-pass the bias-corrected gyro: ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``."""
         if self._last_imu_t_s is not None:
             dt = sample.t_s - self._last_imu_t_s
-            alpha = 1.0 - math.exp(-max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
-            self._rate_lowpass += alpha * (sample.gyro_rad_s - self.ekf.gyro_bias_rad_s
-                                           - self._rate_lowpass)
+            if dt != self._lowpass_dt_s:  # the same Δt at a fixed rate: one exp
+                self._lowpass_dt_s = dt
+                self._lowpass_alpha = 1.0 - math.exp(
+                    -max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
+            self._rate_lowpass += self._lowpass_alpha * (
+                sample.gyro_rad_s - self.ekf.gyro_bias_rad_s - self._rate_lowpass)
         self._last_imu_t_s = sample.t_s
 
     def _update_standing(self, t_s: float) -> None:

@@ -131,6 +131,8 @@ _I3.setflags(write=False)
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 _RODRIGUES = gtsam.Rot3.Rodrigues
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
 
 
 def _exp(phi: np.ndarray) -> np.ndarray:
@@ -562,7 +564,7 @@ class RigidBodyEkf:
         v_skew = skew(v_b)
         # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ; b_w = (J_l - [v]×) b_R_i, and
         # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation).
-        j_v = float(omega @ p) * _I3 + np.outer(omega, p) - np.outer(2.0 * p, omega) - v_skew
+        j_v = float(omega @ p) * _I3 + omega[:, None] * p - (2.0 * p)[:, None] * omega - v_skew
         b_w = j_v @ self._b_R_i
         A = self._A  # A[V, BA] = -b_R_i and A[TH, BG] = -b_R_i are set once
         A[V, V] = A[TH, TH] = -w_skew
@@ -761,7 +763,7 @@ class RigidBodyEkf:
         Returns:
             The update, or None when the measurement only aligned or was skipped.
         """
-        z = np.eye(4)
+        z = _EYE4.copy()
         q = np.asarray(quat_wxyz, dtype=float)
         z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
         z[:3, 3] = np.asarray(position_m, dtype=float)
@@ -857,7 +859,7 @@ class RigidBodyEkf:
         """
         x = self.x
         vision_T_base = z @ inverse_transform(b_T_f)
-        w_T_b = np.eye(4)
+        w_T_b = _EYE4.copy()
         w_T_b[:3, :3] = x.world_R_vision @ vision_T_base[:3, :3]
         w_T_b[:3, 3] = x.world_R_vision @ vision_T_base[:3, 3] + x.world_p_vision
         b_R_f, b_p_f = b_T_f[:3, :3], b_T_f[:3, 3]
@@ -1108,12 +1110,12 @@ class RigidBodyEkf:
         """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`."""
         self._flush_covariance()
         x = self.x
-        pose = np.eye(4)
+        pose = _EYE4.copy()
         pose[:3, :3] = x.world_R_base
         pose[:3, 3] = x.world_p_base
         feet = {}
         if x.support_foot is not None:
-            foot = np.eye(4)
+            foot = _EYE4.copy()
             foot[:3, :3] = x.world_R_foot
             foot[:3, 3] = x.world_p_foot
             feet[x.support_foot] = foot
