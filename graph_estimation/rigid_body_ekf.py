@@ -926,6 +926,14 @@ class RigidBodyEkf:
             return None
         return self._apply_vision(event[1], event[2], event[3], event[4])
 
+    def _capture_segment(self, t_c: float) -> int | None:
+        """The index of the buffered segment holding ``t_c`` (counted), or None (too old)."""
+        segments = self._segments
+        index = next((i for i in range(len(segments) - 1, -1, -1)
+                      if segments[i].start_state.t_s <= t_c), None)
+        self._count("vision_older_than_buffer" if index is None else "vision_replays")
+        return index
+
     def _apply_delayed_vision(self, vision_event: tuple) -> UpdateResult | None:
         """Fuse a visual pose captured at ``t_c`` inside the buffer, without re-running it.
 
@@ -948,16 +956,15 @@ class RigidBodyEkf:
         re-running the filter from ``t_c`` (:meth:`_replay`) it leaves out the re-tuning of
         the later gains to the smaller covariance and the re-linearisation at the corrected
         states (both second order at these delays; the test compares the two). The χ² gate
-        uses ``S``. Cost: one 27x27 by 27x6 product per later segment.
+        uses ``S``. Cost: one 27x27 by 27x7 product per later segment (``U`` and the
+        correction together); the buffered states and covariances take their corrections
+        when next read (:meth:`_Segment.corrected`).
         """
         t_c = vision_event[1]
         segments = self._segments
-        index = next((i for i in range(len(segments) - 1, -1, -1)
-                      if segments[i].start_state.t_s <= t_c), None)
+        index = self._capture_segment(t_c)
         if index is None:
-            self._count("vision_older_than_buffer")
             return None
-        self._count("vision_replays")
         # P is at the latest integrated sample; queued samples stay queued (the open
         # segment's transfer covers what was integrated).
         self._flush_covariance(catch_up=False)
@@ -1011,8 +1018,9 @@ class RigidBodyEkf:
             if transfer is not None:
                 carried = transfer @ carried
             segments[k + 1].pending.append(carried)  # applied when read
-        if segments[last].phi is not None:
-            carried = segments[last].phi @ carried
+        open_phi = segments[last].phi  # the open segment: what was integrated since its start
+        if open_phi is not None:
+            carried = open_phi @ carried
         U, correction = carried[:, :6], carried[:, 6]
         _retract(self._x, correction, with_alignment)
         self.P = self.P - U @ U.T
@@ -1022,12 +1030,9 @@ class RigidBodyEkf:
         """Roll back to the capture time, apply the visual pose, re-apply what followed."""
         t_c = vision_event[1]
         segments = self._segments
-        index = next((i for i in range(len(segments) - 1, -1, -1)
-                      if segments[i].start_state.t_s <= t_c), None)
+        index = self._capture_segment(t_c)
         if index is None:
-            self._count("vision_older_than_buffer")
             return None
-        self._count("vision_replays")
         self._flush_covariance()
         old = list(segments)[index:]
         for _ in range(len(segments) - index):
