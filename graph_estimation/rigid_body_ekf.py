@@ -77,9 +77,11 @@ Delayed vision, ``delay_mode``:
   corrects every later buffered state and the current one through the products of ``L``
   (:meth:`RigidBodyEkf._apply_delayed_vision`, Alexander 1991 / Larsen et al. 1998,
   exact for a linear system with the gains the filter used). Before the alignment is
-  set, and when the gate lets a pose in after a run of rejections, the filter instead
-  rolls back to the segment holding ``t_c``, re-propagates sample by sample to ``t_c``,
-  applies the update, then re-applies every later event (:meth:`RigidBodyEkf._replay`).
+  set, when the gate lets a pose in after a run of rejections, and when ``t_c`` falls in
+  the open segment, in a segment that already holds a fused pose, or in one longer than
+  25 ms (no kinematics for a while), the filter instead rolls back to the segment holding
+  ``t_c``, re-propagates sample by sample to ``t_c``, applies the update, then re-applies
+  every later event and every pose fused by correction (:meth:`RigidBodyEkf._replay`).
   Later segments are re-propagated with their stored increments (``R⁺ = R ΔR``,
   ``w⁺ = w + g T + R Δw``, ``r⁺ = r + w T + ½ g T² + R Δp``) and ``P⁺ = Φ P Φᵀ + Q``:
   exact for the mean except for the bias correction inside the buffer (an error of order
@@ -120,6 +122,8 @@ AL_TH, AL_P = slice(21, 24), slice(24, 27)
 """With ``vision_alignment='estimated'`` the state also holds ``w_T_v = (R_W, t_W)`` (the
 vision world in the estimator's), ``R_W = R̂_W Exp(δφ)``, ``t_W = t̂_W + δt``."""
 
+_MAX_CORRECTED_SEGMENT_S = 0.025
+"""A delayed pose captured in a longer segment re-runs the buffer (Φ_a is interpolated)."""
 _KIN_COLS = slice(3, 15)
 """The kinematic H touches δθ, δr, δθ_s, δr_s only."""
 _VISION_COLS = slice(3, 9)
@@ -267,6 +271,9 @@ class _Segment:
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
+    fused: list[tuple] = field(default_factory=list)
+    """Visual poses captured in this segment and fused by correction (a re-run re-applies
+    them at their capture times)."""
     pending: list[np.ndarray] = field(default_factory=list)
     """Delayed-pose corrections not applied yet, each ``[U | δx]`` (dim, 7): the state
     ``x ← x ⊕ Σ δx`` (corrections of one state add up to first order) and ``P ← P - Σ U Uᵀ``,
@@ -965,10 +972,15 @@ class RigidBodyEkf:
         index = self._capture_segment(t_c)
         if index is None:
             return None
+        first = segments[index]
+        if (index == len(segments) - 1 or first.fused
+                or first.duration_s > _MAX_CORRECTED_SEGMENT_S):
+            # Inside the open segment, a second pose in one segment, or a segment too long
+            # for the interpolated Φ_a (no kinematics for a while): re-run instead.
+            return self._replay_from(index, vision_event)
         # P is at the latest integrated sample; queued samples stay queued (the open
         # segment's transfer covers what was integrated).
         self._flush_covariance(catch_up=False)
-        first = segments[index]
         start, P_j = first.corrected(self.estimates_alignment)
         state = start.snapshot()
         before = [smp for smp in first.samples if smp[0] <= t_c]
@@ -1024,36 +1036,46 @@ class RigidBodyEkf:
         U, correction = carried[:, :6], carried[:, 6]
         _retract(self._x, correction, with_alignment)
         self.P = self.P - U @ U.T
+        first.fused.append(vision_event)
         return self.last_update
 
     def _replay(self, vision_event: tuple) -> UpdateResult | None:
         """Roll back to the capture time, apply the visual pose, re-apply what followed."""
-        t_c = vision_event[1]
-        segments = self._segments
-        index = self._capture_segment(t_c)
-        if index is None:
-            return None
+        index = self._capture_segment(vision_event[1])
+        return None if index is None else self._replay_from(index, vision_event)
+
+    def _replay_from(self, index: int, vision_event: tuple) -> UpdateResult | None:
+        """:meth:`_replay` from the buffered segment ``index``, which holds the capture time.
+
+        The segment holding it, and every later one holding a pose fused by correction
+        (:meth:`_apply_delayed_vision`), is re-run sample by sample with each pose at its
+        capture time, then its own event; the others with their stored increments, Φ and
+        Q, then their events.
+        """
         self._flush_covariance()
+        segments = self._segments
         old = list(segments)[index:]
         for _ in range(len(segments) - index):
             segments.pop()
-        first = old[0]
-        start, self.P = first.corrected(self.estimates_alignment)
+        start, self.P = old[0].corrected(self.estimates_alignment)
         self.x = start.snapshot()
         segments.append(_Segment(self.x.snapshot(), self.P))
-        # The segment holding t_c: sample by sample, vision at t_c, then its own event.
-        before = [smp for smp in first.samples if smp[0] <= t_c]
-        after = first.samples[len(before):]
-        for sample in before:
-            self._replay_sample(sample)
-        result = self._replay_event(vision_event)
-        for sample in after:
-            self._replay_sample(sample)
-        if first.event is not None:
-            self._replay_event(first.event)
-        # Later segments: stored increments, Φ and Q, then their events.
-        for segment in old[1:]:
-            self._replay_segment(segment)
+        result = None
+        for k, segment in enumerate(old):
+            poses = sorted(segment.fused + ([vision_event] if k == 0 else []),
+                           key=lambda event: event[1])
+            if poses:
+                for sample in segment.samples:
+                    while poses and sample[0] > poses[0][1]:
+                        pose = poses.pop(0)
+                        applied = self._replay_event(pose)
+                        result = applied if pose is vision_event else result
+                    self._replay_sample(sample)
+                for pose in poses:
+                    applied = self._replay_event(pose)
+                    result = applied if pose is vision_event else result
+            else:
+                self._replay_segment(segment)
             if segment.event is not None:
                 self._replay_event(segment.event)
         return result

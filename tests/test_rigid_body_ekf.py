@@ -368,3 +368,27 @@ def test_vision_gate_resets_after_a_run_of_rejections():
     assert all(r.accepted for r in results[params.vision_max_consecutive_rejections:])
     assert ekf.diagnostics["vision_gate_resets"] == 1
     assert ekf.x.world_p_base[0] == pytest.approx(1.0, abs=0.02)
+
+
+def test_delayed_vision_gate_reset_re_runs_the_buffer():
+    """Delayed poses 1 m off a confident, buffering filter: gated, then let in by a re-run
+    of the buffer from the capture time."""
+    params = RigidBodyEkfParams(vision_alignment="identity", initial_position_sigma_m=1e-3)
+    ekf = RigidBodyEkf(params, NoiseParams(), np.eye(4),
+                       InitialState(0.0, np.eye(4), np.zeros(3), True), delay_mode="replay")
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    cov = np.eye(6) * 1e-4
+    gyro, accel = np.zeros(3), np.array([0.0, 0.0, 9.81])
+    results = []
+    for k in range(1, 2001):
+        t = k * 1e-3
+        ekf.propagate(t, gyro, accel)
+        if k % 33 == 0 and t > 0.2:
+            results.append(ekf.update_vision(t - 0.2, [1.0, 0.0, 0.0], quat, cov))
+    limit = params.vision_max_consecutive_rejections
+    assert len(results) > limit + 5
+    assert not any(r.accepted for r in results[:limit])
+    assert all(r.accepted for r in results[limit:])
+    assert ekf.diagnostics["vision_gate_resets"] == 1
+    assert ekf.diagnostics["vision_replays"] == len(results)
+    assert ekf.x.world_p_base[0] == pytest.approx(1.0, abs=0.02)
