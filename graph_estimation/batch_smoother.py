@@ -38,6 +38,7 @@ from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig
+from graph_estimation.contacts import standing_gyro_bias
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
@@ -103,7 +104,6 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         StandingDetector,
         anchoring_feet,
         stance_observations,
-        standing_gyro_bias,
     )
 
     noise = config.noise_for(log)

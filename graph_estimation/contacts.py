@@ -10,6 +10,7 @@ decisions:
 - :func:`cop_from_wrench`, :func:`cop_from_fsr`: each foot's centre of pressure in its sole
   frame; :func:`combined_zmp`: the double-support ZMP and the vertical ground reaction force
   in the world frame, through the base pose and the kinematics.
+- :func:`standing_gyro_bias`: the mean gyro over the standing start of a log.
 - :class:`GyroDifferentiator`: the low-pass-filtered derivative of the gyro, the base angular
   acceleration of the flywheel term (the paper's eq. 5 input ω̇).
 
@@ -18,6 +19,7 @@ Forces are ground-on-foot, [N]; the sole frame has z along the sole's normal, up
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -27,6 +29,9 @@ import numpy.typing as npt
 
 from graph_estimation.config import ContactParams
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.log import SensorLog
+
+_log = logging.getLogger(__name__)
 
 MIN_NORMAL_FORCE_N = 1.0
 """Below this normal force a foot has no meaningful centre of pressure [N]."""
@@ -388,3 +393,55 @@ class GyroDifferentiator:
         self._last_t_s = t_s
         self._last_omega = omega.copy()
         return self.angular_accel_rad_s2
+
+
+STANDING_MARGIN_S = 0.2
+"""Left out of the standing start before the first lift-off, when the robot starts to move [s]."""
+
+
+def standing_gyro_bias(log: SensorLog, window_s: float,
+                       detector: ContactDetector | None = None) -> np.ndarray:
+    """Mean gyro over the standing start of ``log`` [rad/s], IMU frame (IMU and feet only).
+
+    The standing start is the first ``window_s`` seconds of the log. With a ``detector``
+    it also ends :data:`STANDING_MARGIN_S` before the first time a foot that was in
+    contact at the start breaks contact (its Schmitt trigger), so a log that starts to
+    walk early does not average the walk; a foot that starts between the thresholds
+    (iCub's left foot carries 146 N against a 150 N make threshold) does not end it. If no
+    foot is in contact at the start, or the window is shorter than the margin, the bias is
+    taken as zero. Earth rotation (7e-5 rad/s) is neglected.
+
+    Args:
+        log: the log (its IMU and feet streams only: no ground truth).
+        window_s: the longest standing start to average [s].
+        detector: a fresh contact detector with the thresholds to use (it is consumed), or
+            None to average the whole window.
+
+    Returns:
+        The gyro bias estimate, (3,).
+    """
+    t0 = float(log.imu.t_s[0])
+    end = t0 + window_s
+    if detector is not None:
+        any_down = False
+        for foot in log.feet:
+            force = foot.normal_force_n()
+            for index, (t, f) in enumerate(zip(foot.t_s.tolist(), force.tolist(),
+                                               strict=True)):
+                if t > end:
+                    break
+                contact = detector.observe(foot.frame, t, f)
+                if index == 0:
+                    if not contact:
+                        break
+                    any_down = True
+                elif not contact:
+                    end = min(end, t - STANDING_MARGIN_S)
+                    break
+        if not any_down:
+            _log.info("no foot in contact at the start: gyro bias taken as zero")
+            return np.zeros(3)
+        if end - t0 < STANDING_MARGIN_S:
+            return np.zeros(3)
+    window = log.imu.t_s <= end
+    return log.imu.gyro_rad_s[window].mean(axis=0)

@@ -29,6 +29,7 @@ import numpy as np
 
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
+from graph_estimation.contacts import standing_gyro_bias
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
@@ -44,17 +45,6 @@ from graph_estimation.rigid_body_ekf import DelayMode, RigidBodyEkf
 from graph_estimation.robot import RobotModel
 
 _log = logging.getLogger(__name__)
-
-
-def standing_gyro_bias(log: SensorLog, window_s: float) -> np.ndarray:
-    """Mean gyro over the log's first ``window_s`` seconds [rad/s], IMU frame.
-
-    IMU data only (no ground truth): the gyro bias when the robot stands still there, as
-    the peers of PEERS.md are initialised. Earth rotation (7e-5 rad/s) is neglected.
-    """
-    t = log.imu.t_s
-    still = t <= t[0] + window_s
-    return log.imu.gyro_rad_s[still].mean(axis=0)
 
 
 def _with_turn_on_bias(params: RigidBodyEkfParams, noise: Mapping[str, float]

@@ -38,7 +38,6 @@ from graph_estimation.rotations import (
     so3_exp,
 )
 
-
 T = TypeVar("T")
 
 

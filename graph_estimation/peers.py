@@ -33,7 +33,7 @@ import gtsam
 import numpy as np
 
 from graph_estimation.config import CascadeConfig
-from graph_estimation.contacts import ContactDetector
+from graph_estimation.contacts import ContactDetector, standing_gyro_bias
 from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
@@ -61,53 +61,9 @@ the first new foothold, with 0.01 both peers run (ATE 2.0 and 2.1 cm, PEERS.md: 
 FLS_LAG_S = 1.0
 """Lag of the peer fixed-lag smoother [s] (PEERS.md)."""
 STANDING_MAX_S = 4.0
-"""At most this much of the log's start is averaged for the gyro bias [s]."""
-STANDING_MARGIN_S = 0.2
-"""Left out before the first lift-off, when the robot starts to move [s]."""
+"""At most this much of the log's start is averaged for the gyro bias [s] (PEERS.md)."""
 
 VARIANTS = ("ekf", "fls")
-
-
-def standing_gyro_bias(log: SensorLog, detector: ContactDetector) -> np.ndarray:
-    """Mean gyro over the standing start of ``log`` [rad/s], IMU frame.
-
-    The standing start runs from the first sample until :data:`STANDING_MARGIN_S` before
-    the first time a foot that was in contact at the start breaks contact (its Schmitt
-    trigger), at most :data:`STANDING_MAX_S`. A foot that starts between the thresholds
-    (iCub's left foot carries 146 N against a 150 N make threshold) does not end it. If no
-    foot is in contact at the start, or the window is shorter than the margin, the bias is
-    taken as zero.
-
-    Args:
-        log: the log (its feet and IMU streams only).
-        detector: a fresh contact detector with the thresholds to use (it is consumed).
-
-    Returns:
-        The gyro bias estimate, (3,).
-    """
-    t0 = float(log.imu.t_s[0])
-    end = t0 + STANDING_MAX_S
-    any_down = False
-    for foot in log.feet:
-        force = foot.normal_force_n()
-        for index, (t, f) in enumerate(zip(foot.t_s.tolist(), force.tolist(), strict=True)):
-            if t > end:
-                break
-            contact = detector.observe(foot.frame, t, f)
-            if index == 0:
-                if not contact:
-                    break
-                any_down = True
-            elif not contact:
-                end = min(end, t - STANDING_MARGIN_S)
-                break
-    if not any_down:
-        _log.info("no foot in contact at the start: gyro bias taken as zero")
-        return np.zeros(3)
-    window = (log.imu.t_s >= t0) & (log.imu.t_s <= end)
-    if end - t0 < STANDING_MARGIN_S or not window.any():
-        return np.zeros(3)
-    return log.imu.gyro_rad_s[window].mean(axis=0)
 
 
 def _peer_params(log: SensorLog, config: CascadeConfig, gyro_bias: np.ndarray
@@ -183,7 +139,7 @@ class GtsamLeggedPeer(OnlineCascade):
             return ContactDetector(meta.foot_frames, config.contacts, meta.mass_kg,
                                    meta.gravity_m_s2)
 
-        gyro_bias = standing_gyro_bias(log, detector())
+        gyro_bias = standing_gyro_bias(log, STANDING_MAX_S, detector())
         params = _peer_params(log, config, gyro_bias)
         world_T_imu = initial.world_T_base @ log.imu.base_T_imu
         nav = gtsam.NavState(gtsam.Rot3(world_T_imu[:3, :3]), world_T_imu[:3, 3],

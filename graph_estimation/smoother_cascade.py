@@ -42,7 +42,7 @@ from graph_estimation.config import (
     RigidBodyEkfParams,
     params_from_mapping,
 )
-from graph_estimation.contacts import ContactState
+from graph_estimation.contacts import ContactState, standing_gyro_bias
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.fixed_lag_smoother import FixedLagSmoother
@@ -84,13 +84,6 @@ def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) ->
     if lag_s is not None:
         params = dataclasses.replace(params, lag_s=float(lag_s))
     return params
-
-
-def standing_gyro_bias(log: SensorLog, window_s: float) -> np.ndarray:
-    """Mean gyro over the first ``window_s`` seconds [rad/s] (IMU data only)."""
-    from graph_estimation.ekf_cascade import standing_gyro_bias as ekf_standing_gyro_bias
-
-    return ekf_standing_gyro_bias(log, window_s)
 
 
 def stance_observations(kin: Kinematics, stance: Mapping[str, float],

@@ -9,7 +9,8 @@ import pytest
 
 from graph_estimation import metrics
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
-from graph_estimation.ekf_cascade import EkfCascade, standing_gyro_bias
+from graph_estimation.contacts import standing_gyro_bias
+from graph_estimation.ekf_cascade import EkfCascade
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log import SensorLog
 from graph_estimation.replay import run_online

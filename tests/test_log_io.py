@@ -44,8 +44,9 @@ def rich_log() -> SensorLog:
     fsr = FootStream(frame=log.feet[0].frame, t_s=log.feet[0].t_s, wrench=log.feet[0].wrench,
                      wrench_frame="ankle", fsr_forces_n=rng.uniform(0, 100, (n, 4)),
                      fsr_positions_m=rng.normal(size=(4, 3)))
+    n_vision = log.vision.t_capture_s.size
     vision = dataclasses.replace(log.vision, covariance=np.tile(np.eye(6) * 1e-4,
-                                                                (log.vision.t_capture_s.size, 1, 1)))
+                                                                (n_vision, 1, 1)))
     nt = log.truth.t_s.size
     truth = dataclasses.replace(
         log.truth, com_position_m=rng.normal(size=(nt, 3)),
@@ -143,7 +144,8 @@ def _template_bytes(tmp_dir) -> bytes:
     return _TEMPLATE
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(edits=st.lists(st.tuples(st.integers(min_value=0), st.integers(0, 255)), min_size=1,
                       max_size=12),
        cut=st.one_of(st.none(), st.integers(min_value=0)))

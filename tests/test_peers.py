@@ -5,12 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from graph_estimation.config import CascadeConfig, ContactParams
-from graph_estimation.contacts import ContactDetector
+from graph_estimation.config import ContactParams
+from graph_estimation.contacts import ContactDetector, standing_gyro_bias
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimators import run_estimator
 from graph_estimation.evaluation import score
-from graph_estimation.peers import GtsamLeggedPeer, standing_gyro_bias
+from graph_estimation.peers import STANDING_MAX_S, GtsamLeggedPeer
 from graph_estimation.testing import standing_log
 
 # PEERS.md measured 1.9 cm ATE and 0.49 deg yaw RMSE for LeggedInvariantEKF on walk_1m
@@ -40,7 +40,7 @@ def test_standing_gyro_bias_is_the_mean_gyro_before_lift_off():
     lifted = dataclasses.replace(log, imu=dataclasses.replace(log.imu, gyro_rad_s=gyro),
                                  feet=(dataclasses.replace(log.feet[0], wrench=wrench),
                                        log.feet[1]))
-    estimate = standing_gyro_bias(lifted, _detector(lifted))
+    estimate = standing_gyro_bias(lifted, STANDING_MAX_S, _detector(lifted))
     np.testing.assert_allclose(estimate, bias, atol=1e-4)  # 1800 samples: σ/√n = 2.4e-5
 
 
