@@ -280,8 +280,11 @@ class RigidBodyEkfParams:
             walk while standing [rad/√s] (the feet are flat then; while walking the soles
             roll at heel-strike and toe-off, so ``NoiseParams``' walking value is larger).
         gyro_bias_from_standing_s: when > 0, :meth:`EkfCascade.from_log` initialises the
-            gyro bias with the mean gyro over the log's first seconds (IMU data only; the
-            robot must stand still there), as the peers of PEERS.md do [s].
+            gyro bias with the mean gyro over the standing start, at most this long [s]
+            (:func:`contacts.standing_gyro_bias`: IMU and foot data only, the window ends
+            before the first lift-off), as the peers of PEERS.md are set up. Default 4 s:
+            measured on iCub walk_1m (no vision) 1.34 -> 1.29 cm ATE, 0.67 -> 0.45 deg yaw;
+            on the simulated 30 s straight walk without vision 25 -> 14 cm, 7.4 -> 3.9 deg.
     """
 
     initial_rotation_sigma_rad: float = math.radians(1.0)
@@ -303,7 +306,7 @@ class RigidBodyEkfParams:
     standing_rate_threshold_rad_s: float = 0.02
     standing_after_s: float = 0.5
     standing_foot_rotation_random_walk_rad_sqrt_s: float = 1.0e-3
-    gyro_bias_from_standing_s: float = 0.0
+    gyro_bias_from_standing_s: float = 4.0
 
     def __post_init__(self) -> None:
         _positive(self, "initial_rotation_sigma_rad", "initial_position_sigma_m",

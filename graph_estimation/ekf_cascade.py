@@ -29,7 +29,7 @@ import numpy as np
 
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
-from graph_estimation.contacts import standing_gyro_bias
+from graph_estimation.contacts import ContactDetector, standing_gyro_bias
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
@@ -128,7 +128,9 @@ class EkfCascade(OnlineCascade):
         stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
         initial = initial or initial_state(log)
         params = _with_turn_on_bias(config.rigid_body_ekf, log.metadata.noise)
-        gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
+        detector = ContactDetector(log.metadata.foot_frames, config.contacts,
+                                   log.metadata.mass_kg, log.metadata.gravity_m_s2)
+        gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s, detector)
                      if params.gyro_bias_from_standing_s > 0 else None)
         has_vision = use_vision and log.vision is not None
         ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s=gyro_bias,
