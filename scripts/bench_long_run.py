@@ -26,20 +26,38 @@ def _rss_mb() -> float:
 
 
 def _run(path: str, name: str, queue) -> None:
+    """Feed the cascade as a controller would: keep no estimate, only the timings.
+
+    (``replay.run_online`` keeps every keyframe's estimate for the trajectory it returns,
+    about 3 KB each: 180 MB over 10 minutes at 100 Hz, which would hide the estimator's own
+    memory.)
+    """
     from graph_estimation.estimators import build_online_cascade
     from graph_estimation.log_io import load_log
-    from graph_estimation.replay import run_online
+    from graph_estimation.measurements import arrival_order
 
     log = load_log(path)
-    samples = []  # (fraction of the log, RSS MiB)
-    tic = time.perf_counter()
-    trajectory = run_online(build_online_cascade(name, log), log,
-                            progress=lambda f: samples.append((f, _rss_mb())))
-    wall = time.perf_counter() - tic
-    queue.put({"t_s": trajectory.t_s, "update_s": trajectory.update_s, "rss": samples,
+    cascade = build_online_cascade(name, log)
+    t_s = np.empty(log.encoders.t_s.size)
+    update_s = np.empty(log.encoders.t_s.size)
+    samples = []  # (keyframe time, RSS MiB)
+    count, spent = 0, 0.0
+    clock = time.perf_counter
+    tic = clock()
+    for measurement in arrival_order(log):
+        start = clock()
+        estimate = cascade.feed(measurement)
+        spent += clock() - start
+        if estimate is not None:
+            t_s[count], update_s[count] = estimate.base.t_s, spent
+            count, spent = count + 1, 0.0
+            if count % 500 == 0:
+                samples.append((estimate.base.t_s, _rss_mb()))
+    wall = clock() - tic
+    queue.put({"t_s": t_s[:count], "update_s": update_s[:count], "rss": samples,
                "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                "wall_s": wall, "duration_s": log.duration_s,
-               "diagnostics": trajectory.info["diagnostics"]})
+               "diagnostics": dict(cascade.diagnostics)})
 
 
 def main() -> None:
@@ -78,7 +96,7 @@ def main() -> None:
                 sel = (t >= t[0] + 60 * m) & (t < t[0] + 60 * (m + 1))
                 if not sel.any():
                     continue
-                at = rss[rss[:, 0] <= (m + 1) / minutes]
+                at = rss[rss[:, 0] <= t[0] + 60 * (m + 1)]
                 mem = at[-1, 1] if at.size else float("nan")
                 print(f"{m + 1:6d} {mem:10.0f} {np.median(update[sel]):9.3f} "
                       f"{np.percentile(update[sel], 99):9.3f} {update[sel].max():9.2f}")
