@@ -22,6 +22,7 @@ the wrapped cascade's own counts, and logged once per reason at WARNING level.
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from collections.abc import Mapping
 
@@ -89,7 +90,7 @@ class GuardedCascade(OnlineCascade):
 
     def _accept(self, m: Measurement) -> bool:
         if isinstance(m, ImuSample):
-            if not _finite(m.gyro_rad_s, m.specific_force_m_s2) or not np.isfinite(m.t_s):
+            if not _finite(m.gyro_rad_s, m.specific_force_m_s2) or not math.isfinite(m.t_s):
                 self._drop("nonfinite_imu", m)
                 return False
             return self._in_order("imu", m)
@@ -97,18 +98,18 @@ class GuardedCascade(OnlineCascade):
             if np.shape(m.position_rad) != (self._n_joints,):
                 self._drop("wrong_shape_encoders", m)
                 return False
-            if not _finite(m.position_rad, m.velocity_rad_s) or not np.isfinite(m.t_s):
+            if not _finite(m.position_rad, m.velocity_rad_s) or not math.isfinite(m.t_s):
                 self._drop("nonfinite_encoders", m)
                 return False
             return self._in_order("encoders", m)
         if isinstance(m, FootSample):
-            if not _finite(m.wrench, m.fsr_forces_n) or not np.isfinite(m.t_s):
+            if not _finite(m.wrench, m.fsr_forces_n) or not math.isfinite(m.t_s):
                 self._drop(f"nonfinite_foot_{m.frame}", m)
                 return False
             return self._in_order(f"foot_{m.frame}", m)
         assert isinstance(m, VisionSample)
         if (not _finite(m.position_m, m.quat_wxyz, m.covariance)
-                or not (np.isfinite(m.t_capture_s) and np.isfinite(m.t_arrival_s))
+                or not (math.isfinite(m.t_capture_s) and math.isfinite(m.t_arrival_s))
                 or m.t_arrival_s < m.t_capture_s
                 or abs(float(np.linalg.norm(m.quat_wxyz)) - 1.0) > QUATERNION_NORM_TOLERANCE):
             self._drop("vision_invalid", m)

@@ -207,7 +207,7 @@ def external_force(log: SensorLog, runs: Runs) -> Figure | None:
 def latency(update_s: Mapping[str, np.ndarray], title: str = "") -> Figure | None:
     """Histogram of per-keyframe compute time [s] of each causal estimator (log scale)."""
     timed = {n: u for n, u in update_s.items()
-             if u.size and ESTIMATORS.get(n, ESTIMATORS["ekf"]).causal}
+             if u.size and (n not in ESTIMATORS or ESTIMATORS[n].causal)}
     if not timed:
         return None
     fig, ax = _subplots(figsize=(9, 4))
