@@ -98,6 +98,7 @@ class EkfCascade(OnlineCascade):
         self._lowpass_dt_s = math.nan
         self._lowpass_alpha = 0.0
         self._last_imu_t_s: float | None = None
+        self._stance_open = False  # a support foot is down since its stance began
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -212,10 +213,16 @@ class EkfCascade(OnlineCascade):
         self._update_standing(sample.t_s)
         if foot is None:
             self._count("keyframes_without_support")
+            # The stance has ended: whichever foot lands next, even the same one (say after
+            # its sensor fell silent mid-stance), starts a new stance from the kinematics;
+            # fusing it against the old foot pose would pull the base back to where that
+            # foot was.
+            self._stance_open = False
         else:
             z, cov = kin.foot_measurement(foot, self._encoder_noise)
-            if self.ekf.x.support_foot != foot:
+            if self.ekf.x.support_foot != foot or not self._stance_open:
                 self.ekf.set_support_foot(foot, z, cov)
+                self._stance_open = True
             else:
                 self.ekf.update_kinematics(z, cov)
         base = dataclasses.replace(self.ekf.base_estimate(), t_s=sample.t_s)

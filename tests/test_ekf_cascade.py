@@ -138,3 +138,25 @@ def test_vision_unused_is_counted_and_bad_mode_rejected(straight_log):
     with pytest.raises(InvalidParameter, match="delay_mode 'later': expected 'replay' or "
                                                "'naive'"):
         EkfCascade.from_log(short, SIM_CONFIG, delay_mode="later")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("onset_s", [2.0, 2.3, 2.6, 2.9, 3.2])
+def test_silent_foot_sensor_starts_a_new_stance(straight_log, onset_s):
+    """A foot sensor silent for 2 s mid-walk (at several gait phases): when no foot is known
+    to be down the stance ends, and the foot that lands next, even the same one, is
+    re-initialised from the kinematics. Resuming the old stance would pull the base back by
+    the distance that foot has walked since (a 26 cm jump measured before the fix). Without
+    vision, so nothing else can correct it."""
+    from graph_estimation.faults import dead_foot_sensor
+    left = next(f for f in straight_log.metadata.foot_frames if "left" in f)
+    faulty = dead_foot_sensor(straight_log, left, onset_s, 2.0)
+    errors = {}
+    for name, log in (("clean", straight_log), ("faulty", faulty)):
+        traj = run_online(EkfCascade.from_log(log, SIM_CONFIG, use_vision=False), log)
+        truth = log.truth
+        true_p = np.column_stack([np.interp(traj.t_s, truth.t_s, truth.base_position_m[:, i])
+                                  for i in range(3)])
+        errors[name] = np.linalg.norm(traj.base_position_m - true_p, axis=1)
+    _log.info("silent foot at %.1f s: max error %.2f cm (clean %.2f cm)", onset_s,
+              100 * errors["faulty"].max(), 100 * errors["clean"].max())
+    assert errors["faulty"].max() < errors["clean"].max() + 0.03
