@@ -208,11 +208,18 @@ class ComEkf:
             F = [[I, Δt I, 0], [0, I, 0], [0, 0, I]] + Γ A,    G = Γ B
         """
         a, jx, ju = self._model(u)
+        half_dt2 = 0.5 * dt_s * dt_s
         x_next = self.x.copy()
-        x_next[:3] += self.x[3:6] * dt_s + 0.5 * a * dt_s ** 2
+        x_next[:3] += self.x[3:6] * dt_s + half_dt2 * a
         x_next[3:6] += a * dt_s
-        gamma, f0, _ = self._step_constants(dt_s)
-        return x_next, f0 + gamma @ jx, gamma @ ju
+        f = self._step_constants(dt_s)[1].copy()
+        # Γ A and Γ B without the products: Γ has one non-zero per row.
+        f[:3] += half_dt2 * jx
+        f[3:6] += dt_s * jx
+        g = np.zeros((STATE_DIM, 6))
+        g[:3] = half_dt2 * ju
+        g[3:6] = dt_s * ju
+        return x_next, f, g
 
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Γ``, the constant part of ``F`` and ``Q`` for a step ``dt_s``.

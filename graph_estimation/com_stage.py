@@ -72,6 +72,21 @@ from graph_estimation.rotations import skew
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+_POSE_JACOBIAN = np.zeros((9, 15))
+_POSE_JACOBIAN[0:3, 3:6] = _POSE_JACOBIAN[3:6, 3:6] = _I3
+_POSE_JACOBIAN.setflags(write=False)
+"""The constant part of :meth:`ComStage.update`'s ``J``: ``∂p/∂δp = ∂c/∂δp = I``."""
+
+
+def _neg_skew_stack(*vectors: np.ndarray) -> np.ndarray:
+    """``[-[v_1]×; -[v_2]×; ...]`` (3k, 3) of 3-vectors, in one allocation."""
+    rows: list[float] = []
+    for v in vectors:
+        x, y, z = v.tolist()
+        rows += (0.0, z, -y, -z, 0.0, x, y, -x, 0.0)
+    return np.array(rows).reshape(-1, 3)
 
 
 class ComStage:
@@ -194,31 +209,38 @@ class ComStage:
 
     def inputs(self, base: BaseEstimate, kin: Kinematics) -> ComInputs:
         """The ZMP, f_N, ω̇ and inertia inputs at this keyframe (steps 1-2 of the module)."""
-        rot = base.world_T_base[:3, :3]
-        pos = base.world_T_base[:3, 3]
+        zmp, normal_force = self._zmp(base, kin)
+        jac = _POSE_JACOBIAN[:3].copy()
+        jac[:, :3] = _neg_skew_stack(zmp - base.world_T_base[:3, 3]) @ base.world_T_base[:3, :3]
+        return self._inputs(base, kin, zmp, normal_force,
+                            jac @ base.covariance @ jac.T)
+
+    def _zmp(self, base: BaseEstimate, kin: Kinematics) -> tuple[np.ndarray, float]:
+        """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
+        world_T_base = base.world_T_base
         poses, cops, forces = [], [], []
         for frame in self.foot_frames:
             sample = self._latest_feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
-            poses.append(base.world_T_base @ base_T_sole)
+            poses.append(world_T_base @ base_T_sole)
             if sample is None:
-                cops.append(np.zeros(3))
-                forces.append(np.zeros(3))
+                cops.append(_ZERO3)
+                forces.append(_ZERO3)
                 continue
             cop, force = self._cop_and_force(sample, kin, base_T_sole)
             cops.append(cop)
             forces.append(force)
-        zmp, normal_force = combined_zmp(poses, cops, forces)
-        base_p = rot.T @ (zmp - pos)
-        jac = np.empty((3, 6))
-        jac[:, :3] = -rot @ skew(base_p)
-        jac[:, 3:] = _I3
-        zmp_cov = jac @ base.pose_covariance @ jac.T
+        return combined_zmp(poses, cops, forces)
+
+    def _inputs(self, base: BaseEstimate, kin: Kinematics, zmp: np.ndarray,
+                normal_force: float, zmp_cov: np.ndarray) -> ComInputs:
+        """:class:`ComInputs` from the ZMP and its covariance (step 2 added)."""
+        rot = base.world_T_base[:3, :3]
         accel_world = rot @ (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2)
-        inertia_base = self.robot.centroidal_inertia(kin.q)
+        inertia_base = kin.centroidal_inertia()
         # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
         inertia_xy = ((rot[:2] @ inertia_base) * rot[:2]).sum(axis=1)
-        return ComInputs(zmp, normal_force, accel_world[:2].copy(), inertia_xy, zmp_cov)
+        return ComInputs(zmp, normal_force, accel_world[:2], inertia_xy, zmp_cov)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
                        base_T_sole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -227,7 +249,7 @@ class ComStage:
         if sample.wrench is not None:
             wrench_frame = self._wrench_frames[frame]
             if wrench_frame == frame:
-                return cop_from_wrench(sample.wrench), np.asarray(sample.wrench[:3], float)
+                return cop_from_wrench(sample.wrench), sample.wrench[:3]
             sole_T_sensor = np.linalg.solve(base_T_sole, kin.base_T_frame(wrench_frame))
             rot = sole_T_sensor[:3, :3]
             return (cop_from_wrench(sample.wrench, sole_T_sensor[:3, 3], rot),
@@ -239,7 +261,19 @@ class ComStage:
 
     def update(self, base: BaseEstimate, q_joints: npt.ArrayLike,
                kinematics: Kinematics | None = None) -> ComEstimate:
-        """Run stage 2 at a keyframe (module docstring, steps 1-5).
+        """Run stage 2 at a keyframe (module docstring, steps 1-6).
+
+        Stage 1's covariance is carried to the ZMP, the kinematic CoM and the IMU CoM
+        acceleration in one product, ``C = J Σ_15 Jᵀ`` with ``J`` (9, 15) stacking their
+        Jacobians over ``[δθ, δp, δv, δb_a, δb_g]``::
+
+            J = [[-R [b_p]×, I, 0, 0, 0],        (ZMP)
+                 [-R [b_c]×, I, 0, 0, 0],        (kinematic CoM)
+                 [-R [a_b]×, 0, 0, -R b_R_imu, 0]]   (IMU CoM acceleration)
+
+        built as ``-[R v]× R`` (``R [v]× Rᵀ = [R v]×``). Its diagonal blocks are the
+        covariances of steps 1, 4 and 5 and ``C[3:6, 6:9] = Σ_ca`` (the ZMP's cross terms
+        are not used: it is an input).
 
         Args:
             base: stage 1's estimate at this keyframe.
@@ -255,17 +289,22 @@ class ComStage:
         pos = base.world_T_base[:3, 3]
         cov15 = base.covariance
         base_c, com_cov_base = kin.com_measurement(self.noise.encoder_noise_rad)
-        u = self.inputs(base, kin)
-        self.last_inputs = u
         params = self.config.com_ekf
-
-        # Kinematic CoM and its covariance.
-        com_world = pos + rot @ base_c
-        jac_c = np.zeros((3, 15))
-        jac_c[:, :3] = -rot @ skew(base_c)
-        jac_c[:, 3:6] = _I3
-        jac_c_cov = jac_c @ cov15
-        cov_c = (jac_c_cov @ jac_c.T + rot @ com_cov_base @ rot.T
+        zmp, normal_force = self._zmp(base, kin)
+        com_offset = rot @ base_c  # R b_c
+        com_world = pos + com_offset
+        accel = self._imu_com_acceleration(base, base_c) if self.ekf is not None else None
+        jac = _POSE_JACOBIAN.copy()
+        if accel is None:
+            jac = jac[:6]
+            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset) @ rot
+        else:
+            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity) @ rot
+            jac[6:, 9:12] = -rot @ self._base_R_imu
+        carried = jac @ cov15 @ jac.T
+        u = self._inputs(base, kin, zmp, normal_force, carried[:3, :3])
+        self.last_inputs = u
+        cov_c = (carried[3:6, 3:6] + rot @ com_cov_base @ rot.T
                  + _I3 * params.com_kinematic_floor_m ** 2)
 
         if self.ekf is None:
@@ -280,13 +319,12 @@ class ComStage:
         else:
             assert self._last_t_s is not None
             self.ekf.predict(u, base.t_s - self._last_t_s)
-            accel = self._imu_com_acceleration(base, base_c, cov15)
             if accel is None:
                 self.last_update = self.ekf.update_position(com_world, cov_c)
             else:
-                accel_w, cov_a, jac_a = accel
+                cov_a = carried[6:, 6:] + _I3 * self._accel_variance()
                 self.last_update = self.ekf.update_joint(
-                    com_world, cov_c, accel_w, cov_a, jac_c_cov @ jac_a.T, u)
+                    com_world, cov_c, accel, cov_a, carried[3:6, 6:], u)
         self._last_t_s = base.t_s
         self._reset_imu_window()
         x = self.ekf.x
@@ -298,30 +336,35 @@ class ComStage:
             return np.zeros(3)
         return self._base_R_imu @ (self._imu_sum_w / self._imu_count - base.gyro_bias_rad_s)
 
-    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray, cov15: np.ndarray
-                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The IMU CoM acceleration, its covariance and ``J_a`` (step 5), or None (no IMU)."""
+    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray
+                              ) -> np.ndarray | None:
+        """The IMU CoM acceleration ``c̈`` in the world (step 5), or None (no IMU sample).
+
+        Cross products on floats (np.cross is slow on 3-vectors):
+        ``ω̇ × r + ω × (ω × r)`` with ``r = b_c - b_p_imu``.
+        """
         if self._imu_count == 0:
             return None
         rot = base.world_T_base[:3, :3]
         mean_f = self._imu_sum_f / self._imu_count
-        omega_b = self._mean_rate_base(base)
-        omega_dot_b = self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2
-        lever = base_c - self._base_p_imu
-        w_skew = skew(omega_b)
-        # ω̇ × r + ω × (ω × r), with skew matrices (np.cross is slow on 3-vectors).
-        accel_b = (self._base_R_imu @ (mean_f - base.accel_bias_m_s2)
-                   + skew(omega_dot_b) @ lever + w_skew @ (w_skew @ lever))
-        accel_w = rot @ accel_b + self._gravity
-        # The mean of n samples spaced Δt averages white noise over T = n Δt.
+        wx, wy, wz = self._mean_rate_base(base).tolist()
+        dx, dy, dz = (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2).tolist()
+        rx, ry, rz = (base_c - self._base_p_imu).tolist()
+        cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # ω × r
+        lever = np.array([dy * rz - dz * ry + wy * cz - wz * cy,
+                          dz * rx - dx * rz + wz * cx - wx * cz,
+                          dx * ry - dy * rx + wx * cy - wy * cx])
+        accel_b = self._base_R_imu @ (mean_f - base.accel_bias_m_s2) + lever
+        return rot @ accel_b + self._gravity
+
+    def _accel_variance(self) -> float:
+        """Per-axis variance of the IMU CoM acceleration besides stage 1's pose [m²/s⁴].
+
+        The mean of n samples spaced Δt averages white noise over T = n Δt; plus the model σ.
+        """
         averaging_s = self._imu_count * max(self._imu_step_s, 1e-4)
-        accel_var = self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
-        jac = np.zeros((3, 15))
-        jac[:, :3] = -rot @ skew(accel_b)
-        jac[:, 9:12] = -rot @ self._base_R_imu
-        cov = (jac @ cov15 @ jac.T
-               + _I3 * (accel_var + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2))
-        return accel_w, cov, jac
+        return (self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
+                + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2)
 
     def _reset_imu_window(self) -> None:
         self._imu_sum_f[:] = 0.0

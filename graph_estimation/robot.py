@@ -90,6 +90,7 @@ class Kinematics:
         self._frames: dict[int, np.ndarray] = {}
         self._jacobians: dict[int, np.ndarray] = {}
         self._com: tuple[np.ndarray, np.ndarray] | None = None
+        self._inertia: np.ndarray | None = None
         robot._compute(self)
 
     def _data(self) -> pin.Data:
@@ -133,6 +134,13 @@ class Kinematics:
             com = robot._origin_T_base_inv[:3, :3] @ data.com[0] + robot._origin_T_base_inv[:3, 3]
             self._com = (com, rot @ jcom[:, _FREE_FLYER_NV:])
         return self._com
+
+    def centroidal_inertia(self) -> np.ndarray:
+        """:meth:`RobotModel.centroidal_inertia` at this ``q`` (3, 3), read-only: cached."""
+        if self._inertia is None:
+            self._inertia = self._robot._centroidal_inertia(self.q)
+            self._inertia.setflags(write=False)
+        return self._inertia
 
     def base_com(self) -> np.ndarray:
         """CoM in the base frame [m], (3,)."""
@@ -227,6 +235,8 @@ class RobotModel:
         self._owner: Kinematics | None = None
         self._q_full = pin.neutral(model)
         self._q_full[:_FREE_FLYER_NQ] = [0, 0, 0, 0, 0, 0, 1]
+        self._inertia_q = self._q_full.copy()
+        self._zero_v = np.zeros(model.nv)
         self.mass_kg = float(pin.computeTotalMass(model))
 
     # ---- construction -------------------------------------------------------------------
@@ -417,10 +427,13 @@ class RobotModel:
         The locked (composite) inertia ``I_G`` of the centroidal dynamics, ``L ≈ I_G ω``,
         from pinocchio's CCRBA.
         """
-        q_full = self._q_full.copy()
-        q_full[_FREE_FLYER_NQ:] = self._checked_q(q_joints)
+        return self._centroidal_inertia(self._checked_q(q_joints))
+
+    def _centroidal_inertia(self, q: np.ndarray) -> np.ndarray:
+        q_full = self._inertia_q
+        q_full[_FREE_FLYER_NQ:] = q
         # its own Data, so the cached kinematics of the current q stay valid
-        pin.ccrba(self.model, self._inertia_data, q_full, np.zeros(self.model.nv))
+        pin.ccrba(self.model, self._inertia_data, q_full, self._zero_v)
         rot = self._base_R_origin
         return rot @ self._inertia_data.Ig.inertia @ rot.T
 
