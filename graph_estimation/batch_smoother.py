@@ -38,7 +38,7 @@ from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig
-from graph_estimation.contacts import standing_gyro_bias
+from graph_estimation.contacts import ContactDetector, standing_gyro_bias
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
@@ -123,10 +123,11 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
     detector = StandingDetector(config.rigid_body_ekf)
+    detector_bias = _detector_gyro_bias(log, config, gyro_bias, params)
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
             stage2.observe_imu(m)
-            detector.observe_imu(m.t_s, m.gyro_rad_s, gyro_bias)
+            detector.observe_imu(m.t_s, m.gyro_rad_s, detector_bias)
             graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2,
                           stage2.angular_accel_imu_rad_s2)
         elif isinstance(m, FootSample):
@@ -174,6 +175,32 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                                             world_T_base))
             counts["vision_used"] += 1
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes, counts)
+
+
+def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: np.ndarray,
+                        params: SmootherParams) -> np.ndarray:
+    """The gyro bias the standing detector subtracts [rad/s], IMU frame.
+
+    The detector calls the robot still when the low-passed, bias-corrected gyro stays
+    under ``standing_rate_threshold_rad_s`` (0.02 rad/s). Online it subtracts the
+    smoother's current bias estimate, which the standing start makes good within a second.
+    The batch graph is built before anything is estimated, so it takes the standing-start
+    mean gyro (:func:`~graph_estimation.contacts.standing_gyro_bias` over the EKF's
+    contact-bounded window, ``RigidBodyEkfParams.gyro_bias_from_standing_s``), or the
+    prior's mean when the smoother itself starts from one. Subtracting zero instead (as
+    before) leaves a bias of a few 0.01 rad/s in the rate: on the simulator's 30 s
+    ``straight`` log (|b_g| = 0.037 rad/s) the batch found 185 standing keyframes where
+    the online smoother found 886, and trusted fewer soles' rotation (ATE 0.99 cm against
+    the online 0.54 cm).
+    """
+    if params.gyro_bias_from_standing_s > 0:
+        return prior_gyro_bias
+    window_s = config.rigid_body_ekf.gyro_bias_from_standing_s
+    if window_s <= 0:
+        return np.zeros(3)
+    detector = ContactDetector(log.metadata.foot_frames, config.contacts, log.metadata.mass_kg,
+                               log.metadata.gravity_m_s2)
+    return standing_gyro_bias(log, window_s, detector)
 
 
 def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,

@@ -161,3 +161,26 @@ def test_standing_detector_needs_quiet_gyro_or_every_foot_down() -> None:
     both.observe_imu(0.0, np.array([0.5, 0.0, 0.0]), bias)
     assert both.update(0.0, 2, 2)
     assert not both.update(0.01, 1, 2)  # a foot lifts: walking
+
+
+def test_offline_standing_detector_subtracts_a_gyro_bias_as_online(talos) -> None:
+    """One foot lifted at 1 s, base still, gyro biased 0.03 rad/s (above the 0.02 rad/s
+    stillness threshold): still standing throughout, online and offline alike."""
+    import dataclasses
+
+    log = standing_log(duration_s=2.0, imu_rate_hz=500.0, vision_rate_hz=None)
+    gyro = log.imu.gyro_rad_s + np.array([0.0, 0.0, 0.03])
+    left, right = log.feet
+    lifted = right.t_s >= 1.0
+    left_wrench, right_wrench = left.wrench.copy(), right.wrench.copy()
+    left_wrench[lifted, 2] += right_wrench[lifted, 2]
+    right_wrench[lifted, 2] = 0.0
+    log = dataclasses.replace(
+        log, imu=dataclasses.replace(log.imu, gyro_rad_s=gyro),
+        feet=(dataclasses.replace(left, wrench=left_wrench),
+              dataclasses.replace(right, wrench=right_wrench)))
+    offline = smooth_offline(log, robot=talos, run_com=False, use_vision=False)
+    online = run_online(SmootherCascade.from_log(log, robot=talos, run_com=False,
+                                                 use_vision=False), log)
+    assert online.info["diagnostics"]["keyframes_standing"] == len(online)
+    assert offline.info["diagnostics"]["keyframes_standing"] == len(offline)
