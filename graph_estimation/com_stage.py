@@ -139,8 +139,8 @@ class ComStage:
                                for f in self.foot_frames}
         self._fsr_positions = dict(fsr_positions_m or {})
         self._latest_feet: dict[str, FootSample] = {}
-        self._imu_sum_f = np.zeros(3)
-        self._imu_sum_w = np.zeros(3)
+        self._imu_sum_f = [0.0, 0.0, 0.0]
+        self._imu_sum_w = [0.0, 0.0, 0.0]
         self._imu_count = 0
         self._imu_step_s = 0.01
         self._last_imu_t_s: float | None = None
@@ -177,8 +177,12 @@ class ComStage:
     def observe_imu(self, sample: ImuSample) -> None:
         """Feed one IMU sample: updates ω̇ and the keyframe's mean specific force and rate."""
         self._gyro_filter.update(sample.t_s, sample.gyro_rad_s)
-        self._imu_sum_f += sample.specific_force_m_s2
-        self._imu_sum_w += sample.gyro_rad_s
+        # Sums on floats: numpy's per-call overhead dominates on 3-vectors.
+        fx, fy, fz = sample.specific_force_m_s2.tolist()
+        wx, wy, wz = sample.gyro_rad_s.tolist()
+        sf, sw = self._imu_sum_f, self._imu_sum_w
+        self._imu_sum_f = [sf[0] + fx, sf[1] + fy, sf[2] + fz]
+        self._imu_sum_w = [sw[0] + wx, sw[1] + wy, sw[2] + wz]
         self._imu_count += 1
         if self._last_imu_t_s is not None and sample.t_s > self._last_imu_t_s:
             self._imu_step_s = sample.t_s - self._last_imu_t_s
@@ -334,7 +338,8 @@ class ComStage:
     def _mean_rate_base(self, base: BaseEstimate) -> np.ndarray:
         if self._imu_count == 0:
             return np.zeros(3)
-        return self._base_R_imu @ (self._imu_sum_w / self._imu_count - base.gyro_bias_rad_s)
+        return self._base_R_imu @ (np.array(self._imu_sum_w) / self._imu_count
+                                  - base.gyro_bias_rad_s)
 
     def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray
                               ) -> np.ndarray | None:
@@ -346,7 +351,7 @@ class ComStage:
         if self._imu_count == 0:
             return None
         rot = base.world_T_base[:3, :3]
-        mean_f = self._imu_sum_f / self._imu_count
+        mean_f = np.array(self._imu_sum_f) / self._imu_count
         wx, wy, wz = self._mean_rate_base(base).tolist()
         dx, dy, dz = (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2).tolist()
         rx, ry, rz = (base_c - self._base_p_imu).tolist()
@@ -367,8 +372,8 @@ class ComStage:
                 + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2)
 
     def _reset_imu_window(self) -> None:
-        self._imu_sum_f[:] = 0.0
-        self._imu_sum_w[:] = 0.0
+        self._imu_sum_f = [0.0, 0.0, 0.0]
+        self._imu_sum_w = [0.0, 0.0, 0.0]
         self._imu_count = 0
 
 

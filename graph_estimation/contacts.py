@@ -369,17 +369,22 @@ class GyroDifferentiator:
         self._last_dt_s = -1.0
         self._alpha = 0.0
         self._gain = 0.0
-        self._last_omega = np.zeros(3)
+        self._last_omega = (0.0, 0.0, 0.0)
+        self._accel = (0.0, 0.0, 0.0)
         self.angular_accel_rad_s2 = np.zeros(3)
 
     def update(self, t_s: float, gyro_rad_s: npt.ArrayLike) -> np.ndarray:
         """Feed one gyro sample; return ω̇ [rad/s²] (zero after the first sample).
 
+        Per sample on Python floats (numpy's per-call overhead dominates on 3-vectors); the
+        returned array is new at every sample (callers may keep it).
+
         Args:
             t_s: sample time [s].
             gyro_rad_s: angular rate [rad/s], (3,).
         """
-        omega = np.asarray(gyro_rad_s, dtype=float)
+        wx, wy, wz = (gyro_rad_s.tolist() if isinstance(gyro_rad_s, np.ndarray)
+                      else np.asarray(gyro_rad_s, dtype=float).tolist())
         if self._last_t_s is not None:
             dt = t_s - self._last_t_s
             if dt > 0.0:
@@ -388,10 +393,14 @@ class GyroDifferentiator:
                     self._alpha = math.exp(-self._two_pi_fc * dt)
                     self._gain = (1.0 - self._alpha) / dt
                 # ω̇_k = α ω̇_{k-1} + ((1 - α)/Δt) (ω_k - ω_{k-1})
-                self.angular_accel_rad_s2 = (self._alpha * self.angular_accel_rad_s2
-                                             + self._gain * (omega - self._last_omega))
+                alpha, gain = self._alpha, self._gain
+                (ax, ay, az), (lx, ly, lz) = self._accel, self._last_omega
+                self._accel = accel = (alpha * ax + gain * (wx - lx),
+                                       alpha * ay + gain * (wy - ly),
+                                       alpha * az + gain * (wz - lz))
+                self.angular_accel_rad_s2 = np.array(accel)
         self._last_t_s = t_s
-        self._last_omega = omega.copy()
+        self._last_omega = (wx, wy, wz)
         return self.angular_accel_rad_s2
 
 

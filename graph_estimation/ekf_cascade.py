@@ -94,7 +94,7 @@ class EkfCascade(OnlineCascade):
         self._counts: dict[str, int] = {}
         self._still_since_s: float | None = None
         self._standing = False
-        self._rate_lowpass = np.zeros(3)
+        self._rate_lowpass = (0.0, 0.0, 0.0)
         self._lowpass_dt_s = math.nan
         self._lowpass_alpha = 0.0
         self._last_imu_t_s: float | None = None
@@ -173,15 +173,22 @@ class EkfCascade(OnlineCascade):
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
 
     def _observe_stillness(self, sample: ImuSample) -> None:
-        """Low-pass the bias-corrected gyro: ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``."""
+        """Low-pass the bias-corrected gyro: ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``.
+
+        On Python floats (numpy's per-call overhead dominates on 3-vectors).
+        """
         if self._last_imu_t_s is not None:
             dt = sample.t_s - self._last_imu_t_s
             if dt != self._lowpass_dt_s:  # the same Δt at a fixed rate: one exp
                 self._lowpass_dt_s = dt
                 self._lowpass_alpha = 1.0 - math.exp(
                     -max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
-            self._rate_lowpass += self._lowpass_alpha * (
-                sample.gyro_rad_s - self.ekf.gyro_bias_rad_s - self._rate_lowpass)
+            alpha = self._lowpass_alpha
+            (wx, wy, wz), (bx, by, bz) = (sample.gyro_rad_s.tolist(),
+                                          self.ekf.gyro_bias_rad_s.tolist())
+            lx, ly, lz = self._rate_lowpass
+            self._rate_lowpass = (lx + alpha * (wx - bx - lx), ly + alpha * (wy - by - ly),
+                                  lz + alpha * (wz - bz - lz))
         self._last_imu_t_s = sample.t_s
 
     def _update_standing(self, t_s: float) -> None:
@@ -193,7 +200,7 @@ class EkfCascade(OnlineCascade):
         roll at heel-strike and toe-off).
         """
         params = self.ekf.params
-        still = float(np.linalg.norm(self._rate_lowpass)) < params.standing_rate_threshold_rad_s
+        still = math.hypot(*self._rate_lowpass) < params.standing_rate_threshold_rad_s
         if not still:
             self._still_since_s = None
         elif self._still_since_s is None:
