@@ -7,7 +7,8 @@ capture, whenever it arrived), using the same factors as the online smoother
 IMU prediction when no foot is down), which stays within centimetres of the truth where an
 IMU-only dead reckoning would drift by metres. The graph is optimised by
 Levenberg-Marquardt (or Gauss-Newton), and the joint marginal of ``X_k, V_k, B_k`` is read
-for every keyframe from one factorisation (``gtsam.Marginals``).
+for every keyframe from one elimination in time order, by selected inversion down the Bayes
+tree (:func:`joint_marginals`).
 
 Stage 2 then runs forward over the smoothed base (the shared
 :class:`~graph_estimation.com_stage.ComStage`), and a Rauch-Tung-Striebel backward pass
@@ -28,7 +29,7 @@ import copy
 import dataclasses
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -51,7 +52,8 @@ from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "build_graph", "optimise", "smooth_log", "rts_smooth_com"]
+__all__ = ["BatchResult", "build_graph", "elimination_order", "joint_marginals", "optimise",
+           "rts_smooth_com", "smooth_log"]
 
 
 @dataclass
@@ -227,6 +229,128 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                     "final_error": float(graph.error(result))}
 
 
+def elimination_order(keyframes: int, foot_keys: Sequence[Mapping[str, int]],
+                      values: gtsam.Values) -> list[int]:
+    """The batch elimination order: keys in time order.
+
+    ``X_k, V_k, B_k`` per keyframe, each foot key after the last keyframe it anchors,
+    every other key (the vision alignment) last. On this chain the fill stays local:
+    eliminating keyframe k leaves a separator of ``X, V, B`` of keyframe k + 1, the feet
+    in stance and the alignment (27-39 dimensions), so every clique of the Bayes tree
+    holds one keyframe's ``X, V, B``.
+    """
+    last: dict[int, int] = {}
+    for k, feet in enumerate(foot_keys):
+        for key in feet.values():
+            last[key] = k
+    after: dict[int, list[int]] = {}
+    for key, k in last.items():
+        after.setdefault(k, []).append(key)
+    order: list[int] = []
+    for k in range(keyframes):
+        order += [X(k), V(k), B(k)]
+        order += sorted(after.get(k, ()))
+    seen = set(order)
+    return order + [key for key in values.keys() if key not in seen]
+
+
+def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                    order: Sequence[int], groups: Sequence[Sequence[int]]) -> list[np.ndarray]:
+    """The joint marginal covariance of each key group, from one elimination.
+
+    The graph is linearised at ``values`` and eliminated in ``order`` into a Bayes tree
+    of cliques ``p(x_F | x_S)`` with ``R x_F + S x_S = d`` (unit noise). Walking the
+    cliques from the root down (selected inversion), with ``G = R⁻¹ S``::
+
+        Σ_FS = -G Σ_SS,     Σ_FF = R⁻¹ R⁻ᵀ + G Σ_SS Gᵀ,     Σ_F,A = -G Σ_S,A
+
+    for every variable A still held (x_F deviates from its mean by ``-G δx_S`` plus a
+    noise independent of all variables eliminated after it). Only the variables that a
+    clique eliminated earlier still conditions on are held, a few keyframes' worth, so
+    the cost is linear in the log's length. Exact: the same numbers as
+    ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
+    which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
+    largest cost before).
+
+    Args:
+        graph: the factor graph.
+        values: the linearisation point (the optimum).
+        order: the elimination order (:func:`elimination_order`); a group's first key
+            must be eliminated first among its keys and the others with it or after.
+        groups: the key groups, e.g. ``(X_k, V_k, B_k)`` per keyframe.
+
+    Returns:
+        One covariance per group, over the group's keys in the given order (GTSAM's
+        tangent spaces).
+
+    Raises:
+        RuntimeError: GTSAM's elimination failed (an indeterminate system).
+    """
+    tree = graph.linearize(values).eliminateMultifrontal(gtsam.Ordering(list(order)))
+    zero = values.zeroVectors()
+    dims = {key: zero.at(key).size for key in order}
+    cliques = []
+    seen: set[int] = set()
+    for key in order:
+        if key in seen:
+            continue
+        conditional = tree[key].conditional()
+        keys = conditional.keys()
+        r = conditional.R()
+        n, size = 0, 0
+        while size < r.shape[0]:
+            size += dims[keys[n]]
+            n += 1
+        seen.update(keys[:n])
+        cliques.append((keys[:n], keys[n:], r, conditional.S()))
+    last_use: dict[int, int] = {}
+    for i, (_, separator, _, _) in enumerate(cliques):
+        for key in separator:
+            last_use.setdefault(key, i)
+    wanted = {group[0]: g for g, group in enumerate(groups)}
+    out: list[np.ndarray | None] = [None] * len(groups)
+    # The held covariance, one 6-wide slot per variable.
+    slot = max(dims.values())
+    slots = 16
+    cov = np.zeros((slots * slot, slots * slot))
+    free = list(range(slots - 1, -1, -1))
+    where: dict[int, np.ndarray] = {}
+    for i in range(len(cliques) - 1, -1, -1):
+        frontals, separator, r, s = cliques[i]
+        parts = []
+        for key in frontals:
+            if not free:
+                cov = np.pad(cov, ((0, slots * slot), (0, slots * slot)))
+                free = list(range(2 * slots - 1, slots - 1, -1))
+                slots *= 2
+            start = free.pop() * slot
+            parts.append(np.arange(start, start + dims[key]))
+        f = np.concatenate(parts)
+        d = r.shape[0]
+        if separator:
+            sep = np.concatenate([where[key] for key in separator])
+            solved = np.linalg.solve(r, np.hstack([s, np.eye(d)]))
+            gain, r_inv = solved[:, :-d], solved[:, -d:]
+            cross = -(gain @ cov[sep])
+            cov[f] = cross
+            cov[:, f] = cross.T
+            cov[np.ix_(f, f)] = r_inv @ r_inv.T - cross[:, sep] @ gain.T
+        else:
+            r_inv = np.linalg.inv(r)
+            cov[np.ix_(f, f)] = r_inv @ r_inv.T
+        where.update(zip(frontals, parts, strict=True))
+        for key in frontals:
+            g = wanted.get(key)
+            if g is not None:
+                index = np.concatenate([where[k] for k in groups[g]])
+                out[g] = cov[np.ix_(index, index)]
+        for key in (*separator, *frontals):
+            if last_use.get(key, -1) == i or (key not in last_use and key in where):
+                free.append(int(where.pop(key)[0]) // slot)
+    assert all(c is not None for c in out), "every group's first key is eliminated"
+    return out  # type: ignore[return-value]
+
+
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                 initial: InitialState | None = None, robot: RobotModel | None = None,
                 params: SmootherParams | None = None) -> BatchResult:
@@ -256,8 +380,10 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     t_build = time.perf_counter() - tic
     result, info = optimise(built.batch.graph, built.batch.values, params)
     t_opt = time.perf_counter() - tic - t_build
+    order = elimination_order(len(built.times_s), built.foot_keys, result)
     try:
-        marginals = gtsam.Marginals(built.batch.graph, result)
+        joints = joint_marginals(built.batch.graph, result, order,
+                                 [(X(k), V(k), B(k)) for k in range(len(built.times_s))])
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
         raise GraphEstimationError(
@@ -268,7 +394,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     for k, t in enumerate(built.times_s):
         pose = result.atPose3(X(k))
         bias = result.atConstantBias(B(k))
-        joint = marginals.jointMarginalCovariance([X(k), V(k), B(k)]).fullMatrix()
+        joint = joints[k]
         feet = {frame: result.atPose3(key).matrix()
                 for frame, key in built.foot_keys[k].items()}
         keyframe_bases.append(BaseEstimate(

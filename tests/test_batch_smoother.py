@@ -12,8 +12,14 @@ from smoother_scenarios import (
     walker,
 )
 
-from factors.keys import X
-from graph_estimation.batch_smoother import _ComStep, optimise, rts_smooth_com
+from factors.keys import B, V, X
+from graph_estimation.batch_smoother import (
+    _ComStep,
+    elimination_order,
+    joint_marginals,
+    optimise,
+    rts_smooth_com,
+)
 from graph_estimation.estimator import ComEstimate
 from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
 
@@ -21,6 +27,8 @@ SEED = 4
 AGREEMENT_M = 2e-3
 """Online (fixed lag, causal at its newest keyframe) and offline on the last keyframe."""
 AGREEMENT_RAD = 2e-3
+MARGINAL_RTOL = 1e-6
+"""Selected inversion against gtsam.Marginals (the same elimination; rounding only)."""
 
 
 def _batch(scenario, params):
@@ -29,6 +37,7 @@ def _batch(scenario, params):
     nav = NavEstimate(gtsam.Pose3(scenario.truth_world_T_base[0]), scenario.truth_velocity[0],
                       gtsam.imuBias.ConstantBias())
     foot_poses = {}
+    foot_keys = [graph.active_foot_keys()]
     visions = []
     for event in scenario.events:
         if event.kind == "imu":
@@ -40,6 +49,7 @@ def _batch(scenario, params):
                 if new.values.exists(key):
                     foot_poses[key] = new.values.atPose3(key)
             batch.merge(new)
+            foot_keys.append(graph.active_foot_keys())
         else:
             visions.append(event)
     for event in visions:
@@ -47,7 +57,7 @@ def _batch(scenario, params):
         pose = batch.values.atPose3(X(graph._keyframes[m].index))
         batch.merge(graph.vision_factor(event.t_s, event.data["pose"], event.data["cov"],
                                         -np.inf, pose))
-    return graph, batch
+    return graph, batch, foot_keys
 
 
 @pytest.mark.parametrize("optimizer", ["levenberg_marquardt", "gauss_newton"])
@@ -55,7 +65,7 @@ def test_offline_agrees_with_online_on_last_keyframe_and_is_as_accurate(optimize
     scenario = walker(duration_s=2.0, seed=SEED)
     params = SmootherParams(offline_optimizer=optimizer)
     online, estimates = run_fixed_lag(scenario, params=params)
-    graph, batch = _batch(scenario, params)
+    graph, batch, _ = _batch(scenario, params)
     assert isinstance(batch, FactorBatch)
     result, info = optimise(batch.graph, batch.values, params)
     assert info["final_error"] < info["initial_error"]
@@ -121,3 +131,22 @@ def test_rts_matches_the_batch_least_squares_solution() -> None:
         np.testing.assert_allclose(got, mean[9 * k:9 * k + 9], atol=1e-9)
         np.testing.assert_allclose(smoothed[k].covariance, cov[9 * k:9 * k + 9, 9 * k:9 * k + 9],
                                    atol=1e-9)
+
+
+def test_joint_marginals_equal_gtsams_for_every_keyframe() -> None:
+    scenario = walker(duration_s=1.0, seed=SEED)
+    params = SmootherParams()
+    graph, batch, foot_keys = _batch(scenario, params)
+    assert len(foot_keys) == graph.k + 1
+    result, _ = optimise(batch.graph, batch.values, params)
+    groups = [(X(k), V(k), B(k)) for k in range(graph.k + 1)]
+    marginals = gtsam.Marginals(batch.graph, result)
+    # Feet eliminated after their last keyframe (the smoother's order), or all at the end.
+    for stance in (foot_keys, []):
+        order = elimination_order(graph.k + 1, stance, result)
+        assert sorted(order) == sorted(result.keys())
+        got = joint_marginals(batch.graph, result, order, groups)
+        for k in range(graph.k + 1):
+            want = marginals.jointMarginalCovariance(list(groups[k])).fullMatrix()
+            np.testing.assert_allclose(got[k], want, rtol=MARGINAL_RTOL,
+                                       atol=MARGINAL_RTOL * np.abs(want).max())
