@@ -37,6 +37,7 @@ from graph_estimation.rotations import (
     quat_wxyz_to_matrix,
     so3_exp,
 )
+from graph_estimation.trajectory import Trajectory
 
 T = TypeVar("T")
 
@@ -260,12 +261,15 @@ def _left(log: SensorLog) -> str:
     return log.feet[0].frame
 
 
-def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0) -> tuple[FaultCase, ...]:
+def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0,
+                outage_s: float = 10.0) -> tuple[FaultCase, ...]:
     """The fault-injection suite, faults starting at ``fault_s`` (the outage at its own start).
 
     Args:
         fault_s: when the short faults begin [s] (the robot is walking by then).
-        outage_start_s: when the 10 s vision outage begins [s].
+        outage_start_s: when the vision outage begins [s].
+        outage_s: how long the vision outage lasts [s] (the issue's 10 s by default; shorter
+            for a short real log).
     """
     t = fault_s
     return (
@@ -276,8 +280,9 @@ def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0) -> tuple[Faul
                   inject=lambda log: encoder_gap(log, t, 0.5)),
         FaultCase("dead_foot", "left foot sensor silent for 2 s", "straight", t, 2.0,
                   inject=lambda log: dead_foot_sensor(log, _left(log), t, 2.0)),
-        FaultCase("vision_outage", "no visual pose for 10 s", "straight", outage_start_s, 10.0,
-                  inject=lambda log: vision_outage(log, outage_start_s, 10.0)),
+        FaultCase("vision_outage", f"no visual pose for {outage_s:g} s", "straight",
+                  outage_start_s, outage_s,
+                  inject=lambda log: vision_outage(log, outage_start_s, outage_s)),
         FaultCase("vision_never", "vision never comes", "straight", 0.0, math.inf,
                   inject=lambda log: vision_outage(log, 0.0, math.inf)),
         FaultCase("vision_too_late", "poses of 2 s arrive 1.5 s late (beyond the lag)",
@@ -302,6 +307,12 @@ def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0) -> tuple[Faul
 FAULT_CASES = fault_cases()
 """The suite on :data:`FAULT_LOG_DURATION_S` logs (``scripts/fault_table.py``)."""
 
+ICUB_FAULT_CASES = tuple(c for c in fault_cases(fault_s=7.0, outage_start_s=6.0, outage_s=4.0)
+                         if c.scenario == "straight")
+"""The suite on the real iCub ``walk_1m`` log (12 s; it walks from 5.8 s to 11.7 s): the
+cases that need no simulator, short faults from 7 s, a 4 s vision outage from 6 s. Run
+against the estimator's own fault-free run (``reference`` of :func:`run_fault_case`)."""
+
 
 @dataclass(frozen=True)
 class FaultOutcome:
@@ -312,7 +323,8 @@ class FaultOutcome:
         estimator: the estimator's name.
         keyframes: estimates produced; ``finite``: whether all were finite.
         expected_keyframes: encoder samples in the (faulted) input.
-        baseline_m, peak_m: position error before the fault (median) and its peak after [m].
+        baseline_m, peak_m: position error before the fault (median) and its peak after [m]
+            (from the truth, or from the fault-free run: :func:`run_fault_case`).
         recovery_s: from the fault's end until the error is back near the baseline [s].
         diagnostics: the cascade's counts of what it skipped or down-weighted.
     """
@@ -332,16 +344,31 @@ RECOVERY_TOLERANCE_M = 0.01
 """Back within 1 cm of the pre-fault median error counts as recovered."""
 
 
-def run_fault_case(case: FaultCase, base_log: SensorLog, estimator: str) -> FaultOutcome:
-    """Run ``estimator`` through ``case`` on ``base_log`` and measure the outcome."""
+def run_fault_case(case: FaultCase, base_log: SensorLog, estimator: str,
+                   reference: Trajectory | None = None) -> FaultOutcome:
+    """Run ``estimator`` through ``case`` on ``base_log`` and measure the outcome.
+
+    Args:
+        case: the fault.
+        base_log: the log before the fault (with truth unless ``reference`` is given).
+        estimator: a name of :data:`~graph_estimation.estimators.ESTIMATORS`.
+        reference: the same estimator's trajectory on ``base_log`` without the fault. When
+            given, the error measured is the distance of the faulted estimate from it, i.e.
+            what the fault cost, not the distance from the truth: on real logs the truth has
+            glitches of its own (the iCub Vicon jumps 6.5 cm for 0.2 s), which would
+            otherwise count as the fault's peak.
+    """
     from graph_estimation.estimators import run_estimator
 
     log = case.inject(base_log) if case.inject is not None else base_log
     stream = case.stream(base_log) if case.stream is not None else None
     trajectory = run_estimator(estimator, log, measurements=stream)
-    truth = log.truth
-    assert truth is not None and truth.base_position_m is not None
-    true_p = interpolate_vectors(truth.t_s, truth.base_position_m, trajectory.t_s)
+    if reference is None:
+        truth = log.truth
+        assert truth is not None and truth.base_position_m is not None
+        true_p = interpolate_vectors(truth.t_s, truth.base_position_m, trajectory.t_s)
+    else:
+        true_p = interpolate_vectors(reference.t_s, reference.base_position_m, trajectory.t_s)
     error = np.linalg.norm(trajectory.base_position_m - true_p, axis=1)
     finite = bool(np.isfinite(trajectory.base_position_m).all()
                   and np.isfinite(trajectory.base_rotation).all())

@@ -5,7 +5,13 @@ runs the EKF cascade (replay) and the fixed-lag smoother cascade on it, and prin
 case, estimator, keyframes produced / expected, finite, baseline and peak position error,
 recovery time after the fault, and what the cascade reported skipping.
 
+With ``--icub walk_1m.mat`` it runs ``ICUB_FAULT_CASES`` on the real iCub log instead (with
+synthetic delayed vision made from the Vicon pose, seed given). There the error is the
+distance from the same estimator's fault-free run (what the fault cost; the Vicon has a
+glitch of its own), so the baseline is 0 and ``none`` is 0 by construction.
+
     python scripts/fault_table.py [--seed 0] [--jobs 2] [--estimators ekf,smoother-online]
+                                  [--icub ../shared/datasets/icub/walk_1m.mat]
 """
 
 import argparse
@@ -13,21 +19,44 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 
 from graph_estimation import sim
-from graph_estimation.faults import FAULT_CASES, FAULT_LOG_DURATION_S, run_fault_case
+from graph_estimation.faults import (
+    FAULT_CASES,
+    FAULT_LOG_DURATION_S,
+    ICUB_FAULT_CASES,
+    run_fault_case,
+)
 
 _LOGS = {}
+_REFERENCES = {}
 
 
-def _base_log(scenario, seed):
-    if (scenario, seed) not in _LOGS:
-        _LOGS[(scenario, seed)] = sim.simulate(scenario, FAULT_LOG_DURATION_S, seed)
-    return _LOGS[(scenario, seed)]
+def _base_log(scenario, seed, icub):
+    if (scenario, seed, icub) not in _LOGS:
+        if icub:
+            from graph_estimation.icub import import_icub
+            from graph_estimation.synthetic_vision import with_synthetic_vision
+
+            _LOGS[(scenario, seed, icub)] = with_synthetic_vision(import_icub(icub), seed=seed)
+        else:
+            _LOGS[(scenario, seed, icub)] = sim.simulate(scenario, FAULT_LOG_DURATION_S, seed)
+    return _LOGS[(scenario, seed, icub)]
+
+
+def _reference(log, estimator, key):
+    from graph_estimation.estimators import run_estimator
+
+    if key not in _REFERENCES:
+        _REFERENCES[key] = run_estimator(estimator, log)
+    return _REFERENCES[key]
 
 
 def _run(args):
-    case_name, estimator, seed = args
-    case = next(c for c in FAULT_CASES if c.name == case_name)
-    return run_fault_case(case, _base_log(case.scenario, seed), estimator)
+    case_name, estimator, seed, icub = args
+    cases = ICUB_FAULT_CASES if icub else FAULT_CASES
+    case = next(c for c in cases if c.name == case_name)
+    log = _base_log(case.scenario, seed, icub)
+    reference = _reference(log, estimator, (estimator, seed, icub)) if icub else None
+    return run_fault_case(case, log, estimator, reference=reference)
 
 
 def main() -> None:
@@ -35,16 +64,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--estimators", default="ekf,smoother-online")
+    parser.add_argument("--icub", default=None, help="the iCub walk_1m.mat: run the iCub suite")
     args = parser.parse_args()
-    tasks = [(c.name, e, args.seed) for c in FAULT_CASES for e in args.estimators.split(",")]
+    cases = ICUB_FAULT_CASES if args.icub else FAULT_CASES
+    tasks = [(c.name, e, args.seed, args.icub) for c in cases
+             for e in args.estimators.split(",")]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         outcomes = list(pool.map(_run, tasks))
+    error = "dev." if args.icub else "error"
     print(f"{'case':16s} {'estimator':16s} {'keyframes':>11s} {'finite':>6s} "
-          f"{'base [cm]':>9s} {'peak [cm]':>9s} {'recovery [s]':>12s}  skipped / down-weighted")
+          f"{'base [cm]':>9s} {'peak ' + error + ' [cm]':>15s} {'recovery [s]':>12s}  "
+          f"skipped / down-weighted")
     for o in outcomes:
         recovery = ("-" if o.recovery_s is None else f"{o.recovery_s:.2f}")
         if o.recovery_s is None and math.isfinite(
-                next(c for c in FAULT_CASES if c.name == o.case).duration_s):
+                next(c for c in cases if c.name == o.case).duration_s):
             recovery = "never"
         notes = ", ".join(f"{k}={v}" for k, v in o.diagnostics.items()
                           if any(w in k for w in ("drop", "gate", "skip", "nonfinite", "old",
@@ -52,7 +86,7 @@ def main() -> None:
                                                   "reject", "outside", "unused", "ignored",
                                                   "late", "gap", "robust", "down")))
         print(f"{o.case:16s} {o.estimator:16s} {o.keyframes:5d}/{o.expected_keyframes:<5d} "
-              f"{str(o.finite):>6s} {100 * o.baseline_m:9.2f} {100 * o.peak_m:9.2f} "
+              f"{str(o.finite):>6s} {100 * o.baseline_m:9.2f} {100 * o.peak_m:15.2f} "
               f"{recovery:>12s}  {notes}")
 
 

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from graph_estimation import sim
-from graph_estimation.faults import fault_cases, run_fault_case
+from graph_estimation.faults import ICUB_FAULT_CASES, fault_cases, run_fault_case
 
 pytestmark = pytest.mark.slow
 
@@ -44,13 +44,16 @@ def outcomes(base_logs):
 @pytest.mark.parametrize("cascade", CASCADES)
 @pytest.mark.parametrize("case", list(CASES))
 def test_fault_outcome(outcomes, case, cascade):
-    outcome = outcomes[(case, cascade)]
+    _check(outcomes[(case, cascade)], PEAK_M[case], RECOVERY_S.get(case))
+
+
+def _check(outcome, peak_max_m, recovery_max_s):
     assert outcome.finite, "non-finite estimate"
     assert outcome.keyframes == outcome.expected_keyframes, "a keyframe without an estimate"
-    assert outcome.peak_m < PEAK_M[case], f"peak error {100 * outcome.peak_m:.1f} cm"
-    if case in RECOVERY_S:
+    assert outcome.peak_m < peak_max_m, f"peak error {100 * outcome.peak_m:.2f} cm"
+    if recovery_max_s is not None:
         assert outcome.recovery_s is not None, "never recovered"
-        assert outcome.recovery_s < RECOVERY_S[case]
+        assert outcome.recovery_s < recovery_max_s
 
 
 @pytest.mark.parametrize("cascade", CASCADES)
@@ -74,3 +77,39 @@ def test_cases_cover_the_issue_list():
                           "vision_too_late", "vision_jitter", "clock_offset", "vision_jump",
                           "slip", "false_contact", "push", "corrupt_stream"}
     assert all(math.isfinite(CASES[c].start_s) for c in CASES)
+
+
+# ---- the real iCub log ------------------------------------------------------------------------
+# Each case against the same estimator's fault-free run on walk_1m with synthetic delayed
+# vision (run_fault_case's ``reference``: the Vicon has a glitch of its own). Bounds on that
+# deviation [m] and recovery [s]: measured (scripts/fault_table.py --icub) with ~1.5-2x margin.
+ICUB_CASES = {c.name: c for c in ICUB_FAULT_CASES}
+ICUB_PEAK_M = {"none": 1e-9, "imu_gap": 0.06, "encoder_gap": 0.02, "dead_foot": 0.04,
+               "vision_outage": 0.04, "vision_never": 0.05, "vision_too_late": 0.03,
+               "vision_jitter": 0.02, "clock_offset": 0.05, "vision_jump": 0.10,
+               "false_contact": 0.01, "corrupt_stream": 0.01}
+ICUB_RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.0, "dead_foot": 1.0, "vision_outage": 1.0,
+                   "vision_too_late": 1.0, "vision_jump": 1.5, "corrupt_stream": 1.0}
+
+
+@pytest.fixture(scope="module")
+def icub_outcomes(icub_dir):
+    from graph_estimation.estimators import run_estimator
+    from graph_estimation.icub import import_icub
+    from graph_estimation.synthetic_vision import with_synthetic_vision
+
+    log = with_synthetic_vision(import_icub(icub_dir / "walk_1m.mat"), seed=0)
+    references = {cascade: run_estimator(cascade, log) for cascade in CASCADES}
+    return {(case, cascade): run_fault_case(ICUB_CASES[case], log, cascade,
+                                            reference=references[cascade])
+            for case in ICUB_CASES for cascade in CASCADES}
+
+
+def test_icub_cases_are_the_simulator_free_ones():
+    assert set(ICUB_CASES) == set(CASES) - {"slip", "push"}
+
+
+@pytest.mark.parametrize("cascade", CASCADES)
+@pytest.mark.parametrize("case", list(ICUB_CASES))
+def test_icub_fault_outcome(icub_outcomes, case, cascade):
+    _check(icub_outcomes[(case, cascade)], ICUB_PEAK_M[case], ICUB_RECOVERY_S.get(case))
