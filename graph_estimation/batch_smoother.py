@@ -19,13 +19,13 @@ smooths the CoM: with the filtered ``x_{k|k}, P_{k|k}``, the prediction
     x_{k|N} = x_{k|k} + C_k (x_{k+1|N} - x_{k+1|k})
     P_{k|N} = P_{k|k} + C_k (P_{k+1|N} - P_{k+1|k}) C_kᵀ
 
-(the prediction is recomputed with the CoM EKF's own ``transition``/``predict`` from the
-previous filtered state; the measurement updates between are the EKF's.)
+(the prediction and ``F`` are those of the forward pass, kept by the EKF as it predicts;
+the measurement updates between are the EKF's.) Stage 2 reuses the forward kinematics
+stage 1 computed for each keyframe.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import logging
 import time
@@ -37,6 +37,7 @@ import numpy as np
 
 from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
+from graph_estimation.com_ekf import ComEkf, ComInputs
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig
 from graph_estimation.contacts import ContactDetector, standing_gyro_bias
@@ -45,7 +46,7 @@ from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, Init
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
 from graph_estimation.replay import initial_state
-from graph_estimation.robot import RobotModel
+from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
 from graph_estimation.trajectory import Trajectory
@@ -67,12 +68,15 @@ class BatchResult:
         bases: one :class:`BaseEstimate` per encoder sample, with the batch marginal
             covariance of its keyframe.
         info: iterations, initial and final error, timings [s], counts.
+        kinematics: the forward-kinematics pass of each encoder sample that opened a
+            keyframe (None for a merged one), for stage 2 to reuse.
     """
 
     times_s: np.ndarray
     values: gtsam.Values
     bases: list[BaseEstimate]
     info: dict[str, object]
+    kinematics: list[Kinematics | None] = dataclasses.field(default_factory=list)
 
 
 @dataclass
@@ -83,6 +87,7 @@ class _Built:
     foot_keys: list[dict[str, int]]
     sample_times_s: list[float]
     sample_keyframes: list[int]
+    kinematics: list[Kinematics | None]
     counts: dict[str, int]
 
 
@@ -124,6 +129,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
               "vision_used": 0, "vision_outside_window": 0}
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
+    sample_kinematics: list[Kinematics | None] = []
     detector = StandingDetector(config.rigid_body_ekf)
     detector_bias = _detector_gyro_bias(log, config, gyro_bias, params)
     for m in arrival_order(log):
@@ -139,9 +145,11 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             if times and m.t_s - times[-1] < params.min_keyframe_interval_s:
                 counts["keyframes_merged"] += 1  # see SmootherParams
                 sample_keyframes.append(len(times) - 1)
+                sample_kinematics.append(None)
                 continue
             sample_keyframes.append(len(times))
             kin = stage2.kinematics(m.position_rad)
+            sample_kinematics.append(kin)
             contact = stage2.contacts.decide(m.t_s)
             standing = detector.update(m.t_s, len(contact.stance_feet), len(contact.in_contact))
             stance = anchoring_feet(contact, standing, params.walking_anchor)
@@ -176,7 +184,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             batch.merge(graph.vision_factor(float(t_capture), poses[i], cov, -np.inf,
                                             world_T_base))
             counts["vision_used"] += 1
-    return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes, counts)
+    return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
+                  sample_kinematics, counts)
 
 
 def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: np.ndarray,
@@ -415,7 +424,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
               "build %.2f s, optimise %.2f s, marginals %.2f s", len(bases),
               built.batch.graph.size(), info["iterations"], info["initial_error"],
               info["final_error"], t_build, t_opt, t_marg)
-    return BatchResult(np.array(built.sample_times_s), result, bases, info)
+    return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics)
 
 
 @dataclass
@@ -454,9 +463,34 @@ def rts_smooth_com(steps: Sequence[_ComStep]) -> list[ComEstimate]:
     return out
 
 
+class _RecordingComEkf(ComEkf):
+    """The CoM EKF, keeping each prediction's ``x_{k+1|k}``, ``P_{k+1|k}`` and ``F_{k+1}``.
+
+    ``F`` is the transition Jacobian at the filtered state the prediction starts from; a
+    step of zero length predicts nothing (``F = I``). Read and cleared by :func:`com_pass`.
+    """
+
+    predicted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def like(cls, ekf: ComEkf) -> _RecordingComEkf:
+        """A recording EKF in the state of ``ekf``."""
+        return cls(ekf.mass_kg, ekf.params, ekf.x, ekf.P, ekf.gravity_m_s2)
+
+    def predict(self, u: ComInputs, dt_s: float) -> None:
+        """:meth:`ComEkf.predict`, recording the prediction."""
+        transition = self.transition(u, dt_s)[1] if dt_s > 0.0 else np.eye(self.x.size)
+        super().predict(u, dt_s)
+        self.predicted = (self.x.copy(), self.P.copy(), transition)
+
+
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
-             robot: RobotModel, smooth: bool = True) -> list[ComEstimate | None]:
+             robot: RobotModel, smooth: bool = True,
+             kinematics: Sequence[Kinematics | None] = ()) -> list[ComEstimate | None]:
     """Stage 2 forward over the smoothed base (and RTS backward when ``smooth``).
+
+    The RTS pass takes each step's prediction from the forward EKF itself
+    (:class:`_RecordingComEkf`), so the forward pass predicts once per step.
 
     Args:
         log: the log.
@@ -464,6 +498,8 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
         config: configuration.
         robot: the robot model.
         smooth: run the backward pass.
+        kinematics: the forward kinematics of each encoder sample when already computed
+            (:attr:`BatchResult.kinematics`; None entries and missing ones are computed).
 
     Returns:
         One CoM estimate per keyframe.
@@ -479,17 +515,15 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
         elif isinstance(m, EncoderSample):
             if k >= len(bases):
                 break
+            kin = kinematics[k] if k < len(kinematics) else None
+            step = _ComStep(stage2.update(bases[k], m.position_rad, kinematics=kin))
             ekf = stage2.ekf
-            before = None if ekf is None else (ekf.x.copy(), ekf.P.copy())
-            com = stage2.update(bases[k], m.position_rad)
-            step = _ComStep(com)
-            if before is not None and stage2.last_inputs is not None and stage2.ekf is not None:
-                probe = copy.copy(stage2.ekf)
-                probe.x, probe.P = before[0].copy(), before[1].copy()
-                dt = bases[k].t_s - bases[k - 1].t_s
-                _, step.transition, _ = probe.transition(stage2.last_inputs, dt)
-                probe.predict(stage2.last_inputs, dt)
-                step.predicted_x, step.predicted_p = probe.x.copy(), probe.P.copy()
+            if isinstance(ekf, _RecordingComEkf):
+                if ekf.predicted is not None:
+                    step.predicted_x, step.predicted_p, step.transition = ekf.predicted
+                    ekf.predicted = None
+            elif ekf is not None and smooth:
+                stage2.ekf = _RecordingComEkf.like(ekf)
             steps.append(step)
             k += 1
     result: list[ComEstimate | None] = list(rts_smooth_com(steps) if smooth
@@ -524,7 +558,8 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
     t_stage1 = time.perf_counter() - tic
     coms: list[ComEstimate | None] = [None] * len(result.bases)
     if run_com:
-        coms = com_pass(log, result.bases, config, robot, smooth=smooth_com)
+        coms = com_pass(log, result.bases, config, robot, smooth=smooth_com,
+                        kinematics=result.kinematics)
     t_stage2 = time.perf_counter() - tic - t_stage1
     info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
             "com_smoothed": bool(run_com and smooth_com),

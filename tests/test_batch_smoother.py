@@ -15,11 +15,15 @@ from smoother_scenarios import (
 from factors.keys import B, V, X
 from graph_estimation.batch_smoother import (
     _ComStep,
+    _RecordingComEkf,
+    com_pass,
     elimination_order,
     joint_marginals,
     optimise,
     rts_smooth_com,
 )
+from graph_estimation.com_ekf import ComEkf, ComInputs
+from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.estimator import ComEstimate
 from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
 
@@ -150,3 +154,41 @@ def test_joint_marginals_equal_gtsams_for_every_keyframe() -> None:
             want = marginals.jointMarginalCovariance(list(groups[k])).fullMatrix()
             np.testing.assert_allclose(got[k], want, rtol=MARGINAL_RTOL,
                                        atol=MARGINAL_RTOL * np.abs(want).max())
+
+
+def test_recording_ekf_keeps_the_prediction_the_plain_ekf_makes() -> None:
+    rng = np.random.default_rng(SEED)
+    u = ComInputs(zmp_m=np.array([0.02, -0.01, 0.0]), normal_force_n=900.0,
+                  angular_accel_xy_rad_s2=np.array([0.3, -0.2]),
+                  inertia_xy_kg_m2=np.array([8.0, 7.0]), zmp_covariance_m2=np.eye(3) * 1e-4)
+    x0 = np.concatenate([[0.05, 0.0, 0.9], rng.normal(size=3) * 0.1, rng.normal(size=3)])
+    plain = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
+    recording = _RecordingComEkf.like(plain)
+    _, transition, _ = plain.transition(u, 0.01)
+    plain.predict(u, 0.01)
+    recording.predict(u, 0.01)
+    assert recording.predicted is not None
+    predicted_x, predicted_p, recorded_transition = recording.predicted
+    np.testing.assert_array_equal(predicted_x, plain.x)
+    np.testing.assert_array_equal(predicted_p, plain.P)
+    np.testing.assert_array_equal(recorded_transition, transition)
+    recording.predict(u, 0.0)  # a merged sample: nothing moves
+    assert recording.predicted is not None
+    np.testing.assert_array_equal(recording.predicted[0], plain.x)
+    np.testing.assert_array_equal(recording.predicted[2], np.eye(9))
+
+
+def test_com_pass_with_the_batch_kinematics_is_the_same_as_without(talos) -> None:
+    from graph_estimation.batch_smoother import smooth_base
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.5, imu_rate_hz=500.0)
+    config = CascadeConfig()
+    result = smooth_base(log, config, robot=talos)
+    assert sum(kin is not None for kin in result.kinematics) == len(result.bases)
+    reused = com_pass(log, result.bases, config, talos, kinematics=result.kinematics)
+    fresh = com_pass(log, result.bases, config, talos)
+    for a, b in zip(reused, fresh, strict=True):
+        assert a is not None and b is not None
+        np.testing.assert_array_equal(a.position_m, b.position_m)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
