@@ -232,7 +232,7 @@ class EkfCascade(OnlineCascade):
                 self._stance_open = True
             else:
                 self.ekf.update_kinematics(z, cov)
-        base = dataclasses.replace(self.ekf.base_estimate(), t_s=sample.t_s)
+        base = self.ekf.base_estimate(sample.t_s)
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
             else None
         return Estimate(base, com)

@@ -376,6 +376,8 @@ class RigidBodyEkf:
         self._q_diag[BA] = n.accel_bias_random_walk_m_s3_sqrt_hz ** 2
         self._var_g = n.gyro_noise_density_rad_s_sqrt_hz ** 2
         self._var_a = n.accel_noise_density_m_s2_sqrt_hz ** 2
+        self._kin_jacobian = np.zeros((6, 12))
+        self._kin_jacobian[:3, 6:9] = _I3
         self._kin_floor = np.zeros((6, 6))
         self._kin_floor[:3, :3] = _I3 * p.kinematic_rotation_floor_rad ** 2
         self._kin_floor[3:, 3:] = _I3 * p.kinematic_position_floor_m ** 2
@@ -383,6 +385,9 @@ class RigidBodyEkf:
         self._vision_cov[:3, :3] = _I3 * n.vision_rotation_noise_rad ** 2
         self._vision_cov[3:, 3:] = _I3 * n.vision_position_noise_m ** 2
         self._eye = np.eye(dim)
+        self._convention = np.zeros((15, dim))  # the reordering of convention_jacobian
+        self._convention[0:3, TH] = self._convention[3:6, R] = _I3
+        self._convention[9:12, BA] = self._convention[12:15, BG] = _I3
         self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
         self._p_skew = skew(self._b_p_i)
         self._p_skew_b_R_i = self._p_skew @ self._b_R_i
@@ -704,34 +709,41 @@ class RigidBodyEkf:
         ``y = [Log((R̂ᵀ R̂_s)ᵀ z_R); z_p - R̂ᵀ (r̂_s - r̂)]`` and ``y(x̂ ⊕ δx) ≈ y - H δx``
         (module docstring).
         """
+        y, Hc = self._kinematics_model(base_T_foot)
+        H = np.zeros((6, self.dim))
+        H[:, _KIN_COLS] = Hc
+        return y, H
+
+    def _kinematics_model(self, base_T_foot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`kinematics_model` with ``H`` on the columns it touches, ``_KIN_COLS``."""
         x = self.x
         rot, rot_s = x.world_R_base, x.world_R_foot
-        pred_rot = rot.T @ rot_s
-        pred_pos = rot.T @ (x.world_p_foot - x.world_p_base)
+        rot_t = rot.T
+        pred_rot = rot_t @ rot_s
+        pred_pos = rot_t @ (x.world_p_foot - x.world_p_base)
         y = np.empty(6)
         y[:3] = _log_rot(pred_rot.T @ base_T_foot[:3, :3])
         y[3:] = base_T_foot[:3, 3] - pred_pos
-        H = np.zeros((6, self.dim))
-        H[:3, TH] = -pred_rot.T
-        H[:3, THS] = _I3
-        H[3:, TH] = skew(pred_pos)
-        H[3:, R] = -rot.T
-        H[3:, RS] = rot.T
-        return y, H
+        Hc = self._kin_jacobian.copy()  # [δθ, δr, δθ_s, δr_s]; H[:3, THS] = I set once
+        Hc[:3, 0:3] = -pred_rot.T
+        Hc[3:, 0:3] = skew(pred_pos)
+        Hc[3:, 3:6] = -rot_t
+        Hc[3:, 9:12] = rot_t
+        return y, Hc
 
     def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
-        y, H = self.kinematics_model(z)
-        return self._joseph("kinematics", y, H, cov, gate=math.inf, cols=_KIN_COLS)
+        y, Hc = self._kinematics_model(z)
+        return self._joseph("kinematics", y, Hc, cov, gate=math.inf, cols=_KIN_COLS)
 
-    def _joseph(self, kind: str, y: np.ndarray, H: np.ndarray, cov: np.ndarray,
-                gate: float, cols: slice = slice(0, ALIGNED_DIM)) -> UpdateResult:
+    def _joseph(self, kind: str, y: np.ndarray, Hc: np.ndarray, cov: np.ndarray,
+                gate: float, cols: slice) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``.
 
-        ``H`` is zero outside the columns ``cols``, so the products are formed on them:
+        ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``, so the products
+        are formed on them:
         ``(I-KH) P = P - K (P Hᵀ)ᵀ = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ`` (the same
         Joseph form, without 21x21x21 products).
         """
-        Hc = H[:, cols]
         PHt = self.P[:, cols] @ Hc.T
         S = Hc @ PHt[cols] + cov
         S = 0.5 * (S + S.T)
@@ -920,7 +932,7 @@ class RigidBodyEkf:
             self.P[R, R] += _I3 * pos_var
             self.P[V, V] += _I3 * pos_var
             gate = math.inf
-        result = self._joseph("vision", y, H, noise, gate=gate, cols=cols)
+        result = self._joseph("vision", y, H[:, cols], noise, gate=gate, cols=cols)
         self._vision_rejections = 0 if result.accepted else self._vision_rejections + 1
         return result
 
@@ -1124,17 +1136,17 @@ class RigidBodyEkf:
         """
         x = self.x
         rot = x.world_R_base
-        T = np.zeros((15, self.dim))
-        T[0:3, TH] = _I3
-        T[3:6, R] = _I3
+        T = self._convention.copy()
         T[6:9, V] = rot
         T[6:9, TH] = -rot @ skew(x.body_velocity_m_s)
-        T[9:12, BA] = _I3
-        T[12:15, BG] = _I3
         return T
 
-    def base_estimate(self) -> BaseEstimate:
-        """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`."""
+    def base_estimate(self, t_s: float | None = None) -> BaseEstimate:
+        """The current state as a :class:`~graph_estimation.estimator.BaseEstimate`.
+
+        Args:
+            t_s: the time to stamp it with (default: the state's, the latest IMU sample).
+        """
         self._flush_covariance()
         x = self.x
         pose = _EYE4.copy()
@@ -1146,5 +1158,6 @@ class RigidBodyEkf:
             foot[:3, :3] = x.world_R_foot
             foot[:3, 3] = x.world_p_foot
             feet[x.support_foot] = foot
-        return BaseEstimate(x.t_s, pose, x.world_v_base.copy(), x.accel_bias_m_s2.copy(),
-                            x.gyro_bias_rad_s.copy(), self.base_covariance(), feet)
+        return BaseEstimate(x.t_s if t_s is None else t_s, pose, x.world_v_base.copy(),
+                            x.accel_bias_m_s2.copy(), x.gyro_bias_rad_s.copy(),
+                            self.base_covariance(), feet)
