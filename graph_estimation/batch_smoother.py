@@ -231,11 +231,11 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         lm.setMaxIterations(params.offline_max_iterations)
         lm.setRelativeErrorTol(params.offline_relative_error_tol)
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
-    initial_error = graph.error(values)
+    initial_error = optimizer.error()  # the optimiser's state holds it (no second pass)
     result = optimizer.optimize()
     return result, {"iterations": int(optimizer.iterations()),
                     "initial_error": float(initial_error),
-                    "final_error": float(graph.error(result))}
+                    "final_error": float(optimizer.error())}
 
 
 def elimination_order(keyframes: int, foot_keys: Sequence[Mapping[str, int]],

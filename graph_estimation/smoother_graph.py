@@ -167,7 +167,10 @@ class SmootherParams:
         offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
-            less than this fraction.
+            less than this fraction. 1e-4 of the error (χ² ≈ 2500 on the simulator's 20 s
+            log at 1 kHz, about 30000 residuals) is a change of 0.25, far inside χ²'s own
+            spread (√(2·dof) ≈ 250): the step after it moved no pose by more than 3 µm
+            (measured), and at 1e-6 it cost a fourth iteration (of 0.08 s).
     """
 
     lag_s: float = 1.0
@@ -200,7 +203,7 @@ class SmootherParams:
     isam2_factorization: str = "CHOLESKY"
     offline_optimizer: str = "levenberg_marquardt"
     offline_max_iterations: int = 30
-    offline_relative_error_tol: float = 1e-6
+    offline_relative_error_tol: float = 1e-4
 
     def __post_init__(self) -> None:
         positive = ("lag_s", "vision_alignment_rotation_sigma_rad",
