@@ -140,6 +140,7 @@ class StandingDetector:
         self._after_s = params.standing_after_s
         self._rate = np.zeros(3)
         self._last_t_s: float | None = None
+        self._alpha_for_dt = (-1.0, 0.0)  # the gain of the last sampling interval
         self._still_since_s: float | None = None
         self._all_down_since_s: float | None = None
         self._first = True
@@ -148,8 +149,10 @@ class StandingDetector:
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray, gyro_bias_rad_s: np.ndarray) -> None:
         """Low-pass one gyro sample [rad/s] (IMU frame) minus the current bias estimate."""
         if self._last_t_s is not None:
-            alpha = 1.0 - math.exp(-max(t_s - self._last_t_s, 0.0) / self._tau_s)
-            self._rate += alpha * (gyro_rad_s - gyro_bias_rad_s - self._rate)
+            dt = max(t_s - self._last_t_s, 0.0)
+            if dt != self._alpha_for_dt[0]:  # the IMU rate is fixed: once per interval
+                self._alpha_for_dt = (dt, 1.0 - math.exp(-dt / self._tau_s))
+            self._rate += self._alpha_for_dt[1] * (gyro_rad_s - gyro_bias_rad_s - self._rate)
         self._last_t_s = t_s
 
     def update(self, t_s: float, feet_down: int, feet: int) -> bool:

@@ -51,7 +51,7 @@ import factors
 from factors.keys import B, V, X, foot_key
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
-from graph_estimation.rotations import skew, yaw_of
+from graph_estimation.rotations import yaw_of
 
 _log = logging.getLogger(__name__)
 
@@ -336,8 +336,8 @@ class KeyframeGraph:
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self.base_R_imu = base_T_imu[:3, :3].copy()
         self.base_p_imu = base_T_imu[:3, 3].copy()
-        self._imu_R_base = self.base_R_imu.T.copy()
-        self._skew_lever = skew(self.base_p_imu)
+        # The lever arm in the IMU frame, r_s = b_R_sᵀ r, as floats (add_imu, per sample).
+        self._lever_imu = (self.base_R_imu.T @ self.base_p_imu).tolist()
         # The lever arm is removed here (add_imu), GTSAM only rotates the samples.
         rotation_only = np.eye(4)
         rotation_only[:3, :3] = self.base_R_imu
@@ -356,7 +356,7 @@ class KeyframeGraph:
                                     else np.asarray(base_T_vision_frame, dtype=float))
         self.k = -1
         self._t_integrated: float | None = None
-        self._gyro_bias = np.zeros(3)
+        self._gyro_bias = [0.0, 0.0, 0.0]
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self._keyframes: list[_Keyframe] = []
         self._keyframe_times: list[float] = []
@@ -405,7 +405,7 @@ class KeyframeGraph:
         self.k = 0
         self._t_integrated = t_s
         self._pim.resetIntegrationAndSetBias(bias)
-        self._gyro_bias = np.asarray(bias.gyroscope())
+        self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float).tolist()
         self._remember(0, t_s, pose[:3, :3], velocity, bias)
         self._add_feet(batch, 0, t_s, feet or {}, gtsam.Pose3(pose), {})
         return batch
@@ -421,7 +421,13 @@ class KeyframeGraph:
 
         (GTSAM's own ``body_P_sensor`` removes only the centripetal term.) ``ω̇`` is the
         low-pass derivative of the gyro (stage 2's differentiator), or zero when not given.
-        Samples before :meth:`start` only set the held value.
+        Samples before :meth:`start` only set the held value. It is evaluated in the IMU
+        frame, with ``ω_s = ω_m - b̂_g``, ``r_s = b_R_sᵀ r`` and ``b_R_sᵀ [r]× b_R_s = [r_s]×``::
+
+            f_base = f_imu - (ω_s (ω_s·r_s) - r_s |ω_s|² + ω̇_s × r_s)
+
+        on Python floats (this runs at the IMU rate; 3-vector numpy products cost more
+        than the arithmetic).
 
         Args:
             t_s: sample time [s].
@@ -435,16 +441,20 @@ class KeyframeGraph:
                 self._pim.integrateMeasurement(self._last_imu[1], self._last_imu[0], dt)
                 self._t_integrated = t_s
         gyro = np.asarray(gyro_rad_s, dtype=float)
-        force = np.asarray(specific_force_m_s2, dtype=float)
-        # ω × (ω × r) = ω (ω·r) - r |ω|²,  ω̇ × r = -[r]× ω̇ (3-vectors: plain products are
-        # ~10x faster than np.cross here, which runs at the IMU rate).
-        omega = self.base_R_imu @ (gyro - self._gyro_bias)
-        lever = self.base_p_imu
-        lever_accel = omega * float(omega @ lever) - lever * float(omega @ omega)
+        mx, my, mz = gyro.tolist()
+        bx, by, bz = self._gyro_bias
+        wx, wy, wz = mx - bx, my - by, mz - bz
+        rx, ry, rz = self._lever_imu
+        w_r = wx * rx + wy * ry + wz * rz
+        w_w = wx * wx + wy * wy + wz * wz
+        ax, ay, az = wx * w_r - rx * w_w, wy * w_r - ry * w_w, wz * w_r - rz * w_w
         if angular_accel_imu_rad_s2 is not None:
-            omega_dot = self.base_R_imu @ np.asarray(angular_accel_imu_rad_s2, dtype=float)
-            lever_accel = lever_accel - self._skew_lever @ omega_dot
-        self._last_imu = (gyro, force - self._imu_R_base @ lever_accel)
+            dx, dy, dz = np.asarray(angular_accel_imu_rad_s2, dtype=float).tolist()
+            ax += dy * rz - dz * ry
+            ay += dz * rx - dx * rz
+            az += dx * ry - dy * rx
+        fx, fy, fz = np.asarray(specific_force_m_s2, dtype=float).tolist()
+        self._last_imu = (gyro, np.array([fx - ax, fy - ay, fz - az]))
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,
@@ -501,7 +511,7 @@ class KeyframeGraph:
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
         self._pim.resetIntegrationAndSetBias(previous.bias)
-        self._gyro_bias = np.asarray(previous.bias.gyroscope())
+        self._gyro_bias = np.asarray(previous.bias.gyroscope(), dtype=float).tolist()
         self.period_s = t_s - self._keyframe_times[-1]
         self._remember(j, t_s, pose.rotation().matrix(), velocity, previous.bias)
         return batch, NavEstimate(pose, velocity, previous.bias)

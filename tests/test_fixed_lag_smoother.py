@@ -179,3 +179,26 @@ def test_a_sample_right_after_a_keyframe_opens_none(scenario) -> None:
     assert smoother.diagnostics["keyframes_merged"] == 1
     assert merged.t_s == pytest.approx(newest.t_s + 4e-4)
     np.testing.assert_array_equal(merged.world_T_base, newest.world_T_base)
+
+
+def test_imu_specific_force_is_moved_to_the_base_origin() -> None:
+    """``f_base = f - b_R_sᵀ (ω̇_b × r + ω_b × (ω_b × r))`` with ``ω_b = b_R_s (ω_m - b̂_g)``."""
+    from graph_estimation.smoother_graph import KeyframeGraph
+
+    rng = np.random.default_rng(SEED)
+    graph = KeyframeGraph(SmootherParams(), noise_params(), BASE_T_IMU, FEET)
+    bias = rng.normal(size=3) * 0.01
+    graph.start(0.0, np.eye(4), np.zeros(3), gtsam.imuBias.ConstantBias(np.zeros(3), bias))
+    r_bs, lever = BASE_T_IMU[:3, :3], BASE_T_IMU[:3, 3]
+    for _ in range(3):
+        gyro, force, omega_dot = rng.normal(size=3), rng.normal(size=3) * 5, rng.normal(size=3)
+        graph.add_imu(0.001, gyro, force, omega_dot)
+        omega_b = r_bs @ (gyro - bias)
+        want = force - r_bs.T @ (np.cross(r_bs @ omega_dot, lever)
+                                 + np.cross(omega_b, np.cross(omega_b, lever)))
+        held_gyro, held_force = graph._last_imu
+        np.testing.assert_array_equal(held_gyro, gyro)
+        np.testing.assert_allclose(held_force, want, rtol=1e-12, atol=1e-12)
+        graph.add_imu(0.001, gyro, force)  # no ω̇: the centripetal term alone
+        want = force - r_bs.T @ np.cross(omega_b, np.cross(omega_b, lever))
+        np.testing.assert_allclose(graph._last_imu[1], want, rtol=1e-12, atol=1e-12)
