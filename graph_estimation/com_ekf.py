@@ -104,17 +104,17 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    _, jx, ju = _com_model(x, u, mass_kg, min_height_m, G0_M_S2, True)
-    assert jx is not None and ju is not None
-    return jx, ju
+    _, jac = _com_model(x, u, mass_kg, min_height_m, G0_M_S2, True)
+    assert jac is not None
+    return jac[:, :STATE_DIM], jac[:, STATE_DIM:]
 
 
 def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: float,
-               gravity_m_s2: float, jacobians: bool
-               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """``c̈`` and, when asked, its Jacobians (:func:`com_acceleration_jacobians`).
+               gravity_m_s2: float, jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """``c̈`` and, when asked, its Jacobians side by side: ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15).
 
-    One pass over Python floats: the filter needs both at every step.
+    See :func:`com_acceleration_jacobians`. One pass over Python
+    floats: the filter needs both at every step.
     """
     cx, cy, cz, _, _, _, fx, fy, fz = np.asarray(x, dtype=float).tolist()
     px, py, pz = u.zmp_m.tolist()
@@ -129,18 +129,18 @@ def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: flo
                       (cy - py) * k + ix * wx / mh + fy / m,
                       (f_n + fz) / m - gravity_m_s2])
     if not jacobians:
-        return accel, None, None
+        return accel, None
     clamped = raw_height < min_height_m
     dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
     dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
     inv_m = 1.0 / m
-    jx = np.array([[k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0],
-                   [0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0],
-                   [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m]])
-    ju = np.array([[-k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh],
-                   [0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0],
-                   [0.0, 0.0, 0.0, inv_m, 0.0, 0.0]])
-    return accel, jx, ju
+    jac = np.array([[k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0,
+                     -k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh],
+                    [0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0,
+                     0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0],
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m,
+                     0.0, 0.0, 0.0, inv_m, 0.0, 0.0]])
+    return accel, jac
 
 
 class ComEkf:
@@ -178,14 +178,15 @@ class ComEkf:
         self._input_cov = self._input_var
         self._cached_dt_s = -1.0
         self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] = (
-            np.zeros((STATE_DIM, 3)), self._eye9, np.zeros((STATE_DIM, STATE_DIM)))
+            np.zeros((STATE_DIM, 3)), np.zeros((STATE_DIM, STATE_DIM + 6)),
+            np.zeros((STATE_DIM, STATE_DIM)))
 
-    def _model(self, u: ComInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``c̈``, ``∂c̈/∂x`` and ``∂c̈/∂u`` at the current state."""
-        a, jx, ju = _com_model(self.x, u, self.mass_kg, self.params.min_com_height_m,
-                               self.gravity_m_s2, True)
-        assert jx is not None and ju is not None
-        return a, jx, ju
+    def _model(self, u: ComInputs) -> tuple[np.ndarray, np.ndarray]:
+        """``c̈`` and ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) at the current state."""
+        a, jac = _com_model(self.x, u, self.mass_kg, self.params.min_com_height_m,
+                            self.gravity_m_s2, True)
+        assert jac is not None
+        return a, jac
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
@@ -207,22 +208,26 @@ class ComEkf:
 
             F = [[I, Δt I, 0], [0, I, 0], [0, 0, I]] + Γ A,    G = Γ B
         """
-        a, jx, ju = self._model(u)
+        x_next, fg = self._transition(u, dt_s)
+        return x_next, fg[:, :STATE_DIM], fg[:, STATE_DIM:]
+
+    def _transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`transition` with ``[F | G]`` (9, 15) side by side.
+
+        ``Γ [A | B]`` without the product: ``Γ`` has one non-zero per row.
+        """
+        a, jac = self._model(u)
         half_dt2 = 0.5 * dt_s * dt_s
         x_next = self.x.copy()
         x_next[:3] += self.x[3:6] * dt_s + half_dt2 * a
         x_next[3:6] += a * dt_s
-        f = self._step_constants(dt_s)[1].copy()
-        # Γ A and Γ B without the products: Γ has one non-zero per row.
-        f[:3] += half_dt2 * jx
-        f[3:6] += dt_s * jx
-        g = np.zeros((STATE_DIM, 6))
-        g[:3] = half_dt2 * ju
-        g[3:6] = dt_s * ju
-        return x_next, f, g
+        fg = self._step_constants(dt_s)[1].copy()
+        fg[:3] += half_dt2 * jac
+        fg[3:6] += dt_s * jac
+        return x_next, fg
 
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``Γ``, the constant part of ``F`` and ``Q`` for a step ``dt_s``.
+        """``Γ``, the constant part of ``[F | G]`` (9, 15) and ``Q`` for a step ``dt_s``.
 
         Cached: keyframes come at a fixed rate (a step differing from the cached one by no
         more than :data:`_STEP_TOLERANCE_S`, the rounding of time differences, reuses it).
@@ -231,7 +236,8 @@ class ComEkf:
             gamma = np.zeros((STATE_DIM, 3))
             gamma[:3] = _I3 * 0.5 * dt_s ** 2
             gamma[3:6] = _I3 * dt_s
-            f0 = self._eye9.copy()
+            f0 = np.zeros((STATE_DIM, STATE_DIM + 6))  # [F | G] without Γ [A | B]
+            f0[:, :STATE_DIM] = self._eye9
             f0[:3, 3:6] += _I3 * dt_s
             p = self.params
             q = np.zeros((STATE_DIM, STATE_DIM))
@@ -253,10 +259,14 @@ class ComEkf:
         """
         if dt_s <= 0.0:
             return
-        x_next, f, g = self.transition(u, dt_s)
+        x_next, fg = self._transition(u, dt_s)
         q = self._step_constants(dt_s)[2]
+        # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
+        joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
+        joint[:STATE_DIM, :STATE_DIM] = self.P
+        joint[STATE_DIM:, STATE_DIM:] = self.input_covariance(u)
         self.x = x_next
-        self.P = f @ self.P @ f.T + g @ self.input_covariance(u) @ g.T + q
+        self.P = fg @ joint @ fg.T + q
         self.P = 0.5 * (self.P + self.P.T)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
@@ -300,10 +310,11 @@ class ComEkf:
             cross_covariance: ``Σ_ca`` (3, 3).
             u: the inputs of the acceleration model.
         """
-        a, jx, ju = self._model(u)
+        a, jac = self._model(u)
+        ju = jac[:, STATE_DIM:]
         h = np.zeros((6, STATE_DIM))
         h[:3, :3] = _I3
-        h[3:] = jx
+        h[3:] = jac[:, :STATE_DIM]
         r = np.empty((6, 6))
         r[:3, :3] = com_covariance_m2
         r[:3, 3:] = cross_covariance
@@ -321,6 +332,7 @@ class ComEkf:
         The measurement noise is the given covariance plus the inputs' noise through
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
         """
-        a, jx, ju = self._model(u)
+        a, jac = self._model(u)
+        ju = jac[:, STATE_DIM:]
         r = np.asarray(covariance, dtype=float) + ju @ self.input_covariance(u) @ ju.T
-        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jx, r)
+        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jac[:, :STATE_DIM], r)

@@ -272,15 +272,18 @@ def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None
         (3,) [m]; the sole origin when ``f_z`` is below :data:`MIN_NORMAL_FORCE_N`.
     """
     w = np.asarray(wrench, dtype=float)
-    force, torque = w[:3], w[3:]
-    if sole_R_sensor is not None:
-        rot = np.asarray(sole_R_sensor, dtype=float)
-        force, torque = rot @ force, rot @ torque
-    if sole_p_sensor_m is not None:
-        torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
-    if force[2] < MIN_NORMAL_FORCE_N:
+    if sole_R_sensor is not None or sole_p_sensor_m is not None:
+        force, torque = w[:3], w[3:]
+        if sole_R_sensor is not None:
+            rot = np.asarray(sole_R_sensor, dtype=float)
+            force, torque = rot @ force, rot @ torque
+        if sole_p_sensor_m is not None:
+            torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
+        w = np.concatenate((force, torque))
+    _, _, fz, tx, ty, _ = w.tolist()  # floats: numpy's per-call overhead on 3-vectors
+    if fz < MIN_NORMAL_FORCE_N:
         return np.zeros(3)
-    return np.array([-torque[1] / force[2], torque[0] / force[2], 0.0])
+    return np.array([-ty / fz, tx / fz, 0.0])
 
 
 def cop_from_fsr(forces_n: npt.ArrayLike, positions_m: npt.ArrayLike) -> np.ndarray:
@@ -325,17 +328,22 @@ def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.nd
         ``(p, f_N)``: the ZMP in the world [m] (3,) and the vertical force [N]; with no
         foot loaded, the mean of the sole origins and 0 N.
     """
-    total = 0.0
-    weighted = np.zeros(3)
+    total = wx = wy = wz = 0.0  # on floats: numpy's per-call overhead on 3-vectors
     for pose, cop, force in zip(world_T_feet, sole_cops_m, sole_forces_n, strict=True):
-        fz = float(pose[2, :3] @ force)
+        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz) = (
+            np.asarray(pose, dtype=float)[:3].tolist())
+        cx, cy, cz = np.asarray(cop, dtype=float).tolist()
+        f0, f1, f2 = np.asarray(force, dtype=float).tolist()
+        fz = r20 * f0 + r21 * f1 + r22 * f2
         if fz < MIN_NORMAL_FORCE_N:
             continue
-        weighted += fz * (pose[:3, :3] @ cop + pose[:3, 3])
+        wx += fz * (r00 * cx + r01 * cy + r02 * cz + tx)
+        wy += fz * (r10 * cx + r11 * cy + r12 * cz + ty)
+        wz += fz * (r20 * cx + r21 * cy + r22 * cz + tz)
         total += fz
     if total <= 0.0:
         return np.mean([p[:3, 3] for p in world_T_feet], axis=0), 0.0
-    return weighted / total, total
+    return np.array([wx / total, wy / total, wz / total]), total
 
 
 class GyroDifferentiator:
