@@ -335,24 +335,28 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             start = free.pop() * slot
             parts.append(np.arange(start, start + dims[key]))
         f = np.concatenate(parts)
-        d = r.shape[0]
+        r_inv = np.linalg.inv(r)
+        block = r_inv @ r_inv.T
         if separator:
             sep = np.concatenate([where[key] for key in separator])
-            solved = np.linalg.solve(r, np.hstack([s, np.eye(d)]))
-            gain, r_inv = solved[:, :-d], solved[:, -d:]
+            gain = r_inv @ s
             cross = -(gain @ cov[sep])
             cov[f] = cross
             cov[:, f] = cross.T
-            cov[np.ix_(f, f)] = r_inv @ r_inv.T - cross[:, sep] @ gain.T
-        else:
-            r_inv = np.linalg.inv(r)
-            cov[np.ix_(f, f)] = r_inv @ r_inv.T
+            block -= cross[:, sep] @ gain.T
+        cov[f[:, None], f] = block
         where.update(zip(frontals, parts, strict=True))
-        for key in frontals:
+        for n, key in enumerate(frontals):
             g = wanted.get(key)
-            if g is not None:
+            if g is None:
+                continue
+            if tuple(frontals[n:n + len(groups[g])]) == tuple(groups[g]):
+                first = sum(dims[k] for k in frontals[:n])
+                size = sum(dims[k] for k in groups[g])
+                out[g] = block[first:first + size, first:first + size].copy()
+            else:
                 index = np.concatenate([where[k] for k in groups[g]])
-                out[g] = cov[np.ix_(index, index)]
+                out[g] = cov[index[:, None], index]
         for key in (*separator, *frontals):
             if last_use.get(key, -1) == i or (key not in last_use and key in where):
                 free.append(int(where.pop(key)[0]) // slot)
