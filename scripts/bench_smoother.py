@@ -6,9 +6,11 @@ of X, V, B, and stage 2 unless ``--stage1-only``), median / p99 / max, and the r
 factor (log duration / compute time). ``--imu-rate`` resamples the log's IMU (linear
 interpolation) to test a faster IMU at the same keyframe rate. Offline rows: the batch
 smoother's build / optimise / marginals times, stage 2 (forward + RTS), and the real-time
-factor of stage 1 alone and of the whole offline cascade. Each row runs in its own process;
-``peak RSS`` is that process' peak resident memory (the robot model and the log included),
-and for a long log the RSS is also sampled along the run to show that it stays bounded.
+factor of stage 1 alone and of the whole offline cascade, at the log's IMU rate and, with
+``--imu-rate``, at that rate (issue 5 asks 30x real time for a 20 s log at 1 kHz). Each row
+runs in its own process; ``peak RSS`` is that process' peak resident memory (the robot
+model and the log included), and for a long log the RSS is also sampled along the run to
+show that it stays bounded.
 
 Example::
 
@@ -79,18 +81,21 @@ def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision:
                / log.duration_s, "diagnostics": dict(cascade.diagnostics)})
 
 
-def _offline(path: str, use_vision: bool, queue: mp.Queue) -> None:
+def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, queue: mp.Queue) -> None:
     from graph_estimation.log_io import load_log
     from graph_estimation.robot import RobotModel
     from graph_estimation.smoother_cascade import smooth_offline
 
     log = load_log(path)
+    if imu_rate_hz:
+        log = resample_imu(log, imu_rate_hz)
     robot = RobotModel.from_source(log.metadata.robot)
     tic = time.perf_counter()
     traj = smooth_offline(log, use_vision=use_vision, robot=robot)
     total = time.perf_counter() - tic
     queue.put({"info": dict(traj.info), "total_s": total, "duration_s": log.duration_s,
-               "peak_mb": _peak_mb(), "keyframes": len(traj)})
+               "peak_mb": _peak_mb(), "keyframes": len(traj),
+               "imu_hz": (log.imu.t_s.size - 1) / log.duration_s})
 
 
 def _run(target, *args):
@@ -134,17 +139,22 @@ def main() -> None:
               f"{r['duration_s'] / r['total_s']:6.1f} {r['peak_mb']:11.0f}")
         if args.long is not None and path == str(args.long):
             long_rss = r["rss"]
-    r = _run(_offline, str(args.log), vision)
-    info = r["info"]
-    stage1 = info["stage1_s"]
-    print(f"{'offline ' + args.log.stem + ' (whole)':34s} {r['duration_s']:6.0f} {'':6s} "
-          f"{r['keyframes']:6d} {'':9s} {'':7s} {'':7s} {r['duration_s'] / r['total_s']:6.1f} "
-          f"{r['peak_mb']:11.0f}")
-    print(f"{'offline ' + args.log.stem + ' (stage 1)':34s} {r['duration_s']:6.0f} {'':6s} "
-          f"{r['keyframes']:6d} {'':9s} {'':7s} {'':7s} {r['duration_s'] / stage1:6.1f}")
-    print(f"\noffline split: build {info['build_s']:.2f} s, optimise {info['optimise_s']:.2f} s "
-          f"({info['iterations']} {info['optimizer']} iterations), marginals "
-          f"{info['marginals_s']:.2f} s, stage 2 forward + RTS {info['stage2_s']:.2f} s")
+    splits = []
+    for rate in (None, args.imu_rate) if args.imu_rate else (None,):
+        r = _run(_offline, str(args.log), rate, vision)
+        info = r["info"]
+        stage1 = info["stage1_s"]
+        print(f"{'offline ' + args.log.stem + ' (whole)':34s} {r['duration_s']:6.0f} "
+              f"{r['imu_hz']:6.0f} {r['keyframes']:6d} {'':9s} {'':7s} {'':7s} "
+              f"{r['duration_s'] / r['total_s']:6.1f} {r['peak_mb']:11.0f}")
+        print(f"{'offline ' + args.log.stem + ' (stage 1)':34s} {r['duration_s']:6.0f} "
+              f"{r['imu_hz']:6.0f} {r['keyframes']:6d} {'':9s} {'':7s} {'':7s} "
+              f"{r['duration_s'] / stage1:6.1f}")
+        splits.append(f"offline split at {r['imu_hz']:.0f} Hz IMU: build {info['build_s']:.2f} s, "
+                      f"optimise {info['optimise_s']:.2f} s ({info['iterations']} "
+                      f"{info['optimizer']} iterations), marginals {info['marginals_s']:.2f} s, "
+                      f"stage 2 forward + RTS {info['stage2_s']:.2f} s")
+    print("\n" + "\n".join(splits))
     if long_rss:
         print("\nRSS along the long run (t [s]: MB): "
               + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in long_rss[::max(1, len(long_rss) // 8)]))
