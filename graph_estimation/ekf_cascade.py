@@ -136,7 +136,7 @@ class EkfCascade(OnlineCascade):
         has_vision = use_vision and log.vision is not None
         ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s=gyro_bias,
                            gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
-                           buffer_history=has_vision)
+                           buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None
         return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com)
 

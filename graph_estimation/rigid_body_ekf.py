@@ -306,7 +306,8 @@ class RigidBodyEkf:
                  base_T_imu: npt.ArrayLike, initial: InitialState,
                  gyro_bias_rad_s: npt.ArrayLike | None = None,
                  accel_bias_m_s2: npt.ArrayLike | None = None, gravity_m_s2: float = 9.81,
-                 delay_mode: DelayMode = "replay", buffer_history: bool = True) -> None:
+                 delay_mode: DelayMode = "replay", buffer_history: bool = True,
+                 vision: bool = True) -> None:
         """Start the filter.
 
         Args:
@@ -319,6 +320,8 @@ class RigidBodyEkf:
             gravity_m_s2: g [m/s²].
             delay_mode: ``'replay'`` or ``'naive'`` (module docstring).
             buffer_history: keep the replay buffer (only useful with vision and replay).
+            vision: visual poses may be fed. Without them the alignment states, which
+                nothing would observe, are left out (21 error states, not 27).
 
         Raises:
             InvalidParameter: unknown ``delay_mode``.
@@ -343,7 +346,8 @@ class RigidBodyEkf:
             accel_bias_m_s2=np.zeros(3) if accel_bias_m_s2 is None
             else np.array(accel_bias_m_s2, dtype=float))
         p = params
-        self.estimates_alignment = params.vision_alignment == "estimated"
+        self._vision = vision
+        self.estimates_alignment = vision and params.vision_alignment == "estimated"
         self.dim = dim = ALIGNED_DIM if self.estimates_alignment else DIM
         self.P = np.zeros((dim, dim))
         self.P[V, V] = _I3 * p.initial_velocity_sigma_m_s ** 2
@@ -585,17 +589,23 @@ class RigidBodyEkf:
         A[R, V] = rot
         A[R, TH] = rot @ -v_skew
         AT = A * T
-        phi = self._eye + AT + 0.5 * (AT @ AT)
+        # A is zero below its first 9 rows, and so is (A T)² = (A T)[:, :9] (A T)[:9].
+        phi = self._eye + AT
+        phi[:9] += 0.5 * (AT[:9, :9] @ AT[:9])
         Qd = self._Qd
         Qd[V, V] = (self._var_g * T) * (b_w @ b_w.T) + (self._var_a * T) * _I3
         Qd[V, TH] = (-self._var_g * T) * j_v
         Qd[TH, V] = Qd[V, TH].T
         Qd[TH, TH] = (self._var_g * T) * _I3
         Qd[self._diag_tail] = self._q_diag[9:] * T
-        Q = 0.5 * (phi @ Qd @ phi.T + Qd)
-        self.P = phi @ self.P @ phi.T + Q
         self.last_transition = phi
-        if self._buffer:
+        if not self._buffer:
+            # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
+            half_qd = 0.5 * Qd
+            self.P = phi @ (self.P + half_qd) @ phi.T + half_qd
+        else:
+            Q = 0.5 * (phi @ Qd @ phi.T + Qd)
+            self.P = phi @ self.P @ phi.T + Q
             segment = self._segments[-1]
             if segment.q is None or segment.phi is None:
                 segment.phi, segment.q = phi, Q
@@ -781,7 +791,12 @@ class RigidBodyEkf:
 
         Returns:
             The update, or None when the measurement only aligned or was skipped.
+
+        Raises:
+            InvalidParameter: the filter was built with ``vision=False``.
         """
+        if not self._vision:
+            raise InvalidParameter("update_vision: this filter was built with vision=False")
         z = _EYE4.copy()
         q = np.asarray(quat_wxyz, dtype=float)
         z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
