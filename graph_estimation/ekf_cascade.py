@@ -88,7 +88,8 @@ class EkfCascade(OnlineCascade):
         self.ekf = ekf
         self.use_vision = use_vision
         self._vision_b_T_f = (np.eye(4) if vision_base_T_frame is None
-                              else np.asarray(vision_base_T_frame, dtype=float))
+                              else np.array(vision_base_T_frame, dtype=float))
+        self._vision_b_T_f.setflags(write=False)  # fixed: stage 1 keeps its inverse
         self._encoder_noise = encoder_noise_rad
         self._run_com = run_com
         self._counts: dict[str, int] = {}

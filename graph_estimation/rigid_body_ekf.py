@@ -389,6 +389,7 @@ class RigidBodyEkf:
         self._vision_cov[:3, :3] = _I3 * n.vision_rotation_noise_rad ** 2
         self._vision_cov[3:, 3:] = _I3 * n.vision_position_noise_m ** 2
         self._eye = np.eye(dim)
+        self._frame_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._convention = np.zeros((15, dim))  # the reordering of convention_jacobian
         self._convention[0:3, TH] = self._convention[3:6, R] = _I3
         self._convention[9:12, BA] = self._convention[12:15, BG] = _I3
@@ -802,7 +803,7 @@ class RigidBodyEkf:
         z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
         z[:3, 3] = np.asarray(position_m, dtype=float)
         cov = self._vision_cov if covariance is None else np.asarray(covariance, dtype=float)
-        b_T_f = np.eye(4) if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
+        b_T_f = _EYE4 if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
         event = ("vision", t_capture_s, z, cov, b_T_f)
         if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self._t_latest_s:
             self._flush_covariance()
@@ -892,16 +893,24 @@ class RigidBodyEkf:
         ``J = [[b_R_f, 0], [R [b_p_f]× b_R_f, w_R_v]]``.
         """
         x = self.x
-        vision_T_base = z @ inverse_transform(b_T_f)
+        f_T_b, skew_b_R_f = self._frame_constants(b_T_f)
+        vision_T_base = z @ f_T_b
         w_T_b = _EYE4.copy()
         w_T_b[:3, :3] = x.world_R_vision @ vision_T_base[:3, :3]
         w_T_b[:3, 3] = x.world_R_vision @ vision_T_base[:3, 3] + x.world_p_vision
-        b_R_f, b_p_f = b_T_f[:3, :3], b_T_f[:3, 3]
         J = np.zeros((6, 6))
-        J[:3, :3] = b_R_f
-        J[3:, :3] = w_T_b[:3, :3] @ skew(b_p_f) @ b_R_f
+        J[:3, :3] = b_T_f[:3, :3]
+        J[3:, :3] = w_T_b[:3, :3] @ skew_b_R_f
         J[3:, 3:] = x.world_R_vision
         return w_T_b, J @ cov @ J.T, vision_T_base
+
+    def _frame_constants(self, b_T_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``b_T_f⁻¹`` and ``[b_p_f]× b_R_f``, kept for the latest read-only extrinsic."""
+        cached = self._frame_cache
+        if cached is None or cached[0] is not b_T_f or b_T_f.flags.writeable:
+            cached = (b_T_f, inverse_transform(b_T_f), skew(b_T_f[:3, 3]) @ b_T_f[:3, :3])
+            self._frame_cache = cached
+        return cached[1], cached[2]
 
     def vision_model(self, world_T_base: np.ndarray, vision_T_base: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
