@@ -27,6 +27,9 @@ also puts stage 1's pose covariance into their noise):
 All Jacobians are analytic (checked against finite differences in the tests). The input
 noise is propagated through the input Jacobian ``B = ∂c̈/∂u`` into the process noise and
 into the acceleration measurement's noise.
+
+Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
+costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
 """
 
 from __future__ import annotations
@@ -266,22 +269,22 @@ class ComEkf:
         joint[:STATE_DIM, :STATE_DIM] = self.P
         joint[STATE_DIM:, STATE_DIM:] = self.input_covariance(u)
         self.x = x_next
-        self.P = fg @ joint @ fg.T + q
+        self.P = fg.dot(joint).dot(fg.T) + q
         self.P = 0.5 * (self.P + self.P.T)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``."""
-        pht = self.P @ h.T
-        s = h @ pht + r
+        pht = self.P.dot(h.T)
+        s = h.dot(pht) + r
         s_inv = np.linalg.inv(s)
-        d = float(math.sqrt(max(residual @ s_inv @ residual, 0.0)))
+        d = float(math.sqrt(max(residual.dot(s_inv).dot(residual), 0.0)))
         accepted = gate_mahalanobis is None or d <= gate_mahalanobis
         if accepted:
-            k = pht @ s_inv
-            self.x = self.x + k @ residual
-            ikh = self._eye9 - k @ h
-            self.P = ikh @ self.P @ ikh.T + k @ r @ k.T
+            k = pht.dot(s_inv)
+            self.x = self.x + k.dot(residual)
+            ikh = self._eye9 - k.dot(h)
+            self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
             self.P = 0.5 * (self.P + self.P.T)
         self.last_update = UpdateResult(residual, s, d, accepted)
         return self.last_update
@@ -319,7 +322,7 @@ class ComEkf:
         r[:3, :3] = com_covariance_m2
         r[:3, 3:] = cross_covariance
         r[3:, :3] = np.asarray(cross_covariance).T
-        r[3:, 3:] = np.asarray(accel_covariance) + ju @ self.input_covariance(u) @ ju.T
+        r[3:, 3:] = np.asarray(accel_covariance) + ju.dot(self.input_covariance(u)).dot(ju.T)
         residual = np.empty(6)
         residual[:3] = np.asarray(com_m) - self.x[:3]
         residual[3:] = np.asarray(com_accel_m_s2) - a
@@ -334,5 +337,5 @@ class ComEkf:
         """
         a, jac = self._model(u)
         ju = jac[:, STATE_DIM:]
-        r = np.asarray(covariance, dtype=float) + ju @ self.input_covariance(u) @ ju.T
+        r = np.asarray(covariance, dtype=float) + ju.dot(self.input_covariance(u)).dot(ju.T)
         return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jac[:, :STATE_DIM], r)

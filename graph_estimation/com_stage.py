@@ -45,6 +45,9 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
+
+Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
+costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
 """
 
 from __future__ import annotations
@@ -215,9 +218,9 @@ class ComStage:
         """The ZMP, f_N, ω̇ and inertia inputs at this keyframe (steps 1-2 of the module)."""
         zmp, normal_force = self._zmp(base, kin)
         jac = _POSE_JACOBIAN[:3].copy()
-        jac[:, :3] = _neg_skew_stack(zmp - base.world_T_base[:3, 3]) @ base.world_T_base[:3, :3]
+        jac[:, :3] = _neg_skew_stack(zmp - base.world_T_base[:3, 3]).dot(base.world_T_base[:3, :3])
         return self._inputs(base, kin, zmp, normal_force,
-                            jac @ base.covariance @ jac.T)
+                            jac.dot(base.covariance).dot(jac.T))
 
     def _zmp(self, base: BaseEstimate, kin: Kinematics) -> tuple[np.ndarray, float]:
         """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
@@ -226,7 +229,7 @@ class ComStage:
         for frame in self.foot_frames:
             sample = self._latest_feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
-            poses.append(world_T_base @ base_T_sole)
+            poses.append(world_T_base.dot(base_T_sole))
             if sample is None:
                 cops.append(_ZERO3)
                 forces.append(_ZERO3)
@@ -240,10 +243,10 @@ class ComStage:
                 normal_force: float, zmp_cov: np.ndarray) -> ComInputs:
         """:class:`ComInputs` from the ZMP and its covariance (step 2 added)."""
         rot = base.world_T_base[:3, :3]
-        accel_world = rot @ (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2)
+        accel_world = rot.dot(self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2))
         inertia_base = kin.centroidal_inertia()
         # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
-        inertia_xy = ((rot[:2] @ inertia_base) * rot[:2]).sum(axis=1)
+        inertia_xy = (rot[:2].dot(inertia_base) * rot[:2]).sum(axis=1)
         return ComInputs(zmp, normal_force, accel_world[:2], inertia_xy, zmp_cov)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
@@ -257,7 +260,7 @@ class ComStage:
             sole_T_sensor = np.linalg.solve(base_T_sole, kin.base_T_frame(wrench_frame))
             rot = sole_T_sensor[:3, :3]
             return (cop_from_wrench(sample.wrench, sole_T_sensor[:3, 3], rot),
-                    rot @ sample.wrench[:3])
+                    rot.dot(sample.wrench[:3]))
         assert sample.fsr_forces_n is not None
         cells = self._fsr_positions[frame]
         return (cop_from_fsr(sample.fsr_forces_n, cells),
@@ -295,25 +298,25 @@ class ComStage:
         base_c, com_cov_base = kin.com_measurement(self.noise.encoder_noise_rad)
         params = self.config.com_ekf
         zmp, normal_force = self._zmp(base, kin)
-        com_offset = rot @ base_c  # R b_c
+        com_offset = rot.dot(base_c)  # R b_c
         com_world = pos + com_offset
         accel = self._imu_com_acceleration(base, base_c) if self.ekf is not None else None
         jac = _POSE_JACOBIAN.copy()
         if accel is None:
             jac = jac[:6]
-            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset) @ rot
+            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset).dot(rot)
         else:
-            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity) @ rot
-            jac[6:, 9:12] = -rot @ self._base_R_imu
-        carried = jac @ cov15 @ jac.T
+            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity).dot(rot)
+            jac[6:, 9:12] = -rot.dot(self._base_R_imu)
+        carried = jac.dot(cov15).dot(jac.T)
         u = self._inputs(base, kin, zmp, normal_force, carried[:3, :3])
         self.last_inputs = u
-        cov_c = (carried[3:6, 3:6] + rot @ com_cov_base @ rot.T
+        cov_c = (carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T)
                  + _I3 * params.com_kinematic_floor_m ** 2)
 
         if self.ekf is None:
             omega_b = self._mean_rate_base(base)
-            velocity = base.velocity_world_m_s + rot @ (skew(omega_b) @ base_c)
+            velocity = base.velocity_world_m_s + rot.dot(skew(omega_b).dot(base_c))
             x0 = np.concatenate([com_world, velocity, np.zeros(3)])
             p0 = np.zeros((9, 9))
             p0[:3, :3] = cov_c
@@ -338,8 +341,8 @@ class ComStage:
     def _mean_rate_base(self, base: BaseEstimate) -> np.ndarray:
         if self._imu_count == 0:
             return np.zeros(3)
-        return self._base_R_imu @ (np.array(self._imu_sum_w) / self._imu_count
-                                  - base.gyro_bias_rad_s)
+        return self._base_R_imu.dot(np.array(self._imu_sum_w) / self._imu_count
+                                    - base.gyro_bias_rad_s)
 
     def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray
                               ) -> np.ndarray | None:
@@ -353,14 +356,14 @@ class ComStage:
         rot = base.world_T_base[:3, :3]
         mean_f = np.array(self._imu_sum_f) / self._imu_count
         wx, wy, wz = self._mean_rate_base(base).tolist()
-        dx, dy, dz = (self._base_R_imu @ self._gyro_filter.angular_accel_rad_s2).tolist()
+        dx, dy, dz = self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2).tolist()
         rx, ry, rz = (base_c - self._base_p_imu).tolist()
         cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # ω × r
         lever = np.array([dy * rz - dz * ry + wy * cz - wz * cy,
                           dz * rx - dx * rz + wz * cx - wx * cz,
                           dx * ry - dy * rx + wx * cy - wy * cx])
-        accel_b = self._base_R_imu @ (mean_f - base.accel_bias_m_s2) + lever
-        return rot @ accel_b + self._gravity
+        accel_b = self._base_R_imu.dot(mean_f - base.accel_bias_m_s2) + lever
+        return rot.dot(accel_b) + self._gravity
 
     def _accel_variance(self) -> float:
         """Per-axis variance of the IMU CoM acceleration besides stage 1's pose [m²/s⁴].

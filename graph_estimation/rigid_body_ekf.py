@@ -89,6 +89,9 @@ Delayed vision, ``delay_mode``:
   linearisation point.
 - ``'naive'``: the pose is applied on arrival as if it described the current instant.
 
+Products in the per-keyframe paths are written ``a.dot(b)``: on these small matrices it costs
+half of ``a @ b`` (which goes through the generalised-ufunc machinery).
+
 Single rotations use GTSAM's ``Rot3.Rodrigues`` (its ``Expmap`` taking three floats, about
 0.6 µs) and ``Rot3.Logmap``, faster on one vector than the vectorised helpers of
 ``rotations.py``, which serve arrays.
@@ -150,16 +153,16 @@ def _log_rot(rotation: np.ndarray) -> np.ndarray:
 
 def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
     """``x ← x ⊕ δx`` (module docstring's errors), rebinding the arrays, never writing in them."""
-    v_b = x.world_R_base.T @ x.world_v_base + dx[V]
-    x.world_R_base = x.world_R_base @ _exp(dx[TH])
+    v_b = x.world_R_base.T.dot(x.world_v_base) + dx[V]
+    x.world_R_base = x.world_R_base.dot(_exp(dx[TH]))
     x.world_p_base = x.world_p_base + dx[R]
-    x.world_v_base = x.world_R_base @ v_b
-    x.world_R_foot = x.world_R_foot @ _exp(dx[THS])
+    x.world_v_base = x.world_R_base.dot(v_b)
+    x.world_R_foot = x.world_R_foot.dot(_exp(dx[THS]))
     x.world_p_foot = x.world_p_foot + dx[RS]
     x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
     x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
     if with_alignment:
-        x.world_R_vision = x.world_R_vision @ _exp(dx[AL_TH])
+        x.world_R_vision = x.world_R_vision.dot(_exp(dx[AL_TH]))
         x.world_p_vision = x.world_p_vision + dx[AL_P]
 
 
@@ -203,7 +206,7 @@ class RigidBodyState:
     @property
     def body_velocity_m_s(self) -> np.ndarray:
         """``b_v = w_R_bᵀ w`` [m/s]."""
-        return self.world_R_base.T @ self.world_v_base
+        return self.world_R_base.T.dot(self.world_v_base)
 
     def snapshot(self) -> RigidBodyState:
         """A shallow copy: the filter never writes into the state's arrays, it rebinds them."""
@@ -286,7 +289,7 @@ class _Segment:
             dx = W[:, :, 6].sum(axis=1)
             U = W[:, :, :6].reshape(W.shape[0], -1)
             _retract(self.start_state, dx, with_alignment)
-            self.start_P = self.start_P - U @ U.T
+            self.start_P = self.start_P - U.dot(U.T)
             self.pending = []
         return self.start_state, self.start_P
 
@@ -486,16 +489,16 @@ class RigidBodyEkf:
         x = self._x
         if self._pending_s == 0.0:
             self._pending_rot = x.world_R_base
-            self._pending_v_b = x.world_R_base.T @ x.world_v_base
+            self._pending_v_b = x.world_R_base.T.dot(x.world_v_base)
         T, d_rot, d_vel, d_pos, omega_dt = self._preintegrate(x, samples)
         self._advance(x, samples[-1][0], T, d_rot, d_vel, d_pos)
         self._pending_omega = self._pending_omega + omega_dt
         self._pending_s += T
         if self._buffer:
             segment = self._segments[-1]
-            segment.d_pos = segment.d_pos + segment.d_vel * T + segment.d_rot @ d_pos
-            segment.d_vel = segment.d_vel + segment.d_rot @ d_vel
-            segment.d_rot = segment.d_rot @ d_rot
+            segment.d_pos = segment.d_pos + segment.d_vel * T + segment.d_rot.dot(d_pos)
+            segment.d_vel = segment.d_vel + segment.d_rot.dot(d_vel)
+            segment.d_rot = segment.d_rot.dot(d_rot)
             segment.duration_s += T
 
     def _preintegrate(self, x: RigidBodyState,
@@ -525,10 +528,10 @@ class RigidBodyEkf:
         # [ω | b_R_i (a_m - b_a) - ω̇ × p] = [ω_m - b_ω, a_m - b_a, ω̇] M in one product.
         inputs = np.array([(smp[1], smp[2], smp[3]) for smp in samples]).reshape(-1, 9)
         bias = np.concatenate((x.gyro_bias_rad_s, x.accel_bias_m_s2, _ZERO3))
-        rotated = (inputs - bias) @ self._input_map
+        rotated = (inputs - bias).dot(self._input_map)
         omega = rotated[:, :3]
         p = self._b_p_i
-        a = (rotated[:, 3:] - omega * (omega @ p)[:, None]
+        a = (rotated[:, 3:] - omega * omega.dot(p)[:, None]
              + p * np.einsum("ij,ij->i", omega, omega)[:, None])
         omega_dt = omega * dt
         rot = gtsam.Rot3()
@@ -545,9 +548,9 @@ class RigidBodyEkf:
                  d_vel: np.ndarray, d_pos: np.ndarray) -> None:
         """``x`` moved by increments over ``T`` (:meth:`_preintegrate`) to ``t_s``."""
         rot, g = x.world_R_base, self._gravity
-        x.world_p_base = x.world_p_base + x.world_v_base * T + (0.5 * T * T) * g + rot @ d_pos
-        x.world_v_base = x.world_v_base + g * T + rot @ d_vel
-        x.world_R_base = rot @ d_rot
+        x.world_p_base = x.world_p_base + x.world_v_base * T + (0.5 * T * T) * g + rot.dot(d_pos)
+        x.world_v_base = x.world_v_base + g * T + rot.dot(d_vel)
+        x.world_R_base = rot.dot(d_rot)
         x.t_s = t_s
 
     def _flush_covariance(self, catch_up: bool = True) -> None:
@@ -574,27 +577,27 @@ class RigidBodyEkf:
         # Linearise at the interval's midpoint: with the start point, the change of b_v
         # over T leaves a ½ [Δv]× T error in Φ as large as the second-order terms.
         x = self._x
-        rot = self._pending_rot @ _exp(0.5 * T * omega)
-        v_b = 0.5 * (self._pending_v_b + x.world_R_base.T @ x.world_v_base)
+        rot = self._pending_rot.dot(_exp(0.5 * T * omega))
+        v_b = 0.5 * (self._pending_v_b + x.world_R_base.T.dot(x.world_v_base))
         p = self._b_p_i
         w_skew = skew(omega)
         v_skew = skew(v_b)
         # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ; b_w = (J_l - [v]×) b_R_i, and
         # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation).
-        j_v = float(omega @ p) * _I3 + omega[:, None] * p - (2.0 * p)[:, None] * omega - v_skew
-        b_w = j_v @ self._b_R_i
+        j_v = float(omega.dot(p)) * _I3 + omega[:, None] * p - (2.0 * p)[:, None] * omega - v_skew
+        b_w = j_v.dot(self._b_R_i)
         A = self._A  # A[V, BA] = -b_R_i and A[TH, BG] = -b_R_i are set once
         A[V, V] = A[TH, TH] = -w_skew
-        A[V, TH] = rot.T @ self._g_skew @ rot
+        A[V, TH] = rot.T.dot(self._g_skew).dot(rot)
         A[V, BG] = b_w
         A[R, V] = rot
-        A[R, TH] = rot @ -v_skew
+        A[R, TH] = rot.dot(-v_skew)
         AT = A * T
         # A is zero below its first 9 rows, and so is (A T)² = (A T)[:, :9] (A T)[:9].
         phi = self._eye + AT
-        phi[:9] += 0.5 * (AT[:9, :9] @ AT[:9])
+        phi[:9] += 0.5 * AT[:9, :9].dot(AT[:9])
         Qd = self._Qd
-        Qd[V, V] = (self._var_g * T) * (b_w @ b_w.T) + (self._var_a * T) * _I3
+        Qd[V, V] = (self._var_g * T) * b_w.dot(b_w.T) + (self._var_a * T) * _I3
         Qd[V, TH] = (-self._var_g * T) * j_v
         Qd[TH, V] = Qd[V, TH].T
         Qd[TH, TH] = (self._var_g * T) * _I3
@@ -603,16 +606,16 @@ class RigidBodyEkf:
         if not self._buffer:
             # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
             half_qd = 0.5 * Qd
-            self.P = phi @ (self.P + half_qd) @ phi.T + half_qd
+            self.P = phi.dot(self.P + half_qd).dot(phi.T) + half_qd
         else:
-            Q = 0.5 * (phi @ Qd @ phi.T + Qd)
-            self.P = phi @ self.P @ phi.T + Q
+            Q = 0.5 * (phi.dot(Qd).dot(phi.T) + Qd)
+            self.P = phi.dot(self.P).dot(phi.T) + Q
             segment = self._segments[-1]
             if segment.q is None or segment.phi is None:
                 segment.phi, segment.q = phi, Q
             else:
-                segment.phi = phi @ segment.phi
-                segment.q = phi @ segment.q @ phi.T + Q
+                segment.phi = phi.dot(segment.phi)
+                segment.q = phi.dot(segment.q).dot(phi.T) + Q
         self._pending_s = 0.0
         self._pending_omega = np.zeros(3)
 
@@ -645,8 +648,8 @@ class RigidBodyEkf:
         if isinstance(gain, tuple):
             K, Hc, cols = gain
             base = self._eye if phi is None else phi
-            return base - K @ (Hc @ base[cols])
-        return gain if phi is None else gain @ phi
+            return base - K.dot(Hc.dot(base[cols]))
+        return gain if phi is None else gain.dot(phi)
 
     def set_support_foot(self, frame: str, base_T_foot: npt.ArrayLike,
                          covariance: npt.ArrayLike) -> None:
@@ -730,10 +733,10 @@ class RigidBodyEkf:
         x = self.x
         rot, rot_s = x.world_R_base, x.world_R_foot
         rot_t = rot.T
-        pred_rot = rot_t @ rot_s
-        pred_pos = rot_t @ (x.world_p_foot - x.world_p_base)
+        pred_rot = rot_t.dot(rot_s)
+        pred_pos = rot_t.dot(x.world_p_foot - x.world_p_base)
         y = np.empty(6)
-        y[:3] = _log_rot(pred_rot.T @ base_T_foot[:3, :3])
+        y[:3] = _log_rot(pred_rot.T.dot(base_T_foot[:3, :3]))
         y[3:] = base_T_foot[:3, 3] - pred_pos
         Hc = self._kin_jacobian.copy()  # [δθ, δr, δθ_s, δr_s]; H[:3, THS] = I set once
         Hc[:3, 0:3] = -pred_rot.T
@@ -755,18 +758,18 @@ class RigidBodyEkf:
         ``(I-KH) P = P - K (P Hᵀ)ᵀ = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ`` (the same
         Joseph form, without 21x21x21 products).
         """
-        PHt = self.P[:, cols] @ Hc.T
-        S = Hc @ PHt[cols] + cov
+        PHt = self.P[:, cols].dot(Hc.T)
+        S = Hc.dot(PHt[cols]) + cov
         S = 0.5 * (S + S.T)
         S_inv = np.linalg.inv(S)
-        d2 = float(y @ S_inv @ y)
+        d2 = float(y.dot(S_inv).dot(y))
         accepted = d2 <= gate
         if accepted:
-            K = PHt @ S_inv
+            K = PHt.dot(S_inv)
             self._event_gain = (K, Hc, cols)
-            self.retract(K @ y)
-            M = self.P - K @ PHt.T
-            P = M - (M[:, cols] @ Hc.T) @ K.T + K @ cov @ K.T
+            self.retract(K.dot(y))
+            M = self.P - K.dot(PHt.T)
+            P = M - M[:, cols].dot(Hc.T).dot(K.T) + K.dot(cov).dot(K.T)
             self.P = 0.5 * (P + P.T)
         self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
         return self.last_update
@@ -894,21 +897,21 @@ class RigidBodyEkf:
         """
         x = self.x
         f_T_b, skew_b_R_f = self._frame_constants(b_T_f)
-        vision_T_base = z @ f_T_b
+        vision_T_base = z.dot(f_T_b)
         w_T_b = _EYE4.copy()
-        w_T_b[:3, :3] = x.world_R_vision @ vision_T_base[:3, :3]
-        w_T_b[:3, 3] = x.world_R_vision @ vision_T_base[:3, 3] + x.world_p_vision
+        w_T_b[:3, :3] = x.world_R_vision.dot(vision_T_base[:3, :3])
+        w_T_b[:3, 3] = x.world_R_vision.dot(vision_T_base[:3, 3]) + x.world_p_vision
         J = np.zeros((6, 6))
         J[:3, :3] = b_T_f[:3, :3]
-        J[3:, :3] = w_T_b[:3, :3] @ skew_b_R_f
+        J[3:, :3] = w_T_b[:3, :3].dot(skew_b_R_f)
         J[3:, 3:] = x.world_R_vision
-        return w_T_b, J @ cov @ J.T, vision_T_base
+        return w_T_b, J.dot(cov).dot(J.T), vision_T_base
 
     def _frame_constants(self, b_T_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``b_T_f⁻¹`` and ``[b_p_f]× b_R_f``, kept for the latest read-only extrinsic."""
         cached = self._frame_cache
         if cached is None or cached[0] is not b_T_f or b_T_f.flags.writeable:
-            cached = (b_T_f, inverse_transform(b_T_f), skew(b_T_f[:3, 3]) @ b_T_f[:3, :3])
+            cached = (b_T_f, inverse_transform(b_T_f), skew(b_T_f[:3, 3]).dot(b_T_f[:3, :3]))
             self._frame_cache = cached
         return cached[1], cached[2]
 
@@ -922,14 +925,14 @@ class RigidBodyEkf:
         """
         x = self.x
         y = np.empty(6)
-        y[:3] = _log_rot(x.world_R_base.T @ world_T_base[:3, :3])
+        y[:3] = _log_rot(x.world_R_base.T.dot(world_T_base[:3, :3]))
         y[3:] = world_T_base[:3, 3] - x.world_p_base
         H = np.zeros((6, self.dim))
         H[:3, TH] = _I3
         H[3:, R] = _I3
         if self.estimates_alignment and vision_T_base is not None:
             H[:3, AL_TH] = -vision_T_base[:3, :3].T
-            H[3:, AL_TH] = x.world_R_vision @ skew(vision_T_base[:3, 3])
+            H[3:, AL_TH] = x.world_R_vision.dot(skew(vision_T_base[:3, 3]))
             H[3:, AL_P] = -_I3
         return y, H
 
@@ -1038,40 +1041,40 @@ class RigidBodyEkf:
         self._x, self._queue = current, queue
         cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
         Hc = H[:, cols]
-        cross = P_j @ phi_a.T
-        P_c = phi_a @ cross
+        cross = P_j.dot(phi_a.T)
+        P_c = phi_a.dot(cross)
         if q_a is not None:
             cross = cross + q_a
             P_c = P_c + q_a
-        S = Hc @ P_c[cols, cols] @ Hc.T + noise
+        S = Hc.dot(P_c[cols, cols]).dot(Hc.T) + noise
         S = 0.5 * (S + S.T)
         chol = np.linalg.cholesky(S)
         chol_inv = np.linalg.inv(chol)
-        whitened = chol_inv @ y
-        d2 = float(whitened @ whitened)
+        whitened = chol_inv.dot(y)
+        d2 = float(whitened.dot(whitened))
         accepted = d2 <= self._gate
         self._vision_rejections = 0 if accepted else self._vision_rejections + 1
         self.last_update = UpdateResult("vision", y, S, math.sqrt(max(d2, 0.0)), accepted)
         if not accepted:
             return self.last_update
         # [U | U C⁻¹ ν] carried together: one product per later segment.
-        U = cross[:, cols] @ (Hc.T @ chol_inv.T)
+        U = cross[:, cols].dot(Hc.T.dot(chol_inv.T))
         carried = np.empty((U.shape[0], 7))
         carried[:, :6] = U
-        carried[:, 6] = U @ whitened
+        carried[:, 6] = U.dot(whitened)
         with_alignment = self.estimates_alignment
         last = len(segments) - 1
         for k in range(index, last):
             transfer = segments[k].transfer
             if transfer is not None:
-                carried = transfer @ carried
+                carried = transfer.dot(carried)
             segments[k + 1].pending.append(carried)  # applied when read
         open_phi = segments[last].phi  # the open segment: what was integrated since its start
         if open_phi is not None:
-            carried = open_phi @ carried
+            carried = open_phi.dot(carried)
         U, correction = carried[:, :6], carried[:, 6]
         _retract(self._x, correction, with_alignment)
-        self.P = self.P - U @ U.T
+        self.P = self.P - U.dot(U.T)
         first.fused.append(vision_event)
         return self.last_update
 
@@ -1151,7 +1154,7 @@ class RigidBodyEkf:
         ``δv_w = R̂ δv - R̂ [b_v]× δθ`` (from ``w = R b_v``); the other blocks are reordered.
         """
         T = self.convention_jacobian()
-        return T @ self.P @ T.T
+        return T.dot(self.P).dot(T.T)
 
     def convention_jacobian(self) -> np.ndarray:
         """``∂[δθ, δp, δv_w, δb_a, δb_g]/∂δx`` (15, 21).
@@ -1162,7 +1165,7 @@ class RigidBodyEkf:
         rot = x.world_R_base
         T = self._convention.copy()
         T[6:9, V] = rot
-        T[6:9, TH] = -rot @ skew(x.body_velocity_m_s)
+        T[6:9, TH] = -rot.dot(skew(x.body_velocity_m_s))
         return T
 
     def base_estimate(self, t_s: float | None = None) -> BaseEstimate:

@@ -12,6 +12,9 @@ use :meth:`RobotModel.joint_index` to map a log's column order onto it.
 For speed (the estimators call this at 100 Hz-1 kHz), :meth:`RobotModel.kinematics` runs one
 forward-kinematics-plus-Jacobians pass for a ``q`` and returns a :class:`Kinematics` that
 answers every frame and CoM query for that ``q`` from the cached ``pin.Data``.
+
+Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
+costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
 """
 
 from __future__ import annotations
@@ -105,7 +108,7 @@ class Kinematics:
             robot = self._robot
             data = self._data()
             pin.updateFramePlacement(robot.model, data, fid)
-            pose = robot._origin_T_base_inv @ data.oMf[fid].homogeneous
+            pose = robot._origin_T_base_inv.dot(data.oMf[fid].homogeneous)
             pose.setflags(write=False)
             self._frames[fid] = pose
         return self._frames[fid]
@@ -119,8 +122,8 @@ class Kinematics:
             jac = pin.getFrameJacobian(robot.model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             rot = robot._base_R_origin
             out = np.empty((6, robot.nj))
-            out[:3] = rot @ jac[:3, _FREE_FLYER_NV:]
-            out[3:] = rot @ jac[3:, _FREE_FLYER_NV:]
+            out[:3] = rot.dot(jac[:3, _FREE_FLYER_NV:])
+            out[3:] = rot.dot(jac[3:, _FREE_FLYER_NV:])
             out.setflags(write=False)
             self._jacobians[fid] = out
         return self._jacobians[fid]
@@ -131,8 +134,9 @@ class Kinematics:
             data = self._data()
             jcom = pin.jacobianCenterOfMass(robot.model, data, False)
             rot = robot._base_R_origin
-            com = robot._origin_T_base_inv[:3, :3] @ data.com[0] + robot._origin_T_base_inv[:3, 3]
-            self._com = (com, rot @ jcom[:, _FREE_FLYER_NV:])
+            inv = robot._origin_T_base_inv
+            com = inv[:3, :3].dot(data.com[0]) + inv[:3, 3]
+            self._com = (com, rot.dot(jcom[:, _FREE_FLYER_NV:]))
         return self._com
 
     def centroidal_inertia(self) -> np.ndarray:
@@ -173,7 +177,7 @@ class Kinematics:
         pose = self.base_T_frame(frame)
         jac = self.frame_jacobian(frame)
         weighted = np.empty_like(jac)
-        weighted[:3] = pose[:3, :3].T @ jac[3:]
+        weighted[:3] = pose[:3, :3].T.dot(jac[3:])
         weighted[3:] = jac[:3]
         return pose.copy(), self._robot._propagate(weighted, encoder_noise_rad)
 
@@ -383,13 +387,13 @@ class RobotModel:
     def _propagate(self, jac: np.ndarray, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
         """``J Σ_q Jᵀ`` with ``Σ_q = diag(σ²)``, σ one value or (nj,) [rad]."""
         if np.ndim(encoder_noise_rad) == 0:
-            return float(encoder_noise_rad) ** 2 * (jac @ jac.T)  # type: ignore[arg-type]
+            return float(encoder_noise_rad) ** 2 * jac.dot(jac.T)  # type: ignore[arg-type]
         sigma = np.asarray(encoder_noise_rad, dtype=float)
         if sigma.shape != (self.nj,):
             raise RobotModelError(f"robot '{self.name}': encoder noise of shape {sigma.shape}, "
                                   f"expected one value or ({self.nj},)")
         weighted = jac * sigma
-        return weighted @ weighted.T
+        return weighted.dot(weighted.T)
 
     def _compute(self, kin: Kinematics) -> None:
         """One forward kinematics and joint-Jacobian pass for ``kin.q`` into the cached data."""
