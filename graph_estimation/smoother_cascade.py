@@ -138,7 +138,7 @@ class StandingDetector:
         self._tau_s = params.standing_time_constant_s
         self._threshold_rad_s = params.standing_rate_threshold_rad_s
         self._after_s = params.standing_after_s
-        self._rate = np.zeros(3)
+        self._rate = (0.0, 0.0, 0.0)  # ω̄ as floats: this runs at the IMU rate
         self._last_t_s: float | None = None
         self._alpha_for_dt = (-1.0, 0.0)  # the gain of the last sampling interval
         self._still_since_s: float | None = None
@@ -152,12 +152,17 @@ class StandingDetector:
             dt = max(t_s - self._last_t_s, 0.0)
             if dt != self._alpha_for_dt[0]:  # the IMU rate is fixed: once per interval
                 self._alpha_for_dt = (dt, 1.0 - math.exp(-dt / self._tau_s))
-            self._rate += self._alpha_for_dt[1] * (gyro_rad_s - gyro_bias_rad_s - self._rate)
+            alpha = self._alpha_for_dt[1]
+            gx, gy, gz = np.asarray(gyro_rad_s, dtype=float).tolist()
+            bx, by, bz = np.asarray(gyro_bias_rad_s, dtype=float).tolist()
+            rx, ry, rz = self._rate
+            self._rate = (rx + alpha * (gx - bx - rx), ry + alpha * (gy - by - ry),
+                          rz + alpha * (gz - bz - rz))
         self._last_t_s = t_s
 
     def update(self, t_s: float, feet_down: int, feet: int) -> bool:
         """The decision at keyframe time ``t_s`` [s], with ``feet_down`` of ``feet`` in contact."""
-        still = feet_down > 0 and float(np.linalg.norm(self._rate)) < self._threshold_rad_s
+        still = feet_down > 0 and math.hypot(*self._rate) < self._threshold_rad_s
         self._still_since_s = (None if not still
                                else t_s if self._still_since_s is None else self._still_since_s)
         all_down = feet_down == feet > 0
