@@ -270,7 +270,10 @@ class _Segment:
     d_pos: np.ndarray = field(default_factory=lambda: _ZERO3)
     duration_s: float = 0.0
     phi: np.ndarray | None = None
-    q: np.ndarray | None = None
+    _q: np.ndarray | None = None
+    _qd: np.ndarray | None = None
+    """With ``_q`` None, the segment's one covariance step has ``Q = ½ (Φ Q_d Φᵀ + Q_d)``,
+    formed when first read (:attr:`q`): most segments leave the buffer unread."""
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
@@ -281,6 +284,19 @@ class _Segment:
     """Delayed-pose corrections not applied yet, each ``[U | δx]`` (dim, 7): the state
     ``x ← x ⊕ Σ δx`` (corrections of one state add up to first order) and ``P ← P - Σ U Uᵀ``,
     applied when read (:meth:`RigidBodyEkf._apply_delayed_vision`)."""
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """The process noise accumulated over the segment (None before a covariance step)."""
+        if self._q is None and self._qd is not None:
+            assert self.phi is not None
+            self._q = 0.5 * (self.phi.dot(self._qd).dot(self.phi.T) + self._qd)
+            self._qd = None
+        return self._q
+
+    @q.setter
+    def q(self, value: np.ndarray | None) -> None:
+        self._q, self._qd = value, None
 
     def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
         """``start_state`` and ``start_P`` with the pending corrections applied."""
@@ -496,9 +512,12 @@ class RigidBodyEkf:
         self._pending_s += T
         if self._buffer:
             segment = self._segments[-1]
-            segment.d_pos = segment.d_pos + segment.d_vel * T + segment.d_rot.dot(d_pos)
-            segment.d_vel = segment.d_vel + segment.d_rot.dot(d_vel)
-            segment.d_rot = segment.d_rot.dot(d_rot)
+            if segment.duration_s == 0.0:  # the first increments: D = I, d_v = d_p = 0
+                segment.d_pos, segment.d_vel, segment.d_rot = d_pos, d_vel, d_rot
+            else:
+                segment.d_pos = segment.d_pos + segment.d_vel * T + segment.d_rot.dot(d_pos)
+                segment.d_vel = segment.d_vel + segment.d_rot.dot(d_vel)
+                segment.d_rot = segment.d_rot.dot(d_rot)
             segment.duration_s += T
 
     def _preintegrate(self, x: RigidBodyState,
@@ -603,19 +622,19 @@ class RigidBodyEkf:
         Qd[TH, TH] = (self._var_g * T) * _I3
         Qd[self._diag_tail] = self._q_diag[9:] * T
         self.last_transition = phi
-        if not self._buffer:
-            # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
-            half_qd = 0.5 * Qd
-            self.P = phi.dot(self.P + half_qd).dot(phi.T) + half_qd
-        else:
-            Q = 0.5 * (phi.dot(Qd).dot(phi.T) + Qd)
-            self.P = phi.dot(self.P).dot(phi.T) + Q
+        # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
+        half_qd = 0.5 * Qd
+        self.P = phi.dot(self.P + half_qd).dot(phi.T) + half_qd
+        if self._buffer:
             segment = self._segments[-1]
-            if segment.q is None or segment.phi is None:
-                segment.phi, segment.q = phi, Q
+            if segment.phi is None:
+                segment.phi, segment._qd = phi, Qd.copy()  # Q formed if read
             else:
+                q_before = segment.q  # formed with the segment's Φ so far
+                assert q_before is not None
                 segment.phi = phi.dot(segment.phi)
-                segment.q = phi.dot(segment.q).dot(phi.T) + Q
+                segment.q = (phi.dot(q_before).dot(phi.T)
+                             + 0.5 * (phi.dot(Qd).dot(phi.T) + Qd))
         self._pending_s = 0.0
         self._pending_omega = np.zeros(3)
 
