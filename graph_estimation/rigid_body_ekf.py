@@ -415,10 +415,6 @@ class RigidBodyEkf:
         self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
         self._p_skew = skew(self._b_p_i)
         self._p_skew_b_R_i = self._p_skew @ self._b_R_i
-        self._input_map = np.zeros((9, 6))
-        self._input_map[0:3, 0:3] = self._b_R_i.T
-        self._input_map[3:6, 3:6] = self._b_R_i.T
-        self._input_map[6:9, 3:6] = self._p_skew_b_R_i.T
         self._g_skew = skew(self._gravity)
         self._segments: deque[_Segment] = deque()
         if self._buffer:
@@ -543,15 +539,15 @@ class RigidBodyEkf:
         for smp in samples:
             dts.append(smp[0] - prev)
             prev = smp[0]
-        dt = np.array(dts)[:, None]
-        # [ω | b_R_i (a_m - b_a) - ω̇ × p] = [ω_m - b_ω, a_m - b_a, ω̇] M in one product.
-        inputs = np.array([(smp[1], smp[2], smp[3]) for smp in samples]).reshape(-1, 9)
-        bias = np.concatenate((x.gyro_bias_rad_s, x.accel_bias_m_s2, _ZERO3))
-        rotated = (inputs - bias).dot(self._input_map)
-        omega = rotated[:, :3]
+        dt_flat = np.array(dts)
+        dt = dt_flat[:, None]
+        # ω = (ω_m - b_ω) b_R_iᵀ and b_R_i (a_m - b_a) - ω̇ × p, row by row (each stream
+        # stacked on its own: cheaper than one (n, 3, 3) array).
+        omega = (np.array([smp[1] for smp in samples]) - x.gyro_bias_rad_s).dot(self._b_R_i.T)
         p = self._b_p_i
-        a = (rotated[:, 3:] - omega * omega.dot(p)[:, None]
-             + p * np.einsum("ij,ij->i", omega, omega)[:, None])
+        a = ((np.array([smp[2] for smp in samples]) - x.accel_bias_m_s2).dot(self._b_R_i.T)
+             + np.array([smp[3] for smp in samples]).dot(self._p_skew_b_R_i.T)
+             - omega * omega.dot(p)[:, None] + p * np.einsum("ij,ij->i", omega, omega)[:, None])
         omega_dt = omega * dt
         rot = gtsam.Rot3()
         prefix = []
@@ -560,8 +556,8 @@ class RigidBodyEkf:
             rot = rot.compose(_RODRIGUES(*phi))
         b_dt = np.einsum("kij,kj->ki", np.array(prefix), a) * dt
         cumulative = np.cumsum(b_dt, axis=0)
-        d_pos = ((cumulative - 0.5 * b_dt) * dt).sum(axis=0)
-        return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, omega_dt.sum(axis=0)
+        d_pos = dt_flat.dot(cumulative - 0.5 * b_dt)
+        return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, dt_flat.dot(omega)
 
     def _advance(self, x: RigidBodyState, t_s: float, T: float, d_rot: np.ndarray,
                  d_vel: np.ndarray, d_pos: np.ndarray) -> None:
