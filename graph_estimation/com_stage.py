@@ -132,6 +132,7 @@ class ComStage:
         self.gravity_m_s2 = float(gravity_m_s2)
         self.foot_frames = tuple(foot_frames)
         self._joint_index = robot.joint_index(list(joint_names), allow_missing=True)
+        self._in_model_order = np.array_equal(self._joint_index, np.arange(robot.nj))
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self._base_R_imu = base_T_imu[:3, :3].copy()
         self._base_p_imu = base_T_imu[:3, 3].copy()
@@ -208,10 +209,14 @@ class ComStage:
 
     def model_q(self, q_joints: npt.ArrayLike) -> np.ndarray:
         """Joint positions from the log's column order to the model's order [rad]."""
+        if self._in_model_order:  # the log's columns are the model's joints
+            return np.array(q_joints, dtype=float)
         return self.robot.to_model_order(q_joints, self._joint_index)
 
     def kinematics(self, q_joints: npt.ArrayLike) -> Kinematics:
         """One forward-kinematics pass at ``q_joints`` (log order), to share with stage 1."""
+        if self._in_model_order:  # kinematics() keeps its own copy
+            return self.robot.kinematics(q_joints)
         return self.robot.kinematics(self.model_q(q_joints))
 
     def inputs(self, base: BaseEstimate, kin: Kinematics) -> ComInputs:

@@ -439,7 +439,7 @@ class RobotModel:
         # its own Data, so the cached kinematics of the current q stay valid
         pin.ccrba(self.model, self._inertia_data, q_full, self._zero_v)
         rot = self._base_R_origin
-        return rot @ self._inertia_data.Ig.inertia @ rot.T
+        return rot.dot(self._inertia_data.Ig.inertia).dot(rot.T)
 
     def frame_in_base(self, frame: str) -> np.ndarray:
         """Pose of a frame fixed to the base body (e.g. the IMU), ``base_T_frame`` (4, 4).
