@@ -136,6 +136,8 @@ class ComStage:
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self._base_R_imu = base_T_imu[:3, :3].copy()
         self._base_p_imu = base_T_imu[:3, 3].copy()
+        self._neg_base_R_imu = -self._base_R_imu
+        self._com_floor = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -312,12 +314,11 @@ class ComStage:
             jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset).dot(rot)
         else:
             jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity).dot(rot)
-            jac[6:, 9:12] = -rot.dot(self._base_R_imu)
+            jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
         carried = jac.dot(cov15).dot(jac.T)
         u = self._inputs(base, kin, zmp, normal_force, carried[:3, :3])
         self.last_inputs = u
-        cov_c = (carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T)
-                 + _I3 * params.com_kinematic_floor_m ** 2)
+        cov_c = carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T) + self._com_floor
 
         if self.ekf is None:
             omega_b = self._mean_rate_base(base)
