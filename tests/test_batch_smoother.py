@@ -192,3 +192,15 @@ def test_com_pass_with_the_batch_kinematics_is_the_same_as_without(talos) -> Non
         assert a is not None and b is not None
         np.testing.assert_array_equal(a.position_m, b.position_m)
         np.testing.assert_array_equal(a.covariance, b.covariance)
+
+
+def test_joint_marginals_of_an_unanchored_graph_raise() -> None:
+    """Two poses tied only to each other: the gauge is free, elimination must fail."""
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(),
+                                       gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3())
+    values.insert(X(1), gtsam.Pose3())
+    with pytest.raises(RuntimeError, match="Indeterminate linear system"):
+        joint_marginals(graph, values, [X(0), X(1)], [(X(0),)])
