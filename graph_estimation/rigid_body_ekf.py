@@ -413,6 +413,7 @@ class RigidBodyEkf:
         self._convention[0:3, TH] = self._convention[3:6, R] = _I3
         self._convention[9:12, BA] = self._convention[12:15, BG] = _I3
         self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
+        self._b_p_i_xyz = tuple(self._b_p_i.tolist())
         self._p_skew = skew(self._b_p_i)
         self._p_skew_b_R_i = self._p_skew @ self._b_R_i
         self._g_skew = skew(self._gravity)
@@ -594,19 +595,24 @@ class RigidBodyEkf:
         x = self._x
         rot = self._pending_rot.dot(_exp(0.5 * T * omega))
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T.dot(x.world_v_base))
-        p = self._b_p_i
-        w_skew = skew(omega)
-        v_skew = skew(v_b)
         # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ; b_w = (J_l - [v]×) b_R_i, and
-        # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation).
-        j_v = float(omega.dot(p)) * _I3 + omega[:, None] * p - (2.0 * p)[:, None] * omega - v_skew
+        # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation). Entries on floats (one allocation
+        # per matrix instead of a dozen 3-vector operations).
+        (wx, wy, wz), (vx, vy, vz), (px, py, pz) = omega.tolist(), v_b.tolist(), self._b_p_i_xyz
+        wp = wx * px + wy * py + wz * pz
+        j_v = np.array([[wp + wx * px - 2.0 * px * wx, wx * py - 2.0 * px * wy + vz,
+                         wx * pz - 2.0 * px * wz - vy],
+                        [wy * px - 2.0 * py * wx - vz, wp + wy * py - 2.0 * py * wy,
+                         wy * pz - 2.0 * py * wz + vx],
+                        [wz * px - 2.0 * pz * wx + vy, wz * py - 2.0 * pz * wy - vx,
+                         wp + wz * pz - 2.0 * pz * wz]])
         b_w = j_v.dot(self._b_R_i)
         A = self._A  # A[V, BA] = -b_R_i and A[TH, BG] = -b_R_i are set once
-        A[V, V] = A[TH, TH] = -w_skew
+        A[V, V] = A[TH, TH] = np.array([[0.0, wz, -wy], [-wz, 0.0, wx], [wy, -wx, 0.0]])
         A[V, TH] = rot.T.dot(self._g_skew).dot(rot)
         A[V, BG] = b_w
         A[R, V] = rot
-        A[R, TH] = rot.dot(-v_skew)
+        A[R, TH] = rot.dot(np.array([[0.0, vz, -vy], [-vz, 0.0, vx], [vy, -vx, 0.0]]))
         AT = A * T
         # A is zero below its first 9 rows, and so is (A T)² = (A T)[:, :9] (A T)[:9].
         phi = self._eye + AT
