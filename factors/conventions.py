@@ -27,11 +27,20 @@ def pose_covariance_to_gtsam(parent_R_body: npt.ArrayLike, covariance: npt.Array
     Returns:
         (6, 6) over GTSAM's Pose3 tangent (``Σ_gtsam = Gᵀ Σ G``, ``G = blockdiag(I, R)``).
     """
-    rotation = np.asarray(parent_R_body, dtype=float)
-    g = np.eye(6)
-    g[3:, 3:] = rotation
-    cov = np.asarray(covariance, dtype=float)
-    return g.T @ cov @ g
+    return _congruence(np.asarray(parent_R_body, dtype=float).T, covariance)
+
+
+def _congruence(rotation: np.ndarray, covariance: npt.ArrayLike) -> np.ndarray:
+    """``G Σ Gᵀ`` with ``G = blockdiag(I, rotation)``, block by block (no 6x6 products).
+
+    ``[[Σ_θθ, Σ_θp Rᵀ], [R Σ_pθ, R Σ_pp Rᵀ]]``; this runs for every kinematic factor.
+    """
+    cov = np.array(covariance, dtype=float)
+    rot_t = rotation.T
+    cov[:3, 3:] = cov[:3, 3:].dot(rot_t)
+    cov[3:, :3] = rotation.dot(cov[3:, :3])
+    cov[3:, 3:] = rotation.dot(cov[3:, 3:]).dot(rot_t)
+    return cov
 
 
 def pose_covariance_from_gtsam(parent_R_body: npt.ArrayLike,
@@ -45,11 +54,7 @@ def pose_covariance_from_gtsam(parent_R_body: npt.ArrayLike,
     Returns:
         (6, 6), ``Σ = G Σ_gtsam Gᵀ``.
     """
-    rotation = np.asarray(parent_R_body, dtype=float)
-    g = np.eye(6)
-    g[3:, 3:] = rotation
-    cov = np.asarray(covariance, dtype=float)
-    return g @ cov @ g.T
+    return _congruence(np.asarray(parent_R_body, dtype=float), covariance)
 
 
 def state_covariance_from_gtsam(world_R_base: npt.ArrayLike,
@@ -89,4 +94,5 @@ def floored_covariance(covariance: npt.ArrayLike, min_sigma: float) -> np.ndarra
     """
     cov = np.asarray(covariance, dtype=float)
     cov = 0.5 * (cov + cov.T)
-    return cov + (min_sigma**2) * np.eye(cov.shape[0])
+    cov.flat[::cov.shape[0] + 1] += min_sigma**2
+    return cov
