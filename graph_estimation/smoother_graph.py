@@ -165,6 +165,11 @@ class SmootherParams:
             walker). The fixed-lag smoother then restarts with QR from its last estimate
             (``isam2_restarts`` in the diagnostics).
         offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
+            From the leg-odometry initial values both take the same steps (simulator's
+            30 s ``straight`` and ``turn``, iCub ``walk_1m`` and ``com_sinusoid``: the same
+            3-4 iterations and final errors to 6 digits) and Gauss-Newton is 15-40% faster
+            (no damped system); Levenberg-Marquardt stays the default because GTSAM's
+            Gauss-Newton stops on an error increase and returns the worse values.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
             less than this fraction. 1e-4 of the error (χ² ≈ 2500 on the simulator's 20 s
