@@ -4,9 +4,12 @@ Simulates a log (default: ``straight``, 20 s, 1 kHz IMU, 100 Hz encoders, 30 Hz 
 delayed ~0.2 s) or reads one, runs the cascade in each mode and prints a table. Times are
 wall-clock (``perf_counter``) and CPU (``process_time``, which other processes on a shared
 machine disturb less); ``keyframe`` is everything fed between two keyframes, as
-:func:`~graph_estimation.replay.run_online` accounts it.
+:func:`~graph_estimation.replay.run_online` accounts it; ``stage 2`` is
+:meth:`~graph_estimation.com_stage.ComStage.update` alone (the smoother runs it too).
+Each mode runs ``--repeat`` times, the modes taking turns; a row is the run with the median
+wall-clock real-time factor, followed by the range over the runs.
 
-    /work/venv/bin/python scripts/bench_ekf.py [--log LOG.h5] [--imu-rate-hz 1000]
+    /work/venv/bin/python scripts/bench_ekf.py [--log LOG.h5] [--imu-rate-hz 1000] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import logging
 import os
 import platform
 import time
+from typing import Any
 
 import numpy as np
 
@@ -25,9 +29,19 @@ from graph_estimation.log import SensorLog
 from graph_estimation.measurements import arrival_order
 
 
-def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, object]:
+def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, Any]:
     cascade = EkfCascade.from_log(log, config, **kwargs)  # type: ignore[arg-type]
     measurements = list(arrival_order(log))
+    stage2_s: list[float] = []
+    update = cascade.stage2.update
+
+    def timed_update(*args: object, **kw: object) -> object:
+        tic = time.perf_counter()
+        out = update(*args, **kw)  # type: ignore[arg-type]
+        stage2_s.append(time.perf_counter() - tic)
+        return out
+
+    cascade.stage2.update = timed_update  # type: ignore[method-assign,assignment]
     per_kind: dict[str, list[float]] = {}
     keyframes: list[float] = []
     spent = 0.0
@@ -44,6 +58,7 @@ def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, 
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     return {"wall_s": wall, "cpu_s": cpu, "keyframes": np.array(keyframes),
             "per_kind": {k: np.array(v) for k, v in per_kind.items()},
+            "stage2": np.array(stage2_s),
             "diagnostics": dict(cascade.diagnostics)}
 
 
@@ -53,6 +68,7 @@ def main() -> None:
     parser.add_argument("--scenario", default="straight")
     parser.add_argument("--duration-s", type=float, default=20.0)
     parser.add_argument("--imu-rate-hz", type=float, default=1000.0)
+    parser.add_argument("--repeat", type=int, default=3, help="runs per mode (default 3)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.log:
@@ -70,25 +86,33 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}")
     config = CascadeConfig()
     header = (f"{'mode':10s} {'RTF wall':>9s} {'RTF cpu':>8s} {'keyframe med':>13s} "
-              f"{'keyframe p99':>13s} {'IMU med':>8s} {'enc med':>8s} {'vision med':>11s} "
-              f"{'vision p99':>11s}")
+              f"{'keyframe p99':>13s} {'IMU med':>8s} {'enc med':>8s} {'stage 2 med':>12s} "
+              f"{'vision med':>11s} {'vision p99':>11s} {'RTF wall range':>15s}")
     print(header)
-    for name, kwargs in (("no vision", {"use_vision": False}),
-                         ("naive", {"delay_mode": "naive"}),
-                         ("replay", {"delay_mode": "replay"})):
-        r = bench(log, config, **kwargs)
+    modes = (("no vision", {"use_vision": False}), ("naive", {"delay_mode": "naive"}),
+             ("replay", {"delay_mode": "replay"}))
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in modes}
+    for _ in range(max(args.repeat, 1)):
+        for name, kwargs in modes:
+            runs[name].append(bench(log, config, **kwargs))
+
+    def us(values: np.ndarray | None, q: float) -> str:
+        return "-" if values is None or values.size == 0 else (
+            f"{1e6 * np.percentile(values, q):.0f} us")
+
+    for name, _ in modes:
+        rtfs = [log.duration_s / r["wall_s"] for r in runs[name]]
+        r = runs[name][int(np.argsort(rtfs)[len(rtfs) // 2])]
         kinds = r["per_kind"]
         kf = r["keyframes"]
-
-        def us(values: np.ndarray | None, q: float) -> str:
-            return "-" if values is None or values.size == 0 else (
-                f"{1e6 * np.percentile(values, q):.0f} us")
-
-        rtf_wall, rtf_cpu = log.duration_s / r['wall_s'], log.duration_s / r['cpu_s']
+        rtf_wall, rtf_cpu = log.duration_s / r["wall_s"], log.duration_s / r["cpu_s"]
         print(f"{name:10s} {rtf_wall:8.1f}x {rtf_cpu:7.1f}x "
               f"{us(kf, 50):>13s} {us(kf, 99):>13s} {us(kinds.get('ImuSample'), 50):>8s} "
-              f"{us(kinds.get('EncoderSample'), 50):>8s} {us(kinds.get('VisionSample'), 50):>11s} "
-              f"{us(kinds.get('VisionSample'), 99):>11s}")
+              f"{us(kinds.get('EncoderSample'), 50):>8s} {us(r['stage2'], 50):>12s} "
+              f"{us(kinds.get('VisionSample'), 50):>11s} "
+              f"{us(kinds.get('VisionSample'), 99):>11s} "
+              f"{min(rtfs):6.1f}-{max(rtfs):.1f}x")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
