@@ -12,13 +12,14 @@ from factors.conventions import (
 )
 from factors.imu import imu_factor, preintegration_params
 from factors.keys import VISION_ALIGNMENT_KEY, B, L, R, V, W, X, foot_key
-from factors.kinematics import foot_factor, robust_noise
+from factors.kinematics import foot_factor
 from factors.priors import bias_prior, pose_prior, velocity_prior
+from factors.robust import ROBUST_KERNELS, robust_noise
 from factors.stance import STANCE_MODELS, slip_factor
 from factors.vision import vision_base_measurement, vision_factor, vision_prior_factor
 
 __all__ = [
-    "B", "L", "R", "V", "W", "X", "VISION_ALIGNMENT_KEY", "STANCE_MODELS",
+    "B", "L", "R", "V", "W", "X", "VISION_ALIGNMENT_KEY", "ROBUST_KERNELS", "STANCE_MODELS",
     "bias_prior", "floored_covariance", "foot_factor", "foot_key", "imu_factor",
     "pose_covariance_from_gtsam", "pose_covariance_to_gtsam", "pose_prior",
     "preintegration_params", "robust_noise", "slip_factor", "state_covariance_from_gtsam",

@@ -20,30 +20,13 @@ import numpy as np
 import numpy.typing as npt
 
 from factors.conventions import floored_covariance, pose_covariance_to_gtsam
+from factors.robust import robust_noise
 from graph_estimation.errors import InvalidParameter
 
-__all__ = ["foot_factor", "robust_noise"]
+__all__ = ["foot_factor"]
 
 MIN_CONFIDENCE = 1e-3
 """Confidences below this are clamped (the covariance is then 1000 times larger)."""
-
-
-def robust_noise(noise: gtsam.noiseModel.Base, huber_k: float | None) -> gtsam.noiseModel.Base:
-    """Wrap ``noise`` in a Huber kernel of threshold ``huber_k`` (whitened units, i.e. σ).
-
-    Args:
-        noise: the Gaussian noise model.
-        huber_k: the Huber threshold, or None for no kernel.
-
-    Returns:
-        The robust model, or ``noise`` itself.
-    """
-    if huber_k is None:
-        return noise
-    if not huber_k > 0:
-        raise InvalidParameter(f"huber_k = {huber_k}, expected > 0")
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
-                                          noise)
 
 
 def foot_factor(

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from factors.conventions import floored_covariance, pose_covariance_to_gtsam
-from factors.kinematics import robust_noise
+from factors.robust import robust_noise
 
 __all__ = ["vision_base_measurement", "vision_factor", "vision_prior_factor"]
 
@@ -53,7 +53,8 @@ def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: npt.Arr
 
 def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,
                   base_T_frame: npt.ArrayLike, covariance: npt.ArrayLike, *,
-                  huber_k: float | None = None) -> gtsam.BetweenFactorPose3:
+                  kernel: str = "huber", kernel_k: float | None = None
+                  ) -> gtsam.BetweenFactorPose3:
     """Visual pose factor on ``X_k`` with an estimated alignment ``W = world_T_vision``.
 
     Args:
@@ -62,20 +63,22 @@ def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLi
         vision_T_frame: the measured pose, (4, 4).
         base_T_frame: camera extrinsic, (4, 4).
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
-        huber_k: Huber threshold [σ] against outliers, or None.
+        kernel: robust kernel against outliers (:func:`factors.robust.robust_noise`).
+        kernel_k: its threshold [σ], or None for none.
 
     Returns:
         ``BetweenFactorPose3(W, X_k, vision_T_base)``.
     """
     measured, cov = vision_base_measurement(vision_T_frame, base_T_frame, covariance)
-    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
+    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), kernel_k, kernel)
     return gtsam.BetweenFactorPose3(alignment_key, pose_key, measured, noise)
 
 
 def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
                         vision_T_frame: npt.ArrayLike, base_T_frame: npt.ArrayLike,
                         covariance: npt.ArrayLike, *,
-                        huber_k: float | None = None) -> gtsam.PriorFactorPose3:
+                        kernel: str = "huber", kernel_k: float | None = None
+                        ) -> gtsam.PriorFactorPose3:
     """Visual pose factor on ``X_k`` with a fixed alignment ``world_T_vision``.
 
     Args:
@@ -84,7 +87,8 @@ def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
         vision_T_frame: the measured pose, (4, 4).
         base_T_frame: camera extrinsic, (4, 4).
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
-        huber_k: Huber threshold [σ], or None.
+        kernel: robust kernel (as :func:`vision_factor`).
+        kernel_k: its threshold [σ], or None.
 
     Returns:
         ``PriorFactorPose3(X_k, world_T_vision · vision_T_base)`` (the covariance is in the
@@ -92,5 +96,5 @@ def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
     """
     measured, cov = vision_base_measurement(vision_T_frame, base_T_frame, covariance)
     world_T_base = gtsam.Pose3(np.asarray(world_T_vision, dtype=float)).compose(measured)
-    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
+    noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), kernel_k, kernel)
     return gtsam.PriorFactorPose3(pose_key, world_T_base, noise)

@@ -119,7 +119,13 @@ class SmootherParams:
             1.67 against 1.64 cm), but costs the simulator (its legs: 1.7 mm RMS
             within a stance) accuracy (``straight`` 0.43 -> 0.60 cm).
         foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
-        vision_huber_k: Huber threshold of the visual factors [σ], or None.
+        vision_kernel: robust kernel of the visual factors, ``"cauchy"`` (default) or
+            ``"huber"`` (:mod:`factors.robust`). Cauchy because it redescends: a visual
+            pose jumping 0.5 m / 30° for 0.5 s moved the online base 6.3 cm on the iCub
+            log (1.9 cm on the simulator) through Huber k = 3, 1.6 cm (0.9 cm) through
+            Cauchy k = 6, with the fault-free accuracy unchanged (30 s ``straight`` /
+            ``turn`` ATE 0.54 / 1.00 cm with Huber, 0.54 / 0.94 cm with Cauchy).
+        vision_kernel_k: its threshold [σ of the whitened 6-dof error], or None (Gaussian).
         vision_alignment: ``"estimated"`` (default) or ``"first"`` (module docstring).
         vision_alignment_rotation_sigma_rad: prior σ of the estimated alignment's rotation
             (its yaw only, when gravity-aligned) about its first-measurement value [rad].
@@ -187,7 +193,8 @@ class SmootherParams:
     walking_anchor: str = "all"
     walking_foot_position_sigma_m: float = 0.0
     foot_huber_k: float | None = None
-    vision_huber_k: float | None = 3.0
+    vision_kernel: str = "cauchy"
+    vision_kernel_k: float | None = 6.0
     vision_alignment: str = "estimated"
     vision_alignment_rotation_sigma_rad: float = 0.1
     vision_gravity_aligned: bool = True
@@ -228,7 +235,7 @@ class SmootherParams:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise _fail(name, value, "a finite number >= 0")
-        for name in ("foot_huber_k", "vision_huber_k"):
+        for name in ("foot_huber_k", "vision_kernel_k"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise _fail(name, value, "None or a finite number > 0")
@@ -236,6 +243,8 @@ class SmootherParams:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise _fail(name, value, "an integer >= 1")
+        if self.vision_kernel not in factors.ROBUST_KERNELS:
+            raise _fail("vision_kernel", self.vision_kernel, f"one of {factors.ROBUST_KERNELS}")
         if self.stance_model not in factors.STANCE_MODELS:
             raise _fail("stance_model", self.stance_model, f"one of {factors.STANCE_MODELS}")
         if self.walking_anchor not in WALKING_ANCHORS:
@@ -667,7 +676,7 @@ class KeyframeGraph:
         vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
         batch = FactorBatch()
         key = X(keyframe.index)
-        huber = self.params.vision_huber_k
+        robust = {"kernel": self.params.vision_kernel, "kernel_k": self.params.vision_kernel_k}
         if self.world_T_vision is None:
             if world_T_base is None:
                 raise InvalidParameter("the first visual pose needs the keyframe's estimate")
@@ -691,11 +700,11 @@ class KeyframeGraph:
         if self.params.vision_alignment == "estimated":
             batch.graph.add(factors.vision_factor(factors.VISION_ALIGNMENT_KEY, key,
                                                   vision_T_frame_k, base_T_frame, covariance,
-                                                  huber_k=huber))
+                                                  **robust))
         else:
             batch.graph.add(factors.vision_prior_factor(key, self.world_T_vision.matrix(),
                                                         vision_T_frame_k, base_T_frame,
-                                                        covariance, huber_k=huber))
+                                                        covariance, **robust))
         return batch
 
     def _span(self) -> str:

@@ -262,3 +262,19 @@ def test_priors() -> None:
     assert factors.velocity_prior(V(0), [0.1, 0, 0], 0.1).error(values) == pytest.approx(0.5)
     bias = factors.bias_prior(B(0), [0.1, 0, 0], [0, 0, 0.01], 0.1, 0.01)
     assert 2 * bias.error(values) == pytest.approx(2.0)
+
+
+def test_cauchy_redescends_where_huber_only_bounds() -> None:
+    """The pull w(r)·r of a residual r [σ]: Huber's stays at k, Cauchy's falls as k²/r."""
+    noise = gtsam.noiseModel.Isotropic.Sigma(6, 0.01)
+    huber = factors.robust_noise(noise, 3.0, "huber").robust()
+    cauchy = factors.robust_noise(noise, 6.0, "cauchy").robust()
+    assert huber.weight(1.0) == 1.0 and huber.weight(50.0) * 50.0 == pytest.approx(3.0)
+    assert cauchy.weight(4.1) > 0.68  # an inlier at the χ²₆ 99 % radius keeps its weight
+    assert cauchy.weight(50.0) * 50.0 == pytest.approx(36.0 / (1.0 + (6.0 / 50.0) ** 2) / 50.0)
+    assert cauchy.weight(50.0) * 50.0 < 0.25 * huber.weight(50.0) * 50.0
+    assert factors.robust_noise(noise, None, "cauchy") is noise
+    with pytest.raises(InvalidParameter, match="robust kernel 'tukey': expected one of"):
+        factors.robust_noise(noise, 4.0, "tukey")
+    with pytest.raises(InvalidParameter, match="threshold k = -1"):
+        factors.robust_noise(noise, -1.0)

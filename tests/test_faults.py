@@ -86,7 +86,7 @@ def test_cases_cover_the_issue_list():
 ICUB_CASES = {c.name: c for c in ICUB_FAULT_CASES}
 ICUB_PEAK_M = {"none": 1e-9, "imu_gap": 0.06, "encoder_gap": 0.02, "dead_foot": 0.04,
                "vision_outage": 0.04, "vision_never": 0.05, "vision_too_late": 0.03,
-               "vision_jitter": 0.02, "clock_offset": 0.05, "vision_jump": 0.10,
+               "vision_jitter": 0.02, "clock_offset": 0.05, "vision_jump": 0.03,
                "false_contact": 0.01, "corrupt_stream": 0.01}
 ICUB_RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.0, "dead_foot": 1.0, "vision_outage": 1.0,
                    "vision_too_late": 1.0, "vision_jump": 1.5, "corrupt_stream": 1.0}

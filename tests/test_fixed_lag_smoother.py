@@ -142,6 +142,8 @@ def test_parameters_are_validated() -> None:
         SmootherParams(lag_s=-1.0)
     with pytest.raises(InvalidParameter, match=r"^SmootherParams.stance_model = 'glue'"):
         SmootherParams(stance_model="glue")
+    with pytest.raises(InvalidParameter, match=r"^SmootherParams.vision_kernel = 'tukey'"):
+        SmootherParams(vision_kernel="tukey")
     fresh = FixedLagSmoother(SmootherParams(), noise_params(), BASE_T_IMU, FEET)
     with pytest.raises(StaleMeasurement, match=r"no keyframe yet \(call start\(\) first\)$"):
         fresh.add_vision(0.0, np.eye(4))

@@ -1,0 +1,48 @@
+"""Robust kernels: how much a factor's pull is bounded when its residual is large.
+
+With ``r`` the norm of the whitened error (units of σ) and ``k`` the kernel's threshold,
+GTSAM reweights the factor by ``w(r)`` at every linearisation:
+
+- ``"huber"``: ``w = 1`` for ``r ≤ k``, ``w = k / r`` beyond. The pull ``w r`` is bounded
+  by ``k`` but never vanishes: fifteen 50σ visual outliers still move the base by cm.
+- ``"cauchy"``: ``w = 1 / (1 + (r / k)²)``, redescending: the pull ``w r`` peaks at
+  ``r = k`` and falls as ``k² / r`` beyond, so a gross outlier barely counts while an
+  inlier keeps most of its weight (``k = 6`` on a 6-dof pose: ``w ≥ 0.68`` up to the χ²₆
+  99 % radius of 4.1σ).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+
+from graph_estimation.errors import InvalidParameter
+
+__all__ = ["ROBUST_KERNELS", "robust_noise"]
+
+ROBUST_KERNELS = ("huber", "cauchy")
+"""The kernels :func:`robust_noise` knows."""
+
+
+def robust_noise(noise: gtsam.noiseModel.Base, k: float | None,
+                 kernel: str = "huber") -> gtsam.noiseModel.Base:
+    """Wrap ``noise`` in a robust kernel of threshold ``k`` (whitened units, i.e. σ).
+
+    Args:
+        noise: the Gaussian noise model.
+        k: the kernel's threshold, or None for no kernel (Gaussian).
+        kernel: one of :data:`ROBUST_KERNELS`.
+
+    Returns:
+        The robust model, or ``noise`` itself.
+    """
+    if k is None:
+        return noise
+    if not (math.isfinite(k) and k > 0):
+        raise InvalidParameter(f"robust kernel threshold k = {k}, expected a finite number > 0")
+    estimators = {"huber": gtsam.noiseModel.mEstimator.Huber,
+                  "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
+    if kernel not in estimators:
+        raise InvalidParameter(f"robust kernel '{kernel}': expected one of {ROBUST_KERNELS}")
+    return gtsam.noiseModel.Robust.Create(estimators[kernel].Create(k), noise)
