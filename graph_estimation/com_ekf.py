@@ -177,6 +177,9 @@ class ComEkf:
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
         self._eye9 = np.eye(STATE_DIM)
+        self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
+        self._h_joint = np.zeros((6, STATE_DIM))
+        self._h_joint[:3, :3] = _I3
         self._input_cov_for: ComInputs | None = None
         self._input_cov = self._input_var
         self._cached_dt_s = -1.0
@@ -265,7 +268,7 @@ class ComEkf:
         x_next, fg = self._transition(u, dt_s)
         q = self._step_constants(dt_s)[2]
         # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
-        joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
+        joint = self._joint  # its off-diagonal blocks stay zero
         joint[:STATE_DIM, :STATE_DIM] = self.P
         joint[STATE_DIM:, STATE_DIM:] = self.input_covariance(u)
         self.x = x_next
@@ -315,8 +318,7 @@ class ComEkf:
         """
         a, jac = self._model(u)
         ju = jac[:, STATE_DIM:]
-        h = np.zeros((6, STATE_DIM))
-        h[:3, :3] = _I3
+        h = self._h_joint.copy()
         h[3:] = jac[:, :STATE_DIM]
         r = np.empty((6, 6))
         r[:3, :3] = com_covariance_m2

@@ -226,7 +226,7 @@ class ComStage:
         zmp, normal_force = self._zmp(base, kin)
         jac = _POSE_JACOBIAN[:3].copy()
         jac[:, :3] = _neg_skew_stack(zmp - base.world_T_base[:3, 3]).dot(base.world_T_base[:3, :3])
-        return self._inputs(base, kin, zmp, normal_force,
+        return self._inputs(base, kin, zmp, normal_force, self._angular_accel_base(),
                             jac.dot(base.covariance).dot(jac.T))
 
     def _zmp(self, base: BaseEstimate, kin: Kinematics) -> tuple[np.ndarray, float]:
@@ -246,11 +246,16 @@ class ComStage:
             forces.append(force)
         return combined_zmp(poses, cops, forces)
 
+    def _angular_accel_base(self) -> np.ndarray:
+        """``ω̇_b = b_R_imu ω̇_imu`` [rad/s²], from the gyro differentiator."""
+        return self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2)
+
     def _inputs(self, base: BaseEstimate, kin: Kinematics, zmp: np.ndarray,
-                normal_force: float, zmp_cov: np.ndarray) -> ComInputs:
-        """:class:`ComInputs` from the ZMP and its covariance (step 2 added)."""
+                normal_force: float, angular_accel_base: np.ndarray,
+                zmp_cov: np.ndarray) -> ComInputs:
+        """:class:`ComInputs` from the ZMP, its covariance and ``ω̇_b`` (step 2 added)."""
         rot = base.world_T_base[:3, :3]
-        accel_world = rot.dot(self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2))
+        accel_world = rot.dot(angular_accel_base)
         inertia_base = kin.centroidal_inertia()
         # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
         inertia_xy = (rot[:2].dot(inertia_base) * rot[:2]).sum(axis=1)
@@ -307,7 +312,9 @@ class ComStage:
         zmp, normal_force = self._zmp(base, kin)
         com_offset = rot.dot(base_c)  # R b_c
         com_world = pos + com_offset
-        accel = self._imu_com_acceleration(base, base_c) if self.ekf is not None else None
+        omega_dot_b = self._angular_accel_base()
+        accel = (self._imu_com_acceleration(base, base_c, omega_dot_b) if self.ekf is not None
+                 else None)
         jac = _POSE_JACOBIAN.copy()
         if accel is None:
             jac = jac[:6]
@@ -316,7 +323,7 @@ class ComStage:
             jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity).dot(rot)
             jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
         carried = jac.dot(cov15).dot(jac.T)
-        u = self._inputs(base, kin, zmp, normal_force, carried[:3, :3])
+        u = self._inputs(base, kin, zmp, normal_force, omega_dot_b, carried[:3, :3])
         self.last_inputs = u
         cov_c = carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T) + self._com_floor
 
@@ -350,8 +357,8 @@ class ComStage:
         return self._base_R_imu.dot(np.array(self._imu_sum_w) / self._imu_count
                                     - base.gyro_bias_rad_s)
 
-    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray
-                              ) -> np.ndarray | None:
+    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray,
+                              angular_accel_base: np.ndarray) -> np.ndarray | None:
         """The IMU CoM acceleration ``c̈`` in the world (step 5), or None (no IMU sample).
 
         Cross products on floats (np.cross is slow on 3-vectors):
@@ -362,7 +369,7 @@ class ComStage:
         rot = base.world_T_base[:3, :3]
         mean_f = np.array(self._imu_sum_f) / self._imu_count
         wx, wy, wz = self._mean_rate_base(base).tolist()
-        dx, dy, dz = self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2).tolist()
+        dx, dy, dz = angular_accel_base.tolist()
         rx, ry, rz = (base_c - self._base_p_imu).tolist()
         cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # ω × r
         lever = np.array([dy * rz - dz * ry + wy * cz - wz * cy,

@@ -386,7 +386,7 @@ class RobotModel:
 
     def _propagate(self, jac: np.ndarray, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
         """``J Σ_q Jᵀ`` with ``Σ_q = diag(σ²)``, σ one value or (nj,) [rad]."""
-        if np.ndim(encoder_noise_rad) == 0:
+        if isinstance(encoder_noise_rad, float | int) or np.ndim(encoder_noise_rad) == 0:
             return float(encoder_noise_rad) ** 2 * jac.dot(jac.T)  # type: ignore[arg-type]
         sigma = np.asarray(encoder_noise_rad, dtype=float)
         if sigma.shape != (self.nj,):
