@@ -118,7 +118,12 @@ class SmootherParams:
             real robot overconfident: 3 mm gives ``walk_1m`` NEES 2.8 instead of 16 (ATE
             1.67 against 1.64 cm), but costs the simulator (its legs: 1.7 mm RMS
             within a stance) accuracy (``straight`` 0.43 -> 0.60 cm).
-        foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian).
+        foot_huber_k: Huber threshold of the kinematic factors [σ], or None (Gaussian);
+            3 by default, against a foot that slips or is wrongly believed down. A slow
+            slide (the ``slip`` scenario: 3-6 cm over a 1.1 s stance) is no outlier at any
+            one keyframe, so the kernel only trims it: 20 s ``slip`` online ATE 1.76 ->
+            1.68 cm; 30 s ``straight`` / ``turn`` and iCub ``walk_1m``, online and
+            offline, unchanged to 0.02 cm.
         vision_kernel: robust kernel of the visual factors, ``"cauchy"`` (default) or
             ``"huber"`` (:mod:`factors.robust`). Cauchy because it redescends: a visual
             pose jumping 0.5 m / 30° for 0.5 s moved the online base 6.3 cm on the iCub
@@ -192,7 +197,7 @@ class SmootherParams:
     walking_foot_yaw_sigma_rad: float = 0.5
     walking_anchor: str = "all"
     walking_foot_position_sigma_m: float = 0.0
-    foot_huber_k: float | None = None
+    foot_huber_k: float | None = 3.0
     vision_kernel: str = "cauchy"
     vision_kernel_k: float | None = 6.0
     vision_alignment: str = "estimated"
