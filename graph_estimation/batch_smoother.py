@@ -184,6 +184,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             batch.merge(graph.vision_factor(float(t_capture), poses[i], cov, -np.inf,
                                             world_T_base))
             counts["vision_used"] += 1
+    counts["stances_reanchored"] = graph.stances_reanchored
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
                   sample_kinematics, counts)
 
@@ -568,6 +569,6 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
     info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
             "com_smoothed": bool(run_com and smooth_com),
             "diagnostics": {k: v for k, v in result.info.items()
-                            if k.startswith(("vision_", "keyframes_"))}}
+                            if k.startswith(("vision_", "keyframes_", "stances_"))}}
     estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
     return Trajectory.from_estimates(estimates, None, info)

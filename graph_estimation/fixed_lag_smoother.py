@@ -116,8 +116,11 @@ class FixedLagSmoother:
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
-        """Counts by reason: ``vision_used``, ``vision_outside_window``, ..."""
-        return dict(self._counts)
+        """Counts by reason: ``vision_used``, ``stances_reanchored``, ..."""
+        counts = dict(self._counts)
+        if self.graph.stances_reanchored:
+            counts["stances_reanchored"] = self.graph.stances_reanchored
+        return counts
 
     def start(self, t_s: float, world_T_base: npt.ArrayLike, velocity_world_m_s: npt.ArrayLike,
               bias: gtsam.imuBias.ConstantBias | None = None,

@@ -10,6 +10,7 @@ Umeyama, TPAMI 1991, for the alignment; Bar-Shalom et al. 2001, §5.4, for NEES)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Literal
@@ -387,18 +388,29 @@ def pose_errors(est_R: npt.ArrayLike, est_p: npt.ArrayLike, true_R: npt.ArrayLik
     return np.concatenate([theta, p_true - p_est], axis=1)
 
 
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The χ²(dof) quantile of ``probability`` (inf for 1), by Wilson-Hilferty.
+
+    ``χ²_α(k) ≈ k (1 - 2/(9k) + z_α sqrt(2/(9k)))³`` with ``z_α`` the standard normal
+    quantile: within 1 % for k >= 6 up to α = 0.999, 3.5 % for χ²₃(0.9999) (slightly
+    large, i.e. a gate built on it lets a little more in); 0 where the cube's base goes
+    negative (tiny α).
+    """
+    if probability >= 1.0:
+        return math.inf
+    z = NormalDist().inv_cdf(probability)
+    c = 2.0 / (9.0 * dof)
+    return float(dof * max(1.0 - c + z * math.sqrt(c), 0.0) ** 3)
+
+
 def nees_band(dof: int, count: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided band of the average NEES of ``count`` samples of dimension ``dof``.
 
-    ``count · ANEES ~ χ²(count · dof)``; its quantiles come from the Wilson-Hilferty
-    approximation ``χ²_α(k) ≈ k (1 - 2/(9k) + z_α sqrt(2/(9k)))³`` (within 1% for k >= 10).
+    ``count · ANEES ~ χ²(count · dof)`` (:func:`chi2_quantile`, within 1% for k >= 10).
     """
     k = dof * count
-    z = NormalDist().inv_cdf(0.5 + confidence / 2)
-    c = 2.0 / (9.0 * k)
-    lower = k * max(1 - c - z * np.sqrt(c), 0.0) ** 3
-    upper = k * (1 - c + z * np.sqrt(c)) ** 3
-    return float(lower / count), float(upper / count)
+    tail = (1.0 - confidence) / 2
+    return chi2_quantile(tail, k) / count, chi2_quantile(1.0 - tail, k) / count
 
 
 def nees(errors: npt.ArrayLike, covariances: npt.ArrayLike,

@@ -51,6 +51,7 @@ import factors
 from factors.keys import B, V, X, foot_key
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
+from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import yaw_of
 
 _log = logging.getLogger(__name__)
@@ -59,6 +60,10 @@ VISION_ALIGNMENTS = ("estimated", "first")
 WALKING_ANCHORS = ("all", "support")
 GRAVITY_ALIGNED_TILT_SIGMA_RAD = 1e-5
 """Prior σ of a gravity-aligned vision world's roll and pitch [rad] (held at zero)."""
+
+STANCE_GATE_PREDICTION_SIGMA_M = 0.002
+"""σ [m] the stance gate allows for the IMU-predicted base (10 ms from the last estimate)
+and the stance foot's current value together."""
 INIT_VELOCITY_TIME_CONSTANT_S = 0.1
 """Time constant of the batch smoother's initial velocity, IMU pulled to the legs [s]."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
@@ -124,6 +129,15 @@ class SmootherParams:
             one keyframe, so the kernel only trims it: 20 s ``slip`` online ATE 1.76 ->
             1.68 cm; 30 s ``straight`` / ``turn`` and iCub ``walk_1m``, online and
             offline, unchanged to 0.02 cm.
+        stance_gate_probability: the stance gate (:meth:`KeyframeGraph._moved`): the χ²(3)
+            quantile of this probability bounds the distance² between the sole position
+            the kinematics give and the one the IMU-predicted base and the stance foot's
+            value give; 1 disables it. At 0.9999 no keyframe of the simulated or iCub walks
+            is gated; a knee reading 0.1 rad off from mid-stance moved the online base
+            4.5 cm without it (20 s straight log), 1.1 cm with it (iCub: 3.1 -> 0.9 cm).
+        stance_reanchor_after: keyframes in a row beyond the gate after which the foot is
+            taken to have moved (a sudden slip, a wrong reading): a new stance variable
+            starts there, unconnected to the old one, as the EKF re-anchors its foot.
         vision_kernel: robust kernel of the visual factors, ``"cauchy"`` (default) or
             ``"huber"`` (:mod:`factors.robust`). Cauchy because it redescends: a visual
             pose jumping 0.5 m / 30° for 0.5 s moved the online base 6.3 cm on the iCub
@@ -198,6 +212,8 @@ class SmootherParams:
     walking_anchor: str = "all"
     walking_foot_position_sigma_m: float = 0.0
     foot_huber_k: float | None = 3.0
+    stance_gate_probability: float = 0.9999
+    stance_reanchor_after: int = 3
     vision_kernel: str = "cauchy"
     vision_kernel_k: float | None = 6.0
     vision_alignment: str = "estimated"
@@ -244,7 +260,10 @@ class SmootherParams:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise _fail(name, value, "None or a finite number > 0")
-        for name in ("relinearize_skip", "offline_max_iterations"):
+        if not 0.0 < self.stance_gate_probability <= 1.0:
+            raise _fail("stance_gate_probability", self.stance_gate_probability,
+                        "in (0, 1] (1 disables the gate)")
+        for name in ("relinearize_skip", "offline_max_iterations", "stance_reanchor_after"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise _fail(name, value, "an integer >= 1")
@@ -320,6 +339,7 @@ class _FootTrack:
     key: int | None = None
     counter: int = 0
     t_s: float = 0.0
+    moved: int = 0  # keyframes in a row whose kinematics put the foot off its stance pose
 
 
 class KeyframeGraph:
@@ -387,6 +407,8 @@ class KeyframeGraph:
                            + [params.walking_foot_yaw_sigma_rad]
                            + [params.walking_foot_position_sigma_m] * 3) ** 2
         self._walking_floor = self._floor + np.diag(walking)
+        self._stance_gate = chi2_quantile(params.stance_gate_probability, 3)
+        self.stances_reanchored = 0
         self.period_s = 0.01
 
     # ---- keyframes ---------------------------------------------------------------------
@@ -528,7 +550,7 @@ class KeyframeGraph:
         batch.values.insert(V(j), velocity)
         batch.values.insert(B(j), constant_bias=previous.bias)
         batch.timestamps.update({X(j): t_s, V(j): t_s, B(j): t_s})
-        self._add_feet(batch, j, t_s, feet, pose, foot_poses, walking)
+        self._add_feet(batch, j, t_s, feet, pose, foot_poses, walking, predicted.pose())
         if self.world_T_vision is not None and self.params.vision_alignment == "estimated":
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
@@ -570,9 +592,35 @@ class KeyframeGraph:
             return None
         return best[1].compose(gtsam.Pose3(best[2]).inverse())
 
+    def _moved(self, track: _FootTrack, obs: FootObservation, predicted: gtsam.Pose3,
+               world_T_sole: gtsam.Pose3) -> bool:
+        """Has the stance foot moved? The stance gate (``stance_gate_probability``).
+
+        The sole position the kinematics give, ``b_p_s``, against the one the IMU-predicted
+        base and the stance foot's current value give, ``X̂⁻¹ F̂``: with
+        ``Σ = Σ_p,fk + σ_floor² I + σ_pred² I`` (:data:`STANCE_GATE_PREDICTION_SIGMA_M` for
+        the prediction and the foot value), ``d² = rᵀ Σ⁻¹ r`` above the χ²(3) quantile
+        counts; ``stance_reanchor_after`` keyframes in a row and the foot is taken to
+        have moved.
+        """
+        r = np.asarray(obs.base_T_sole, dtype=float)[:3, 3] - np.asarray(
+            predicted.transformTo(world_T_sole.translation()))
+        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:] + np.eye(3) * (
+            self.params.kinematic_position_floor_m ** 2 + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
+        if float(r @ np.linalg.solve(cov, r)) <= self._stance_gate:
+            track.moved = 0
+            return False
+        track.moved += 1
+        if track.moved < self.params.stance_reanchor_after:
+            return False
+        track.moved = 0
+        self.stances_reanchored += 1
+        return True
+
     def _add_feet(self, batch: FactorBatch, j: int, t_s: float,
                   feet: Mapping[str, FootObservation], pose: gtsam.Pose3,
-                  foot_poses: Mapping[int, gtsam.Pose3], walking: bool = False) -> None:
+                  foot_poses: Mapping[int, gtsam.Pose3], walking: bool = False,
+                  predicted: gtsam.Pose3 | None = None) -> None:
         """Stance bookkeeping and one kinematic factor per foot in ``feet``.
 
         The factor's covariance is ``J Σ_q Jᵀ`` (the observation's) plus the floor
@@ -590,6 +638,10 @@ class KeyframeGraph:
                 track.in_stance = False
                 continue
             previous_key = track.key if track.in_stance else None
+            if (previous_key is not None and predicted is not None
+                    and previous_key in foot_poses
+                    and self._moved(track, obs, predicted, foot_poses[previous_key])):
+                previous_key = None  # a new stance, unconnected to the old foot pose
             if slip or previous_key is None:
                 track.counter += 1
                 track.key = foot_key(index, track.counter)

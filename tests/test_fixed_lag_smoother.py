@@ -144,6 +144,10 @@ def test_parameters_are_validated() -> None:
         SmootherParams(stance_model="glue")
     with pytest.raises(InvalidParameter, match=r"^SmootherParams.vision_kernel = 'tukey'"):
         SmootherParams(vision_kernel="tukey")
+    with pytest.raises(InvalidParameter, match=r"^SmootherParams.stance_gate_probability"):
+        SmootherParams(stance_gate_probability=0.0)
+    with pytest.raises(InvalidParameter, match=r"^SmootherParams.stance_reanchor_after"):
+        SmootherParams(stance_reanchor_after=0)
     fresh = FixedLagSmoother(SmootherParams(), noise_params(), BASE_T_IMU, FEET)
     with pytest.raises(StaleMeasurement, match=r"no keyframe yet \(call start\(\) first\)$"):
         fresh.add_vision(0.0, np.eye(4))

@@ -170,3 +170,12 @@ def test_tum_bad_input(tmp_path):
         read_tum(path)
     with pytest.raises(InvalidParameter, match="TUM export"):
         write_tum(path, [0.0], np.zeros((2, 3)), np.zeros((1, 4)))
+
+
+def test_chi2_quantile_against_tables():
+    # Tabulated χ² quantiles: (p, dof) -> (value, Wilson-Hilferty's stated accuracy).
+    for (p, dof), (table, rel) in {(0.9999, 3): (21.108, 0.035), (0.999, 6): (22.458, 0.01),
+                                   (0.95, 6): (12.592, 0.01), (0.05, 60): (43.188, 0.01),
+                                   (0.975, 3000): (3152.4, 0.01)}.items():
+        assert metrics.chi2_quantile(p, dof) == pytest.approx(table, rel=rel)
+    assert metrics.chi2_quantile(1.0, 6) == float("inf")
