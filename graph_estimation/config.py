@@ -249,6 +249,12 @@ class RigidBodyEkfParams:
         kinematic_position_floor_m: σ added to the encoder-propagated foot position noise
             for model errors (link flexibility, sole compliance) [m].
         kinematic_rotation_floor_rad: same for the foot orientation [rad].
+        kinematic_gate_probability: χ² gate of the kinematic foot update (as the visual
+            one; 1 disables it). At 0.999 no update of the simulated or iCub walks is
+            gated; a foot that jumps (a sudden slip, a wrong joint reading) is.
+        kinematic_reanchor_after: after this many gated kinematic updates in a row the
+            support foot is re-initialised from the kinematics, as at a new stance (the
+            foot has moved; the base is left where the IMU and vision put it).
         vision_gate_probability: χ² gate of the visual update: an innovation whose
             Mahalanobis distance² exceeds the χ²(6) quantile of this probability is
             rejected and counted.
@@ -294,6 +300,8 @@ class RigidBodyEkfParams:
     initial_accel_bias_sigma_m_s2: float = 0.1
     kinematic_position_floor_m: float = 0.005
     kinematic_rotation_floor_rad: float = math.radians(1.0)
+    kinematic_gate_probability: float = 0.999
+    kinematic_reanchor_after: int = 3
     vision_gate_probability: float = 0.999
     vision_max_consecutive_rejections: int = 30
     vision_alignment: str = "estimated"
@@ -327,8 +335,12 @@ class RigidBodyEkfParams:
                "an integer >= 1")
         _check(isinstance(self.vision_alignment_count, int) and self.vision_alignment_count >= 1,
                self, "vision_alignment_count", self.vision_alignment_count, "an integer >= 1")
-        _check(0.0 < self.vision_gate_probability <= 1.0, self, "vision_gate_probability",
-               self.vision_gate_probability, "in (0, 1] (1 disables the gate)")
+        for name in ("vision_gate_probability", "kinematic_gate_probability"):
+            _check(0.0 < getattr(self, name) <= 1.0, self, name, getattr(self, name),
+                   "in (0, 1] (1 disables the gate)")
+        _check(isinstance(self.kinematic_reanchor_after, int)
+               and self.kinematic_reanchor_after >= 1, self, "kinematic_reanchor_after",
+               self.kinematic_reanchor_after, "an integer >= 1")
 
 
 @dataclass(frozen=True)

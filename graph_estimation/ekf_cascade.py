@@ -100,6 +100,7 @@ class EkfCascade(OnlineCascade):
         self._lowpass_alpha = 0.0
         self._last_imu_t_s: float | None = None
         self._stance_open = False  # a support foot is down since its stance began
+        self._kinematics_gated = 0  # kinematic updates gated in a row
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -214,6 +215,19 @@ class EkfCascade(OnlineCascade):
                 params.standing_foot_rotation_random_walk_rad_sqrt_s if standing
                 else self.ekf.noise.foot_rotation_random_walk_rad_sqrt_s)
 
+    def _reanchor_if_moved(self, foot: str, z: np.ndarray, cov: np.ndarray) -> None:
+        """Count a gated kinematic update; after ``kinematic_reanchor_after`` in a row, re-anchor.
+
+        The foot has moved (a sudden slip, a wrong reading), so it starts a new stance
+        from the kinematics; the base keeps what the IMU and vision say.
+        """
+        self._count("kinematics_gated")
+        self._kinematics_gated += 1
+        if self._kinematics_gated >= self.ekf.params.kinematic_reanchor_after:
+            self.ekf.set_support_foot(foot, z, cov)
+            self._count("stance_reanchored")
+            self._kinematics_gated = 0
+
     def _keyframe(self, sample: EncoderSample) -> Estimate:
         kin = self.stage2.kinematics(sample.position_rad)
         contact = self.stage2.contacts.decide(sample.t_s)
@@ -231,8 +245,11 @@ class EkfCascade(OnlineCascade):
             if self.ekf.x.support_foot != foot or not self._stance_open:
                 self.ekf.set_support_foot(foot, z, cov)
                 self._stance_open = True
+                self._kinematics_gated = 0
+            elif not self.ekf.update_kinematics(z, cov).accepted:
+                self._reanchor_if_moved(foot, z, cov)
             else:
-                self.ekf.update_kinematics(z, cov)
+                self._kinematics_gated = 0
         base = self.ekf.base_estimate(sample.t_s)
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
             else None

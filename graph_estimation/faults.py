@@ -137,6 +137,38 @@ def clock_offset(log: SensorLog, stream: str, offset_s: float) -> SensorLog:
     raise InvalidParameter(f"clock_offset: stream '{stream}' is not 'imu' or 'encoders'")
 
 
+def encoder_jump(log: SensorLog, foot: str, joint: str, start_s: float,
+                 offset_rad: float = 0.1) -> SensorLog:
+    """A leg joint's reading jumps by ``offset_rad`` mid-stance and stays off.
+
+    ``joint`` (of ``foot``'s leg) reads ``offset_rad`` more from the first instant after
+    ``start_s`` at which ``foot`` bears half the weight to the end of the log: a re-zeroed
+    encoder or a gear that skipped. To the estimators the stance foot jumps
+    (about 4 cm for 0.1 rad at the knee), as in a sudden slip.
+    """
+    stream = next(f for f in log.feet if f.frame == foot)
+    normal = (stream.wrench[:, 2] if stream.wrench is not None
+              else stream.fsr_forces_n.sum(axis=1))  # type: ignore[union-attr]
+    t0 = float(log.imu.t_s[0])
+    loaded = np.flatnonzero((stream.t_s >= t0 + start_s)
+                            & (normal > 0.5 * log.metadata.mass_kg * log.metadata.gravity_m_s2))
+    if not loaded.size:
+        raise InvalidParameter(f"foot '{foot}' bears no weight after {start_s} s")
+    if joint not in log.encoders.joint_names:
+        raise InvalidParameter(f"no joint '{joint}' in the log")
+    q = log.encoders.position_rad.copy()
+    q[log.encoders.t_s >= stream.t_s[loaded[0]], log.encoders.joint_names.index(joint)] += \
+        offset_rad
+    return dataclasses.replace(log, encoders=dataclasses.replace(log.encoders, position_rad=q))
+
+
+def _left_knee(log: SensorLog) -> str:
+    """The left knee: ``l_knee`` on iCub, ``leg_left_4_joint`` on Talos."""
+    names = log.encoders.joint_names
+    return next((n for n in names if "knee" in n and n.startswith(("l_", "left"))),
+                "leg_left_4_joint")
+
+
 def false_contact(log: SensorLog, foot: str, start_s: float, duration_s: float = 0.2,
                   force_n: float | None = None) -> SensorLog:
     """The foot's sensor reads a load (default half the weight) in the window, even in swing."""
@@ -295,6 +327,9 @@ def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0,
                   0.5, inject=lambda log: vision_jump(log, t, 0.5)),
         FaultCase("false_contact", "left foot reads half the weight for 0.2 s", "straight",
                   t + 0.1, 0.2, inject=lambda log: false_contact(log, _left(log), t + 0.1, 0.2)),
+        FaultCase("encoder_jump", "the left knee reads 0.1 rad more from mid-stance on",
+                  "straight", t, 0.0,
+                  inject=lambda log: encoder_jump(log, _left(log), _left_knee(log), t)),
         FaultCase("corrupt_stream", "NaN, duplicate, backwards samples for 1 s", "straight", t,
                   1.0, stream=lambda log: corrupted_stream(log, t, 1.0)),
         FaultCase("slip", "the stance foot slides on a low-friction patch", "slip", 0.0,

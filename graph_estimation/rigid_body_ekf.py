@@ -101,7 +101,6 @@ from __future__ import annotations
 
 import logging
 import math
-import statistics
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
@@ -113,6 +112,7 @@ import numpy.typing as npt
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
+from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import inverse_transform, skew
 
 _log = logging.getLogger(__name__)
@@ -164,18 +164,6 @@ def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
     if with_alignment:
         x.world_R_vision = x.world_R_vision.dot(_exp(dx[AL_TH]))
         x.world_p_vision = x.world_p_vision + dx[AL_P]
-
-
-def chi2_quantile(probability: float, dof: int) -> float:
-    """χ² quantile by the Wilson-Hilferty approximation (within 1% for dof >= 3).
-
-    ``x = k (1 - 2/(9k) + z √(2/(9k)))³`` with ``z`` the standard normal quantile.
-    """
-    if probability >= 1.0:
-        return math.inf
-    z = statistics.NormalDist().inv_cdf(probability)
-    k = float(dof)
-    return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
 
 
 @dataclass
@@ -391,6 +379,7 @@ class RigidBodyEkf:
         self._vision_rejections = 0
         self._alignment_pairs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._gate = chi2_quantile(p.vision_gate_probability, 6)
+        self._kinematic_gate = chi2_quantile(p.kinematic_gate_probability, 6)
         n = noise
         self._q_diag = np.zeros(dim)
         self._q_diag[THS] = n.foot_rotation_random_walk_rad_sqrt_s ** 2
@@ -768,7 +757,8 @@ class RigidBodyEkf:
 
     def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
         y, Hc = self._kinematics_model(z)
-        return self._joseph("kinematics", y, Hc, cov, gate=math.inf, cols=_KIN_COLS)
+        return self._joseph("kinematics", y, Hc, cov, gate=self._kinematic_gate,
+                            cols=_KIN_COLS)
 
     def _joseph(self, kind: str, y: np.ndarray, Hc: np.ndarray, cov: np.ndarray,
                 gate: float, cols: slice) -> UpdateResult:

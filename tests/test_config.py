@@ -55,6 +55,10 @@ def test_bad_files(tmp_path):
     with pytest.raises(InvalidParameter, match="are .toml or .json"):
         load_config(tmp_path / "c.yaml")
     assert params_from_mapping(RigidBodyEkfParams, {}, "absent") == RigidBodyEkfParams()
+    with pytest.raises(InvalidParameter, match="kinematic_gate_probability"):
+        RigidBodyEkfParams(kinematic_gate_probability=0.0)
+    with pytest.raises(InvalidParameter, match="kinematic_reanchor_after"):
+        RigidBodyEkfParams(kinematic_reanchor_after=0)
 
 
 class _Imu:

@@ -22,10 +22,11 @@ CASCADES = ("ekf", "smoother-online")
 PEAK_M = {"none": 0.05, "imu_gap": 0.05, "encoder_gap": 0.05, "dead_foot": 0.08,
           "vision_outage": 0.10, "vision_never": 0.25, "vision_too_late": 0.05,
           "vision_jitter": 0.05, "clock_offset": 0.06, "vision_jump": 0.06,
-          "false_contact": 0.05, "corrupt_stream": 0.05, "slip": 0.12, "push": 0.10}
+          "false_contact": 0.05, "encoder_jump": 0.03, "corrupt_stream": 0.05, "slip": 0.12,
+          "push": 0.10}
 RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.5, "dead_foot": 2.0, "vision_outage": 2.0,
               "vision_too_late": 1.0, "vision_jump": 1.5, "false_contact": 1.0,
-              "corrupt_stream": 1.0}
+              "encoder_jump": 1.0, "corrupt_stream": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,7 @@ def test_ekf_gates_the_visual_jump(outcomes):
 def test_cases_cover_the_issue_list():
     assert set(CASES) >= {"imu_gap", "encoder_gap", "dead_foot", "vision_outage", "vision_never",
                           "vision_too_late", "vision_jitter", "clock_offset", "vision_jump",
-                          "slip", "false_contact", "push", "corrupt_stream"}
+                          "slip", "false_contact", "push", "corrupt_stream", "encoder_jump"}
     assert all(math.isfinite(CASES[c].start_s) for c in CASES)
 
 
@@ -87,9 +88,10 @@ ICUB_CASES = {c.name: c for c in ICUB_FAULT_CASES}
 ICUB_PEAK_M = {"none": 1e-9, "imu_gap": 0.06, "encoder_gap": 0.02, "dead_foot": 0.04,
                "vision_outage": 0.04, "vision_never": 0.05, "vision_too_late": 0.03,
                "vision_jitter": 0.02, "clock_offset": 0.05, "vision_jump": 0.03,
-               "false_contact": 0.01, "corrupt_stream": 0.01}
+               "false_contact": 0.01, "encoder_jump": 0.03, "corrupt_stream": 0.01}
 ICUB_RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.0, "dead_foot": 1.0, "vision_outage": 1.0,
-                   "vision_too_late": 1.0, "vision_jump": 1.5, "corrupt_stream": 1.0}
+                   "vision_too_late": 1.0, "vision_jump": 1.5, "encoder_jump": 1.0,
+                   "corrupt_stream": 1.0}
 
 
 @pytest.fixture(scope="module")
