@@ -67,7 +67,7 @@ from graph_estimation.contacts import (
     cop_from_fsr,
     cop_from_wrench,
 )
-from graph_estimation.errors import InvalidParameter
+from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
 from graph_estimation.measurements import FootSample, ImuSample
 from graph_estimation.robot import Kinematics, RobotModel
@@ -131,7 +131,10 @@ class ComStage:
         self.mass_kg = float(mass_kg)
         self.gravity_m_s2 = float(gravity_m_s2)
         self.foot_frames = tuple(foot_frames)
-        self._joint_index = robot.joint_index(list(joint_names), allow_missing=True)
+        try:
+            self._joint_index = robot.joint_index(list(joint_names), allow_missing=True)
+        except RobotModelError as exc:
+            raise RobotModelError(f"stream 'encoders', field 'joint_names': {exc}") from None
         self._in_model_order = np.array_equal(self._joint_index, np.arange(robot.nj))
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self._base_R_imu = base_T_imu[:3, :3].copy()

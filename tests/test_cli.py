@@ -137,3 +137,19 @@ def test_compare_simulated_sweep_aggregates_over_seeds(tmp_path):
 def test_compare_unknown_scenario(tmp_path, capsys):
     assert main(["compare", "--simulate", "moonwalk", "-o", str(tmp_path)]) == EXIT_ERROR
     assert "unknown scenario(s) ['moonwalk']" in capsys.readouterr().err
+
+
+def test_unknown_joint_names_the_stream_and_field(tmp_path, capsys):
+    import dataclasses
+
+    log = standing_log(duration_s=1.0)
+    names = list(log.encoders.joint_names)
+    names[0] = "knee_of_doom"
+    bad = dataclasses.replace(log, encoders=dataclasses.replace(log.encoders,
+                                                                joint_names=tuple(names)))
+    path = save_log(bad, tmp_path / "bad.h5")
+    assert main(["run", str(path), "--estimator", "ekf", "-o", str(tmp_path / "out")]) \
+        == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "stream 'encoders', field 'joint_names'" in err and "'knee_of_doom'" in err
