@@ -84,7 +84,7 @@ def main() -> None:
                           if any(w in k for w in ("drop", "gate", "skip", "nonfinite", "old",
                                                   "duplicate", "backwards", "invalid", "stale",
                                                   "reject", "outside", "unused", "ignored",
-                                                  "late", "gap", "robust", "down")))
+                                                  "late", "gap", "robust", "down", "reanchored")))
         print(f"{o.case:16s} {o.estimator:16s} {o.keyframes:5d}/{o.expected_keyframes:<5d} "
               f"{str(o.finite):>6s} {100 * o.baseline_m:9.2f} {100 * o.peak_m:15.2f} "
               f"{recovery:>12s}  {notes}")
