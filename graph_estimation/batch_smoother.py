@@ -484,9 +484,8 @@ class _RecordingComEkf(ComEkf):
 
     def predict(self, u: ComInputs, dt_s: float) -> None:
         """:meth:`ComEkf.predict`, recording the prediction."""
-        transition = self.transition(u, dt_s)[1] if dt_s > 0.0 else np.eye(self.x.size)
         super().predict(u, dt_s)
-        self.predicted = (self.x.copy(), self.P.copy(), transition)
+        self.predicted = (self.x.copy(), self.P.copy(), self.last_transition)
 
 
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,

@@ -153,6 +153,8 @@ class ComEkf:
         x: state (c, ċ, f_e), world [m, m/s, N], (9,).
         P: covariance (9, 9).
         last_update: the latest measurement update, or None.
+        last_transition: ``F`` (9, 9) of the latest :meth:`predict` (identity for a step of
+            zero length or before any), read-only.
     """
 
     def __init__(self, mass_kg: float, params: ComEkfParams, x0: npt.ArrayLike,
@@ -177,6 +179,8 @@ class ComEkf:
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
         self._eye9 = np.eye(STATE_DIM)
+        self._eye9.setflags(write=False)
+        self.last_transition: np.ndarray = self._eye9
         self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
         self._h_joint = np.zeros((6, STATE_DIM))
         self._h_joint[:3, :3] = _I3
@@ -264,8 +268,10 @@ class ComEkf:
         over (c, ċ), and the external force random walk, ``σ_f² Δt``.
         """
         if dt_s <= 0.0:
+            self.last_transition = self._eye9
             return
         x_next, fg = self._transition(u, dt_s)
+        self.last_transition = fg[:, :STATE_DIM]
         q = self._step_constants(dt_s)[2]
         # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
         joint = self._joint  # its off-diagonal blocks stay zero

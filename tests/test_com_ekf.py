@@ -91,6 +91,10 @@ def test_transition_jacobians_match_finite_differences(seed):
                              / (2 * EPS) for e in np.eye(6) * EPS])
     np.testing.assert_allclose(f, num_f, atol=1e-6)
     np.testing.assert_allclose(g, num_g, atol=1e-6)
+    ekf.predict(u, dt)  # keeps the F it propagated with (the offline RTS pass reads it)
+    np.testing.assert_array_equal(ekf.last_transition, f)
+    ekf.predict(u, 0.0)
+    np.testing.assert_array_equal(ekf.last_transition, np.eye(9))
 
 
 def test_model_satisfies_newton_euler_about_the_com():
