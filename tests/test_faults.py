@@ -19,12 +19,12 @@ CASCADES = ("ekf", "smoother-online")
 # after it ends [s] (back within 1 cm of the pre-fault median). Measured on seed-0 logs
 # (scripts/fault_table.py) and given about 1.5-2x margin; a fault that makes an estimator
 # diverge or never recover fails here.
-PEAK_M = {"none": 0.05, "imu_gap": 0.05, "encoder_gap": 0.05, "dead_foot": 0.08,
+PEAK_M = {"none": 0.05, "imu_gap": 0.05, "encoder_gap": 0.05, "dead_foot": 0.04,
           "vision_outage": 0.10, "vision_never": 0.25, "vision_too_late": 0.05,
-          "vision_jitter": 0.05, "clock_offset": 0.06, "vision_jump": 0.06,
+          "vision_jitter": 0.05, "clock_offset": 0.06, "vision_jump": 0.03,
           "false_contact": 0.05, "encoder_jump": 0.03, "corrupt_stream": 0.05, "slip": 0.12,
           "push": 0.10}
-RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.5, "dead_foot": 2.0, "vision_outage": 2.0,
+RECOVERY_S = {"imu_gap": 1.0, "encoder_gap": 1.5, "dead_foot": 1.0, "vision_outage": 2.0,
               "vision_too_late": 1.0, "vision_jump": 1.5, "false_contact": 1.0,
               "encoder_jump": 1.0, "corrupt_stream": 1.0}
 
