@@ -250,8 +250,9 @@ class RigidBodyEkfParams:
             for model errors (link flexibility, sole compliance) [m].
         kinematic_rotation_floor_rad: same for the foot orientation [rad].
         kinematic_gate_probability: χ² gate of the kinematic foot update (as the visual
-            one; 1 disables it). At 0.999 no update of the simulated or iCub walks is
-            gated; a foot that jumps (a sudden slip, a wrong joint reading) is.
+            one; 1 disables it). At 0.999 no update of the 30 s ``straight`` and ``turn``,
+            the 20 s ``slip`` or the iCub ``walk_1m`` logs is gated; a foot that jumps (a
+            sudden slip, a wrong joint reading) is.
         kinematic_reanchor_after: after this many gated kinematic updates in a row the
             support foot is re-initialised from the kinematics, as at a new stance (the
             foot has moved; the base is left where the IMU and vision put it).

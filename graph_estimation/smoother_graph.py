@@ -134,7 +134,7 @@ class SmootherParams:
             the kinematics give and the one the IMU-predicted base and the stance foot's
             value give; 1 disables it. At 0.9999 no keyframe of the simulated or iCub walks
             is gated; a knee reading 0.1 rad off from mid-stance moved the online base
-            4.5 cm without it (20 s straight log), 1.1 cm with it (iCub: 3.1 -> 0.9 cm).
+            4.5 cm without it (14 s straight log, seed 0), 1.1 cm with it (iCub: 3.1 -> 0.9 cm).
         stance_reanchor_after: keyframes in a row beyond the gate after which the foot is
             taken to have moved (a sudden slip, a wrong reading): a new stance variable
             starts there, unconnected to the old one, as the EKF re-anchors its foot.
@@ -408,6 +408,8 @@ class KeyframeGraph:
                            + [params.walking_foot_position_sigma_m] * 3) ** 2
         self._walking_floor = self._floor + np.diag(walking)
         self._stance_gate = chi2_quantile(params.stance_gate_probability, 3)
+        self._stance_gate_floor = np.eye(3) * (params.kinematic_position_floor_m ** 2
+                                               + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
         self.stances_reanchored = 0
         self.period_s = 0.01
 
@@ -605,8 +607,7 @@ class KeyframeGraph:
         """
         r = np.asarray(obs.base_T_sole, dtype=float)[:3, 3] - np.asarray(
             predicted.transformTo(world_T_sole.translation()))
-        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:] + np.eye(3) * (
-            self.params.kinematic_position_floor_m ** 2 + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
+        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:] + self._stance_gate_floor
         if float(r @ np.linalg.solve(cov, r)) <= self._stance_gate:
             track.moved = 0
             return False
