@@ -13,16 +13,9 @@ from smoother_scenarios import (
 )
 
 from factors.keys import B, V, X
-from graph_estimation.batch_smoother import (
-    _ComStep,
-    _RecordingComEkf,
-    com_pass,
-    elimination_order,
-    joint_marginals,
-    optimise,
-    rts_smooth_com,
-)
+from graph_estimation.batch_smoother import elimination_order, joint_marginals, optimise
 from graph_estimation.com_ekf import ComEkf, ComInputs
+from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.estimator import ComEstimate
 from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
