@@ -10,8 +10,9 @@ interface of the EKF cascade, so scripts swap them. In arrival order it
   (:meth:`~graph_estimation.contacts.ContactDetector.decide`, the EKF's front end), the
   standing decision (:class:`StandingDetector`, the EKF's rule), a kinematic factor for
   the anchoring feet (:func:`anchoring_feet`) weighted by their contact confidence, with
-  the soles' rotation trusted only while standing, one iSAM2 update, the causal estimate
-  with its joint marginal covariance, and stage 2
+  the soles' rotation trusted only while standing (and their yaw while walking once
+  :class:`~graph_estimation.sole_yaw.SoleYawMonitor` finds the soles rigid in yaw), one
+  iSAM2 update, the causal estimate with its joint marginal covariance, and stage 2
   (:class:`~graph_estimation.com_stage.ComStage`) run on it;
 - on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
   keyframe of its capture time, out of order; one older than the window is refused and
@@ -58,15 +59,18 @@ from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.smoother_graph import FootObservation, SmootherParams
+from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams
 from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
 
 CONFIG_SECTION = "fixed_lag_smoother"
 """The configuration section :class:`SmootherParams` is read from."""
+SOLE_YAW_SECTION = "sole_yaw"
+"""The configuration section :class:`~graph_estimation.sole_yaw.SoleYawParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
-           "smoother_params", "CONFIG_SECTION"]
+           "smoother_params", "sole_yaw_monitor", "CONFIG_SECTION", "SOLE_YAW_SECTION"]
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -103,6 +107,18 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
         base_T_sole, cov = kin.foot_measurement(frame, encoder_noise_rad)
         feet[frame] = FootObservation(base_T_sole, cov, float(np.clip(confidence, 1e-3, 1.0)))
     return feet
+
+
+def sole_yaw_monitor(log: SensorLog, config: CascadeConfig | None,
+                     noise: NoiseParams) -> SoleYawMonitor | None:
+    """The sole-yaw test for ``log`` (section ``[sole_yaw]``), or None when disabled."""
+    sections = config.sections if config is not None else {}
+    params = params_from_mapping(SoleYawParams, sections, SOLE_YAW_SECTION)
+    if not params.enabled:
+        return None
+    return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
+                          noise.gyro_noise_density_rad_s_sqrt_hz,
+                          noise.gyro_bias_random_walk_rad_s2_sqrt_hz)
 
 
 class StandingDetector:
@@ -199,12 +215,15 @@ class SmootherCascade(OnlineCascade):
         stage2: stage 2 (and the contact front-end).
         use_vision: whether visual poses are used.
         standing: the standing detector (walking soles' rotation is not trusted).
+        sole_yaw: the sole-yaw test (walking soles' yaw trusted while it finds them
+            rigid), or None.
     """
 
     def __init__(self, smoother: FixedLagSmoother, stage2: ComStage, initial: InitialState,
                  noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
                  gyro_bias_rad_s: np.ndarray | None = None,
-                 standing: StandingDetector | None = None) -> None:
+                 standing: StandingDetector | None = None,
+                 sole_yaw: SoleYawMonitor | None = None) -> None:
         """Assemble a cascade (see :meth:`from_log` for the usual way).
 
         Args:
@@ -216,6 +235,7 @@ class SmootherCascade(OnlineCascade):
             run_com: run stage 2 (else ``Estimate.com`` is None).
             gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
             standing: the standing detector (default: the EKF's default thresholds).
+            sole_yaw: the sole-yaw test, or None (the walking soles' yaw never trusted).
         """
         self.smoother = smoother
         self.stage2 = stage2
@@ -228,6 +248,9 @@ class SmootherCascade(OnlineCascade):
         self._started = False
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
+        self.sole_yaw = sole_yaw
+        self._soles_rigid = False
+        self._gyro_bias_sigma = math.inf  # σ_b for the sole-yaw test, from the last estimate
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -266,7 +289,7 @@ class SmootherCascade(OnlineCascade):
                 if params.gyro_bias_from_standing_s > 0 else None)
         return cls(smoother, stage2, initial or initial_state(log), noise,
                    use_vision and log.vision is not None, run_com, bias,
-                   StandingDetector(config.rigid_body_ekf))
+                   StandingDetector(config.rigid_body_ekf), sole_yaw_monitor(log, config, noise))
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
@@ -284,6 +307,8 @@ class SmootherCascade(OnlineCascade):
             self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
                                   measurement.specific_force_m_s2,
                                   self.stage2.angular_accel_imu_rad_s2)
+            if self.sole_yaw is not None:
+                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             return None
         if isinstance(measurement, FootSample):
             self.stage2.observe_foot(measurement)
@@ -315,6 +340,8 @@ class SmootherCascade(OnlineCascade):
             self._counts["keyframes_without_support"] += 1
         self._counts["keyframes_standing"] += standing
         feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
+        if self.sole_yaw is not None:
+            self._test_sole_yaw(sample.t_s, kin, contact, feet, walking=not standing)
         if not self._started:
             init = self._initial
             bias = gtsam.imuBias.ConstantBias(np.zeros(3), self._gyro_bias)
@@ -323,9 +350,31 @@ class SmootherCascade(OnlineCascade):
             self._started = True
         else:
             base = self.smoother.add_keyframe(sample.t_s, feet, walking=not standing)
+        self._gyro_bias_sigma = math.sqrt(float(np.max(np.diag(base.covariance)[12:15])))
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)
+
+    def _test_sole_yaw(self, t_s: float, kin: Kinematics, contact: ContactState,
+                       feet: Mapping[str, FootObservation], walking: bool) -> None:
+        """Feed the sole-yaw test; when its decision changes, change the walking yaw σ."""
+        assert self.sole_yaw is not None
+        soles = {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
+                 for f in contact.stance_feet}
+        nav = self.smoother.nav
+        bias = self._gyro_bias if nav is None else nav.bias.gyroscope()
+        rigid = self.sole_yaw.observe_keyframe(t_s, soles, walking, bias, self._gyro_bias_sigma)
+        if rigid != self._soles_rigid:
+            self._soles_rigid = rigid
+            self._counts["sole_yaw_rigid_switches"] += 1
+            params = self.smoother.params
+            self.smoother.graph.set_walking_foot_yaw_sigma(
+                self.sole_yaw.params.rigid_walking_foot_yaw_sigma_rad if rigid
+                else params.walking_foot_yaw_sigma_rad)
+            _log.info("t = %.2f s: walking soles %s in yaw (χ² %.1f, bound %.1f)", t_s,
+                      "rigid" if rigid else "not rigid", self.sole_yaw.statistic,
+                      self.sole_yaw.threshold)
+        self._counts["keyframes_sole_yaw_rigid"] += rigid
 
 
 def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,

@@ -403,10 +403,7 @@ class KeyframeGraph:
         self.world_T_vision: gtsam.Pose3 | None = None
         self._floor = np.diag(np.array([params.kinematic_rotation_floor_rad] * 3
                                        + [params.kinematic_position_floor_m] * 3) ** 2)
-        walking = np.array([params.walking_foot_roll_pitch_sigma_rad] * 2
-                           + [params.walking_foot_yaw_sigma_rad]
-                           + [params.walking_foot_position_sigma_m] * 3) ** 2
-        self._walking_floor = self._floor + np.diag(walking)
+        self.set_walking_foot_yaw_sigma(params.walking_foot_yaw_sigma_rad)
         self._stance_gate = chi2_quantile(params.stance_gate_probability, 3)
         self._stance_gate_floor = np.eye(3) * (params.kinematic_position_floor_m ** 2
                                                + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
@@ -498,6 +495,18 @@ class KeyframeGraph:
             az += dx * ry - dy * rx
         fx, fy, fz = np.asarray(specific_force_m_s2, dtype=float).tolist()
         self._last_imu = (gyro, np.array([fx - ax, fy - ay, fz - az]))
+
+    def set_walking_foot_yaw_sigma(self, sigma_rad: float) -> None:
+        """Use ``sigma_rad`` for the walking soles' yaw from the next keyframe on [rad].
+
+        The rest of the walking floor stays the parameters' (``walking_foot_*``); the
+        cascades call this when :class:`~graph_estimation.sole_yaw.SoleYawMonitor` finds
+        the soles rigid in yaw, or no longer.
+        """
+        p = self.params
+        walking = np.array([p.walking_foot_roll_pitch_sigma_rad] * 2 + [sigma_rad]
+                           + [p.walking_foot_position_sigma_m] * 3) ** 2
+        self._walking_floor = self._floor + np.diag(walking)
 
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,

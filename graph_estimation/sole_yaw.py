@@ -1,0 +1,191 @@
+"""Whether the walking soles hold their yaw: a test of the gyro against the leg kinematics.
+
+A stance sole that holds still in yaw is a yaw reference for the base: with the base
+orientation from the bias-corrected gyro, ``R(t)``, and the sole's from the leg kinematics,
+``b_R_s(q(t))``, the sole's world orientation ``R_s(t) = R(t) b_R_s(q(t))`` stays constant
+over the stance. A sole that twists under the swing leg's yaw moment, or whose leg model
+says it does (compliance, sole deformation), is not one: then the base yaw is better left
+to the gyro (``SmootherParams.walking_foot_yaw_sigma_rad``, 0.5 rad by default). Which
+robot one has shows in its data, without ground truth. Per walking stance phase ``i`` of
+length ``T_i`` (a phase is measured from its first keyframe of walking, not standing) the
+yaw the sole turned by, against what the gyro's own error over ``T_i`` would be::
+
+    δ_i = [Log(R_s(t_start)ᵀ R_s(t_end))]_z            (sole frame; the sole is about level)
+    δ_i ~ N(0, σ_ω² T_i + (σ_b T_i)²)       σ_ω: gyro noise density, σ_b: the bias's σ
+
+The soles are taken as *rigid* (a yaw reference at least as good as the gyro) while the
+last ``phases`` phases pass the χ² test ``Σ δ² / var(δ) ≤ χ²_phases(probability)``; before
+that many phases they are not. The bias and its σ are the caller's estimate while the soles
+are not trusted; once they are, the estimate the soles now shape would hide their twist,
+so the test keeps the bias of the switch, its σ grown by the bias random walk.
+
+Measured (gyro integrated with the standing-start bias): the simulated soles turn by
+±0.2° per phase, alternating with the foot (30 s ``turn``, seed 0: left -0.18°, right
++0.16° on average), against a gyro's 0.11° per 1 s phase; the real iCub's (``walk_1m``)
+left -2.9°, right +1.4°.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.metrics import chi2_quantile
+
+__all__ = ["SoleYawMonitor", "SoleYawParams"]
+
+
+@dataclass(frozen=True)
+class SoleYawParams:
+    """Parameters of the sole-yaw test (module docstring).
+
+    Read from the ``[sole_yaw]`` section of a configuration file.
+
+    Attributes:
+        enabled: run the test; when False the soles are never taken as rigid (the walking
+            sole yaw is left to the gyro, as before the test existed).
+        phases: stance phases in the test's window (its χ² degrees of freedom).
+        probability: the test's χ² probability.
+        min_phase_s: shorter stance phases are not used [s] (a foot touching down
+            briefly).
+        rigid_walking_foot_yaw_sigma_rad: σ added to a walking sole's yaw while the soles
+            are rigid [rad] (``SmootherParams.walking_foot_yaw_sigma_rad`` otherwise); 0
+            leaves the kinematic floor (``kinematic_rotation_floor_rad``).
+    """
+
+    enabled: bool = True
+    phases: int = 3
+    probability: float = 0.999
+    min_phase_s: float = 0.2
+    rigid_walking_foot_yaw_sigma_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Validate (:class:`~graph_estimation.errors.InvalidParameter` names the field)."""
+        if self.phases < 1:
+            raise InvalidParameter(f"sole_yaw.phases: {self.phases}, expected >= 1")
+        if not 0.0 < self.probability < 1.0:
+            raise InvalidParameter(f"sole_yaw.probability: {self.probability}, expected in (0, 1)")
+        for name in ("min_phase_s", "rigid_walking_foot_yaw_sigma_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidParameter(f"sole_yaw.{name}: {value}, expected finite and >= 0")
+
+
+@dataclass
+class _Phase:
+    t_start_s: float
+    start: np.ndarray  # R_s at the phase's first keyframe
+    t_last_s: float
+    last: np.ndarray  # R_s at its latest keyframe
+
+
+class SoleYawMonitor:
+    """The sole-yaw test (module docstring), fed in arrival order.
+
+    Attributes:
+        rigid: the latest decision.
+        statistic: the latest ``Σ D² / var(D)`` over the window, or None before it fills.
+        threshold: its χ² bound.
+        phases_seen: phases tested so far.
+    """
+
+    def __init__(self, params: SoleYawParams, base_R_imu: npt.ArrayLike,
+                 gyro_noise_density_rad_s_sqrt_hz: float,
+                 gyro_bias_random_walk_rad_s2_sqrt_hz: float) -> None:
+        """Set up the test.
+
+        Args:
+            params: the test's parameters.
+            base_R_imu: the IMU's orientation in the base frame.
+            gyro_noise_density_rad_s_sqrt_hz: ``σ_ω`` [rad/s/√Hz].
+            gyro_bias_random_walk_rad_s2_sqrt_hz: the bias random walk [rad/s²/√Hz] (the
+                held bias's σ grows by it).
+        """
+        self.params = params
+        self._base_R_imu = np.asarray(base_R_imu, dtype=float)
+        self._var_gyro = gyro_noise_density_rad_s_sqrt_hz ** 2
+        self._var_bias_walk = gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
+        self.threshold = chi2_quantile(params.probability, params.phases)
+        self._rotation = np.eye(3)  # R(t), from the gyro, about an arbitrary start
+        self._sum = [0.0, 0.0, 0.0]  # Σ ω Δt since the last keyframe (IMU frame), floats
+        self._t_last_imu_s: float | None = None
+        self._t_keyframe_s: float | None = None
+        self._phases: dict[str, _Phase] = {}
+        self._window: deque[float] = deque(maxlen=params.phases)
+        self._held: tuple[float, np.ndarray, float] | None = None  # (t, bias, σ_b) at the switch
+        self.rigid = False
+        self.statistic: float | None = None
+        self.phases_seen = 0
+
+    def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
+        """Accumulate one gyro sample [rad/s] (IMU frame) held over ``(t_prev, t_s]``."""
+        if self._t_last_imu_s is not None:
+            dt = t_s - self._t_last_imu_s
+            if dt > 0.0:
+                gx, gy, gz = gyro_rad_s.tolist()
+                sx, sy, sz = self._sum
+                self._sum = [sx + gx * dt, sy + gy * dt, sz + gz * dt]
+        self._t_last_imu_s = t_s
+
+    def observe_keyframe(self, t_s: float, base_R_soles: Mapping[str, np.ndarray],
+                         walking: bool, gyro_bias_rad_s: npt.ArrayLike,
+                         gyro_bias_sigma_rad_s: float) -> bool:
+        """Advance ``R`` to the keyframe and track the stance phases; returns :attr:`rigid`.
+
+        ``R ← R Exp(b_R_i (Σ ω Δt - b̂ T))`` over the ``T`` since the last keyframe (one
+        exponential per keyframe: the neglected commutator is ``|ω T|² / 2``, 1e-5 rad at
+        0.5 rad/s and 10 ms).
+
+        Args:
+            t_s: keyframe time [s].
+            base_R_soles: the kinematic orientation (or pose) of every sole in contact.
+            walking: the robot walks (a standing keyframe restarts the phases).
+            gyro_bias_rad_s: the caller's gyro bias estimate (IMU frame).
+            gyro_bias_sigma_rad_s: its σ about the vertical (``σ_b``) [rad/s].
+        """
+        if self._held is None:
+            bias, bias_var = np.asarray(gyro_bias_rad_s, dtype=float), gyro_bias_sigma_rad_s ** 2
+        else:
+            t_held, bias, held_sigma = self._held
+            bias_var = held_sigma ** 2 + self._var_bias_walk * (t_s - t_held)
+        if self._t_keyframe_s is not None:
+            period = t_s - self._t_keyframe_s
+            phi = self._base_R_imu.dot(np.array(self._sum) - bias * period)
+            self._rotation = self._rotation.dot(gtsam.Rot3.Expmap(phi).matrix())
+        self._sum = [0.0, 0.0, 0.0]
+        self._t_keyframe_s = t_s
+        for foot, base_R_sole in base_R_soles.items():
+            world_R_sole = self._rotation.dot(base_R_sole[:3, :3])
+            phase = self._phases.get(foot)
+            if phase is None or not walking:
+                self._phases[foot] = _Phase(t_s, world_R_sole, t_s, world_R_sole)
+            else:
+                phase.t_last_s, phase.last = t_s, world_R_sole
+        for foot in [f for f in self._phases if f not in base_R_soles]:
+            self._close(self._phases.pop(foot), bias_var)
+        rigid = self.statistic is not None and self.statistic <= self.threshold
+        if rigid and not self.rigid:
+            self._held = (t_s, bias, math.sqrt(bias_var))
+        elif not rigid:
+            self._held = None
+        self.rigid = rigid
+        return rigid
+
+    def _close(self, phase: _Phase, bias_var: float) -> None:
+        """Test a finished phase's ``δ``."""
+        duration = phase.t_last_s - phase.t_start_s
+        if duration < self.params.min_phase_s:
+            return
+        turned = float(gtsam.Rot3.Logmap(gtsam.Rot3(phase.start.T.dot(phase.last)))[2])
+        variance = self._var_gyro * duration + bias_var * duration ** 2
+        self._window.append(turned ** 2 / variance)
+        self.phases_seen += 1
+        if len(self._window) == self._window.maxlen:
+            self.statistic = float(sum(self._window))

@@ -1,0 +1,112 @@
+"""The sole-yaw test: rigid soles pass it, twisting ones do not, on synthetic and real data."""
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams
+
+GYRO_NOISE = 0.002
+"""Gyro noise density [rad/s/√Hz] (the simulator's ``nao`` IMU)."""
+IMU_DT_S = 0.002
+KEYFRAME_EVERY = 5
+"""IMU samples per keyframe (100 Hz keyframes at a 500 Hz IMU)."""
+YAW_RATE = 0.1
+"""The base's yaw rate [rad/s] (a turning walk)."""
+
+
+def _walk(twist_rad_per_phase: float, seconds: float = 12.0, seed: int = 0,
+          bias_given=lambda t: np.zeros(3)) -> tuple[SoleYawMonitor, list[bool]]:
+    """A base turning at YAW_RATE on alternating 1 s stances (0.2 s double support).
+
+    The gyro measures the rate plus white noise (zero bias); each sole's world yaw stays
+    fixed during its stance, or turns by ``twist_rad_per_phase`` over it (sign alternating
+    with the foot when negative twists are wanted: the left sole turns one way, the right
+    the same way here, so the twist does not cancel).
+    """
+    rng = np.random.default_rng(seed)
+    monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
+    decisions = []
+    n = int(seconds / IMU_DT_S)
+    for i in range(1, n + 1):
+        t = i * IMU_DT_S
+        gyro = np.array([0.0, 0.0, YAW_RATE]) + rng.normal(0.0, GYRO_NOISE / math.sqrt(IMU_DT_S), 3)
+        monitor.observe_imu(t, gyro)
+        if i % KEYFRAME_EVERY:
+            continue
+        base_yaw = YAW_RATE * t
+        soles = {}
+        for foot, offset in (("left", 0.0), ("right", 1.0)):
+            phase_t = (t - offset) % 2.0  # each foot: down for 1.2 s of every 2 s
+            if phase_t > 1.2:
+                continue
+            start = t - phase_t
+            sole_yaw = YAW_RATE * start + twist_rad_per_phase * phase_t / 1.2
+            soles[foot] = gtsam.Rot3.Yaw(sole_yaw - base_yaw).matrix()
+        decisions.append(monitor.observe_keyframe(t, soles, True, bias_given(t), 1e-3))
+    return monitor, decisions
+
+
+def test_rigid_soles_are_found_rigid_after_the_window_fills() -> None:
+    monitor, decisions = _walk(0.0)
+    assert monitor.phases_seen >= 8
+    assert not decisions[0]  # not before three phases
+    assert all(decisions[-300:])
+    assert monitor.statistic is not None and monitor.statistic < monitor.threshold
+
+
+def test_twisting_soles_are_not() -> None:
+    monitor, decisions = _walk(math.radians(2.0))
+    assert monitor.phases_seen >= 8
+    assert not any(decisions)
+    assert monitor.statistic is not None and monitor.statistic > 10 * monitor.threshold
+
+
+def test_the_bias_is_held_once_the_soles_are_trusted() -> None:
+    """A bias estimate shaped by the trusted soles must not clear them: the test keeps its own."""
+    wrong = np.array([0.0, 0.0, 0.05])  # 3° of yaw per 1 s phase if it were subtracted
+    _, decisions = _walk(0.0, bias_given=lambda t: wrong if t > 6.0 else np.zeros(3))
+    assert all(decisions[-300:])
+
+
+def test_parameters_are_checked() -> None:
+    with pytest.raises(InvalidParameter, match="sole_yaw.phases"):
+        SoleYawParams(phases=0)
+    with pytest.raises(InvalidParameter, match="sole_yaw.probability"):
+        SoleYawParams(probability=1.0)
+    with pytest.raises(InvalidParameter, match="sole_yaw.min_phase_s"):
+        SoleYawParams(min_phase_s=-1.0)
+
+
+def test_the_simulated_soles_are_found_rigid_and_the_online_yaw_is_no_worse(talos) -> None:
+    """MuJoCo's soles hold their yaw: the online smoother trusts them after three phases.
+
+    Against the same cascade with the test off, on the same 10 s simulated turn (seed 0).
+    """
+    from graph_estimation import metrics
+    from graph_estimation.config import config_from_mapping
+    from graph_estimation.replay import run_online
+    from graph_estimation.rotations import quat_wxyz_to_matrix
+    from graph_estimation.sim import simulate
+    from graph_estimation.smoother_cascade import SmootherCascade
+
+    log = simulate("turn", 10.0, seed=0, imu_noise="nao")
+    truth = log.truth
+    yaw = {}
+    for enabled in (True, False):
+        config = config_from_mapping({"sole_yaw": {"enabled": enabled}})
+        cascade = SmootherCascade.from_log(log, config, robot=talos)
+        trajectory = run_online(cascade, log)
+        assoc = metrics.associate(trajectory.t_s, truth.t_s, truth.base_position_m,
+                                  quat_wxyz_to_matrix(truth.base_quat_wxyz))
+        yaw[enabled] = metrics.yaw_rmse_deg(trajectory.base_rotation[assoc.mask],
+                                            assoc.true_rotation)
+        rigid = cascade.diagnostics.get("keyframes_sole_yaw_rigid", 0)
+        if enabled:
+            assert 400 < rigid < len(trajectory) - 300  # from ~3.6 s on, not in the stand
+        else:
+            assert rigid == 0
+    assert yaw[True] <= yaw[False]
