@@ -58,7 +58,7 @@ from graph_estimation.measurements import (
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
-from graph_estimation.smoother_graph import FootObservation, SmootherParams
+from graph_estimation.smoother_graph import FootObservation, KeyframeGraph, SmootherParams
 from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams
 from graph_estimation.trajectory import Trajectory
 
@@ -70,7 +70,8 @@ SOLE_YAW_SECTION = "sole_yaw"
 """The configuration section :class:`~graph_estimation.sole_yaw.SoleYawParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
-           "smoother_params", "sole_yaw_monitor", "CONFIG_SECTION", "SOLE_YAW_SECTION"]
+           "smoother_params", "sole_yaw_monitor", "trust_sole_yaw", "CONFIG_SECTION",
+           "SOLE_YAW_SECTION"]
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -119,6 +120,38 @@ def sole_yaw_monitor(log: SensorLog, config: CascadeConfig | None,
     return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
                           noise.gyro_noise_density_rad_s_sqrt_hz,
                           noise.gyro_bias_random_walk_rad_s2_sqrt_hz)
+
+
+def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, kin: Kinematics,
+                   contact: ContactState, feet: Mapping[str, FootObservation], walking: bool,
+                   gyro_bias_rad_s: np.ndarray, gyro_bias_sigma_rad_s: float) -> bool:
+    """Feed the sole-yaw test one keyframe; returns its decision.
+
+    When the decision changes, so does the graph's walking-sole yaw σ:
+    ``rigid_walking_foot_yaw_sigma_rad`` while rigid, the smoother's
+    ``walking_foot_yaw_sigma_rad`` otherwise.
+
+    Args:
+        monitor: the test.
+        graph: the keyframe graph whose next kinematic factors take the σ.
+        t_s: keyframe time [s].
+        kin: the keyframe's kinematics.
+        contact: the contact decision (every sole in contact is followed).
+        feet: the anchoring feet's observations (their sole poses are reused).
+        walking: the robot walks.
+        gyro_bias_rad_s: the current gyro bias estimate (IMU frame).
+        gyro_bias_sigma_rad_s: its σ [rad/s].
+    """
+    soles = {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
+             for f in contact.stance_feet}
+    before = monitor.rigid
+    rigid = monitor.observe_keyframe(t_s, soles, walking, gyro_bias_rad_s, gyro_bias_sigma_rad_s)
+    if rigid != before:
+        graph.set_walking_foot_yaw_sigma(monitor.params.rigid_walking_foot_yaw_sigma_rad if rigid
+                                         else graph.params.walking_foot_yaw_sigma_rad)
+        _log.info("t = %.2f s: walking soles %s in yaw (χ² %.1f, bound %.1f)", t_s,
+                  "rigid" if rigid else "not rigid", monitor.statistic, monitor.threshold)
+    return rigid
 
 
 class StandingDetector:
@@ -249,7 +282,6 @@ class SmootherCascade(OnlineCascade):
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
         self.sole_yaw = sole_yaw
-        self._soles_rigid = False
         self._gyro_bias_sigma = math.inf  # σ_b for the sole-yaw test, from the last estimate
 
     @classmethod
@@ -341,7 +373,14 @@ class SmootherCascade(OnlineCascade):
         self._counts["keyframes_standing"] += standing
         feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
         if self.sole_yaw is not None:
-            self._test_sole_yaw(sample.t_s, kin, contact, feet, walking=not standing)
+            nav = self.smoother.nav
+            rigid_before = self.sole_yaw.rigid
+            rigid = trust_sole_yaw(self.sole_yaw, self.smoother.graph, sample.t_s, kin, contact,
+                                   feet, not standing,
+                                   self._gyro_bias if nav is None else nav.bias.gyroscope(),
+                                   self._gyro_bias_sigma)
+            self._counts["sole_yaw_rigid_switches"] += rigid != rigid_before
+            self._counts["keyframes_sole_yaw_rigid"] += rigid
         if not self._started:
             init = self._initial
             bias = gtsam.imuBias.ConstantBias(np.zeros(3), self._gyro_bias)
@@ -354,27 +393,6 @@ class SmootherCascade(OnlineCascade):
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)
-
-    def _test_sole_yaw(self, t_s: float, kin: Kinematics, contact: ContactState,
-                       feet: Mapping[str, FootObservation], walking: bool) -> None:
-        """Feed the sole-yaw test; when its decision changes, change the walking yaw σ."""
-        assert self.sole_yaw is not None
-        soles = {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
-                 for f in contact.stance_feet}
-        nav = self.smoother.nav
-        bias = self._gyro_bias if nav is None else nav.bias.gyroscope()
-        rigid = self.sole_yaw.observe_keyframe(t_s, soles, walking, bias, self._gyro_bias_sigma)
-        if rigid != self._soles_rigid:
-            self._soles_rigid = rigid
-            self._counts["sole_yaw_rigid_switches"] += 1
-            params = self.smoother.params
-            self.smoother.graph.set_walking_foot_yaw_sigma(
-                self.sole_yaw.params.rigid_walking_foot_yaw_sigma_rad if rigid
-                else params.walking_foot_yaw_sigma_rad)
-            _log.info("t = %.2f s: walking soles %s in yaw (χ² %.1f, bound %.1f)", t_s,
-                      "rigid" if rigid else "not rigid", self.sole_yaw.statistic,
-                      self.sole_yaw.threshold)
-        self._counts["keyframes_sole_yaw_rigid"] += rigid
 
 
 def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
