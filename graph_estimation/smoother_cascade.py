@@ -59,19 +59,16 @@ from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.smoother_graph import FootObservation, KeyframeGraph, SmootherParams
-from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams
+from graph_estimation.sole_yaw import SoleYawMonitor, monitor_for_log
 from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
 
 CONFIG_SECTION = "fixed_lag_smoother"
 """The configuration section :class:`SmootherParams` is read from."""
-SOLE_YAW_SECTION = "sole_yaw"
-"""The configuration section :class:`~graph_estimation.sole_yaw.SoleYawParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
-           "smoother_params", "sole_yaw_monitor", "trust_sole_yaw", "CONFIG_SECTION",
-           "SOLE_YAW_SECTION"]
+           "smoother_params", "trust_sole_yaw", "CONFIG_SECTION"]
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -108,18 +105,6 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
         base_T_sole, cov = kin.foot_measurement(frame, encoder_noise_rad)
         feet[frame] = FootObservation(base_T_sole, cov, float(np.clip(confidence, 1e-3, 1.0)))
     return feet
-
-
-def sole_yaw_monitor(log: SensorLog, config: CascadeConfig | None,
-                     noise: NoiseParams) -> SoleYawMonitor | None:
-    """The sole-yaw test for ``log`` (section ``[sole_yaw]``), or None when disabled."""
-    sections = config.sections if config is not None else {}
-    params = params_from_mapping(SoleYawParams, sections, SOLE_YAW_SECTION)
-    if not params.enabled:
-        return None
-    return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
-                          noise.gyro_noise_density_rad_s_sqrt_hz,
-                          noise.gyro_bias_random_walk_rad_s2_sqrt_hz)
 
 
 def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, kin: Kinematics,
@@ -321,7 +306,7 @@ class SmootherCascade(OnlineCascade):
                 if params.gyro_bias_from_standing_s > 0 else None)
         return cls(smoother, stage2, initial or initial_state(log), noise,
                    use_vision and log.vision is not None, run_com, bias,
-                   StandingDetector(config.rigid_body_ekf), sole_yaw_monitor(log, config, noise))
+                   StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise))
 
     @property
     def diagnostics(self) -> Mapping[str, int]:

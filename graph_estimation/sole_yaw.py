@@ -36,10 +36,15 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapping
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.log import SensorLog
 from graph_estimation.metrics import chi2_quantile
 
-__all__ = ["SoleYawMonitor", "SoleYawParams"]
+__all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "monitor_for_log"]
+
+CONFIG_SECTION = "sole_yaw"
+"""The configuration section :class:`SoleYawParams` is read from."""
 
 
 @dataclass(frozen=True)
@@ -189,3 +194,15 @@ class SoleYawMonitor:
         self.phases_seen += 1
         if len(self._window) == self._window.maxlen:
             self.statistic = float(sum(self._window))
+
+
+def monitor_for_log(log: SensorLog, config: CascadeConfig | None,
+                    noise: NoiseParams) -> SoleYawMonitor | None:
+    """The sole-yaw test for ``log`` (section ``[sole_yaw]``), or None when disabled."""
+    sections = config.sections if config is not None else {}
+    params = params_from_mapping(SoleYawParams, sections, CONFIG_SECTION)
+    if not params.enabled:
+        return None
+    return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
+                          noise.gyro_noise_density_rad_s_sqrt_hz,
+                          noise.gyro_bias_random_walk_rad_s2_sqrt_hz)
