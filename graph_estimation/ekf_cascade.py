@@ -29,7 +29,7 @@ import numpy as np
 
 from graph_estimation.com_stage import ComStage
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
-from graph_estimation.contacts import ContactDetector, standing_gyro_bias
+from graph_estimation.contacts import ContactDetector, ContactState, standing_gyro_bias
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
@@ -42,7 +42,8 @@ from graph_estimation.measurements import (
 )
 from graph_estimation.replay import initial_state
 from graph_estimation.rigid_body_ekf import DelayMode, RigidBodyEkf
-from graph_estimation.robot import RobotModel
+from graph_estimation.robot import Kinematics, RobotModel
+from graph_estimation.sole_yaw import SoleYawMonitor, monitor_for_log
 
 _log = logging.getLogger(__name__)
 
@@ -71,7 +72,8 @@ class EkfCascade(OnlineCascade):
 
     def __init__(self, robot: RobotModel, stage2: ComStage, ekf: RigidBodyEkf,
                  use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
-                 encoder_noise_rad: float = 0.0, run_com: bool = True) -> None:
+                 encoder_noise_rad: float = 0.0, run_com: bool = True,
+                 sole_yaw: SoleYawMonitor | None = None) -> None:
         """Assemble a cascade from its parts (see :meth:`from_log` for the usual way).
 
         Args:
@@ -82,8 +84,12 @@ class EkfCascade(OnlineCascade):
             vision_base_T_frame: the measured frame's pose in the base (default identity).
             encoder_noise_rad: encoder σ for the kinematic covariance [rad].
             run_com: run stage 2 (else ``Estimate.com`` is None).
+            sole_yaw: the sole-yaw test (while it finds the soles rigid, a walking support
+                foot's yaw random walk is the standing one), or None.
         """
         self.robot = robot
+        self.sole_yaw = sole_yaw
+        self._gyro_bias_sigma = math.inf
         self.stage2 = stage2
         self.ekf = ekf
         self.use_vision = use_vision
@@ -140,7 +146,8 @@ class EkfCascade(OnlineCascade):
                            gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
                            buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None
-        return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com)
+        return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com,
+                   monitor_for_log(log, config, noise))
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -155,6 +162,8 @@ class EkfCascade(OnlineCascade):
         if isinstance(measurement, ImuSample):
             self.stage2.observe_imu(measurement)
             self._observe_stillness(measurement)
+            if self.sole_yaw is not None:
+                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             self.ekf.propagate(measurement.t_s, measurement.gyro_rad_s,
                                measurement.specific_force_m_s2,
                                self.stage2.angular_accel_imu_rad_s2)
@@ -199,7 +208,8 @@ class EkfCascade(OnlineCascade):
         Then the feet are flat and the support foot's rotation random walk is tightened to
         ``standing_foot_rotation_random_walk_rad_sqrt_s``, which makes the gyro bias
         observable from the kinematic foot orientation (the walking value lets the soles
-        roll at heel-strike and toe-off).
+        roll at heel-strike and toe-off). Walking, its yaw keeps the standing value while
+        the sole-yaw test finds the soles rigid (:meth:`_test_sole_yaw`).
         """
         params = self.ekf.params
         still = math.hypot(*self._rate_lowpass) < params.standing_rate_threshold_rad_s
@@ -211,9 +221,28 @@ class EkfCascade(OnlineCascade):
                     and t_s - self._still_since_s >= params.standing_after_s)
         if standing != self._standing:
             self._standing = standing
-            self.ekf.set_foot_rotation_random_walk(
-                params.standing_foot_rotation_random_walk_rad_sqrt_s if standing
-                else self.ekf.noise.foot_rotation_random_walk_rad_sqrt_s)
+            self._set_foot_random_walk()
+
+    def _set_foot_random_walk(self) -> None:
+        """The support foot's rotation random walk for the standing and sole-yaw decisions."""
+        held = self.ekf.params.standing_foot_rotation_random_walk_rad_sqrt_s
+        rigid = self.sole_yaw is not None and self.sole_yaw.rigid
+        self.ekf.set_foot_rotation_random_walk(
+            held if self._standing else self.ekf.noise.foot_rotation_random_walk_rad_sqrt_s,
+            held if rigid else None)
+
+    def _test_sole_yaw(self, t_s: float, kin: Kinematics, contact: ContactState) -> None:
+        """Feed the sole-yaw test (:mod:`~graph_estimation.sole_yaw`) with the EKF's bias."""
+        assert self.sole_yaw is not None
+        before = self.sole_yaw.rigid
+        rigid = self.sole_yaw.observe_keyframe(
+            t_s, {f: kin.base_T_frame(f) for f in contact.stance_feet}, not self._standing,
+            self.ekf.gyro_bias_rad_s, self._gyro_bias_sigma)
+        if rigid != before:
+            self._count("sole_yaw_rigid_switches")
+            self._set_foot_random_walk()
+        if rigid:
+            self._count("keyframes_sole_yaw_rigid")
 
     def _reanchor_if_moved(self, foot: str, z: np.ndarray, cov: np.ndarray) -> None:
         """Count a gated kinematic update; after ``kinematic_reanchor_after`` in a row, re-anchor.
@@ -233,6 +262,8 @@ class EkfCascade(OnlineCascade):
         contact = self.stage2.contacts.decide(sample.t_s)
         foot = contact.support_foot
         self._update_standing(sample.t_s)
+        if self.sole_yaw is not None:
+            self._test_sole_yaw(sample.t_s, kin, contact)
         if foot is None:
             self._count("keyframes_without_support")
             # The stance has ended: whichever foot lands next, even the same one (say after
@@ -251,6 +282,8 @@ class EkfCascade(OnlineCascade):
             else:
                 self._kinematics_gated = 0
         base = self.ekf.base_estimate(sample.t_s)
+        if self.sole_yaw is not None:  # σ_b for the next keyframe's sole-yaw test
+            self._gyro_bias_sigma = math.sqrt(float(np.max(np.diag(base.covariance)[12:15])))
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
             else None
         return Estimate(base, com)

@@ -437,9 +437,16 @@ class RigidBodyEkf:
         """The gyro bias estimate, IMU frame [rad/s] (it only changes at updates)."""
         return self._x.gyro_bias_rad_s
 
-    def set_foot_rotation_random_walk(self, rad_sqrt_s: float) -> None:
-        """Change the support foot's rotation random walk [rad/√s] (e.g. standing vs walking)."""
+    def set_foot_rotation_random_walk(self, rad_sqrt_s: float,
+                                      yaw_rad_sqrt_s: float | None = None) -> None:
+        """Change the support foot's rotation random walk [rad/√s] (e.g. standing vs walking).
+
+        ``yaw_rad_sqrt_s``, when given, is that of its yaw (about the sole's z axis: the
+        foot's rotation error is in the sole frame); the roll and pitch take ``rad_sqrt_s``.
+        """
         self._q_diag[THS] = rad_sqrt_s ** 2
+        if yaw_rad_sqrt_s is not None:
+            self._q_diag[THS.start + 2] = yaw_rad_sqrt_s ** 2
 
     def _count(self, reason: str) -> None:
         self.diagnostics[reason] = self.diagnostics.get(reason, 0) + 1
