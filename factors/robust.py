@@ -41,8 +41,11 @@ def robust_noise(noise: gtsam.noiseModel.Base, k: float | None,
         return noise
     if not (math.isfinite(k) and k > 0):
         raise InvalidParameter(f"robust kernel threshold k = {k}, expected a finite number > 0")
-    estimators = {"huber": gtsam.noiseModel.mEstimator.Huber,
-                  "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
-    if kernel not in estimators:
+    estimator: gtsam.noiseModel.mEstimator.Base
+    if kernel == "huber":
+        estimator = gtsam.noiseModel.mEstimator.Huber.Create(k)
+    elif kernel == "cauchy":
+        estimator = gtsam.noiseModel.mEstimator.Cauchy.Create(k)
+    else:
         raise InvalidParameter(f"robust kernel '{kernel}': expected one of {ROBUST_KERNELS}")
-    return gtsam.noiseModel.Robust.Create(estimators[kernel].Create(k), noise)
+    return gtsam.noiseModel.Robust.Create(estimator, noise)

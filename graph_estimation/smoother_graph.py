@@ -189,12 +189,16 @@ class SmootherParams:
             ``walk_1m`` at keyframe 974; the slip stance model on the synthetic 1 kHz
             walker). The fixed-lag smoother then restarts with QR from its last estimate
             (``isam2_restarts`` in the diagnostics).
-        offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
+        offline_optimizer: ``"gauss_newton"`` (default) or ``"levenberg_marquardt"``.
             From the leg-odometry initial values both take the same steps (simulator's
             30 s ``straight`` and ``turn``, iCub ``walk_1m`` and ``com_sinusoid``: the same
-            3-4 iterations and final errors to 6 digits) and Gauss-Newton is 15-40% faster
-            (no damped system); Levenberg-Marquardt stays the default because GTSAM's
-            Gauss-Newton stops on an error increase and returns the worse values.
+            3-4 iterations and final errors to 6 digits). Gauss-Newton is the batch
+            smoother's own loop in the time-ordered elimination
+            (:func:`~graph_estimation.batch_smoother.gauss_newton`), which hands its last
+            Bayes tree to the marginals: one linearisation and elimination fewer (marginals
+            0.19 -> 0.13 s on the 20 s ``straight`` log at 1 kHz IMU; ATE and yaw of the
+            30 s ``straight`` / ``turn`` and iCub logs unchanged to 5 digits). If a step
+            increases the error, Levenberg-Marquardt continues from its best values.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
             less than this fraction. 1e-4 of the error (χ² ≈ 2500 on the simulator's 20 s
@@ -234,7 +238,7 @@ class SmootherParams:
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
     isam2_factorization: str = "CHOLESKY"
-    offline_optimizer: str = "levenberg_marquardt"
+    offline_optimizer: str = "gauss_newton"
     offline_max_iterations: int = 30
     offline_relative_error_tol: float = 1e-4
 
@@ -734,7 +738,6 @@ class KeyframeGraph:
         vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
         batch = FactorBatch()
         key = X(keyframe.index)
-        robust = {"kernel": self.params.vision_kernel, "kernel_k": self.params.vision_kernel_k}
         if self.world_T_vision is None:
             if world_T_base is None:
                 raise InvalidParameter("the first visual pose needs the keyframe's estimate")
@@ -758,11 +761,14 @@ class KeyframeGraph:
         if self.params.vision_alignment == "estimated":
             batch.graph.add(factors.vision_factor(factors.VISION_ALIGNMENT_KEY, key,
                                                   vision_T_frame_k, base_T_frame, covariance,
-                                                  **robust))
+                                                  kernel=self.params.vision_kernel,
+                                                  kernel_k=self.params.vision_kernel_k))
         else:
             batch.graph.add(factors.vision_prior_factor(key, self.world_T_vision.matrix(),
                                                         vision_T_frame_k, base_T_frame,
-                                                        covariance, **robust))
+                                                        covariance,
+                                                        kernel=self.params.vision_kernel,
+                                                        kernel_k=self.params.vision_kernel_k))
         return batch
 
     def _span(self) -> str:

@@ -13,7 +13,12 @@ from smoother_scenarios import (
 )
 
 from factors.keys import B, V, X
-from graph_estimation.batch_smoother import elimination_order, joint_marginals, optimise
+from graph_estimation.batch_smoother import (
+    elimination_order,
+    gauss_newton,
+    joint_marginals,
+    optimise,
+)
 from graph_estimation.com_ekf import ComEkf, ComInputs
 from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
@@ -26,6 +31,9 @@ AGREEMENT_M = 2e-3
 AGREEMENT_RAD = 2e-3
 MARGINAL_RTOL = 1e-6
 """Selected inversion against gtsam.Marginals (the same elimination; rounding only)."""
+LAST_TREE_SIGMA_RTOL = 1e-4
+"""1-σ from Gauss-Newton's last tree against those at its result (measured: 1.2e-5 on the
+simulator's 20 s log)."""
 
 
 def _batch(scenario, params):
@@ -62,10 +70,12 @@ def test_offline_agrees_with_online_on_last_keyframe_and_is_as_accurate(optimize
     scenario = walker(duration_s=2.0, seed=SEED)
     params = SmootherParams(offline_optimizer=optimizer)
     online, estimates = run_fixed_lag(scenario, params=params)
-    graph, batch, _ = _batch(scenario, params)
+    graph, batch, foot_keys = _batch(scenario, params)
     assert isinstance(batch, FactorBatch)
-    result, info = optimise(batch.graph, batch.values, params)
+    order = elimination_order(graph.k + 1, foot_keys, batch.values)
+    result, info, tree = optimise(batch.graph, batch.values, params, order)
     assert info["final_error"] < info["initial_error"]
+    assert (tree is not None) == (optimizer == "gauss_newton")
     k = graph.k
     assert k == online.graph.k
     last_online = estimates[k].world_T_base
@@ -135,7 +145,8 @@ def test_joint_marginals_equal_gtsams_for_every_keyframe() -> None:
     params = SmootherParams()
     graph, batch, foot_keys = _batch(scenario, params)
     assert len(foot_keys) == graph.k + 1
-    result, _ = optimise(batch.graph, batch.values, params)
+    result, _, _ = optimise(batch.graph, batch.values,
+                            SmootherParams(offline_optimizer="levenberg_marquardt"))
     groups = [(X(k), V(k), B(k)) for k in range(graph.k + 1)]
     marginals = gtsam.Marginals(batch.graph, result)
     # Feet eliminated after their last keyframe (the smoother's order), or all at the end.
@@ -147,6 +158,50 @@ def test_joint_marginals_equal_gtsams_for_every_keyframe() -> None:
             want = marginals.jointMarginalCovariance(list(groups[k])).fullMatrix()
             np.testing.assert_allclose(got[k], want, rtol=MARGINAL_RTOL,
                                        atol=MARGINAL_RTOL * np.abs(want).max())
+
+
+def test_gauss_newton_marginals_from_its_last_tree_match_fresh_ones() -> None:
+    """The last tree is one sub-tolerance step old: its marginals are those at the optimum."""
+    scenario = walker(duration_s=1.0, seed=SEED)
+    params = SmootherParams(offline_optimizer="gauss_newton")
+    graph, batch, foot_keys = _batch(scenario, params)
+    order = elimination_order(graph.k + 1, foot_keys, batch.values)
+    result, info, tree = optimise(batch.graph, batch.values, params, order)
+    assert tree is not None and info["iterations"] >= 2
+    lm, lm_info, _ = optimise(batch.graph, batch.values,
+                              SmootherParams(offline_optimizer="levenberg_marquardt"), order)
+    assert info["final_error"] == pytest.approx(lm_info["final_error"], rel=1e-6)
+    for k in range(graph.k + 1):
+        assert np.linalg.norm(result.atPose3(X(k)).translation()
+                              - lm.atPose3(X(k)).translation()) < 1e-6
+    groups = [(X(k), V(k), B(k)) for k in range(graph.k + 1)]
+    reused = joint_marginals(batch.graph, result, order, groups, tree)
+    fresh = joint_marginals(batch.graph, result, order, groups)
+    for a, b in zip(reused, fresh, strict=True):
+        np.testing.assert_allclose(np.sqrt(np.diag(a)), np.sqrt(np.diag(b)),
+                                   rtol=LAST_TREE_SIGMA_RTOL)
+
+
+def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() -> None:
+    """``r(x) = x² - 2`` from ``x = 0.1``: the full step lands at 10, the damped one does not."""
+    def error(_, values, jacobians):
+        x = values.atVector(X(0))
+        if jacobians is not None:
+            jacobians[0] = np.array([[2.0 * x[0]]])
+        return np.array([x[0] ** 2 - 2.0])
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], error))
+    values = gtsam.Values()
+    values.insert(X(0), np.array([0.1]))
+    x, errors, _ = gauss_newton(graph, values, gtsam.Ordering([X(0)]), 10, 1e-6)
+    assert errors[-1] > errors[-2]
+    assert float(graph.error(x)) == pytest.approx(errors[-2])
+    params = SmootherParams(offline_optimizer="gauss_newton", offline_relative_error_tol=1e-6)
+    result, info, tree = optimise(graph, values, params, [X(0)])
+    assert tree is None  # Levenberg-Marquardt finished it
+    assert info["final_error"] <= errors[-2]
+    assert info["initial_error"] == pytest.approx(errors[0])
 
 
 def test_recording_ekf_keeps_the_prediction_the_plain_ekf_makes() -> None:
