@@ -89,7 +89,8 @@ class UpdateResult:
 def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
                      min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
     """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
-    return _com_model(x, u, mass_kg, min_height_m, gravity_m_s2, False)[0]
+    state = np.asarray(x, dtype=float).tolist()
+    return np.array(_com_model(state, u, mass_kg, min_height_m, gravity_m_s2, False)[0])
 
 
 def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -107,19 +108,23 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    _, jac = _com_model(x, u, mass_kg, min_height_m, G0_M_S2, True)
+    state = np.asarray(x, dtype=float).tolist()
+    jac = _com_model(state, u, mass_kg, min_height_m, G0_M_S2, True)[1]
     assert jac is not None
-    return jac[:, :STATE_DIM], jac[:, STATE_DIM:]
+    both = np.array(jac).reshape(3, STATE_DIM + 6)
+    return both[:, :STATE_DIM], both[:, STATE_DIM:]
 
 
-def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: float,
-               gravity_m_s2: float, jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """``c̈`` and, when asked, its Jacobians side by side: ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15).
+def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float,
+               gravity_m_s2: float, jacobians: bool
+               ) -> tuple[tuple[float, float, float], list[float] | None]:
+    """``c̈`` and, when asked, ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) as a flat row-major list.
 
-    See :func:`com_acceleration_jacobians`. One pass over Python
-    floats: the filter needs both at every step.
+    See :func:`com_acceleration_jacobians`. One pass over Python floats (``x`` the state as
+    a list): the filter needs both at every step, and numpy's per-call overhead dominates on
+    these sizes.
     """
-    cx, cy, cz, _, _, _, fx, fy, fz = np.asarray(x, dtype=float).tolist()
+    cx, cy, cz, _, _, _, fx, fy, fz = x
     px, py, pz = u.zmp_m.tolist()
     ix, iy = u.inertia_xy_kg_m2.tolist()
     wx, wy = u.angular_accel_xy_rad_s2.tolist()
@@ -128,22 +133,28 @@ def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: flo
     height = max(raw_height, min_height_m)
     mh = m * height
     k = f_n / mh
-    accel = np.array([(cx - px) * k - iy * wy / mh + fx / m,
-                      (cy - py) * k + ix * wx / mh + fy / m,
-                      (f_n + fz) / m - gravity_m_s2])
+    accel = ((cx - px) * k - iy * wy / mh + fx / m,
+             (cy - py) * k + ix * wx / mh + fy / m,
+             (f_n + fz) / m - gravity_m_s2)
     if not jacobians:
         return accel, None
     clamped = raw_height < min_height_m
     dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
     dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
     inv_m = 1.0 / m
-    jac = np.array([[k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0,
-                     -k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh],
-                    [0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0,
-                     0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0],
-                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m,
-                     0.0, 0.0, 0.0, inv_m, 0.0, 0.0]])
-    return accel, jac
+    return accel, [k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0,
+                   -k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh,
+                   0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0,
+                   0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0,
+                   0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m,
+                   0.0, 0.0, 0.0, inv_m, 0.0, 0.0]
+
+
+_H_POSITION = np.eye(3, STATE_DIM)
+_H_POSITION.setflags(write=False)
+"""The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
+_H_COM_ROWS = _H_POSITION.ravel().tolist()
+"""The same rows of the joint update's ``H``, as a flat list."""
 
 
 class ComEkf:
@@ -178,12 +189,11 @@ class ComEkf:
         self._input_var = np.zeros((6, 6))
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
+        self._zmp_var = _I3 * p.zmp_sigma_m ** 2
         self._eye9 = np.eye(STATE_DIM)
         self._eye9.setflags(write=False)
         self.last_transition: np.ndarray = self._eye9
         self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
-        self._h_joint = np.zeros((6, STATE_DIM))
-        self._h_joint[:3, :3] = _I3
         self._input_cov_for: ComInputs | None = None
         self._input_cov = self._input_var
         self._cached_dt_s = -1.0
@@ -191,12 +201,14 @@ class ComEkf:
             np.zeros((STATE_DIM, 3)), np.zeros((STATE_DIM, STATE_DIM + 6)),
             np.zeros((STATE_DIM, STATE_DIM)))
 
-    def _model(self, u: ComInputs) -> tuple[np.ndarray, np.ndarray]:
-        """``c̈`` and ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) at the current state."""
-        a, jac = _com_model(self.x, u, self.mass_kg, self.params.min_com_height_m,
+    def _model(self, u: ComInputs) -> tuple[list[float], tuple[float, float, float],
+                                            list[float]]:
+        """The state as a list, ``c̈`` and ``[∂c̈/∂x | ∂c̈/∂u]`` (flat, 3 x 15) at it."""
+        x = self.x.tolist()
+        a, jac = _com_model(x, u, self.mass_kg, self.params.min_com_height_m,
                             self.gravity_m_s2, True)
         assert jac is not None
-        return a, jac
+        return x, a, jac
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
@@ -206,7 +218,7 @@ class ComEkf:
         if u is self._input_cov_for:
             return self._input_cov
         cov = self._input_var.copy()
-        cov[:3, :3] = u.zmp_covariance_m2 + _I3 * self.params.zmp_sigma_m ** 2
+        cov[:3, :3] = u.zmp_covariance_m2 + self._zmp_var
         self._input_cov_for, self._input_cov = u, cov
         return cov
 
@@ -222,19 +234,18 @@ class ComEkf:
         return x_next, fg[:, :STATE_DIM], fg[:, STATE_DIM:]
 
     def _transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`transition` with ``[F | G]`` (9, 15) side by side.
+        """:meth:`transition` with ``[F | G]`` (9, 15) side by side: constant part + ``Γ [A | B]``.
 
-        ``Γ [A | B]`` without the product: ``Γ`` has one non-zero per row.
+        The state on floats: ``c⁺ = c + (ċ Δt + ½Δt² c̈)``, ``ċ⁺ = ċ + c̈ Δt``.
         """
-        a, jac = self._model(u)
+        x, (ax, ay, az), jac = self._model(u)
+        gamma, f0, _ = self._step_constants(dt_s)
         half_dt2 = 0.5 * dt_s * dt_s
-        x_next = self.x.copy()
-        x_next[:3] += self.x[3:6] * dt_s + half_dt2 * a
-        x_next[3:6] += a * dt_s
-        fg = self._step_constants(dt_s)[1].copy()
-        fg[:3] += half_dt2 * jac
-        fg[3:6] += dt_s * jac
-        return x_next, fg
+        cx, cy, cz, vx, vy, vz, fx, fy, fz = x
+        x_next = np.array([cx + (vx * dt_s + half_dt2 * ax), cy + (vy * dt_s + half_dt2 * ay),
+                           cz + (vz * dt_s + half_dt2 * az),
+                           vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s, fx, fy, fz])
+        return x_next, f0 + gamma.dot(np.array(jac).reshape(3, STATE_DIM + 6))
 
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Γ``, the constant part of ``[F | G]`` (9, 15) and ``Q`` for a step ``dt_s``.
@@ -244,7 +255,7 @@ class ComEkf:
         """
         if abs(dt_s - self._cached_dt_s) > _STEP_TOLERANCE_S:
             gamma = np.zeros((STATE_DIM, 3))
-            gamma[:3] = _I3 * 0.5 * dt_s ** 2
+            gamma[:3] = _I3 * (0.5 * dt_s * dt_s)
             gamma[3:6] = _I3 * dt_s
             f0 = np.zeros((STATE_DIM, STATE_DIM + 6))  # [F | G] without Γ [A | B]
             f0[:, :STATE_DIM] = self._eye9
@@ -272,18 +283,30 @@ class ComEkf:
             return
         x_next, fg = self._transition(u, dt_s)
         self.last_transition = fg[:, :STATE_DIM]
-        q = self._step_constants(dt_s)[2]
         # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
-        joint = self._joint  # its off-diagonal blocks stay zero
-        joint[:STATE_DIM, :STATE_DIM] = self.P
-        joint[STATE_DIM:, STATE_DIM:] = self.input_covariance(u)
         self.x = x_next
-        self.P = fg.dot(joint).dot(fg.T) + q
+        self.P = self._congruence(fg, self.P, self.input_covariance(u)) \
+            + self._step_constants(dt_s)[2]
         self.P = 0.5 * (self.P + self.P.T)
+
+    def _congruence(self, m: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+        """``M diag(top, bottom) Mᵀ`` for ``M`` (9, 15), ``top`` (9, 9), ``bottom`` (6, 6).
+
+        Both the predict's ``[F | G]`` and the Joseph update's ``[I - KH | K]`` have this
+        shape; the block-diagonal buffer's off-diagonal blocks stay zero.
+        """
+        joint = self._joint
+        joint[:STATE_DIM, :STATE_DIM] = top
+        joint[STATE_DIM:, STATE_DIM:] = bottom
+        return m.dot(joint).dot(m.T)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
-        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``."""
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``.
+
+        For the joint update's 6 rows, as one product,
+        ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ`` (:meth:`_congruence`).
+        """
         pht = self.P.dot(h.T)
         s = h.dot(pht) + r
         s_inv = np.linalg.inv(s)
@@ -293,7 +316,10 @@ class ComEkf:
             k = pht.dot(s_inv)
             self.x = self.x + k.dot(residual)
             ikh = self._eye9 - k.dot(h)
-            self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
+            if r.shape[0] == 6:
+                self.P = self._congruence(np.concatenate((ikh, k), axis=1), self.P, r)
+            else:
+                self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
             self.P = 0.5 * (self.P + self.P.T)
         self.last_update = UpdateResult(residual, s, d, accepted)
         return self.last_update
@@ -301,10 +327,8 @@ class ComEkf:
     def update_position(self, com_m: npt.ArrayLike, covariance_m2: npt.ArrayLike
                         ) -> UpdateResult:
         """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3)."""
-        h = np.zeros((3, STATE_DIM))
-        h[:, :3] = _I3
         residual = np.asarray(com_m, dtype=float) - self.x[:3]
-        return self._update(residual, h, np.asarray(covariance_m2, dtype=float))
+        return self._update(residual, _H_POSITION, np.asarray(covariance_m2, dtype=float))
 
     def update_joint(self, com_m: npt.ArrayLike, com_covariance_m2: npt.ArrayLike,
                      com_accel_m_s2: npt.ArrayLike, accel_covariance: npt.ArrayLike,
@@ -313,6 +337,7 @@ class ComEkf:
 
         Both come from stage 1's pose, so their noises are correlated through it:
         ``R = [[Σ_c, Σ_ca], [Σ_caᵀ, Σ_a + B Σ_u Bᵀ]]`` with ``Σ_ca = J_c Σ_pose J_aᵀ``.
+        :meth:`update_stacked` with the blocks put together.
 
         Args:
             com_m: kinematic CoM, world [m], (3,).
@@ -322,18 +347,33 @@ class ComEkf:
             cross_covariance: ``Σ_ca`` (3, 3).
             u: the inputs of the acceleration model.
         """
-        a, jac = self._model(u)
-        ju = jac[:, STATE_DIM:]
-        h = self._h_joint.copy()
-        h[3:] = jac[:, :STATE_DIM]
         r = np.empty((6, 6))
         r[:3, :3] = com_covariance_m2
         r[:3, 3:] = cross_covariance
         r[3:, :3] = np.asarray(cross_covariance).T
-        r[3:, 3:] = np.asarray(accel_covariance) + ju.dot(self.input_covariance(u)).dot(ju.T)
-        residual = np.empty(6)
-        residual[:3] = np.asarray(com_m) - self.x[:3]
-        residual[3:] = np.asarray(com_accel_m_s2) - a
+        r[3:, 3:] = accel_covariance
+        return self.update_stacked(np.concatenate((com_m, com_accel_m_s2)), r, u)
+
+    def update_stacked(self, measurement: npt.ArrayLike, covariance: npt.ArrayLike,
+                       u: ComInputs) -> UpdateResult:
+        """:meth:`update_joint` with the measurements and their covariance stacked.
+
+        ``z = (c^enc, c̈^imu)`` (6,), ``h(x) = (c, c̈(x, u))``, ``H = [[I, 0, 0], ∂c̈/∂x]``
+        and ``R = covariance + [[0, 0], [0, B Σ_u Bᵀ]]``.
+
+        Args:
+            measurement: kinematic CoM [m] then IMU CoM acceleration [m/s²], world, (6,).
+            covariance: their noise covariance besides the inputs' (6, 6) (not modified).
+            u: the inputs of the acceleration model.
+        """
+        x, a, jac = self._model(u)
+        h = np.array(_H_COM_ROWS + jac[0:9] + jac[15:24] + jac[30:39]).reshape(6, STATE_DIM)
+        ju = np.array(jac[9:15] + jac[24:30] + jac[39:45]).reshape(3, 6)
+        r = np.array(covariance, dtype=float)
+        r[3:, 3:] += ju.dot(self.input_covariance(u)).dot(ju.T)
+        z0, z1, z2, z3, z4, z5 = np.asarray(measurement, dtype=float).tolist()
+        residual = np.array([z0 - x[0], z1 - x[1], z2 - x[2],
+                             z3 - a[0], z4 - a[1], z5 - a[2]])
         return self._update(residual, h, r)
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
@@ -343,7 +383,9 @@ class ComEkf:
         The measurement noise is the given covariance plus the inputs' noise through
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
         """
-        a, jac = self._model(u)
-        ju = jac[:, STATE_DIM:]
+        _, a, jac = self._model(u)
+        both = np.array(jac).reshape(3, STATE_DIM + 6)
+        ju = both[:, STATE_DIM:]
         r = np.asarray(covariance, dtype=float) + ju.dot(self.input_covariance(u)).dot(ju.T)
-        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jac[:, :STATE_DIM], r)
+        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a,
+                            both[:, :STATE_DIM], r)
