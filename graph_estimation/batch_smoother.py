@@ -394,6 +394,8 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     for i, (_, separator, _, _) in enumerate(cliques):
         for key in separator:
             last_use.setdefault(key, i)
+    conditional_covs, gains = _conditional_covariances_and_gains(
+        [c[2] for c in cliques], [c[3] for c in cliques])
     wanted = {group[0]: g for g, group in enumerate(groups)}
     out: list[np.ndarray | None] = [None] * len(groups)
     # The held covariance, one 6-wide slot per variable.
@@ -403,7 +405,7 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     free = list(range(slots - 1, -1, -1))
     where: dict[int, np.ndarray] = {}
     for i in range(len(cliques) - 1, -1, -1):
-        frontals, separator, r, s = cliques[i]
+        frontals, separator, _, _ = cliques[i]
         parts = []
         for key in frontals:
             if not free:
@@ -413,11 +415,10 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             start = free.pop() * slot
             parts.append(np.arange(start, start + dims[key]))
         f = np.concatenate(parts)
-        r_inv = np.linalg.inv(r)
-        block = r_inv @ r_inv.T
+        block = conditional_covs[i]
         if separator:
             sep = np.concatenate([where[key] for key in separator])
-            gain = r_inv @ s
+            gain = gains[i]
             cross = -(gain @ cov[sep])
             cov[f] = cross
             cov[:, f] = cross.T
@@ -440,6 +441,29 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 free.append(int(where.pop(key)[0]) // slot)
     assert all(c is not None for c in out), "every group's first key is eliminated"
     return out  # type: ignore[return-value]
+
+
+def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np.ndarray]
+                                       ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """``R⁻¹ R⁻ᵀ`` and ``G = R⁻¹ S`` of every clique (:func:`joint_marginals`).
+
+    They do not depend on the walk, so they are computed up front, one stacked numpy call
+    per clique shape: one 15x15 inverse costs numpy 12 us, a stack of 2000 of them 5.7 us
+    each (measured; the walk on the 20 s log at 1 kHz IMU: 0.100 -> 0.090 s CPU).
+    """
+    by_shape: dict[tuple[int, int], list[int]] = {}
+    for i, (r, s) in enumerate(zip(rs, ss, strict=True)):
+        by_shape.setdefault((r.shape[0], s.shape[1]), []).append(i)
+    covs: list[np.ndarray] = [np.empty(0)] * len(rs)
+    gains: list[np.ndarray] = [np.empty(0)] * len(rs)
+    for index in by_shape.values():
+        r_inv = np.linalg.inv(np.stack([rs[i] for i in index]))
+        cov = r_inv @ r_inv.transpose(0, 2, 1)
+        gain = r_inv @ np.stack([ss[i] for i in index])
+        for n, i in enumerate(index):
+            covs[i] = cov[n]
+            gains[i] = gain[n]
+    return covs, gains
 
 
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
