@@ -11,19 +11,22 @@ arrival order with each keyframe's smoothed base estimate. With the filtered
 
 (the prediction and ``F`` are those of the forward pass, kept by the EKF as it predicts;
 the measurement updates between are the EKF's.) The forward pass reuses the forward
-kinematics stage 1 computed for each keyframe when it is handed them.
+kinematics stage 1 computed for each keyframe when it is handed them, and the front-end
+(:class:`~graph_estimation.com_stage.KeyframeFrontEnd`) recorded at each keyframe by a pass
+that already fed the log to it, instead of feeding the log a second time.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from graph_estimation.com_ekf import ComEkf, ComInputs
-from graph_estimation.com_stage import ComStage
+from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
+from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
@@ -41,29 +44,40 @@ class _ComStep:
 
 
 def rts_smooth_com(steps: Sequence[_ComStep]) -> list[ComEstimate]:
-    """The Rauch-Tung-Striebel backward pass over the forward CoM EKF (module docstring)."""
+    """The Rauch-Tung-Striebel backward pass over the forward CoM EKF (module docstring).
+
+    The gains need only the forward pass, so they are solved for all steps in one batched
+    call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both covariances symmetric); only the
+    recursion on ``x_{k|N}, P_{k|N}`` runs step by step. A step without a prediction (the
+    first) restarts the recursion from its filtered estimate.
+    """
     out = [s.filtered for s in steps]
     if not out:
         return out
-    x_s = out[-1].position_m, out[-1].velocity_m_s, out[-1].external_force_n
-    x_next = np.concatenate(x_s)
-    p_next = out[-1].covariance
+    states = np.concatenate([np.array([e.position_m for e in out]),
+                             np.array([e.velocity_m_s for e in out]),
+                             np.array([e.external_force_n for e in out])], axis=1)
+    linked = [k for k, ahead in enumerate(steps[1:]) if ahead.transition is not None
+              and ahead.predicted_p is not None and ahead.predicted_x is not None]
+    gains_t: dict[int, np.ndarray] = {}
+    if linked:
+        filtered_p = np.array([out[k].covariance for k in linked])
+        transitions = np.array([steps[k + 1].transition for k in linked])
+        predicted_p = np.array([steps[k + 1].predicted_p for k in linked])
+        gains_t = dict(zip(linked, np.linalg.solve(predicted_p, transitions @ filtered_p),
+                           strict=True))
+    x_next, p_next = states[-1], out[-1].covariance
     for k in range(len(steps) - 2, -1, -1):
-        step, ahead = steps[k], steps[k + 1]
-        if ahead.transition is None or ahead.predicted_p is None or ahead.predicted_x is None:
-            x_next = np.concatenate([step.filtered.position_m, step.filtered.velocity_m_s,
-                                     step.filtered.external_force_n])
-            p_next = step.filtered.covariance
+        x_f, p_f = states[k], out[k].covariance
+        gain_t = gains_t.get(k)
+        if gain_t is None:
+            x_next, p_next = x_f, p_f
             continue
-        x_f = np.concatenate([step.filtered.position_m, step.filtered.velocity_m_s,
-                              step.filtered.external_force_n])
-        p_f = step.filtered.covariance
-        gain = np.linalg.solve(ahead.predicted_p.T, (p_f @ ahead.transition.T).T).T
-        x_k = x_f + gain @ (x_next - ahead.predicted_x)
-        p_k = p_f + gain @ (p_next - ahead.predicted_p) @ gain.T
+        ahead = steps[k + 1]
+        x_k = x_f + (x_next - ahead.predicted_x).dot(gain_t)  # C d = (dᵀ Cᵀ)ᵀ
+        p_k = p_f + gain_t.T.dot(p_next - ahead.predicted_p).dot(gain_t)
         p_k = 0.5 * (p_k + p_k.T)
-        out[k] = ComEstimate(step.filtered.t_s, x_k[:3].copy(), x_k[3:6].copy(),
-                             x_k[6:].copy(), p_k)
+        out[k] = ComEstimate(out[k].t_s, x_k[:3], x_k[3:6], x_k[6:], p_k)
         x_next, p_next = x_k, p_k
     return out
 
@@ -90,7 +104,8 @@ class _RecordingComEkf(ComEkf):
 
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
              robot: RobotModel, smooth: bool = True,
-             kinematics: Sequence[Kinematics | None] = ()) -> list[ComEstimate | None]:
+             kinematics: Sequence[Kinematics | None] = (),
+             front_ends: Sequence[KeyframeFrontEnd] = ()) -> list[ComEstimate | None]:
     """Stage 2 forward over the smoothed base (and RTS backward when ``smooth``).
 
     The RTS pass takes each step's prediction from the forward EKF itself
@@ -104,32 +119,44 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
         smooth: run the backward pass.
         kinematics: the forward kinematics of each encoder sample when already computed
             (:attr:`BatchResult.kinematics`; None entries and missing ones are computed).
+        front_ends: the front-end of every encoder sample, recorded by
+            :meth:`ComStage.take_front_end` in a pass that fed it the log (the batch graph
+            build); without them the log is fed to the front-end here.
 
     Returns:
         One CoM estimate per keyframe.
     """
     stage2 = ComStage.from_log(log, config, robot)
+    if front_ends and len(front_ends) != log.encoders.t_s.size:
+        raise InvalidParameter(f"com_pass: {len(front_ends)} front-ends, expected one per "
+                               f"encoder sample ({log.encoders.t_s.size})")
+    keyframes = (zip(log.encoders.position_rad, front_ends, strict=True) if front_ends
+                 else _fed_front_end(log, stage2))
     steps: list[_ComStep] = []
-    k = 0
+    # As many keyframes as bases (fewer bases than encoder samples: the rest are None).
+    for k, (base, (q, front_end)) in enumerate(zip(bases, keyframes, strict=False)):
+        kin = kinematics[k] if k < len(kinematics) else None
+        step = _ComStep(stage2.update(base, q, kinematics=kin, front_end=front_end))
+        ekf = stage2.ekf
+        if isinstance(ekf, _RecordingComEkf):
+            if ekf.predicted is not None:
+                step.predicted_x, step.predicted_p, step.transition = ekf.predicted
+                ekf.predicted = None
+        elif ekf is not None and smooth:
+            stage2.ekf = _RecordingComEkf.like(ekf)
+        steps.append(step)
+    result: list[ComEstimate | None] = list(rts_smooth_com(steps) if smooth
+                                            else [s.filtered for s in steps])
+    return result + [None] * (len(bases) - len(result))
+
+
+def _fed_front_end(log: SensorLog, stage2: ComStage
+                   ) -> Iterator[tuple[np.ndarray, KeyframeFrontEnd]]:
+    """Feed ``log`` to the front-end of ``stage2``: each encoder sample's ``q`` and front-end."""
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
             stage2.observe_imu(m)
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):
-            if k >= len(bases):
-                break
-            kin = kinematics[k] if k < len(kinematics) else None
-            step = _ComStep(stage2.update(bases[k], m.position_rad, kinematics=kin))
-            ekf = stage2.ekf
-            if isinstance(ekf, _RecordingComEkf):
-                if ekf.predicted is not None:
-                    step.predicted_x, step.predicted_p, step.transition = ekf.predicted
-                    ekf.predicted = None
-            elif ekf is not None and smooth:
-                stage2.ekf = _RecordingComEkf.like(ekf)
-            steps.append(step)
-            k += 1
-    result: list[ComEstimate | None] = list(rts_smooth_com(steps) if smooth
-                                            else [s.filtered for s in steps])
-    return result + [None] * (len(bases) - len(result))
+            yield m.position_rad, stage2.take_front_end()

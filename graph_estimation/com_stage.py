@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -71,7 +72,6 @@ from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
 from graph_estimation.measurements import FootSample, ImuSample
 from graph_estimation.robot import Kinematics, RobotModel
-from graph_estimation.rotations import skew
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
@@ -82,14 +82,58 @@ _POSE_JACOBIAN[0:3, 3:6] = _POSE_JACOBIAN[3:6, 3:6] = _I3
 _POSE_JACOBIAN.setflags(write=False)
 """The constant part of :meth:`ComStage.update`'s ``J``: ``∂p/∂δp = ∂c/∂δp = I``."""
 
+Vector3 = tuple[float, float, float]
+Rows3 = Sequence[Sequence[float]]
+"""A 3x3 matrix as its rows of floats."""
 
-def _neg_skew_stack(*vectors: np.ndarray) -> np.ndarray:
-    """``[-[v_1]×; -[v_2]×; ...]`` (3k, 3) of 3-vectors, in one allocation."""
+
+def _neg_skew_stack(*vectors: Sequence[float]) -> np.ndarray:
+    """``[-[v_1]×; -[v_2]×; ...]`` (3k, 3) of 3-vectors (floats), in one allocation."""
     rows: list[float] = []
-    for v in vectors:
-        x, y, z = v.tolist()
+    for x, y, z in vectors:
         rows += (0.0, z, -y, -z, 0.0, x, y, -x, 0.0)
     return np.array(rows).reshape(-1, 3)
+
+
+def _mat_vec(m: Rows3, v: Sequence[float]) -> Vector3:
+    """``M v`` on floats (numpy's per-call overhead dominates on 3-vectors)."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    x, y, z = v
+    return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+
+
+def _cross(u: Sequence[float], v: Sequence[float]) -> Vector3:
+    """``u × v`` on floats."""
+    ux, uy, uz = u
+    vx, vy, vz = v
+    return uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
+@dataclass(frozen=True, slots=True)
+class KeyframeFrontEnd:
+    """Everything :meth:`ComStage.update` reads from the front-end at one keyframe.
+
+    Taken by :meth:`ComStage.take_front_end` (which also starts the next IMU window). A
+    pass that already fed the front-end (the batch smoother's graph build) records one per
+    keyframe, and the offline stage 2 (:func:`~graph_estimation.com_smoothing.com_pass`)
+    replays them instead of feeding the log a second time.
+
+    Attributes:
+        feet: the latest sample of each foot that has sent one.
+        angular_accel_imu_rad_s2: the gyro differentiator's ω̇, IMU frame [rad/s²], (3,).
+        imu_sum_specific_force_m_s2: sum of the specific force over the IMU window since the
+            previous keyframe, IMU frame [m/s²].
+        imu_sum_rate_rad_s: sum of the gyro over the window [rad/s].
+        imu_count: IMU samples in the window.
+        imu_step_s: the latest IMU sample spacing [s].
+    """
+
+    feet: Mapping[str, FootSample]
+    angular_accel_imu_rad_s2: np.ndarray
+    imu_sum_specific_force_m_s2: Vector3
+    imu_sum_rate_rad_s: Vector3
+    imu_count: int
+    imu_step_s: float
 
 
 class ComStage:
@@ -137,9 +181,9 @@ class ComStage:
             raise RobotModelError(f"stream 'encoders', field 'joint_names': {exc}") from None
         self._in_model_order = np.array_equal(self._joint_index, np.arange(robot.nj))
         base_T_imu = np.asarray(base_T_imu, dtype=float)
-        self._base_R_imu = base_T_imu[:3, :3].copy()
-        self._base_p_imu = base_T_imu[:3, 3].copy()
-        self._neg_base_R_imu = -self._base_R_imu
+        self._base_R_imu_rows: Rows3 = base_T_imu[:3, :3].tolist()
+        self._base_p_imu: Vector3 = tuple(base_T_imu[:3, 3].tolist())  # type: ignore[assignment]
+        self._neg_base_R_imu = -base_T_imu[:3, :3]
         self._com_floor = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
@@ -148,13 +192,12 @@ class ComStage:
                                for f in self.foot_frames}
         self._fsr_positions = dict(fsr_positions_m or {})
         self._latest_feet: dict[str, FootSample] = {}
-        self._imu_sum_f = [0.0, 0.0, 0.0]
-        self._imu_sum_w = [0.0, 0.0, 0.0]
+        self._imu_sum_f: Vector3 = (0.0, 0.0, 0.0)
+        self._imu_sum_w: Vector3 = (0.0, 0.0, 0.0)
         self._imu_count = 0
         self._imu_step_s = 0.01
         self._last_imu_t_s: float | None = None
         self._last_t_s: float | None = None
-        self._gravity = np.array([0.0, 0.0, -self.gravity_m_s2])
         self.ekf: ComEkf | None = None
         self.last_inputs: ComInputs | None = None
         self.last_update: UpdateResult | None = None
@@ -190,8 +233,8 @@ class ComStage:
         fx, fy, fz = sample.specific_force_m_s2.tolist()
         wx, wy, wz = sample.gyro_rad_s.tolist()
         sf, sw = self._imu_sum_f, self._imu_sum_w
-        self._imu_sum_f = [sf[0] + fx, sf[1] + fy, sf[2] + fz]
-        self._imu_sum_w = [sw[0] + wx, sw[1] + wy, sw[2] + wz]
+        self._imu_sum_f = (sf[0] + fx, sf[1] + fy, sf[2] + fz)
+        self._imu_sum_w = (sw[0] + wx, sw[1] + wy, sw[2] + wz)
         self._imu_count += 1
         if self._last_imu_t_s is not None and sample.t_s > self._last_imu_t_s:
             self._imu_step_s = sample.t_s - self._last_imu_t_s
@@ -210,6 +253,20 @@ class ComStage:
         """The filtered gyro derivative, IMU frame [rad/s²]."""
         return self._gyro_filter.angular_accel_rad_s2
 
+    def take_front_end(self) -> KeyframeFrontEnd:
+        """What the next :meth:`update` reads from the front-end; starts a new IMU window.
+
+        :meth:`update` takes it itself unless handed one; call it at each keyframe (each
+        encoder sample) of a pass that feeds the front-end without running stage 2.
+        """
+        front_end = KeyframeFrontEnd(dict(self._latest_feet),
+                                     self._gyro_filter.angular_accel_rad_s2,
+                                     self._imu_sum_f, self._imu_sum_w, self._imu_count,
+                                     self._imu_step_s)
+        self._imu_sum_f = self._imu_sum_w = (0.0, 0.0, 0.0)
+        self._imu_count = 0
+        return front_end
+
     # ---- keyframes ----------------------------------------------------------------------
 
     def model_q(self, q_joints: npt.ArrayLike) -> np.ndarray:
@@ -224,20 +281,12 @@ class ComStage:
             return self.robot.kinematics(q_joints)
         return self.robot.kinematics(self.model_q(q_joints))
 
-    def inputs(self, base: BaseEstimate, kin: Kinematics) -> ComInputs:
-        """The ZMP, f_N, ω̇ and inertia inputs at this keyframe (steps 1-2 of the module)."""
-        zmp, normal_force = self._zmp(base, kin)
-        jac = _POSE_JACOBIAN[:3].copy()
-        jac[:, :3] = _neg_skew_stack(zmp - base.world_T_base[:3, 3]).dot(base.world_T_base[:3, :3])
-        return self._inputs(base, kin, zmp, normal_force, self._angular_accel_base(),
-                            jac.dot(base.covariance).dot(jac.T))
-
-    def _zmp(self, base: BaseEstimate, kin: Kinematics) -> tuple[np.ndarray, float]:
+    def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
+             feet: Mapping[str, FootSample]) -> tuple[np.ndarray, float]:
         """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
-        world_T_base = base.world_T_base
         poses, cops, forces = [], [], []
         for frame in self.foot_frames:
-            sample = self._latest_feet.get(frame)
+            sample = feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
             poses.append(world_T_base.dot(base_T_sole))
             if sample is None:
@@ -248,21 +297,6 @@ class ComStage:
             cops.append(cop)
             forces.append(force)
         return combined_zmp(poses, cops, forces)
-
-    def _angular_accel_base(self) -> np.ndarray:
-        """``ω̇_b = b_R_imu ω̇_imu`` [rad/s²], from the gyro differentiator."""
-        return self._base_R_imu.dot(self._gyro_filter.angular_accel_rad_s2)
-
-    def _inputs(self, base: BaseEstimate, kin: Kinematics, zmp: np.ndarray,
-                normal_force: float, angular_accel_base: np.ndarray,
-                zmp_cov: np.ndarray) -> ComInputs:
-        """:class:`ComInputs` from the ZMP, its covariance and ``ω̇_b`` (step 2 added)."""
-        rot = base.world_T_base[:3, :3]
-        accel_world = rot.dot(angular_accel_base)
-        inertia_base = kin.centroidal_inertia()
-        # The x and y diagonal of I_w = R I_b Rᵀ: (R I_b Rᵀ)_ii = r_i I_b r_iᵀ, r_i row i of R.
-        inertia_xy = (rot[:2].dot(inertia_base) * rot[:2]).sum(axis=1)
-        return ComInputs(zmp, normal_force, accel_world[:2], inertia_xy, zmp_cov)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
                        base_T_sole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -282,7 +316,8 @@ class ComStage:
                 np.array([0.0, 0.0, float(np.clip(sample.fsr_forces_n, 0.0, None).sum())]))
 
     def update(self, base: BaseEstimate, q_joints: npt.ArrayLike,
-               kinematics: Kinematics | None = None) -> ComEstimate:
+               kinematics: Kinematics | None = None,
+               front_end: KeyframeFrontEnd | None = None) -> ComEstimate:
         """Run stage 2 at a keyframe (module docstring, steps 1-6).
 
         Stage 1's covariance is carried to the ZMP, the kinematic CoM and the IMU CoM
@@ -295,105 +330,129 @@ class ComStage:
 
         built as ``-[R v]× R`` (``R [v]× Rᵀ = [R v]×``). Its diagonal blocks are the
         covariances of steps 1, 4 and 5 and ``C[3:6, 6:9] = Σ_ca`` (the ZMP's cross terms
-        are not used: it is an input).
+        are not used: it is an input), so ``C[3:, 3:]`` plus the encoder and IMU noise is
+        the joint update's measurement covariance.
 
         Args:
             base: stage 1's estimate at this keyframe.
             q_joints: joint positions [rad], the log's column order.
             kinematics: a forward-kinematics pass for the same ``q`` (from
                 :meth:`kinematics`), to avoid computing it twice.
+            front_end: the front-end at this keyframe, recorded by :meth:`take_front_end`
+                (default: take it now from this stage's own front-end).
 
         Returns:
             The CoM estimate at ``base.t_s``.
         """
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
-        rot = base.world_T_base[:3, :3]
-        pos = base.world_T_base[:3, 3]
-        cov15 = base.covariance
-        base_c, com_cov_base = kin.com_measurement(self.noise.encoder_noise_rad)
-        params = self.config.com_ekf
-        zmp, normal_force = self._zmp(base, kin)
-        com_offset = rot.dot(base_c)  # R b_c
-        com_world = pos + com_offset
-        omega_dot_b = self._angular_accel_base()
-        accel = (self._imu_com_acceleration(base, base_c, omega_dot_b) if self.ekf is not None
-                 else None)
-        jac = _POSE_JACOBIAN.copy()
-        if accel is None:
-            jac = jac[:6]
-            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset).dot(rot)
+        fe = front_end if front_end is not None else self.take_front_end()
+        world_T_base = base.world_T_base
+        rows = world_T_base[:3].tolist()
+        rot_rows = [row[:3] for row in rows]
+        pos = [row[3] for row in rows]
+        rot = world_T_base[:3, :3]
+        base_c_array, com_cov_base = kin.com_measurement(self.noise.encoder_noise_rad)
+        base_c = base_c_array.tolist()
+        zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
+        com_offset = _mat_vec(rot_rows, base_c)  # R b_c
+        com_world = [p + o for p, o in zip(pos, com_offset, strict=True)]
+        omega_dot_b = _mat_vec(self._base_R_imu_rows, fe.angular_accel_imu_rad_s2.tolist())
+        # R a_b, the IMU CoM acceleration without gravity (step 5)
+        accel_rotated = (_mat_vec(rot_rows, self._imu_com_acceleration_base(
+            base, base_c, omega_dot_b, fe)) if self.ekf is not None and fe.imu_count else None)
+        zx, zy, zz = zmp.tolist()
+        zmp_offset = (zx - pos[0], zy - pos[1], zz - pos[2])
+        if accel_rotated is None:
+            jac = _POSE_JACOBIAN[:6].copy()
+            jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset).dot(rot)
         else:
-            jac[:, :3] = _neg_skew_stack(zmp - pos, com_offset, accel - self._gravity).dot(rot)
+            jac = _POSE_JACOBIAN.copy()
+            jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset, accel_rotated).dot(rot)
             jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
-        carried = jac.dot(cov15).dot(jac.T)
-        u = self._inputs(base, kin, zmp, normal_force, omega_dot_b, carried[:3, :3])
+        carried = jac.dot(base.covariance).dot(jac.T)
+        u = ComInputs(zmp, normal_force, np.array(_mat_vec(rot_rows, omega_dot_b)[:2]),
+                      np.array(_inertia_xy(rot_rows, kin.centroidal_inertia().tolist())),
+                      carried[:3, :3])
         self.last_inputs = u
         cov_c = carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T) + self._com_floor
 
         if self.ekf is None:
-            omega_b = self._mean_rate_base(base)
-            velocity = base.velocity_world_m_s + rot.dot(skew(omega_b).dot(base_c))
-            x0 = np.concatenate([com_world, velocity, np.zeros(3)])
-            p0 = np.zeros((9, 9))
-            p0[:3, :3] = cov_c
-            p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
-            p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
-            self.ekf = ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
+            self.ekf = self._start(base, base_c, com_world, cov_c, fe)
         else:
             assert self._last_t_s is not None
             self.ekf.predict(u, base.t_s - self._last_t_s)
-            if accel is None:
+            if accel_rotated is None:
                 self.last_update = self.ekf.update_position(com_world, cov_c)
             else:
-                cov_a = carried[6:, 6:] + _I3 * self._accel_variance()
-                self.last_update = self.ekf.update_joint(
-                    com_world, cov_c, accel, cov_a, carried[3:6, 6:], u)
+                measurement_cov = carried[3:, 3:]  # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]] of stage 1
+                measurement_cov[:3, :3] = cov_c
+                measurement_cov[3:, 3:] += _I3 * self._accel_variance(fe)
+                ax, ay, az = accel_rotated
+                self.last_update = self.ekf.update_stacked(
+                    [*com_world, ax, ay, az - self.gravity_m_s2], measurement_cov, u)
         self._last_t_s = base.t_s
-        self._reset_imu_window()
         x = self.ekf.x
         return ComEstimate(base.t_s, x[:3].copy(), x[3:6].copy(), x[6:].copy(),
                            self.ekf.P.copy())
 
-    def _mean_rate_base(self, base: BaseEstimate) -> np.ndarray:
-        if self._imu_count == 0:
-            return np.zeros(3)
-        return self._base_R_imu.dot(np.array(self._imu_sum_w) / self._imu_count
-                                    - base.gyro_bias_rad_s)
+    def _start(self, base: BaseEstimate, base_c: Sequence[float], com_world: Sequence[float],
+               cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
+        """The CoM EKF at the first keyframe: ``c`` kinematic, ``ċ = v + R (ω_b × b_c)``."""
+        params = self.config.com_ekf
+        omega_b = self._mean_rate_base(base, fe)
+        velocity = base.velocity_world_m_s + base.world_T_base[:3, :3].dot(
+            _cross(omega_b, base_c))
+        x0 = np.concatenate([com_world, velocity, np.zeros(3)])
+        p0 = np.zeros((9, 9))
+        p0[:3, :3] = cov_c
+        p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
+        p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
+        return ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
 
-    def _imu_com_acceleration(self, base: BaseEstimate, base_c: np.ndarray,
-                              angular_accel_base: np.ndarray) -> np.ndarray | None:
-        """The IMU CoM acceleration ``c̈`` in the world (step 5), or None (no IMU sample).
+    def _mean_rate_base(self, base: BaseEstimate, fe: KeyframeFrontEnd) -> Vector3:
+        """``ω_b = b_R_imu (ω̄ - b_g)`` [rad/s], the window's mean rate (zero without one)."""
+        n = fe.imu_count
+        if n == 0:
+            return 0.0, 0.0, 0.0
+        bx, by, bz = base.gyro_bias_rad_s.tolist()
+        sx, sy, sz = fe.imu_sum_rate_rad_s
+        return _mat_vec(self._base_R_imu_rows, (sx / n - bx, sy / n - by, sz / n - bz))
 
-        Cross products on floats (np.cross is slow on 3-vectors):
-        ``ω̇ × r + ω × (ω × r)`` with ``r = b_c - b_p_imu``.
+    def _imu_com_acceleration_base(self, base: BaseEstimate, base_c: Sequence[float],
+                                   angular_accel_base: Vector3,
+                                   fe: KeyframeFrontEnd) -> Vector3:
+        """``a_b`` of step 5, base axes [m/s²] (``c̈ = w_R_b a_b + g``); needs an IMU sample.
+
+        ``a_b = b_R_imu (ā - b_a) + ω̇_b × r + ω_b × (ω_b × r)`` with ``r = b_c - b_p_imu``.
         """
-        if self._imu_count == 0:
-            return None
-        rot = base.world_T_base[:3, :3]
-        mean_f = np.array(self._imu_sum_f) / self._imu_count
-        wx, wy, wz = self._mean_rate_base(base).tolist()
-        dx, dy, dz = angular_accel_base.tolist()
-        rx, ry, rz = (base_c - self._base_p_imu).tolist()
-        cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # ω × r
-        lever = np.array([dy * rz - dz * ry + wy * cz - wz * cy,
-                          dz * rx - dx * rz + wz * cx - wx * cz,
-                          dx * ry - dy * rx + wx * cy - wy * cx])
-        accel_b = self._base_R_imu.dot(mean_f - base.accel_bias_m_s2) + lever
-        return rot.dot(accel_b) + self._gravity
+        n = fe.imu_count
+        bx, by, bz = base.accel_bias_m_s2.tolist()
+        sx, sy, sz = fe.imu_sum_specific_force_m_s2
+        omega_b = self._mean_rate_base(base, fe)
+        lever = [c - p for c, p in zip(base_c, self._base_p_imu, strict=True)]
+        centripetal = _cross(omega_b, _cross(omega_b, lever))
+        tangential = _cross(angular_accel_base, lever)
+        ax, ay, az = _mat_vec(self._base_R_imu_rows, (sx / n - bx, sy / n - by, sz / n - bz))
+        return (ax + (tangential[0] + centripetal[0]), ay + (tangential[1] + centripetal[1]),
+                az + (tangential[2] + centripetal[2]))
 
-    def _accel_variance(self) -> float:
+    def _accel_variance(self, fe: KeyframeFrontEnd) -> float:
         """Per-axis variance of the IMU CoM acceleration besides stage 1's pose [m²/s⁴].
 
         The mean of n samples spaced Δt averages white noise over T = n Δt; plus the model σ.
         """
-        averaging_s = self._imu_count * max(self._imu_step_s, 1e-4)
+        averaging_s = fe.imu_count * max(fe.imu_step_s, 1e-4)
         return (self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
                 + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2)
 
-    def _reset_imu_window(self) -> None:
-        self._imu_sum_f = [0.0, 0.0, 0.0]
-        self._imu_sum_w = [0.0, 0.0, 0.0]
-        self._imu_count = 0
+
+def _inertia_xy(rot_rows: Rows3, inertia_base: Rows3) -> Vector3 | tuple[float, float]:
+    """The x and y diagonal of ``I_w = R I_b Rᵀ`` [kg m²]: ``(I_w)_ii = r_i I_b r_iᵀ``."""
+    out = []
+    for row in rot_rows[:2]:
+        weighted = _mat_vec(inertia_base, row)  # I_b r_iᵀ (I_b symmetric)
+        out.append(row[0] * weighted[0] + row[1] * weighted[1] + row[2] * weighted[2])
+    return out[0], out[1]
 
 
 def _normal_force(sample: FootSample) -> float:

@@ -1,0 +1,84 @@
+"""Offline stage 2: the forward pass over recorded front-ends against feeding the log."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from graph_estimation.com_smoothing import _fed_front_end, com_pass
+from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
+from graph_estimation.config import CascadeConfig
+from graph_estimation.ekf_cascade import EkfCascade
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.estimator import BaseEstimate
+from graph_estimation.log import SensorLog
+from graph_estimation.measurements import ImuSample, arrival_order
+from graph_estimation.robot import RobotModel
+from graph_estimation.sim import simulate
+
+DURATION_S = 3.0  # the standing start and the first steps: both feet make and break contact
+SEED = 0
+
+
+@pytest.fixture(scope="module")
+def walk() -> tuple[SensorLog, RobotModel, CascadeConfig, list[BaseEstimate]]:
+    """A short walk, its robot, the configuration and the EKF cascade's stage-1 bases."""
+    log = simulate("straight", DURATION_S, seed=SEED, imu_rate_hz=1000.0)
+    robot = RobotModel.from_source(log.metadata.robot)
+    config = CascadeConfig()
+    config = dataclasses.replace(config, noise=config.noise_for(log))
+    cascade = EkfCascade.from_log(log, config, robot=robot)
+    bases = [est.base for m in arrival_order(log) if (est := cascade.feed(m)) is not None]
+    assert len(bases) == log.encoders.t_s.size
+    return log, robot, config, bases
+
+
+def _recorded_front_ends(log: SensorLog, stage2: ComStage) -> list[KeyframeFrontEnd]:
+    """The whole log fed first (as the batch graph build does), a front-end per encoder sample.
+
+    The graph build also asks the detector for stage 1's support foot at each keyframe;
+    stage 2 does not read that decision.
+    """
+    return [front_end for _, front_end in _fed_front_end(log, stage2)]
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_com_pass_over_recorded_front_ends_is_the_same_as_feeding_the_log(walk, smooth):
+    log, robot, config, bases = walk
+    front_ends = _recorded_front_ends(log, ComStage.from_log(log, config, robot))
+    assert len(front_ends) == len(bases)
+    assert sum(fe.imu_count for fe in front_ends) == log.imu.t_s.size  # windows tile the log
+    replayed = com_pass(log, bases, config, robot, smooth=smooth, front_ends=front_ends)
+    fed = com_pass(log, bases, config, robot, smooth=smooth)
+    assert len(replayed) == len(fed) == len(bases)
+    for a, b in zip(replayed, fed, strict=True):
+        assert a is not None and b is not None
+        np.testing.assert_array_equal(a.position_m, b.position_m)
+        np.testing.assert_array_equal(a.velocity_m_s, b.velocity_m_s)
+        np.testing.assert_array_equal(a.external_force_n, b.external_force_n)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
+
+
+def test_take_front_end_starts_a_new_imu_window(walk):
+    log, robot, config, _ = walk
+    stage2 = ComStage.from_log(log, config, robot)
+    samples = arrival_order(log)
+    fed = 0
+    while fed < 5:
+        m = next(samples)
+        if isinstance(m, ImuSample):
+            stage2.observe_imu(m)
+            fed += 1
+    first = stage2.take_front_end()
+    assert first.imu_count == 5
+    np.testing.assert_allclose(first.imu_sum_specific_force_m_s2,
+                               log.imu.specific_force_m_s2[:5].sum(axis=0), rtol=1e-12)
+    assert stage2.take_front_end().imu_count == 0
+
+
+def test_com_pass_rejects_front_ends_that_do_not_match_the_encoders(walk):
+    log, robot, config, bases = walk
+    front_ends = _recorded_front_ends(log, ComStage.from_log(log, config, robot))
+    with pytest.raises(InvalidParameter, match=rf"^com_pass: {len(bases) - 1} front-ends, "
+                       rf"expected one per encoder sample \({len(bases)}\)$"):
+        com_pass(log, bases, config, robot, front_ends=front_ends[:-1])
