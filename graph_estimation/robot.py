@@ -108,7 +108,9 @@ class Kinematics:
             robot = self._robot
             data = self._data()
             pin.updateFramePlacement(robot.model, data, fid)
-            pose = robot._origin_T_base_inv.dot(data.oMf[fid].homogeneous)
+            pose = data.oMf[fid].homogeneous  # a new array
+            if not robot._base_is_origin:
+                pose = robot._origin_T_base_inv.dot(pose)
             pose.setflags(write=False)
             self._frames[fid] = pose
         return self._frames[fid]
@@ -120,10 +122,11 @@ class Kinematics:
             robot = self._robot
             data = self._data()
             jac = pin.getFrameJacobian(robot.model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-            rot = robot._base_R_origin
-            out = np.empty((6, robot.nj))
-            out[:3] = rot.dot(jac[:3, _FREE_FLYER_NV:])
-            out[3:] = rot.dot(jac[3:, _FREE_FLYER_NV:])
+            out = jac[:, _FREE_FLYER_NV:].copy()
+            if not robot._base_is_origin:
+                rot = robot._base_R_origin
+                out[:3] = rot.dot(out[:3])
+                out[3:] = rot.dot(out[3:])
             out.setflags(write=False)
             self._jacobians[fid] = out
         return self._jacobians[fid]
@@ -132,11 +135,13 @@ class Kinematics:
         if self._com is None:
             robot = self._robot
             data = self._data()
-            jcom = pin.jacobianCenterOfMass(robot.model, data, False)
-            rot = robot._base_R_origin
-            inv = robot._origin_T_base_inv
-            com = inv[:3, :3].dot(data.com[0]) + inv[:3, 3]
-            self._com = (com, rot.dot(jcom[:, _FREE_FLYER_NV:]))
+            jcom = pin.jacobianCenterOfMass(robot.model, data, False)[:, _FREE_FLYER_NV:]
+            com = data.com[0].copy()  # data.com is a view into the cached data
+            if not robot._base_is_origin:
+                inv = robot._origin_T_base_inv
+                com = inv[:3, :3].dot(com) + inv[:3, 3]
+                jcom = robot._base_R_origin.dot(jcom)
+            self._com = (com, jcom)
         return self._com
 
     def centroidal_inertia(self) -> np.ndarray:
@@ -234,6 +239,9 @@ class RobotModel:
         origin_T_base = model.frames[base_id].placement.homogeneous
         self._origin_T_base_inv = np.linalg.inv(origin_T_base)
         self._base_R_origin = self._origin_T_base_inv[:3, :3].copy()
+        # The base frame is usually the root joint's own frame: then pinocchio's quantities
+        # (floating base at the identity) are already base-frame ones, with no product.
+        self._base_is_origin = bool(np.array_equal(origin_T_base, np.eye(4)))
         self._data = model.createData()
         self._inertia_data = model.createData()
         self._owner: Kinematics | None = None
@@ -438,8 +446,11 @@ class RobotModel:
         q_full[_FREE_FLYER_NQ:] = q
         # its own Data, so the cached kinematics of the current q stay valid
         pin.ccrba(self.model, self._inertia_data, q_full, self._zero_v)
+        inertia = self._inertia_data.Ig.inertia
+        if self._base_is_origin:
+            return np.array(inertia)
         rot = self._base_R_origin
-        return rot.dot(self._inertia_data.Ig.inertia).dot(rot.T)
+        return rot.dot(inertia).dot(rot.T)
 
     def frame_in_base(self, frame: str) -> np.ndarray:
         """Pose of a frame fixed to the base body (e.g. the IMU), ``base_T_frame`` (4, 4).

@@ -236,3 +236,28 @@ def test_foot_covariance_is_jacobian_of_the_pose_error(talos):
                             - rot.so3_log(pose[:3, :3].T @ minus[:3, :3])) / (2 * FD_STEP_RAD)
         numerical[3:, j] = (plus[:3, 3] - minus[:3, 3]) / (2 * FD_STEP_RAD)
     np.testing.assert_allclose(cov, numerical @ numerical.T, atol=1e-6)
+
+
+def test_a_base_frame_off_the_root_joint_expresses_everything_in_it(talos):
+    """A base frame placed away from the root joint (a rotated, offset IMU-like frame)."""
+    model = talos.model.copy()
+    origin_T_offset = pin.SE3(rot.so3_exp(np.array([0.3, -0.2, 0.5])), np.array([0.1, 0.0, 0.2]))
+    root_body = talos._frame_id(talos.base_frame)
+    model.addFrame(pin.Frame("offset_base", 1, root_body, origin_T_offset, pin.FrameType.OP_FRAME))
+    offset = RobotModel(model, base_frame="offset_base")
+    offset_T_origin = np.linalg.inv(origin_T_offset.homogeneous)
+    rotation = offset_T_origin[:3, :3]
+    q = random_q(talos, 3)
+    ours, theirs = offset.kinematics(q), talos.kinematics(q)
+    for frame in TALOS_FEET:
+        np.testing.assert_allclose(ours.base_T_frame(frame),
+                                   offset_T_origin @ theirs.base_T_frame(frame), atol=1e-12)
+        jac = theirs.frame_jacobian(frame)
+        np.testing.assert_allclose(ours.frame_jacobian(frame),
+                                   np.vstack([rotation @ jac[:3], rotation @ jac[3:]]),
+                                   atol=1e-12)
+    np.testing.assert_allclose(ours.base_com(),
+                               rotation @ theirs.base_com() + offset_T_origin[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(ours.com_jacobian(), rotation @ theirs.com_jacobian(), atol=1e-12)
+    np.testing.assert_allclose(ours.centroidal_inertia(),
+                               rotation @ theirs.centroidal_inertia() @ rotation.T, atol=1e-10)
