@@ -290,6 +290,27 @@ class SmootherParams:
                         f"({self.lag_s})")
 
 
+def _mahalanobis2_3(r: np.ndarray, covariance: np.ndarray, floor: float) -> float:
+    """``d² = rᵀ Σ⁻¹ r`` with ``Σ = covariance + floor · I``, 3x3 symmetric, on floats.
+
+    By the adjugate, ``Σ⁻¹ = adj(Σ) / det(Σ)``; with the upper triangle ``a b c / d e / f``::
+
+        adj = [[df - e², ce - bf, be - cd], [·, af - c², bc - ae], [·, ·, ad - b²]]
+        det = a (df - e²) + b (ce - bf) + c (be - cd)
+
+    The stance gate calls this for every stance foot at every keyframe; numpy's 3x3 solve
+    costs more in its call than in its arithmetic.
+    """
+    x, y, z = r.tolist()
+    (a, b, c), (_, d, e), (_, _, f) = covariance.tolist()
+    a, d, f = a + floor, d + floor, f + floor
+    aa, bb, cc = d * f - e * e, c * e - b * f, b * e - c * d
+    dd, ee, ff = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * aa + b * bb + c * cc
+    return (aa * x * x + dd * y * y + ff * z * z
+            + 2.0 * (bb * x * y + cc * x * z + ee * y * z)) / det
+
+
 @dataclass(frozen=True, slots=True)
 class FootObservation:
     """One stance foot's kinematic measurement at a keyframe.
@@ -412,8 +433,8 @@ class KeyframeGraph:
                            + [params.walking_foot_position_sigma_m] * 3) ** 2
         self._walking_floor = self._floor + np.diag(walking)
         self._stance_gate = chi2_quantile(params.stance_gate_probability, 3)
-        self._stance_gate_floor = np.eye(3) * (params.kinematic_position_floor_m ** 2
-                                               + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
+        self._stance_gate_floor_m2 = (params.kinematic_position_floor_m ** 2
+                                      + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
         self.stances_reanchored = 0
         self.period_s = 0.01
 
@@ -611,8 +632,8 @@ class KeyframeGraph:
         """
         r = np.asarray(obs.base_T_sole, dtype=float)[:3, 3] - np.asarray(
             predicted.transformTo(world_T_sole.translation()))
-        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:] + self._stance_gate_floor
-        if float(r @ np.linalg.solve(cov, r)) <= self._stance_gate:
+        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:]
+        if _mahalanobis2_3(r, cov, self._stance_gate_floor_m2) <= self._stance_gate:
             track.moved = 0
             return False
         track.moved += 1

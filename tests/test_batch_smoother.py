@@ -23,7 +23,13 @@ from graph_estimation.com_ekf import ComEkf, ComInputs
 from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.estimator import ComEstimate
-from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
+from graph_estimation.smoother_graph import (
+    FactorBatch,
+    KeyframeGraph,
+    NavEstimate,
+    SmootherParams,
+    _mahalanobis2_3,
+)
 
 SEED = 4
 AGREEMENT_M = 2e-3
@@ -202,6 +208,17 @@ def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() ->
     assert tree is None  # Levenberg-Marquardt finished it
     assert info["final_error"] <= errors[-2]
     assert info["initial_error"] == pytest.approx(errors[0])
+
+
+def test_stance_gate_distance_equals_a_linear_solve() -> None:
+    """The gate's closed-form 3x3 ``rᵀ (Σ + f I)⁻¹ r`` (KeyframeGraph, both smoothers)."""
+    rng = np.random.default_rng(SEED)
+    for _ in range(200):
+        a = rng.normal(size=(3, 3)) * rng.uniform(1e-4, 1e-2)
+        cov = a @ a.T
+        r = rng.normal(size=3) * 1e-2
+        want = r @ np.linalg.solve(cov + 1e-6 * np.eye(3), r)
+        assert _mahalanobis2_3(r, cov, 1e-6) == pytest.approx(want, rel=1e-9)
 
 
 def test_recording_ekf_keeps_the_prediction_the_plain_ekf_makes() -> None:
