@@ -99,6 +99,7 @@ Single rotations use GTSAM's ``Rot3.Rodrigues`` (its ``Expmap`` taking three flo
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections import deque
@@ -108,6 +109,7 @@ from typing import Literal
 import gtsam
 import numpy as np
 import numpy.typing as npt
+from numpy.linalg import _umath_linalg
 
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
@@ -147,22 +149,45 @@ def _exp(phi: np.ndarray) -> np.ndarray:
     return _RODRIGUES(*phi.tolist()).matrix()
 
 
+# The 6x6 inverse and Cholesky factor of the updates call numpy's LAPACK gufuncs directly:
+# ``np.linalg.inv`` and ``np.linalg.cholesky`` are these same gufuncs behind type checks and
+# an ``errstate`` context that cost more than the 6x6 factorisation itself. On failure the
+# gufuncs fill the result with NaN (and warn); these still raise ``LinAlgError``.
+
+
+def _inverse(matrix: np.ndarray) -> np.ndarray:
+    """``matrix⁻¹`` of a small invertible float matrix (LAPACK ``gesv``, as ``np.linalg.inv``)."""
+    inverse = _umath_linalg.inv(matrix, signature="d->d")
+    if math.isnan(inverse[0, 0]):
+        raise np.linalg.LinAlgError("Singular matrix")
+    return inverse
+
+
+def _cholesky(matrix: np.ndarray) -> np.ndarray:
+    """Lower ``C`` with ``C Cᵀ = matrix`` (LAPACK ``potrf``, as ``np.linalg.cholesky``)."""
+    factor = _umath_linalg.cholesky_lo(matrix, signature="d->d")
+    if math.isnan(factor[0, 0]):
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    return factor
+
+
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
     return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rotation)))
 
 
 def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
     """``x ← x ⊕ δx`` (module docstring's errors), rebinding the arrays, never writing in them."""
+    d = dx.tolist()  # the rotation increments as floats for Rot3.Rodrigues
     v_b = x.world_R_base.T.dot(x.world_v_base) + dx[V]
-    x.world_R_base = x.world_R_base.dot(_exp(dx[TH]))
+    x.world_R_base = x.world_R_base.dot(_RODRIGUES(*d[TH]).matrix())
     x.world_p_base = x.world_p_base + dx[R]
     x.world_v_base = x.world_R_base.dot(v_b)
-    x.world_R_foot = x.world_R_foot.dot(_exp(dx[THS]))
+    x.world_R_foot = x.world_R_foot.dot(_RODRIGUES(*d[THS]).matrix())
     x.world_p_foot = x.world_p_foot + dx[RS]
     x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
     x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
     if with_alignment:
-        x.world_R_vision = x.world_R_vision.dot(_exp(dx[AL_TH]))
+        x.world_R_vision = x.world_R_vision.dot(_RODRIGUES(*d[AL_TH]).matrix())
         x.world_p_vision = x.world_p_vision + dx[AL_P]
 
 
@@ -289,13 +314,16 @@ class _Segment:
     def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
         """``start_state`` and ``start_P`` with the pending corrections applied."""
         if self.pending:
-            W = np.stack(self.pending, axis=1)  # (dim, n, 7)
-            dx = W[:, :, 6].sum(axis=1)
-            U = W[:, :, :6].reshape(W.shape[0], -1)
-            _retract(self.start_state, dx, with_alignment)
+            W = np.concatenate(self.pending, axis=1)  # (dim, 7 n): [U_1 | δx_1 | U_2 | ...]
+            _retract(self.start_state, W[:, 6::7].sum(axis=1), with_alignment)
+            U = W.reshape(W.shape[0], -1, 7)[:, :, :6].reshape(W.shape[0], -1)
             self.start_P = self.start_P - U.dot(U.T)
             self.pending = []
         return self.start_state, self.start_P
+
+
+def _segment_start_s(segment: _Segment) -> float:
+    return segment.start_state.t_s
 
 
 class RigidBodyEkf:
@@ -401,7 +429,6 @@ class RigidBodyEkf:
         self._convention = np.zeros((15, dim))  # the reordering of convention_jacobian
         self._convention[0:3, TH] = self._convention[3:6, R] = _I3
         self._convention[9:12, BA] = self._convention[12:15, BG] = _I3
-        self._diag_tail = (np.arange(9, dim), np.arange(9, dim))
         self._b_p_i_xyz = tuple(self._b_p_i.tolist())
         self._p_skew = skew(self._b_p_i)
         self._p_skew_b_R_i = self._p_skew @ self._b_R_i
@@ -414,6 +441,7 @@ class RigidBodyEkf:
         self._A[V, BA] = -self._b_R_i
         self._A[TH, BG] = -self._b_R_i
         self._Qd = np.zeros((dim, dim))
+        self._Qd_diag_tail = self._Qd.reshape(-1)[9 * (dim + 1)::dim + 1]  # a view
         self._pending_s = 0.0
         self._pending_omega = np.zeros(3)
         self._pending_rot = self.x.world_R_base
@@ -602,16 +630,17 @@ class RigidBodyEkf:
         A[V, BG] = b_w
         A[R, V] = rot
         A[R, TH] = rot.dot(np.array([[0.0, vz, -vy], [-vz, 0.0, vx], [vy, -vx, 0.0]]))
-        AT = A * T
         # A is zero below its first 9 rows, and so is (A T)² = (A T)[:, :9] (A T)[:9].
-        phi = self._eye + AT
-        phi[:9] += 0.5 * AT[:9, :9].dot(AT[:9])
+        AT = A[:9] * T
+        phi = self._eye.copy()
+        phi[:9] += AT
+        phi[:9] += 0.5 * AT[:, :9].dot(AT)
         Qd = self._Qd
         Qd[V, V] = (self._var_g * T) * b_w.dot(b_w.T) + (self._var_a * T) * _I3
         Qd[V, TH] = (-self._var_g * T) * j_v
         Qd[TH, V] = Qd[V, TH].T
         Qd[TH, TH] = (self._var_g * T) * _I3
-        Qd[self._diag_tail] = self._q_diag[9:] * T
+        np.multiply(self._q_diag[9:], T, out=self._Qd_diag_tail)
         self.last_transition = phi
         # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
         half_qd = 0.5 * Qd
@@ -772,15 +801,16 @@ class RigidBodyEkf:
         PHt = self.P[:, cols].dot(Hc.T)
         S = Hc.dot(PHt[cols]) + cov
         S = 0.5 * (S + S.T)
-        S_inv = np.linalg.inv(S)
+        S_inv = _inverse(S)
         d2 = float(y.dot(S_inv).dot(y))
         accepted = d2 <= gate
         if accepted:
             K = PHt.dot(S_inv)
             self._event_gain = (K, Hc, cols)
-            self.retract(K.dot(y))
+            _retract(self.x, K.dot(y), self.estimates_alignment)
             M = self.P - K.dot(PHt.T)
-            P = M - M[:, cols].dot(Hc.T).dot(K.T) + K.dot(cov).dot(K.T)
+            # M - (M Hᵀ) Kᵀ + K R Kᵀ with the two Kᵀ products taken as one.
+            P = M - (M[:, cols].dot(Hc.T) - K.dot(cov)).dot(K.T)
             self.P = 0.5 * (P + P.T)
         self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
         return self.last_update
@@ -985,11 +1015,10 @@ class RigidBodyEkf:
 
     def _capture_segment(self, t_c: float) -> int | None:
         """The index of the buffered segment holding ``t_c`` (counted), or None (too old)."""
-        segments = self._segments
-        index = next((i for i in range(len(segments) - 1, -1, -1)
-                      if segments[i].start_state.t_s <= t_c), None)
-        self._count("vision_older_than_buffer" if index is None else "vision_replays")
-        return index
+        # Segments start in time order: the last one starting at or before t_c.
+        index = bisect.bisect_right(self._segments, t_c, key=_segment_start_s) - 1
+        self._count("vision_older_than_buffer" if index < 0 else "vision_replays")
+        return None if index < 0 else index
 
     def _apply_delayed_vision(self, vision_event: tuple) -> UpdateResult | None:
         """Fuse a visual pose captured at ``t_c`` inside the buffer, without re-running it.
@@ -1059,8 +1088,7 @@ class RigidBodyEkf:
             P_c = P_c + q_a
         S = Hc.dot(P_c[cols, cols]).dot(Hc.T) + noise
         S = 0.5 * (S + S.T)
-        chol = np.linalg.cholesky(S)
-        chol_inv = np.linalg.inv(chol)
+        chol_inv = _inverse(_cholesky(S))
         whitened = chol_inv.dot(y)
         d2 = float(whitened.dot(whitened))
         accepted = d2 <= self._gate
