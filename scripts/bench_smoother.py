@@ -90,10 +90,11 @@ def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, queue: mp.Q
     if imu_rate_hz:
         log = resample_imu(log, imu_rate_hz)
     robot = RobotModel.from_source(log.metadata.robot)
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     traj = smooth_offline(log, use_vision=use_vision, robot=robot)
-    total = time.perf_counter() - tic
-    queue.put({"info": dict(traj.info), "total_s": total, "duration_s": log.duration_s,
+    total, cpu = time.perf_counter() - tic, time.process_time() - cpu
+    queue.put({"info": dict(traj.info), "total_s": total, "cpu_s": cpu,
+               "duration_s": log.duration_s,
                "peak_mb": _peak_mb(), "keyframes": len(traj),
                "imu_hz": (log.imu.t_s.size - 1) / log.duration_s})
 
@@ -153,7 +154,9 @@ def main() -> None:
         splits.append(f"offline split at {r['imu_hz']:.0f} Hz IMU: build {info['build_s']:.2f} s, "
                       f"optimise {info['optimise_s']:.2f} s ({info['iterations']} "
                       f"{info['optimizer']} iterations), marginals {info['marginals_s']:.2f} s, "
-                      f"stage 2 forward + RTS {info['stage2_s']:.2f} s")
+                      f"stage 2 forward + RTS {info['stage2_s']:.2f} s; whole {r['total_s']:.2f} s "
+                      f"wall, {r['cpu_s']:.2f} s CPU (other processes share the cores: compare "
+                      f"CPU)")
     print("\n" + "\n".join(splits))
     if long_rss:
         print("\nRSS along the long run (t [s]: MB): "
