@@ -36,11 +36,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
+import eigenpy
 import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.config import ComEkfParams
+from graph_estimation.errors import GraphEstimationError
 
 STATE_DIM = 9
 _STEP_TOLERANCE_S = 1e-12
@@ -68,6 +71,12 @@ class ComInputs:
     inertia_xy_kg_m2: np.ndarray
     zmp_covariance_m2: np.ndarray
 
+    @cached_property
+    def floats(self) -> tuple[float, ...]:
+        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` as Python floats (the model's)."""
+        return (*self.zmp_m.tolist(), float(self.normal_force_n),
+                *self.inertia_xy_kg_m2.tolist(), *self.angular_accel_xy_rad_s2.tolist())
+
 
 @dataclass(frozen=True)
 class UpdateResult:
@@ -90,7 +99,7 @@ def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
                      min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
     """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
     state = np.asarray(x, dtype=float).tolist()
-    return np.array(_com_model(state, u, mass_kg, min_height_m, gravity_m_s2, False)[0])
+    return np.array(_com_model(state, u, mass_kg, min_height_m, gravity_m_s2))
 
 
 def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -108,27 +117,31 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    state = np.asarray(x, dtype=float).tolist()
-    jac = _com_model(state, u, mass_kg, min_height_m, G0_M_S2, True)[1]
-    assert jac is not None
-    both = np.array(jac).reshape(3, STATE_DIM + 6)
-    return both[:, :STATE_DIM], both[:, STATE_DIM:]
+    jac = _jacobian_buffer(mass_kg)
+    _com_model(np.asarray(x, dtype=float).tolist(), u, mass_kg, min_height_m, G0_M_S2, jac)
+    return jac[:, :STATE_DIM], jac[:, STATE_DIM:]
+
+
+def _jacobian_buffer(mass_kg: float) -> np.ndarray:
+    """A (3, 15) ``[∂c̈/∂x | ∂c̈/∂u]`` with its constant entries (``1/m``) set, zero elsewhere."""
+    jac = np.zeros((3, STATE_DIM + 6))
+    jac[0, 6] = jac[1, 7] = jac[2, 8] = jac[2, STATE_DIM + 3] = 1.0 / mass_kg
+    return jac
 
 
 def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float,
-               gravity_m_s2: float, jacobians: bool
-               ) -> tuple[tuple[float, float, float], list[float] | None]:
-    """``c̈`` and, when asked, ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) as a flat row-major list.
+               gravity_m_s2: float, jacobian: np.ndarray | None = None
+               ) -> tuple[float, float, float]:
+    """``c̈``, and when given a :func:`_jacobian_buffer` its entries that vary, in place.
 
-    See :func:`com_acceleration_jacobians`. One pass over Python floats (``x`` the state as
-    a list): the filter needs both at every step, and numpy's per-call overhead dominates on
-    these sizes.
+    See :func:`com_acceleration_jacobians` (columns 9-14 are ``u = (p, f_N, ω̇_x, ω̇_y)``).
+    One pass over Python floats (``x`` the state as a list): the filter needs both at every
+    step, and numpy's per-call overhead dominates on these sizes (an item assignment costs
+    a fraction of building the array from a list).
     """
     cx, cy, cz, _, _, _, fx, fy, fz = x
-    px, py, pz = u.zmp_m.tolist()
-    ix, iy = u.inertia_xy_kg_m2.tolist()
-    wx, wy = u.angular_accel_xy_rad_s2.tolist()
-    m, f_n = mass_kg, u.normal_force_n
+    px, py, pz, f_n, ix, iy, wx, wy = u.floats
+    m = mass_kg
     raw_height = cz - pz
     height = max(raw_height, min_height_m)
     mh = m * height
@@ -136,25 +149,24 @@ def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float
     accel = ((cx - px) * k - iy * wy / mh + fx / m,
              (cy - py) * k + ix * wx / mh + fy / m,
              (f_n + fz) / m - gravity_m_s2)
-    if not jacobians:
-        return accel, None
-    clamped = raw_height < min_height_m
-    dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
-    dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
-    inv_m = 1.0 / m
-    return accel, [k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0,
-                   -k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh,
-                   0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0,
-                   0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0,
-                   0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m,
-                   0.0, 0.0, 0.0, inv_m, 0.0, 0.0]
+    if jacobian is not None:
+        clamped = raw_height < min_height_m
+        dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
+        dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
+        j = jacobian
+        j[0, 0] = j[1, 1] = k
+        j[0, 9] = j[1, 10] = -k
+        j[0, 2], j[0, 11] = dx_dh, -dx_dh
+        j[1, 2], j[1, 11] = dy_dh, -dy_dh
+        j[0, 12], j[1, 12] = (cx - px) / mh, (cy - py) / mh
+        j[0, 14], j[1, 13] = -iy / mh, ix / mh
+    return accel
 
 
+_CHOLESKY_SUCCESS = eigenpy.ComputationInfo.Success
 _H_POSITION = np.eye(3, STATE_DIM)
 _H_POSITION.setflags(write=False)
 """The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
-_H_COM_ROWS = _H_POSITION.ravel().tolist()
-"""The same rows of the joint update's ``H``, as a flat list."""
 
 
 class ComEkf:
@@ -194,6 +206,9 @@ class ComEkf:
         self._eye9.setflags(write=False)
         self.last_transition: np.ndarray = self._eye9
         self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
+        self._jac = _jacobian_buffer(self.mass_kg)
+        self._h_joint = np.zeros((6, STATE_DIM))
+        self._h_joint[:3, :3] = _I3
         self._input_cov_for: ComInputs | None = None
         self._input_cov = self._input_var
         self._cached_dt_s = -1.0
@@ -201,14 +216,14 @@ class ComEkf:
             np.zeros((STATE_DIM, 3)), np.zeros((STATE_DIM, STATE_DIM + 6)),
             np.zeros((STATE_DIM, STATE_DIM)))
 
-    def _model(self, u: ComInputs) -> tuple[list[float], tuple[float, float, float],
-                                            list[float]]:
-        """The state as a list, ``c̈`` and ``[∂c̈/∂x | ∂c̈/∂u]`` (flat, 3 x 15) at it."""
+    def _model(self, u: ComInputs) -> tuple[list[float], tuple[float, float, float]]:
+        """The state as a list and ``c̈`` at it; ``[∂c̈/∂x | ∂c̈/∂u]`` into ``self._jac``.
+
+        The buffer is overwritten at every call: read it before the next.
+        """
         x = self.x.tolist()
-        a, jac = _com_model(x, u, self.mass_kg, self.params.min_com_height_m,
-                            self.gravity_m_s2, True)
-        assert jac is not None
-        return x, a, jac
+        return x, _com_model(x, u, self.mass_kg, self.params.min_com_height_m,
+                             self.gravity_m_s2, self._jac)
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
@@ -238,14 +253,14 @@ class ComEkf:
 
         The state on floats: ``c⁺ = c + (ċ Δt + ½Δt² c̈)``, ``ċ⁺ = ċ + c̈ Δt``.
         """
-        x, (ax, ay, az), jac = self._model(u)
+        x, (ax, ay, az) = self._model(u)
         gamma, f0, _ = self._step_constants(dt_s)
         half_dt2 = 0.5 * dt_s * dt_s
         cx, cy, cz, vx, vy, vz, fx, fy, fz = x
         x_next = np.array([cx + (vx * dt_s + half_dt2 * ax), cy + (vy * dt_s + half_dt2 * ay),
                            cz + (vz * dt_s + half_dt2 * az),
                            vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s, fx, fy, fz])
-        return x_next, f0 + gamma.dot(np.array(jac).reshape(3, STATE_DIM + 6))
+        return x_next, f0 + gamma.dot(self._jac)
 
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Γ``, the constant part of ``[F | G]`` (9, 15) and ``Q`` for a step ``dt_s``.
@@ -285,8 +300,8 @@ class ComEkf:
         self.last_transition = fg[:, :STATE_DIM]
         # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
         self.x = x_next
-        self.P = self._congruence(fg, self.P, self.input_covariance(u)) \
-            + self._step_constants(dt_s)[2]
+        q = self._cached[2]  # Q of this step, cached by _transition
+        self.P = self._congruence(fg, self.P, self.input_covariance(u)) + q
         self.P = 0.5 * (self.P + self.P.T)
 
     def _congruence(self, m: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
@@ -304,17 +319,27 @@ class ComEkf:
                 gate_mahalanobis: float | None = None) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``.
 
-        For the joint update's 6 rows, as one product,
-        ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ`` (:meth:`_congruence`).
+        ``S = H P Hᵀ + R`` is solved with its Cholesky factor (eigenpy's LLT: numpy's
+        ``inv`` spends most of its time in its Python wrapper on these sizes):
+        ``Kᵀ = S⁻¹ (P Hᵀ)ᵀ``, ``K y = P Hᵀ (S⁻¹ y)``, ``d² = yᵀ S⁻¹ y``. For the joint
+        update's 6 rows the covariance is one product, ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ``
+        (:meth:`_congruence`).
+
+        Raises:
+            GraphEstimationError: ``S`` is not positive definite.
         """
         pht = self.P.dot(h.T)
         s = h.dot(pht) + r
-        s_inv = np.linalg.inv(s)
-        d = float(math.sqrt(max(residual.dot(s_inv).dot(residual), 0.0)))
+        factor = eigenpy.LLT(s)
+        if factor.info() != _CHOLESKY_SUCCESS:
+            raise GraphEstimationError(f"CoM EKF update: the innovation covariance is not "
+                                       f"positive definite (diagonal {np.diag(s).tolist()})")
+        weighted = factor.solve(residual)  # S⁻¹ y
+        d = math.sqrt(max(float(residual.dot(weighted)), 0.0))
         accepted = gate_mahalanobis is None or d <= gate_mahalanobis
         if accepted:
-            k = pht.dot(s_inv)
-            self.x = self.x + k.dot(residual)
+            k = factor.solve(pht.T).T
+            self.x = self.x + pht.dot(weighted)
             ikh = self._eye9 - k.dot(h)
             if r.shape[0] == 6:
                 self.P = self._congruence(np.concatenate((ikh, k), axis=1), self.P, r)
@@ -366,12 +391,14 @@ class ComEkf:
             covariance: their noise covariance besides the inputs' (6, 6) (not modified).
             u: the inputs of the acceleration model.
         """
-        x, a, jac = self._model(u)
-        h = np.array(_H_COM_ROWS + jac[0:9] + jac[15:24] + jac[30:39]).reshape(6, STATE_DIM)
-        ju = np.array(jac[9:15] + jac[24:30] + jac[39:45]).reshape(3, 6)
+        x, a = self._model(u)
+        h = self._h_joint
+        h[3:] = self._jac[:, :STATE_DIM]
+        ju = self._jac[:, STATE_DIM:]
         r = np.array(covariance, dtype=float)
         r[3:, 3:] += ju.dot(self.input_covariance(u)).dot(ju.T)
-        z0, z1, z2, z3, z4, z5 = np.asarray(measurement, dtype=float).tolist()
+        z0, z1, z2, z3, z4, z5 = (measurement if isinstance(measurement, list)
+                                  else np.asarray(measurement, dtype=float).tolist())
         residual = np.array([z0 - x[0], z1 - x[1], z2 - x[2],
                              z3 - a[0], z4 - a[1], z5 - a[2]])
         return self._update(residual, h, r)
@@ -383,9 +410,8 @@ class ComEkf:
         The measurement noise is the given covariance plus the inputs' noise through
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
         """
-        _, a, jac = self._model(u)
-        both = np.array(jac).reshape(3, STATE_DIM + 6)
-        ju = both[:, STATE_DIM:]
+        _, a = self._model(u)
+        ju = self._jac[:, STATE_DIM:]
         r = np.asarray(covariance, dtype=float) + ju.dot(self.input_covariance(u)).dot(ju.T)
         return self._update(np.asarray(com_accel_m_s2, dtype=float) - a,
-                            both[:, :STATE_DIM], r)
+                            self._jac[:, :STATE_DIM], r)

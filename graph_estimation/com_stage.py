@@ -18,7 +18,8 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 
 1. The world pose of each foot ``w_T_i = w_T_b · b_T_i(q)``; its CoP from the wrench
    (:func:`~graph_estimation.contacts.cop_from_wrench`) or the FSR cells; the combined
-   ZMP ``p`` and vertical force ``f_N`` (:func:`~graph_estimation.contacts.combined_zmp`).
+   ZMP ``p`` and vertical force ``f_N`` (:func:`~graph_estimation.contacts.combined_zmp`,
+   on floats: :func:`~graph_estimation.contacts.zmp_of_feet`).
    The ZMP's covariance is stage 1's pose covariance carried to the ZMP point:
    ``p = w_r_b + w_R_b · b_p``, ``J = [-R [b_p]×, I]``, ``Σ_p = J Σ_pose Jᵀ``.
 2. The base angular acceleration from the gyro differentiator, in the world:
@@ -64,9 +65,10 @@ from graph_estimation.config import CascadeConfig, NoiseParams
 from graph_estimation.contacts import (
     ContactDetector,
     GyroDifferentiator,
-    combined_zmp,
     cop_from_fsr,
     cop_from_wrench,
+    sole_cop,
+    zmp_of_feet,
 )
 from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
@@ -75,8 +77,6 @@ from graph_estimation.robot import Kinematics, RobotModel
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
-_ZERO3 = np.zeros(3)
-_ZERO3.setflags(write=False)
 _POSE_JACOBIAN = np.zeros((9, 15))
 _POSE_JACOBIAN[0:3, 3:6] = _POSE_JACOBIAN[3:6, 3:6] = _I3
 _POSE_JACOBIAN.setflags(write=False)
@@ -284,29 +284,31 @@ class ComStage:
     def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
              feet: Mapping[str, FootSample]) -> tuple[np.ndarray, float]:
         """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
-        poses, cops, forces = [], [], []
+        loads = []
         for frame in self.foot_frames:
             sample = feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
-            poses.append(world_T_base.dot(base_T_sole))
+            pose = world_T_base.dot(base_T_sole)[:3].tolist()
             if sample is None:
-                cops.append(_ZERO3)
-                forces.append(_ZERO3)
-                continue
-            cop, force = self._cop_and_force(sample, kin, base_T_sole)
-            cops.append(cop)
-            forces.append(force)
-        return combined_zmp(poses, cops, forces)
+                loads.append((pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+            elif sample.wrench is not None and self._wrench_frames[frame] == frame:
+                fx, fy, fz, tx, ty, _ = sample.wrench.tolist()
+                loads.append((pose, sole_cop(fz, tx, ty), (fx, fy, fz)))
+            else:
+                cop, force = self._cop_and_force(sample, kin, base_T_sole)
+                loads.append((pose, cop.tolist(), force.tolist()))
+        return zmp_of_feet(loads)
 
     def _cop_and_force(self, sample: FootSample, kin: Kinematics,
                        base_T_sole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A foot's CoP [m] and force [N], both in its sole frame."""
+        """A foot's CoP [m] and force [N] in its sole frame, from a sensor frame or FSR cells.
+
+        (:meth:`_zmp` handles a wrench in the sole frame itself, on floats.)
+        """
         frame = sample.frame
         if sample.wrench is not None:
-            wrench_frame = self._wrench_frames[frame]
-            if wrench_frame == frame:
-                return cop_from_wrench(sample.wrench), sample.wrench[:3]
-            sole_T_sensor = np.linalg.solve(base_T_sole, kin.base_T_frame(wrench_frame))
+            sole_T_sensor = np.linalg.solve(base_T_sole,
+                                            kin.base_T_frame(self._wrench_frames[frame]))
             rot = sole_T_sensor[:3, :3]
             return (cop_from_wrench(sample.wrench, sole_T_sensor[:3, 3], rot),
                     rot.dot(sample.wrench[:3]))

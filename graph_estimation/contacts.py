@@ -281,9 +281,18 @@ def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None
             torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
         w = np.concatenate((force, torque))
     _, _, fz, tx, ty, _ = w.tolist()  # floats: numpy's per-call overhead on 3-vectors
-    if fz < MIN_NORMAL_FORCE_N:
-        return np.zeros(3)
-    return np.array([-ty / fz, tx / fz, 0.0])
+    return np.array(sole_cop(fz, tx, ty))
+
+
+def sole_cop(force_z_n: float, torque_x_n_m: float,
+             torque_y_n_m: float) -> tuple[float, float, float]:
+    """:func:`cop_from_wrench` on floats, for a wrench already in the sole frame [m].
+
+    ``p_cop = (-τ_y / f_z, τ_x / f_z, 0)``; the sole origin below :data:`MIN_NORMAL_FORCE_N`.
+    """
+    if force_z_n < MIN_NORMAL_FORCE_N:
+        return 0.0, 0.0, 0.0
+    return -torque_y_n_m / force_z_n, torque_x_n_m / force_z_n, 0.0
 
 
 def cop_from_fsr(forces_n: npt.ArrayLike, positions_m: npt.ArrayLike) -> np.ndarray:
@@ -328,12 +337,24 @@ def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.nd
         ``(p, f_N)``: the ZMP in the world [m] (3,) and the vertical force [N]; with no
         foot loaded, the mean of the sole origins and 0 N.
     """
-    total = wx = wy = wz = 0.0  # on floats: numpy's per-call overhead on 3-vectors
-    for pose, cop, force in zip(world_T_feet, sole_cops_m, sole_forces_n, strict=True):
-        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz) = (
-            np.asarray(pose, dtype=float)[:3].tolist())
-        cx, cy, cz = np.asarray(cop, dtype=float).tolist()
-        f0, f1, f2 = np.asarray(force, dtype=float).tolist()
+    return zmp_of_feet([(np.asarray(pose, dtype=float)[:3].tolist(),
+                         np.asarray(cop, dtype=float).tolist(),
+                         np.asarray(force, dtype=float).tolist())
+                        for pose, cop, force in zip(world_T_feet, sole_cops_m, sole_forces_n,
+                                                    strict=True)])
+
+
+def zmp_of_feet(feet: Sequence[tuple[Sequence[Sequence[float]], Sequence[float],
+                                     Sequence[float]]]) -> tuple[np.ndarray, float]:
+    """:func:`combined_zmp` on Python floats (numpy's per-call overhead on 3-vectors).
+
+    Per foot: the top three rows of ``w_T_i``, ``cop_i`` and ``f_i`` (sole frame).
+    """
+    total = wx = wy = wz = 0.0
+    for (r0, r1, r2), (cx, cy, cz), (f0, f1, f2) in feet:
+        r00, r01, r02, tx = r0
+        r10, r11, r12, ty = r1
+        r20, r21, r22, tz = r2
         fz = r20 * f0 + r21 * f1 + r22 * f2
         if fz < MIN_NORMAL_FORCE_N:
             continue
@@ -342,7 +363,8 @@ def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.nd
         wz += fz * (r20 * cx + r21 * cy + r22 * cz + tz)
         total += fz
     if total <= 0.0:
-        return np.mean([p[:3, 3] for p in world_T_feet], axis=0), 0.0
+        origins = [(r0[3], r1[3], r2[3]) for (r0, r1, r2), _, _ in feet]
+        return np.mean(origins, axis=0), 0.0
     return np.array([wx / total, wy / total, wz / total]), total
 
 
