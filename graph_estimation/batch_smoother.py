@@ -276,9 +276,10 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     until ``e_i - e_{i+1} ≤ tol · e_i`` (``e`` the nonlinear error, ½ Σ ‖r‖²), an
     increase ``e_{i+1} > e_i``, or ``max_iterations``. The last tree is the system at
-    ``x_{n-1}``, one step of less than the tolerance before ``x_n``: the marginals read from
-    it (:func:`joint_marginals`) spare a fresh linearisation and elimination at ``x_n``.
-    Measured on the simulator's 20 s ``straight`` log at 1 kHz IMU, their 1-σ differ from
+    ``x_{n-1}``, one step before ``x_n`` whose error change was within the tolerance: the
+    marginals read from it (:func:`joint_marginals`) spare a fresh linearisation and
+    elimination at ``x_n``. Measured on the simulator's 20 s ``straight`` log at 1 kHz IMU
+    (3 iterations; the last step moved no pose by more than 39 µm), their 1-σ differ from
     those at ``x_n`` by at most 1.2e-5 (relative).
 
     Args:
