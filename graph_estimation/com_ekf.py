@@ -172,6 +172,9 @@ _H_POSITION.setflags(write=False)
 class ComEkf:
     """The CoM EKF. Exposes ``x``, ``P`` and the last update's :class:`UpdateResult`.
 
+    Each predict and update replaces ``x`` and ``P`` with new arrays and never writes into
+    them, so a caller may keep the arrays of one step without copying them.
+
     Attributes:
         x: state (c, ċ, f_e), world [m, m/s, N], (9,).
         P: covariance (9, 9).

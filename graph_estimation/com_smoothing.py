@@ -99,7 +99,7 @@ class _RecordingComEkf(ComEkf):
     def predict(self, u: ComInputs, dt_s: float) -> None:
         """:meth:`ComEkf.predict`, recording the prediction."""
         super().predict(u, dt_s)
-        self.predicted = (self.x.copy(), self.P.copy(), self.last_transition)
+        self.predicted = (self.x, self.P, self.last_transition)  # replaced, never written
 
 
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,

@@ -17,6 +17,7 @@ from graph_estimation.com_ekf import (
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.contacts import combined_zmp, cop_from_wrench
 from graph_estimation.ekf_cascade import EkfCascade
+from graph_estimation.errors import GraphEstimationError
 from graph_estimation.replay import run_online
 from graph_estimation.robot import RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
@@ -233,3 +234,27 @@ def test_external_force_recovered_on_pushes(push_log, sim_robot):
     assert along.max() > 50.0
     assert along.mean() > 25.0
     assert quiet_rms < 25.0
+
+
+def test_steps_replace_the_state_arrays_without_writing_into_them():
+    """The RTS pass keeps each prediction's x and P without copying them."""
+    rng = np.random.default_rng(3)
+    x, u = _state(rng), _inputs(rng)
+    ekf = ComEkf(MASS_KG, ComEkfParams(), x, np.eye(9) * 1e-2)
+    ekf.predict(u, 0.01)
+    kept_x, kept_p = ekf.x, ekf.P
+    saved_x, saved_p = kept_x.copy(), kept_p.copy()
+    ekf.update_joint(x[:3] + 0.01, np.eye(3) * 1e-4, np.zeros(3), np.eye(3), np.zeros((3, 3)), u)
+    ekf.predict(u, 0.01)
+    ekf.update_position(x[:3], np.eye(3) * 1e-4)
+    assert ekf.x is not kept_x and ekf.P is not kept_p
+    np.testing.assert_array_equal(kept_x, saved_x)
+    np.testing.assert_array_equal(kept_p, saved_p)
+
+
+def test_an_innovation_covariance_that_is_not_positive_definite_raises():
+    x = _state(np.random.default_rng(4))
+    ekf = ComEkf(MASS_KG, ComEkfParams(), x, -np.eye(9))  # a broken covariance
+    with pytest.raises(GraphEstimationError, match=r"^CoM EKF update: the innovation covariance "
+                                                    r"is not positive definite \(diagonal \["):
+        ekf.update_position(x[:3], np.eye(3) * 1e-4)
