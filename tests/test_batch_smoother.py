@@ -259,28 +259,27 @@ def test_com_pass_with_the_batch_kinematics_is_the_same_as_without(talos) -> Non
         np.testing.assert_array_equal(a.covariance, b.covariance)
 
 
-def test_gauss_newton_on_an_indeterminate_graph_hands_over_to_levenberg_marquardt() -> None:
-    """A free gauge: Cholesky fails, the damped system does not."""
+def _unanchored_pair(second: gtsam.Pose3) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """Two poses tied only to each other: the gauge is free, Cholesky must fail."""
     graph = gtsam.NonlinearFactorGraph()
     graph.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(),
                                        gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose3())
-    values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Yaw(0.1), np.array([0.1, 0.0, 0.0])))
+    values.insert(X(1), second)
+    return graph, values
+
+
+def test_gauss_newton_on_an_indeterminate_graph_hands_over_to_levenberg_marquardt() -> None:
+    graph, values = _unanchored_pair(gtsam.Pose3(gtsam.Rot3.Yaw(0.1), np.array([0.1, 0.0, 0.0])))
     with pytest.raises(RuntimeError, match="Indeterminate linear system"):
         gauss_newton(graph, values, gtsam.Ordering([X(0), X(1)]), 5, 1e-4)
     _, info, tree = optimise(graph, values, SmootherParams(), [X(0), X(1)])
-    assert tree is None
+    assert tree is None  # the damped system solved it
     assert info["final_error"] < 1e-6 * info["initial_error"]
 
 
 def test_joint_marginals_of_an_unanchored_graph_raise() -> None:
-    """Two poses tied only to each other: the gauge is free, elimination must fail."""
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(gtsam.BetweenFactorPose3(X(0), X(1), gtsam.Pose3(),
-                                       gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
-    values = gtsam.Values()
-    values.insert(X(0), gtsam.Pose3())
-    values.insert(X(1), gtsam.Pose3())
+    graph, values = _unanchored_pair(gtsam.Pose3())
     with pytest.raises(RuntimeError, match="Indeterminate linear system"):
         joint_marginals(graph, values, [X(0), X(1)], [(X(0),)])
