@@ -35,6 +35,7 @@ costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -70,6 +71,18 @@ class ComInputs:
     angular_accel_xy_rad_s2: np.ndarray
     inertia_xy_kg_m2: np.ndarray
     zmp_covariance_m2: np.ndarray
+
+    @classmethod
+    def from_floats(cls, zmp_m: Sequence[float], normal_force_n: float,
+                    angular_accel_xy_rad_s2: Sequence[float],
+                    inertia_xy_kg_m2: Sequence[float],
+                    zmp_covariance_m2: np.ndarray) -> ComInputs:
+        """The inputs from Python floats (a stage's per-keyframe path), :attr:`floats` kept."""
+        u = cls(np.array(zmp_m), normal_force_n, np.array(angular_accel_xy_rad_s2),
+                np.array(inertia_xy_kg_m2), zmp_covariance_m2)
+        u.__dict__["floats"] = (*zmp_m, normal_force_n, *inertia_xy_kg_m2,
+                                *angular_accel_xy_rad_s2)  # the cached_property's slot
+        return u
 
     @cached_property
     def floats(self) -> tuple[float, ...]:

@@ -185,6 +185,8 @@ class ComStage:
         self._base_p_imu: Vector3 = tuple(base_T_imu[:3, 3].tolist())  # type: ignore[assignment]
         self._neg_base_R_imu = -base_T_imu[:3, :3]
         self._com_floor = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
+        self._measurement_noise = np.zeros((6, 6))  # see update()
+        self._averaging_s = 0.0
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -282,7 +284,7 @@ class ComStage:
         return self.robot.kinematics(self.model_q(q_joints))
 
     def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
-             feet: Mapping[str, FootSample]) -> tuple[np.ndarray, float]:
+             feet: Mapping[str, FootSample]) -> tuple[Vector3, float]:
         """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
         loads = []
         for frame in self.foot_frames:
@@ -362,7 +364,7 @@ class ComStage:
         # R a_b, the IMU CoM acceleration without gravity (step 5)
         accel_rotated = (_mat_vec(rot_rows, self._imu_com_acceleration_base(
             base, base_c, omega_dot_b, fe)) if self.ekf is not None and fe.imu_count else None)
-        zx, zy, zz = zmp.tolist()
+        zx, zy, zz = zmp
         zmp_offset = (zx - pos[0], zy - pos[1], zz - pos[2])
         if accel_rotated is None:
             jac = _POSE_JACOBIAN[:6].copy()
@@ -372,11 +374,19 @@ class ComStage:
             jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset, accel_rotated).dot(rot)
             jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
         carried = jac.dot(base.covariance).dot(jac.T)
-        u = ComInputs(zmp, normal_force, np.array(_mat_vec(rot_rows, omega_dot_b)[:2]),
-                      np.array(_inertia_xy(rot_rows, kin.centroidal_inertia().tolist())),
-                      carried[:3, :3])
+        u = ComInputs.from_floats(zmp, normal_force, _mat_vec(rot_rows, omega_dot_b)[:2],
+                                  _inertia_xy(rot_rows, kin.centroidal_inertia().tolist()),
+                                  carried[:3, :3])
         self.last_inputs = u
-        cov_c = carried[3:6, 3:6] + rot.dot(com_cov_base).dot(rot.T) + self._com_floor
+        # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]]: stage 1's part, plus the encoders' and the IMU's noise
+        measurement_cov = carried[3:, 3:]
+        noise = self._measurement_noise
+        noise[:3, :3] = rot.dot(com_cov_base).dot(rot.T) + self._com_floor
+        if accel_rotated is not None:
+            self._set_accel_variance(fe)
+        size = len(measurement_cov)  # 3 without the IMU measurement
+        measurement_cov += noise[:size, :size]
+        cov_c = measurement_cov[:3, :3]
 
         if self.ekf is None:
             self.ekf = self._start(base, base_c, com_world, cov_c, fe)
@@ -386,9 +396,6 @@ class ComStage:
             if accel_rotated is None:
                 self.last_update = self.ekf.update_position(com_world, cov_c)
             else:
-                measurement_cov = carried[3:, 3:]  # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]] of stage 1
-                measurement_cov[:3, :3] = cov_c
-                measurement_cov[3:, 3:] += _I3 * self._accel_variance(fe)
                 ax, ay, az = accel_rotated
                 self.last_update = self.ekf.update_stacked(
                     [*com_world, ax, ay, az - self.gravity_m_s2], measurement_cov, u)
@@ -438,13 +445,17 @@ class ComStage:
         return (ax + (tangential[0] + centripetal[0]), ay + (tangential[1] + centripetal[1]),
                 az + (tangential[2] + centripetal[2]))
 
-    def _accel_variance(self, fe: KeyframeFrontEnd) -> float:
-        """Per-axis variance of the IMU CoM acceleration besides stage 1's pose [m²/s⁴].
+    def _set_accel_variance(self, fe: KeyframeFrontEnd) -> None:
+        """The IMU CoM acceleration's noise besides stage 1's pose [m²/s⁴] into its block.
 
-        The mean of n samples spaced Δt averages white noise over T = n Δt; plus the model σ.
+        Per axis, ``σ_a² / T + σ_model²``: the mean of n samples spaced Δt averages white
+        noise over ``T = n Δt``. (The block keeps it while the window does not change.)
         """
         averaging_s = fe.imu_count * max(fe.imu_step_s, 1e-4)
-        return (self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
+        if averaging_s != self._averaging_s:
+            self._averaging_s = averaging_s
+            self._measurement_noise[3:, 3:] = _I3 * (
+                self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
                 + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2)
 
 

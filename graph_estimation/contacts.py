@@ -337,18 +337,21 @@ def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.nd
         ``(p, f_N)``: the ZMP in the world [m] (3,) and the vertical force [N]; with no
         foot loaded, the mean of the sole origins and 0 N.
     """
-    return zmp_of_feet([(np.asarray(pose, dtype=float)[:3].tolist(),
-                         np.asarray(cop, dtype=float).tolist(),
-                         np.asarray(force, dtype=float).tolist())
-                        for pose, cop, force in zip(world_T_feet, sole_cops_m, sole_forces_n,
-                                                    strict=True)])
+    zmp, total = zmp_of_feet([(np.asarray(pose, dtype=float)[:3].tolist(),
+                               np.asarray(cop, dtype=float).tolist(),
+                               np.asarray(force, dtype=float).tolist())
+                              for pose, cop, force in zip(world_T_feet, sole_cops_m,
+                                                          sole_forces_n, strict=True)])
+    return np.array(zmp), total
 
 
 def zmp_of_feet(feet: Sequence[tuple[Sequence[Sequence[float]], Sequence[float],
-                                     Sequence[float]]]) -> tuple[np.ndarray, float]:
+                                     Sequence[float]]]
+                ) -> tuple[tuple[float, float, float], float]:
     """:func:`combined_zmp` on Python floats (numpy's per-call overhead on 3-vectors).
 
-    Per foot: the top three rows of ``w_T_i``, ``cop_i`` and ``f_i`` (sole frame).
+    Per foot: the top three rows of ``w_T_i``, ``cop_i`` and ``f_i`` (sole frame). Returns
+    the ZMP as floats.
     """
     total = wx = wy = wz = 0.0
     for (r0, r1, r2), (cx, cy, cz), (f0, f1, f2) in feet:
@@ -363,9 +366,11 @@ def zmp_of_feet(feet: Sequence[tuple[Sequence[Sequence[float]], Sequence[float],
         wz += fz * (r20 * cx + r21 * cy + r22 * cz + tz)
         total += fz
     if total <= 0.0:
-        origins = [(r0[3], r1[3], r2[3]) for (r0, r1, r2), _, _ in feet]
-        return np.mean(origins, axis=0), 0.0
-    return np.array([wx / total, wy / total, wz / total]), total
+        n = len(feet)
+        return (sum(r0[3] for (r0, _, _), _, _ in feet) / n,
+                sum(r1[3] for (_, r1, _), _, _ in feet) / n,
+                sum(r2[3] for (_, _, r2), _, _ in feet) / n), 0.0
+    return (wx / total, wy / total, wz / total), total
 
 
 class GyroDifferentiator:
