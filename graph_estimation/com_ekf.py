@@ -35,12 +35,16 @@ costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
+import eigenpy
 import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.config import ComEkfParams
+from graph_estimation.errors import GraphEstimationError
 
 STATE_DIM = 9
 _STEP_TOLERANCE_S = 1e-12
@@ -68,6 +72,24 @@ class ComInputs:
     inertia_xy_kg_m2: np.ndarray
     zmp_covariance_m2: np.ndarray
 
+    @classmethod
+    def from_floats(cls, zmp_m: Sequence[float], normal_force_n: float,
+                    angular_accel_xy_rad_s2: Sequence[float],
+                    inertia_xy_kg_m2: Sequence[float],
+                    zmp_covariance_m2: np.ndarray) -> ComInputs:
+        """The inputs from Python floats (a stage's per-keyframe path), :attr:`floats` kept."""
+        u = cls(np.array(zmp_m), normal_force_n, np.array(angular_accel_xy_rad_s2),
+                np.array(inertia_xy_kg_m2), zmp_covariance_m2)
+        u.__dict__["floats"] = (*zmp_m, normal_force_n, *inertia_xy_kg_m2,
+                                *angular_accel_xy_rad_s2)  # the cached_property's slot
+        return u
+
+    @cached_property
+    def floats(self) -> tuple[float, ...]:
+        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` as Python floats (the model's)."""
+        return (*self.zmp_m.tolist(), float(self.normal_force_n),
+                *self.inertia_xy_kg_m2.tolist(), *self.angular_accel_xy_rad_s2.tolist())
+
 
 @dataclass(frozen=True)
 class UpdateResult:
@@ -89,7 +111,8 @@ class UpdateResult:
 def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
                      min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
     """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
-    return _com_model(x, u, mass_kg, min_height_m, gravity_m_s2, False)[0]
+    state = np.asarray(x, dtype=float).tolist()
+    return np.array(_com_model(state, u, mass_kg, min_height_m, gravity_m_s2))
 
 
 def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -107,47 +130,63 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    _, jac = _com_model(x, u, mass_kg, min_height_m, G0_M_S2, True)
-    assert jac is not None
+    jac = _jacobian_buffer(mass_kg)
+    _com_model(np.asarray(x, dtype=float).tolist(), u, mass_kg, min_height_m, G0_M_S2, jac)
     return jac[:, :STATE_DIM], jac[:, STATE_DIM:]
 
 
-def _com_model(x: npt.ArrayLike, u: ComInputs, mass_kg: float, min_height_m: float,
-               gravity_m_s2: float, jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """``c̈`` and, when asked, its Jacobians side by side: ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15).
+def _jacobian_buffer(mass_kg: float) -> np.ndarray:
+    """A (3, 15) ``[∂c̈/∂x | ∂c̈/∂u]`` with its constant entries (``1/m``) set, zero elsewhere."""
+    jac = np.zeros((3, STATE_DIM + 6))
+    jac[0, 6] = jac[1, 7] = jac[2, 8] = jac[2, STATE_DIM + 3] = 1.0 / mass_kg
+    return jac
 
-    See :func:`com_acceleration_jacobians`. One pass over Python
-    floats: the filter needs both at every step.
+
+def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float,
+               gravity_m_s2: float, jacobian: np.ndarray | None = None
+               ) -> tuple[float, float, float]:
+    """``c̈``, and when given a :func:`_jacobian_buffer` its entries that vary, in place.
+
+    See :func:`com_acceleration_jacobians` (columns 9-14 are ``u = (p, f_N, ω̇_x, ω̇_y)``).
+    One pass over Python floats (``x`` the state as a list): the filter needs both at every
+    step, and numpy's per-call overhead dominates on these sizes (an item assignment costs
+    a fraction of building the array from a list).
     """
-    cx, cy, cz, _, _, _, fx, fy, fz = np.asarray(x, dtype=float).tolist()
-    px, py, pz = u.zmp_m.tolist()
-    ix, iy = u.inertia_xy_kg_m2.tolist()
-    wx, wy = u.angular_accel_xy_rad_s2.tolist()
-    m, f_n = mass_kg, u.normal_force_n
+    cx, cy, cz, _, _, _, fx, fy, fz = x
+    px, py, pz, f_n, ix, iy, wx, wy = u.floats
+    m = mass_kg
     raw_height = cz - pz
     height = max(raw_height, min_height_m)
     mh = m * height
     k = f_n / mh
-    accel = np.array([(cx - px) * k - iy * wy / mh + fx / m,
-                      (cy - py) * k + ix * wx / mh + fy / m,
-                      (f_n + fz) / m - gravity_m_s2])
-    if not jacobians:
-        return accel, None
-    clamped = raw_height < min_height_m
-    dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
-    dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
-    inv_m = 1.0 / m
-    jac = np.array([[k, 0.0, dx_dh, 0.0, 0.0, 0.0, inv_m, 0.0, 0.0,
-                     -k, 0.0, -dx_dh, (cx - px) / mh, 0.0, -iy / mh],
-                    [0.0, k, dy_dh, 0.0, 0.0, 0.0, 0.0, inv_m, 0.0,
-                     0.0, -k, -dy_dh, (cy - py) / mh, ix / mh, 0.0],
-                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, inv_m,
-                     0.0, 0.0, 0.0, inv_m, 0.0, 0.0]])
-    return accel, jac
+    accel = ((cx - px) * k - iy * wy / mh + fx / m,
+             (cy - py) * k + ix * wx / mh + fy / m,
+             (f_n + fz) / m - gravity_m_s2)
+    if jacobian is not None:
+        clamped = raw_height < min_height_m
+        dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
+        dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
+        j = jacobian
+        j[0, 0] = j[1, 1] = k
+        j[0, 9] = j[1, 10] = -k
+        j[0, 2], j[0, 11] = dx_dh, -dx_dh
+        j[1, 2], j[1, 11] = dy_dh, -dy_dh
+        j[0, 12], j[1, 12] = (cx - px) / mh, (cy - py) / mh
+        j[0, 14], j[1, 13] = -iy / mh, ix / mh
+    return accel
+
+
+_CHOLESKY_SUCCESS = eigenpy.ComputationInfo.Success
+_H_POSITION = np.eye(3, STATE_DIM)
+_H_POSITION.setflags(write=False)
+"""The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
 
 
 class ComEkf:
     """The CoM EKF. Exposes ``x``, ``P`` and the last update's :class:`UpdateResult`.
+
+    Each predict and update replaces ``x`` and ``P`` with new arrays and never writes into
+    them, so a caller may keep the arrays of one step without copying them.
 
     Attributes:
         x: state (c, ċ, f_e), world [m, m/s, N], (9,).
@@ -178,10 +217,12 @@ class ComEkf:
         self._input_var = np.zeros((6, 6))
         self._input_var[3, 3] = p.normal_force_sigma_n ** 2
         self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
+        self._zmp_var = _I3 * p.zmp_sigma_m ** 2
         self._eye9 = np.eye(STATE_DIM)
         self._eye9.setflags(write=False)
         self.last_transition: np.ndarray = self._eye9
         self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
+        self._jac = _jacobian_buffer(self.mass_kg)
         self._h_joint = np.zeros((6, STATE_DIM))
         self._h_joint[:3, :3] = _I3
         self._input_cov_for: ComInputs | None = None
@@ -191,12 +232,14 @@ class ComEkf:
             np.zeros((STATE_DIM, 3)), np.zeros((STATE_DIM, STATE_DIM + 6)),
             np.zeros((STATE_DIM, STATE_DIM)))
 
-    def _model(self, u: ComInputs) -> tuple[np.ndarray, np.ndarray]:
-        """``c̈`` and ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) at the current state."""
-        a, jac = _com_model(self.x, u, self.mass_kg, self.params.min_com_height_m,
-                            self.gravity_m_s2, True)
-        assert jac is not None
-        return a, jac
+    def _model(self, u: ComInputs) -> tuple[list[float], tuple[float, float, float]]:
+        """The state as a list and ``c̈`` at it; ``[∂c̈/∂x | ∂c̈/∂u]`` into ``self._jac``.
+
+        The buffer is overwritten at every call: read it before the next.
+        """
+        x = self.x.tolist()
+        return x, _com_model(x, u, self.mass_kg, self.params.min_com_height_m,
+                             self.gravity_m_s2, self._jac)
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
@@ -206,7 +249,7 @@ class ComEkf:
         if u is self._input_cov_for:
             return self._input_cov
         cov = self._input_var.copy()
-        cov[:3, :3] = u.zmp_covariance_m2 + _I3 * self.params.zmp_sigma_m ** 2
+        cov[:3, :3] = u.zmp_covariance_m2 + self._zmp_var
         self._input_cov_for, self._input_cov = u, cov
         return cov
 
@@ -222,19 +265,18 @@ class ComEkf:
         return x_next, fg[:, :STATE_DIM], fg[:, STATE_DIM:]
 
     def _transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`transition` with ``[F | G]`` (9, 15) side by side.
+        """:meth:`transition` with ``[F | G]`` (9, 15) side by side: constant part + ``Γ [A | B]``.
 
-        ``Γ [A | B]`` without the product: ``Γ`` has one non-zero per row.
+        The state on floats: ``c⁺ = c + (ċ Δt + ½Δt² c̈)``, ``ċ⁺ = ċ + c̈ Δt``.
         """
-        a, jac = self._model(u)
+        x, (ax, ay, az) = self._model(u)
+        gamma, f0, _ = self._step_constants(dt_s)
         half_dt2 = 0.5 * dt_s * dt_s
-        x_next = self.x.copy()
-        x_next[:3] += self.x[3:6] * dt_s + half_dt2 * a
-        x_next[3:6] += a * dt_s
-        fg = self._step_constants(dt_s)[1].copy()
-        fg[:3] += half_dt2 * jac
-        fg[3:6] += dt_s * jac
-        return x_next, fg
+        cx, cy, cz, vx, vy, vz, fx, fy, fz = x
+        x_next = np.array([cx + (vx * dt_s + half_dt2 * ax), cy + (vy * dt_s + half_dt2 * ay),
+                           cz + (vz * dt_s + half_dt2 * az),
+                           vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s, fx, fy, fz])
+        return x_next, f0 + gamma.dot(self._jac)
 
     def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Γ``, the constant part of ``[F | G]`` (9, 15) and ``Q`` for a step ``dt_s``.
@@ -244,7 +286,7 @@ class ComEkf:
         """
         if abs(dt_s - self._cached_dt_s) > _STEP_TOLERANCE_S:
             gamma = np.zeros((STATE_DIM, 3))
-            gamma[:3] = _I3 * 0.5 * dt_s ** 2
+            gamma[:3] = _I3 * (0.5 * dt_s * dt_s)
             gamma[3:6] = _I3 * dt_s
             f0 = np.zeros((STATE_DIM, STATE_DIM + 6))  # [F | G] without Γ [A | B]
             f0[:, :STATE_DIM] = self._eye9
@@ -272,28 +314,53 @@ class ComEkf:
             return
         x_next, fg = self._transition(u, dt_s)
         self.last_transition = fg[:, :STATE_DIM]
-        q = self._step_constants(dt_s)[2]
         # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
-        joint = self._joint  # its off-diagonal blocks stay zero
-        joint[:STATE_DIM, :STATE_DIM] = self.P
-        joint[STATE_DIM:, STATE_DIM:] = self.input_covariance(u)
         self.x = x_next
-        self.P = fg.dot(joint).dot(fg.T) + q
+        q = self._cached[2]  # Q of this step, cached by _transition
+        self.P = self._congruence(fg, self.P, self.input_covariance(u)) + q
         self.P = 0.5 * (self.P + self.P.T)
+
+    def _congruence(self, m: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+        """``M diag(top, bottom) Mᵀ`` for ``M`` (9, 15), ``top`` (9, 9), ``bottom`` (6, 6).
+
+        Both the predict's ``[F | G]`` and the Joseph update's ``[I - KH | K]`` have this
+        shape; the block-diagonal buffer's off-diagonal blocks stay zero.
+        """
+        joint = self._joint
+        joint[:STATE_DIM, :STATE_DIM] = top
+        joint[STATE_DIM:, STATE_DIM:] = bottom
+        return m.dot(joint).dot(m.T)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
-        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``."""
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``.
+
+        ``S = H P Hᵀ + R`` is solved with its Cholesky factor (eigenpy's LLT: numpy's
+        ``inv`` spends most of its time in its Python wrapper on these sizes):
+        ``Kᵀ = S⁻¹ (P Hᵀ)ᵀ``, ``K y = P Hᵀ (S⁻¹ y)``, ``d² = yᵀ S⁻¹ y``. For the joint
+        update's 6 rows the covariance is one product, ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ``
+        (:meth:`_congruence`).
+
+        Raises:
+            GraphEstimationError: ``S`` is not positive definite.
+        """
         pht = self.P.dot(h.T)
         s = h.dot(pht) + r
-        s_inv = np.linalg.inv(s)
-        d = float(math.sqrt(max(residual.dot(s_inv).dot(residual), 0.0)))
+        factor = eigenpy.LLT(s)
+        if factor.info() != _CHOLESKY_SUCCESS:
+            raise GraphEstimationError(f"CoM EKF update: the innovation covariance is not "
+                                       f"positive definite (diagonal {np.diag(s).tolist()})")
+        weighted = factor.solve(residual)  # S⁻¹ y
+        d = math.sqrt(max(float(residual.dot(weighted)), 0.0))
         accepted = gate_mahalanobis is None or d <= gate_mahalanobis
         if accepted:
-            k = pht.dot(s_inv)
-            self.x = self.x + k.dot(residual)
+            k = factor.solve(pht.T).T
+            self.x = self.x + pht.dot(weighted)
             ikh = self._eye9 - k.dot(h)
-            self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
+            if r.shape[0] == 6:
+                self.P = self._congruence(np.concatenate((ikh, k), axis=1), self.P, r)
+            else:
+                self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
             self.P = 0.5 * (self.P + self.P.T)
         self.last_update = UpdateResult(residual, s, d, accepted)
         return self.last_update
@@ -301,10 +368,8 @@ class ComEkf:
     def update_position(self, com_m: npt.ArrayLike, covariance_m2: npt.ArrayLike
                         ) -> UpdateResult:
         """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3)."""
-        h = np.zeros((3, STATE_DIM))
-        h[:, :3] = _I3
         residual = np.asarray(com_m, dtype=float) - self.x[:3]
-        return self._update(residual, h, np.asarray(covariance_m2, dtype=float))
+        return self._update(residual, _H_POSITION, np.asarray(covariance_m2, dtype=float))
 
     def update_joint(self, com_m: npt.ArrayLike, com_covariance_m2: npt.ArrayLike,
                      com_accel_m_s2: npt.ArrayLike, accel_covariance: npt.ArrayLike,
@@ -313,6 +378,7 @@ class ComEkf:
 
         Both come from stage 1's pose, so their noises are correlated through it:
         ``R = [[Σ_c, Σ_ca], [Σ_caᵀ, Σ_a + B Σ_u Bᵀ]]`` with ``Σ_ca = J_c Σ_pose J_aᵀ``.
+        :meth:`update_stacked` with the blocks put together.
 
         Args:
             com_m: kinematic CoM, world [m], (3,).
@@ -322,18 +388,35 @@ class ComEkf:
             cross_covariance: ``Σ_ca`` (3, 3).
             u: the inputs of the acceleration model.
         """
-        a, jac = self._model(u)
-        ju = jac[:, STATE_DIM:]
-        h = self._h_joint.copy()
-        h[3:] = jac[:, :STATE_DIM]
         r = np.empty((6, 6))
         r[:3, :3] = com_covariance_m2
         r[:3, 3:] = cross_covariance
         r[3:, :3] = np.asarray(cross_covariance).T
-        r[3:, 3:] = np.asarray(accel_covariance) + ju.dot(self.input_covariance(u)).dot(ju.T)
-        residual = np.empty(6)
-        residual[:3] = np.asarray(com_m) - self.x[:3]
-        residual[3:] = np.asarray(com_accel_m_s2) - a
+        r[3:, 3:] = accel_covariance
+        return self.update_stacked(np.concatenate((com_m, com_accel_m_s2)), r, u)
+
+    def update_stacked(self, measurement: npt.ArrayLike, covariance: npt.ArrayLike,
+                       u: ComInputs) -> UpdateResult:
+        """:meth:`update_joint` with the measurements and their covariance stacked.
+
+        ``z = (c^enc, c̈^imu)`` (6,), ``h(x) = (c, c̈(x, u))``, ``H = [[I, 0, 0], ∂c̈/∂x]``
+        and ``R = covariance + [[0, 0], [0, B Σ_u Bᵀ]]``.
+
+        Args:
+            measurement: kinematic CoM [m] then IMU CoM acceleration [m/s²], world, (6,).
+            covariance: their noise covariance besides the inputs' (6, 6) (not modified).
+            u: the inputs of the acceleration model.
+        """
+        x, a = self._model(u)
+        h = self._h_joint
+        h[3:] = self._jac[:, :STATE_DIM]
+        ju = self._jac[:, STATE_DIM:]
+        r = np.array(covariance, dtype=float)
+        r[3:, 3:] += ju.dot(self.input_covariance(u)).dot(ju.T)
+        z0, z1, z2, z3, z4, z5 = (measurement if isinstance(measurement, list)
+                                  else np.asarray(measurement, dtype=float).tolist())
+        residual = np.array([z0 - x[0], z1 - x[1], z2 - x[2],
+                             z3 - a[0], z4 - a[1], z5 - a[2]])
         return self._update(residual, h, r)
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
@@ -343,7 +426,8 @@ class ComEkf:
         The measurement noise is the given covariance plus the inputs' noise through
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
         """
-        a, jac = self._model(u)
-        ju = jac[:, STATE_DIM:]
+        _, a = self._model(u)
+        ju = self._jac[:, STATE_DIM:]
         r = np.asarray(covariance, dtype=float) + ju.dot(self.input_covariance(u)).dot(ju.T)
-        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a, jac[:, :STATE_DIM], r)
+        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a,
+                            self._jac[:, :STATE_DIM], r)

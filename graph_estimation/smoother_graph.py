@@ -189,12 +189,16 @@ class SmootherParams:
             ``walk_1m`` at keyframe 974; the slip stance model on the synthetic 1 kHz
             walker). The fixed-lag smoother then restarts with QR from its last estimate
             (``isam2_restarts`` in the diagnostics).
-        offline_optimizer: ``"levenberg_marquardt"`` (default) or ``"gauss_newton"``.
+        offline_optimizer: ``"gauss_newton"`` (default) or ``"levenberg_marquardt"``.
             From the leg-odometry initial values both take the same steps (simulator's
             30 s ``straight`` and ``turn``, iCub ``walk_1m`` and ``com_sinusoid``: the same
-            3-4 iterations and final errors to 6 digits) and Gauss-Newton is 15-40% faster
-            (no damped system); Levenberg-Marquardt stays the default because GTSAM's
-            Gauss-Newton stops on an error increase and returns the worse values.
+            3-4 iterations and final errors to 6 digits). Gauss-Newton is the batch
+            smoother's own loop in the time-ordered elimination
+            (:func:`~graph_estimation.batch_smoother.gauss_newton`), which hands its last
+            Bayes tree to the marginals: one linearisation and elimination fewer (marginals
+            0.19 -> 0.13 s on the 20 s ``straight`` log at 1 kHz IMU; ATE and yaw of the
+            30 s ``straight`` / ``turn`` and iCub logs unchanged to 5 digits). If a step
+            increases the error, Levenberg-Marquardt continues from its best values.
         offline_max_iterations: iteration cap of the batch optimiser.
         offline_relative_error_tol: the batch optimiser stops when the error changes by
             less than this fraction. 1e-4 of the error (χ² ≈ 2500 on the simulator's 20 s
@@ -234,7 +238,7 @@ class SmootherParams:
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 1
     isam2_factorization: str = "CHOLESKY"
-    offline_optimizer: str = "levenberg_marquardt"
+    offline_optimizer: str = "gauss_newton"
     offline_max_iterations: int = 30
     offline_relative_error_tol: float = 1e-4
 
@@ -284,6 +288,27 @@ class SmootherParams:
             raise _fail("window_margin_s", self.window_margin_s,
                         f"plus marginalise_every_s ({self.marginalise_every_s}) below lag_s "
                         f"({self.lag_s})")
+
+
+def _mahalanobis2_3(r: np.ndarray, covariance: np.ndarray, floor: float) -> float:
+    """``d² = rᵀ Σ⁻¹ r`` with ``Σ = covariance + floor · I``, 3x3 symmetric, on floats.
+
+    By the adjugate, ``Σ⁻¹ = adj(Σ) / det(Σ)``; with the upper triangle ``a b c / d e / f``::
+
+        adj = [[df - e², ce - bf, be - cd], [·, af - c², bc - ae], [·, ·, ad - b²]]
+        det = a (df - e²) + b (ce - bf) + c (be - cd)
+
+    The stance gate calls this for every stance foot at every keyframe; numpy's 3x3 solve
+    costs more in its call than in its arithmetic.
+    """
+    x, y, z = r.tolist()
+    (a, b, c), (_, d, e), (_, _, f) = covariance.tolist()
+    a, d, f = a + floor, d + floor, f + floor
+    aa, bb, cc = d * f - e * e, c * e - b * f, b * e - c * d
+    dd, ee, ff = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * aa + b * bb + c * cc
+    return (aa * x * x + dd * y * y + ff * z * z
+            + 2.0 * (bb * x * y + cc * x * z + ee * y * z)) / det
 
 
 @dataclass(frozen=True, slots=True)
@@ -405,8 +430,8 @@ class KeyframeGraph:
                                        + [params.kinematic_position_floor_m] * 3) ** 2)
         self.set_walking_foot_yaw_sigma(params.walking_foot_yaw_sigma_rad)
         self._stance_gate = chi2_quantile(params.stance_gate_probability, 3)
-        self._stance_gate_floor = np.eye(3) * (params.kinematic_position_floor_m ** 2
-                                               + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
+        self._stance_gate_floor_m2 = (params.kinematic_position_floor_m ** 2
+                                      + STANCE_GATE_PREDICTION_SIGMA_M ** 2)
         self.stances_reanchored = 0
         self.period_s = 0.01
 
@@ -616,8 +641,8 @@ class KeyframeGraph:
         """
         r = np.asarray(obs.base_T_sole, dtype=float)[:3, 3] - np.asarray(
             predicted.transformTo(world_T_sole.translation()))
-        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:] + self._stance_gate_floor
-        if float(r @ np.linalg.solve(cov, r)) <= self._stance_gate:
+        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:]
+        if _mahalanobis2_3(r, cov, self._stance_gate_floor_m2) <= self._stance_gate:
             track.moved = 0
             return False
         track.moved += 1
@@ -743,7 +768,6 @@ class KeyframeGraph:
         vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
         batch = FactorBatch()
         key = X(keyframe.index)
-        robust = {"kernel": self.params.vision_kernel, "kernel_k": self.params.vision_kernel_k}
         if self.world_T_vision is None:
             if world_T_base is None:
                 raise InvalidParameter("the first visual pose needs the keyframe's estimate")
@@ -767,11 +791,14 @@ class KeyframeGraph:
         if self.params.vision_alignment == "estimated":
             batch.graph.add(factors.vision_factor(factors.VISION_ALIGNMENT_KEY, key,
                                                   vision_T_frame_k, base_T_frame, covariance,
-                                                  **robust))
+                                                  kernel=self.params.vision_kernel,
+                                                  kernel_k=self.params.vision_kernel_k))
         else:
             batch.graph.add(factors.vision_prior_factor(key, self.world_T_vision.matrix(),
                                                         vision_T_frame_k, base_T_frame,
-                                                        covariance, **robust))
+                                                        covariance,
+                                                        kernel=self.params.vision_kernel,
+                                                        kernel_k=self.params.vision_kernel_k))
         return batch
 
     def _span(self) -> str:
