@@ -68,7 +68,8 @@ CONFIG_SECTION = "fixed_lag_smoother"
 """The configuration section :class:`SmootherParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
-           "smoother_params", "trust_sole_yaw", "CONFIG_SECTION"]
+           "smoother_params", "sole_orientations", "trust_sole_yaw",
+           "CONFIG_SECTION"]
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -107,6 +108,13 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
     return feet
 
 
+def sole_orientations(kin: Kinematics, contact: ContactState,
+                      feet: Mapping[str, FootObservation]) -> dict[str, np.ndarray]:
+    """``b_T_s`` of every sole in contact (the anchoring feet's observations reused)."""
+    return {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
+            for f in contact.stance_feet}
+
+
 def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, kin: Kinematics,
                    contact: ContactState, feet: Mapping[str, FootObservation], walking: bool,
                    gyro_bias_rad_s: np.ndarray, gyro_bias_sigma_rad_s: float) -> bool:
@@ -127,10 +135,9 @@ def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, ki
         gyro_bias_rad_s: the current gyro bias estimate (IMU frame).
         gyro_bias_sigma_rad_s: its σ [rad/s].
     """
-    soles = {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
-             for f in contact.stance_feet}
     before = monitor.rigid
-    rigid = monitor.observe_keyframe(t_s, soles, walking, gyro_bias_rad_s, gyro_bias_sigma_rad_s)
+    rigid = monitor.observe_keyframe(t_s, sole_orientations(kin, contact, feet), walking,
+                                     gyro_bias_rad_s, gyro_bias_sigma_rad_s)
     if rigid != before:
         graph.set_walking_foot_yaw_sigma(monitor.params.rigid_walking_foot_yaw_sigma_rad if rigid
                                          else graph.params.walking_foot_yaw_sigma_rad)

@@ -99,6 +99,7 @@ class SoleYawMonitor:
         statistic: the latest ``Σ D² / var(D)`` over the window, or None before it fills.
         threshold: its χ² bound.
         phases_seen: phases tested so far.
+        tested: every tested phase's ``(t_start, t_end, δ² / var(δ))``.
     """
 
     def __init__(self, params: SoleYawParams, base_R_imu: npt.ArrayLike,
@@ -128,6 +129,7 @@ class SoleYawMonitor:
         self.rigid = False
         self.statistic: float | None = None
         self.phases_seen = 0
+        self.tested: list[tuple[float, float, float]] = []  # (t_start, t_end, δ² / var(δ))
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
         """Accumulate one gyro sample [rad/s] (IMU frame) held over ``(t_prev, t_s]``."""
@@ -191,9 +193,28 @@ class SoleYawMonitor:
         turned = float(gtsam.Rot3.Logmap(gtsam.Rot3(phase.start.T.dot(phase.last)))[2])
         variance = self._var_gyro * duration + bias_var * duration ** 2
         self._window.append(turned ** 2 / variance)
+        self.tested.append((phase.t_start_s, phase.t_last_s, self._window[-1]))
         self.phases_seen += 1
         if len(self._window) == self._window.maxlen:
             self.statistic = float(sum(self._window))
+
+    def rigid_spans(self) -> list[tuple[float, float]]:
+        """The stance phases found rigid with the whole log seen (offline), as time spans.
+
+        Phase ``i`` is judged on the ``M = phases`` tested phases around it,
+        ``[i - ⌊M/2⌋, i - ⌊M/2⌋ + M)`` moved inside the list, so the first walking phases
+        are judged with the ones after them instead of waiting for them (online the soles
+        are trusted from the third phase on, and the base yaw of the first ones stays the
+        gyro's).
+        """
+        m, n = self.params.phases, len(self.tested)
+        spans = []
+        for i, (t_start, t_end, _) in enumerate(self.tested):
+            first = min(max(i - m // 2, 0), max(n - m, 0))
+            window = self.tested[first:first + m]
+            if len(window) == m and sum(q for _, _, q in window) <= self.threshold:
+                spans.append((t_start, t_end))
+        return spans
 
 
 def monitor_for_log(log: SensorLog, config: CascadeConfig | None,

@@ -110,3 +110,12 @@ def test_the_simulated_soles_are_found_rigid_and_the_online_yaw_is_no_worse(talo
         else:
             assert rigid == 0
     assert yaw[True] <= yaw[False]
+
+
+def test_offline_spans_judge_the_first_phases_with_the_later_ones() -> None:
+    rigid, _ = _walk(0.0)
+    spans = rigid.rigid_spans()
+    assert len(spans) == rigid.phases_seen  # every phase, the first ones included
+    assert spans[0][0] == rigid.tested[0][0]
+    twisting, _ = _walk(math.radians(2.0))
+    assert twisting.rigid_spans() == []
