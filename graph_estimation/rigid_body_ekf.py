@@ -443,7 +443,7 @@ class RigidBodyEkf:
         self._Qd = np.zeros((dim, dim))
         self._Qd_diag_tail = self._Qd.reshape(-1)[9 * (dim + 1)::dim + 1]  # a view
         self._pending_s = 0.0
-        self._pending_omega = np.zeros(3)
+        self._pending_omega = _ZERO3
         self._pending_rot = self.x.world_R_base
         self._pending_v_b = np.zeros(3)
         self._event_gain: tuple[np.ndarray, np.ndarray, slice] | np.ndarray | None = None
@@ -573,7 +573,7 @@ class RigidBodyEkf:
             prefix.append(rot.matrix())
             rot = rot.compose(_RODRIGUES(*phi))
         b_dt = np.einsum("kij,kj->ki", np.array(prefix), a) * dt
-        cumulative = np.cumsum(b_dt, axis=0)
+        cumulative = np.add.accumulate(b_dt)  # np.cumsum's arithmetic without its wrapper
         d_pos = dt_flat.dot(cumulative - 0.5 * b_dt)
         return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, dt_flat.dot(omega)
 
@@ -656,7 +656,7 @@ class RigidBodyEkf:
                 segment.q = (phi.dot(q_before).dot(phi.T)
                              + 0.5 * (phi.dot(Qd).dot(phi.T) + Qd))
         self._pending_s = 0.0
-        self._pending_omega = np.zeros(3)
+        self._pending_omega = _ZERO3
 
     # ---- events (kinematics, support switches, vision) ---------------------------------
 
@@ -1081,12 +1081,14 @@ class RigidBodyEkf:
         self._x, self._queue = current, queue
         cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
         Hc = H[:, cols]
-        cross = P_j.dot(phi_a.T)
-        P_c = phi_a.dot(cross)
+        # H touches the columns cols only: P_j Φ_aᵀ + Q_a and P_c on those.
+        phi_a_cols = phi_a[cols]
+        cross = P_j.dot(phi_a_cols.T)
+        P_c = phi_a_cols.dot(cross)
         if q_a is not None:
-            cross = cross + q_a
-            P_c = P_c + q_a
-        S = Hc.dot(P_c[cols, cols]).dot(Hc.T) + noise
+            cross = cross + q_a[:, cols]
+            P_c = P_c + q_a[cols, cols]
+        S = Hc.dot(P_c).dot(Hc.T) + noise
         S = 0.5 * (S + S.T)
         chol_inv = _inverse(_cholesky(S))
         whitened = chol_inv.dot(y)
@@ -1097,7 +1099,7 @@ class RigidBodyEkf:
         if not accepted:
             return self.last_update
         # [U | U C⁻¹ ν] carried together: one product per later segment.
-        U = cross[:, cols].dot(Hc.T.dot(chol_inv.T))
+        U = cross.dot(Hc.T.dot(chol_inv.T))
         carried = np.empty((U.shape[0], 7))
         carried[:, :6] = U
         carried[:, 6] = U.dot(whitened)
