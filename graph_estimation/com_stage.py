@@ -184,9 +184,14 @@ class ComStage:
         self._base_R_imu_rows: Rows3 = base_T_imu[:3, :3].tolist()
         self._base_p_imu: Vector3 = tuple(base_T_imu[:3, 3].tolist())  # type: ignore[assignment]
         self._neg_base_R_imu = -base_T_imu[:3, :3]
-        self._com_floor = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
         self._measurement_noise = np.zeros((6, 6))  # see update()
+        self._measurement_noise[:3, :3] = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
         self._averaging_s = 0.0
+        nj = robot.nj
+        self._jacobian = np.zeros((9, 15 + nj))  # see update()
+        self._jacobian[:, :15] = _POSE_JACOBIAN
+        self._carried_cov = np.zeros((15 + nj, 15 + nj))
+        self._carried_cov[15:, 15:] = np.eye(nj) * float(noise.encoder_noise_rad) ** 2
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -324,18 +329,19 @@ class ComStage:
                front_end: KeyframeFrontEnd | None = None) -> ComEstimate:
         """Run stage 2 at a keyframe (module docstring, steps 1-6).
 
-        Stage 1's covariance is carried to the ZMP, the kinematic CoM and the IMU CoM
-        acceleration in one product, ``C = J Σ_15 Jᵀ`` with ``J`` (9, 15) stacking their
-        Jacobians over ``[δθ, δp, δv, δb_a, δb_g]``::
+        Stage 1's covariance and the encoders' are carried to the ZMP, the kinematic CoM
+        and the IMU CoM acceleration in one product, ``C = J diag(Σ_15, Σ_q) Jᵀ`` with ``J``
+        (9, 15 + nj) stacking their Jacobians over ``[δθ, δp, δv, δb_a, δb_g, δq]``::
 
-            J = [[-R [b_p]×, I, 0, 0, 0],        (ZMP)
-                 [-R [b_c]×, I, 0, 0, 0],        (kinematic CoM)
-                 [-R [a_b]×, 0, 0, -R b_R_imu, 0]]   (IMU CoM acceleration)
+            J = [[-R [b_p]×, I, 0, 0, 0, 0],          (ZMP)
+                 [-R [b_c]×, I, 0, 0, 0, R J_q],      (kinematic CoM)
+                 [-R [a_b]×, 0, 0, -R b_R_imu, 0, 0]]   (IMU CoM acceleration)
 
-        built as ``-[R v]× R`` (``R [v]× Rᵀ = [R v]×``). Its diagonal blocks are the
-        covariances of steps 1, 4 and 5 and ``C[3:6, 6:9] = Σ_ca`` (the ZMP's cross terms
-        are not used: it is an input), so ``C[3:, 3:]`` plus the encoder and IMU noise is
-        the joint update's measurement covariance.
+        built as ``-[R v]× R`` (``R [v]× Rᵀ = [R v]×``), ``Σ_q = σ_q² I``. Its diagonal
+        blocks are the covariances of steps 1, 4 and 5 (less the floor and the IMU's own
+        noise) and ``C[3:6, 6:9] = Σ_ca`` (the ZMP's cross terms are not used: it is an
+        input), so ``C[3:, 3:]`` plus those two is the joint update's measurement
+        covariance.
 
         Args:
             base: stage 1's estimate at this keyframe.
@@ -355,7 +361,7 @@ class ComStage:
         rot_rows = [row[:3] for row in rows]
         pos = [row[3] for row in rows]
         rot = world_T_base[:3, :3]
-        base_c_array, com_cov_base = kin.com_measurement(self.noise.encoder_noise_rad)
+        base_c_array, com_jacobian = kin.com_and_jacobian()
         base_c = base_c_array.tolist()
         zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
         com_offset = _mat_vec(rot_rows, base_c)  # R b_c
@@ -367,25 +373,27 @@ class ComStage:
         zx, zy, zz = zmp
         zmp_offset = (zx - pos[0], zy - pos[1], zz - pos[2])
         if accel_rotated is None:
-            jac = _POSE_JACOBIAN[:6].copy()
+            jac = self._jacobian[:6].copy()
             jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset).dot(rot)
         else:
-            jac = _POSE_JACOBIAN.copy()
+            jac = self._jacobian.copy()
             jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset, accel_rotated).dot(rot)
             jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
-        carried = jac.dot(base.covariance).dot(jac.T)
+        jac[3:6, 15:] = rot.dot(com_jacobian)
+        cov = self._carried_cov  # diag(Σ_15, Σ_q)
+        cov[:15, :15] = base.covariance
+        carried = jac.dot(cov).dot(jac.T)
         u = ComInputs.from_floats(zmp, normal_force, _mat_vec(rot_rows, omega_dot_b)[:2],
                                   _inertia_xy(rot_rows, kin.centroidal_inertia().tolist()),
                                   carried[:3, :3])
         self.last_inputs = u
-        # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]]: stage 1's part, plus the encoders' and the IMU's noise
+        # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]]: stage 1's and the encoders' part, plus the floor and
+        # the IMU's own noise
         measurement_cov = carried[3:, 3:]
-        noise = self._measurement_noise
-        noise[:3, :3] = rot.dot(com_cov_base).dot(rot.T) + self._com_floor
         if accel_rotated is not None:
             self._set_accel_variance(fe)
         size = len(measurement_cov)  # 3 without the IMU measurement
-        measurement_cov += noise[:size, :size]
+        measurement_cov += self._measurement_noise[:size, :size]
         cov_c = measurement_cov[:3, :3]
 
         if self.ekf is None:

@@ -141,6 +141,8 @@ class Kinematics:
                 inv = robot._origin_T_base_inv
                 com = inv[:3, :3].dot(com) + inv[:3, 3]
                 jcom = robot._base_R_origin.dot(jcom)
+            com.setflags(write=False)
+            jcom.setflags(write=False)
             self._com = (com, jcom)
         return self._com
 
@@ -150,6 +152,10 @@ class Kinematics:
             self._inertia = self._robot._centroidal_inertia(self.q)
             self._inertia.setflags(write=False)
         return self._inertia
+
+    def com_and_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
+        """``base_c`` [m] (3,) and ``J_c`` (3, nj) without copies (read-only: cached)."""
+        return self._com_and_jacobian()
 
     def base_com(self) -> np.ndarray:
         """CoM in the base frame [m], (3,)."""
