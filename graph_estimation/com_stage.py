@@ -357,9 +357,9 @@ class ComStage:
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
         world_T_base = base.world_T_base
-        rows = world_T_base[:3].tolist()
-        rot_rows = [row[:3] for row in rows]
-        pos = [row[3] for row in rows]
+        r0, r1, r2 = world_T_base[:3].tolist()
+        rot_rows = r0[:3], r1[:3], r2[:3]
+        pos = r0[3], r1[3], r2[3]
         rot = world_T_base[:3, :3]
         base_c_array, com_jacobian = kin.com_and_jacobian()
         base_c = base_c_array.tolist()
@@ -408,9 +408,8 @@ class ComStage:
                 self.last_update = self.ekf.update_stacked(
                     [*com_world, ax, ay, az - self.gravity_m_s2], measurement_cov, u)
         self._last_t_s = base.t_s
-        x = self.ekf.x
-        return ComEstimate(base.t_s, x[:3].copy(), x[3:6].copy(), x[6:].copy(),
-                           self.ekf.P.copy())
+        x = self.ekf.x.copy()
+        return ComEstimate(base.t_s, x[:3], x[3:6], x[6:], self.ekf.P.copy())
 
     def _start(self, base: BaseEstimate, base_c: Sequence[float], com_world: Sequence[float],
                cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
