@@ -14,6 +14,10 @@ API::
     kin = stage.kinematics(q_log_order)             # one FK pass, share it with stage 1
     com = stage.update(base, q_log_order, kinematics=kin)   # -> ComEstimate
 
+A pass that feeds the front-end without running stage 2 (the batch graph build) records
+``stage.take_front_end()`` at each encoder sample; ``update(..., front_end=...)`` (and the
+offline :func:`~graph_estimation.com_smoothing.com_pass`) then replays it.
+
 At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 
 1. The world pose of each foot ``w_T_i = w_T_b · b_T_i(q)``; its CoP from the wrench
@@ -41,14 +45,16 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
    (the gyro bias' small effect through the lever arm is left out).
 
 6. Both measurements are fused in one update
-   (:meth:`~graph_estimation.com_ekf.ComEkf.update_joint`) with their
+   (:meth:`~graph_estimation.com_ekf.ComEkf.update_stacked`) with their
    cross-covariance ``Σ_ca = J_c Σ_15 J_aᵀ``: both come from the same stage-1 pose.
 
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
 
 Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
-costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
+costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery); 3-vector
+work (rotations, cross products, the inertia diagonal) is on Python floats, where numpy's
+per-call overhead would dominate.
 """
 
 from __future__ import annotations
