@@ -284,9 +284,9 @@ class _Segment:
     duration_s: float = 0.0
     phi: np.ndarray | None = None
     _q: np.ndarray | None = None
-    _qd: np.ndarray | None = None
+    _half_qd: np.ndarray | None = None
     """With ``_q`` None, the segment's one covariance step has ``Q = ½ (Φ Q_d Φᵀ + Q_d)``,
-    formed when first read (:attr:`q`): most segments leave the buffer unread."""
+    formed from ``½ Q_d`` when first read (:attr:`q`): most segments leave the buffer unread."""
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
@@ -301,15 +301,16 @@ class _Segment:
     @property
     def q(self) -> np.ndarray | None:
         """The process noise accumulated over the segment (None before a covariance step)."""
-        if self._q is None and self._qd is not None:
+        if self._q is None and self._half_qd is not None:
             assert self.phi is not None
-            self._q = 0.5 * (self.phi.dot(self._qd).dot(self.phi.T) + self._qd)
-            self._qd = None
+            # Φ (½ Q_d) Φᵀ + ½ Q_d: halving is exact, so this is ½ (Φ Q_d Φᵀ + Q_d) to the bit.
+            self._q = self.phi.dot(self._half_qd).dot(self.phi.T) + self._half_qd
+            self._half_qd = None
         return self._q
 
     @q.setter
     def q(self, value: np.ndarray | None) -> None:
-        self._q, self._qd = value, None
+        self._q, self._half_qd = value, None
 
     def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
         """``start_state`` and ``start_P`` with the pending corrections applied."""
@@ -648,7 +649,7 @@ class RigidBodyEkf:
         if self._buffer:
             segment = self._segments[-1]
             if segment.phi is None:
-                segment.phi, segment._qd = phi, Qd.copy()  # Q formed if read
+                segment.phi, segment._half_qd = phi, half_qd  # Q formed if read
             else:
                 q_before = segment.q  # formed with the segment's Φ so far
                 assert q_before is not None
