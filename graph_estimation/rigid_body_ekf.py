@@ -284,9 +284,9 @@ class _Segment:
     duration_s: float = 0.0
     phi: np.ndarray | None = None
     _q: np.ndarray | None = None
-    _qd: np.ndarray | None = None
+    _half_qd: np.ndarray | None = None
     """With ``_q`` None, the segment's one covariance step has ``Q = ½ (Φ Q_d Φᵀ + Q_d)``,
-    formed when first read (:attr:`q`): most segments leave the buffer unread."""
+    formed from ``½ Q_d`` when first read (:attr:`q`): most segments leave the buffer unread."""
     event: tuple | None = None
     transfer: np.ndarray | None = None
     """``L = F Φ``: the closed-loop error transition over the segment and its event (None: I)."""
@@ -301,15 +301,16 @@ class _Segment:
     @property
     def q(self) -> np.ndarray | None:
         """The process noise accumulated over the segment (None before a covariance step)."""
-        if self._q is None and self._qd is not None:
+        if self._q is None and self._half_qd is not None:
             assert self.phi is not None
-            self._q = 0.5 * (self.phi.dot(self._qd).dot(self.phi.T) + self._qd)
-            self._qd = None
+            # Φ (½ Q_d) Φᵀ + ½ Q_d: halving is exact, so this is ½ (Φ Q_d Φᵀ + Q_d) to the bit.
+            self._q = self.phi.dot(self._half_qd).dot(self.phi.T) + self._half_qd
+            self._half_qd = None
         return self._q
 
     @q.setter
     def q(self, value: np.ndarray | None) -> None:
-        self._q, self._qd = value, None
+        self._q, self._half_qd = value, None
 
     def corrected(self, with_alignment: bool) -> tuple[RigidBodyState, np.ndarray]:
         """``start_state`` and ``start_P`` with the pending corrections applied."""
@@ -443,7 +444,7 @@ class RigidBodyEkf:
         self._Qd = np.zeros((dim, dim))
         self._Qd_diag_tail = self._Qd.reshape(-1)[9 * (dim + 1)::dim + 1]  # a view
         self._pending_s = 0.0
-        self._pending_omega = np.zeros(3)
+        self._pending_omega = _ZERO3
         self._pending_rot = self.x.world_R_base
         self._pending_v_b = np.zeros(3)
         self._event_gain: tuple[np.ndarray, np.ndarray, slice] | np.ndarray | None = None
@@ -580,7 +581,7 @@ class RigidBodyEkf:
             prefix.append(rot.matrix())
             rot = rot.compose(_RODRIGUES(*phi))
         b_dt = np.einsum("kij,kj->ki", np.array(prefix), a) * dt
-        cumulative = np.cumsum(b_dt, axis=0)
+        cumulative = np.add.accumulate(b_dt)  # np.cumsum's arithmetic without its wrapper
         d_pos = dt_flat.dot(cumulative - 0.5 * b_dt)
         return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, dt_flat.dot(omega)
 
@@ -655,7 +656,7 @@ class RigidBodyEkf:
         if self._buffer:
             segment = self._segments[-1]
             if segment.phi is None:
-                segment.phi, segment._qd = phi, Qd.copy()  # Q formed if read
+                segment.phi, segment._half_qd = phi, half_qd  # Q formed if read
             else:
                 q_before = segment.q  # formed with the segment's Φ so far
                 assert q_before is not None
@@ -663,7 +664,7 @@ class RigidBodyEkf:
                 segment.q = (phi.dot(q_before).dot(phi.T)
                              + 0.5 * (phi.dot(Qd).dot(phi.T) + Qd))
         self._pending_s = 0.0
-        self._pending_omega = np.zeros(3)
+        self._pending_omega = _ZERO3
 
     # ---- events (kinematics, support switches, vision) ---------------------------------
 
@@ -1088,12 +1089,14 @@ class RigidBodyEkf:
         self._x, self._queue = current, queue
         cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
         Hc = H[:, cols]
-        cross = P_j.dot(phi_a.T)
-        P_c = phi_a.dot(cross)
+        # H touches the columns cols only: P_j Φ_aᵀ + Q_a and P_c on those.
+        phi_a_cols = phi_a[cols]
+        cross = P_j.dot(phi_a_cols.T)
+        P_c = phi_a_cols.dot(cross)
         if q_a is not None:
-            cross = cross + q_a
-            P_c = P_c + q_a
-        S = Hc.dot(P_c[cols, cols]).dot(Hc.T) + noise
+            cross = cross + q_a[:, cols]
+            P_c = P_c + q_a[cols, cols]
+        S = Hc.dot(P_c).dot(Hc.T) + noise
         S = 0.5 * (S + S.T)
         chol_inv = _inverse(_cholesky(S))
         whitened = chol_inv.dot(y)
@@ -1104,7 +1107,7 @@ class RigidBodyEkf:
         if not accepted:
             return self.last_update
         # [U | U C⁻¹ ν] carried together: one product per later segment.
-        U = cross[:, cols].dot(Hc.T.dot(chol_inv.T))
+        U = cross.dot(Hc.T.dot(chol_inv.T))
         carried = np.empty((U.shape[0], 7))
         carried[:, :6] = U
         carried[:, 6] = U.dot(whitened)
