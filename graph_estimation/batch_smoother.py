@@ -30,7 +30,7 @@ import numpy as np
 from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.com_smoothing import com_pass
-from graph_estimation.com_stage import ComStage
+from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.contacts import ContactDetector, standing_gyro_bias
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
@@ -63,6 +63,9 @@ class BatchResult:
         info: iterations, initial and final error, timings [s], counts.
         kinematics: the forward-kinematics pass of each encoder sample that opened a
             keyframe (None for a merged one), for stage 2 to reuse.
+        front_ends: stage 2's front-end at every encoder sample
+            (:meth:`~graph_estimation.com_stage.ComStage.take_front_end`), for stage 2 to
+            reuse instead of feeding the log again.
     """
 
     times_s: np.ndarray
@@ -70,6 +73,7 @@ class BatchResult:
     bases: list[BaseEstimate]
     info: dict[str, object]
     kinematics: list[Kinematics | None] = dataclasses.field(default_factory=list)
+    front_ends: list[KeyframeFrontEnd] = dataclasses.field(default_factory=list)
 
 
 @dataclass
@@ -82,6 +86,7 @@ class _Built:
     sample_keyframes: list[int]
     kinematics: list[Kinematics | None]
     counts: dict[str, int]
+    front_ends: list[KeyframeFrontEnd]
 
 
 def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
@@ -130,6 +135,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
     sample_kinematics: list[Kinematics | None] = []
+    front_ends: list[KeyframeFrontEnd] = []
     detector = StandingDetector(config.rigid_body_ekf)
     detector_bias = _detector_gyro_bias(log, config, gyro_bias, params)
     # The sole-yaw test takes the same bias, with the σ of a standing-start mean.
@@ -149,6 +155,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):
+            front_ends.append(stage2.take_front_end())
             sample_times.append(m.t_s)
             if times and m.t_s - times[-1] < params.min_keyframe_interval_s:
                 counts["keyframes_merged"] += 1  # see SmootherParams
@@ -217,7 +224,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             counts["vision_used"] += 1
     counts["stances_reanchored"] = graph.stances_reanchored
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
-                  sample_kinematics, counts)
+                  sample_kinematics, counts, front_ends)
 
 
 def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: np.ndarray,
@@ -571,7 +578,8 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
               "build %.2f s, optimise %.2f s, marginals %.2f s", len(bases),
               built.batch.graph.size(), info["iterations"], info["initial_error"],
               info["final_error"], t_build, t_opt, t_marg)
-    return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics)
+    return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics,
+                       built.front_ends)
 
 
 def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
@@ -602,7 +610,7 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
     coms: list[ComEstimate | None] = [None] * len(result.bases)
     if run_com:
         coms = com_pass(log, result.bases, config, robot, smooth=smooth_com,
-                        kinematics=result.kinematics)
+                        kinematics=result.kinematics, front_ends=result.front_ends)
     t_stage2 = time.perf_counter() - tic - t_stage1
     info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
             "com_smoothed": bool(run_com and smooth_com),

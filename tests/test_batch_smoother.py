@@ -243,15 +243,17 @@ def test_recording_ekf_keeps_the_prediction_the_plain_ekf_makes() -> None:
     np.testing.assert_array_equal(recording.predicted[2], np.eye(9))
 
 
-def test_com_pass_with_the_batch_kinematics_is_the_same_as_without(talos) -> None:
+def test_com_pass_with_the_batch_kinematics_and_front_end_is_the_same_as_without(talos) -> None:
     from graph_estimation.batch_smoother import smooth_base
-    from graph_estimation.testing import standing_log
+    from graph_estimation.sim import simulate
 
-    log = standing_log(duration_s=0.5, imu_rate_hz=500.0)
+    log = simulate("straight", 2.0, seed=1, imu_noise="nao")
     config = CascadeConfig()
     result = smooth_base(log, config, robot=talos)
     assert sum(kin is not None for kin in result.kinematics) == len(result.bases)
-    reused = com_pass(log, result.bases, config, talos, kinematics=result.kinematics)
+    assert len(result.front_ends) == log.encoders.t_s.size
+    reused = com_pass(log, result.bases, config, talos, kinematics=result.kinematics,
+                      front_ends=result.front_ends)
     fresh = com_pass(log, result.bases, config, talos)
     for a, b in zip(reused, fresh, strict=True):
         assert a is not None and b is not None
