@@ -108,6 +108,9 @@ class SmootherParams:
             rigidly (the simulator) the walking soles were a yaw reference, and without
             vision it drifts more with the gyro bias learnt in its 1 s initial stand
             (``turn``: 1.11 -> 2.14 cm, yaw RMSE 0.23 -> 1.25°; both σ at 0 restore it).
+            Which kind of sole a robot has is tested from its data
+            (:mod:`graph_estimation.sole_yaw`): while the soles are found rigid their yaw
+            takes ``SoleYawParams.rigid_walking_foot_yaw_sigma_rad`` (0) instead.
         walking_anchor: which feet in contact anchor the base while walking: ``"all"``
             (default: both in double support, MODELS.md's graph) or ``"support"`` (only
             the contact detector's support foot, the EKF's rule). In a walking double
