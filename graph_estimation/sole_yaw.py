@@ -85,10 +85,22 @@ class SoleYawParams:
 
 @dataclass
 class _Phase:
+    """A stance phase: ``R`` and ``b_R_s`` at its first and latest keyframes.
+
+    ``R_s = R b_R_s`` is formed only when the phase ends (the arrays are never written in:
+    the monitor rebinds ``R``, the kinematics cache their poses read-only).
+    """
+
     t_start_s: float
-    start: np.ndarray  # R_s at the phase's first keyframe
+    start: tuple[np.ndarray, np.ndarray]
     t_last_s: float
-    last: np.ndarray  # R_s at its latest keyframe
+    last: tuple[np.ndarray, np.ndarray]
+
+    def turned_rad(self) -> float:
+        """``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z``."""
+        start = self.start[0].dot(self.start[1][:3, :3])
+        last = self.last[0].dot(self.last[1][:3, :3])
+        return float(gtsam.Rot3.Logmap(gtsam.Rot3(start.T.dot(last)))[2])
 
 
 class SoleYawMonitor:
@@ -152,7 +164,8 @@ class SoleYawMonitor:
 
         Args:
             t_s: keyframe time [s].
-            base_R_soles: the kinematic orientation (or pose) of every sole in contact.
+            base_R_soles: the kinematic orientation (or pose) of every sole in contact, not
+                written in afterwards (it is kept until the phase ends).
             walking: the robot walks (a standing keyframe restarts the phases).
             gyro_bias_rad_s: the caller's gyro bias estimate (IMU frame).
             gyro_bias_sigma_rad_s: its σ about the vertical (``σ_b``) [rad/s].
@@ -164,17 +177,18 @@ class SoleYawMonitor:
             bias_var = held_sigma ** 2 + self._var_bias_walk * (t_s - t_held)
         if self._t_keyframe_s is not None:
             period = t_s - self._t_keyframe_s
-            phi = self._base_R_imu.dot(np.array(self._sum) - bias * period)
+            (sx, sy, sz), (bx, by, bz) = self._sum, bias.tolist()
+            phi = self._base_R_imu.dot((sx - bx * period, sy - by * period, sz - bz * period))
             self._rotation = self._rotation.dot(gtsam.Rot3.Expmap(phi).matrix())
         self._sum = [0.0, 0.0, 0.0]
         self._t_keyframe_s = t_s
         for foot, base_R_sole in base_R_soles.items():
-            world_R_sole = self._rotation.dot(base_R_sole[:3, :3])
             phase = self._phases.get(foot)
+            now = (self._rotation, base_R_sole)
             if phase is None or not walking:
-                self._phases[foot] = _Phase(t_s, world_R_sole, t_s, world_R_sole)
+                self._phases[foot] = _Phase(t_s, now, t_s, now)
             else:
-                phase.t_last_s, phase.last = t_s, world_R_sole
+                phase.t_last_s, phase.last = t_s, now
         for foot in [f for f in self._phases if f not in base_R_soles]:
             self._close(self._phases.pop(foot), bias_var)
         rigid = self.statistic is not None and self.statistic <= self.threshold
@@ -190,7 +204,7 @@ class SoleYawMonitor:
         duration = phase.t_last_s - phase.t_start_s
         if duration < self.params.min_phase_s:
             return
-        turned = float(gtsam.Rot3.Logmap(gtsam.Rot3(phase.start.T.dot(phase.last)))[2])
+        turned = phase.turned_rad()
         variance = self._var_gyro * duration + bias_var * duration ** 2
         self._window.append(turned ** 2 / variance)
         self.tested.append((phase.t_start_s, phase.t_last_s, self._window[-1]))
