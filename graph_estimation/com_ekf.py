@@ -39,12 +39,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
-import eigenpy
 import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.config import ComEkfParams
 from graph_estimation.errors import GraphEstimationError
+from graph_estimation.small_linalg import cholesky, inverse
 
 STATE_DIM = 9
 _STEP_TOLERANCE_S = 1e-12
@@ -176,7 +176,6 @@ def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float
     return accel
 
 
-_CHOLESKY_SUCCESS = eigenpy.ComputationInfo.Success
 _H_POSITION = np.eye(3, STATE_DIM)
 _H_POSITION.setflags(write=False)
 """The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
@@ -335,8 +334,9 @@ class ComEkf:
                 gate_mahalanobis: float | None = None) -> UpdateResult:
         """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``.
 
-        ``S = H P Hᵀ + R`` is solved with its Cholesky factor (eigenpy's LLT: numpy's
-        ``inv`` spends most of its time in its Python wrapper on these sizes):
+        ``S = H P Hᵀ + R`` is checked positive definite (its Cholesky factor) and inverted
+        once (:mod:`~graph_estimation.small_linalg`: numpy's wrappers cost more than the
+        factorisations on these sizes):
         ``Kᵀ = S⁻¹ (P Hᵀ)ᵀ``, ``K y = P Hᵀ (S⁻¹ y)``, ``d² = yᵀ S⁻¹ y``. For the joint
         update's 6 rows the covariance is one product, ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ``
         (:meth:`_congruence`).
@@ -346,15 +346,18 @@ class ComEkf:
         """
         pht = self.P.dot(h.T)
         s = h.dot(pht) + r
-        factor = eigenpy.LLT(s)
-        if factor.info() != _CHOLESKY_SUCCESS:
+        try:
+            cholesky(s)  # the check: S must be positive definite
+        except np.linalg.LinAlgError:
             raise GraphEstimationError(f"CoM EKF update: the innovation covariance is not "
-                                       f"positive definite (diagonal {np.diag(s).tolist()})")
-        weighted = factor.solve(residual)  # S⁻¹ y
+                                       f"positive definite (diagonal {np.diag(s).tolist()})"
+                                       ) from None
+        s_inv = inverse(s)
+        weighted = s_inv.dot(residual)  # S⁻¹ y
         d = math.sqrt(max(float(residual.dot(weighted)), 0.0))
         accepted = gate_mahalanobis is None or d <= gate_mahalanobis
         if accepted:
-            k = factor.solve(pht.T).T
+            k = pht.dot(s_inv)
             self.x = self.x + pht.dot(weighted)
             ikh = self._eye9 - k.dot(h)
             if r.shape[0] == 6:

@@ -109,13 +109,13 @@ from typing import Literal
 import gtsam
 import numpy as np
 import numpy.typing as npt
-from numpy.linalg import _umath_linalg
 
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import inverse_transform, skew
+from graph_estimation.small_linalg import cholesky, inverse
 
 _log = logging.getLogger(__name__)
 
@@ -147,28 +147,6 @@ _EYE4.setflags(write=False)
 def _exp(phi: np.ndarray) -> np.ndarray:
     # Rot3.Rodrigues(wx, wy, wz) is Rot3.Expmap without the array conversion (3x faster).
     return _RODRIGUES(*phi.tolist()).matrix()
-
-
-# The 6x6 inverse and Cholesky factor of the updates call numpy's LAPACK gufuncs directly:
-# ``np.linalg.inv`` and ``np.linalg.cholesky`` are these same gufuncs behind type checks and
-# an ``errstate`` context that cost more than the 6x6 factorisation itself. On failure the
-# gufuncs fill the result with NaN (and warn); these still raise ``LinAlgError``.
-
-
-def _inverse(matrix: np.ndarray) -> np.ndarray:
-    """``matrix⁻¹`` of a small invertible float matrix (LAPACK ``gesv``, as ``np.linalg.inv``)."""
-    inverse = _umath_linalg.inv(matrix, signature="d->d")
-    if math.isnan(inverse[0, 0]):
-        raise np.linalg.LinAlgError("Singular matrix")
-    return inverse
-
-
-def _cholesky(matrix: np.ndarray) -> np.ndarray:
-    """Lower ``C`` with ``C Cᵀ = matrix`` (LAPACK ``potrf``, as ``np.linalg.cholesky``)."""
-    factor = _umath_linalg.cholesky_lo(matrix, signature="d->d")
-    if math.isnan(factor[0, 0]):
-        raise np.linalg.LinAlgError("Matrix is not positive definite")
-    return factor
 
 
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
@@ -809,7 +787,7 @@ class RigidBodyEkf:
         PHt = self.P[:, cols].dot(Hc.T)
         S = Hc.dot(PHt[cols]) + cov
         S = 0.5 * (S + S.T)
-        S_inv = _inverse(S)
+        S_inv = inverse(S)
         d2 = float(y.dot(S_inv).dot(y))
         accepted = d2 <= gate
         if accepted:
@@ -1098,7 +1076,7 @@ class RigidBodyEkf:
             P_c = P_c + q_a[cols, cols]
         S = Hc.dot(P_c).dot(Hc.T) + noise
         S = 0.5 * (S + S.T)
-        chol_inv = _inverse(_cholesky(S))
+        chol_inv = inverse(cholesky(S))
         whitened = chol_inv.dot(y)
         d2 = float(whitened.dot(whitened))
         accepted = d2 <= self._gate
