@@ -15,7 +15,13 @@ yaw the sole turned by, against what the gyro's own error over ``T_i`` would be:
 
 The soles are taken as *rigid* (a yaw reference at least as good as the gyro) while the
 last ``phases`` phases pass the χ² test ``Σ δ² / var(δ) ≤ χ²_phases(probability)``; before
-that many phases they are not. The bias and its σ are the caller's estimate while the soles
+that many phases they are not. While they are trusted, every stance is also watched as it
+goes: as soon as its ``|δ|`` so far exceeds ``max_turn_in_stance_rad`` (2°), the soles
+stop being trusted, at that keyframe. A push on the simulated walk turned a sole by 5.6°
+within one stance; found only at its end, that cost the proprioceptive EKF 14 -> 32 cm.
+(A statistical bound does not do here: within a stance the simulated soles' yaw goes out
+and back by up to 1.3° at heel-strike and toe-off, 9σ of the gyro, and ends within 0.6°.)
+The bias and its σ are the caller's estimate while the soles
 are not trusted; once they are, the estimate the soles now shape would hide their twist,
 so the test keeps the bias of the switch, its σ grown by the bias random walk.
 
@@ -60,6 +66,8 @@ class SoleYawParams:
         probability: the test's χ² probability.
         min_phase_s: shorter stance phases are not used [s] (a foot touching down
             briefly).
+        max_turn_in_stance_rad: a trusted sole turning by more than this within a stance
+            stops the trust at once [rad] (a push, a slip; module docstring).
         rigid_walking_foot_yaw_sigma_rad: σ added to a walking sole's yaw while the soles
             are rigid [rad] (``SmootherParams.walking_foot_yaw_sigma_rad`` otherwise); 0
             leaves the kinematic floor (``kinematic_rotation_floor_rad``).
@@ -69,6 +77,7 @@ class SoleYawParams:
     phases: int = 3
     probability: float = 0.999
     min_phase_s: float = 0.2
+    max_turn_in_stance_rad: float = math.radians(2.0)
     rigid_walking_foot_yaw_sigma_rad: float = 0.0
 
     def __post_init__(self) -> None:
@@ -77,7 +86,7 @@ class SoleYawParams:
             raise InvalidParameter(f"sole_yaw.phases: {self.phases}, expected >= 1")
         if not 0.0 < self.probability < 1.0:
             raise InvalidParameter(f"sole_yaw.probability: {self.probability}, expected in (0, 1)")
-        for name in ("min_phase_s", "rigid_walking_foot_yaw_sigma_rad"):
+        for name in ("min_phase_s", "max_turn_in_stance_rad", "rigid_walking_foot_yaw_sigma_rad"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise InvalidParameter(f"sole_yaw.{name}: {value}, expected finite and >= 0")
@@ -111,6 +120,7 @@ class SoleYawMonitor:
         statistic: the latest ``Σ D² / var(D)`` over the window, or None before it fills.
         threshold: its χ² bound.
         phases_seen: phases tested so far.
+        mid_phase_rejections: trusted soles found turning before their phase ended.
         tested: every tested phase's ``(t_start, t_end, δ² / var(δ))``.
     """
 
@@ -141,6 +151,7 @@ class SoleYawMonitor:
         self.rigid = False
         self.statistic: float | None = None
         self.phases_seen = 0
+        self.mid_phase_rejections = 0
         self.tested: list[tuple[float, float, float]] = []  # (t_start, t_end, δ² / var(δ))
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
@@ -187,8 +198,13 @@ class SoleYawMonitor:
             now = (self._rotation, base_R_sole)
             if phase is None or not walking:
                 self._phases[foot] = _Phase(t_s, now, t_s, now)
-            else:
-                phase.t_last_s, phase.last = t_s, now
+                continue
+            phase.t_last_s, phase.last = t_s, now
+            if self.rigid and self._turning(phase):
+                # A trusted sole turns mid-stance (a push, a slip): say so now, not at lift-off.
+                self._record(phase, bias_var)
+                self._phases[foot] = _Phase(t_s, now, t_s, now)
+                self.mid_phase_rejections += 1
         for foot in [f for f in self._phases if f not in base_R_soles]:
             self._close(self._phases.pop(foot), bias_var)
         rigid = self.statistic is not None and self.statistic <= self.threshold
@@ -199,14 +215,24 @@ class SoleYawMonitor:
         self.rigid = rigid
         return rigid
 
+    def _normalised(self, phase: _Phase, bias_var: float) -> float:
+        """``δ² / var(δ)`` of a phase so far."""
+        duration = phase.t_last_s - phase.t_start_s
+        variance = self._var_gyro * duration + bias_var * duration ** 2
+        return phase.turned_rad() ** 2 / variance if variance > 0.0 else 0.0
+
+    def _turning(self, phase: _Phase) -> bool:
+        """Whether the sole has turned by more than ``max_turn_in_stance_rad`` so far."""
+        return abs(phase.turned_rad()) > self.params.max_turn_in_stance_rad
+
     def _close(self, phase: _Phase, bias_var: float) -> None:
         """Test a finished phase's ``δ``."""
-        duration = phase.t_last_s - phase.t_start_s
-        if duration < self.params.min_phase_s:
-            return
-        turned = phase.turned_rad()
-        variance = self._var_gyro * duration + bias_var * duration ** 2
-        self._window.append(turned ** 2 / variance)
+        if phase.t_last_s - phase.t_start_s >= self.params.min_phase_s:
+            self._record(phase, bias_var)
+
+    def _record(self, phase: _Phase, bias_var: float) -> None:
+        """Add a phase's ``δ² / var(δ)`` to the window."""
+        self._window.append(self._normalised(phase, bias_var))
         self.tested.append((phase.t_start_s, phase.t_last_s, self._window[-1]))
         self.phases_seen += 1
         if len(self._window) == self._window.maxlen:

@@ -19,7 +19,8 @@ YAW_RATE = 0.1
 
 
 def _walk(twist_rad_per_phase: float, seconds: float = 12.0, seed: int = 0,
-          bias_given=lambda t: np.zeros(3)) -> tuple[SoleYawMonitor, list[bool]]:
+          bias_given=lambda t: np.zeros(3), twist_from_s: float = 0.0
+          ) -> tuple[SoleYawMonitor, list[bool]]:
     """A base turning at YAW_RATE on alternating 1 s stances (0.2 s double support).
 
     The gyro measures the rate plus white noise (zero bias); each sole's world yaw stays
@@ -44,7 +45,8 @@ def _walk(twist_rad_per_phase: float, seconds: float = 12.0, seed: int = 0,
             if phase_t > 1.2:
                 continue
             start = t - phase_t
-            sole_yaw = YAW_RATE * start + twist_rad_per_phase * phase_t / 1.2
+            twist = twist_rad_per_phase if start >= twist_from_s else 0.0
+            sole_yaw = YAW_RATE * start + twist * phase_t / 1.2
             soles[foot] = gtsam.Rot3.Yaw(sole_yaw - base_yaw).matrix()
         decisions.append(monitor.observe_keyframe(t, soles, True, bias_given(t), 1e-3))
     return monitor, decisions
@@ -72,6 +74,17 @@ def test_the_bias_is_held_once_the_soles_are_trusted() -> None:
     assert all(decisions[-300:])
 
 
+def test_a_trusted_sole_that_turns_mid_stance_is_distrusted_before_lift_off() -> None:
+    """From 8 s on every stance turns its sole by 6°: the trust ends within that stance."""
+    monitor, decisions = _walk(math.radians(6.0), twist_from_s=8.0)
+    def at(t_s: float) -> bool:  # the decision at the keyframe of time t_s
+        return decisions[round(t_s / (KEYFRAME_EVERY * IMU_DT_S)) - 1]
+
+    assert at(7.5)  # trusted before
+    assert not at(8.0 + 1.2 - 0.05)  # before the first twisting stance ends
+    assert monitor.mid_phase_rejections >= 1
+
+
 def test_parameters_are_checked() -> None:
     with pytest.raises(InvalidParameter, match="sole_yaw.phases"):
         SoleYawParams(phases=0)
@@ -79,6 +92,8 @@ def test_parameters_are_checked() -> None:
         SoleYawParams(probability=1.0)
     with pytest.raises(InvalidParameter, match="sole_yaw.min_phase_s"):
         SoleYawParams(min_phase_s=-1.0)
+    with pytest.raises(InvalidParameter, match="sole_yaw.max_turn_in_stance_rad"):
+        SoleYawParams(max_turn_in_stance_rad=math.nan)
 
 
 def test_the_simulated_soles_are_found_rigid_and_the_online_yaw_is_no_worse(talos) -> None:
