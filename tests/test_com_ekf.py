@@ -252,6 +252,8 @@ def test_steps_replace_the_state_arrays_without_writing_into_them():
     np.testing.assert_array_equal(kept_p, saved_p)
 
 
+# LAPACK's failed factorisation warns before the error (graph_estimation.small_linalg).
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cholesky_lo:RuntimeWarning")
 def test_an_innovation_covariance_that_is_not_positive_definite_raises():
     x = _state(np.random.default_rng(4))
     ekf = ComEkf(MASS_KG, ComEkfParams(), x, -np.eye(9))  # a broken covariance
