@@ -260,3 +260,12 @@ def test_an_innovation_covariance_that_is_not_positive_definite_raises():
     with pytest.raises(GraphEstimationError, match=r"^CoM EKF update: the innovation covariance "
                                                     r"is not positive definite \(diagonal \["):
         ekf.update_position(x[:3], np.eye(3) * 1e-4)
+
+
+@pytest.mark.filterwarnings("error")
+def test_a_broken_covariance_still_raises_our_error_when_warnings_are_errors():
+    """numpy's RuntimeWarning turned into an error must not replace ours (``-W error``)."""
+    x = _state(np.random.default_rng(5))
+    ekf = ComEkf(MASS_KG, ComEkfParams(), x, -np.eye(9))
+    with pytest.raises(GraphEstimationError, match="not positive definite"):
+        ekf.update_position(x[:3], np.eye(3) * 1e-4)
