@@ -33,7 +33,7 @@ from graph_estimation.com_smoothing import com_pass
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.contacts import ContactDetector, standing_gyro_bias
-from graph_estimation.errors import GraphEstimationError, InvalidParameter
+from graph_estimation.errors import GraphEstimationError
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
@@ -268,7 +268,7 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
         params: ``offline_optimizer``, ``offline_max_iterations``,
             ``offline_relative_error_tol``.
         order: the elimination order (:func:`elimination_order`), or None for COLAMD
-            (Levenberg-Marquardt only).
+            (then Levenberg-Marquardt: Gauss-Newton here runs in a given order).
 
     Returns:
         The optimised values, ``{"iterations", "initial_error", "final_error"}``, and
@@ -276,9 +276,12 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
     """
     ordering = None if order is None else gtsam.Ordering(list(order))
     tree = None
-    if params.offline_optimizer == "gauss_newton":
-        if ordering is None:
-            raise InvalidParameter("Gauss-Newton needs the elimination order")
+    start, done, initial_error = values, 0, None
+    if params.offline_optimizer == "gauss_newton" and ordering is None:
+        _log.info("Gauss-Newton runs in a given elimination order; none given: "
+                  "Levenberg-Marquardt (COLAMD) instead")
+    elif params.offline_optimizer == "gauss_newton":
+        assert ordering is not None
         try:
             result, errors, tree = gauss_newton(graph, values, ordering,
                                                 params.offline_max_iterations,
@@ -286,7 +289,6 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
         except RuntimeError as exc:  # indeterminate: Levenberg-Marquardt's damping may cope
             _log.info("Gauss-Newton failed (%s): Levenberg-Marquardt instead",
                       str(exc).strip().splitlines()[0])
-            start, done, initial_error = values, 0, None
         else:
             if errors[-1] <= errors[-2]:
                 return result, {"iterations": len(errors) - 1, "initial_error": errors[0],
@@ -294,8 +296,6 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
             _log.info("Gauss-Newton increased the error (%.6g -> %.6g): Levenberg-Marquardt "
                       "from its best values", errors[-2], errors[-1])
             start, done, initial_error = result, len(errors) - 1, errors[0]
-    else:
-        start, done, initial_error = values, 0, None
     lm = gtsam.LevenbergMarquardtParams()
     lm.setMaxIterations(max(params.offline_max_iterations - done, 1))
     lm.setRelativeErrorTol(params.offline_relative_error_tol)
@@ -312,7 +312,7 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
 
 def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                  ordering: gtsam.Ordering, max_iterations: int, relative_error_tol: float
-                 ) -> tuple[gtsam.Values, list[float], gtsam.GaussianBayesTree]:
+                 ) -> tuple[gtsam.Values, list[float], gtsam.GaussianBayesTree | None]:
     """Gauss-Newton in a fixed elimination order, keeping the last Bayes tree.
 
     Iteration i linearises the graph at ``x_i`` (whitened, the robust kernels' weights
@@ -338,7 +338,9 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     Returns:
         The last values ``x_n`` (on an increase the values before it, ``x_{n-1}``), the
-        errors ``e_0 .. e_n`` (an increase is the last), and the last Bayes tree.
+        errors ``e_0 .. e_n`` (an increase is the last), and the last Bayes tree when the
+        tolerance ended the loop (None after an increase or at ``max_iterations``: the
+        last step was not small, so the marginals must be read at ``x_n`` afresh).
 
     Raises:
         RuntimeError: GTSAM's elimination failed (an indeterminate system).
@@ -346,6 +348,7 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     x = values
     errors = [float(graph.error(x))]
     tree = None
+    converged = False
     for _ in range(max_iterations):
         tree = graph.linearize(x).eliminateMultifrontal(ordering)
         step = x.retract(tree.optimize())
@@ -354,9 +357,10 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             break
         x = step
         if errors[-2] - errors[-1] <= relative_error_tol * errors[-2]:
+            converged = True
             break
     assert tree is not None, "max_iterations >= 1 (SmootherParams)"
-    return x, errors, tree
+    return x, errors, tree if converged else None
 
 
 def elimination_order(keyframes: int, foot_keys: Sequence[Mapping[str, int]],

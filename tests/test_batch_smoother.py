@@ -1,5 +1,7 @@
 """The offline smoother: whole-graph optimisation, agreement with the online mode, CoM RTS."""
 
+import math
+
 import gtsam
 import numpy as np
 import pytest
@@ -208,6 +210,28 @@ def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() ->
     assert tree is None  # Levenberg-Marquardt finished it
     assert info["final_error"] <= errors[-2]
     assert info["initial_error"] == pytest.approx(errors[0])
+
+
+def test_gauss_newton_hands_over_its_tree_only_when_it_converged() -> None:
+    """``r(x) = x² - 2`` from ``x = 1``: converges in a few steps, not in one."""
+    def error(_, values, jacobians):
+        x = values.atVector(X(0))
+        if jacobians is not None:
+            jacobians[0] = np.array([[2.0 * x[0]]])
+        return np.array([x[0] ** 2 - 2.0])
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], error))
+    values = gtsam.Values()
+    values.insert(X(0), np.array([1.0]))
+    ordering = gtsam.Ordering([X(0)])
+    _, errors, tree = gauss_newton(graph, values, ordering, 30, 1e-6)
+    assert tree is not None and len(errors) > 2
+    _, _, tree = gauss_newton(graph, values, ordering, 1, 1e-6)
+    assert tree is None  # one step is not converged: the marginals must be read afresh
+    result, _, tree = optimise(graph, values, SmootherParams(offline_optimizer="gauss_newton"))
+    assert tree is None  # no order given: Levenberg-Marquardt
+    assert result.atVector(X(0))[0] == pytest.approx(math.sqrt(2.0), rel=1e-3)
 
 
 def test_stance_gate_distance_equals_a_linear_solve() -> None:
