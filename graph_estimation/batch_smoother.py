@@ -32,7 +32,11 @@ from factors.keys import B, V, X
 from graph_estimation.com_smoothing import com_pass
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
-from graph_estimation.contacts import ContactDetector, standing_gyro_bias
+from graph_estimation.contacts import (
+    ContactDetector,
+    standing_gyro_bias,
+    standing_gyro_bias_and_window,
+)
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
@@ -40,8 +44,14 @@ from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, 
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
-from graph_estimation.smoother_graph import FactorBatch, KeyframeGraph, NavEstimate, SmootherParams
-from graph_estimation.sole_yaw import monitor_for_log
+from graph_estimation.smoother_graph import (
+    FactorBatch,
+    FootObservation,
+    KeyframeGraph,
+    NavEstimate,
+    SmootherParams,
+)
+from graph_estimation.sole_yaw import monitor_for_log, sole_orientations
 from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
@@ -114,7 +124,6 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     from graph_estimation.smoother_cascade import (
         StandingDetector,
         anchoring_feet,
-        sole_orientations,
         stance_observations,
     )
 
@@ -137,21 +146,23 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     sample_kinematics: list[Kinematics | None] = []
     front_ends: list[KeyframeFrontEnd] = []
     detector = StandingDetector(config.rigid_body_ekf)
-    detector_bias = _detector_gyro_bias(log, config, gyro_bias, params)
-    # The sole-yaw test takes the same bias, with the σ of a standing-start mean.
+    detector_bias, bias_sigma = _detector_gyro_bias(log, config, gyro_bias, params)
     sole_yaw = monitor_for_log(log, config, noise)
-    window_s = config.rigid_body_ekf.gyro_bias_from_standing_s
-    bias_sigma = (noise.gyro_noise_density_rad_s_sqrt_hz / math.sqrt(window_s) if window_s > 0
-                  else params.initial_gyro_bias_sigma_rad_s)
-    # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test.
-    steps: list[tuple] = []
+    # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test. The IMU
+    # samples come in log order: ω̇ is kept by index, and each keyframe notes how many
+    # samples came before it.
+    imu = log.imu
+    angular_accel = np.empty_like(imu.gyro_rad_s)
+    imu_seen = 0
+    keyframes: list[tuple[int, EncoderSample, dict[str, FootObservation], bool]] = []
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
             stage2.observe_imu(m)
             detector.observe_imu(m.t_s, m.gyro_rad_s, detector_bias)
             if sole_yaw is not None:
                 sole_yaw.observe_imu(m.t_s, m.gyro_rad_s)
-            steps.append((m, stage2.angular_accel_imu_rad_s2))
+            angular_accel[imu_seen] = stage2.angular_accel_imu_rad_s2
+            imu_seen += 1
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):
@@ -172,29 +183,29 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             counts["keyframes_standing"] += standing
             feet = stance_observations(kin, stance, noise.encoder_noise_rad)
             if sole_yaw is not None:
-                sole_yaw.observe_keyframe(m.t_s, sole_orientations(kin, contact, feet),
-                                          not standing, detector_bias, bias_sigma)
-            steps.append((m, feet, standing))
+                soles = sole_orientations(kin, contact.stance_feet,
+                                          {f: obs.base_T_sole for f, obs in feet.items()})
+                sole_yaw.observe_keyframe(m.t_s, soles, not standing, detector_bias, bias_sigma)
+            keyframes.append((imu_seen, m, feet, standing))
             times.append(m.t_s)
     # Pass 2, the graph, with the walking soles' yaw trusted in the phases found rigid.
-    spans = sole_yaw.rigid_spans() if sole_yaw is not None else []
-    rigid = False
+    rigid_at = np.zeros(len(times), dtype=bool)
     if sole_yaw is not None:
-        counts["keyframes_sole_yaw_rigid"] = 0
-    for step in steps:
-        if len(step) == 2:
-            m, angular_accel = step
-            graph.add_imu(m.t_s, m.gyro_rad_s, m.specific_force_m_s2, angular_accel)
-            continue
-        m, feet, standing = step
-        if sole_yaw is not None:
-            now = any(start <= m.t_s <= end for start, end in spans)
-            if now != rigid:
-                rigid = now
-                graph.set_walking_foot_yaw_sigma(
-                    sole_yaw.params.rigid_walking_foot_yaw_sigma_rad if rigid
-                    else params.walking_foot_yaw_sigma_rad)
-            counts["keyframes_sole_yaw_rigid"] += rigid and not standing
+        for start, end in sole_yaw.rigid_spans():
+            first = np.searchsorted(times, start, "left")
+            rigid_at[first:np.searchsorted(times, end, "right")] = True
+        counts["keyframes_sole_yaw_rigid"] = int(rigid_at.sum())
+    rigid = False
+    imu_added = 0
+    for index, (imu_end, m, feet, standing) in enumerate(keyframes):
+        for i in range(imu_added, imu_end):
+            graph.add_imu(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i],
+                          angular_accel[i])
+        imu_added = imu_end
+        if sole_yaw is not None and rigid_at[index] != rigid:
+            rigid = bool(rigid_at[index])
+            graph.set_walking_foot_yaw_sigma(sole_yaw.params.walking_yaw_sigma_rad(
+                rigid, params.walking_foot_yaw_sigma_rad))
         if nav is None:
             new = graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
                               bias, feet)
@@ -209,6 +220,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                 foot_poses[key] = new.values.atPose3(key)
         batch.merge(new)
         foot_keys.append(active)
+    for i in range(imu_added, imu_seen):  # after the last keyframe, as the samples came
+        graph.add_imu(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i],
+                      angular_accel[i])
     if use_vision and log.vision is not None:
         vision = log.vision
         poses = transform(quat_wxyz_to_matrix(vision.quat_wxyz), vision.position_m)
@@ -228,8 +242,11 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
 
 
 def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: np.ndarray,
-                        params: SmootherParams) -> np.ndarray:
-    """The gyro bias the standing detector subtracts [rad/s], IMU frame.
+                        params: SmootherParams) -> tuple[np.ndarray, float]:
+    """The gyro bias the standing detector and the sole-yaw test subtract, and its σ.
+
+    Both in rad/s, IMU frame; the σ is the gyro noise density over the root of the time
+    averaged (the prior's σ when nothing was).
 
     The detector calls the robot still when the low-passed, bias-corrected gyro stays
     under ``standing_rate_threshold_rad_s`` (0.02 rad/s). Online it subtracts the
@@ -243,14 +260,19 @@ def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: 
     the online smoother found 886, and trusted fewer soles' rotation (ATE 0.99 cm against
     the online 0.54 cm).
     """
+    noise = config.noise_for(log)
     if params.gyro_bias_from_standing_s > 0:
-        return prior_gyro_bias
+        averaged_s = min(params.gyro_bias_from_standing_s, log.duration_s)
+        return prior_gyro_bias, noise.gyro_noise_density_rad_s_sqrt_hz / math.sqrt(averaged_s)
     window_s = config.rigid_body_ekf.gyro_bias_from_standing_s
     if window_s <= 0:
-        return np.zeros(3)
+        return np.zeros(3), params.initial_gyro_bias_sigma_rad_s
     detector = ContactDetector(log.metadata.foot_frames, config.contacts, log.metadata.mass_kg,
                                log.metadata.gravity_m_s2)
-    return standing_gyro_bias(log, window_s, detector)
+    bias, averaged_s = standing_gyro_bias_and_window(log, window_s, detector)
+    if averaged_s <= 0:
+        return bias, params.initial_gyro_bias_sigma_rad_s
+    return bias, noise.gyro_noise_density_rad_s_sqrt_hz / math.sqrt(averaged_s)
 
 
 def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: SmootherParams,

@@ -447,6 +447,16 @@ def standing_gyro_bias(log: SensorLog, window_s: float,
                        detector: ContactDetector | None = None) -> np.ndarray:
     """Mean gyro over the standing start of ``log`` [rad/s], IMU frame (IMU and feet only).
 
+    :func:`standing_gyro_bias_and_window` without the window.
+    """
+    return standing_gyro_bias_and_window(log, window_s, detector)[0]
+
+
+def standing_gyro_bias_and_window(log: SensorLog, window_s: float,
+                                  detector: ContactDetector | None = None
+                                  ) -> tuple[np.ndarray, float]:
+    """Mean gyro over the standing start of ``log`` [rad/s], IMU frame, and that start [s].
+
     The standing start is the first ``window_s`` seconds of the log. With a ``detector``
     it also ends :data:`STANDING_MARGIN_S` before the first time a foot that was in
     contact at the start breaks contact (its Schmitt trigger), so a log that starts to
@@ -462,7 +472,8 @@ def standing_gyro_bias(log: SensorLog, window_s: float,
             None to average the whole window.
 
     Returns:
-        The gyro bias estimate, (3,).
+        The gyro bias estimate, (3,), and the length of the start it averaged [s] (0 when
+        the bias is taken as zero).
     """
     t0 = float(log.imu.t_s[0])
     end = t0 + window_s
@@ -484,8 +495,8 @@ def standing_gyro_bias(log: SensorLog, window_s: float,
                     break
         if not any_down:
             _log.info("no foot in contact at the start: gyro bias taken as zero")
-            return np.zeros(3)
+            return np.zeros(3), 0.0
         if end - t0 < STANDING_MARGIN_S:
-            return np.zeros(3)
+            return np.zeros(3), 0.0
     window = log.imu.t_s <= end
-    return log.imu.gyro_rad_s[window].mean(axis=0)
+    return log.imu.gyro_rad_s[window].mean(axis=0), end - t0

@@ -43,7 +43,12 @@ from graph_estimation.measurements import (
 from graph_estimation.replay import initial_state
 from graph_estimation.rigid_body_ekf import DelayMode, RigidBodyEkf
 from graph_estimation.robot import Kinematics, RobotModel
-from graph_estimation.sole_yaw import SoleYawMonitor, monitor_for_log
+from graph_estimation.sole_yaw import (
+    SoleYawMonitor,
+    gyro_bias_sigma,
+    monitor_for_log,
+    sole_orientations,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -236,7 +241,7 @@ class EkfCascade(OnlineCascade):
         assert self.sole_yaw is not None
         before = self.sole_yaw.rigid
         rigid = self.sole_yaw.observe_keyframe(
-            t_s, {f: kin.base_T_frame(f) for f in contact.stance_feet}, not self._standing,
+            t_s, sole_orientations(kin, contact.stance_feet), not self._standing,
             self.ekf.gyro_bias_rad_s, self._gyro_bias_sigma)
         if rigid != before:
             self._count("sole_yaw_rigid_switches")
@@ -283,7 +288,7 @@ class EkfCascade(OnlineCascade):
                 self._kinematics_gated = 0
         base = self.ekf.base_estimate(sample.t_s)
         if self.sole_yaw is not None:  # σ_b for the next keyframe's sole-yaw test
-            self._gyro_bias_sigma = math.sqrt(float(np.max(np.diag(base.covariance)[12:15])))
+            self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
             else None
         return Estimate(base, com)

@@ -59,7 +59,12 @@ from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.smoother_graph import FootObservation, KeyframeGraph, SmootherParams
-from graph_estimation.sole_yaw import SoleYawMonitor, monitor_for_log
+from graph_estimation.sole_yaw import (
+    SoleYawMonitor,
+    gyro_bias_sigma,
+    monitor_for_log,
+    sole_orientations,
+)
 from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
@@ -68,7 +73,7 @@ CONFIG_SECTION = "fixed_lag_smoother"
 """The configuration section :class:`SmootherParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
-           "smoother_params", "sole_orientations", "trust_sole_yaw",
+           "smoother_params", "trust_sole_yaw",
            "CONFIG_SECTION"]
 
 
@@ -108,13 +113,6 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
     return feet
 
 
-def sole_orientations(kin: Kinematics, contact: ContactState,
-                      feet: Mapping[str, FootObservation]) -> dict[str, np.ndarray]:
-    """``b_T_s`` of every sole in contact (the anchoring feet's observations reused)."""
-    return {f: feet[f].base_T_sole if f in feet else kin.base_T_frame(f)
-            for f in contact.stance_feet}
-
-
 def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, kin: Kinematics,
                    contact: ContactState, feet: Mapping[str, FootObservation], walking: bool,
                    gyro_bias_rad_s: np.ndarray, gyro_bias_sigma_rad_s: float) -> bool:
@@ -136,11 +134,12 @@ def trust_sole_yaw(monitor: SoleYawMonitor, graph: KeyframeGraph, t_s: float, ki
         gyro_bias_sigma_rad_s: its σ [rad/s].
     """
     before = monitor.rigid
-    rigid = monitor.observe_keyframe(t_s, sole_orientations(kin, contact, feet), walking,
-                                     gyro_bias_rad_s, gyro_bias_sigma_rad_s)
+    soles = sole_orientations(kin, contact.stance_feet,
+                              {f: obs.base_T_sole for f, obs in feet.items()})
+    rigid = monitor.observe_keyframe(t_s, soles, walking, gyro_bias_rad_s, gyro_bias_sigma_rad_s)
     if rigid != before:
-        graph.set_walking_foot_yaw_sigma(monitor.params.rigid_walking_foot_yaw_sigma_rad if rigid
-                                         else graph.params.walking_foot_yaw_sigma_rad)
+        graph.set_walking_foot_yaw_sigma(monitor.params.walking_yaw_sigma_rad(
+            rigid, graph.params.walking_foot_yaw_sigma_rad))
         _log.info("t = %.2f s: walking soles %s in yaw (χ² %.1f, bound %.1f)", t_s,
                   "rigid" if rigid else "not rigid", monitor.statistic, monitor.threshold)
     return rigid
@@ -381,7 +380,7 @@ class SmootherCascade(OnlineCascade):
             self._started = True
         else:
             base = self.smoother.add_keyframe(sample.t_s, feet, walking=not standing)
-        self._gyro_bias_sigma = math.sqrt(float(np.max(np.diag(base.covariance)[12:15])))
+        self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)

@@ -7,8 +7,9 @@ over the stance. A sole that twists under the swing leg's yaw moment, or whose l
 says it does (compliance, sole deformation), is not one: then the base yaw is better left
 to the gyro (``SmootherParams.walking_foot_yaw_sigma_rad``, 0.5 rad by default). Which
 robot one has shows in its data, without ground truth. Per walking stance phase ``i`` of
-length ``T_i`` (a phase is measured from its first keyframe of walking, not standing) the
-yaw the sole turned by, against what the gyro's own error over ``T_i`` would be::
+length ``T_i`` (measured from touch-down, or from the last standing keyframe when the
+robot starts to walk) the yaw the sole turned by, against what the gyro's own error over
+``T_i`` would be::
 
     δ_i = [Log(R_s(t_start)ᵀ R_s(t_end))]_z            (sole frame; the sole is about level)
     δ_i ~ N(0, σ_ω² T_i + (σ_b T_i)²)       σ_ω: gyro noise density, σ_b: the bias's σ
@@ -20,7 +21,8 @@ goes: as soon as its ``|δ|`` so far exceeds ``max_turn_in_stance_rad`` (2°), t
 stop being trusted, at that keyframe. A push on the simulated walk turned a sole by 5.6°
 within one stance; found only at its end, that cost the proprioceptive EKF 14 -> 32 cm.
 (A statistical bound does not do here: within a stance the simulated soles' yaw goes out
-and back by up to 1.3° at heel-strike and toe-off, 9σ of the gyro, and ends within 0.6°.)
+and back by up to 1.3° at heel-strike and toe-off, measured in the online smoother on the
+30 s ``turn``, and ends within 0.6°, against the gyro's 0.1-0.15° over a stance.)
 The bias and its σ are the caller's estimate while the soles
 are not trusted; once they are, the estimate the soles now shape would hide their twist,
 so the test keeps the bias of the switch, its σ grown by the bias random walk.
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import gtsam
@@ -46,8 +48,10 @@ from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapp
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log import SensorLog
 from graph_estimation.metrics import chi2_quantile
+from graph_estimation.robot import Kinematics
 
-__all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "monitor_for_log"]
+__all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "gyro_bias_sigma",
+           "monitor_for_log", "sole_orientations"]
 
 CONFIG_SECTION = "sole_yaw"
 """The configuration section :class:`SoleYawParams` is read from."""
@@ -79,6 +83,10 @@ class SoleYawParams:
     min_phase_s: float = 0.2
     max_turn_in_stance_rad: float = math.radians(2.0)
     rigid_walking_foot_yaw_sigma_rad: float = 0.0
+
+    def walking_yaw_sigma_rad(self, rigid: bool, untrusted_rad: float) -> float:
+        """The walking soles' yaw σ: ours while rigid, the smoother's ``untrusted_rad`` not."""
+        return self.rigid_walking_foot_yaw_sigma_rad if rigid else untrusted_rad
 
     def __post_init__(self) -> None:
         """Validate (:class:`~graph_estimation.errors.InvalidParameter` names the field)."""
@@ -255,6 +263,26 @@ class SoleYawMonitor:
             if len(window) == m and sum(q for _, _, q in window) <= self.threshold:
                 spans.append((t_start, t_end))
         return spans
+
+
+def sole_orientations(kin: Kinematics, stance_feet: Iterable[str],
+                      known: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """``b_T_s`` of every sole in contact.
+
+    From ``known`` (say the kinematic factors' own poses), else from the kinematics (which
+    cache them per configuration).
+    """
+    known = known or {}
+    return {f: known[f] if f in known else kin.base_T_frame(f) for f in stance_feet}
+
+
+def gyro_bias_sigma(base_covariance: np.ndarray) -> float:
+    """``σ_b`` for the test from a 15x15 base covariance ([δθ, δp, δv, δb_a, δb_g]).
+
+    The largest σ of the gyro-bias block, not that about the vertical alone: the IMU's
+    axes need not be the sole's, and the larger σ only makes the test more lenient.
+    """
+    return math.sqrt(float(np.max(np.diag(base_covariance)[12:15])))
 
 
 def monitor_for_log(log: SensorLog, config: CascadeConfig | None,

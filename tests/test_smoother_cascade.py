@@ -130,7 +130,7 @@ def test_icub_walk_is_as_good_as_the_peers(icub_dir, icub) -> None:
     assert diagnostics.get("isam2_restarts", 0) == 0
     assert diagnostics["keyframes_standing"] > 300  # the first ~5 s
     # Its soles twist by 1-4° per stance: never trusted as a yaw reference while walking.
-    assert diagnostics.get("keyframes_sole_yaw_rigid", 0) == 0
+    assert diagnostics["keyframes_sole_yaw_rigid"] == 0  # the key: the test ran
 
 
 def test_icub_feet_fixed_base_barely_drifts(icub_dir, icub) -> None:

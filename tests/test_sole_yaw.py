@@ -24,9 +24,8 @@ def _walk(twist_rad_per_phase: float, seconds: float = 12.0, seed: int = 0,
     """A base turning at YAW_RATE on alternating 1 s stances (0.2 s double support).
 
     The gyro measures the rate plus white noise (zero bias); each sole's world yaw stays
-    fixed during its stance, or turns by ``twist_rad_per_phase`` over it (sign alternating
-    with the foot when negative twists are wanted: the left sole turns one way, the right
-    the same way here, so the twist does not cancel).
+    fixed during its stance, or turns by ``twist_rad_per_phase`` over it (both feet the
+    same way, so the twist does not cancel over a stride), from ``twist_from_s`` on.
     """
     rng = np.random.default_rng(seed)
     monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
