@@ -23,9 +23,12 @@ within one stance; found only at its end, that cost the proprioceptive EKF 14 ->
 (A statistical bound does not do here: within a stance the simulated soles' yaw goes out
 and back by up to 1.3° at heel-strike and toe-off, measured in the online smoother on the
 30 s ``turn``, and ends within 0.6°, against the gyro's 0.1-0.15° over a stance.)
-The bias and its σ are the caller's estimate while the soles
-are not trusted; once they are, the estimate the soles now shape would hide their twist,
-so the test keeps the bias of the switch, its σ grown by the bias random walk.
+
+The decision is one for both feet: it is about the kind of soles the robot has (a phase
+of either foot failing ends it), not about one stance. The bias and its σ are the
+caller's estimate while the soles are not trusted; once they are, the estimate the soles
+now shape would hide their twist, so the test keeps the bias of the switch, its σ grown
+by the bias random walk.
 
 Measured (gyro integrated with the standing-start bias): the simulated soles turn by
 ±0.2° per phase, alternating with the foot (30 s ``turn``, seed 0: left -0.18°, right
