@@ -107,7 +107,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     :mod:`~graph_estimation.sole_yaw`), then the graph, so that the walking soles' yaw is
     trusted in every stance phase the test finds rigid with the whole log seen
     (:meth:`~graph_estimation.sole_yaw.SoleYawMonitor.rigid_spans`), the first walking
-    phases included (simulated 30 s ``turn``: ATE 0.94 -> 0.59 cm, yaw 0.145 -> 0.085°).
+    phases included (simulated 30 s ``turn``: ATE 0.94 -> 0.59 cm, yaw 0.145 -> 0.084°).
 
     Args:
         log: the log.
