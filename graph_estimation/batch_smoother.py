@@ -147,7 +147,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     front_ends: list[KeyframeFrontEnd] = []
     detector = StandingDetector(config.rigid_body_ekf)
     detector_bias, bias_sigma = _detector_gyro_bias(log, config, gyro_bias, params)
-    sole_yaw = monitor_for_log(log, config, noise)
+    sole_yaw = monitor_for_log(log, config, noise, keep_history=True)
     # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test. The IMU
     # samples come in log order: ω̇ is kept by index, and each keyframe notes how many
     # samples came before it.

@@ -132,12 +132,14 @@ class SoleYawMonitor:
         threshold: its χ² bound.
         phases_seen: phases tested so far.
         mid_phase_rejections: trusted soles found turning before their phase ended.
-        tested: every tested phase's ``(t_start, t_end, δ² / var(δ))``.
+        tested: every tested phase's ``(t_start, t_end, δ² / var(δ))`` (with
+            ``keep_history``, else empty).
     """
 
     def __init__(self, params: SoleYawParams, base_R_imu: npt.ArrayLike,
                  gyro_noise_density_rad_s_sqrt_hz: float,
-                 gyro_bias_random_walk_rad_s2_sqrt_hz: float) -> None:
+                 gyro_bias_random_walk_rad_s2_sqrt_hz: float, keep_history: bool = False
+                 ) -> None:
         """Set up the test.
 
         Args:
@@ -146,6 +148,9 @@ class SoleYawMonitor:
             gyro_noise_density_rad_s_sqrt_hz: ``σ_ω`` [rad/s/√Hz].
             gyro_bias_random_walk_rad_s2_sqrt_hz: the bias random walk [rad/s²/√Hz] (the
                 held bias's σ grows by it).
+            keep_history: keep every tested phase in :attr:`tested` (offline, for
+                :meth:`rigid_spans`); online only the window is kept, so memory stays
+                bounded however long the run.
         """
         self.params = params
         self._base_R_imu = np.asarray(base_R_imu, dtype=float)
@@ -164,6 +169,7 @@ class SoleYawMonitor:
         self.phases_seen = 0
         self.mid_phase_rejections = 0
         self.tested: list[tuple[float, float, float]] = []  # (t_start, t_end, δ² / var(δ))
+        self._keep_history = keep_history
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
         """Accumulate one gyro sample [rad/s] (IMU frame) held over ``(t_prev, t_s]``."""
@@ -244,13 +250,16 @@ class SoleYawMonitor:
     def _record(self, phase: _Phase, bias_var: float) -> None:
         """Add a phase's ``δ² / var(δ)`` to the window."""
         self._window.append(self._normalised(phase, bias_var))
-        self.tested.append((phase.t_start_s, phase.t_last_s, self._window[-1]))
+        if self._keep_history:
+            self.tested.append((phase.t_start_s, phase.t_last_s, self._window[-1]))
         self.phases_seen += 1
         if len(self._window) == self._window.maxlen:
             self.statistic = float(sum(self._window))
 
     def rigid_spans(self) -> list[tuple[float, float]]:
         """The stance phases found rigid with the whole log seen (offline), as time spans.
+
+        Needs the monitor built with ``keep_history``.
 
         Phase ``i`` is judged on the ``M = phases`` tested phases around it,
         ``[i - ⌊M/2⌋, i - ⌊M/2⌋ + M)`` moved inside the list, so the first walking phases
@@ -288,8 +297,8 @@ def gyro_bias_sigma(base_covariance: np.ndarray) -> float:
     return math.sqrt(float(np.max(np.diag(base_covariance)[12:15])))
 
 
-def monitor_for_log(log: SensorLog, config: CascadeConfig | None,
-                    noise: NoiseParams) -> SoleYawMonitor | None:
+def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoiseParams,
+                    keep_history: bool = False) -> SoleYawMonitor | None:
     """The sole-yaw test for ``log`` (section ``[sole_yaw]``), or None when disabled."""
     sections = config.sections if config is not None else {}
     params = params_from_mapping(SoleYawParams, sections, CONFIG_SECTION)
@@ -297,4 +306,4 @@ def monitor_for_log(log: SensorLog, config: CascadeConfig | None,
         return None
     return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
                           noise.gyro_noise_density_rad_s_sqrt_hz,
-                          noise.gyro_bias_random_walk_rad_s2_sqrt_hz)
+                          noise.gyro_bias_random_walk_rad_s2_sqrt_hz, keep_history)

@@ -28,7 +28,7 @@ def _walk(twist_rad_per_phase: float, seconds: float = 12.0, seed: int = 0,
     same way, so the twist does not cancel over a stride), from ``twist_from_s`` on.
     """
     rng = np.random.default_rng(seed)
-    monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
+    monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5, keep_history=True)
     decisions = []
     n = int(seconds / IMU_DT_S)
     for i in range(1, n + 1):
