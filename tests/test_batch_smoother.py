@@ -190,8 +190,8 @@ def test_gauss_newton_marginals_from_its_last_tree_match_fresh_ones() -> None:
                                    rtol=LAST_TREE_SIGMA_RTOL)
 
 
-def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() -> None:
-    """``r(x) = x² - 2`` from ``x = 0.1``: the full step lands at 10, the damped one does not."""
+def _square_root_of_two(x0: float) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """One residual ``r(x) = x² - 2`` on ``X(0)``, from ``x0``."""
     def error(_, values, jacobians):
         x = values.atVector(X(0))
         if jacobians is not None:
@@ -201,7 +201,13 @@ def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() ->
     graph = gtsam.NonlinearFactorGraph()
     graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], error))
     values = gtsam.Values()
-    values.insert(X(0), np.array([0.1]))
+    values.insert(X(0), np.array([x0]))
+    return graph, values
+
+
+def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() -> None:
+    """``r(x) = x² - 2`` from ``x = 0.1``: the full step lands at 10, the damped one does not."""
+    graph, values = _square_root_of_two(0.1)
     x, errors, _ = gauss_newton(graph, values, gtsam.Ordering([X(0)]), 10, 1e-6)
     assert errors[-1] > errors[-2]
     assert float(graph.error(x)) == pytest.approx(errors[-2])
@@ -214,16 +220,7 @@ def test_gauss_newton_keeps_its_best_values_when_a_step_increases_the_error() ->
 
 def test_gauss_newton_hands_over_its_tree_only_when_it_converged() -> None:
     """``r(x) = x² - 2`` from ``x = 1``: converges in a few steps, not in one."""
-    def error(_, values, jacobians):
-        x = values.atVector(X(0))
-        if jacobians is not None:
-            jacobians[0] = np.array([[2.0 * x[0]]])
-        return np.array([x[0] ** 2 - 2.0])
-
-    graph = gtsam.NonlinearFactorGraph()
-    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X(0)], error))
-    values = gtsam.Values()
-    values.insert(X(0), np.array([1.0]))
+    graph, values = _square_root_of_two(1.0)
     ordering = gtsam.Ordering([X(0)])
     _, errors, tree = gauss_newton(graph, values, ordering, 30, 1e-6)
     assert tree is not None and len(errors) > 2
