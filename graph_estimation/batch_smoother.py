@@ -197,10 +197,11 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         counts["keyframes_sole_yaw_rigid"] = int(rigid_at.sum())
     rigid = False
     imu_added = 0
+    imu_times = imu.t_s.tolist()
+    base_force: np.ndarray | None = None
     for index, (imu_end, m, feet, standing) in enumerate(keyframes):
-        for i in range(imu_added, imu_end):
-            graph.add_imu(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i],
-                          angular_accel[i])
+        assert nav is None or nav.bias is bias, "the batch holds its start bias"
+        _add_imu_samples(graph, log, angular_accel, base_force, imu_times, imu_added, imu_end)
         imu_added = imu_end
         if sole_yaw is not None and rigid_at[index] != rigid:
             rigid = bool(rigid_at[index])
@@ -211,6 +212,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                               bias, feet)
             nav = NavEstimate(gtsam.Pose3(initial.world_T_base),
                               np.asarray(initial.velocity_world_m_s, dtype=float), bias)
+            # The graph holds the start's bias from now on (add_keyframe carries it on), so
+            # the lever-arm correction of every later sample is computed here at once.
+            base_force = graph.base_specific_force(imu.gyro_rad_s, imu.specific_force_m_s2,
+                                                   angular_accel)
         else:
             new, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
                                           foot_poses=foot_poses, walking=not standing)
@@ -220,9 +225,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                 foot_poses[key] = new.values.atPose3(key)
         batch.merge(new)
         foot_keys.append(active)
-    for i in range(imu_added, imu_seen):  # after the last keyframe, as the samples came
-        graph.add_imu(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i],
-                      angular_accel[i])
+    # After the last keyframe, as the samples came.
+    _add_imu_samples(graph, log, angular_accel, base_force, imu_times, imu_added, imu_seen)
     if use_vision and log.vision is not None:
         vision = log.vision
         poses = transform(quat_wxyz_to_matrix(vision.quat_wxyz), vision.position_m)
@@ -239,6 +243,25 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     counts["stances_reanchored"] = graph.stances_reanchored
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
                   sample_kinematics, counts, front_ends)
+
+
+def _add_imu_samples(graph: KeyframeGraph, log: SensorLog, angular_accel: np.ndarray,
+                     base_force: np.ndarray | None, times_s: Sequence[float], start: int,
+                     end: int) -> None:
+    """Feed the log's IMU samples ``start .. end - 1`` to ``graph``, in order.
+
+    With ``base_force`` (:meth:`KeyframeGraph.base_specific_force` of the whole log, once
+    the graph holds its bias) the rows go in at once, else one by one (before the start,
+    when the graph holds no bias yet). The same numbers either way; at once spares 20000
+    Python calls on the 20 s log at 1 kHz IMU.
+    """
+    imu = log.imu
+    if base_force is not None:
+        graph.add_base_imu(times_s[start:end], imu.gyro_rad_s[start:end], base_force[start:end])
+        return
+    for i in range(start, end):
+        graph.add_imu(times_s[i], imu.gyro_rad_s[i], imu.specific_force_m_s2[i],
+                      angular_accel[i])
 
 
 def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: np.ndarray,

@@ -42,6 +42,7 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import gtsam
 import numpy as np
@@ -67,6 +68,8 @@ and the stance foot's current value together."""
 INIT_VELOCITY_TIME_CONSTANT_S = 0.1
 """Time constant of the batch smoother's initial velocity, IMU pulled to the legs [s]."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
+
+_Component = TypeVar("_Component", float, np.ndarray)
 
 
 def _fail(name: str, value: object, expected: str) -> InvalidParameter:
@@ -314,6 +317,28 @@ def _mahalanobis2_3(r: np.ndarray, covariance: np.ndarray, floor: float) -> floa
             + 2.0 * (bb * x * y + cc * x * z + ee * y * z)) / det
 
 
+def _lever_arm_acceleration(omega: Sequence[_Component], omega_dot: Sequence[_Component] | None,
+                            lever: Sequence[float]) -> tuple[_Component, _Component, _Component]:
+    """``ω × (ω × r) + ω̇ × r``, the IMU's acceleration relative to the base origin.
+
+    All in the IMU frame (``ω = ω_m - b̂_g``, ``r = b_R_sᵀ base_p_imu``), by
+    ``ω × (ω × r) = ω (ω·r) - r |ω|²``; ``ω̇`` None counts as zero. The components are
+    Python floats (one sample, :meth:`KeyframeGraph.add_imu`) or numpy columns (many,
+    :meth:`KeyframeGraph.base_specific_force`): one arithmetic, the same rounding.
+    """
+    wx, wy, wz = omega
+    rx, ry, rz = lever
+    w_r = wx * rx + wy * ry + wz * rz
+    w_w = wx * wx + wy * wy + wz * wz
+    ax, ay, az = wx * w_r - rx * w_w, wy * w_r - ry * w_w, wz * w_r - rz * w_w
+    if omega_dot is not None:
+        dx, dy, dz = omega_dot
+        ax = ax + (dy * rz - dz * ry)
+        ay = ay + (dz * rx - dx * rz)
+        az = az + (dx * ry - dy * rx)
+    return ax, ay, az
+
+
 @dataclass(frozen=True, slots=True)
 class FootObservation:
     """One stance foot's kinematic measurement at a keyframe.
@@ -490,12 +515,8 @@ class KeyframeGraph:
         (GTSAM's own ``body_P_sensor`` removes only the centripetal term.) ``ω̇`` is the
         low-pass derivative of the gyro (stage 2's differentiator), or zero when not given.
         Samples before :meth:`start` only set the held value. It is evaluated in the IMU
-        frame, with ``ω_s = ω_m - b̂_g``, ``r_s = b_R_sᵀ r`` and ``b_R_sᵀ [r]× b_R_s = [r_s]×``::
-
-            f_base = f_imu - (ω_s (ω_s·r_s) - r_s |ω_s|² + ω̇_s × r_s)
-
-        on Python floats (this runs at the IMU rate; 3-vector numpy products cost more
-        than the arithmetic).
+        frame (:func:`_lever_arm_acceleration`), on Python floats (this runs at the IMU
+        rate; 3-vector numpy products cost more than the arithmetic).
 
         Args:
             t_s: sample time [s].
@@ -503,26 +524,62 @@ class KeyframeGraph:
             specific_force_m_s2: specific force, IMU frame [m/s²].
             angular_accel_imu_rad_s2: ω̇ in the IMU frame [rad/s²], or None.
         """
-        if self._last_imu is not None and self._t_integrated is not None:
-            dt = t_s - self._t_integrated
-            if dt > 0:
-                self._pim.integrateMeasurement(self._last_imu[1], self._last_imu[0], dt)
-                self._t_integrated = t_s
         gyro = np.asarray(gyro_rad_s, dtype=float)
         mx, my, mz = gyro.tolist()
         bx, by, bz = self._gyro_bias
-        wx, wy, wz = mx - bx, my - by, mz - bz
-        rx, ry, rz = self._lever_imu
-        w_r = wx * rx + wy * ry + wz * rz
-        w_w = wx * wx + wy * wy + wz * wz
-        ax, ay, az = wx * w_r - rx * w_w, wy * w_r - ry * w_w, wz * w_r - rz * w_w
-        if angular_accel_imu_rad_s2 is not None:
-            dx, dy, dz = np.asarray(angular_accel_imu_rad_s2, dtype=float).tolist()
-            ax += dy * rz - dz * ry
-            ay += dz * rx - dx * rz
-            az += dx * ry - dy * rx
+        dw = (None if angular_accel_imu_rad_s2 is None
+              else np.asarray(angular_accel_imu_rad_s2, dtype=float).tolist())
+        ax, ay, az = _lever_arm_acceleration((mx - bx, my - by, mz - bz), dw, self._lever_imu)
         fx, fy, fz = np.asarray(specific_force_m_s2, dtype=float).tolist()
-        self._last_imu = (gyro, np.array([fx - ax, fy - ay, fz - az]))
+        self.add_base_imu((t_s,), (gyro,), (np.array([fx - ax, fy - ay, fz - az]),))
+
+    def base_specific_force(self, gyro_rad_s: np.ndarray, specific_force_m_s2: np.ndarray,
+                            angular_accel_imu_rad_s2: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`add_imu`'s specific force at the base origin for many samples at once.
+
+        With the gyro bias the graph holds now (the one :meth:`start` and
+        :meth:`add_keyframe` set); the same arithmetic as :meth:`add_imu`, on columns.
+
+        Args:
+            gyro_rad_s: angular rates, IMU frame [rad/s], (n, 3).
+            specific_force_m_s2: specific forces, IMU frame [m/s²], (n, 3).
+            angular_accel_imu_rad_s2: ω̇ in the IMU frame [rad/s²], (n, 3), or None.
+
+        Returns:
+            ``f_base`` in the IMU frame [m/s²], (n, 3), for :meth:`add_base_imu`.
+        """
+        gyro = np.asarray(gyro_rad_s, dtype=float)
+        force = np.asarray(specific_force_m_s2, dtype=float)
+        bx, by, bz = self._gyro_bias
+        dw = (None if angular_accel_imu_rad_s2 is None
+              else tuple(np.asarray(angular_accel_imu_rad_s2, dtype=float).T))
+        ax, ay, az = _lever_arm_acceleration(
+            (gyro[:, 0] - bx, gyro[:, 1] - by, gyro[:, 2] - bz), dw, self._lever_imu)
+        return np.column_stack([force[:, 0] - ax, force[:, 1] - ay, force[:, 2] - az])
+
+    def add_base_imu(self, t_s: Sequence[float], gyro_rad_s: np.ndarray | Sequence[np.ndarray],
+                     base_force_m_s2: np.ndarray | Sequence[np.ndarray]) -> None:
+        """:meth:`add_imu` for samples whose force is at the base origin already, in order.
+
+        Each sample integrates the one held before it up to its time, then is held.
+
+        Args:
+            t_s: sample times [s], (n,).
+            gyro_rad_s: angular rates, IMU frame [rad/s], n rows of 3.
+            base_force_m_s2: their :meth:`base_specific_force` [m/s²], n rows of 3, with
+                the gyro bias the graph holds (a change of it between keyframes is not
+                seen here).
+        """
+        pim = self._pim
+        held, t_integrated = self._last_imu, self._t_integrated
+        for t, gyro, force in zip(t_s, gyro_rad_s, base_force_m_s2, strict=True):
+            if held is not None and t_integrated is not None:
+                dt = t - t_integrated
+                if dt > 0:
+                    pim.integrateMeasurement(held[1], held[0], dt)
+                    t_integrated = t
+            held = (gyro, force)
+        self._last_imu, self._t_integrated = held, t_integrated
 
     def set_walking_foot_yaw_sigma(self, sigma_rad: float) -> None:
         """Use ``sigma_rad`` for the walking soles' yaw from the next keyframe on [rad].
