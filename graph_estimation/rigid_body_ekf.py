@@ -249,9 +249,13 @@ class UpdateResult:
     accepted: bool
 
 
-@dataclass
+@dataclass(slots=True)
 class _Segment:
-    """Filter history between two events (replay buffer; module docstring)."""
+    """Filter history between two events (replay buffer; module docstring).
+
+    Slotted: one is made and dropped per event (every keyframe), so its construction and
+    attribute access are on the filter's hot path.
+    """
 
     start_state: RigidBodyState
     start_P: np.ndarray
@@ -639,8 +643,8 @@ class RigidBodyEkf:
                 q_before = segment.q  # formed with the segment's Φ so far
                 assert q_before is not None
                 segment.phi = phi.dot(segment.phi)
-                segment.q = (phi.dot(q_before).dot(phi.T)
-                             + 0.5 * (phi.dot(Qd).dot(phi.T) + Qd))
+                # Φ q Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (q + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
+                segment.q = phi.dot(q_before + half_qd).dot(phi.T) + half_qd
         self._pending_s = 0.0
         self._pending_omega = _ZERO3
 
@@ -655,10 +659,12 @@ class RigidBodyEkf:
         segment.transfer = self._transfer(segment.phi)
         self._event_gain = None
         # Snapshots share arrays: the filter rebinds state arrays and P, never writes in them.
-        self._segments.append(_Segment(self.x.snapshot(), self.P))
-        horizon = self.x.t_s - self.params.vision_delay_buffer_s
-        while len(self._segments) > 2 and self._segments[1].start_state.t_s < horizon:
-            self._segments.popleft()
+        x = self.x
+        segments = self._segments
+        segments.append(_Segment(x.snapshot(), self.P))
+        horizon = x.t_s - self.params.vision_delay_buffer_s
+        while len(segments) > 2 and segments[1].start_state.t_s < horizon:
+            segments.popleft()
 
     def _transfer(self, phi: np.ndarray | None) -> np.ndarray | None:
         """``L = F Φ`` of a segment closed by the event just applied (None for the identity).

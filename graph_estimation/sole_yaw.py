@@ -56,6 +56,8 @@ from graph_estimation.robot import Kinematics
 __all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "gyro_bias_sigma",
            "monitor_for_log", "sole_orientations"]
 
+_RODRIGUES = gtsam.Rot3.Rodrigues  # Exp of (wx, wy, wz) floats, without an array
+
 CONFIG_SECTION = "sole_yaw"
 """The configuration section :class:`SoleYawParams` is read from."""
 
@@ -105,22 +107,26 @@ class SoleYawParams:
 
 @dataclass
 class _Phase:
-    """A stance phase: ``R`` and ``b_R_s`` at its first and latest keyframes.
+    """A stance phase: ``R`` (a ``gtsam.Rot3``) and ``b_R_s`` at its first and latest keyframes.
 
-    ``R_s = R b_R_s`` is formed only when the phase ends (the arrays are never written in:
-    the monitor rebinds ``R``, the kinematics cache their poses read-only).
+    ``R_s = R b_R_s`` is formed only when read (the arrays are never written in: the
+    monitor rebinds ``R``, the kinematics cache their poses read-only).
     """
 
     t_start_s: float
-    start: tuple[np.ndarray, np.ndarray]
+    start: tuple[gtsam.Rot3, np.ndarray]
     t_last_s: float
-    last: tuple[np.ndarray, np.ndarray]
+    last: tuple[gtsam.Rot3, np.ndarray]
 
     def turned_rad(self) -> float:
-        """``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z``."""
-        start = self.start[0].dot(self.start[1][:3, :3])
-        last = self.last[0].dot(self.last[1][:3, :3])
-        return float(gtsam.Rot3.Logmap(gtsam.Rot3(start.T.dot(last)))[2])
+        """``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z``.
+
+        Formed as ``R_s(t_start)ᵀ R_s(t_end) = b_R_s(t_start)ᵀ (R(t_start)ᵀ R(t_end))
+        b_R_s(t_end)``.
+        """
+        between = self.start[0].between(self.last[0]).matrix()
+        relative = self.start[1][:3, :3].T.dot(between).dot(self.last[1][:3, :3])
+        return float(gtsam.Rot3.Logmap(gtsam.Rot3(relative))[2])
 
 
 class SoleYawMonitor:
@@ -153,11 +159,12 @@ class SoleYawMonitor:
                 bounded however long the run.
         """
         self.params = params
-        self._base_R_imu = np.asarray(base_R_imu, dtype=float)
+        self._base_R_imu_rows = tuple(tuple(row) for row in
+                                      np.asarray(base_R_imu, dtype=float).tolist())
         self._var_gyro = gyro_noise_density_rad_s_sqrt_hz ** 2
         self._var_bias_walk = gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
         self.threshold = chi2_quantile(params.probability, params.phases)
-        self._rotation = np.eye(3)  # R(t), from the gyro, about an arbitrary start
+        self._rotation = gtsam.Rot3()  # R(t), from the gyro, about an arbitrary start
         self._sum = [0.0, 0.0, 0.0]  # Σ ω Δt since the last keyframe (IMU frame), floats
         self._t_last_imu_s: float | None = None
         self._t_keyframe_s: float | None = None
@@ -206,8 +213,12 @@ class SoleYawMonitor:
         if self._t_keyframe_s is not None:
             period = t_s - self._t_keyframe_s
             (sx, sy, sz), (bx, by, bz) = self._sum, bias.tolist()
-            phi = self._base_R_imu.dot((sx - bx * period, sy - by * period, sz - bz * period))
-            self._rotation = self._rotation.dot(gtsam.Rot3.Expmap(phi).matrix())
+            ix, iy, iz = sx - bx * period, sy - by * period, sz - bz * period
+            # b_R_i (Σ ω Δt - b̂ T) on floats, then R ← R Exp(φ) (Rodrigues of floats)
+            r0, r1, r2 = self._base_R_imu_rows
+            self._rotation = self._rotation.compose(_RODRIGUES(
+                r0[0] * ix + r0[1] * iy + r0[2] * iz, r1[0] * ix + r1[1] * iy + r1[2] * iz,
+                r2[0] * ix + r2[1] * iy + r2[2] * iz))
         self._sum = [0.0, 0.0, 0.0]
         self._t_keyframe_s = t_s
         for foot, base_R_sole in base_R_soles.items():
@@ -294,7 +305,8 @@ def gyro_bias_sigma(base_covariance: np.ndarray) -> float:
     The largest σ of the gyro-bias block, not that about the vertical alone: the IMU's
     axes need not be the sole's, and the larger σ only makes the test more lenient.
     """
-    return math.sqrt(float(np.max(np.diag(base_covariance)[12:15])))
+    c = base_covariance
+    return math.sqrt(float(max(c[12, 12], c[13, 13], c[14, 14])))
 
 
 def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoiseParams,
