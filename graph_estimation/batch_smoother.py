@@ -374,6 +374,13 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     (3 iterations; the last step moved no pose by more than 39 µm), their 1-σ differ from
     those at ``x_n`` by at most 1.2e-5 (relative).
 
+    The third linearisation there is not spared by a stopping rule on the step already
+    taken: the second step still moved variables by up to 0.27 σ (0.57 mm) and its
+    predicted decrease ``½‖d₁‖²`` was 429 (tol · e = 0.2); only the third, at 0.01 σ
+    (0.007 predicted), certifies the values, and its tree serves the marginals. Every
+    elimination reuses the first linearisation's variable index (which factors hold which
+    variable: the structure does not change), 2 of the 44 ms of each.
+
     Args:
         graph: the factor graph.
         values: the initial values ``x_0``.
@@ -394,8 +401,12 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     errors = [float(graph.error(x))]
     tree = None
     converged = False
+    index = None  # which factors hold which variable: the same at every linearisation point
     for _ in range(max_iterations):
-        tree = graph.linearize(x).eliminateMultifrontal(ordering)
+        linear = graph.linearize(x)
+        if index is None:
+            index = gtsam.VariableIndex(linear)
+        tree = linear.eliminateMultifrontal(ordering, variableIndex=index)
         step = x.retract(tree.optimize())
         errors.append(float(graph.error(step)))
         if errors[-1] > errors[-2]:
@@ -440,11 +451,11 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     The graph is linearised at ``values`` and eliminated in ``order`` into a Bayes tree
     of cliques ``p(x_F | x_S)`` with ``R x_F + S x_S = d`` (unit noise). Walking the
-    cliques from the root down (selected inversion), with ``G = R⁻¹ S``::
+    cliques from the root down (selected inversion), with ``K = -R⁻¹ S``::
 
-        Σ_FS = -G Σ_SS,     Σ_FF = R⁻¹ R⁻ᵀ + G Σ_SS Gᵀ,     Σ_F,A = -G Σ_S,A
+        Σ_FS = K Σ_SS,     Σ_FF = R⁻¹ R⁻ᵀ + K Σ_SS Kᵀ,     Σ_F,A = K Σ_S,A
 
-    for every variable A still held (x_F deviates from its mean by ``-G δx_S`` plus a
+    for every variable A still held (x_F deviates from its mean by ``K δx_S`` plus a
     noise independent of all variables eliminated after it). Only the variables that a
     clique eliminated earlier still conditions on are held, a few keyframes' worth, so
     the cost is linear in the log's length. Exact: the same numbers as
@@ -493,12 +504,32 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             last_use.setdefault(key, i)
     conditional_covs, gains = _conditional_covariances_and_gains(
         [c[2] for c in cliques], [c[3] for c in cliques])
+    # Planned before the walk: at each clique, the groups it holds (as a block of its own
+    # or, failing that, to gather from the held covariance) and the keys whose slots it
+    # frees after (a separator key at its last use, a frontal no clique conditions on).
     wanted = {group[0]: g for g, group in enumerate(groups)}
+    picks: list[list[tuple[int, int, int]]] = []
+    releases: list[list[int]] = []
+    for i, (frontals, separator, _, _) in enumerate(cliques):
+        pick = []
+        for n, key in enumerate(frontals):
+            g = wanted.get(key)
+            if g is None:
+                continue
+            if tuple(frontals[n:n + len(groups[g])]) == tuple(groups[g]):
+                pick.append((g, sum(dims[k] for k in frontals[:n]),
+                             sum(dims[k] for k in groups[g])))
+            else:
+                pick.append((g, -1, 0))
+        picks.append(pick)
+        releases.append([key for key in (*separator, *frontals)
+                         if last_use.get(key, -1) == i or key not in last_use])
     out: list[np.ndarray | None] = [None] * len(groups)
     # The held covariance, one 6-wide slot per variable.
     slot = max(dims.values())
     slots = 16
     cov = np.zeros((slots * slot, slots * slot))
+    slot_index = [np.arange(n * slot, (n + 1) * slot) for n in range(slots)]
     free = list(range(slots - 1, -1, -1))
     where: dict[int, np.ndarray] = {}
     for i in range(len(cliques) - 1, -1, -1):
@@ -508,41 +539,36 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             if not free:
                 cov = np.pad(cov, ((0, slots * slot), (0, slots * slot)))
                 free = list(range(2 * slots - 1, slots - 1, -1))
+                slot_index += [np.arange(n * slot, (n + 1) * slot)
+                               for n in range(slots, 2 * slots)]
                 slots *= 2
-            start = free.pop() * slot
-            parts.append(np.arange(start, start + dims[key]))
+            parts.append(slot_index[free.pop()][:dims[key]])
         f = np.concatenate(parts)
         block = conditional_covs[i]
         if separator:
             sep = np.concatenate([where[key] for key in separator])
             gain = gains[i]
-            cross = -(gain @ cov[sep])
+            cross = gain @ cov[sep]
             cov[f] = cross
             cov[:, f] = cross.T
-            block -= cross[:, sep] @ gain.T
+            block += cross[:, sep] @ gain.T
         cov[f[:, None], f] = block
         where.update(zip(frontals, parts, strict=True))
-        for n, key in enumerate(frontals):
-            g = wanted.get(key)
-            if g is None:
-                continue
-            if tuple(frontals[n:n + len(groups[g])]) == tuple(groups[g]):
-                first = sum(dims[k] for k in frontals[:n])
-                size = sum(dims[k] for k in groups[g])
+        for g, first, size in picks[i]:
+            if first >= 0:
                 out[g] = block[first:first + size, first:first + size].copy()
             else:
                 index = np.concatenate([where[k] for k in groups[g]])
                 out[g] = cov[index[:, None], index]
-        for key in (*separator, *frontals):
-            if last_use.get(key, -1) == i or (key not in last_use and key in where):
-                free.append(int(where.pop(key)[0]) // slot)
+        for key in releases[i]:
+            free.append(int(where.pop(key)[0]) // slot)
     assert all(c is not None for c in out), "every group's first key is eliminated"
     return out  # type: ignore[return-value]
 
 
 def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np.ndarray]
                                        ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """``R⁻¹ R⁻ᵀ`` and ``G = R⁻¹ S`` of every clique (:func:`joint_marginals`).
+    """``R⁻¹ R⁻ᵀ`` and ``K = -R⁻¹ S`` of every clique (:func:`joint_marginals`).
 
     They do not depend on the walk, so they are computed up front, one stacked numpy call
     per clique shape: one 15x15 inverse costs numpy 12 us, a stack of 2000 of them 5.7 us
@@ -556,7 +582,7 @@ def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np
     for index in by_shape.values():
         r_inv = np.linalg.inv(np.stack([rs[i] for i in index]))
         cov = r_inv @ r_inv.transpose(0, 2, 1)
-        gain = r_inv @ np.stack([ss[i] for i in index])
+        gain = -(r_inv @ np.stack([ss[i] for i in index]))
         for n, i in enumerate(index):
             covs[i] = cov[n]
             gains[i] = gain[n]
@@ -602,19 +628,19 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
             f"batch smoother on '{log.metadata.name}': the marginals failed ({first}; "
             f"{info['iterations']} optimiser iterations, final error "
             f"{info['final_error']:.4g})") from None
+    poses = [result.atPose3(X(k)).matrix() for k in range(len(built.times_s))]
+    covariances = state_covariance_from_gtsam(np.array([pose[:3, :3] for pose in poses]),
+                                              np.array(joints))
     keyframe_bases = []
     for k, t in enumerate(built.times_s):
-        pose = result.atPose3(X(k))
         bias = result.atConstantBias(B(k))
-        joint = joints[k]
         feet = {frame: result.atPose3(key).matrix()
                 for frame, key in built.foot_keys[k].items()}
         keyframe_bases.append(BaseEstimate(
-            t_s=t, world_T_base=pose.matrix(), velocity_world_m_s=result.atVector(V(k)),
+            t_s=t, world_T_base=poses[k], velocity_world_m_s=result.atVector(V(k)),
             accel_bias_m_s2=np.asarray(bias.accelerometer()),
             gyro_bias_rad_s=np.asarray(bias.gyroscope()),
-            covariance=state_covariance_from_gtsam(pose.rotation().matrix(), joint),
-            world_T_feet=feet))
+            covariance=covariances[k], world_T_feet=feet))
     # One estimate per encoder sample: a merged sample gets its keyframe's (as online).
     bases = [keyframe_bases[k] if keyframe_bases[k].t_s == t
              else dataclasses.replace(keyframe_bases[k], t_s=t)

@@ -76,6 +76,21 @@ def test_pose_covariance_round_trip_and_meaning() -> None:
     np.testing.assert_allclose(moved[:3, 3] - pose[:3, 3], pose[:3, :3] @ u[3:], atol=1e-11)
 
 
+def test_state_covariance_is_g_sigma_g_transpose_one_by_one_or_stacked() -> None:
+    """``G Σ Gᵀ`` with ``G = blockdiag(I, R, I₉)``, for one keyframe or a stack of them."""
+    rng = np.random.default_rng(RNG_SEED)
+    rotations = np.array([_random_pose(rng)[:3, :3] for _ in range(4)])
+    a = rng.normal(size=(4, 15, 15))
+    covariances = a @ a.transpose(0, 2, 1)
+    stacked = factors.state_covariance_from_gtsam(rotations, covariances)
+    for rotation, cov, got in zip(rotations, covariances, stacked, strict=True):
+        g = np.eye(15)
+        g[3:6, 3:6] = rotation
+        np.testing.assert_allclose(got, g @ cov @ g.T, atol=1e-12)
+        np.testing.assert_array_equal(factors.state_covariance_from_gtsam(rotation, cov), got)
+        np.testing.assert_array_equal(got, got.T)
+
+
 # ---- IMU -----------------------------------------------------------------------------------
 
 def _imu_params(base_T_imu: np.ndarray) -> gtsam.PreintegrationCombinedParams:
