@@ -37,7 +37,7 @@ from graph_estimation.contacts import (
     standing_gyro_bias,
     standing_gyro_bias_and_window,
 )
-from graph_estimation.errors import GraphEstimationError
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
@@ -451,14 +451,18 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     The graph is linearised at ``values`` and eliminated in ``order`` into a Bayes tree
     of cliques ``p(x_F | x_S)`` with ``R x_F + S x_S = d`` (unit noise). Walking the
-    cliques from the root down (selected inversion), with ``K = -R⁻¹ S``::
+    cliques from the root down (selected inversion), with ``K = -R⁻¹ S``, each clique's
+    joint over ``(x_F, x_S)`` is::
 
-        Σ_FS = K Σ_SS,     Σ_FF = R⁻¹ R⁻ᵀ + K Σ_SS Kᵀ,     Σ_F,A = K Σ_S,A
+        Σ_SS (from the parent's joint),   Σ_FS = K Σ_SS,   Σ_FF = R⁻¹ R⁻ᵀ + K Σ_SS Kᵀ
 
-    for every variable A still held (x_F deviates from its mean by ``K δx_S`` plus a
-    noise independent of all variables eliminated after it). Only the variables that a
-    clique eliminated earlier still conditions on are held, a few keyframes' worth, so
-    the cost is linear in the log's length. Exact: the same numbers as
+    (x_F deviates from its mean by ``K δx_S`` plus a noise independent of x_S). The
+    separator lies within the parent clique's frontals and separator (the running
+    intersection property of a Bayes tree; the parent eliminates the separator's first
+    key), so a clique's joint is kept only until its children have read theirs, and the
+    cost is linear in the log's length (on the 20 s log at 1 kHz IMU 0.072 s; 0.094 s when
+    one covariance of every variable still conditioned on was held instead, with its
+    rows and columns scattered). Exact: the same numbers as
     ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
     which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
     largest cost before).
@@ -467,7 +471,8 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         graph: the factor graph.
         values: the linearisation point (the optimum).
         order: the elimination order (:func:`elimination_order`); a group's first key
-            must be eliminated first among its keys and the others with it or after.
+            must be eliminated first among its keys, the others in the same clique or in
+            its separator (true of ``X_k, V_k, B_k``, which the IMU factor ties).
         groups: the key groups, e.g. ``(X_k, V_k, B_k)`` per keyframe.
         bayes_tree: the graph already eliminated in ``order`` (:func:`gauss_newton`'s last
             tree), or None to linearise at ``values`` and eliminate here.
@@ -482,8 +487,7 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     tree = bayes_tree
     if tree is None:
         tree = graph.linearize(values).eliminateMultifrontal(gtsam.Ordering(list(order)))
-    zero = values.zeroVectors()
-    dims = {key: zero.at(key).size for key in order}
+    dims = values.dims()
     cliques = []
     seen: set[int] = set()
     for key in order:
@@ -498,72 +502,93 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             n += 1
         seen.update(keys[:n])
         cliques.append((keys[:n], keys[n:], r, conditional.S()))
-    last_use: dict[int, int] = {}
-    for i, (_, separator, _, _) in enumerate(cliques):
-        for key in separator:
-            last_use.setdefault(key, i)
     conditional_covs, gains = _conditional_covariances_and_gains(
         [c[2] for c in cliques], [c[3] for c in cliques])
-    # Planned before the walk: at each clique, the groups it holds (as a block of its own
-    # or, failing that, to gather from the held covariance) and the keys whose slots it
-    # frees after (a separator key at its last use, a frontal no clique conditions on).
-    wanted = {group[0]: g for g, group in enumerate(groups)}
-    picks: list[list[tuple[int, int, int]]] = []
-    releases: list[list[int]] = []
-    for i, (frontals, separator, _, _) in enumerate(cliques):
-        pick = []
-        for n, key in enumerate(frontals):
-            g = wanted.get(key)
-            if g is None:
-                continue
-            if tuple(frontals[n:n + len(groups[g])]) == tuple(groups[g]):
-                pick.append((g, sum(dims[k] for k in frontals[:n]),
-                             sum(dims[k] for k in groups[g])))
-            else:
-                pick.append((g, -1, 0))
-        picks.append(pick)
-        releases.append([key for key in (*separator, *frontals)
-                         if last_use.get(key, -1) == i or key not in last_use])
+    # Planned before the walk: each clique's parent (the clique that eliminates its first
+    # separator key), where its separator sits in the parent's joint, and where each
+    # wanted group sits in its own joint (over its frontals, then its separator).
+    home = {key: i for i, (frontals, _, _, _) in enumerate(cliques) for key in frontals}
+    offsets = []
+    for frontals, separator, _, _ in cliques:
+        at, n = {}, 0
+        for key in (*frontals, *separator):
+            at[key] = n
+            n += dims[key]
+        offsets.append(at)
+    parents = [home[separator[0]] if separator else -1 for _, separator, _, _ in cliques]
+    known: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
+    places = [_positions(offsets[parent], separator, dims, known) if parent >= 0 else None
+              for parent, (_, separator, _, _) in zip(parents, cliques, strict=True)]
+    picks: list[list[tuple[int, slice | np.ndarray]]] = [[] for _ in cliques]
+    for g, group in enumerate(groups):
+        i = home[group[0]]
+        if any(key not in offsets[i] for key in group):
+            raise InvalidParameter(
+                f"joint_marginals: group {g}'s keys {[k for k in group if k not in offsets[i]]} "
+                "are neither eliminated with its first key nor in that clique's separator")
+        picks[i].append((g, _positions(offsets[i], group, dims, known)))
+    children = [0] * len(cliques)
+    for parent in parents:
+        if parent >= 0:
+            children[parent] += 1
     out: list[np.ndarray | None] = [None] * len(groups)
-    # The held covariance, one 6-wide slot per variable.
-    slot = max(dims.values())
-    slots = 16
-    cov = np.zeros((slots * slot, slots * slot))
-    slot_index = [np.arange(n * slot, (n + 1) * slot) for n in range(slots)]
-    free = list(range(slots - 1, -1, -1))
-    where: dict[int, np.ndarray] = {}
-    for i in range(len(cliques) - 1, -1, -1):
-        frontals, separator, _, _ = cliques[i]
-        parts = []
-        for key in frontals:
-            if not free:
-                cov = np.pad(cov, ((0, slots * slot), (0, slots * slot)))
-                free = list(range(2 * slots - 1, slots - 1, -1))
-                slot_index += [np.arange(n * slot, (n + 1) * slot)
-                               for n in range(slots, 2 * slots)]
-                slots *= 2
-            parts.append(slot_index[free.pop()][:dims[key]])
-        f = np.concatenate(parts)
+    joints: dict[int, np.ndarray] = {}  # the joints a clique still to come conditions on
+    for i in range(len(cliques) - 1, -1, -1):  # parents before their children
         block = conditional_covs[i]
-        if separator:
-            sep = np.concatenate([where[key] for key in separator])
+        parent = parents[i]
+        if parent < 0:
+            joint = block
+        else:
+            place = places[i]
+            assert place is not None
+            separator_cov = _submatrix(joints[parent], place)
             gain = gains[i]
-            cross = gain @ cov[sep]
-            cov[f] = cross
-            cov[:, f] = cross.T
-            block += cross[:, sep] @ gain.T
-        cov[f[:, None], f] = block
-        where.update(zip(frontals, parts, strict=True))
-        for g, first, size in picks[i]:
-            if first >= 0:
-                out[g] = block[first:first + size, first:first + size].copy()
-            else:
-                index = np.concatenate([where[k] for k in groups[g]])
-                out[g] = cov[index[:, None], index]
-        for key in releases[i]:
-            free.append(int(where.pop(key)[0]) // slot)
+            cross = gain @ separator_cov
+            block += cross @ gain.T
+            f, n = block.shape[0], separator_cov.shape[0]
+            joint = np.empty((f + n, f + n))
+            joint[:f, :f] = block
+            joint[:f, f:] = cross
+            joint[f:, :f] = cross.T
+            joint[f:, f:] = separator_cov
+            children[parent] -= 1
+            if not children[parent]:
+                del joints[parent]
+        if children[i]:
+            joints[i] = joint
+        for g, index in picks[i]:
+            out[g] = _submatrix(joint, index).copy()
     assert all(c is not None for c in out), "every group's first key is eliminated"
     return out  # type: ignore[return-value]
+
+
+def _positions(offsets: Mapping[int, int], keys: Sequence[int], dims: Mapping[int, int],
+               known: dict[tuple[tuple[int, int], ...], np.ndarray]) -> slice | np.ndarray:
+    """Where ``keys`` sit in a clique's joint (``offsets``: each key's first row).
+
+    A slice when they are one run of rows, else the rows (one array per layout, shared
+    through ``known``: the chain's cliques repeat a few layouts).
+    """
+    runs: list[tuple[int, int]] = []
+    for key in keys:
+        start = offsets[key]
+        if runs and runs[-1][1] == start:
+            runs[-1] = (runs[-1][0], start + dims[key])
+        else:
+            runs.append((start, start + dims[key]))
+    if len(runs) == 1:
+        return slice(*runs[0])
+    layout = tuple(runs)
+    if layout not in known:
+        known[layout] = np.concatenate([np.arange(a, b) for a, b in runs])
+    return known[layout]
+
+
+def _submatrix(matrix: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
+    """``matrix[index, index]``: a view for a slice, a copy for rows."""
+    if isinstance(index, slice):
+        return matrix[index, index]
+    return matrix[index[:, None], index]
 
 
 def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np.ndarray]

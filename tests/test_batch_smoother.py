@@ -1,6 +1,7 @@
 """The offline smoother: whole-graph optimisation, agreement with the online mode, CoM RTS."""
 
 import math
+import re
 
 import gtsam
 import numpy as np
@@ -24,6 +25,7 @@ from graph_estimation.batch_smoother import (
 from graph_estimation.com_ekf import ComEkf, ComInputs
 from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
+from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import ComEstimate
 from graph_estimation.smoother_graph import (
     FactorBatch,
@@ -306,3 +308,20 @@ def test_joint_marginals_of_an_unanchored_graph_raise() -> None:
     graph, values = _unanchored_pair(gtsam.Pose3())
     with pytest.raises(RuntimeError, match="Indeterminate linear system"):
         joint_marginals(graph, values, [X(0), X(1)], [(X(0),)])
+
+
+def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across_it() -> None:
+    """Two unconnected poses: two root cliques, each its prior's covariance; no joint group."""
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for k, sigma in enumerate((0.1, 0.3)):
+        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(),
+                                         gtsam.noiseModel.Isotropic.Sigma(6, sigma)))
+        values.insert(X(k), gtsam.Pose3())
+    got = joint_marginals(graph, values, [X(0), X(1)], [(X(0),), (X(1),)])
+    for cov, sigma in zip(got, (0.1, 0.3), strict=True):
+        np.testing.assert_allclose(cov, sigma**2 * np.eye(6), rtol=1e-12)
+    with pytest.raises(InvalidParameter, match=re.escape(
+            f"joint_marginals: group 0's keys [{X(1)}] are neither eliminated with its first "
+            "key nor in that clique's separator")):
+        joint_marginals(graph, values, [X(0), X(1)], [(X(0), X(1))])
