@@ -460,9 +460,10 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     separator lies within the parent clique's frontals and separator (the running
     intersection property of a Bayes tree; the parent eliminates the separator's first
     key), so a clique's joint is kept only until its children have read theirs, and the
-    cost is linear in the log's length (on the 20 s log at 1 kHz IMU 0.072 s; 0.094 s when
-    one covariance of every variable still conditioned on was held instead, with its
-    rows and columns scattered). Exact: the same numbers as
+    cost is linear in the log's length (on the 20 s log at 1 kHz IMU: 72 ms, against 94 ms
+    when one covariance of every variable still conditioned on was held instead, with
+    its rows and columns scattered, both with numpy's inverse; 64 ms with the triangular
+    one). Exact: the same numbers as
     ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
     which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
     largest cost before).
@@ -595,9 +596,11 @@ def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np
                                        ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """``R⁻¹ R⁻ᵀ`` and ``K = -R⁻¹ S`` of every clique (:func:`joint_marginals`).
 
-    They do not depend on the walk, so they are computed up front, one stacked numpy call
-    per clique shape: one 15x15 inverse costs numpy 12 us, a stack of 2000 of them 5.7 us
-    each (measured; the walk on the 20 s log at 1 kHz IMU: 0.100 -> 0.090 s CPU).
+    They do not depend on the walk, so they are computed up front, stacked by clique
+    shape: one 15x15 inverse costs numpy 12 us, a stack of 2000 of them 5.7 us each
+    (measured; the walk on the 20 s log at 1 kHz IMU: 0.100 -> 0.090 s CPU), and the
+    triangular ``R`` inverted by back substitution (:func:`_upper_triangular_inverse`)
+    about 2.5 us each.
     """
     by_shape: dict[tuple[int, int], list[int]] = {}
     for i, (r, s) in enumerate(zip(rs, ss, strict=True)):
@@ -605,13 +608,33 @@ def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np
     covs: list[np.ndarray] = [np.empty(0)] * len(rs)
     gains: list[np.ndarray] = [np.empty(0)] * len(rs)
     for index in by_shape.values():
-        r_inv = np.linalg.inv(np.stack([rs[i] for i in index]))
+        r_inv = _upper_triangular_inverse(np.stack([rs[i] for i in index]))
         cov = r_inv @ r_inv.transpose(0, 2, 1)
         gain = -(r_inv @ np.stack([ss[i] for i in index]))
         for n, i in enumerate(index):
             covs[i] = cov[n]
             gains[i] = gain[n]
     return covs, gains
+
+
+def _upper_triangular_inverse(r: np.ndarray) -> np.ndarray:
+    """``U = R⁻¹`` of a stack (m, n, n) of upper-triangular ``R`` (a conditional's).
+
+    By back substitution, row i from the last up, each over the whole stack::
+
+        U_ii = 1 / R_ii,     U_ij = -(Σ_{k=i+1..j} R_ik U_kj) / R_ii   (j > i)
+
+    (``U`` is upper-triangular too, so the sum may run over every k > i).
+    """
+    n = r.shape[-1]
+    u = np.zeros_like(r)
+    diagonal = np.diagonal(r, axis1=-2, axis2=-1)
+    for i in range(n - 1, -1, -1):
+        u[:, i, i] = 1.0 / diagonal[:, i]
+        if i < n - 1:
+            u[:, i, i + 1:] = -np.einsum("mk,mkj->mj", r[:, i, i + 1:],
+                                         u[:, i + 1:, i + 1:]) / diagonal[:, i, None]
+    return u
 
 
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,

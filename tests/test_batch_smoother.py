@@ -17,6 +17,7 @@ from smoother_scenarios import (
 
 from factors.keys import B, V, X
 from graph_estimation.batch_smoother import (
+    _upper_triangular_inverse,
     elimination_order,
     gauss_newton,
     joint_marginals,
@@ -325,3 +326,10 @@ def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across
             f"joint_marginals: group 0's keys [{X(1)}] are neither eliminated with its first "
             "key nor in that clique's separator")):
         joint_marginals(graph, values, [X(0), X(1)], [(X(0), X(1))])
+
+
+def test_upper_triangular_inverse_of_a_stack_equals_numpys() -> None:
+    rng = np.random.default_rng(SEED)
+    r = np.triu(rng.normal(size=(50, 15, 15))) + np.diag(rng.uniform(0.5, 5.0, 15))
+    np.testing.assert_allclose(_upper_triangular_inverse(r), np.linalg.inv(r), rtol=1e-10,
+                               atol=1e-12)
