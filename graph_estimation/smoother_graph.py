@@ -531,7 +531,7 @@ class KeyframeGraph:
               else np.asarray(angular_accel_imu_rad_s2, dtype=float).tolist())
         ax, ay, az = _lever_arm_acceleration((mx - bx, my - by, mz - bz), dw, self._lever_imu)
         fx, fy, fz = np.asarray(specific_force_m_s2, dtype=float).tolist()
-        self.add_base_imu((t_s,), (gyro,), (np.array([fx - ax, fy - ay, fz - az]),))
+        self._hold(t_s, gyro, np.array([fx - ax, fy - ay, fz - az]))
 
     def base_specific_force(self, gyro_rad_s: np.ndarray, specific_force_m_s2: np.ndarray,
                             angular_accel_imu_rad_s2: np.ndarray | None = None) -> np.ndarray:
@@ -570,16 +570,19 @@ class KeyframeGraph:
                 the gyro bias the graph holds (a change of it between keyframes is not
                 seen here).
         """
-        pim = self._pim
-        held, t_integrated = self._last_imu, self._t_integrated
+        hold = self._hold
         for t, gyro, force in zip(t_s, gyro_rad_s, base_force_m_s2, strict=True):
-            if held is not None and t_integrated is not None:
-                dt = t - t_integrated
-                if dt > 0:
-                    pim.integrateMeasurement(held[1], held[0], dt)
-                    t_integrated = t
-            held = (gyro, force)
-        self._last_imu, self._t_integrated = held, t_integrated
+            hold(t, gyro, force)
+
+    def _hold(self, t_s: float, gyro_rad_s: np.ndarray, base_force_m_s2: np.ndarray) -> None:
+        """Integrate the held sample up to ``t_s`` (after :meth:`start`), then hold this one."""
+        held = self._last_imu
+        if held is not None and self._t_integrated is not None:
+            dt = t_s - self._t_integrated
+            if dt > 0:
+                self._pim.integrateMeasurement(held[1], held[0], dt)
+                self._t_integrated = t_s
+        self._last_imu = (gyro_rad_s, base_force_m_s2)
 
     def set_walking_foot_yaw_sigma(self, sigma_rad: float) -> None:
         """Use ``sigma_rad`` for the walking soles' yaw from the next keyframe on [rad].
