@@ -377,7 +377,12 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     The third linearisation there is not spared by a stopping rule on the step already
     taken: the second step still moved variables by up to 0.27 σ (0.57 mm) and its
     predicted decrease ``½‖d₁‖²`` was 429 (tol · e = 0.2); only the third, at 0.01 σ
-    (0.007 predicted), certifies the values, and its tree serves the marginals. Every
+    (0.007 predicted), certifies the values, and its tree serves the marginals. A gain-ratio
+    rule (stop once a step's decrease matched its prediction to within tol · e, 0.15 of
+    429 here) stops after the second step here (61 ms sooner) and on the simulated 30 s
+    ``straight`` and ``turn``, their ATE and yaw RMSE unchanged to 0.003 cm / 0.0005°, but
+    by margins as thin as 0.349 against 0.355 (``straight``) and with marginals one 0.27 σ
+    step old; it is not used. Every
     elimination reuses the first linearisation's variable index (which factors hold which
     variable: the structure does not change), 2 of the 44 ms of each.
 
