@@ -208,8 +208,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             graph.set_walking_foot_yaw_sigma(sole_yaw.params.walking_yaw_sigma_rad(
                 rigid, params.walking_foot_yaw_sigma_rad))
         if nav is None:
-            new = graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
-                              bias, feet)
+            batch.merge(graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
+                                    bias, feet))
             nav = NavEstimate(gtsam.Pose3(initial.world_T_base),
                               np.asarray(initial.velocity_world_m_s, dtype=float), bias)
             # The graph holds the start's bias from now on (add_keyframe carries it on), so
@@ -217,13 +217,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             base_force = graph.base_specific_force(imu.gyro_rad_s, imu.specific_force_m_s2,
                                                    angular_accel)
         else:
-            new, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
-                                          foot_poses=foot_poses, walking=not standing)
+            _, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
+                                        foot_poses=foot_poses, walking=not standing, into=batch)
         active = graph.active_foot_keys()
         for key in active.values():
-            if new.values.exists(key):
-                foot_poses[key] = new.values.atPose3(key)
-        batch.merge(new)
+            if key not in foot_poses:  # a new stance variable: its initial value
+                foot_poses[key] = batch.values.atPose3(key)
         foot_keys.append(active)
     # After the last keyframe, as the samples came.
     _add_imu_samples(graph, log, angular_accel, base_force, imu_times, imu_added, imu_seen)

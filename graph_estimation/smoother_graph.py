@@ -599,7 +599,8 @@ class KeyframeGraph:
     def add_keyframe(self, t_s: float, feet: Mapping[str, FootObservation],
                      previous: NavEstimate, kinematic_initialisation: bool = False,
                      foot_poses: Mapping[int, gtsam.Pose3] | None = None,
-                     walking: bool = False) -> tuple[FactorBatch, NavEstimate]:
+                     walking: bool = False, into: FactorBatch | None = None
+                     ) -> tuple[FactorBatch, NavEstimate]:
         """Close keyframe ``k + 1`` at ``t_s``: IMU factor, stance and kinematic factors.
 
         Args:
@@ -613,9 +614,12 @@ class KeyframeGraph:
                 for initial values; missing keys use the kinematic prediction.
             walking: the robot walks (not standing): the soles' rotation noise is widened
                 (:meth:`_add_feet`).
+            into: a batch to append to (the batch smoother's whole log: merging each
+                keyframe's own batch cost 8 us a keyframe), or None for a new one.
 
         Returns:
-            The new factors/values/timestamps and the predicted state of the new keyframe.
+            The batch with the new factors/values/timestamps (``into`` when given) and the
+            predicted state of the new keyframe.
         """
         assert self._t_integrated is not None, "start() first"
         if self._last_imu is not None and t_s > self._t_integrated:
@@ -623,7 +627,7 @@ class KeyframeGraph:
                                            t_s - self._t_integrated)
             self._t_integrated = t_s
         i, j = self.k, self.k + 1
-        batch = FactorBatch()
+        batch = FactorBatch() if into is None else into
         if self._pim.deltaTij() <= 0:
             raise InvalidParameter(f"keyframe at {t_s} s has no IMU data since the last one")
         batch.graph.add(factors.imu_factor(i, j, self._pim))
