@@ -515,8 +515,13 @@ class KeyframeGraph:
         (GTSAM's own ``body_P_sensor`` removes only the centripetal term.) ``ω̇`` is the
         low-pass derivative of the gyro (stage 2's differentiator), or zero when not given.
         Samples before :meth:`start` only set the held value. It is evaluated in the IMU
-        frame (:func:`_lever_arm_acceleration`), on Python floats (this runs at the IMU
-        rate; 3-vector numpy products cost more than the arithmetic).
+        frame, with ``ω_s = ω_m - b̂_g``, ``r_s = b_R_sᵀ r`` and ``b_R_sᵀ [r]× b_R_s = [r_s]×``
+        (:func:`_lever_arm_acceleration`)::
+
+            f_base = f_imu - (ω_s (ω_s·r_s) - r_s |ω_s|² + ω̇_s × r_s)
+
+        on Python floats (this runs at the IMU rate; 3-vector numpy products cost more
+        than the arithmetic).
 
         Args:
             t_s: sample time [s].
