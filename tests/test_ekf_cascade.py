@@ -159,4 +159,6 @@ def test_silent_foot_sensor_starts_a_new_stance(straight_log, onset_s):
         errors[name] = np.linalg.norm(traj.base_position_m - true_p, axis=1)
     _log.info("silent foot at %.1f s: max error %.2f cm (clean %.2f cm)", onset_s,
               100 * errors["faulty"].max(), 100 * errors["clean"].max())
-    assert errors["faulty"].max() < errors["clean"].max() + 0.03
+    # Measured: the outage costs 2.0-3.4 cm over the clean run's 2.0 cm (IMU-only stances
+    # while the dead foot is down); resuming the old stance costs the 26 cm walked.
+    assert errors["faulty"].max() < errors["clean"].max() + 0.05

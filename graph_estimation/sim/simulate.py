@@ -4,7 +4,13 @@ The loop steps the physics at 1 kHz with ``mj_step1`` / ``mj_step2``: after ``mj
 the kinematics, the gyro and the CoM sensors describe the state at ``t_k``; the controller
 reads them and sets the servo references; ``mj_step2`` solves the contacts at ``t_k``,
 computes the accelerometer and integrates to ``t_k+1``. Every recorded sample is thus a
-consistent snapshot at ``t_k``. The exact signals are recorded during the run and the
+consistent snapshot at ``t_k``, but for the IMU's: each of its samples is the mean of the
+snapshots over its sample period (the last ``1 kHz / imu_rate_hz``), as a MEMS IMU's
+decimation filter gives. Taking every other snapshot for a 500 Hz IMU instead aliased
+the contact chatter into the accelerometer: its error against the true motion was 3x the
+stated noise density in z at 0.1-0.5 s (a single support), and the smoother, trusting
+the stated density, was overconfident in z (pose NEES 9 against 6 on the 30 s
+``straight``; 3.8 on the same walk with a 1 kHz IMU). The exact signals are recorded during the run and the
 noise models of :mod:`graph_estimation.sim.sensors` are applied afterwards, each stream
 with its own generator spawned from the seed, so the same seed gives the same log.
 
@@ -267,6 +273,8 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
     last_index = pattern.t_s.size - 1
 
     imu_rows: list[np.ndarray] = []
+    imu_sum = np.zeros(6)
+    imu_count = 0
     enc_rows: list[np.ndarray] = []
     feet_rows: list[tuple[float, np.ndarray, np.ndarray]] = []
     truth_rows: list[np.ndarray] = []
@@ -301,8 +309,12 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
         if k % dec_enc == 0:
             enc_rows.append(np.concatenate([[t], d.qpos[walker.leg_qpos]]))
         mujoco.mj_step2(m, d)
-        if k % dec_imu == 0:
-            imu_rows.append(np.concatenate([[t], sensordata[0:6]]))
+        imu_sum += sensordata[0:6]
+        imu_count += 1
+        if k % dec_imu == 0:  # the mean over the sample period (module docstring)
+            imu_rows.append(np.concatenate([[t], imu_sum / imu_count]))
+            imu_sum[:] = 0.0
+            imu_count = 0
         want_feet = k % dec_feet == 0
         if want_feet or want_truth:
             wrench, fsr, ground = _contact_wrenches(walker, force6)
