@@ -462,8 +462,8 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     (x_F deviates from its mean by ``K δx_S`` plus a noise independent of x_S). The
     separator lies within the parent clique's frontals and separator (the running
-    intersection property of a Bayes tree; the parent eliminates the separator's first
-    key), so a clique's joint is kept only until its children have read theirs, and the
+    intersection property of a Bayes tree; the parent eliminates the separator's key
+    eliminated first), so a clique's joint is kept only until its children have read theirs, and the
     cost is linear in the log's length (on the 20 s log at 1 kHz IMU: 72 ms, against 94 ms
     when one covariance of every variable still conditioned on was held instead, with
     its rows and columns scattered, both with numpy's inverse; 64 ms with the triangular
@@ -520,7 +520,11 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             at[key] = n
             n += dims[key]
         offsets.append(at)
-    parents = [home[separator[0]] if separator else -1 for _, separator, _, _ in cliques]
+    # The parent eliminates the separator key eliminated first (GTSAM lists a separator's
+    # keys in no such order: with the slip stance model, a foot key may come first).
+    rank = {key: n for n, key in enumerate(order)}
+    parents = [home[min(separator, key=rank.__getitem__)] if separator else -1
+               for _, separator, _, _ in cliques]
     known: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
     places = [_positions(offsets[parent], separator, dims, known) if parent >= 0 else None
               for parent, (_, separator, _, _) in zip(parents, cliques, strict=True)]

@@ -151,9 +151,12 @@ def test_rts_matches_the_batch_least_squares_solution() -> None:
                                    atol=1e-9)
 
 
-def test_joint_marginals_equal_gtsams_for_every_keyframe() -> None:
+@pytest.mark.parametrize("stance_model", ["per_phase", "slip"])
+def test_joint_marginals_equal_gtsams_for_every_keyframe(stance_model) -> None:
+    """Also with one foot variable per keyframe (``slip``): there GTSAM lists a clique's
+    separator with a foot key first, not the key eliminated first (its parent's)."""
     scenario = walker(duration_s=1.0, seed=SEED)
-    params = SmootherParams()
+    params = SmootherParams(stance_model=stance_model)
     graph, batch, foot_keys = _batch(scenario, params)
     assert len(foot_keys) == graph.k + 1
     result, _, _ = optimise(batch.graph, batch.values,
