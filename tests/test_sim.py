@@ -379,3 +379,20 @@ def test_shipped_straight_log_is_current() -> None:
                  (shipped.feet[0].wrench, fresh.feet[0].wrench)):
         np.testing.assert_allclose(a, b, atol=1e-9, err_msg="data/ is stale: run "
                                    "scripts/make_data.py")
+
+
+def test_imu_samples_average_the_physics_over_their_period() -> None:
+    """A 500 Hz IMU sample is the mean of the two 1 kHz snapshots ending at it (the physics
+    does not depend on the sensor rates); taking every other snapshot aliased the contact
+    chatter into the accelerometer (simulate.py's docstring)."""
+    from graph_estimation.sim.simulate import _run_physics, _sensor_settings
+
+    scenario = resolve("straight")
+    runs = {rate: _run_physics(scenario, 1.0, _sensor_settings("nao", {"imu_rate_hz": rate}),
+                               None)["imu"] for rate in (1000.0, 500.0)}
+    fast, slow = runs[1000.0], runs[500.0]
+    np.testing.assert_array_equal(slow[:, 0], fast[::2, 0])
+    np.testing.assert_allclose(slow[1:, 1:], 0.5 * (fast[1:-1:2, 1:] + fast[2::2, 1:]),
+                               rtol=0, atol=1e-12)
+    # ... which is not the point sample (they differ by 4e-4 in the first, standing second)
+    assert np.abs(fast[2::2, 1:] - slow[1:, 1:]).max() > 1e-4

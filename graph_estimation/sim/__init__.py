@@ -28,8 +28,9 @@ The log:
   base_frame="base_link")``; ``metadata.noise`` holds the noise actually used (units in
   the keys); ``metadata.attributes`` the scenario, seed, IMU preset, vision delay, rates,
   pushes and the IMU's true turn-on and final biases.
-- IMU (default 500 Hz) in ``imu_link``, which is mounted upside down: at rest the
-  accelerometer reads about ``(0, 0, -9.81)``; ``base_T_imu`` says so.
+- IMU (default 500 Hz; each sample the mean of the 1 kHz physics over its period) in
+  ``imu_link``, which is mounted upside down: at rest the accelerometer reads about
+  ``(0, 0, -9.81)``; ``base_T_imu`` says so.
 - Encoders (default 100 Hz) of the 12 leg joints, pinocchio names, with velocities.
 - Feet (default 100 Hz): ground-on-foot wrench in ``left_sole_link`` / ``right_sole_link``
   about the sole origin, and four FSR cells per foot near the sole's corners.
