@@ -90,7 +90,8 @@ def _check_length(array: np.ndarray, n: int, stream: str, name: str) -> None:
 def _checked_quaternions(value: Any, n: int, stream: str, name: str) -> np.ndarray:
     quat = _checked(value, (None, 4), stream, name)
     _check_length(quat, n, stream, name)
-    norms = np.linalg.norm(quat, axis=1)
+    with np.errstate(over="ignore"):  # a huge entry's norm is inf: refused below
+        norms = np.linalg.norm(quat, axis=1)
     bad = np.abs(norms - 1.0) > 1e-6
     if bad.any():
         index = int(np.argmax(bad))
@@ -461,7 +462,8 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
     A median near 1 means the stream is in units of g; far from g either way, some other
     unit or a broken sensor.
     """
-    median = float(np.median(np.linalg.norm(imu.specific_force_m_s2, axis=1)))
+    with np.errstate(over="ignore"):  # a huge entry's norm is inf: refused below
+        median = float(np.median(np.linalg.norm(imu.specific_force_m_s2, axis=1)))
     if 0.5 <= median <= 1.5:
         raise InvalidLog(f"median magnitude {median:.3f}: the accelerometer looks like it is in "
                          f"g, not m/s² (multiply by {gravity_m_s2})", stream="imu",
