@@ -80,7 +80,7 @@ def state_covariance_from_gtsam(world_R_base: npt.ArrayLike,
         world_R_base: (3, 3), or a stack (..., 3, 3).
         covariance: (15, 15), GTSAM joint marginal with blocks in key order X, V, B, or a
             stack (..., 15, 15) of them, one per rotation (the batch smoother's keyframes
-            at once: 2 ms for 2000 instead of 12).
+            at once: 2 ms for 2000 instead of 15).
 
     Returns:
         (15, 15) or (..., 15, 15), symmetrised.

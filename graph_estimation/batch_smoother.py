@@ -197,11 +197,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         counts["keyframes_sole_yaw_rigid"] = int(rigid_at.sum())
     rigid = False
     imu_added = 0
-    imu_times = imu.t_s.tolist()
-    base_force: np.ndarray | None = None
+    imu_times_s = imu.t_s.tolist()
+    base_force_m_s2: np.ndarray | None = None
     for index, (imu_end, m, feet, standing) in enumerate(keyframes):
         assert nav is None or nav.bias is bias, "the batch holds its start bias"
-        _add_imu_samples(graph, log, angular_accel, base_force, imu_times, imu_added, imu_end)
+        _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added,
+                         imu_end)
         imu_added = imu_end
         if sole_yaw is not None and rigid_at[index] != rigid:
             rigid = bool(rigid_at[index])
@@ -214,7 +215,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                               np.asarray(initial.velocity_world_m_s, dtype=float), bias)
             # The graph holds the start's bias from now on (add_keyframe carries it on), so
             # the lever-arm correction of every later sample is computed here at once.
-            base_force = graph.base_specific_force(imu.gyro_rad_s, imu.specific_force_m_s2,
+            base_force_m_s2 = graph.base_specific_force(imu.gyro_rad_s, imu.specific_force_m_s2,
                                                    angular_accel)
         else:
             _, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
@@ -225,7 +226,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                 foot_poses[key] = batch.values.atPose3(key)
         foot_keys.append(active)
     # After the last keyframe, as the samples came.
-    _add_imu_samples(graph, log, angular_accel, base_force, imu_times, imu_added, imu_seen)
+    _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added, imu_seen)
     if use_vision and log.vision is not None:
         vision = log.vision
         poses = transform(quat_wxyz_to_matrix(vision.quat_wxyz), vision.position_m)
@@ -488,6 +489,9 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     Raises:
         RuntimeError: GTSAM's elimination failed (an indeterminate system).
+        InvalidParameter: a group's keys are neither eliminated with its first key nor in
+            that clique's separator (say separate priors on ``X_0, V_0, B_0`` with no IMU
+            factor between them: a one-keyframe graph).
     """
     tree = bayes_tree
     if tree is None:

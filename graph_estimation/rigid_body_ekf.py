@@ -114,6 +114,7 @@ from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.metrics import chi2_quantile
+from graph_estimation.rotations import RODRIGUES as _RODRIGUES
 from graph_estimation.rotations import inverse_transform, skew
 from graph_estimation.small_linalg import cholesky, inverse
 
@@ -139,7 +140,6 @@ _I3 = np.eye(3)
 _I3.setflags(write=False)
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
-_RODRIGUES = gtsam.Rot3.Rodrigues
 _EYE4 = np.eye(4)
 _EYE4.setflags(write=False)
 
@@ -147,6 +147,14 @@ _EYE4.setflags(write=False)
 def _exp(phi: np.ndarray) -> np.ndarray:
     # Rot3.Rodrigues(wx, wy, wz) is Rot3.Expmap without the array conversion (3x faster).
     return _RODRIGUES(*phi.tolist()).matrix()
+
+
+def _covariance_step(phi: np.ndarray, cov: np.ndarray, half_qd: np.ndarray) -> np.ndarray:
+    """``Φ C Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (C + ½ Q_d) Φᵀ + ½ Q_d``: one congruence.
+
+    ``C`` the covariance (or a buffered segment's accumulated ``Q``) before the step.
+    """
+    return phi.dot(cov + half_qd).dot(phi.T) + half_qd
 
 
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
@@ -632,9 +640,8 @@ class RigidBodyEkf:
         Qd[TH, TH] = (self._var_g * T) * _I3
         np.multiply(self._q_diag[9:], T, out=self._Qd_diag_tail)
         self.last_transition = phi
-        # Φ P Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (P + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
         half_qd = 0.5 * Qd
-        self.P = phi.dot(self.P + half_qd).dot(phi.T) + half_qd
+        self.P = _covariance_step(phi, self.P, half_qd)
         if self._buffer:
             segment = self._segments[-1]
             if segment.phi is None:
@@ -643,8 +650,7 @@ class RigidBodyEkf:
                 q_before = segment.q  # formed with the segment's Φ so far
                 assert q_before is not None
                 segment.phi = phi.dot(segment.phi)
-                # Φ q Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (q + ½ Q_d) Φᵀ + ½ Q_d: one congruence.
-                segment.q = phi.dot(q_before + half_qd).dot(phi.T) + half_qd
+                segment.q = _covariance_step(phi, q_before, half_qd)  # the segment's Q so far
         self._pending_s = 0.0
         self._pending_omega = _ZERO3
 

@@ -14,8 +14,13 @@ Conventions:
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import numpy.typing as npt
+
+RODRIGUES = gtsam.Rot3.Rodrigues
+"""``Exp`` of three floats ``(wx, wy, wz)`` as a ``gtsam.Rot3``, for one rotation on a hot
+path: a third of the cost of ``Rot3.Expmap`` of an array (no conversion)."""
 
 _SMALL_ANGLE_RAD = 1e-8
 """Below this angle the Taylor expansions of exp/log are used."""

@@ -507,6 +507,14 @@ class KeyframeGraph:
                 angular_accel_imu_rad_s2: npt.ArrayLike | None = None) -> None:
         """Integrate up to ``t_s`` with the previous sample, then hold this one.
 
+        Each sample thus stands for the period after its time stamp (a causal hold: a
+        keyframe is integrated up to its own time with the latest sample). The EKF, and
+        the simulator's IMU (the mean of the physics over each period), take the period
+        before it instead, so here the gyro is one IMU period late against the simulator:
+        0.15 mrad RMS over 0.2 s windows on the noise-free 6 s ``turn``, against 2e-9 rad
+        with the period before. Holding that way instead moved the 10 s logs' ATE by
+        -2 to -3 % and their yaw by +1.5 % (measured, not adopted).
+
         The specific force is moved from the IMU to the base origin first (the IMU is
         ``r = base_p_imu`` off it; ``b_R_s`` its rotation; ``ω_b = b_R_s (ω_m - b̂_g)``)::
 

@@ -52,11 +52,10 @@ from graph_estimation.errors import InvalidParameter
 from graph_estimation.log import SensorLog
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.robot import Kinematics
+from graph_estimation.rotations import RODRIGUES as _RODRIGUES
 
 __all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "gyro_bias_sigma",
            "monitor_for_log", "sole_orientations"]
-
-_RODRIGUES = gtsam.Rot3.Rodrigues  # Exp of (wx, wy, wz) floats, without an array
 
 CONFIG_SECTION = "sole_yaw"
 """The configuration section :class:`SoleYawParams` is read from."""
@@ -109,8 +108,8 @@ class SoleYawParams:
 class _Phase:
     """A stance phase: ``R`` (a ``gtsam.Rot3``) and ``b_R_s`` at its first and latest keyframes.
 
-    ``R_s = R b_R_s`` is formed only when read (the arrays are never written in: the
-    monitor rebinds ``R``, the kinematics cache their poses read-only).
+    ``R_s = R b_R_s`` is formed only when read (``Rot3`` is immutable, and the kinematics
+    cache their poses read-only, so nothing kept here changes afterwards).
     """
 
     t_start_s: float
@@ -306,7 +305,10 @@ def gyro_bias_sigma(base_covariance: np.ndarray) -> float:
     axes need not be the sole's, and the larger σ only makes the test more lenient.
     """
     c = base_covariance
-    return math.sqrt(float(max(c[12, 12], c[13, 13], c[14, 14])))
+    variances = (float(c[12, 12]), float(c[13, 13]), float(c[14, 14]))
+    if any(math.isnan(v) for v in variances):  # Python's max would drop a NaN silently
+        return math.nan
+    return math.sqrt(max(variances))
 
 
 def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoiseParams,
