@@ -505,15 +505,15 @@ class KeyframeGraph:
 
     def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
                 angular_accel_imu_rad_s2: npt.ArrayLike | None = None) -> None:
-        """Integrate up to ``t_s`` with the previous sample, then hold this one.
+        """Integrate this sample over the period since the last integrated time, up to ``t_s``.
 
-        Each sample thus stands for the period after its time stamp (a causal hold: a
-        keyframe is integrated up to its own time with the latest sample). The EKF, and
-        the simulator's IMU (the mean of the physics over each period), take the period
-        before it instead, so here the gyro is one IMU period late against the simulator:
-        0.15 mrad RMS over 0.2 s windows on the noise-free 6 s ``turn``, against 2e-9 rad
-        with the period before. Holding that way instead moved the 10 s logs' ATE by
-        -2 to -3 % and their yaw by +1.5 % (measured, not adopted).
+        Each sample stands for the period before its time stamp, as in the EKF and as the
+        simulator's IMU gives it (the mean of the physics over each period); a keyframe
+        later than the latest sample is integrated up to its own time with that sample
+        held, and the next sample covers the rest of its period. (Until 2026-12-14 each
+        sample stood for the period after its stamp, one IMU period late against the
+        simulator: 0.15 mrad RMS over 0.2 s windows on the noise-free 6 s ``turn``, against
+        2e-9 rad now.)
 
         The specific force is moved from the IMU to the base origin first (the IMU is
         ``r = base_p_imu`` off it; ``b_R_s`` its rotation; ``ω_b = b_R_s (ω_m - b̂_g)``)::
@@ -574,7 +574,7 @@ class KeyframeGraph:
                      base_force_m_s2: np.ndarray | Sequence[np.ndarray]) -> None:
         """:meth:`add_imu` for samples whose force is at the base origin already, in order.
 
-        Each sample integrates the one held before it up to its time, then is held.
+        Each sample is integrated over the period before its time (:meth:`add_imu`).
 
         Args:
             t_s: sample times [s], (n,).
@@ -588,12 +588,11 @@ class KeyframeGraph:
             hold(t, gyro, force)
 
     def _hold(self, t_s: float, gyro_rad_s: np.ndarray, base_force_m_s2: np.ndarray) -> None:
-        """Integrate the held sample up to ``t_s`` (after :meth:`start`), then hold this one."""
-        held = self._last_imu
-        if held is not None and self._t_integrated is not None:
+        """Integrate this sample up to ``t_s`` (after :meth:`start`; :meth:`add_imu`), hold it."""
+        if self._t_integrated is not None:
             dt = t_s - self._t_integrated
             if dt > 0:
-                self._pim.integrateMeasurement(held[1], held[0], dt)
+                self._pim.integrateMeasurement(base_force_m_s2, gyro_rad_s, dt)
                 self._t_integrated = t_s
         self._last_imu = (gyro_rad_s, base_force_m_s2)
 

@@ -49,3 +49,27 @@ def test_a_whole_log_of_imu_samples_at_once_preintegrates_as_one_by_one() -> Non
         np.testing.assert_array_equal(factors[0].preintegratedMeasurements().deltaPij(),
                                       factors[1].preintegratedMeasurements().deltaPij())
 
+
+
+def test_each_imu_sample_stands_for_the_period_before_its_stamp() -> None:
+    """As the EKF and the simulator's averaged IMU: the rotation over (0, 3 ms] with samples
+    at 1, 2, 3 ms is Exp(ω₁ Δt) Exp(ω₂ Δt) Exp(ω₃ Δt); a sample before the start only sets
+    the held value."""
+    bias = gtsam.imuBias.ConstantBias()
+    graph = KeyframeGraph(SmootherParams(), noise_params(), BASE_T_IMU, FEET)
+    rates = np.array([[0.0, 0.0, 9.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    force = np.array([0.0, 0.0, 9.81])
+    graph.add_imu(-1e-3, rates[0], force)  # before the start
+    graph.start(0.0, np.eye(4), np.zeros(3), bias)
+    for k in (1, 2, 3):
+        graph.add_imu(k * 1e-3, rates[k], force)
+    batch, _ = graph.add_keyframe(3e-3, {}, NavEstimate(gtsam.Pose3(), np.zeros(3), bias))
+    got = batch.graph.at(0).preintegratedMeasurements().deltaRij().matrix()
+    want = gtsam.PreintegratedCombinedMeasurements(graph.imu_params, bias)
+    for k in (1, 2, 3):
+        want.integrateMeasurement(force, rates[k], 1e-3)
+    np.testing.assert_allclose(got, want.deltaRij().matrix(), atol=1e-12)
+    held_after = gtsam.PreintegratedCombinedMeasurements(graph.imu_params, bias)
+    for k in (0, 1, 2):  # each sample over the period after its stamp: one sample late
+        held_after.integrateMeasurement(force, rates[k], 1e-3)
+    assert not np.allclose(got, held_after.deltaRij().matrix(), atol=1e-6)
