@@ -215,8 +215,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                               np.asarray(initial.velocity_world_m_s, dtype=float), bias)
             # The graph holds the start's bias from now on (add_keyframe carries it on), so
             # the lever-arm correction of every later sample is computed here at once.
-            base_force_m_s2 = graph.base_specific_force(imu.gyro_rad_s, imu.specific_force_m_s2,
-                                                   angular_accel)
+            base_force_m_s2 = graph.base_specific_force(
+                imu.gyro_rad_s, imu.specific_force_m_s2, angular_accel)
         else:
             _, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
                                         foot_poses=foot_poses, walking=not standing, into=batch)
