@@ -380,11 +380,11 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     (0.007 predicted), certifies the values, and its tree serves the marginals. A gain-ratio
     rule (stop once a step's decrease matched its prediction to within tol · e, 0.15 of
     429 here) stops after the second step here (61 ms sooner) and on the simulated 30 s
-    ``straight`` and ``turn``, their ATE and yaw RMSE unchanged to 0.003 cm / 0.0005°, but
-    by margins as thin as 0.349 against 0.355 (``straight``) and with marginals one 0.27 σ
-    step old; it is not used. Every
-    elimination reuses the first linearisation's variable index (which factors hold which
-    variable: the structure does not change), 2 of the 44 ms of each.
+    ``straight`` and ``turn`` (logs of the earlier, point-sampling simulator IMU), their
+    ATE and yaw RMSE unchanged to 0.003 cm / 0.0005°, but by margins as thin as 0.349
+    against 0.355 (``straight``) and with marginals one 0.27 σ step old; it is not used.
+    Every elimination reuses the first linearisation's variable index (which factors
+    hold which variable: the structure does not change), 2 of the 44 ms of each.
 
     Args:
         graph: the factor graph.
@@ -464,11 +464,11 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     (x_F deviates from its mean by ``K δx_S`` plus a noise independent of x_S). The
     separator lies within the parent clique's frontals and separator (the running
     intersection property of a Bayes tree; the parent eliminates the separator's key
-    eliminated first), so a clique's joint is kept only until its children have read theirs, and the
-    cost is linear in the log's length (on the 20 s log at 1 kHz IMU: 72 ms, against 94 ms
-    when one covariance of every variable still conditioned on was held instead, with
-    its rows and columns scattered, both with numpy's inverse; 64 ms with the triangular
-    one). Exact: the same numbers as
+    eliminated first), so a clique's joint is kept only until its children have read
+    theirs, and the cost is linear in the log's length (on the 20 s log at 1 kHz IMU:
+    72 ms, against 94 ms when one covariance of every variable still conditioned on was
+    held instead, with its rows and columns scattered, both with numpy's inverse; 64 ms
+    with the triangular one). Exact: the same numbers as
     ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
     which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
     largest cost before).
@@ -513,9 +513,9 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         cliques.append((keys[:n], keys[n:], r, conditional.S()))
     conditional_covs, gains = _conditional_covariances_and_gains(
         [c[2] for c in cliques], [c[3] for c in cliques])
-    # Planned before the walk: each clique's parent (the clique that eliminates its first
-    # separator key), where its separator sits in the parent's joint, and where each
-    # wanted group sits in its own joint (over its frontals, then its separator).
+    # Planned before the walk: each clique's parent, where its separator sits in the
+    # parent's joint, and where each wanted group sits in its own joint (over its
+    # frontals, then its separator).
     home = {key: i for i, (frontals, _, _, _) in enumerate(cliques) for key in frontals}
     offsets = []
     for frontals, separator, _, _ in cliques:

@@ -10,10 +10,10 @@ decimation filter gives. Taking every other snapshot for a 500 Hz IMU instead al
 the contact chatter into the accelerometer: its error against the true motion was 3x the
 stated noise density in z at 0.1-0.5 s (a single support), and the smoother, trusting
 the stated density, was overconfident in z (pose NEES 9.1 for 6 degrees of freedom on
-the 30 s ``straight``; 3.8 on the same walk with a 1 kHz IMU). The exact signals are recorded
-during the run and the noise models of :mod:`graph_estimation.sim.sensors` are applied
-afterwards, each stream with its own generator spawned from the seed, so the same seed
-gives the same log.
+the 30 s ``straight``; 3.8 on the same walk with a 1 kHz IMU). The exact signals are
+recorded during the run and the noise models of :mod:`graph_estimation.sim.sensors` are
+applied afterwards, each stream with its own generator spawned from the seed, so the
+same seed gives the same log.
 
 Ground-truth conventions (all labelled ``simulator``): base pose and world linear /
 base-frame angular velocity straight from the free joint; the CoM and its velocity from
