@@ -27,7 +27,7 @@ state at the interval's midpoint (:meth:`RigidBodyEkf._flush_covariance`):
 ``Φ = I + A T + ½ (A T)²``. The error dynamics ``δẋ = A δx + G n`` have, with
 ``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ = ∂(ω×(ω×p))/∂ω``::
 
-    δv̇  = -[ω]× δv + [R̂ᵀ g]× δθ + (J_l - [v]×) b_R_i (-δb_ω - n_ω) - b_R_i (δb_a + n_a)
+    δv̇  = -[ω]× δv + [R̂ᵀ g]× δθ + (J_l - [v]×) b_R_i (δb_ω + n_ω) - b_R_i (δb_a + n_a)
     δθ̇  = -[ω]× δθ - b_R_i (δb_ω + n_ω)
     δṙ  = R̂ δv - R̂ [v]× δθ
 
@@ -113,6 +113,7 @@ import numpy.typing as npt
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
+from graph_estimation.jit import kernel
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import RODRIGUES as _RODRIGUES
 from graph_estimation.rotations import inverse_transform, skew
@@ -149,12 +150,308 @@ def _exp(phi: np.ndarray) -> np.ndarray:
     return _RODRIGUES(*phi.tolist()).matrix()
 
 
+@kernel
 def _covariance_step(phi: np.ndarray, cov: np.ndarray, half_qd: np.ndarray) -> np.ndarray:
-    """``Φ C Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (C + ½ Q_d) Φᵀ + ½ Q_d``: one congruence.
+    """``Φ C Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (C + ½ Q_d) Φᵀ + ½ Q_d``, symmetric by construction.
 
-    ``C`` the covariance (or a buffered segment's accumulated ``Q``) before the step.
+    ``C`` the covariance (or a buffered segment's accumulated ``Q``) before the step. ``Φ``
+    must differ from the identity in its first 9 rows only, as every IMU step's does
+    (:func:`_transition_kernel`) and so their products: with ``M = C + ½ Q_d`` and
+    ``N = Φ M`` (whose rows from the 10th are ``M``'s), ``(N Φᵀ)_ij = N_ij`` for ``j ≥ 9``,
+    and only the upper triangle is formed.
     """
-    return phi.dot(cov + half_qd).dot(phi.T) + half_qd
+    n = cov.shape[0]
+    m = cov + half_qd
+    rows = np.empty((9, n))
+    for i in range(9):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += phi[i, k] * m[k, j]
+            rows[i, j] = acc
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            if j >= 9:
+                value = rows[i, j] if i < 9 else m[i, j]
+            else:  # i < j < 9: row i of N times row j of Φ
+                value = 0.0
+                for k in range(n):
+                    value += rows[i, k] * phi[j, k]
+            out[i, j] = out[j, i] = value + half_qd[i, j]
+    return out
+
+
+@kernel
+def _transition_kernel(T: float, omega: np.ndarray, rot: np.ndarray, v_b: np.ndarray,
+                       b_p_i: np.ndarray, b_R_i: np.ndarray, gravity: np.ndarray,
+                       var_g: float, var_a: float, q_diag: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """``Φ = I + A T + ½ (A T)²`` and ``½ Q_d`` of one covariance step over ``T`` [s].
+
+    ``ω`` the mean base rate, ``R`` and ``v = b_v`` the state at the interval's midpoint
+    (:meth:`RigidBodyEkf._flush_covariance`), ``p = b_p_i``, ``g`` the world gravity. The
+    error dynamics of the module docstring, with ``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ =
+    ∂(ω × (ω × p))/∂ω``, ``j_v = J_l - [v]×`` and ``b_w = j_v b_R_i``, fill the first nine
+    rows of ``A`` (zero below, so ``(A T)² = (A T)[:, :9] (A T)[:9]``)::
+
+        A[δv, δv] = A[δθ, δθ] = -[ω]×      A[δv, δθ] = Rᵀ [g]× R = [Rᵀ g]×
+        A[δv, δb_ω] = b_w                  A[δv, δb_a] = A[δθ, δb_ω] = -b_R_i
+        A[δr, δv] = R                      A[δr, δθ] = -R [v]×
+
+    and the discrete noise ``Q_d = G Q_c Gᵀ T`` (``σ_g², σ_a²`` the gyro and accelerometer
+    densities squared, ``q_diag`` the random walks' from the 10th error state on)::
+
+        Q_d[δv, δv] = σ_g² T b_w b_wᵀ + σ_a² T I    Q_d[δv, δθ] = Q_d[δθ, δv]ᵀ = -σ_g² T j_v
+        Q_d[δθ, δθ] = σ_g² T I                     Q_d[i, i] = q_diag[i] T  (i ≥ 9)
+    """
+    n = q_diag.shape[0]
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    vx, vy, vz = v_b[0], v_b[1], v_b[2]
+    wp = wx * b_p_i[0] + wy * b_p_i[1] + wz * b_p_i[2]
+    neg_v = np.array([[0.0, vz, -vy], [-vz, 0.0, vx], [vy, -vx, 0.0]])  # -[v]×
+    j_v = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            j_v[i, j] = omega[i] * b_p_i[j] - 2.0 * b_p_i[i] * omega[j] + neg_v[i, j]
+        j_v[i, i] += wp
+    b_w = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                b_w[i, j] += j_v[i, k] * b_R_i[k, j]
+    g_b = np.zeros(3)  # Rᵀ g
+    for i in range(3):
+        for k in range(3):
+            g_b[i] += rot[k, i] * gravity[k]
+    neg_w = np.array([[0.0, wz, -wy], [-wz, 0.0, wx], [wy, -wx, 0.0]])  # -[ω]×
+    g_skew = np.array([[0.0, -g_b[2], g_b[1]], [g_b[2], 0.0, -g_b[0]],
+                       [-g_b[1], g_b[0], 0.0]])
+    at = np.zeros((9, n))  # A T, first nine rows
+    for i in range(3):
+        for j in range(3):
+            at[i, j] = neg_w[i, j] * T
+            at[i, 3 + j] = g_skew[i, j] * T
+            at[i, 15 + j] = b_w[i, j] * T
+            at[i, 18 + j] = -b_R_i[i, j] * T
+            at[3 + i, 3 + j] = neg_w[i, j] * T
+            at[3 + i, 15 + j] = -b_R_i[i, j] * T
+            at[6 + i, j] = rot[i, j] * T
+            r_v = 0.0
+            for k in range(3):
+                r_v += rot[i, k] * neg_v[k, j]
+            at[6 + i, 3 + j] = r_v * T
+    phi = np.eye(n)
+    for i in range(9):
+        for j in range(n):
+            square = 0.0
+            for k in range(9):
+                square += at[i, k] * at[k, j]
+            phi[i, j] += at[i, j] + 0.5 * square
+    half_qd = np.zeros((n, n))
+    for i in range(3):
+        for j in range(3):
+            bb = 0.0
+            for k in range(3):
+                bb += b_w[i, k] * b_w[j, k]
+            half_qd[i, j] = 0.5 * var_g * T * bb
+            half_qd[i, 3 + j] = half_qd[3 + j, i] = -0.5 * var_g * T * j_v[i, j]
+        half_qd[i, i] += 0.5 * var_a * T
+        half_qd[3 + i, 3 + i] = 0.5 * var_g * T
+    for i in range(9, n):
+        half_qd[i, i] = 0.5 * q_diag[i] * T
+    return phi, half_qd
+
+
+@kernel
+def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: np.ndarray,
+                         omega_dot: np.ndarray, gyro_bias: np.ndarray, accel_bias: np.ndarray,
+                         b_R_i: np.ndarray, b_p_i: np.ndarray, p_skew_b_R_i: np.ndarray
+                         ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Increments of the IMU samples ``k = 1..n`` held over ``(t_{k-1}, t_k]``, ``t_0 = t0_s``.
+
+    Inputs per sample (rows of ``gyro``, ``accel``, ``omega_dot``, IMU frame) to base rates
+    and specific force at the base (module docstring; ``p = b_p_i``,
+    ``p_skew_b_R_i = [p]× b_R_i`` so that ``-ω̇_b × p = [p]× b_R_i ω̇``)::
+
+        ω_k = b_R_i (ω_m - b_ω),   a_k = b_R_i (a_m - b_a) + [p]× b_R_i ω̇ - ω (ω·p) + p |ω|²
+
+    (``ω × (ω × p) = ω (ω·p) - p |ω|²``). With ``C_k = Exp(ω_1 Δt_1) ⋯ Exp(ω_k Δt_k)``,
+    ``C_0 = I``, and ``b_k = C_{k-1} a_k Δt_k``::
+
+        ΔR = C_n,   Δv = Σ b_k,   Δp = Σ (Σ_{j<k} b_j + ½ b_k) Δt_k
+
+    so that sample-by-sample integration (``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
+    ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``) gives exactly ``R_n = R ΔR``,
+    ``w_n = w + g T + R Δv``, ``r_n = r + w T + ½ g T² + R Δp``. ``Exp`` is Rodrigues'
+    formula, ``Exp(φ) = I + (sin θ/θ) [φ]× + ((1 - cos θ)/θ²) [φ]×²``, ``θ = |φ|``, its
+    Taylor series below ``θ² = 1e-12``.
+
+    Returns:
+        ``(T, ΔR, Δv, Δp, Σ ω_k Δt_k)`` with ``T = t_n - t_0`` [s].
+    """
+    rot = np.eye(3)
+    d_vel = np.zeros(3)
+    d_pos = np.zeros(3)
+    omega_dt_sum = np.zeros(3)
+    omega = np.empty(3)
+    force = np.empty(3)
+    g = np.empty(3)
+    f = np.empty(3)
+    prev = t0_s
+    for k in range(t_s.shape[0]):
+        dt = t_s[k] - prev
+        prev = t_s[k]
+        for i in range(3):
+            g[i] = gyro[k, i] - gyro_bias[i]
+            f[i] = accel[k, i] - accel_bias[i]
+        for i in range(3):
+            omega[i] = b_R_i[i, 0] * g[0] + b_R_i[i, 1] * g[1] + b_R_i[i, 2] * g[2]
+        wp = omega[0] * b_p_i[0] + omega[1] * b_p_i[1] + omega[2] * b_p_i[2]
+        ww = omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]
+        for i in range(3):
+            force[i] = (b_R_i[i, 0] * f[0] + b_R_i[i, 1] * f[1] + b_R_i[i, 2] * f[2]
+                        + p_skew_b_R_i[i, 0] * omega_dot[k, 0]
+                        + p_skew_b_R_i[i, 1] * omega_dot[k, 1]
+                        + p_skew_b_R_i[i, 2] * omega_dot[k, 2]
+                        - omega[i] * wp + b_p_i[i] * ww)
+        for i in range(3):
+            b = (rot[i, 0] * force[0] + rot[i, 1] * force[1] + rot[i, 2] * force[2]) * dt
+            d_pos[i] += (d_vel[i] + 0.5 * b) * dt
+            d_vel[i] += b
+        x, y, z = omega[0] * dt, omega[1] * dt, omega[2] * dt
+        omega_dt_sum[0] += x
+        omega_dt_sum[1] += y
+        omega_dt_sum[2] += z
+        theta2 = x * x + y * y + z * z
+        if theta2 < 1e-12:
+            s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+        else:
+            theta = math.sqrt(theta2)
+            s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+        e = np.empty((3, 3))
+        e[0, 0], e[1, 1], e[2, 2] = (1.0 - c * (y * y + z * z), 1.0 - c * (x * x + z * z),
+                                     1.0 - c * (x * x + y * y))
+        e[0, 1], e[1, 0] = c * x * y - s * z, c * x * y + s * z
+        e[0, 2], e[2, 0] = c * x * z + s * y, c * x * z - s * y
+        e[1, 2], e[2, 1] = c * y * z - s * x, c * y * z + s * x
+        new = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                new[i, j] = rot[i, 0] * e[0, j] + rot[i, 1] * e[1, j] + rot[i, 2] * e[2, j]
+        rot = new
+    return prev - t0_s, rot, d_vel, d_pos, omega_dt_sum
+
+
+@kernel
+def _joseph_kernel(P: np.ndarray, Hc: np.ndarray, col0: int, R: np.ndarray, y: np.ndarray,
+                   gate: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
+    """A gated Joseph-form update with ``H`` zero outside the columns ``col0 .. col0+c``.
+
+    ``Hc = H[:, col0:col0+c]`` (m, c), ``R`` (m, m), ``y`` (m,) the residual::
+
+        S = H P Hᵀ + R = Hc (P Hᵀ)[cols] + R  (symmetrised),   S = C Cᵀ (Cholesky)
+        d² = yᵀ S⁻¹ y,   K = P Hᵀ S⁻¹,   δx = K y
+        P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ = M - (M Hᵀ - K R) Kᵀ,   M = P - K (P Hᵀ)ᵀ
+
+    (``(I-KH) P = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ``: the same Joseph form without
+    n x n x n products), symmetrised. ``S⁻¹ = C⁻ᵀ C⁻¹``.
+
+    Returns:
+        ``(S, d², K, δx, P⁺)``; ``d² = -1`` when ``S`` is not positive definite, and
+        ``K, δx, P⁺`` are empty when ``d² > gate`` (the update is not applied) or it is not.
+    """
+    n = P.shape[0]
+    m, c = Hc.shape
+    pht = np.zeros((n, m))
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for k in range(c):
+                acc += P[i, col0 + k] * Hc[a, k]
+            pht[i, a] = acc
+    S = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            acc = 0.0
+            for k in range(c):
+                acc += Hc[a, k] * pht[col0 + k, b]
+            S[a, b] = acc + R[a, b]
+    for a in range(m):
+        for b in range(a + 1, m):
+            S[a, b] = S[b, a] = 0.5 * (S[a, b] + S[b, a])
+    empty = np.empty((0, 0))
+    chol = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1):
+            acc = S[a, b]
+            for k in range(b):
+                acc -= chol[a, k] * chol[b, k]
+            if a == b:
+                if not acc > 0.0:  # also NaN
+                    return S, -1.0, empty, np.empty(0), empty
+                chol[a, a] = math.sqrt(acc)
+            else:
+                chol[a, b] = acc / chol[b, b]
+    inv_chol = np.zeros((m, m))  # C⁻¹, lower triangular
+    for a in range(m):
+        inv_chol[a, a] = 1.0 / chol[a, a]
+        for b in range(a):
+            acc = 0.0
+            for k in range(b, a):
+                acc -= chol[a, k] * inv_chol[k, b]
+            inv_chol[a, b] = acc / chol[a, a]
+    whitened = np.zeros(m)  # C⁻¹ y
+    for a in range(m):
+        for k in range(a + 1):
+            whitened[a] += inv_chol[a, k] * y[k]
+    d2 = 0.0
+    for a in range(m):
+        d2 += whitened[a] * whitened[a]
+    if d2 > gate:
+        return S, d2, empty, np.empty(0), empty
+    s_inv = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1):
+            acc = 0.0
+            for k in range(a, m):
+                acc += inv_chol[k, a] * inv_chol[k, b]
+            s_inv[a, b] = s_inv[b, a] = acc
+    K = np.zeros((n, m))
+    dx = np.zeros(n)
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += pht[i, b] * s_inv[b, a]
+            K[i, a] = acc
+        for a in range(m):
+            dx[i] += K[i, a] * y[a]
+    M = P.copy()
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for a in range(m):
+                acc += K[i, a] * pht[j, a]
+            M[i, j] -= acc
+    W = np.empty((n, m))  # M Hᵀ - K R
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for k in range(c):
+                acc += M[i, col0 + k] * Hc[a, k]
+            for b in range(m):
+                acc -= K[i, b] * R[b, a]
+            W[i, a] = acc
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            upper, lower = M[i, j], M[j, i]
+            for a in range(m):
+                upper -= W[i, a] * K[j, a]
+                lower -= W[j, a] * K[i, a]
+            out[i, j] = out[j, i] = 0.5 * (upper + lower)
+    return S, d2, K, dx, out
 
 
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
@@ -420,19 +717,12 @@ class RigidBodyEkf:
         self._convention = np.zeros((15, dim))  # the reordering of convention_jacobian
         self._convention[0:3, TH] = self._convention[3:6, R] = _I3
         self._convention[9:12, BA] = self._convention[12:15, BG] = _I3
-        self._b_p_i_xyz = tuple(self._b_p_i.tolist())
         self._p_skew = skew(self._b_p_i)
         self._p_skew_b_R_i = self._p_skew @ self._b_R_i
-        self._g_skew = skew(self._gravity)
         self._segments: deque[_Segment] = deque()
         if self._buffer:
             self._segments.append(_Segment(self.x.copy(), self.P.copy()))
         self._started = False
-        self._A = np.zeros((dim, dim))
-        self._A[V, BA] = -self._b_R_i
-        self._A[TH, BG] = -self._b_R_i
-        self._Qd = np.zeros((dim, dim))
-        self._Qd_diag_tail = self._Qd.reshape(-1)[9 * (dim + 1)::dim + 1]  # a view
         self._pending_s = 0.0
         self._pending_omega = _ZERO3
         self._pending_rot = self.x.world_R_base
@@ -535,45 +825,16 @@ class RigidBodyEkf:
     def _preintegrate(self, x: RigidBodyState,
                       samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]
                       ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Increments of IMU samples held over ``(t_{k-1}, t_k]`` from ``x.t_s``, vectorised.
+        """Increments of IMU samples held over ``(t_{k-1}, t_k]`` from ``x.t_s``.
 
-        With ``C_k = Exp(ω_1 Δt_1) ⋯ Exp(ω_k Δt_k)`` and ``b_k = C_{k-1} a_k``::
-
-            ΔR = C_n,   Δv = Σ b_k Δt_k,   Δp = Σ (Σ_{j<k} b_j Δt_j) Δt_k + ½ b_k Δt_k²
-
-        so that sample-by-sample integration (``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
-        ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``) gives exactly
-        ``R_n = R ΔR``, ``w_n = w + g T + R Δv``, ``r_n = r + w T + ½ g T² + R Δp``.
-        Cross products without ``np.cross`` (slow on small arrays): ``-ω̇ × p = [p]× ω̇``,
-        ``ω × (ω × p) = ω (ω·p) - p |ω|²``.
-
-        Returns:
-            ``(T, ΔR, Δv, Δp, Σ ω_k Δt_k)``.
+        :func:`_preintegrate_kernel` on the samples stacked; returns
+        ``(T, ΔR, Δv, Δp, Σ ω_k Δt_k)``.
         """
-        prev = x.t_s
-        dts = []
-        for smp in samples:
-            dts.append(smp[0] - prev)
-            prev = smp[0]
-        dt_flat = np.array(dts)
-        dt = dt_flat[:, None]
-        # ω = (ω_m - b_ω) b_R_iᵀ and b_R_i (a_m - b_a) - ω̇ × p, row by row (each stream
-        # stacked on its own: cheaper than one (n, 3, 3) array).
-        omega = (np.array([smp[1] for smp in samples]) - x.gyro_bias_rad_s).dot(self._b_R_i.T)
-        p = self._b_p_i
-        a = ((np.array([smp[2] for smp in samples]) - x.accel_bias_m_s2).dot(self._b_R_i.T)
-             + np.array([smp[3] for smp in samples]).dot(self._p_skew_b_R_i.T)
-             - omega * omega.dot(p)[:, None] + p * np.einsum("ij,ij->i", omega, omega)[:, None])
-        omega_dt = omega * dt
-        rot = gtsam.Rot3()
-        prefix = []
-        for phi in omega_dt.tolist():
-            prefix.append(rot.matrix())
-            rot = rot.compose(_RODRIGUES(*phi))
-        b_dt = np.einsum("kij,kj->ki", np.array(prefix), a) * dt
-        cumulative = np.add.accumulate(b_dt)  # np.cumsum's arithmetic without its wrapper
-        d_pos = dt_flat.dot(cumulative - 0.5 * b_dt)
-        return prev - x.t_s, rot.matrix(), cumulative[-1], d_pos, dt_flat.dot(omega)
+        return _preintegrate_kernel(
+            x.t_s, np.array([smp[0] for smp in samples]),
+            np.array([smp[1] for smp in samples]), np.array([smp[2] for smp in samples]),
+            np.array([smp[3] for smp in samples]), x.gyro_bias_rad_s, x.accel_bias_m_s2,
+            self._b_R_i, self._b_p_i, self._p_skew_b_R_i)
 
     def _advance(self, x: RigidBodyState, t_s: float, T: float, d_rot: np.ndarray,
                  d_vel: np.ndarray, d_pos: np.ndarray) -> None:
@@ -610,37 +871,10 @@ class RigidBodyEkf:
         x = self._x
         rot = self._pending_rot.dot(_exp(0.5 * T * omega))
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T.dot(x.world_v_base))
-        # J_l = ∂(ω × (ω × p))/∂ω = (ω·p) I + ω pᵀ - 2 p ωᵀ; b_w = (J_l - [v]×) b_R_i, and
-        # b_w b_R_iᵀ = J_l - [v]× (b_R_i is a rotation). Entries on floats (one allocation
-        # per matrix instead of a dozen 3-vector operations).
-        (wx, wy, wz), (vx, vy, vz), (px, py, pz) = omega.tolist(), v_b.tolist(), self._b_p_i_xyz
-        wp = wx * px + wy * py + wz * pz
-        j_v = np.array([[wp + wx * px - 2.0 * px * wx, wx * py - 2.0 * px * wy + vz,
-                         wx * pz - 2.0 * px * wz - vy],
-                        [wy * px - 2.0 * py * wx - vz, wp + wy * py - 2.0 * py * wy,
-                         wy * pz - 2.0 * py * wz + vx],
-                        [wz * px - 2.0 * pz * wx + vy, wz * py - 2.0 * pz * wy - vx,
-                         wp + wz * pz - 2.0 * pz * wz]])
-        b_w = j_v.dot(self._b_R_i)
-        A = self._A  # A[V, BA] = -b_R_i and A[TH, BG] = -b_R_i are set once
-        A[V, V] = A[TH, TH] = np.array([[0.0, wz, -wy], [-wz, 0.0, wx], [wy, -wx, 0.0]])
-        A[V, TH] = rot.T.dot(self._g_skew).dot(rot)
-        A[V, BG] = b_w
-        A[R, V] = rot
-        A[R, TH] = rot.dot(np.array([[0.0, vz, -vy], [-vz, 0.0, vx], [vy, -vx, 0.0]]))
-        # A is zero below its first 9 rows, and so is (A T)² = (A T)[:, :9] (A T)[:9].
-        AT = A[:9] * T
-        phi = self._eye.copy()
-        phi[:9] += AT
-        phi[:9] += 0.5 * AT[:, :9].dot(AT)
-        Qd = self._Qd
-        Qd[V, V] = (self._var_g * T) * b_w.dot(b_w.T) + (self._var_a * T) * _I3
-        Qd[V, TH] = (-self._var_g * T) * j_v
-        Qd[TH, V] = Qd[V, TH].T
-        Qd[TH, TH] = (self._var_g * T) * _I3
-        np.multiply(self._q_diag[9:], T, out=self._Qd_diag_tail)
+        phi, half_qd = _transition_kernel(T, omega, rot, v_b, self._b_p_i, self._b_R_i,
+                                          self._gravity, self._var_g, self._var_a,
+                                          self._q_diag)
         self.last_transition = phi
-        half_qd = 0.5 * Qd
         self.P = _covariance_step(phi, self.P, half_qd)
         if self._buffer:
             segment = self._segments[-1]
@@ -789,27 +1023,22 @@ class RigidBodyEkf:
 
     def _joseph(self, kind: str, y: np.ndarray, Hc: np.ndarray, cov: np.ndarray,
                 gate: float, cols: slice) -> UpdateResult:
-        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``; inject ``K y``.
+        """Joseph-form update (:func:`_joseph_kernel`); inject ``K y`` when it passes the gate.
 
-        ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``, so the products
-        are formed on them:
-        ``(I-KH) P = P - K (P Hᵀ)ᵀ = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ`` (the same
-        Joseph form, without 21x21x21 products).
+        ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``.
+
+        Raises:
+            numpy.linalg.LinAlgError: ``S`` is not positive definite.
         """
-        PHt = self.P[:, cols].dot(Hc.T)
-        S = Hc.dot(PHt[cols]) + cov
-        S = 0.5 * (S + S.T)
-        S_inv = inverse(S)
-        d2 = float(y.dot(S_inv).dot(y))
+        S, d2, K, dx, P = _joseph_kernel(self.P, Hc, cols.start, cov, y, gate)
+        if d2 < 0.0:
+            raise np.linalg.LinAlgError(f"{kind} update: the innovation covariance is not "
+                                        f"positive definite (diagonal {np.diag(S).tolist()})")
         accepted = d2 <= gate
         if accepted:
-            K = PHt.dot(S_inv)
             self._event_gain = (K, Hc, cols)
-            _retract(self.x, K.dot(y), self.estimates_alignment)
-            M = self.P - K.dot(PHt.T)
-            # M - (M Hᵀ) Kᵀ + K R Kᵀ with the two Kᵀ products taken as one.
-            P = M - (M[:, cols].dot(Hc.T) - K.dot(cov)).dot(K.T)
-            self.P = 0.5 * (P + P.T)
+            _retract(self.x, dx, self.estimates_alignment)
+            self.P = P
         self.last_update = UpdateResult(kind, y, S, math.sqrt(max(d2, 0.0)), accepted)
         return self.last_update
 

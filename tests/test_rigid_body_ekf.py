@@ -392,3 +392,130 @@ def test_delayed_vision_gate_reset_re_runs_the_buffer():
     assert ekf.diagnostics["vision_gate_resets"] == 1
     assert ekf.diagnostics["vision_replays"] == len(results)
     assert ekf.x.world_p_base[0] == pytest.approx(1.0, abs=0.02)
+
+
+# ---- the compiled kernels against the same equations written with numpy -------------------
+
+KERNEL_RTOL = 1e-12
+
+
+def _structured_transition(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A Φ that differs from the identity in its first 9 rows only (as every IMU step's)."""
+    phi = np.eye(n)
+    phi[:9] += rng.normal(size=(9, n)) * 0.1
+    return phi
+
+
+@pytest.mark.parametrize("n", [21, 27])
+def test_covariance_step_kernel_matches_the_congruence(n):
+    from graph_estimation.rigid_body_ekf import _covariance_step
+
+    rng = np.random.default_rng(n)
+    phi = _structured_transition(rng, n)
+    a = rng.normal(size=(n, n))
+    cov = a @ a.T
+    q = np.diag(rng.uniform(0.1, 1.0, size=n))
+    half_qd = 0.5 * q
+    expected = phi @ cov @ phi.T + 0.5 * (phi @ q @ phi.T + q)
+    got = _covariance_step(phi, cov, half_qd)
+    np.testing.assert_allclose(got, expected, rtol=KERNEL_RTOL, atol=1e-12 * np.abs(expected).max())
+    assert np.array_equal(got, got.T)
+
+
+def test_preintegrate_kernel_matches_sample_by_sample_integration():
+    """ΔR, Δv, Δp reproduce r⁺ = r + w Δt + ½ (R a + g) Δt², w⁺ = w + (R a + g) Δt,
+    R⁺ = R Exp(ω Δt), sample by sample."""
+    from graph_estimation.rigid_body_ekf import _preintegrate_kernel
+
+    rng = np.random.default_rng(3)
+    n = 12
+    t = 0.5 + np.cumsum(rng.uniform(0.5e-3, 1.5e-3, size=n))
+    gyro, accel, omega_dot = (rng.normal(size=(n, 3)) * s for s in (2.0, 5.0, 10.0))
+    gyro_bias, accel_bias = rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1
+    b_R_i = so3_exp(rng.normal(size=3))
+    b_p_i = rng.normal(size=3) * 0.1
+    p_skew = np.array([[0, -b_p_i[2], b_p_i[1]], [b_p_i[2], 0, -b_p_i[0]],
+                       [-b_p_i[1], b_p_i[0], 0]])
+    T, d_rot, d_vel, d_pos, omega_sum = _preintegrate_kernel(
+        0.5, t, gyro, accel, omega_dot, gyro_bias, accel_bias, b_R_i, b_p_i, p_skew @ b_R_i)
+    g = np.array([0.0, 0.0, -9.81])
+    rot0, w0, r0 = so3_exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
+    rot, w, r, prev, total = rot0, w0, r0, 0.5, np.zeros(3)
+    for k in range(n):
+        dt = t[k] - prev
+        prev = t[k]
+        omega = b_R_i @ (gyro[k] - gyro_bias)
+        a = (b_R_i @ (accel[k] - accel_bias) - np.cross(b_R_i @ omega_dot[k], b_p_i)
+             - np.cross(omega, np.cross(omega, b_p_i)))
+        r = r + w * dt + 0.5 * (rot @ a + g) * dt ** 2
+        w = w + (rot @ a + g) * dt
+        rot = rot @ so3_exp(omega * dt)
+        total += omega * dt
+    assert T == pytest.approx(t[-1] - 0.5, rel=KERNEL_RTOL)
+    np.testing.assert_allclose(rot0 @ d_rot, rot, atol=1e-12)
+    np.testing.assert_allclose(w0 + g * T + rot0 @ d_vel, w, atol=1e-12)
+    np.testing.assert_allclose(r0 + w0 * T + 0.5 * g * T ** 2 + rot0 @ d_pos, r, atol=1e-12)
+    np.testing.assert_allclose(omega_sum, total, atol=1e-14)
+
+
+def test_transition_kernel_noise_is_the_documented_q_d():
+    from graph_estimation.rigid_body_ekf import TH, V, _transition_kernel
+
+    rng = np.random.default_rng(4)
+    T, var_g, var_a = 0.01, 3e-5, 2e-3
+    omega, v_b, b_p_i = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 0.1
+    b_R_i, rot = so3_exp(rng.normal(size=3)), so3_exp(rng.normal(size=3))
+    q_diag = np.concatenate([np.zeros(9), rng.uniform(1e-6, 1e-3, size=18)])
+    _, half_qd = _transition_kernel(T, omega, rot, v_b, b_p_i, b_R_i,
+                                    np.array([0.0, 0.0, -9.81]), var_g, var_a, q_diag)
+    # G maps the gyro and accelerometer noise (IMU frame) and the random walks:
+    # δv̇ ∋ b_w n_ω - b_R_i n_a, δθ̇ ∋ -b_R_i n_ω, with b_w = (J_l - [v]×) b_R_i.
+    j_l = (omega @ b_p_i) * np.eye(3) + np.outer(omega, b_p_i) - 2 * np.outer(b_p_i, omega)
+    v_skew = np.array([[0, -v_b[2], v_b[1]], [v_b[2], 0, -v_b[0]], [-v_b[1], v_b[0], 0]])
+    b_w = (j_l - v_skew) @ b_R_i
+    n = q_diag.size
+    G = np.zeros((n, 6 + n))
+    G[V, :3], G[V, 3:6], G[TH, :3] = b_w, -b_R_i, -b_R_i
+    G[9:, 6 + 9:] = np.eye(n - 9)
+    qc = np.diag(np.concatenate([[var_g] * 3, [var_a] * 3, q_diag]))
+    np.testing.assert_allclose(2 * half_qd, G @ qc @ G.T * T, rtol=1e-12, atol=1e-18)
+
+
+@pytest.mark.parametrize("gate", [1e9, 0.5])
+def test_joseph_kernel_matches_the_full_joseph_form(gate):
+    from graph_estimation.rigid_body_ekf import _joseph_kernel
+
+    rng = np.random.default_rng(5)
+    n, m, col0, c = 27, 6, 3, 12
+    a = rng.normal(size=(n, n))
+    P = a @ a.T
+    Hc = rng.normal(size=(m, c))
+    b = rng.normal(size=(m, m))
+    R = b @ b.T + np.eye(m)
+    y = rng.normal(size=m)
+    H = np.zeros((m, n))
+    H[:, col0:col0 + c] = Hc
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    ikh = np.eye(n) - K @ H
+    d2_expected = y @ np.linalg.solve(S, y)
+    S_got, d2, K_got, dx, P_got = _joseph_kernel(P, Hc, col0, R, y, gate)
+    np.testing.assert_allclose(S_got, S, rtol=1e-12)
+    assert d2 == pytest.approx(d2_expected, rel=1e-10)
+    if d2_expected > gate:
+        assert K_got.size == dx.size == P_got.size == 0
+        return
+    np.testing.assert_allclose(K_got, K, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(dx, K @ y, rtol=1e-9, atol=1e-12)
+    expected = ikh @ P @ ikh.T + K @ R @ K.T
+    np.testing.assert_allclose(P_got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_joseph_kernel_flags_an_indefinite_innovation_covariance():
+    from graph_estimation.rigid_body_ekf import _joseph_kernel
+
+    P = np.eye(21)
+    R = -2.0 * np.eye(6)  # S = H P Hᵀ + R = -I
+    S, d2, K, dx, P_new = _joseph_kernel(P, np.eye(6), 3, R, np.ones(6), 1e9)
+    assert d2 == -1.0 and K.size == 0 and P_new.size == 0
+    np.testing.assert_allclose(S, -np.eye(6))
