@@ -151,6 +151,115 @@ def _exp(phi: np.ndarray) -> np.ndarray:
 
 
 @kernel
+def _so3_exp(x: float, y: float, z: float) -> np.ndarray:
+    """Rodrigues' formula ``Exp(φ) = I + (sin θ/θ) [φ]× + ((1 - cos θ)/θ²) [φ]×²``, ``θ = |φ|``.
+
+    Its Taylor series below ``θ² = 1e-12`` (the error there is below 1e-24).
+    """
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-12:
+        s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    e = np.empty((3, 3))
+    e[0, 0], e[1, 1], e[2, 2] = (1.0 - c * (y * y + z * z), 1.0 - c * (x * x + z * z),
+                                 1.0 - c * (x * x + y * y))
+    e[0, 1], e[1, 0] = c * x * y - s * z, c * x * y + s * z
+    e[0, 2], e[2, 0] = c * x * z + s * y, c * x * z - s * y
+    e[1, 2], e[2, 1] = c * y * z - s * x, c * y * z + s * x
+    return e
+
+
+@kernel
+def _so3_log(r: np.ndarray) -> np.ndarray:
+    """``Log(R)`` (3,), the rotation vector with ``Exp(Log(R)) = R``, ``θ ∈ [0, π]``.
+
+    With ``v = (R₃₂ - R₂₃, R₁₃ - R₃₁, R₂₁ - R₁₂) = 2 sin θ a``, ``cos θ = (tr R - 1)/2``:
+    ``Log R = θ / (2 sin θ) v``, ``θ = atan2(|v|/2, cos θ)``, the factor's series
+    ``½ (1 + θ²/6)`` at small θ; near π (``cos θ < -0.99``,
+    where ``sin θ`` loses the axis) the axis is the column of
+    ``R + Rᵀ - (tr R - 1) I = 2 (1 - cos θ) a aᵀ`` with the largest diagonal entry,
+    normalised and signed by ``v``.
+    """
+    out = np.empty(3)
+    vx, vy, vz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    cos_theta = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
+    if cos_theta > 1.0:
+        cos_theta = 1.0
+    if cos_theta < -0.99:
+        theta = math.atan2(0.5 * math.sqrt(vx * vx + vy * vy + vz * vz), cos_theta)
+        trace_term = r[0, 0] + r[1, 1] + r[2, 2] - 1.0
+        m = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                m[i, j] = r[i, j] + r[j, i]
+            m[i, i] -= trace_term
+        k = 0
+        if m[1, 1] > m[k, k]:
+            k = 1
+        if m[2, 2] > m[k, k]:
+            k = 2
+        norm = math.sqrt(m[0, k] ** 2 + m[1, k] ** 2 + m[2, k] ** 2)  # 2 (1 - cos θ) |a_k|
+        axis = np.empty(3)
+        for i in range(3):
+            axis[i] = m[i, k] / norm
+        if axis[0] * vx + axis[1] * vy + axis[2] * vz < 0.0:
+            theta = -theta
+        for i in range(3):
+            out[i] = theta * axis[i]
+        return out
+    sin_theta = 0.5 * math.sqrt(vx * vx + vy * vy + vz * vz)
+    if sin_theta < 1e-7:
+        factor = 0.5 + sin_theta * sin_theta / 12.0  # ½ (1 + θ²/6)
+    else:
+        factor = math.atan2(sin_theta, cos_theta) / (2.0 * sin_theta)
+    out[0], out[1], out[2] = factor * vx, factor * vy, factor * vz
+    return out
+
+
+@kernel
+def _kinematics_kernel(rot: np.ndarray, pos: np.ndarray, foot_rot: np.ndarray,
+                       foot_pos: np.ndarray, base_T_foot: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Residual ``y`` (6,) and ``H`` on ``[δθ, δr, δθ_s, δr_s]`` (6, 12) of a kinematic foot pose.
+
+    With the predicted ``b_R_s = R̂ᵀ R̂_s`` and ``b_p_s = R̂ᵀ (r̂_s - r̂)`` and ``z = b_T_s``::
+
+        y = [Log(b_R_sᵀ z_R); z_p - b_p_s]
+        H = [[-b_R_sᵀ, 0, I, 0], [[b_p_s]×, -R̂ᵀ, 0, R̂ᵀ]]
+
+    (``y(x̂ ⊕ δx) ≈ y - H δx``, module docstring).
+    """
+    pred_rot = np.empty((3, 3))
+    pred_pos = np.empty(3)
+    for i in range(3):
+        for j in range(3):
+            pred_rot[i, j] = rot[0, i] * foot_rot[0, j] + rot[1, i] * foot_rot[1, j] \
+                + rot[2, i] * foot_rot[2, j]
+        pred_pos[i] = (rot[0, i] * (foot_pos[0] - pos[0]) + rot[1, i] * (foot_pos[1] - pos[1])
+                       + rot[2, i] * (foot_pos[2] - pos[2]))
+    rel = np.empty((3, 3))  # b_R_sᵀ z_R
+    for i in range(3):
+        for j in range(3):
+            rel[i, j] = (pred_rot[0, i] * base_T_foot[0, j] + pred_rot[1, i] * base_T_foot[1, j]
+                         + pred_rot[2, i] * base_T_foot[2, j])
+    y = np.empty(6)
+    y[:3] = _so3_log(rel)
+    h = np.zeros((6, 12))
+    for i in range(3):
+        y[3 + i] = base_T_foot[i, 3] - pred_pos[i]
+        h[i, 6 + i] = 1.0
+        for j in range(3):
+            h[i, j] = -pred_rot[j, i]
+            h[3 + i, 3 + j] = -rot[j, i]
+            h[3 + i, 9 + j] = rot[j, i]
+    px, py, pz = pred_pos[0], pred_pos[1], pred_pos[2]
+    h[3, 1], h[3, 2], h[4, 0], h[4, 2], h[5, 0], h[5, 1] = -pz, py, pz, -px, -py, px
+    return y, h
+
+
+@kernel
 def _covariance_step(phi: np.ndarray, cov: np.ndarray, half_qd: np.ndarray) -> np.ndarray:
     """``Φ C Φᵀ + ½ (Φ Q_d Φᵀ + Q_d) = Φ (C + ½ Q_d) Φᵀ + ½ Q_d``, symmetric by construction.
 
@@ -283,9 +392,8 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
 
     so that sample-by-sample integration (``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
     ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``) gives exactly ``R_n = R ΔR``,
-    ``w_n = w + g T + R Δv``, ``r_n = r + w T + ½ g T² + R Δp``. ``Exp`` is Rodrigues'
-    formula, ``Exp(φ) = I + (sin θ/θ) [φ]× + ((1 - cos θ)/θ²) [φ]×²``, ``θ = |φ|``, its
-    Taylor series below ``θ² = 1e-12``.
+    ``w_n = w + g T + R Δv``, ``r_n = r + w T + ½ g T² + R Δp`` (``Exp``:
+    :func:`_so3_exp`).
 
     Returns:
         ``(T, ΔR, Δv, Δp, Σ ω_k Δt_k)`` with ``T = t_n - t_0`` [s].
@@ -323,18 +431,7 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
         omega_dt_sum[0] += x
         omega_dt_sum[1] += y
         omega_dt_sum[2] += z
-        theta2 = x * x + y * y + z * z
-        if theta2 < 1e-12:
-            s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
-        else:
-            theta = math.sqrt(theta2)
-            s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
-        e = np.empty((3, 3))
-        e[0, 0], e[1, 1], e[2, 2] = (1.0 - c * (y * y + z * z), 1.0 - c * (x * x + z * z),
-                                     1.0 - c * (x * x + y * y))
-        e[0, 1], e[1, 0] = c * x * y - s * z, c * x * y + s * z
-        e[0, 2], e[2, 0] = c * x * z + s * y, c * x * z - s * y
-        e[1, 2], e[2, 1] = c * y * z - s * x, c * y * z + s * x
+        e = _so3_exp(x, y, z)
         new = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
@@ -459,19 +556,51 @@ def _log_rot(rotation: np.ndarray) -> np.ndarray:
 
 
 def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
-    """``x ← x ⊕ δx`` (module docstring's errors), rebinding the arrays, never writing in them."""
-    d = dx.tolist()  # the rotation increments as floats for Rot3.Rodrigues
-    v_b = x.world_R_base.T.dot(x.world_v_base) + dx[V]
-    x.world_R_base = x.world_R_base.dot(_RODRIGUES(*d[TH]).matrix())
-    x.world_p_base = x.world_p_base + dx[R]
-    x.world_v_base = x.world_R_base.dot(v_b)
-    x.world_R_foot = x.world_R_foot.dot(_RODRIGUES(*d[THS]).matrix())
-    x.world_p_foot = x.world_p_foot + dx[RS]
-    x.gyro_bias_rad_s = x.gyro_bias_rad_s + dx[BG]
-    x.accel_bias_m_s2 = x.accel_bias_m_s2 + dx[BA]
+    """``x ← x ⊕ δx`` (:func:`_retract_kernel`), rebinding the arrays, never writing in them."""
+    (x.world_R_base, x.world_p_base, x.world_v_base, x.world_R_foot, x.world_p_foot,
+     x.gyro_bias_rad_s, x.accel_bias_m_s2, x.world_R_vision, x.world_p_vision) = (
+        _retract_kernel(x.world_R_base, x.world_p_base, x.world_v_base, x.world_R_foot,
+                        x.world_p_foot, x.gyro_bias_rad_s, x.accel_bias_m_s2,
+                        x.world_R_vision, x.world_p_vision, dx, with_alignment))
+
+
+@kernel
+def _retract_kernel(rot: np.ndarray, pos: np.ndarray, vel: np.ndarray, foot_rot: np.ndarray,
+                    foot_pos: np.ndarray, gyro_bias: np.ndarray, accel_bias: np.ndarray,
+                    vision_rot: np.ndarray, vision_pos: np.ndarray, dx: np.ndarray,
+                    with_alignment: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray, np.ndarray]:
+    """The nominal state moved by the error ``δx`` (module docstring's errors), new arrays.
+
+    ``b_v = Rᵀ w + δv``, ``R ← R Exp(δθ)``, ``r ← r + δr``, ``w ← R b_v`` (with the new
+    ``R``), ``R_s ← R_s Exp(δθ_s)``, ``r_s ← r_s + δr_s``, ``b ← b + δb``, and with the
+    alignment ``R_W ← R_W Exp(δφ)``, ``t_W ← t_W + δt`` (else those two are returned as
+    they came).
+    """
+    v_b = np.empty(3)
+    for i in range(3):
+        v_b[i] = rot[0, i] * vel[0] + rot[1, i] * vel[1] + rot[2, i] * vel[2] + dx[i]
+    new_rot = _compose(rot, _so3_exp(dx[3], dx[4], dx[5]))
+    new_vel = np.empty(3)
+    for i in range(3):
+        new_vel[i] = new_rot[i, 0] * v_b[0] + new_rot[i, 1] * v_b[1] + new_rot[i, 2] * v_b[2]
+    new_foot_rot = _compose(foot_rot, _so3_exp(dx[9], dx[10], dx[11]))
     if with_alignment:
-        x.world_R_vision = x.world_R_vision.dot(_RODRIGUES(*d[AL_TH]).matrix())
-        x.world_p_vision = x.world_p_vision + dx[AL_P]
+        vision_rot = _compose(vision_rot, _so3_exp(dx[21], dx[22], dx[23]))
+        vision_pos = vision_pos + dx[24:27]
+    return (new_rot, pos + dx[6:9], new_vel, new_foot_rot, foot_pos + dx[12:15],
+            gyro_bias + dx[15:18], accel_bias + dx[18:21], vision_rot, vision_pos)
+
+
+@kernel
+def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A B`` of two 3x3 matrices."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+    return out
 
 
 @dataclass
@@ -704,8 +833,6 @@ class RigidBodyEkf:
         self._q_diag[BA] = n.accel_bias_random_walk_m_s3_sqrt_hz ** 2
         self._var_g = n.gyro_noise_density_rad_s_sqrt_hz ** 2
         self._var_a = n.accel_noise_density_m_s2_sqrt_hz ** 2
-        self._kin_jacobian = np.zeros((6, 12))
-        self._kin_jacobian[:3, 6:9] = _I3
         self._kin_floor = np.zeros((6, 6))
         self._kin_floor[:3, :3] = _I3 * p.kinematic_rotation_floor_rad ** 2
         self._kin_floor[3:, 3:] = _I3 * p.kinematic_position_floor_m ** 2
@@ -1002,19 +1129,8 @@ class RigidBodyEkf:
     def _kinematics_model(self, base_T_foot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`kinematics_model` with ``H`` on the columns it touches, ``_KIN_COLS``."""
         x = self.x
-        rot, rot_s = x.world_R_base, x.world_R_foot
-        rot_t = rot.T
-        pred_rot = rot_t.dot(rot_s)
-        pred_pos = rot_t.dot(x.world_p_foot - x.world_p_base)
-        y = np.empty(6)
-        y[:3] = _log_rot(pred_rot.T.dot(base_T_foot[:3, :3]))
-        y[3:] = base_T_foot[:3, 3] - pred_pos
-        Hc = self._kin_jacobian.copy()  # [δθ, δr, δθ_s, δr_s]; H[:3, THS] = I set once
-        Hc[:3, 0:3] = -pred_rot.T
-        Hc[3:, 0:3] = skew(pred_pos)
-        Hc[3:, 3:6] = -rot_t
-        Hc[3:, 9:12] = rot_t
-        return y, Hc
+        return _kinematics_kernel(x.world_R_base, x.world_p_base, x.world_R_foot,
+                                  x.world_p_foot, base_T_foot)
 
     def _apply_kinematics(self, z: np.ndarray, cov: np.ndarray) -> UpdateResult:
         y, Hc = self._kinematics_model(z)

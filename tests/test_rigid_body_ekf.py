@@ -519,3 +519,20 @@ def test_joseph_kernel_flags_an_indefinite_innovation_covariance():
     S, d2, K, dx, P_new = _joseph_kernel(P, np.eye(6), 3, R, np.ones(6), 1e9)
     assert d2 == -1.0 and K.size == 0 and P_new.size == 0
     np.testing.assert_allclose(S, -np.eye(6))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-5, 0.3, 2.0, 3.0, math.pi - 1e-4, math.pi])
+def test_so3_kernels_match_gtsam(angle):
+    from graph_estimation.rigid_body_ekf import _so3_exp, _so3_log
+
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        phi = axis / np.linalg.norm(axis) * angle
+        R = gtsam.Rot3.Expmap(phi).matrix()
+        np.testing.assert_allclose(_so3_exp(*phi), R, atol=1e-14)
+        log = _so3_log(R)
+        np.testing.assert_allclose(_so3_exp(*log), R, atol=1e-11)
+        assert np.linalg.norm(log) == pytest.approx(angle, abs=1e-9)
+        if angle < 3.0:  # below π the rotation vector is unique
+            np.testing.assert_allclose(log, phi, atol=1e-12)
