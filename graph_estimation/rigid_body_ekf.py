@@ -133,8 +133,6 @@ _MAX_CORRECTED_SEGMENT_S = 0.025
 """A delayed pose captured in a longer segment re-runs the buffer (Φ_a is interpolated)."""
 _KIN_COLS = slice(3, 15)
 """The kinematic H touches δθ, δr, δθ_s, δr_s only."""
-_VISION_COLS = slice(3, 9)
-"""The visual H touches δθ, δr only."""
 
 DelayMode = Literal["replay", "naive"]
 _I3 = np.eye(3)
@@ -256,6 +254,130 @@ def _kinematics_kernel(rot: np.ndarray, pos: np.ndarray, foot_rot: np.ndarray,
             h[3 + i, 9 + j] = rot[j, i]
     px, py, pz = pred_pos[0], pred_pos[1], pred_pos[2]
     h[3, 1], h[3, 2], h[4, 0], h[4, 2], h[5, 0], h[5, 1] = -pz, py, pz, -px, -py, px
+    return y, h
+
+
+@kernel
+def _convention_covariance(P: np.ndarray, rot: np.ndarray, world_v: np.ndarray) -> np.ndarray:
+    """``T P Tᵀ`` (15, 15) for ``T = ∂[δθ, δp, δv_w, δb_a, δb_g]/∂δx`` (the project's order).
+
+    ``T`` selects ``δθ, δr, δb_a, δb_g`` and maps ``δv_w = R̂ δv - R̂ [b_v]× δθ``
+    (``b_v = R̂ᵀ w``), i.e. rows ``A = [R̂, -R̂ [b_v]×]`` over ``(δv, δθ)``; the products
+    are formed on those blocks only.
+    """
+    v = np.empty(3)
+    for i in range(3):
+        v[i] = rot[0, i] * world_v[0] + rot[1, i] * world_v[1] + rot[2, i] * world_v[2]
+    neg_v = np.array([[0.0, v[2], -v[1]], [-v[2], 0.0, v[0]], [v[1], -v[0], 0.0]])
+    a = np.zeros((3, 6))
+    for i in range(3):
+        for j in range(3):
+            a[i, j] = rot[i, j]
+            a[i, 3 + j] = rot[i, 0] * neg_v[0, j] + rot[i, 1] * neg_v[1, j] \
+                + rot[i, 2] * neg_v[2, j]
+    source = np.array([3, 4, 5, 6, 7, 8, -1, -1, -1, 18, 19, 20, 15, 16, 17])
+    out = np.empty((15, 15))
+    for i in range(15):
+        si = source[i]
+        if si < 0:
+            continue
+        for j in range(15):
+            if source[j] >= 0:
+                out[i, j] = P[si, source[j]]
+    a_p = np.zeros((3, P.shape[0]))  # A P[(δv, δθ), :]
+    for i in range(3):
+        for k in range(6):
+            for j in range(P.shape[0]):
+                a_p[i, j] += a[i, k] * P[k, j]
+    for i in range(3):
+        for j in range(15):
+            if source[j] >= 0:
+                out[6 + i, j] = out[j, 6 + i] = a_p[i, source[j]]
+        for j in range(3):
+            acc = 0.0
+            for k in range(6):
+                acc += a_p[i, k] * a[j, k]
+            out[6 + i, 6 + j] = acc
+    return out
+
+
+@kernel
+def _vision_base_pose_kernel(z: np.ndarray, cov: np.ndarray, f_T_b: np.ndarray,
+                             b_T_f: np.ndarray, skew_b_R_f: np.ndarray, vision_rot: np.ndarray,
+                             vision_pos: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(w_T_b, J Σ Jᵀ, M)`` of :meth:`RigidBodyEkf.vision_base_pose`.
+
+    ``M = z b_T_f⁻¹`` (``f_T_b = b_T_f⁻¹``), ``w_T_b = w_T_v M`` with
+    ``w_T_v = (R_W, t_W)``, and ``J = [[b_R_f, 0], [R_b [b_p_f]× b_R_f, R_W]]`` (``R_b`` the
+    rotation of ``w_T_b``, ``skew_b_R_f = [b_p_f]× b_R_f``).
+    """
+    m = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            m[i, j] = (z[i, 0] * f_T_b[0, j] + z[i, 1] * f_T_b[1, j] + z[i, 2] * f_T_b[2, j]
+                       + z[i, 3] * f_T_b[3, j])
+    w_T_b = np.eye(4)
+    for i in range(3):
+        for j in range(3):
+            w_T_b[i, j] = (vision_rot[i, 0] * m[0, j] + vision_rot[i, 1] * m[1, j]
+                           + vision_rot[i, 2] * m[2, j])
+        w_T_b[i, 3] = (vision_rot[i, 0] * m[0, 3] + vision_rot[i, 1] * m[1, 3]
+                       + vision_rot[i, 2] * m[2, 3] + vision_pos[i])
+    jac = np.zeros((6, 6))
+    for i in range(3):
+        for j in range(3):
+            jac[i, j] = b_T_f[i, j]
+            jac[3 + i, j] = (w_T_b[i, 0] * skew_b_R_f[0, j] + w_T_b[i, 1] * skew_b_R_f[1, j]
+                             + w_T_b[i, 2] * skew_b_R_f[2, j])
+            jac[3 + i, 3 + j] = vision_rot[i, j]
+    jc = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(6):
+            for k in range(6):
+                jc[i, j] += jac[i, k] * cov[k, j]
+    noise = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += jc[i, k] * jac[j, k]
+            noise[i, j] = acc
+    return w_T_b, noise, m
+
+
+@kernel
+def _vision_residual_kernel(rot: np.ndarray, pos: np.ndarray, vision_rot: np.ndarray,
+                            world_T_base: np.ndarray, vision_T_base: np.ndarray,
+                            aligned: bool, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """``y = [Log(R̂ᵀ R_m); p_m - r̂]`` and ``H`` on the error states from ``δθ`` on.
+
+    ``H[:3, δθ] = H[3:, δr] = I``; with the alignment (``aligned``, ``M = vision_T_base``)
+    also ``H[:3, δφ] = -M_Rᵀ``, ``H[3:, δφ] = R̂_W [M_p]×``, ``H[3:, δt] = -I``
+    (:meth:`RigidBodyEkf.vision_model`). ``columns``: 6, or 24 with the alignment.
+    """
+    rel = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            rel[i, j] = (rot[0, i] * world_T_base[0, j] + rot[1, i] * world_T_base[1, j]
+                         + rot[2, i] * world_T_base[2, j])
+    y = np.empty(6)
+    y[:3] = _so3_log(rel)
+    h = np.zeros((6, columns))
+    for i in range(3):
+        y[3 + i] = world_T_base[i, 3] - pos[i]
+        h[i, i] = 1.0
+        h[3 + i, 3 + i] = 1.0
+    if aligned:
+        mx, my, mz = vision_T_base[0, 3], vision_T_base[1, 3], vision_T_base[2, 3]
+        skew_m = np.array([[0.0, -mz, my], [mz, 0.0, -mx], [-my, mx, 0.0]])
+        for i in range(3):
+            h[3 + i, 21 + i] = -1.0
+            for j in range(3):
+                h[i, 18 + j] = -vision_T_base[j, i]
+                h[3 + i, 18 + j] = (vision_rot[i, 0] * skew_m[0, j]
+                                    + vision_rot[i, 1] * skew_m[1, j]
+                                    + vision_rot[i, 2] * skew_m[2, j])
     return y, h
 
 
@@ -1281,15 +1403,8 @@ class RigidBodyEkf:
         """
         x = self.x
         f_T_b, skew_b_R_f = self._frame_constants(b_T_f)
-        vision_T_base = z.dot(f_T_b)
-        w_T_b = _EYE4.copy()
-        w_T_b[:3, :3] = x.world_R_vision.dot(vision_T_base[:3, :3])
-        w_T_b[:3, 3] = x.world_R_vision.dot(vision_T_base[:3, 3]) + x.world_p_vision
-        J = np.zeros((6, 6))
-        J[:3, :3] = b_T_f[:3, :3]
-        J[3:, :3] = w_T_b[:3, :3].dot(skew_b_R_f)
-        J[3:, 3:] = x.world_R_vision
-        return w_T_b, J.dot(cov).dot(J.T), vision_T_base
+        return _vision_base_pose_kernel(z, cov, f_T_b, b_T_f, skew_b_R_f, x.world_R_vision,
+                                        x.world_p_vision)
 
     def _frame_constants(self, b_T_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``b_T_f⁻¹`` and ``[b_p_f]× b_R_f``, kept for the latest read-only extrinsic."""
@@ -1307,18 +1422,24 @@ class RigidBodyEkf:
         on it: ``∂y_θ/∂δφ = M_Rᵀ``, ``∂y_p/∂δφ = -R̂_W [M_p]×``, ``∂y_p/∂δt = I`` (so
         ``H`` holds their negatives, ``y(x̂ ⊕ δx) ≈ y - H δx``).
         """
-        x = self.x
-        y = np.empty(6)
-        y[:3] = _log_rot(x.world_R_base.T.dot(world_T_base[:3, :3]))
-        y[3:] = world_T_base[:3, 3] - x.world_p_base
+        y, Hc = self._vision_residual(world_T_base, vision_T_base)
         H = np.zeros((6, self.dim))
-        H[:3, TH] = _I3
-        H[3:, R] = _I3
-        if self.estimates_alignment and vision_T_base is not None:
-            H[:3, AL_TH] = -vision_T_base[:3, :3].T
-            H[3:, AL_TH] = x.world_R_vision.dot(skew(vision_T_base[:3, 3]))
-            H[3:, AL_P] = -_I3
+        H[:, 3:3 + Hc.shape[1]] = Hc
         return y, H
+
+    def _vision_residual(self, world_T_base: np.ndarray, vision_T_base: np.ndarray | None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`vision_model` with ``H`` on the columns it touches (from the 4th on).
+
+        Those are ``δθ, δr`` (6 columns), and with the alignment estimated the rest of the
+        state up to ``δφ, δt`` (24 columns).
+        """
+        x = self.x
+        aligned = self.estimates_alignment and vision_T_base is not None
+        return _vision_residual_kernel(x.world_R_base, x.world_p_base, x.world_R_vision,
+                                       world_T_base,
+                                       vision_T_base if vision_T_base is not None else _EYE4,
+                                       aligned, self.dim - 3 if aligned else 6)
 
     def _apply_vision(self, t_capture_s: float, z: np.ndarray, cov: np.ndarray,
                       b_T_f: np.ndarray) -> UpdateResult | None:
@@ -1329,8 +1450,8 @@ class RigidBodyEkf:
         elif t_capture_s in self._alignment_pairs:
             return None
         w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
-        y, H = self.vision_model(w_T_b, vision_T_base)
-        cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
+        y, Hc = self._vision_residual(w_T_b, vision_T_base)
+        cols = slice(3, 3 + Hc.shape[1])
         gate = self._gate
         if self._vision_rejections >= self.params.vision_max_consecutive_rejections:
             # Every pose for a while disagrees: the filter, not vision, is likely wrong
@@ -1343,7 +1464,7 @@ class RigidBodyEkf:
             self.P[R, R] += _I3 * pos_var
             self.P[V, V] += _I3 * pos_var
             gate = math.inf
-        result = self._joseph("vision", y, H[:, cols], noise, gate=gate, cols=cols)
+        result = self._joseph("vision", y, Hc, noise, gate=gate, cols=cols)
         self._vision_rejections = 0 if result.accepted else self._vision_rejections + 1
         return result
 
@@ -1420,10 +1541,9 @@ class RigidBodyEkf:
         current, queue = self._x, self._queue
         self._x, self._queue = state, []
         w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
-        y, H = self.vision_model(w_T_b, vision_T_base)
+        y, Hc = self._vision_residual(w_T_b, vision_T_base)
         self._x, self._queue = current, queue
-        cols = slice(3, ALIGNED_DIM) if self.estimates_alignment else _VISION_COLS
-        Hc = H[:, cols]
+        cols = slice(3, 3 + Hc.shape[1])
         # H touches the columns cols only: P_j Φ_aᵀ + Q_a and P_c on those.
         phi_a_cols = phi_a[cols]
         cross = P_j.dot(phi_a_cols.T)
@@ -1535,10 +1655,11 @@ class RigidBodyEkf:
     def base_covariance(self) -> np.ndarray:
         """The covariance in the project convention, 15x15 over [δθ, δp, δv_w, δb_a, δb_g].
 
-        ``δv_w = R̂ δv - R̂ [b_v]× δθ`` (from ``w = R b_v``); the other blocks are reordered.
+        ``δv_w = R̂ δv - R̂ [b_v]× δθ`` (from ``w = R b_v``); the other blocks are reordered:
+        ``T P Tᵀ`` with ``T`` :meth:`convention_jacobian` (:func:`_convention_covariance`).
         """
-        T = self.convention_jacobian()
-        return T.dot(self.P).dot(T.T)
+        x = self.x
+        return _convention_covariance(self.P, x.world_R_base, x.world_v_base)
 
     def convention_jacobian(self) -> np.ndarray:
         """``∂[δθ, δp, δv_w, δb_a, δb_g]/∂δx`` (15, 21).

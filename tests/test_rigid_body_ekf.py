@@ -121,6 +121,11 @@ def test_convention_jacobian_matches_finite_differences():
                                x.gyro_bias_rad_s - x0.gyro_bias_rad_s])
 
     np.testing.assert_allclose(T, _numerical_jacobian(convention, ekf, 15), atol=JACOBIAN_ATOL)
+    # base_covariance forms T P Tᵀ on T's blocks (a kernel): the same numbers.
+    a = np.random.default_rng(3).normal(size=(ekf.dim, ekf.dim))
+    ekf.P = a @ a.T
+    np.testing.assert_allclose(ekf.base_covariance(), T @ ekf.P @ T.T, rtol=1e-12,
+                               atol=1e-12 * np.abs(ekf.P).max())
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
