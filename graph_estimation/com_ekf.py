@@ -28,8 +28,8 @@ All Jacobians are analytic (checked against finite differences in the tests). Th
 noise is propagated through the input Jacobian ``B = ∂c̈/∂u`` into the process noise and
 into the acceleration measurement's noise.
 
-Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
-costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
+The per-keyframe steps (a predict, a joint update) are each one compiled kernel
+(:mod:`graph_estimation.jit`) whose docstring holds its equations.
 """
 
 from __future__ import annotations
@@ -44,13 +44,9 @@ import numpy.typing as npt
 
 from graph_estimation.config import ComEkfParams
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.small_linalg import cholesky, inverse
+from graph_estimation.jit import kernel
 
 STATE_DIM = 9
-_STEP_TOLERANCE_S = 1e-12
-"""Steps closer than this share their cached constants [s] (``t_k - t_{k-1}`` of keyframes
-at a fixed rate varies by a few 1e-15 s from rounding)."""
-_I3 = np.eye(3)
 G0_M_S2 = 9.81
 
 
@@ -77,18 +73,27 @@ class ComInputs:
                     angular_accel_xy_rad_s2: Sequence[float],
                     inertia_xy_kg_m2: Sequence[float],
                     zmp_covariance_m2: np.ndarray) -> ComInputs:
-        """The inputs from Python floats (a stage's per-keyframe path), :attr:`floats` kept."""
-        u = cls(np.array(zmp_m), normal_force_n, np.array(angular_accel_xy_rad_s2),
-                np.array(inertia_xy_kg_m2), zmp_covariance_m2)
-        u.__dict__["floats"] = (*zmp_m, normal_force_n, *inertia_xy_kg_m2,
-                                *angular_accel_xy_rad_s2)  # the cached_property's slot
+        """The inputs from Python floats (a stage's per-keyframe path).
+
+        :attr:`floats` and :attr:`array` are kept; the vectors are views of :attr:`array`.
+        """
+        floats = (*zmp_m, normal_force_n, *inertia_xy_kg_m2, *angular_accel_xy_rad_s2)
+        array = np.array(floats)
+        u = cls(array[:3], normal_force_n, array[6:], array[4:6], zmp_covariance_m2)
+        u.__dict__["floats"] = floats  # the cached_properties' slots
+        u.__dict__["array"] = array
         return u
 
     @cached_property
     def floats(self) -> tuple[float, ...]:
-        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` as Python floats (the model's)."""
+        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` as Python floats."""
         return (*self.zmp_m.tolist(), float(self.normal_force_n),
                 *self.inertia_xy_kg_m2.tolist(), *self.angular_accel_xy_rad_s2.tolist())
+
+    @cached_property
+    def array(self) -> np.ndarray:
+        """:attr:`floats` as a float64 array (8,): the kernels' ``u``."""
+        return np.array(self.floats)
 
 
 @dataclass(frozen=True)
@@ -108,11 +113,12 @@ class UpdateResult:
     accepted: bool
 
 
+
 def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
                      min_height_m: float = 0.05, gravity_m_s2: float = G0_M_S2) -> np.ndarray:
     """``c̈(x, u)`` of the module docstring [m/s²], (3,)."""
-    state = np.asarray(x, dtype=float).tolist()
-    return np.array(_com_model(state, u, mass_kg, min_height_m, gravity_m_s2))
+    return _com_model(np.asarray(x, dtype=float), u.array, float(mass_kg),
+                      float(min_height_m), float(gravity_m_s2))[0]
 
 
 def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -130,50 +136,283 @@ def com_acceleration_jacobians(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
 
     Where ``h`` is clamped at ``min_height_m`` its derivatives are zero.
     """
-    jac = _jacobian_buffer(mass_kg)
-    _com_model(np.asarray(x, dtype=float).tolist(), u, mass_kg, min_height_m, G0_M_S2, jac)
+    jac = _com_model(np.asarray(x, dtype=float), u.array, float(mass_kg), float(min_height_m),
+                     G0_M_S2)[1]
     return jac[:, :STATE_DIM], jac[:, STATE_DIM:]
 
 
-def _jacobian_buffer(mass_kg: float) -> np.ndarray:
-    """A (3, 15) ``[∂c̈/∂x | ∂c̈/∂u]`` with its constant entries (``1/m``) set, zero elsewhere."""
-    jac = np.zeros((3, STATE_DIM + 6))
-    jac[0, 6] = jac[1, 7] = jac[2, 8] = jac[2, STATE_DIM + 3] = 1.0 / mass_kg
-    return jac
+# ---- kernels (graph_estimation.jit) ---------------------------------------------------------
+
+_ACCEPTED, _GATED, _NOT_POSITIVE_DEFINITE = 0, 1, 2
+"""What :func:`_joseph_update` did."""
+_JosephResult = tuple[np.ndarray, np.ndarray, np.ndarray, float, int]
+"""``(x⁺, P⁺, S, d, status)`` of :func:`_joseph_update`."""
 
 
-def _com_model(x: list[float], u: ComInputs, mass_kg: float, min_height_m: float,
-               gravity_m_s2: float, jacobian: np.ndarray | None = None
-               ) -> tuple[float, float, float]:
-    """``c̈``, and when given a :func:`_jacobian_buffer` its entries that vary, in place.
+@kernel
+def _com_model(x: np.ndarray, u: np.ndarray, mass_kg: float, min_height_m: float,
+               gravity_m_s2: float) -> tuple[np.ndarray, np.ndarray]:
+    """``c̈`` (3,) and ``[∂c̈/∂x | ∂c̈/∂u]`` (3, 15) at the state ``x`` (9,).
 
-    See :func:`com_acceleration_jacobians` (columns 9-14 are ``u = (p, f_N, ω̇_x, ω̇_y)``).
-    One pass over Python floats (``x`` the state as a list): the filter needs both at every
-    step, and numpy's per-call overhead dominates on these sizes (an item assignment costs
-    a fraction of building the array from a list).
+    ``u`` is :attr:`ComInputs.array`, ``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)``; the
+    model is the module docstring's, the Jacobian :func:`com_acceleration_jacobians`' (its
+    columns 9-14 over ``(p, f_N, ω̇_x, ω̇_y)``).
     """
-    cx, cy, cz, _, _, _, fx, fy, fz = x
-    px, py, pz, f_n, ix, iy, wx, wy = u.floats
+    cx, cy, cz, fx, fy, fz = x[0], x[1], x[2], x[6], x[7], x[8]
+    px, py, pz, f_n, ix, iy, wx, wy = u[0], u[1], u[2], u[3], u[4], u[5], u[6], u[7]
     m = mass_kg
     raw_height = cz - pz
     height = max(raw_height, min_height_m)
     mh = m * height
     k = f_n / mh
-    accel = ((cx - px) * k - iy * wy / mh + fx / m,
-             (cy - py) * k + ix * wx / mh + fy / m,
-             (f_n + fz) / m - gravity_m_s2)
-    if jacobian is not None:
-        clamped = raw_height < min_height_m
-        dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
-        dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
-        j = jacobian
-        j[0, 0] = j[1, 1] = k
-        j[0, 9] = j[1, 10] = -k
-        j[0, 2], j[0, 11] = dx_dh, -dx_dh
-        j[1, 2], j[1, 11] = dy_dh, -dy_dh
-        j[0, 12], j[1, 12] = (cx - px) / mh, (cy - py) / mh
-        j[0, 14], j[1, 13] = -iy / mh, ix / mh
-    return accel
+    accel = np.empty(3)
+    accel[0] = (cx - px) * k - iy * wy / mh + fx / m
+    accel[1] = (cy - py) * k + ix * wx / mh + fy / m
+    accel[2] = (f_n + fz) / m - gravity_m_s2
+    clamped = raw_height < min_height_m
+    dx_dh = 0.0 if clamped else -(cx - px) * k / height + iy * wy / (m * height ** 2)
+    dy_dh = 0.0 if clamped else -(cy - py) * k / height - ix * wx / (m * height ** 2)
+    j = np.zeros((3, 15))
+    j[0, 6] = j[1, 7] = j[2, 8] = j[2, 12] = 1.0 / m
+    j[0, 0] = j[1, 1] = k
+    j[0, 9] = j[1, 10] = -k
+    j[0, 2], j[0, 11] = dx_dh, -dx_dh
+    j[1, 2], j[1, 11] = dy_dh, -dy_dh
+    j[0, 12], j[1, 12] = (cx - px) / mh, (cy - py) / mh
+    j[0, 14], j[1, 13] = -iy / mh, ix / mh
+    return accel, j
+
+
+@kernel
+def _product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a b`` (loops over ``a``'s rows, then ``b``'s rows, then its columns)."""
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            a_ik = a[i, k]
+            for j in range(b.shape[1]):
+                out[i, j] += a_ik * b[k, j]
+    return out
+
+
+@kernel
+def _product_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a bᵀ`` (loops as :func:`_product`'s)."""
+    out = np.zeros((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            a_ik = a[i, k]
+            for j in range(b.shape[0]):
+                out[i, j] += a_ik * b[j, k]
+    return out
+
+
+@kernel
+def _congruence_sum(a: np.ndarray, p: np.ndarray, b: np.ndarray, q: np.ndarray
+                    ) -> np.ndarray:
+    """``a p aᵀ + b q bᵀ`` of symmetric ``p``, ``q``: its upper triangle formed, mirrored."""
+    ap = _product(a, p)
+    bq = _product(b, q)
+    n = a.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += ap[i, k] * a[j, k]
+            for k in range(b.shape[1]):
+                acc += bq[i, k] * b[j, k]
+            out[i, j] = out[j, i] = acc
+    return out
+
+
+@kernel
+def _input_covariance(input_var: np.ndarray, zmp_cov: np.ndarray) -> np.ndarray:
+    """``Σ_u`` (6, 6): the fixed ``input_var`` (6, 6) plus the ZMP's own covariance (3, 3)."""
+    out = input_var.copy()
+    out[:3, :3] += zmp_cov
+    return out
+
+
+@kernel
+def _transition_kernel(x: np.ndarray, u: np.ndarray, dt_s: float, mass_kg: float,
+                       min_height_m: float, gravity_m_s2: float
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The next state (9,) and ``[F | G]`` (9, 15) of :meth:`ComEkf.transition`.
+
+    ``c⁺ = c + (ċ Δt + ½Δt² c̈)``, ``ċ⁺ = ċ + c̈ Δt``, ``f_e⁺ = f_e``, and with
+    ``Γ = [½Δt² I; Δt I; 0]``: ``[F | G] = [[I, Δt I, 0, 0], [0, I, 0, 0], [0, 0, I, 0]]
+    + Γ [A | B]``.
+    """
+    accel, jac = _com_model(x, u, mass_kg, min_height_m, gravity_m_s2)
+    half_dt2 = 0.5 * dt_s * dt_s
+    x_next = x.copy()
+    fg = np.zeros((9, 15))
+    for i in range(9):
+        fg[i, i] = 1.0
+    for i in range(3):
+        x_next[i] = x[i] + (x[3 + i] * dt_s + half_dt2 * accel[i])
+        x_next[3 + i] = x[3 + i] + accel[i] * dt_s
+        fg[i, 3 + i] = dt_s
+        for j in range(15):
+            fg[i, j] += half_dt2 * jac[i, j]
+            fg[3 + i, j] += dt_s * jac[i, j]
+    return x_next, fg
+
+
+@kernel
+def _predict_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray, input_var: np.ndarray,
+                    zmp_cov: np.ndarray, dt_s: float, mass_kg: float, min_height_m: float,
+                    gravity_m_s2: float, accel_psd: float, force_psd: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`ComEkf.predict`: the next state (9,), its covariance (9, 9) and ``F`` (9, 9).
+
+    With ``[F | G]`` of :func:`_transition_kernel` and ``Σ_u`` of
+    :func:`_input_covariance` (symmetric: :func:`_congruence_sum`)::
+
+        P⁺ = F P Fᵀ + G Σ_u Gᵀ + Q
+
+        Q = [[q Δt³/3 I, q Δt²/2 I, 0], [q Δt²/2 I, q Δt I, 0], [0, 0, σ_f² Δt I]]
+
+    with ``q = accel_psd``, ``σ_f² = force_psd``.
+    """
+    x_next, fg = _transition_kernel(x, u, dt_s, mass_kg, min_height_m, gravity_m_s2)
+    f, g = fg[:, :9], fg[:, 9:]
+    out = _congruence_sum(f, cov, g, _input_covariance(input_var, zmp_cov))
+    for i in range(3):
+        out[i, i] += accel_psd * dt_s ** 3 / 3.0
+        out[i, 3 + i] += accel_psd * dt_s ** 2 / 2.0
+        out[3 + i, i] += accel_psd * dt_s ** 2 / 2.0
+        out[3 + i, 3 + i] += accel_psd * dt_s
+        out[6 + i, 6 + i] += force_psd * dt_s
+    return x_next, out, f.copy()
+
+
+@kernel
+def _cholesky_inverse(s: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``S⁻¹ = L⁻ᵀ L⁻¹`` from the Cholesky factor ``L Lᵀ = S`` (lower triangle of ``S`` read).
+
+    Returns:
+        ``(S⁻¹, True)``, or ``(L so far, False)`` when ``S`` is not positive definite (a
+        pivot not > 0, NaN included).
+    """
+    m = s.shape[0]
+    low = np.zeros((m, m))
+    for j in range(m):
+        pivot = s[j, j]
+        for k in range(j):
+            pivot -= low[j, k] * low[j, k]
+        if not pivot > 0.0:
+            return low, False
+        low[j, j] = math.sqrt(pivot)
+        for i in range(j + 1, m):
+            acc = s[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = acc / low[j, j]
+    low_inv = np.zeros((m, m))
+    for i in range(m):
+        low_inv[i, i] = 1.0 / low[i, i]
+        for j in range(i):
+            acc = 0.0
+            for k in range(j, i):
+                acc += low[i, k] * low_inv[k, j]
+            low_inv[i, j] = -acc / low[i, i]
+    out = np.empty((m, m))
+    for i in range(m):
+        for j in range(i, m):
+            acc = 0.0
+            for k in range(j, m):
+                acc += low_inv[k, i] * low_inv[k, j]
+            out[i, j] = out[j, i] = acc
+    return out, True
+
+
+@kernel
+def _joseph_update(x: np.ndarray, cov: np.ndarray, residual: np.ndarray, h: np.ndarray,
+                   r: np.ndarray, gate: float) -> _JosephResult:
+    """A Joseph-form update of ``x`` (n,), ``P`` (n, n) by ``y`` (m,), ``H`` (m, n), ``R``.
+
+    ::
+
+        S = H P Hᵀ + R,   d = sqrt(yᵀ S⁻¹ y),   K = P Hᵀ S⁻¹
+        x⁺ = x + P Hᵀ (S⁻¹ y),   P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ
+
+    ``S`` must be positive definite (:func:`_cholesky_inverse`); ``P⁺`` is symmetric
+    (:func:`_congruence_sum`). The update is applied when ``d <= gate`` or ``gate`` is
+    infinite.
+
+    Returns:
+        ``(x⁺, P⁺, S, d, status)``, status one of ``_ACCEPTED``, ``_GATED`` and
+        ``_NOT_POSITIVE_DEFINITE``; ``x⁺, P⁺`` are copies of ``x, P`` unless accepted.
+    """
+    pht = _product_t(cov, h)
+    s = _product(h, pht) + r
+    s_inv, positive = _cholesky_inverse(s)
+    if not positive:
+        return x.copy(), cov.copy(), s, math.nan, _NOT_POSITIVE_DEFINITE
+    n, m = x.shape[0], residual.shape[0]
+    weighted = np.zeros(m)  # S⁻¹ y
+    d2 = 0.0
+    for i in range(m):
+        for j in range(m):
+            weighted[i] += s_inv[i, j] * residual[j]
+        d2 += residual[i] * weighted[i]
+    d = math.sqrt(max(d2, 0.0))
+    if not (gate == math.inf or d <= gate):
+        return x.copy(), cov.copy(), s, d, _GATED
+    x_next = x.copy()
+    for i in range(n):
+        for j in range(m):
+            x_next[i] += pht[i, j] * weighted[j]
+    gain = _product(pht, s_inv)
+    ikh = -_product(gain, h)
+    for i in range(n):
+        ikh[i, i] += 1.0
+    return x_next, _congruence_sum(ikh, cov, gain, r), s, d, _ACCEPTED
+
+
+@kernel
+def _acceleration_measurement(x: np.ndarray, u: np.ndarray, input_var: np.ndarray,
+                              zmp_cov: np.ndarray, mass_kg: float, min_height_m: float,
+                              gravity_m_s2: float
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The acceleration measurement's ``c̈`` (3,), ``A = ∂c̈/∂x`` (3, 9) and inputs' noise.
+
+    The noise is the inputs' through ``B = ∂c̈/∂u``, ``B Σ_u Bᵀ`` (3, 3)
+    (:func:`_com_model`, :func:`_input_covariance`).
+    """
+    accel, jac = _com_model(x, u, mass_kg, min_height_m, gravity_m_s2)
+    b = jac[:, 9:]
+    noise = _product_t(_product(b, _input_covariance(input_var, zmp_cov)), b)
+    return accel, jac[:, :9].copy(), noise
+
+
+@kernel
+def _stacked_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.ndarray,
+                    u: np.ndarray, input_var: np.ndarray, zmp_cov: np.ndarray,
+                    mass_kg: float, min_height_m: float, gravity_m_s2: float
+                    ) -> tuple[np.ndarray, _JosephResult]:
+    """:meth:`ComEkf.update_stacked`: :func:`_joseph_update`, ungated.
+
+    With :func:`_acceleration_measurement`'s model and noise::
+
+        y = z - (c, c̈(x, u)),   H = [[I, 0, 0], A],   R = z_cov + [[0, 0], [0, B Σ_u Bᵀ]]
+
+    Returns:
+        ``y`` and :func:`_joseph_update`'s result.
+    """
+    accel, a, input_noise = _acceleration_measurement(x, u, input_var, zmp_cov, mass_kg,
+                                                      min_height_m, gravity_m_s2)
+    residual = np.empty(6)
+    residual[:3] = z[:3] - x[:3]
+    residual[3:] = z[3:] - accel
+    h = np.zeros((6, 9))
+    h[:3, :3] = np.eye(3)
+    h[3:] = a
+    r = z_cov.copy()
+    r[3:, 3:] += input_noise
+    return residual, _joseph_update(x, cov, residual, h, r, math.inf)
 
 
 _H_POSITION = np.eye(3, STATE_DIM)
@@ -213,44 +452,19 @@ class ComEkf:
         self.P = np.array(P0, dtype=float)
         self.last_update: UpdateResult | None = None
         p = params
-        self._input_var = np.zeros((6, 6))
-        self._input_var[3, 3] = p.normal_force_sigma_n ** 2
-        self._input_var[4, 4] = self._input_var[5, 5] = p.angular_accel_sigma_rad_s2 ** 2
-        self._zmp_var = _I3 * p.zmp_sigma_m ** 2
+        self._min_height_m = float(p.min_com_height_m)
+        self._accel_psd = float(p.com_accel_noise_density_m_s2_sqrt_hz) ** 2
+        self._force_psd = float(p.external_force_random_walk_n_sqrt_s) ** 2
+        # Σ_u less the ZMP's own covariance (input_covariance adds it)
+        self._input_var = np.diag([p.zmp_sigma_m ** 2] * 3 + [p.normal_force_sigma_n ** 2]
+                                  + [p.angular_accel_sigma_rad_s2 ** 2] * 2)
         self._eye9 = np.eye(STATE_DIM)
         self._eye9.setflags(write=False)
         self.last_transition: np.ndarray = self._eye9
-        self._joint = np.zeros((STATE_DIM + 6, STATE_DIM + 6))
-        self._jac = _jacobian_buffer(self.mass_kg)
-        self._h_joint = np.zeros((6, STATE_DIM))
-        self._h_joint[:3, :3] = _I3
-        self._input_cov_for: ComInputs | None = None
-        self._input_cov = self._input_var
-        self._cached_dt_s = -1.0
-        self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] = (
-            np.zeros((STATE_DIM, 3)), np.zeros((STATE_DIM, STATE_DIM + 6)),
-            np.zeros((STATE_DIM, STATE_DIM)))
-
-    def _model(self, u: ComInputs) -> tuple[list[float], tuple[float, float, float]]:
-        """The state as a list and ``c̈`` at it; ``[∂c̈/∂x | ∂c̈/∂u]`` into ``self._jac``.
-
-        The buffer is overwritten at every call: read it before the next.
-        """
-        x = self.x.tolist()
-        return x, _com_model(x, u, self.mass_kg, self.params.min_com_height_m,
-                             self.gravity_m_s2, self._jac)
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
-        """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ.
-
-        Kept for the latest ``u`` (a step's predict and update share their inputs).
-        """
-        if u is self._input_cov_for:
-            return self._input_cov
-        cov = self._input_var.copy()
-        cov[:3, :3] = u.zmp_covariance_m2 + self._zmp_var
-        self._input_cov_for, self._input_cov = u, cov
-        return cov
+        """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
+        return _input_covariance(self._input_var, np.asarray(u.zmp_covariance_m2, dtype=float))
 
     def transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray,
                                                              np.ndarray]:
@@ -260,49 +474,12 @@ class ComEkf:
 
             F = [[I, Δt I, 0], [0, I, 0], [0, 0, I]] + Γ A,    G = Γ B
         """
-        x_next, fg = self._transition(u, dt_s)
+        x_next, fg = _transition_kernel(self.x, u.array, float(dt_s), self.mass_kg,
+                                        self._min_height_m, self.gravity_m_s2)
         return x_next, fg[:, :STATE_DIM], fg[:, STATE_DIM:]
 
-    def _transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`transition` with ``[F | G]`` (9, 15) side by side: constant part + ``Γ [A | B]``.
-
-        The state on floats: ``c⁺ = c + (ċ Δt + ½Δt² c̈)``, ``ċ⁺ = ċ + c̈ Δt``.
-        """
-        x, (ax, ay, az) = self._model(u)
-        gamma, f0, _ = self._step_constants(dt_s)
-        half_dt2 = 0.5 * dt_s * dt_s
-        cx, cy, cz, vx, vy, vz, fx, fy, fz = x
-        x_next = np.array([cx + (vx * dt_s + half_dt2 * ax), cy + (vy * dt_s + half_dt2 * ay),
-                           cz + (vz * dt_s + half_dt2 * az),
-                           vx + ax * dt_s, vy + ay * dt_s, vz + az * dt_s, fx, fy, fz])
-        return x_next, f0 + gamma.dot(self._jac)
-
-    def _step_constants(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``Γ``, the constant part of ``[F | G]`` (9, 15) and ``Q`` for a step ``dt_s``.
-
-        Cached: keyframes come at a fixed rate (a step differing from the cached one by no
-        more than :data:`_STEP_TOLERANCE_S`, the rounding of time differences, reuses it).
-        """
-        if abs(dt_s - self._cached_dt_s) > _STEP_TOLERANCE_S:
-            gamma = np.zeros((STATE_DIM, 3))
-            gamma[:3] = _I3 * (0.5 * dt_s * dt_s)
-            gamma[3:6] = _I3 * dt_s
-            f0 = np.zeros((STATE_DIM, STATE_DIM + 6))  # [F | G] without Γ [A | B]
-            f0[:, :STATE_DIM] = self._eye9
-            f0[:3, 3:6] += _I3 * dt_s
-            p = self.params
-            q = np.zeros((STATE_DIM, STATE_DIM))
-            qa = p.com_accel_noise_density_m_s2_sqrt_hz ** 2
-            q[:3, :3] = _I3 * qa * dt_s ** 3 / 3.0
-            q[:3, 3:6] = q[3:6, :3] = _I3 * qa * dt_s ** 2 / 2.0
-            q[3:6, 3:6] = _I3 * qa * dt_s
-            q[6:, 6:] = _I3 * p.external_force_random_walk_n_sqrt_s ** 2 * dt_s
-            self._cached = (gamma, f0, q)
-            self._cached_dt_s = dt_s
-        return self._cached
-
     def predict(self, u: ComInputs, dt_s: float) -> None:
-        """Propagate by ``dt_s`` [s] with inputs ``u``.
+        """Propagate by ``dt_s`` [s] with inputs ``u`` (:func:`_predict_kernel`).
 
         ``P⁺ = F P Fᵀ + G Σ_u Gᵀ + Q``, where ``Q`` holds the white acceleration of density
         q (``com_accel_noise_density_m_s2_sqrt_hz``), ``q² [[Δt³/3, Δt²/2], [Δt²/2, Δt]]``
@@ -311,60 +488,34 @@ class ComEkf:
         if dt_s <= 0.0:
             self.last_transition = self._eye9
             return
-        x_next, fg = self._transition(u, dt_s)
-        self.last_transition = fg[:, :STATE_DIM]
-        # F P Fᵀ + G Σ_u Gᵀ = [F | G] diag(P, Σ_u) [F | G]ᵀ, one product.
-        self.x = x_next
-        q = self._cached[2]  # Q of this step, cached by _transition
-        self.P = self._congruence(fg, self.P, self.input_covariance(u)) + q
-        self.P = 0.5 * (self.P + self.P.T)
-
-    def _congruence(self, m: np.ndarray, top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
-        """``M diag(top, bottom) Mᵀ`` for ``M`` (9, 15), ``top`` (9, 9), ``bottom`` (6, 6).
-
-        Both the predict's ``[F | G]`` and the Joseph update's ``[I - KH | K]`` have this
-        shape; the block-diagonal buffer's off-diagonal blocks stay zero.
-        """
-        joint = self._joint
-        joint[:STATE_DIM, :STATE_DIM] = top
-        joint[STATE_DIM:, STATE_DIM:] = bottom
-        return m.dot(joint).dot(m.T)
+        self.x, self.P, self.last_transition = _predict_kernel(
+            self.x, self.P, u.array, self._input_var, u.zmp_covariance_m2, float(dt_s),
+            self.mass_kg, self._min_height_m, self.gravity_m_s2, self._accel_psd,
+            self._force_psd)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
-        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ``.
+        """Joseph-form update ``P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ`` (:func:`_joseph_update`).
 
-        ``S = H P Hᵀ + R`` is checked positive definite (its Cholesky factor) and inverted
-        once (:mod:`~graph_estimation.small_linalg`: numpy's wrappers cost more than the
-        factorisations on these sizes):
-        ``Kᵀ = S⁻¹ (P Hᵀ)ᵀ``, ``K y = P Hᵀ (S⁻¹ y)``, ``d² = yᵀ S⁻¹ y``. For the joint
-        update's 6 rows the covariance is one product, ``[I-KH | K] diag(P, R) [I-KH | K]ᵀ``
-        (:meth:`_congruence`).
+        Raises:
+            GraphEstimationError: ``S = H P Hᵀ + R`` is not positive definite.
+        """
+        gate = math.inf if gate_mahalanobis is None else float(gate_mahalanobis)
+        return self._take(residual, _joseph_update(self.x, self.P, residual, h, r, gate))
+
+    def _take(self, residual: np.ndarray, result: _JosephResult) -> UpdateResult:
+        """Keep a :func:`_joseph_update`'s ``x⁺, P⁺`` when accepted, and its result.
 
         Raises:
             GraphEstimationError: ``S`` is not positive definite.
         """
-        pht = self.P.dot(h.T)
-        s = h.dot(pht) + r
-        try:
-            cholesky(s)  # the check: S must be positive definite
-        except np.linalg.LinAlgError:
+        x, cov, s, d, status = result
+        if status == _NOT_POSITIVE_DEFINITE:
             raise GraphEstimationError(f"CoM EKF update: the innovation covariance is not "
-                                       f"positive definite (diagonal {np.diag(s).tolist()})"
-                                       ) from None
-        s_inv = inverse(s)
-        weighted = s_inv.dot(residual)  # S⁻¹ y
-        d = math.sqrt(max(float(residual.dot(weighted)), 0.0))
-        accepted = gate_mahalanobis is None or d <= gate_mahalanobis
+                                       f"positive definite (diagonal {np.diag(s).tolist()})")
+        accepted = status == _ACCEPTED
         if accepted:
-            k = pht.dot(s_inv)
-            self.x = self.x + pht.dot(weighted)
-            ikh = self._eye9 - k.dot(h)
-            if r.shape[0] == 6:
-                self.P = self._congruence(np.concatenate((ikh, k), axis=1), self.P, r)
-            else:
-                self.P = ikh.dot(self.P).dot(ikh.T) + k.dot(r).dot(k.T)
-            self.P = 0.5 * (self.P + self.P.T)
+            self.x, self.P = x, cov
         self.last_update = UpdateResult(residual, s, d, accepted)
         return self.last_update
 
@@ -403,34 +554,28 @@ class ComEkf:
         """:meth:`update_joint` with the measurements and their covariance stacked.
 
         ``z = (c^enc, c̈^imu)`` (6,), ``h(x) = (c, c̈(x, u))``, ``H = [[I, 0, 0], ∂c̈/∂x]``
-        and ``R = covariance + [[0, 0], [0, B Σ_u Bᵀ]]``.
+        and ``R = covariance + [[0, 0], [0, B Σ_u Bᵀ]]`` (:func:`_stacked_update`).
 
         Args:
             measurement: kinematic CoM [m] then IMU CoM acceleration [m/s²], world, (6,).
             covariance: their noise covariance besides the inputs' (6, 6) (not modified).
             u: the inputs of the acceleration model.
         """
-        x, a = self._model(u)
-        h = self._h_joint
-        h[3:] = self._jac[:, :STATE_DIM]
-        ju = self._jac[:, STATE_DIM:]
-        r = np.array(covariance, dtype=float)
-        r[3:, 3:] += ju.dot(self.input_covariance(u)).dot(ju.T)
-        z0, z1, z2, z3, z4, z5 = (measurement if isinstance(measurement, list)
-                                  else np.asarray(measurement, dtype=float).tolist())
-        residual = np.array([z0 - x[0], z1 - x[1], z2 - x[2],
-                             z3 - a[0], z4 - a[1], z5 - a[2]])
-        return self._update(residual, h, r)
+        residual, result = _stacked_update(
+            self.x, self.P, np.asarray(measurement, dtype=float),
+            np.asarray(covariance, dtype=float), u.array, self._input_var,
+            u.zmp_covariance_m2, self.mass_kg, self._min_height_m, self.gravity_m_s2)
+        return self._take(residual, result)
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
                             u: ComInputs) -> UpdateResult:
         """Fuse an IMU-derived CoM acceleration ``z = c̈(x, u) + n``, world [m/s²].
 
         The measurement noise is the given covariance plus the inputs' noise through
-        ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ``.
+        ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ`` (:func:`_acceleration_measurement`).
         """
-        _, a = self._model(u)
-        ju = self._jac[:, STATE_DIM:]
-        r = np.asarray(covariance, dtype=float) + ju.dot(self.input_covariance(u)).dot(ju.T)
-        return self._update(np.asarray(com_accel_m_s2, dtype=float) - a,
-                            self._jac[:, :STATE_DIM], r)
+        accel, a, input_noise = _acceleration_measurement(
+            self.x, u.array, self._input_var, u.zmp_covariance_m2, self.mass_kg,
+            self._min_height_m, self.gravity_m_s2)
+        return self._update(np.asarray(com_accel_m_s2, dtype=float) - accel, a,
+                            np.asarray(covariance, dtype=float) + input_noise)

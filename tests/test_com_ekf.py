@@ -162,6 +162,119 @@ def test_synthetic_run_recovers_the_external_force_consistently():
     assert ANEES_BAND_9DOF[0] < float(np.mean(nees)) < ANEES_BAND_9DOF[1]
 
 
+# ---- the compiled steps against their equations in numpy ----------------------------------
+
+KERNEL_RTOL = 1e-12
+"""The kernels' loops against numpy's products (rounding only)."""
+
+
+def _covariance(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:
+    a = rng.normal(size=(n, n))
+    return scale * (a @ a.T + n * np.eye(n))
+
+
+def _joseph_reference(x, p, residual, h, r):
+    """``x⁺, P⁺, S, d`` of a Joseph-form update, in numpy."""
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    ikh = np.eye(len(x)) - k @ h
+    return (x + k @ residual, ikh @ p @ ikh.T + k @ r @ k.T, s,
+            math.sqrt(residual @ np.linalg.solve(s, residual)))
+
+
+def _assert_close(actual, expected):
+    np.testing.assert_allclose(actual, expected, rtol=KERNEL_RTOL,
+                               atol=KERNEL_RTOL * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_predict_is_its_equation(seed):
+    """``P⁺ = F P Fᵀ + G Σ_u Gᵀ + Q`` with ``F``, ``G`` of transition() (checked above)."""
+    rng = np.random.default_rng(seed)
+    x, u, dt = _state(rng), _inputs(rng), 0.01
+    params = ComEkfParams()
+    p = _covariance(rng, 9, 1e-3)
+    ekf = ComEkf(MASS_KG, params, x, p)
+    x_next, f, g = ekf.transition(u, dt)
+    qa = params.com_accel_noise_density_m_s2_sqrt_hz ** 2
+    q = np.zeros((9, 9))
+    q[:3, :3] = np.eye(3) * qa * dt ** 3 / 3
+    q[:3, 3:6] = q[3:6, :3] = np.eye(3) * qa * dt ** 2 / 2
+    q[3:6, 3:6] = np.eye(3) * qa * dt
+    q[6:, 6:] = np.eye(3) * params.external_force_random_walk_n_sqrt_s ** 2 * dt
+    sigma_u = np.diag([params.zmp_sigma_m ** 2] * 3 + [params.normal_force_sigma_n ** 2]
+                      + [params.angular_accel_sigma_rad_s2 ** 2] * 2)
+    sigma_u[:3, :3] += u.zmp_covariance_m2
+    np.testing.assert_array_equal(ekf.input_covariance(u), sigma_u)
+    ekf.predict(u, dt)
+    np.testing.assert_array_equal(ekf.x, x_next)
+    np.testing.assert_array_equal(ekf.last_transition, f)
+    _assert_close(ekf.P, f @ p @ f.T + g @ sigma_u @ g.T + q)
+    np.testing.assert_array_equal(ekf.P, ekf.P.T)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_updates_are_the_joseph_form(seed):
+    """Each update against :func:`_joseph_reference` with its own ``y``, ``H`` and ``R``."""
+    rng = np.random.default_rng(seed)
+    x, u = _state(rng), _inputs(rng)
+    p = _covariance(rng, 9, 1e-3)
+    z_cov = _covariance(rng, 6, 1e-3)
+    z = np.concatenate([x[:3], com_acceleration(x, u, MASS_KG)]) + rng.normal(size=6) * 0.01
+    jx, ju = com_acceleration_jacobians(x, u, MASS_KG)
+    accel = com_acceleration(x, u, MASS_KG)
+    ekf = ComEkf(MASS_KG, ComEkfParams(), x, p)
+    input_noise = ju @ ekf.input_covariance(u) @ ju.T
+    r_stacked = z_cov.copy()
+    r_stacked[3:, 3:] += input_noise
+    cases = {  # update: (its call, y, H, R)
+        "stacked": (lambda e: e.update_stacked(z, z_cov, u),
+                    z - np.concatenate([x[:3], accel]), np.vstack([np.eye(3, 9), jx]),
+                    r_stacked),
+        "position": (lambda e: e.update_position(z[:3], z_cov[:3, :3]),
+                     z[:3] - x[:3], np.eye(3, 9), z_cov[:3, :3]),
+        "acceleration": (lambda e: e.update_acceleration(z[3:], z_cov[3:, 3:], u),
+                         z[3:] - accel, jx, z_cov[3:, 3:] + input_noise),
+    }
+    for name, (update, residual, h, r) in cases.items():
+        ekf = ComEkf(MASS_KG, ComEkfParams(), x, p)
+        result = update(ekf)
+        x_ref, p_ref, s_ref, d_ref = _joseph_reference(x, p, residual, h, r)
+        assert result.accepted, name
+        _assert_close(result.innovation, residual)
+        _assert_close(result.innovation_covariance, s_ref)
+        assert result.mahalanobis == pytest.approx(d_ref, rel=KERNEL_RTOL), name
+        _assert_close(ekf.x, x_ref)
+        _assert_close(ekf.P, p_ref)
+        np.testing.assert_array_equal(ekf.P, ekf.P.T)
+
+
+def test_a_gated_update_keeps_the_state():
+    rng = np.random.default_rng(6)
+    x = _state(rng)
+    p = _covariance(rng, 9, 1e-3)
+    ekf = ComEkf(MASS_KG, ComEkfParams(), x, p)
+    residual = np.full(3, 1.0)
+    d_ref = _joseph_reference(x, p, residual, np.eye(3, 9), np.eye(3) * 1e-4)[3]
+    result = ekf._update(residual, np.eye(3, 9), np.eye(3) * 1e-4,
+                         gate_mahalanobis=0.5 * d_ref)
+    assert not result.accepted
+    assert result.mahalanobis == pytest.approx(d_ref, rel=KERNEL_RTOL)
+    np.testing.assert_array_equal(ekf.x, x)
+    np.testing.assert_array_equal(ekf.P, p)
+    assert ekf._update(residual, np.eye(3, 9), np.eye(3) * 1e-4,
+                       gate_mahalanobis=2.0 * d_ref).accepted
+
+
+def test_inputs_from_floats_are_the_inputs():
+    u = ComInputs.from_floats((0.1, -0.2, 0.01), 880.0, (0.3, -0.4), (8.0, 7.0), np.eye(3))
+    v = ComInputs(np.array([0.1, -0.2, 0.01]), 880.0, np.array([0.3, -0.4]),
+                  np.array([8.0, 7.0]), np.eye(3))
+    for name in ("zmp_m", "angular_accel_xy_rad_s2", "inertia_xy_kg_m2", "array"):
+        np.testing.assert_array_equal(getattr(u, name), getattr(v, name), err_msg=name)
+    assert u.floats == v.floats == tuple(v.array.tolist())
+
+
 # ---- against the simulator ------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -252,8 +365,6 @@ def test_steps_replace_the_state_arrays_without_writing_into_them():
     np.testing.assert_array_equal(kept_p, saved_p)
 
 
-# LAPACK's failed factorisation warns before the error (graph_estimation.small_linalg).
-@pytest.mark.filterwarnings("ignore:invalid value encountered in cholesky_lo:RuntimeWarning")
 def test_an_innovation_covariance_that_is_not_positive_definite_raises():
     x = _state(np.random.default_rng(4))
     ekf = ComEkf(MASS_KG, ComEkfParams(), x, -np.eye(9))  # a broken covariance
