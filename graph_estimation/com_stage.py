@@ -51,10 +51,10 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
 
-Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
-costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery); 3-vector
-work (rotations, cross products, the inertia diagonal) is on Python floats, where numpy's
-per-call overhead would dominate.
+Stage 1's covariance is carried to the measurements by a compiled kernel
+(:func:`_carried_covariance`, :mod:`graph_estimation.jit`); 3-vector work (rotations, cross
+products, the inertia diagonal) is on Python floats, where numpy's per-call overhead would
+dominate.
 """
 
 from __future__ import annotations
@@ -78,27 +78,76 @@ from graph_estimation.contacts import (
 )
 from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
+from graph_estimation.jit import kernel
 from graph_estimation.measurements import FootSample, ImuSample
 from graph_estimation.robot import Kinematics, RobotModel
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
-_POSE_JACOBIAN = np.zeros((9, 15))
-_POSE_JACOBIAN[0:3, 3:6] = _POSE_JACOBIAN[3:6, 3:6] = _I3
-_POSE_JACOBIAN.setflags(write=False)
-"""The constant part of :meth:`ComStage.update`'s ``J``: ``∂p/∂δp = ∂c/∂δp = I``."""
 
 Vector3 = tuple[float, float, float]
 Rows3 = Sequence[Sequence[float]]
 """A 3x3 matrix as its rows of floats."""
 
 
-def _neg_skew_stack(*vectors: Sequence[float]) -> np.ndarray:
-    """``[-[v_1]×; -[v_2]×; ...]`` (3k, 3) of 3-vectors (floats), in one allocation."""
-    rows: list[float] = []
-    for x, y, z in vectors:
-        rows += (0.0, z, -y, -z, 0.0, x, y, -x, 0.0)
-    return np.array(rows).reshape(-1, 3)
+@kernel
+def _carried_covariance(rot: np.ndarray, offsets: np.ndarray, neg_base_R_imu: np.ndarray,
+                        com_jacobian: np.ndarray, pose_cov: np.ndarray, encoder_var: float
+                        ) -> np.ndarray:
+    """``C = J diag(Σ_15, σ_q² I) Jᵀ`` of :meth:`ComStage.update` (3k, 3k), symmetric.
+
+    ``offsets`` (k, 3) are the vectors ``w`` of ``J``'s ``-[w]× R`` blocks, one per
+    measurement: the ZMP's ``p - w_r_b``, the CoM's ``R b_c`` and (k = 3) the IMU CoM
+    acceleration's ``R a_b``. With ``R = rot``, ``neg_base_R_imu = -b_R_imu``, ``J_q`` the
+    CoM Jacobian (3, nj) and ``σ_q² = encoder_var``::
+
+        J_15 = [[-[w_1]× R, I, 0, 0, 0], [-[w_2]× R, I, 0, 0, 0], [-[w_3]× R, 0, 0, -R b_R_imu, 0]]
+        C = J_15 Σ_15 J_15ᵀ + σ_q² [[0, 0, 0], [0, (R J_q)(R J_q)ᵀ, 0], [0, 0, 0]]
+
+    (the encoders move the kinematic CoM only).
+    """
+    rows = 3 * offsets.shape[0]
+    jac = np.zeros((rows, 15))
+    for b in range(offsets.shape[0]):
+        wx, wy, wz = offsets[b, 0], offsets[b, 1], offsets[b, 2]
+        for j in range(3):  # -[w]× R = [[0, w_z, -w_y], [-w_z, 0, w_x], [w_y, -w_x, 0]] R
+            jac[3 * b, j] = wz * rot[1, j] - wy * rot[2, j]
+            jac[3 * b + 1, j] = wx * rot[2, j] - wz * rot[0, j]
+            jac[3 * b + 2, j] = wy * rot[0, j] - wx * rot[1, j]
+            if b < 2:
+                jac[3 * b + j, 3 + j] = 1.0
+            else:
+                for i in range(3):  # -R b_R_imu
+                    for k in range(3):
+                        jac[6 + i, 9 + j] += rot[i, k] * neg_base_R_imu[k, j]
+    weighted = np.zeros((rows, 15))  # J_15 Σ_15
+    for i in range(rows):
+        for k in range(15):
+            j_ik = jac[i, k]
+            for j in range(15):
+                weighted[i, j] += j_ik * pose_cov[k, j]
+    out = np.empty((rows, rows))
+    for i in range(rows):
+        for j in range(i, rows):
+            acc = 0.0
+            for k in range(15):
+                acc += weighted[i, k] * jac[j, k]
+            out[i, j] = out[j, i] = acc
+    nj = com_jacobian.shape[1]
+    r_jq = np.zeros((3, nj))  # R J_q
+    for i in range(3):
+        for k in range(3):
+            for j in range(nj):
+                r_jq[i, j] += rot[i, k] * com_jacobian[k, j]
+    for i in range(3):
+        for j in range(i, 3):
+            acc = 0.0
+            for k in range(nj):
+                acc += r_jq[i, k] * r_jq[j, k]
+            out[3 + i, 3 + j] += encoder_var * acc
+            if j > i:
+                out[3 + j, 3 + i] += encoder_var * acc
+    return out
 
 
 def _mat_vec(m: Rows3, v: Sequence[float]) -> Vector3:
@@ -190,14 +239,10 @@ class ComStage:
         self._base_R_imu_rows: Rows3 = base_T_imu[:3, :3].tolist()
         self._base_p_imu: Vector3 = tuple(base_T_imu[:3, 3].tolist())  # type: ignore[assignment]
         self._neg_base_R_imu = -base_T_imu[:3, :3]
+        self._encoder_var = float(noise.encoder_noise_rad) ** 2
         self._measurement_noise = np.zeros((6, 6))  # see update()
         self._measurement_noise[:3, :3] = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
         self._averaging_s = 0.0
-        nj = robot.nj
-        self._jacobian = np.zeros((9, 15 + nj))  # see update()
-        self._jacobian[:, :15] = _POSE_JACOBIAN
-        self._carried_cov = np.zeros((15 + nj, 15 + nj))
-        self._carried_cov[15:, 15:] = np.eye(nj) * float(noise.encoder_noise_rad) ** 2
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -336,8 +381,9 @@ class ComStage:
         """Run stage 2 at a keyframe (module docstring, steps 1-6).
 
         Stage 1's covariance and the encoders' are carried to the ZMP, the kinematic CoM
-        and the IMU CoM acceleration in one product, ``C = J diag(Σ_15, Σ_q) Jᵀ`` with ``J``
-        (9, 15 + nj) stacking their Jacobians over ``[δθ, δp, δv, δb_a, δb_g, δq]``::
+        and the IMU CoM acceleration in one kernel (:func:`_carried_covariance`),
+        ``C = J diag(Σ_15, Σ_q) Jᵀ`` with ``J`` (9, 15 + nj) stacking their Jacobians over
+        ``[δθ, δp, δv, δb_a, δb_g, δq]``::
 
             J = [[-R [b_p]×, I, 0, 0, 0, 0],          (ZMP)
                  [-R [b_c]×, I, 0, 0, 0, R J_q],      (kinematic CoM)
@@ -377,18 +423,11 @@ class ComStage:
         accel_rotated = (_mat_vec(rot_rows, self._imu_com_acceleration_base(
             base, base_c, omega_dot_b, fe)) if self.ekf is not None and fe.imu_count else None)
         zx, zy, zz = zmp
-        zmp_offset = (zx - pos[0], zy - pos[1], zz - pos[2])
-        if accel_rotated is None:
-            jac = self._jacobian[:6].copy()
-            jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset).dot(rot)
-        else:
-            jac = self._jacobian.copy()
-            jac[:, :3] = _neg_skew_stack(zmp_offset, com_offset, accel_rotated).dot(rot)
-            jac[6:, 9:12] = rot.dot(self._neg_base_R_imu)
-        jac[3:6, 15:] = rot.dot(com_jacobian)
-        cov = self._carried_cov  # diag(Σ_15, Σ_q)
-        cov[:15, :15] = base.covariance
-        carried = jac.dot(cov).dot(jac.T)
+        offsets = [(zx - pos[0], zy - pos[1], zz - pos[2]), com_offset]
+        if accel_rotated is not None:
+            offsets.append(accel_rotated)
+        carried = _carried_covariance(rot, np.array(offsets), self._neg_base_R_imu,
+                                      com_jacobian, base.covariance, self._encoder_var)
         u = ComInputs.from_floats(zmp, normal_force, _mat_vec(rot_rows, omega_dot_b)[:2],
                                   _inertia_xy(rot_rows, kin.centroidal_inertia().tolist()),
                                   carried[:3, :3])
