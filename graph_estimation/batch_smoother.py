@@ -39,6 +39,7 @@ from graph_estimation.contacts import (
 )
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
+from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
 from graph_estimation.replay import initial_state
@@ -465,10 +466,11 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     separator lies within the parent clique's frontals and separator (the running
     intersection property of a Bayes tree; the parent eliminates the separator's key
     eliminated first), so a clique's joint is kept only until its children have read
-    theirs, and the cost is linear in the log's length (on the 20 s log at 1 kHz IMU:
-    72 ms, against 94 ms when one covariance of every variable still conditioned on was
-    held instead, with its rows and columns scattered, both with numpy's inverse; 64 ms
-    with the triangular one). Exact: the same numbers as
+    theirs, and the cost is linear in the log's length. Each clique's joint is one
+    compiled kernel (:func:`_clique_joint`): on the 20 s log at 1 kHz IMU the marginals
+    step (this and the estimates read after it) took 0.075-0.078 s against 0.093-0.101 s
+    with a dozen numpy products per clique (min CPU of 5 runs, 3 interleaved rounds).
+    Exact: the same numbers as
     ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
     which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
     largest cost before).
@@ -511,8 +513,6 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             n += 1
         seen.update(keys[:n])
         cliques.append((keys[:n], keys[n:], r, conditional.S()))
-    conditional_covs, gains = _conditional_covariances_and_gains(
-        [c[2] for c in cliques], [c[3] for c in cliques])
     # Planned before the walk: each clique's parent, where its separator sits in the
     # parent's joint, and where each wanted group sits in its own joint (over its
     # frontals, then its separator).
@@ -530,7 +530,9 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     parents = [home[min(separator, key=rank.__getitem__)] if separator else -1
                for _, separator, _, _ in cliques]
     known: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
-    places = [_positions(offsets[parent], separator, dims, known) if parent >= 0 else None
+    no_rows = np.zeros(0, dtype=np.int64)
+    places = [_as_rows(_positions(offsets[parent], separator, dims, known), known)
+              if parent >= 0 else no_rows
               for parent, (_, separator, _, _) in zip(parents, cliques, strict=True)]
     picks: list[list[tuple[int, slice | np.ndarray]]] = [[] for _ in cliques]
     for g, group in enumerate(groups):
@@ -546,24 +548,12 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             children[parent] += 1
     out: list[np.ndarray | None] = [None] * len(groups)
     joints: dict[int, np.ndarray] = {}  # the joints a clique still to come conditions on
+    no_parent = np.zeros((0, 0))
     for i in range(len(cliques) - 1, -1, -1):  # parents before their children
-        block = conditional_covs[i]
         parent = parents[i]
-        if parent < 0:
-            joint = block
-        else:
-            place = places[i]
-            assert place is not None
-            separator_cov = _submatrix(joints[parent], place)
-            gain = gains[i]
-            cross = gain @ separator_cov
-            block += cross @ gain.T
-            f, n = block.shape[0], separator_cov.shape[0]
-            joint = np.empty((f + n, f + n))
-            joint[:f, :f] = block
-            joint[:f, f:] = cross
-            joint[f:, :f] = cross.T
-            joint[f:, f:] = separator_cov
+        _, _, r, s = cliques[i]
+        joint = _clique_joint(r, s, joints[parent] if parent >= 0 else no_parent, places[i])
+        if parent >= 0:
             children[parent] -= 1
             if not children[parent]:
                 del joints[parent]
@@ -597,6 +587,17 @@ def _positions(offsets: Mapping[int, int], keys: Sequence[int], dims: Mapping[in
     return known[layout]
 
 
+def _as_rows(index: slice | np.ndarray,
+             known: dict[tuple[tuple[int, int], ...], np.ndarray]) -> np.ndarray:
+    """:func:`_positions`' slice as its rows (shared through ``known`` as well)."""
+    if isinstance(index, np.ndarray):
+        return index
+    layout = ((index.start, index.stop),)
+    if layout not in known:
+        known[layout] = np.arange(index.start, index.stop)
+    return known[layout]
+
+
 def _submatrix(matrix: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
     """``matrix[index, index]``: a view for a slice, a copy for rows."""
     if isinstance(index, slice):
@@ -604,49 +605,62 @@ def _submatrix(matrix: np.ndarray, index: slice | np.ndarray) -> np.ndarray:
     return matrix[index[:, None], index]
 
 
-def _conditional_covariances_and_gains(rs: Sequence[np.ndarray], ss: Sequence[np.ndarray]
-                                       ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """``R⁻¹ R⁻ᵀ`` and ``K = -R⁻¹ S`` of every clique (:func:`joint_marginals`).
+@kernel
+def _clique_joint(r: np.ndarray, s: np.ndarray, parent_joint: np.ndarray,
+                  place: np.ndarray) -> np.ndarray:
+    """One clique's joint over ``(x_F, x_S)`` from its conditional and its parent's joint.
 
-    They do not depend on the walk, so they are computed up front, stacked by clique
-    shape: one 15x15 inverse costs numpy 12 us, a stack of 2000 of them 5.7 us each
-    (measured; the walk on the 20 s log at 1 kHz IMU: 0.100 -> 0.090 s CPU), and the
-    triangular ``R`` inverted by back substitution (:func:`_upper_triangular_inverse`)
-    about 2.5 us each.
+    The conditional ``R x_F + S x_S = d`` (``R`` (f, f) upper-triangular, ``S`` (f, n)),
+    the separator's covariance ``Σ_SS = P[place, place]`` read from the parent's joint
+    ``P`` (``place``: the separator's rows there, (n,) integers)::
+
+        U = R⁻¹:   U_ii = 1 / R_ii,   U_ij = -(Σ_{k=i+1..j} R_ik U_kj) / R_ii   (j > i)
+        K = -U S,   Σ_FS = K Σ_SS,   Σ_FF = U Uᵀ + Σ_FS Kᵀ
+
+    returned as ``[[Σ_FF, Σ_FS], [Σ_FSᵀ, Σ_SS]]`` (f + n, f + n); a root (n = 0) gives
+    ``U Uᵀ``. One call per clique instead of a dozen numpy calls of 1-2 us each
+    (:func:`joint_marginals`).
     """
-    by_shape: dict[tuple[int, int], list[int]] = {}
-    for i, (r, s) in enumerate(zip(rs, ss, strict=True)):
-        by_shape.setdefault((r.shape[0], s.shape[1]), []).append(i)
-    covs: list[np.ndarray] = [np.empty(0)] * len(rs)
-    gains: list[np.ndarray] = [np.empty(0)] * len(rs)
-    for index in by_shape.values():
-        r_inv = _upper_triangular_inverse(np.stack([rs[i] for i in index]))
-        cov = r_inv @ r_inv.transpose(0, 2, 1)
-        gain = -(r_inv @ np.stack([ss[i] for i in index]))
-        for n, i in enumerate(index):
-            covs[i] = cov[n]
-            gains[i] = gain[n]
-    return covs, gains
-
-
-def _upper_triangular_inverse(r: np.ndarray) -> np.ndarray:
-    """``U = R⁻¹`` of a stack (m, n, n) of upper-triangular ``R`` (a conditional's).
-
-    By back substitution, row i from the last up, each over the whole stack::
-
-        U_ii = 1 / R_ii,     U_ij = -(Σ_{k=i+1..j} R_ik U_kj) / R_ii   (j > i)
-
-    (``U`` is upper-triangular too, so the sum may run over every k > i).
-    """
-    n = r.shape[-1]
-    u = np.zeros_like(r)
-    diagonal = np.diagonal(r, axis1=-2, axis2=-1)
-    for i in range(n - 1, -1, -1):
-        u[:, i, i] = 1.0 / diagonal[:, i]
-        if i < n - 1:
-            u[:, i, i + 1:] = -np.einsum("mk,mkj->mj", r[:, i, i + 1:],
-                                         u[:, i + 1:, i + 1:]) / diagonal[:, i, None]
-    return u
+    f = r.shape[0]
+    n = s.shape[1]
+    u = np.zeros((f, f))
+    for i in range(f - 1, -1, -1):
+        u[i, i] = 1.0 / r[i, i]
+        for j in range(i + 1, f):
+            acc = 0.0
+            for k in range(i + 1, j + 1):
+                acc += r[i, k] * u[k, j]
+            u[i, j] = -acc / r[i, i]
+    joint = np.empty((f + n, f + n))
+    for a in range(n):
+        row = place[a]
+        for b in range(n):
+            joint[f + a, f + b] = parent_joint[row, place[b]]
+    gain = np.zeros((f, n))
+    for i in range(f):
+        for k in range(i, f):
+            uik = u[i, k]
+            for j in range(n):
+                gain[i, j] -= uik * s[k, j]
+    for i in range(f):
+        for b in range(n):
+            joint[i, f + b] = 0.0
+        for a in range(n):
+            gia = gain[i, a]
+            for b in range(n):
+                joint[i, f + b] += gia * joint[f + a, f + b]
+        for b in range(n):
+            joint[f + b, i] = joint[i, f + b]
+    for i in range(f):
+        for j in range(i, f):
+            acc = 0.0
+            for k in range(j, f):
+                acc += u[i, k] * u[j, k]
+            for a in range(n):
+                acc += joint[i, f + a] * gain[j, a]
+            joint[i, j] = acc
+            joint[j, i] = acc
+    return joint
 
 
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,

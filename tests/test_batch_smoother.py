@@ -17,7 +17,7 @@ from smoother_scenarios import (
 
 from factors.keys import B, V, X
 from graph_estimation.batch_smoother import (
-    _upper_triangular_inverse,
+    _clique_joint,
     elimination_order,
     gauss_newton,
     joint_marginals,
@@ -331,8 +331,21 @@ def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across
         joint_marginals(graph, values, [X(0), X(1)], [(X(0), X(1))])
 
 
-def test_upper_triangular_inverse_of_a_stack_equals_numpys() -> None:
+def test_clique_joint_equals_the_equations_with_numpy() -> None:
+    """``Σ_FF = R⁻¹R⁻ᵀ + K Σ_SS Kᵀ``, ``Σ_FS = K Σ_SS``, ``K = -R⁻¹S``, ``Σ_SS`` gathered."""
     rng = np.random.default_rng(SEED)
-    r = np.triu(rng.normal(size=(50, 15, 15))) + np.diag(rng.uniform(0.5, 5.0, 15))
-    np.testing.assert_allclose(_upper_triangular_inverse(r), np.linalg.inv(r), rtol=1e-10,
-                               atol=1e-12)
+    f, n, m = 15, 9, 20
+    r = np.triu(rng.normal(size=(f, f))) + np.diag(rng.uniform(0.5, 5.0, f))
+    s = rng.normal(size=(f, n))
+    a = rng.normal(size=(m, m))
+    parent = a @ a.T + np.eye(m)
+    place = rng.choice(m, size=n, replace=False).astype(np.int64)
+    sep = parent[place[:, None], place]
+    r_inv = np.linalg.inv(r)
+    gain = -r_inv @ s
+    want = np.block([[r_inv @ r_inv.T + gain @ sep @ gain.T, gain @ sep],
+                     [(gain @ sep).T, sep]])
+    got = _clique_joint(r, s, parent, place)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+    root = _clique_joint(r, np.zeros((f, 0)), np.zeros((0, 0)), np.zeros(0, dtype=np.int64))
+    np.testing.assert_allclose(root, r_inv @ r_inv.T, rtol=1e-10, atol=1e-14)
