@@ -19,14 +19,59 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from factors.conventions import floored_covariance, pose_covariance_to_gtsam
 from factors.robust import robust_noise
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.jit import kernel
 
 __all__ = ["foot_factor"]
 
 MIN_CONFIDENCE = 1e-3
 """Confidences below this are clamped (the covariance is then 1000 times larger)."""
+
+
+@kernel
+def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, min_variance: float,
+                       confidence: float) -> np.ndarray:
+    """The factor's covariance over GTSAM's ``[δθ_sole, δp_sole]``, (6, 6).
+
+    ``Σ`` over ``[δθ_sole, δp_base]`` rotated
+    (:func:`~factors.conventions.pose_covariance_to_gtsam`, ``G = blockdiag(I, Rᵀ)``,
+    ``R = base_R_sole``), symmetrised and floored
+    (:func:`~factors.conventions.floored_covariance`), divided by the confidence ``c``::
+
+        C = G Σ Gᵀ,   Σ_gtsam = (½ (C + Cᵀ) + σ_min² I) / c
+
+    in one call: the two functions and the division are seven numpy calls, 8 us of every
+    kinematic factor's 16 us (measured).
+    """
+    g = np.zeros((6, 6))
+    for i in range(3):
+        g[i, i] = 1.0
+        for j in range(3):
+            g[3 + i, 3 + j] = base_T_sole[j, i]
+    half = np.empty((6, 6))  # Σ Gᵀ
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += covariance[i, k] * g[j, k]
+            half[i, j] = acc
+    full = np.empty((6, 6))  # G Σ Gᵀ
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += g[i, k] * half[k, j]
+            full[i, j] = acc
+    out = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = 0.5 * (full[i, j] + full[j, i])
+        out[i, i] += min_variance
+    for i in range(6):
+        for j in range(6):
+            out[i, j] /= confidence
+    return out
 
 
 def foot_factor(
@@ -61,7 +106,7 @@ def foot_factor(
     if not 0.0 < confidence <= 1.0:
         raise InvalidParameter(f"contact confidence {confidence}, expected in (0, 1]")
     measured = np.asarray(base_T_sole, dtype=float)
-    cov = pose_covariance_to_gtsam(measured[:3, :3], covariance)
-    cov = floored_covariance(cov, min_sigma) / max(confidence, MIN_CONFIDENCE)
+    cov = _factor_covariance(measured, np.asarray(covariance, dtype=float), min_sigma ** 2,
+                             max(confidence, MIN_CONFIDENCE))
     noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
     return gtsam.BetweenFactorPose3(pose_key, foot_key, gtsam.Pose3(measured), noise)

@@ -29,6 +29,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from graph_estimation.errors import RobotModelError
+from graph_estimation.jit import kernel
 from graph_estimation.log import RobotSource
 
 logger = logging.getLogger(__name__)
@@ -72,6 +73,41 @@ def locked_all_except(joint_names: Iterable[str], keep: Iterable[str],
         raise RobotModelError(f"joints {unknown} to keep are not in the model; it has "
                               f"{_some(joint_names, unknown[0])}, ...")
     return {name: float(angle_rad) for name in joint_names if name not in keep}
+
+
+@kernel
+def _foot_covariance(base_T_foot: np.ndarray, jacobian: np.ndarray,
+                     sigmas_rad: np.ndarray) -> np.ndarray:
+    """:meth:`Kinematics.foot_measurement`'s covariance, ``Σ = J' Σ_q J'ᵀ`` (6, 6).
+
+    ``J' = [base_R_footᵀ J[3:]; J[:3]]`` (``jacobian`` rows [linear; angular]),
+    ``Σ_q = diag(σ²)``; ``sigmas_rad`` is one σ for every joint, (1,), or one per joint,
+    (nj,). For one σ, ``Σ = σ² J' J'ᵀ``; per joint, ``Σ = (J' diag σ)(J' diag σ)ᵀ``. One
+    call for the half dozen numpy calls it replaces, at every stance foot and keyframe.
+    """
+    nj = jacobian.shape[1]
+    weighted = np.empty((6, nj))
+    for i in range(3):
+        for j in range(nj):
+            weighted[i, j] = (base_T_foot[0, i] * jacobian[3, j] + base_T_foot[1, i]
+                              * jacobian[4, j] + base_T_foot[2, i] * jacobian[5, j])
+            weighted[3 + i, j] = jacobian[i, j]
+    scale = 1.0
+    if sigmas_rad.size == 1:
+        scale = sigmas_rad[0] * sigmas_rad[0]
+    else:
+        for i in range(6):
+            for j in range(nj):
+                weighted[i, j] *= sigmas_rad[j]
+    out = np.empty((6, 6))
+    for i in range(6):
+        for k in range(i, 6):
+            acc = 0.0
+            for j in range(nj):
+                acc += weighted[i, j] * weighted[k, j]
+            out[i, k] = scale * acc
+            out[k, i] = out[i, k]
+    return out
 
 
 class Kinematics:
@@ -187,10 +223,8 @@ class Kinematics:
         """
         pose = self.base_T_frame(frame)
         jac = self.frame_jacobian(frame)
-        weighted = np.empty_like(jac)
-        weighted[:3] = pose[:3, :3].T.dot(jac[3:])
-        weighted[3:] = jac[:3]
-        return pose.copy(), self._robot._propagate(weighted, encoder_noise_rad)
+        return pose.copy(), _foot_covariance(pose, jac,
+                                             self._robot._encoder_sigmas(encoder_noise_rad))
 
     def com_measurement(self,
                         encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -249,6 +283,7 @@ class RobotModel:
         # (floating base at the identity) are already base-frame ones, with no product.
         self._base_is_origin = bool(np.array_equal(origin_T_base, np.eye(4)))
         self._data = model.createData()
+        self._sigma_arrays: dict[float, np.ndarray] = {}  # see _encoder_sigmas
         self._inertia_data = model.createData()
         self._owner: Kinematics | None = None
         self._q_full = pin.neutral(model)
@@ -400,14 +435,27 @@ class RobotModel:
 
     def _propagate(self, jac: np.ndarray, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
         """``J Σ_q Jᵀ`` with ``Σ_q = diag(σ²)``, σ one value or (nj,) [rad]."""
-        if isinstance(encoder_noise_rad, float | int) or np.ndim(encoder_noise_rad) == 0:
-            return float(encoder_noise_rad) ** 2 * jac.dot(jac.T)  # type: ignore[arg-type]
-        sigma = np.asarray(encoder_noise_rad, dtype=float)
-        if sigma.shape != (self.nj,):
-            raise RobotModelError(f"robot '{self.name}': encoder noise of shape {sigma.shape}, "
-                                  f"expected one value or ({self.nj},)")
-        weighted = jac * sigma
+        sigmas = self._encoder_sigmas(encoder_noise_rad)
+        if sigmas.size == 1:
+            return float(sigmas[0]) ** 2 * jac.dot(jac.T)
+        weighted = jac * sigmas
         return weighted.dot(weighted.T)
+
+    def _encoder_sigmas(self, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
+        """The encoder σ [rad] as :func:`_foot_covariance` takes it: (1,) or (nj,).
+
+        One array per scalar σ, kept (a keyframe asks for the same σ for every foot).
+        """
+        if isinstance(encoder_noise_rad, float | int) or np.ndim(encoder_noise_rad) == 0:
+            sigma = float(encoder_noise_rad)  # type: ignore[arg-type]
+            if sigma not in self._sigma_arrays:
+                self._sigma_arrays[sigma] = np.array([sigma])
+            return self._sigma_arrays[sigma]
+        sigmas = np.asarray(encoder_noise_rad, dtype=float)
+        if sigmas.shape != (self.nj,):
+            raise RobotModelError(f"robot '{self.name}': encoder noise of shape {sigmas.shape}, "
+                                  f"expected one value or ({self.nj},)")
+        return sigmas
 
     def _compute(self, kin: Kinematics) -> None:
         """One forward kinematics and joint-Jacobian pass for ``kin.q`` into the cached data."""

@@ -109,7 +109,8 @@ def stance_observations(kin: Kinematics, stance: Mapping[str, float],
     feet = {}
     for frame, confidence in stance.items():
         base_T_sole, cov = kin.foot_measurement(frame, encoder_noise_rad)
-        feet[frame] = FootObservation(base_T_sole, cov, float(np.clip(confidence, 1e-3, 1.0)))
+        # min/max on floats: np.clip of one number costs 2.4 us, per stance foot and keyframe
+        feet[frame] = FootObservation(base_T_sole, cov, min(max(float(confidence), 1e-3), 1.0))
     return feet
 
 

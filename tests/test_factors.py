@@ -6,6 +6,7 @@ import pytest
 
 import factors
 from factors import B, L, V, W, X
+from factors.kinematics import _factor_covariance
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.rotations import so3_exp, transform
 
@@ -169,6 +170,18 @@ def test_foot_factor_error_covariance_and_jacobians() -> None:
     expected = delta @ np.linalg.solve(cov, delta)
     assert 2 * factor.error(moved) == pytest.approx(expected, rel=1e-4)
     _check_jacobians(factor, moved)
+
+
+def test_foot_factor_covariance_equals_the_conventions_floor_and_confidence() -> None:
+    """The kernel is ``floored_covariance(pose_covariance_to_gtsam(R, Σ), σ) / c``."""
+    rng = np.random.default_rng(RNG_SEED)
+    base_T_sole = _random_pose(rng, 0.5)
+    a = rng.normal(size=(6, 6)) * 0.01
+    cov = a @ a.T + rng.normal(size=(6, 6)) * 1e-6  # not symmetric: the kernel symmetrises
+    want = factors.floored_covariance(
+        factors.pose_covariance_to_gtsam(base_T_sole[:3, :3], cov), 2e-3) / 0.7
+    got = _factor_covariance(base_T_sole, cov, 2e-3 ** 2, 0.7)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
 
 
 def test_foot_factor_confidence_scales_and_huber_bounds() -> None:

@@ -238,6 +238,19 @@ def test_foot_covariance_is_jacobian_of_the_pose_error(talos):
     np.testing.assert_allclose(cov, numerical @ numerical.T, atol=1e-6)
 
 
+def test_foot_covariance_with_one_sigma_per_joint_equals_the_numpy_product(talos):
+    """Σ = J' diag(σ²) J'ᵀ, J' = [R̂ᵀ J[3:]; J[:3]], σ per joint as well as one for all."""
+    q = random_q(talos, 15)
+    sigmas = np.random.default_rng(15).uniform(1e-4, 1e-3, talos.nj)
+    pose = talos.base_T_frame(q, "left_sole_link")
+    jac = talos.frame_jacobian(q, "left_sole_link")
+    weighted = np.vstack([pose[:3, :3].T @ jac[3:], jac[:3]])
+    for sigma in (sigmas, 3e-4):
+        _, cov = talos.foot_measurement(q, "left_sole_link", sigma)
+        want = weighted @ np.diag(np.broadcast_to(np.square(sigma), talos.nj)) @ weighted.T
+        np.testing.assert_allclose(cov, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
 def test_a_base_frame_off_the_root_joint_expresses_everything_in_it(talos):
     """A base frame placed away from the root joint (a rotated, offset IMU-like frame)."""
     model = talos.model.copy()
