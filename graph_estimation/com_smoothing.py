@@ -28,6 +28,7 @@ from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate
+from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
 from graph_estimation.robot import Kinematics, RobotModel
@@ -47,39 +48,89 @@ def rts_smooth_com(steps: Sequence[_ComStep]) -> list[ComEstimate]:
     """The Rauch-Tung-Striebel backward pass over the forward CoM EKF (module docstring).
 
     The gains need only the forward pass, so they are solved for all steps in one batched
-    call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both covariances symmetric); only the
-    recursion on ``x_{k|N}, P_{k|N}`` runs step by step. A step without a prediction (the
-    first) restarts the recursion from its filtered estimate.
+    call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both covariances symmetric); the
+    recursion on ``x_{k|N}, P_{k|N}`` runs step by step in :func:`_rts_backward`. A step
+    without a prediction (the first) restarts the recursion from its filtered estimate.
     """
     out = [s.filtered for s in steps]
     if not out:
         return out
+    n = len(out)
     states = np.concatenate([np.array([e.position_m for e in out]),
                              np.array([e.velocity_m_s for e in out]),
                              np.array([e.external_force_n for e in out])], axis=1)
+    filtered_p = np.array([e.covariance for e in out])
     linked = [k for k, ahead in enumerate(steps[1:]) if ahead.transition is not None
               and ahead.predicted_p is not None and ahead.predicted_x is not None]
-    gains_t: dict[int, np.ndarray] = {}
-    if linked:
-        filtered_p = np.array([out[k].covariance for k in linked])
-        transitions = np.array([steps[k + 1].transition for k in linked])
-        predicted_p = np.array([steps[k + 1].predicted_p for k in linked])
-        gains_t = dict(zip(linked, np.linalg.solve(predicted_p, transitions @ filtered_p),
-                           strict=True))
-    x_next, p_next = states[-1], out[-1].covariance
-    for k in range(len(steps) - 2, -1, -1):
-        x_f, p_f = states[k], out[k].covariance
-        gain_t = gains_t.get(k)
-        if gain_t is None:
-            x_next, p_next = x_f, p_f
-            continue
-        ahead = steps[k + 1]
-        x_k = x_f + (x_next - ahead.predicted_x).dot(gain_t)  # C d = (dᵀ Cᵀ)ᵀ
-        p_k = p_f + gain_t.T.dot(p_next - ahead.predicted_p).dot(gain_t)
-        p_k = 0.5 * (p_k + p_k.T)
-        out[k] = ComEstimate(out[k].t_s, x_k[:3], x_k[3:6], x_k[6:], p_k)
-        x_next, p_next = x_k, p_k
+    if not linked:
+        return out
+    is_linked = np.zeros(n, dtype=np.bool_)
+    is_linked[linked] = True
+    gains_t = np.zeros((n, 9, 9))
+    predicted_x = np.zeros((n, 9))
+    predicted_p = np.zeros((n, 9, 9))
+    ahead = [k + 1 for k in linked]
+    transitions = np.array([steps[k].transition for k in ahead])
+    predicted_x[linked] = np.array([steps[k].predicted_x for k in ahead])
+    predicted_p[linked] = np.array([steps[k].predicted_p for k in ahead])
+    gains_t[linked] = np.linalg.solve(predicted_p[linked], transitions @ filtered_p[linked])
+    x, p = _rts_backward(states, filtered_p, gains_t, predicted_x, predicted_p, is_linked)
+    for k in linked:
+        out[k] = ComEstimate(out[k].t_s, x[k, :3], x[k, 3:6], x[k, 6:], p[k])
     return out
+
+
+@kernel
+def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, gains_t: np.ndarray,
+                  predicted_x: np.ndarray, predicted_p: np.ndarray, linked: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothed ``x_{k|N}``, ``P_{k|N}`` (stacked) from the last step back.
+
+    Row ``k`` of ``gains_t``, ``predicted_x``, ``predicted_p`` holds ``C_kᵀ``,
+    ``x_{k+1|k}`` and ``P_{k+1|k}`` where ``linked[k]`` (step ``k + 1`` predicted from
+    step ``k``); elsewhere the recursion restarts from the filtered estimate::
+
+        x_{k|N} = x_{k|k} + C_k (x_{k+1|N} - x_{k+1|k})
+        P_{k|N} = P_{k|k} + C_k (P_{k+1|N} - P_{k+1|k}) C_kᵀ      (symmetrised)
+    """
+    n, dim = states.shape
+    x = states.copy()
+    p = filtered_p.copy()
+    d = np.empty(dim)
+    diff = np.empty((dim, dim))
+    half = np.empty((dim, dim))
+    for k in range(n - 2, -1, -1):
+        if not linked[k]:
+            continue
+        g = gains_t[k]  # C_kᵀ
+        for i in range(dim):
+            d[i] = x[k + 1, i] - predicted_x[k, i]
+        for j in range(dim):
+            acc = 0.0
+            for i in range(dim):
+                acc += d[i] * g[i, j]
+            x[k, j] += acc
+        for i in range(dim):
+            for j in range(dim):
+                diff[i, j] = p[k + 1, i, j] - predicted_p[k, i, j]
+        for i in range(dim):  # (P_{k+1|N} - P_{k+1|k}) C_kᵀ
+            for j in range(dim):
+                acc = 0.0
+                for m in range(dim):
+                    acc += diff[i, m] * g[m, j]
+                half[i, j] = acc
+        for i in range(dim):
+            for j in range(i, dim):
+                acc = 0.0
+                for m in range(dim):
+                    acc += g[m, i] * half[m, j]
+                acc_t = 0.0
+                for m in range(dim):
+                    acc_t += g[m, j] * half[m, i]
+                p[k, i, j] += 0.5 * (acc + acc_t)
+                if j != i:
+                    p[k, j, i] = p[k, i, j]
+    return x, p
 
 
 class _RecordingComEkf(ComEkf):

@@ -82,3 +82,63 @@ def test_com_pass_rejects_front_ends_that_do_not_match_the_encoders(walk):
     with pytest.raises(InvalidParameter, match=rf"^com_pass: {len(bases) - 1} front-ends, "
                        rf"expected one per encoder sample \({len(bases)}\)$"):
         com_pass(log, bases, config, robot, front_ends=front_ends[:-1])
+
+
+def test_rts_pass_is_the_batch_least_squares_solution_of_a_linear_system():
+    """On a linear-Gaussian chain (random F, Q, measurements of c) the RTS smoother's means
+    and covariances are the batch solution's: the information matrix of every prior,
+    transition and measurement, solved at once, and the diagonal blocks of its inverse."""
+    from graph_estimation.com_smoothing import _ComStep, rts_smooth_com
+    from graph_estimation.estimator import ComEstimate
+
+    rng = np.random.default_rng(7)
+    n, dim = 25, 9
+    x0, p0 = rng.normal(size=dim), np.eye(dim) * 0.5
+    h = np.eye(3, dim)
+    r = np.eye(3) * 0.01
+    fs = [np.eye(dim) + 0.05 * rng.normal(size=(dim, dim)) for _ in range(n)]
+    qs = [np.diag(rng.uniform(0.001, 0.01, size=dim)) for _ in range(n)]
+    zs = [rng.normal(size=3) for _ in range(n)]
+    steps, x, p = [], x0, p0
+    for k in range(n):
+        predicted = None
+        if k > 0:
+            x, p = fs[k] @ x, fs[k] @ p @ fs[k].T + qs[k]
+            predicted = (x, p, fs[k])
+        s = h @ p @ h.T + r
+        gain = p @ h.T @ np.linalg.inv(s)
+        x, p = x + gain @ (zs[k] - h @ x), (np.eye(dim) - gain @ h) @ p
+        p = 0.5 * (p + p.T)
+        step = _ComStep(ComEstimate(0.01 * k, x[:3], x[3:6], x[6:], p))
+        if predicted is not None:
+            step.predicted_x, step.predicted_p, step.transition = predicted
+        steps.append(step)
+    smoothed = rts_smooth_com(steps)
+    # Batch: minimise |x_0 - x0|²_P0 + Σ |x_k - F_k x_{k-1}|²_Q + Σ |z_k - H x_k|²_R.
+    info = np.zeros((n * dim, n * dim))
+    vec = np.zeros(n * dim)
+
+    def add(rows: np.ndarray, cov: np.ndarray, target: np.ndarray) -> None:
+        w = np.linalg.inv(cov)
+        info[:] += rows.T @ w @ rows
+        vec[:] += rows.T @ w @ target
+
+    first = np.zeros((dim, n * dim))
+    first[:, :dim] = np.eye(dim)
+    add(first, p0, x0)
+    for k in range(n):
+        meas = np.zeros((3, n * dim))
+        meas[:, k * dim:(k + 1) * dim] = h
+        add(meas, r, zs[k])
+        if k > 0:
+            trans = np.zeros((dim, n * dim))
+            trans[:, k * dim:(k + 1) * dim] = np.eye(dim)
+            trans[:, (k - 1) * dim:k * dim] = -fs[k]
+            add(trans, qs[k], np.zeros(dim))
+    mean = np.linalg.solve(info, vec).reshape(n, dim)
+    cov = np.linalg.inv(info)
+    for k, est in enumerate(smoothed):
+        got = np.concatenate([est.position_m, est.velocity_m_s, est.external_force_n])
+        np.testing.assert_allclose(got, mean[k], atol=1e-9)
+        np.testing.assert_allclose(est.covariance, cov[k * dim:(k + 1) * dim,
+                                                        k * dim:(k + 1) * dim], atol=1e-9)
