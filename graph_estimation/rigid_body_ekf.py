@@ -89,12 +89,13 @@ Delayed vision, ``delay_mode``:
   linearisation point.
 - ``'naive'``: the pose is applied on arrival as if it described the current instant.
 
-Products in the per-keyframe paths are written ``a.dot(b)``: on these small matrices it costs
-half of ``a @ b`` (which goes through the generalised-ufunc machinery).
-
-Single rotations use GTSAM's ``Rot3.Rodrigues`` (its ``Expmap`` taking three floats, about
-0.6 µs) and ``Rot3.Logmap``, faster on one vector than the vectorised helpers of
-``rotations.py``, which serve arrays.
+The steps every keyframe makes are compiled kernels (:mod:`graph_estimation.jit`), each with
+its equations: the preintegration (:func:`_preintegrate_kernel`), ``Φ`` and ``Q_d``
+(:func:`_transition_kernel`), the covariance step (:func:`_covariance_step`), the Joseph
+update (:func:`_joseph_kernel`), the kinematic and visual residuals and Jacobians, the
+retraction and the covariance in the project's convention. The rest is numpy, with
+products written ``a.dot(b)`` (half the cost of ``a @ b`` on these small matrices), and
+GTSAM's ``Rot3.Rodrigues`` / ``Rot3.Logmap`` for single rotations outside the kernels.
 """
 
 from __future__ import annotations
