@@ -22,8 +22,8 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from factors.conventions import floored_covariance, pose_covariance_to_gtsam
 from factors.robust import robust_noise
+from graph_estimation.jit import kernel
 
 __all__ = ["vision_base_measurement", "vision_factor", "vision_prior_factor"]
 
@@ -45,10 +45,50 @@ def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: npt.Arr
     measured = np.asarray(vision_T_frame, dtype=float)
     extrinsic = gtsam.Pose3(np.asarray(base_T_frame, dtype=float))
     vision_T_base = gtsam.Pose3(measured).compose(extrinsic.inverse())
-    cov_frame = pose_covariance_to_gtsam(measured[:3, :3], covariance)
-    adjoint = extrinsic.AdjointMap()
-    cov_base = adjoint @ cov_frame @ adjoint.T
-    return vision_T_base, floored_covariance(cov_base, min_sigma)
+    return vision_T_base, _base_covariance(measured, extrinsic.AdjointMap(),
+                                           np.asarray(covariance, dtype=float), min_sigma ** 2)
+
+
+@kernel
+def _base_covariance(vision_T_frame: np.ndarray, adjoint: np.ndarray, covariance: np.ndarray,
+                     min_variance: float) -> np.ndarray:
+    """:func:`vision_base_measurement`'s covariance (6, 6), in one call.
+
+    ``Σ`` over ``[δθ_frame, δp_vision]`` into the frame's GTSAM tangent
+    (:func:`~factors.conventions.pose_covariance_to_gtsam`, ``G = blockdiag(I, Rᵀ)``,
+    ``R = vision_R_frame``), through the extrinsic's adjoint, symmetrised and floored
+    (:func:`~factors.conventions.floored_covariance`)::
+
+        C = Ad G Σ Gᵀ Adᵀ,   Σ_base = ½ (C + Cᵀ) + σ_min² I
+    """
+    m = np.zeros((6, 6))  # Ad G
+    for i in range(6):
+        for j in range(3):
+            m[i, j] = adjoint[i, j]
+            acc = 0.0
+            for k in range(3):
+                acc += adjoint[i, 3 + k] * vision_T_frame[j, k]
+            m[i, 3 + j] = acc
+    half = np.empty((6, 6))  # Σ (Ad G)ᵀ
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += covariance[i, k] * m[j, k]
+            half[i, j] = acc
+    full = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += m[i, k] * half[k, j]
+            full[i, j] = acc
+    out = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = 0.5 * (full[i, j] + full[j, i])
+        out[i, i] += min_variance
+    return out
 
 
 def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,

@@ -236,10 +236,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             if k is None:
                 counts["vision_outside_window"] += 1
                 continue
-            world_T_base = batch.values.atPose3(X(graph._keyframes[k].index))
+            # The keyframe's pose only for the first measurement (the alignment's value).
+            world_T_base = (batch.values.atPose3(X(graph._keyframes[k].index))
+                            if graph.world_T_vision is None else None)
             cov = None if vision.covariance is None else vision.covariance[i]
-            batch.merge(graph.vision_factor(float(t_capture), poses[i], cov, -np.inf,
-                                            world_T_base))
+            graph.vision_factor(float(t_capture), poses[i], cov, -np.inf, world_T_base,
+                                into=batch)
             counts["vision_used"] += 1
     counts["stances_reanchored"] = graph.stances_reanchored
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,

@@ -446,6 +446,8 @@ class KeyframeGraph:
                                                             gtsam.imuBias.ConstantBias())
         self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
                                     else np.asarray(base_T_vision_frame, dtype=float))
+        self._vision_covariance = np.diag([noise.vision_rotation_noise_rad**2] * 3
+                                          + [noise.vision_position_noise_m**2] * 3)
         self.k = -1
         self._t_integrated: float | None = None
         self._gyro_bias = [0.0, 0.0, 0.0]
@@ -803,7 +805,8 @@ class KeyframeGraph:
 
     def vision_factor(self, t_capture_s: float, vision_T_frame: np.ndarray,
                       covariance: np.ndarray | None, earliest_t_s: float,
-                      world_T_base: gtsam.Pose3 | None = None) -> FactorBatch:
+                      world_T_base: gtsam.Pose3 | None = None,
+                      into: FactorBatch | None = None) -> FactorBatch:
         """The visual pose factor on the keyframe nearest the capture time.
 
         Args:
@@ -814,9 +817,11 @@ class KeyframeGraph:
             earliest_t_s: the oldest keyframe time that is still safely in the window.
             world_T_base: current estimate of the keyframe's pose (needed for the first
                 measurement, which initialises the alignment).
+            into: a batch to append to (:meth:`add_keyframe`), or None for a new one.
 
         Returns:
-            The factor (and the alignment's value and prior for the first measurement).
+            The factor (and the alignment's value and prior for the first measurement), in
+            ``into`` when given.
 
         Raises:
             StaleMeasurement: no keyframe within the tolerance of the capture time, or the
@@ -835,9 +840,7 @@ class KeyframeGraph:
                 f"{keyframe.t_s:.4f} s is older than the window (earliest usable "
                 f"{earliest_t_s:.4f} s)")
         if covariance is None:
-            n = self.noise
-            covariance = np.diag([n.vision_rotation_noise_rad**2] * 3
-                                 + [n.vision_position_noise_m**2] * 3)
+            covariance = self._vision_covariance
         # Move the measured base pose from t_c to t_k (|Δt| <= tolerance).
         dt = keyframe.t_s - t_capture_s
         shift = np.concatenate([keyframe.omega_base_rad_s, keyframe.body_velocity_m_s]) * dt
@@ -845,7 +848,7 @@ class KeyframeGraph:
         measured_base = gtsam.Pose3(vision_T_frame).compose(
             gtsam.Pose3(base_T_frame).inverse()).compose(gtsam.Pose3.Expmap(shift))
         vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
-        batch = FactorBatch()
+        batch = FactorBatch() if into is None else into
         key = X(keyframe.index)
         if self.world_T_vision is None:
             if world_T_base is None:

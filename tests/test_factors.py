@@ -258,6 +258,19 @@ def test_vision_factor_with_extrinsic_and_alignment() -> None:
     _check_jacobians(prior, moved)
 
 
+def test_vision_base_covariance_equals_the_conventions_adjoint_and_floor() -> None:
+    """The kernel is ``floored_covariance(Ad pose_covariance_to_gtsam(R, Σ) Adᵀ, σ)``."""
+    rng = np.random.default_rng(RNG_SEED)
+    vision_T_cam, base_T_cam = _random_pose(rng), _random_pose(rng, 0.3)
+    a = rng.normal(size=(6, 6)) * 0.01
+    cov = a @ a.T
+    adjoint = gtsam.Pose3(base_T_cam).AdjointMap()
+    cov_frame = factors.pose_covariance_to_gtsam(vision_T_cam[:3, :3], cov)
+    want = factors.floored_covariance(adjoint @ cov_frame @ adjoint.T, 3e-4)
+    _, got = factors.vision_base_measurement(vision_T_cam, base_T_cam, cov, min_sigma=3e-4)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
 def test_vision_covariance_moved_through_extrinsic_matches_monte_carlo() -> None:
     """Σ_base = Ad Σ_frame Adᵀ: sample camera-pose noise, map to the base, compare."""
     rng = np.random.default_rng(RNG_SEED)
