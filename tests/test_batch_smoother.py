@@ -349,3 +349,22 @@ def test_clique_joint_equals_the_equations_with_numpy() -> None:
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
     root = _clique_joint(r, np.zeros((f, 0)), np.zeros((0, 0)), np.zeros(0, dtype=np.int64))
     np.testing.assert_allclose(root, r_inv @ r_inv.T, rtol=1e-10, atol=1e-14)
+
+
+def test_the_cyclic_collector_is_paused_only_inside_the_batch():
+    import gc
+
+    from graph_estimation.batch_smoother import _cyclic_gc_paused
+
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), _cyclic_gc_paused():
+        assert not gc.isenabled()
+        raise RuntimeError("a failing batch")
+    assert gc.isenabled()  # re-enabled on the way out, also after an error
+    gc.disable()
+    try:
+        with _cyclic_gc_paused():
+            pass
+        assert not gc.isenabled()  # a caller's own setting is left as it was
+    finally:
+        gc.enable()
