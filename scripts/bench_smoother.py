@@ -7,7 +7,9 @@ factor (log duration / compute time). ``--imu-rate`` resamples the log's IMU (li
 interpolation) to test a faster IMU at the same keyframe rate. Offline rows: the batch
 smoother's build / optimise / marginals times, stage 2 (forward + RTS), and the real-time
 factor of stage 1 alone and of the whole offline cascade, at the log's IMU rate and, with
-``--imu-rate``, at that rate (issue 5 asks 30x real time for a 20 s log at 1 kHz). Each row
+``--imu-rate``, at that rate (issue 5 asks 30x real time for a 20 s log at 1 kHz). The
+offline rows are the fastest of ``--repeat`` warm runs; the first run of the process, which
+also loads the compiled kernels and warms the robot model, is printed apart. Each row
 runs in its own process; ``peak RSS`` is that process' peak resident memory (the robot
 model and the log included), and for a long log the RSS is also sampled along the run to
 show that it stays bounded.
@@ -81,7 +83,8 @@ def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision:
                / log.duration_s, "diagnostics": dict(cascade.diagnostics)})
 
 
-def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, queue: mp.Queue) -> None:
+def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int,
+             queue: mp.Queue) -> None:
     from graph_estimation.log_io import load_log
     from graph_estimation.robot import RobotModel
     from graph_estimation.smoother_cascade import smooth_offline
@@ -90,11 +93,14 @@ def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, queue: mp.Q
     if imu_rate_hz:
         log = resample_imu(log, imu_rate_hz)
     robot = RobotModel.from_source(log.metadata.robot)
-    tic, cpu = time.perf_counter(), time.process_time()
-    traj = smooth_offline(log, use_vision=use_vision, robot=robot)
-    total, cpu = time.perf_counter() - tic, time.process_time() - cpu
-    queue.put({"info": dict(traj.info), "total_s": total, "cpu_s": cpu,
-               "duration_s": log.duration_s,
+    runs = []
+    for _ in range(1 + repeat):  # the first in a fresh process, then warm
+        tic, cpu = time.perf_counter(), time.process_time()
+        traj = smooth_offline(log, use_vision=use_vision, robot=robot)
+        runs.append((time.perf_counter() - tic, time.process_time() - cpu, dict(traj.info)))
+    best = min(runs[1:], key=lambda run: run[0]) if repeat else runs[0]
+    queue.put({"info": best[2], "total_s": best[0], "cpu_s": best[1],
+               "first_s": runs[0][0], "duration_s": log.duration_s,
                "peak_mb": _peak_mb(), "keyframes": len(traj),
                "imu_hz": (log.imu.t_s.size - 1) / log.duration_s})
 
@@ -118,6 +124,8 @@ def main() -> None:
     parser.add_argument("--long", type=Path, default=None, help="a long log for memory")
     parser.add_argument("--no-vision", action="store_true")
     parser.add_argument("--stage1-only", action="store_true", help="online without stage 2")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="offline: warm runs after the first, the fastest reported")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     vision = not args.no_vision
@@ -142,7 +150,7 @@ def main() -> None:
             long_rss = r["rss"]
     splits = []
     for rate in (None, args.imu_rate) if args.imu_rate else (None,):
-        r = _run(_offline, str(args.log), rate, vision)
+        r = _run(_offline, str(args.log), rate, vision, args.repeat)
         info = r["info"]
         stage1 = info["stage1_s"]
         print(f"{'offline ' + args.log.stem + ' (whole)':34s} {r['duration_s']:6.0f} "
@@ -151,7 +159,10 @@ def main() -> None:
         print(f"{'offline ' + args.log.stem + ' (stage 1)':34s} {r['duration_s']:6.0f} "
               f"{r['imu_hz']:6.0f} {r['keyframes']:6d} {'':9s} {'':7s} {'':7s} "
               f"{r['duration_s'] / stage1:6.1f}")
-        splits.append(f"offline split at {r['imu_hz']:.0f} Hz IMU: build {info['build_s']:.2f} s, "
+        splits.append(f"offline at {r['imu_hz']:.0f} Hz IMU, first run in a fresh process "
+                      f"{r['first_s']:.2f} s ({r['duration_s'] / r['first_s']:.1f}x: kernels "
+                      f"loaded, model warmed); the fastest of {args.repeat} warm runs (the "
+                      f"rows above): build {info['build_s']:.2f} s, "
                       f"optimise {info['optimise_s']:.2f} s ({info['iterations']} "
                       f"{info['optimizer']} iterations), marginals {info['marginals_s']:.2f} s, "
                       f"stage 2 forward + RTS {info['stage2_s']:.2f} s; whole {r['total_s']:.2f} s "
