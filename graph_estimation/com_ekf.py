@@ -230,7 +230,9 @@ def _congruence_sum(a: np.ndarray, p: np.ndarray, b: np.ndarray, q: np.ndarray
 def _input_covariance(input_var: np.ndarray, zmp_cov: np.ndarray) -> np.ndarray:
     """``Σ_u`` (6, 6): the fixed ``input_var`` (6, 6) plus the ZMP's own covariance (3, 3)."""
     out = input_var.copy()
-    out[:3, :3] += zmp_cov
+    for i in range(3):  # not out[:3, :3] += ...: an array expression costs seconds to compile
+        for j in range(3):
+            out[i, j] += zmp_cov[i, j]
     return out
 
 
@@ -404,14 +406,19 @@ def _stacked_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.nda
     """
     accel, a, input_noise = _acceleration_measurement(x, u, input_var, zmp_cov, mass_kg,
                                                       min_height_m, gravity_m_s2)
+    # Loops, not slice arithmetic: numba compiles an array expression's broadcasting and
+    # its error messages, seconds of compile time for a few additions.
     residual = np.empty(6)
-    residual[:3] = z[:3] - x[:3]
-    residual[3:] = z[3:] - accel
     h = np.zeros((6, 9))
-    h[:3, :3] = np.eye(3)
-    h[3:] = a
     r = z_cov.copy()
-    r[3:, 3:] += input_noise
+    for i in range(3):
+        residual[i] = z[i] - x[i]
+        residual[3 + i] = z[3 + i] - accel[i]
+        h[i, i] = 1.0
+        for j in range(9):
+            h[3 + i, j] = a[i, j]
+        for j in range(3):
+            r[3 + i, 3 + j] += input_noise[i, j]
     return residual, _joseph_update(x, cov, residual, h, r, math.inf)
 
 

@@ -244,7 +244,8 @@ def _kinematics_kernel(rot: np.ndarray, pos: np.ndarray, foot_rot: np.ndarray,
             rel[i, j] = (pred_rot[0, i] * base_T_foot[0, j] + pred_rot[1, i] * base_T_foot[1, j]
                          + pred_rot[2, i] * base_T_foot[2, j])
     y = np.empty(6)
-    y[:3] = _so3_log(rel)
+    log = _so3_log(rel)
+    y[0], y[1], y[2] = log[0], log[1], log[2]
     h = np.zeros((6, 12))
     for i in range(3):
         y[3 + i] = base_T_foot[i, 3] - pred_pos[i]
@@ -363,7 +364,8 @@ def _vision_residual_kernel(rot: np.ndarray, pos: np.ndarray, vision_rot: np.nda
             rel[i, j] = (rot[0, i] * world_T_base[0, j] + rot[1, i] * world_T_base[1, j]
                          + rot[2, i] * world_T_base[2, j])
     y = np.empty(6)
-    y[:3] = _so3_log(rel)
+    log = _so3_log(rel)
+    y[0], y[1], y[2] = log[0], log[1], log[2]
     h = np.zeros((6, columns))
     for i in range(3):
         y[3 + i] = world_T_base[i, 3] - pos[i]
@@ -711,9 +713,22 @@ def _retract_kernel(rot: np.ndarray, pos: np.ndarray, vel: np.ndarray, foot_rot:
     new_foot_rot = _compose(foot_rot, _so3_exp(dx[9], dx[10], dx[11]))
     if with_alignment:
         vision_rot = _compose(vision_rot, _so3_exp(dx[21], dx[22], dx[23]))
-        vision_pos = vision_pos + dx[24:27]
-    return (new_rot, pos + dx[6:9], new_vel, new_foot_rot, foot_pos + dx[12:15],
-            gyro_bias + dx[15:18], accel_bias + dx[18:21], vision_rot, vision_pos)
+        vision_pos = _shifted(vision_pos, dx, 24)
+    return (new_rot, _shifted(pos, dx, 6), new_vel, new_foot_rot, _shifted(foot_pos, dx, 12),
+            _shifted(gyro_bias, dx, 15), _shifted(accel_bias, dx, 18), vision_rot, vision_pos)
+
+
+@kernel
+def _shifted(v: np.ndarray, dx: np.ndarray, start: int) -> np.ndarray:
+    """``v + dx[start:start+3]``, a new 3-vector.
+
+    Explicit: for an array expression numba compiles its broadcasting machinery, seconds of
+    compile time for three additions.
+    """
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = v[i] + dx[start + i]
+    return out
 
 
 @kernel
