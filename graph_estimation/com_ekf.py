@@ -422,6 +422,14 @@ def _stacked_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.nda
     return residual, _joseph_update(x, cov, residual, h, r, math.inf)
 
 
+def _as_float(matrix: npt.ArrayLike) -> np.ndarray:
+    """A C-ordered float64 array for a kernel.
+
+    A list would fail to type, another layout would compile a second version.
+    """
+    return np.ascontiguousarray(matrix, dtype=float)
+
+
 _H_POSITION = np.eye(3, STATE_DIM)
 _H_POSITION.setflags(write=False)
 """The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
@@ -471,7 +479,7 @@ class ComEkf:
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
-        return _input_covariance(self._input_var, np.asarray(u.zmp_covariance_m2, dtype=float))
+        return _input_covariance(self._input_var, _as_float(u.zmp_covariance_m2))
 
     def transition(self, u: ComInputs, dt_s: float) -> tuple[np.ndarray, np.ndarray,
                                                              np.ndarray]:
@@ -496,7 +504,8 @@ class ComEkf:
             self.last_transition = self._eye9
             return
         self.x, self.P, self.last_transition = _predict_kernel(
-            self.x, self.P, u.array, self._input_var, u.zmp_covariance_m2, float(dt_s),
+            self.x, self.P, u.array, self._input_var, _as_float(u.zmp_covariance_m2),
+            float(dt_s),
             self.mass_kg, self._min_height_m, self.gravity_m_s2, self._accel_psd,
             self._force_psd)
 
@@ -571,7 +580,8 @@ class ComEkf:
         residual, result = _stacked_update(
             self.x, self.P, np.asarray(measurement, dtype=float),
             np.asarray(covariance, dtype=float), u.array, self._input_var,
-            u.zmp_covariance_m2, self.mass_kg, self._min_height_m, self.gravity_m_s2)
+            _as_float(u.zmp_covariance_m2), self.mass_kg, self._min_height_m,
+            self.gravity_m_s2)
         return self._take(residual, result)
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
@@ -582,7 +592,7 @@ class ComEkf:
         ``B = ∂c̈/∂u``: ``R = Σ_z + B Σ_u Bᵀ`` (:func:`_acceleration_measurement`).
         """
         accel, a, input_noise = _acceleration_measurement(
-            self.x, u.array, self._input_var, u.zmp_covariance_m2, self.mass_kg,
+            self.x, u.array, self._input_var, _as_float(u.zmp_covariance_m2), self.mass_kg,
             self._min_height_m, self.gravity_m_s2)
         return self._update(np.asarray(com_accel_m_s2, dtype=float) - accel, a,
                             np.asarray(covariance, dtype=float) + input_noise)

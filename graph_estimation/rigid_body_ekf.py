@@ -112,7 +112,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
-from graph_estimation.errors import InvalidParameter
+from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.metrics import chi2_quantile
@@ -1282,12 +1282,12 @@ class RigidBodyEkf:
         ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``.
 
         Raises:
-            numpy.linalg.LinAlgError: ``S`` is not positive definite.
+            EstimatorFailure: ``S`` is not positive definite.
         """
         S, d2, K, dx, P = _joseph_kernel(self.P, Hc, cols.start, cov, y, gate)
         if d2 < 0.0:
-            raise np.linalg.LinAlgError(f"{kind} update: the innovation covariance is not "
-                                        f"positive definite (diagonal {np.diag(S).tolist()})")
+            raise EstimatorFailure(f"rigid-body EKF {kind} update: the innovation covariance "
+                                   f"is not positive definite (diagonal {np.diag(S).tolist()})")
         accepted = d2 <= gate
         if accepted:
             self._event_gain = (K, Hc, cols)
@@ -1297,8 +1297,17 @@ class RigidBodyEkf:
         return self.last_update
 
     def retract(self, dx: npt.ArrayLike) -> None:
-        """Move the state by an error vector: ``x ← x̂ ⊕ δx`` (module docstring's errors)."""
-        _retract(self.x, np.asarray(dx, dtype=float), self.estimates_alignment)
+        """Move the state by an error vector: ``x ← x̂ ⊕ δx`` (module docstring's errors).
+
+        Raises:
+            InvalidParameter: ``dx`` is not a vector of :attr:`dim` entries (the compiled
+                retraction does not check its indices).
+        """
+        dx = np.ascontiguousarray(dx, dtype=float)
+        if dx.shape != (self.dim,):
+            raise InvalidParameter(f"retract: dx has shape {dx.shape}, expected ({self.dim},) "
+                                   f"(the error state)")
+        _retract(self.x, dx, self.estimates_alignment)
 
     def update_vision(self, t_capture_s: float, position_m: npt.ArrayLike,
                       quat_wxyz: npt.ArrayLike, covariance: npt.ArrayLike | None = None,
@@ -1593,7 +1602,7 @@ class RigidBodyEkf:
         if open_phi is not None:
             carried = open_phi.dot(carried)
         U, correction = carried[:, :6], carried[:, 6]
-        _retract(self._x, correction, with_alignment)
+        _retract(self._x, np.ascontiguousarray(correction), with_alignment)
         self.P = self.P - U.dot(U.T)
         first.fused.append(vision_event)
         return self.last_update

@@ -541,3 +541,77 @@ def test_so3_kernels_match_gtsam(angle):
         assert np.linalg.norm(log) == pytest.approx(angle, abs=1e-9)
         if angle < 3.0:  # below π the rotation vector is unique
             np.testing.assert_allclose(log, phi, atol=1e-12)
+
+
+def test_vision_noise_is_the_measurement_covariance_carried_to_the_base_pose():
+    """J Σ Jᵀ of vision_base_pose against J from finite differences of the measured frame's
+    pose (δθ in the frame, δp in the vision world) to the base pose (δθ in the base, δp in
+    the world)."""
+    rng = np.random.default_rng(8)
+    ekf = _random_ekf(8)
+    ekf.x.world_R_vision = so3_exp(rng.normal(size=3) * 0.3)
+    ekf.x.world_p_vision = rng.normal(size=3)
+    b_T_f = transform(so3_exp(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.2)
+    z = transform(so3_exp(rng.normal(size=3)), rng.normal(size=3))
+    a = rng.normal(size=(6, 6))
+    cov = a @ a.T
+    w_T_b, noise, _ = ekf.vision_base_pose(z, cov, b_T_f)
+
+    def base_error(delta: np.ndarray) -> np.ndarray:
+        moved = transform(z[:3, :3] @ so3_exp(delta[:3]), z[:3, 3] + delta[3:])
+        other, _, _ = ekf.vision_base_pose(moved, cov, b_T_f)
+        return np.concatenate([so3_log(w_T_b[:3, :3].T @ other[:3, :3]),
+                               other[:3, 3] - w_T_b[:3, 3]])
+
+    jac = np.zeros((6, 6))
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = EPS
+        jac[:, i] = (base_error(d) - base_error(-d)) / (2 * EPS)
+    np.testing.assert_allclose(noise, jac @ cov @ jac.T, atol=1e-6 * np.abs(noise).max())
+
+
+@pytest.mark.parametrize("aligned", [False, True])
+def test_retraction_is_the_documented_error_composition(aligned):
+    ekf = _random_ekf(9) if aligned else RigidBodyEkf(
+        RigidBodyEkfParams(), NoiseParams(), np.eye(4),
+        InitialState(0.0, transform(so3_exp([0.1, 0.2, 0.3]), [1.0, 2.0, 0.5]),
+                     np.array([0.3, -0.1, 0.0]), True), vision=False)
+    assert ekf.dim == (27 if aligned else 21)
+    rng = np.random.default_rng(9)
+    dx = rng.normal(size=ekf.dim) * 0.1
+    before = ekf.x.copy()
+    ekf.retract(dx)
+    x = ekf.x
+    v_b = before.world_R_base.T @ before.world_v_base + dx[0:3]
+    R_b = before.world_R_base @ gtsam.Rot3.Expmap(dx[3:6]).matrix()
+    np.testing.assert_allclose(x.world_R_base, R_b, atol=1e-14)
+    np.testing.assert_allclose(x.world_p_base, before.world_p_base + dx[6:9], atol=1e-14)
+    np.testing.assert_allclose(x.world_v_base, R_b @ v_b, atol=1e-14)
+    np.testing.assert_allclose(x.world_R_foot, before.world_R_foot
+                               @ gtsam.Rot3.Expmap(dx[9:12]).matrix(), atol=1e-14)
+    np.testing.assert_allclose(x.world_p_foot, before.world_p_foot + dx[12:15], atol=1e-14)
+    np.testing.assert_allclose(x.gyro_bias_rad_s, before.gyro_bias_rad_s + dx[15:18], atol=1e-14)
+    np.testing.assert_allclose(x.accel_bias_m_s2, before.accel_bias_m_s2 + dx[18:21], atol=1e-14)
+    if aligned:
+        np.testing.assert_allclose(x.world_R_vision, before.world_R_vision
+                                   @ gtsam.Rot3.Expmap(dx[21:24]).matrix(), atol=1e-14)
+        np.testing.assert_allclose(x.world_p_vision, before.world_p_vision + dx[24:27],
+                                   atol=1e-14)
+    else:
+        np.testing.assert_array_equal(x.world_p_vision, before.world_p_vision)
+    with pytest.raises(InvalidParameter,
+                       match=rf"^retract: dx has shape \(15,\), expected \({ekf.dim},\) "
+                             r"\(the error state\)$"):
+        ekf.retract(np.zeros(15))
+
+
+def test_an_indefinite_innovation_covariance_is_an_estimator_failure():
+    from graph_estimation.errors import EstimatorFailure
+
+    ekf = _random_ekf(10)
+    z = transform(so3_exp([0.01, 0.0, 0.0]), [0.0, 0.1, -0.5])
+    with pytest.raises(EstimatorFailure,
+                       match=r"^rigid-body EKF kinematics update: the innovation covariance is "
+                             r"not positive definite \(diagonal \["):
+        ekf.update_kinematics(z, -np.eye(6))
