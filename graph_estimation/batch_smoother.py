@@ -556,7 +556,11 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     for i in range(len(cliques) - 1, -1, -1):  # parents before their children
         parent = parents[i]
         _, _, r, s = cliques[i]
-        joint = _clique_joint(r, s, joints[parent] if parent >= 0 else no_parent, places[i])
+        # C-ordered and writeable throughout: GTSAM hands some blocks in Fortran order or
+        # read-only, and each variant would compile the kernel again.
+        joint = _clique_joint(np.require(r, float, ("C", "W")),
+                              np.require(s, float, ("C", "W")),
+                              joints[parent] if parent >= 0 else no_parent, places[i])
         if parent >= 0:
             children[parent] -= 1
             if not children[parent]:

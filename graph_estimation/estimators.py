@@ -19,16 +19,21 @@ Each name stands for one cascade with one set of options, so scripts, the ``run`
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from graph_estimation.errors import InvalidParameter
+import numpy as np
+
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import OnlineCascade
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import Measurement
 from graph_estimation.trajectory import Trajectory
+
+_log = logging.getLogger(__name__)
 
 Progress = Callable[[float], None] | None
 
@@ -81,9 +86,9 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
 
     Returns:
         The trajectory, with ``info`` naming the estimator, its wall-clock processing time
-        ``runtime_s`` (for an online estimator the replay, without ``setup_s``, the time to
-        build it: robot model, parameters) and ``realtime_factor`` = log duration /
-        ``runtime_s``.
+        ``runtime_s`` (the replay, or the batch), ``setup_s`` (loading the robot model,
+        building the estimator, the warm-up of :func:`_warm_up`) and ``realtime_factor`` =
+        log duration / ``runtime_s``.
 
     Raises:
         InvalidParameter: unknown name.
@@ -95,17 +100,25 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     info: dict[str, object] = {"estimator": name, "description": spec.description,
                                "uses_vision": use_vision, "causal": spec.causal}
     tic = time.perf_counter()
-    setup_s = 0.0
+    robot = None
+    if not name.startswith("gtsam-"):
+        from graph_estimation.robot import RobotModel
+
+        robot = RobotModel.from_source(log.metadata.robot)
+        _warm_up(name, log, config, lag_s, use_vision, robot)
+    setup_s = time.perf_counter() - tic
     if name.startswith("smoother-offline"):
         from graph_estimation.smoother_cascade import smooth_offline
 
-        trajectory = smooth_offline(log, config, use_vision=use_vision)
+        tic = time.perf_counter()
+        trajectory = smooth_offline(log, config, use_vision=use_vision, robot=robot)
         trajectory = dataclasses.replace(trajectory, info={**trajectory.info, **info})
     else:
         from graph_estimation.replay import run_online
 
-        cascade = build_online_cascade(name, log, config, lag_s)
-        setup_s = time.perf_counter() - tic
+        tic = time.perf_counter()
+        cascade = build_online_cascade(name, log, config, lag_s, robot)
+        setup_s += time.perf_counter() - tic
         tic = time.perf_counter()
         trajectory = run_online(cascade, log, progress=progress, info=info,
                                 measurements=measurements)
@@ -115,8 +128,77 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     return dataclasses.replace(trajectory, info=info)
 
 
+WARM_UP_S = 1.0
+"""The head of the log run before the timed run [s] (:func:`_warm_up`)."""
+
+
+def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
+             use_vision: bool, robot: Any) -> None:
+    """Run estimator ``name`` over the log's first :data:`WARM_UP_S` and drop the result.
+
+    It loads the compiled kernels (:mod:`graph_estimation.jit`; on a cold cache it compiles
+    them, about 25 s in all) with the argument types of this log, so that ``runtime_s``
+    measures the estimator and not numba. A failure here is left for the real run to
+    report.
+    """
+    head = log_head(log, WARM_UP_S)
+    if head is None:
+        return
+    try:
+        if name.startswith("smoother-offline"):
+            from graph_estimation.smoother_cascade import smooth_offline
+
+            smooth_offline(head, config, use_vision=use_vision and head.vision is not None,
+                           robot=robot)
+        else:
+            from graph_estimation.replay import run_online
+
+            run_online(build_online_cascade(name, head, config, lag_s, robot), head)
+    except GraphEstimationError as exc:
+        _log.debug("warm-up of %s on the first %.1f s failed (%s); the run goes on", name,
+                   WARM_UP_S, exc)
+
+
+def log_head(log: SensorLog, duration_s: float) -> SensorLog | None:
+    """The log's first ``duration_s`` of every stream (by arrival for vision), no truth.
+
+    None when the log is not longer than that (the head would be the log).
+    """
+    if log.duration_s <= duration_s:
+        return None
+    end = float(log.imu.t_s[0]) + duration_s
+
+    def rows(t_s: np.ndarray) -> int:
+        return int(np.searchsorted(t_s, end, "right"))
+
+    def cut(array: np.ndarray | None, n: int) -> np.ndarray | None:
+        return None if array is None else array[:n]
+
+    n = rows(log.imu.t_s)
+    imu = dataclasses.replace(log.imu, t_s=log.imu.t_s[:n], gyro_rad_s=log.imu.gyro_rad_s[:n],
+                              specific_force_m_s2=log.imu.specific_force_m_s2[:n])
+    enc = log.encoders
+    n = rows(enc.t_s)
+    encoders = dataclasses.replace(enc, t_s=enc.t_s[:n], position_rad=enc.position_rad[:n],
+                                   velocity_rad_s=cut(enc.velocity_rad_s, n))
+    feet = []
+    for foot in log.feet:
+        n = rows(foot.t_s)
+        feet.append(dataclasses.replace(foot, t_s=foot.t_s[:n], wrench=cut(foot.wrench, n),
+                                        fsr_forces_n=cut(foot.fsr_forces_n, n)))
+    vision = log.vision
+    if vision is not None:
+        n = rows(vision.t_arrival_s)
+        vision = None if n == 0 else dataclasses.replace(
+            vision, t_capture_s=vision.t_capture_s[:n], t_arrival_s=vision.t_arrival_s[:n],
+            position_m=vision.position_m[:n], quat_wxyz=vision.quat_wxyz[:n],
+            covariance=cut(vision.covariance, n))
+    return dataclasses.replace(log, imu=imu, encoders=encoders, feet=tuple(feet),
+                               vision=vision, truth=None)
+
+
 def build_online_cascade(name: str, log: SensorLog, config: Any = None,
-                         lag_s: float | None = None) -> OnlineCascade:
+                         lag_s: float | None = None, robot: Any = None) -> OnlineCascade:
     """The online estimator called ``name``, set up for ``log``, behind the input guard.
 
     Args:
@@ -124,6 +206,7 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
         log: the log whose static information (robot, frames, extrinsics) to use.
         config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
         lag_s: the fixed-lag smoother's lag [s] (None: its default).
+        robot: the log's :class:`~graph_estimation.robot.RobotModel` when already loaded.
 
     Raises:
         InvalidParameter: an unknown or offline name.
@@ -140,14 +223,15 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
 
         cascade = EkfCascade.from_log(log, config,
                                       delay_mode="naive" if name == "ekf-naive" else "replay",
-                                      use_vision=use_vision)
+                                      use_vision=use_vision, robot=robot)
     elif name.startswith("smoother-online"):
         from graph_estimation.smoother_cascade import SmootherCascade
 
         if lag_s is None:
-            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision)
+            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, robot=robot)
         else:
-            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, lag_s=lag_s)
+            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, lag_s=lag_s,
+                                               robot=robot)
     else:
         from graph_estimation.peers import GtsamLeggedPeer
 

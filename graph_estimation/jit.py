@@ -6,19 +6,29 @@ hundreds of them; the profile has no single hot spot left to tune. The kernels w
 :func:`kernel` do a whole step (a preintegration, a covariance step, a Joseph update) in one
 call, in loops over floats that numba compiles to machine code.
 
-- Each kernel is compiled on its first call and cached beside its module (``__pycache__``),
-  so a fresh install pays about a second per kernel once, later processes load them in
-  milliseconds. Where the package directory is read-only, numba caches under
-  ``NUMBA_CACHE_DIR`` when set, and otherwise compiles in every process.
-- ``NUMBA_DISABLE_JIT=1`` runs the same kernels as plain Python (slowly), for a debugger.
-- Kernels take and return float64 arrays and floats only, and allocate their outputs (the
-  filters rebind their arrays rather than write into them, see
-  :class:`~graph_estimation.rigid_body_ekf.RigidBodyEkf`). Products are written as loops:
-  numba's ``np.dot`` needs SciPy's BLAS, which the project does not depend on, and at these
-  sizes loops are as fast.
+- Each kernel is compiled on its first call and cached beside its module (``__pycache__``):
+  a fresh clone pays about 25 s for all of them once (on the project's 2-core machine),
+  later processes load them in well under a second. Where the package directory is
+  read-only, numba caches under ``NUMBA_CACHE_DIR`` when set, else under the user's
+  ``~/.cache/numba``. :func:`~graph_estimation.estimators.run_estimator` runs each
+  estimator over the log's first second before the timed run, so that its reported speed
+  is the estimator's, not the loading's. The cache keeps the entries of edited kernels
+  (it is keyed by source position); deleting ``__pycache__`` clears it.
+- ``NUMBA_DISABLE_JIT=1`` runs the same kernels as plain Python (slowly, same results),
+  for a debugger.
+- Kernels take floats, ints, bools and C-ordered arrays (a different layout compiles a
+  second version, so callers pass ``np.ascontiguousarray`` where an array may be a view),
+  and allocate their outputs (the filters rebind their arrays rather than write into them,
+  see :class:`~graph_estimation.rigid_body_ekf.RigidBodyEkf`). numba does not check
+  indices: the Python side checks shapes where a caller could get them wrong. Products are
+  written as loops: numba's ``np.dot`` needs SciPy's BLAS, which the project does not
+  depend on, and at these sizes loops are as fast. Slice arithmetic (``a[:3] += b``) is
+  avoided too: numba compiles an array expression's broadcasting machinery, seconds of
+  compile time for a few additions.
 
-Each kernel's docstring holds its equations; the tests check every kernel against the same
-equations written with numpy.
+Each kernel's docstring holds its equations, and tests check the kernels against
+independent references (the same equations in numpy, GTSAM, finite differences, or a batch
+solution).
 """
 
 from __future__ import annotations

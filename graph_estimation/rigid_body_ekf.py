@@ -20,7 +20,7 @@ lever-arm terms (ω̇ from the low-pass gyro differentiator)::
 The mean moves with every IMU sample, integrated with the world velocity ``w = R b_v``
 (exact for inputs held over a step): ``r⁺ = r + w Δt + ½ (R a + g) Δt²``,
 ``w⁺ = w + (R a + g) Δt``, ``R⁺ = R Exp(ω Δt)``; the samples are queued and integrated
-together (vectorised, the same arithmetic) at the next event or read of the state
+together (as increments, the same arithmetic) at the next event or read of the state
 (:meth:`RigidBodyEkf._preintegrate`). The covariance is stepped once per event
 (keyframe, vision) over the interval T since the last step, with the mean rate and the
 state at the interval's midpoint (:meth:`RigidBodyEkf._flush_covariance`):
@@ -265,7 +265,8 @@ def _convention_covariance(P: np.ndarray, rot: np.ndarray, world_v: np.ndarray) 
 
     ``T`` selects ``δθ, δr, δb_a, δb_g`` and maps ``δv_w = R̂ δv - R̂ [b_v]× δθ``
     (``b_v = R̂ᵀ w``), i.e. rows ``A = [R̂, -R̂ [b_v]×]`` over ``(δv, δθ)``; the products
-    are formed on those blocks only.
+    are formed on those blocks only, and ``(T P Tᵀ)[j, v] = (A P)[v, j]`` takes ``P``
+    symmetric (the filter keeps it exactly so).
     """
     v = np.empty(3)
     for i in range(3):

@@ -1,0 +1,51 @@
+"""Running a named estimator: the warm-up on the log's head, which must not change results."""
+
+import numpy as np
+import pytest
+
+from graph_estimation.estimators import WARM_UP_S, build_online_cascade, log_head, run_estimator
+from graph_estimation.replay import run_online
+from graph_estimation.sim import simulate
+
+DURATION_S = 3.0
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return simulate("straight", DURATION_S, seed=1, imu_rate_hz=1000.0)
+
+
+def test_log_head_cuts_every_stream_at_the_same_time(walk):
+    head = log_head(walk, WARM_UP_S)
+    end = walk.imu.t_s[0] + WARM_UP_S
+    assert head is not None and head.truth is None
+    assert head.imu.t_s[-1] <= end < walk.imu.t_s[head.imu.t_s.size]
+    np.testing.assert_array_equal(head.imu.gyro_rad_s, walk.imu.gyro_rad_s[:head.imu.t_s.size])
+    assert head.encoders.t_s[-1] <= end < walk.encoders.t_s[head.encoders.t_s.size]
+    assert head.encoders.position_rad.shape == (head.encoders.t_s.size,
+                                                len(walk.encoders.joint_names))
+    for cut, full in zip(head.feet, walk.feet, strict=True):
+        assert cut.t_s[-1] <= end < full.t_s[cut.t_s.size]
+        assert cut.wrench is not None and cut.wrench.shape[0] == cut.t_s.size
+    assert head.vision is not None and walk.vision is not None
+    n = head.vision.t_arrival_s.size
+    assert head.vision.t_arrival_s[-1] <= end < walk.vision.t_arrival_s[n]  # by arrival
+    assert head.vision.position_m.shape == (n, 3) and head.vision.quat_wxyz.shape == (n, 4)
+    assert log_head(walk, DURATION_S) is None  # no shorter than the log: no head
+
+
+@pytest.mark.parametrize("name", ["ekf", "smoother-offline"])
+def test_the_warm_up_leaves_the_run_as_it_would_be(walk, name):
+    """run_estimator first runs the estimator on the log's head: the result must be the
+    one a fresh estimator gives (no state carried over)."""
+    got = run_estimator(name, walk)
+    assert got.info["setup_s"] > 0.0 and got.info["runtime_s"] > 0.0
+    if name == "ekf":
+        expected = run_online(build_online_cascade(name, walk), walk)
+    else:
+        from graph_estimation.smoother_cascade import smooth_offline
+
+        expected = smooth_offline(walk)
+    np.testing.assert_array_equal(got.base_position_m, expected.base_position_m)
+    np.testing.assert_array_equal(got.base_covariance, expected.base_covariance)
+    np.testing.assert_array_equal(got.com_position_m, expected.com_position_m)
