@@ -45,6 +45,7 @@ import numpy.typing as npt
 from graph_estimation.config import ComEkfParams
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.jit import kernel
+from graph_estimation.kalman import joseph_update
 
 STATE_DIM = 9
 G0_M_S2 = 9.81
@@ -291,87 +292,31 @@ def _predict_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray, input_var: np
 
 
 @kernel
-def _cholesky_inverse(s: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``S⁻¹ = L⁻ᵀ L⁻¹`` from the Cholesky factor ``L Lᵀ = S`` (lower triangle of ``S`` read).
-
-    Returns:
-        ``(S⁻¹, True)``, or ``(L so far, False)`` when ``S`` is not positive definite (a
-        pivot not > 0, NaN included).
-    """
-    m = s.shape[0]
-    low = np.zeros((m, m))
-    for j in range(m):
-        pivot = s[j, j]
-        for k in range(j):
-            pivot -= low[j, k] * low[j, k]
-        if not pivot > 0.0:
-            return low, False
-        low[j, j] = math.sqrt(pivot)
-        for i in range(j + 1, m):
-            acc = s[i, j]
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            low[i, j] = acc / low[j, j]
-    low_inv = np.zeros((m, m))
-    for i in range(m):
-        low_inv[i, i] = 1.0 / low[i, i]
-        for j in range(i):
-            acc = 0.0
-            for k in range(j, i):
-                acc += low[i, k] * low_inv[k, j]
-            low_inv[i, j] = -acc / low[i, i]
-    out = np.empty((m, m))
-    for i in range(m):
-        for j in range(i, m):
-            acc = 0.0
-            for k in range(j, m):
-                acc += low_inv[k, i] * low_inv[k, j]
-            out[i, j] = out[j, i] = acc
-    return out, True
-
-
-@kernel
 def _joseph_update(x: np.ndarray, cov: np.ndarray, residual: np.ndarray, h: np.ndarray,
                    r: np.ndarray, gate: float) -> _JosephResult:
     """A Joseph-form update of ``x`` (n,), ``P`` (n, n) by ``y`` (m,), ``H`` (m, n), ``R``.
 
-    ::
+    :func:`~graph_estimation.kalman.joseph_update` over all columns::
 
         S = H P Hᵀ + R,   d = sqrt(yᵀ S⁻¹ y),   K = P Hᵀ S⁻¹
-        x⁺ = x + P Hᵀ (S⁻¹ y),   P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ
+        x⁺ = x + K y,   P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ
 
-    ``S`` must be positive definite (:func:`_cholesky_inverse`); ``P⁺`` is symmetric
-    (:func:`_congruence_sum`). The update is applied when ``d <= gate`` or ``gate`` is
-    infinite.
+    applied when ``d <= gate`` (``gate`` infinite: always, unless ``d`` is NaN).
 
     Returns:
         ``(x⁺, P⁺, S, d, status)``, status one of ``_ACCEPTED``, ``_GATED`` and
-        ``_NOT_POSITIVE_DEFINITE``; ``x⁺, P⁺`` are copies of ``x, P`` unless accepted.
+        ``_NOT_POSITIVE_DEFINITE``; ``x⁺, P⁺`` are ``x, P`` unless accepted.
     """
-    pht = _product_t(cov, h)
-    s = _product(h, pht) + r
-    s_inv, positive = _cholesky_inverse(s)
-    if not positive:
-        return x.copy(), cov.copy(), s, math.nan, _NOT_POSITIVE_DEFINITE
-    n, m = x.shape[0], residual.shape[0]
-    weighted = np.zeros(m)  # S⁻¹ y
-    d2 = 0.0
-    for i in range(m):
-        for j in range(m):
-            weighted[i] += s_inv[i, j] * residual[j]
-        d2 += residual[i] * weighted[i]
-    d = math.sqrt(max(d2, 0.0))
-    if not (gate == math.inf or d <= gate):
-        return x.copy(), cov.copy(), s, d, _GATED
-    x_next = x.copy()
-    for i in range(n):
-        for j in range(m):
-            x_next[i] += pht[i, j] * weighted[j]
-    gain = _product(pht, s_inv)
-    ikh = -_product(gain, h)
-    for i in range(n):
-        ikh[i, i] += 1.0
-    return x_next, _congruence_sum(ikh, cov, gain, r), s, d, _ACCEPTED
+    s, d2, _, dx, p_next = joseph_update(cov, h, 0, r, residual, gate * gate)
+    if d2 == -1.0:
+        return x, cov, s, math.nan, _NOT_POSITIVE_DEFINITE
+    d = math.sqrt(max(d2, 0.0)) if d2 == d2 else d2  # d2 == d2: not NaN
+    if dx.shape[0] == 0:
+        return x, cov, s, d, _GATED
+    x_next = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        x_next[i] = x[i] + dx[i]
+    return x_next, p_next, s, d, _ACCEPTED
 
 
 @kernel

@@ -92,8 +92,9 @@ Delayed vision, ``delay_mode``:
 The steps every keyframe makes are compiled kernels (:mod:`graph_estimation.jit`), each with
 its equations: the preintegration (:func:`_preintegrate_kernel`), ``Φ`` and ``Q_d``
 (:func:`_transition_kernel`), the covariance step (:func:`_covariance_step`), the Joseph
-update (:func:`_joseph_kernel`), the kinematic and visual residuals and Jacobians, the
-retraction and the covariance in the project's convention. The rest is numpy, with
+update (:func:`graph_estimation.kalman.joseph_update`, shared with the CoM EKF), the
+kinematic and visual residuals and Jacobians, the retraction and the covariance in the
+project's convention. The rest is numpy, with
 products written ``a.dot(b)`` (half the cost of ``a @ b`` on these small matrices), and
 GTSAM's ``Rot3.Rodrigues`` / ``Rot3.Logmap`` for single rotations outside the kernels.
 """
@@ -115,6 +116,7 @@ from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.jit import kernel
+from graph_estimation.kalman import joseph_update
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import RODRIGUES as _RODRIGUES
 from graph_estimation.rotations import inverse_transform, skew
@@ -564,117 +566,6 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
                 new[i, j] = rot[i, 0] * e[0, j] + rot[i, 1] * e[1, j] + rot[i, 2] * e[2, j]
         rot = new
     return prev - t0_s, rot, d_vel, d_pos, omega_dt_sum
-
-
-@kernel
-def _joseph_kernel(P: np.ndarray, Hc: np.ndarray, col0: int, R: np.ndarray, y: np.ndarray,
-                   gate: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
-    """A gated Joseph-form update with ``H`` zero outside the columns ``col0 .. col0+c``.
-
-    ``Hc = H[:, col0:col0+c]`` (m, c), ``R`` (m, m), ``y`` (m,) the residual::
-
-        S = H P Hᵀ + R = Hc (P Hᵀ)[cols] + R  (symmetrised),   S = C Cᵀ (Cholesky)
-        d² = yᵀ S⁻¹ y,   K = P Hᵀ S⁻¹,   δx = K y
-        P⁺ = (I-KH) P (I-KH)ᵀ + K R Kᵀ = M - (M Hᵀ - K R) Kᵀ,   M = P - K (P Hᵀ)ᵀ
-
-    (``(I-KH) P = M`` and ``M (I-KH)ᵀ = M - (M Hᵀ) Kᵀ``: the same Joseph form without
-    n x n x n products), symmetrised. ``S⁻¹ = C⁻ᵀ C⁻¹``.
-
-    Returns:
-        ``(S, d², K, δx, P⁺)``; ``d² = -1`` when ``S`` is not positive definite, and
-        ``K, δx, P⁺`` are empty when ``d² > gate`` (the update is not applied) or it is not.
-    """
-    n = P.shape[0]
-    m, c = Hc.shape
-    pht = np.zeros((n, m))
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for k in range(c):
-                acc += P[i, col0 + k] * Hc[a, k]
-            pht[i, a] = acc
-    S = np.empty((m, m))
-    for a in range(m):
-        for b in range(m):
-            acc = 0.0
-            for k in range(c):
-                acc += Hc[a, k] * pht[col0 + k, b]
-            S[a, b] = acc + R[a, b]
-    for a in range(m):
-        for b in range(a + 1, m):
-            S[a, b] = S[b, a] = 0.5 * (S[a, b] + S[b, a])
-    empty = np.empty((0, 0))
-    chol = np.zeros((m, m))
-    for a in range(m):
-        for b in range(a + 1):
-            acc = S[a, b]
-            for k in range(b):
-                acc -= chol[a, k] * chol[b, k]
-            if a == b:
-                if not acc > 0.0:  # also NaN
-                    return S, -1.0, empty, np.empty(0), empty
-                chol[a, a] = math.sqrt(acc)
-            else:
-                chol[a, b] = acc / chol[b, b]
-    inv_chol = np.zeros((m, m))  # C⁻¹, lower triangular
-    for a in range(m):
-        inv_chol[a, a] = 1.0 / chol[a, a]
-        for b in range(a):
-            acc = 0.0
-            for k in range(b, a):
-                acc -= chol[a, k] * inv_chol[k, b]
-            inv_chol[a, b] = acc / chol[a, a]
-    whitened = np.zeros(m)  # C⁻¹ y
-    for a in range(m):
-        for k in range(a + 1):
-            whitened[a] += inv_chol[a, k] * y[k]
-    d2 = 0.0
-    for a in range(m):
-        d2 += whitened[a] * whitened[a]
-    if d2 > gate:
-        return S, d2, empty, np.empty(0), empty
-    s_inv = np.zeros((m, m))
-    for a in range(m):
-        for b in range(a + 1):
-            acc = 0.0
-            for k in range(a, m):
-                acc += inv_chol[k, a] * inv_chol[k, b]
-            s_inv[a, b] = s_inv[b, a] = acc
-    K = np.zeros((n, m))
-    dx = np.zeros(n)
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for b in range(m):
-                acc += pht[i, b] * s_inv[b, a]
-            K[i, a] = acc
-        for a in range(m):
-            dx[i] += K[i, a] * y[a]
-    M = P.copy()
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for a in range(m):
-                acc += K[i, a] * pht[j, a]
-            M[i, j] -= acc
-    W = np.empty((n, m))  # M Hᵀ - K R
-    for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for k in range(c):
-                acc += M[i, col0 + k] * Hc[a, k]
-            for b in range(m):
-                acc -= K[i, b] * R[b, a]
-            W[i, a] = acc
-    out = np.empty((n, n))
-    for i in range(n):
-        for j in range(i, n):
-            upper, lower = M[i, j], M[j, i]
-            for a in range(m):
-                upper -= W[i, a] * K[j, a]
-                lower -= W[j, a] * K[i, a]
-            out[i, j] = out[j, i] = 0.5 * (upper + lower)
-    return S, d2, K, dx, out
 
 
 def _log_rot(rotation: np.ndarray) -> np.ndarray:
@@ -1278,14 +1169,16 @@ class RigidBodyEkf:
 
     def _joseph(self, kind: str, y: np.ndarray, Hc: np.ndarray, cov: np.ndarray,
                 gate: float, cols: slice) -> UpdateResult:
-        """Joseph-form update (:func:`_joseph_kernel`); inject ``K y`` when it passes the gate.
+        """Joseph-form update (:func:`~graph_estimation.kalman.joseph_update`), ``K y`` injected.
+
+        Applied when it passes the χ² gate on ``d²``.
 
         ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``.
 
         Raises:
             EstimatorFailure: ``S`` is not positive definite.
         """
-        S, d2, K, dx, P = _joseph_kernel(self.P, Hc, cols.start, cov, y, gate)
+        S, d2, K, dx, P = joseph_update(self.P, Hc, cols.start, cov, y, gate)
         if d2 < 0.0:
             raise EstimatorFailure(f"rigid-body EKF {kind} update: the innovation covariance "
                                    f"is not positive definite (diagonal {np.diag(S).tolist()})")
