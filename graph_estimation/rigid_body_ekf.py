@@ -95,8 +95,8 @@ its equations: the preintegration (:func:`_preintegrate_kernel`), ``Φ`` and ``Q
 update (:func:`graph_estimation.kalman.joseph_update`, shared with the CoM EKF), the
 kinematic and visual residuals and Jacobians, the retraction and the covariance in the
 project's convention. The rest is numpy, with
-products written ``a.dot(b)`` (half the cost of ``a @ b`` on these small matrices), and
-GTSAM's ``Rot3.Rodrigues`` / ``Rot3.Logmap`` for single rotations outside the kernels.
+products written ``a.dot(b)`` (half the cost of ``a @ b`` on these small matrices); single
+rotations outside the kernels use the kernels' exp and log too.
 """
 
 from __future__ import annotations
@@ -118,7 +118,6 @@ from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
 from graph_estimation.metrics import chi2_quantile
-from graph_estimation.rotations import RODRIGUES as _RODRIGUES
 from graph_estimation.rotations import inverse_transform, skew
 from graph_estimation.small_linalg import cholesky, inverse
 
@@ -144,11 +143,6 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 _EYE4 = np.eye(4)
 _EYE4.setflags(write=False)
-
-
-def _exp(phi: np.ndarray) -> np.ndarray:
-    # Rot3.Rodrigues(wx, wy, wz) is Rot3.Expmap without the array conversion (3x faster).
-    return _RODRIGUES(*phi.tolist()).matrix()
 
 
 @kernel
@@ -568,10 +562,6 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
     return prev - t0_s, rot, d_vel, d_pos, omega_dt_sum
 
 
-def _log_rot(rotation: np.ndarray) -> np.ndarray:
-    return np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(rotation)))
-
-
 def _retract(x: RigidBodyState, dx: np.ndarray, with_alignment: bool) -> None:
     """``x ← x ⊕ δx`` (:func:`_retract_kernel`), rebinding the arrays, never writing in them."""
     (x.world_R_base, x.world_p_base, x.world_v_base, x.world_R_foot, x.world_p_foot,
@@ -682,12 +672,12 @@ def state_difference(a: RigidBodyState, b: RigidBodyState, dim: int = DIM) -> np
     """The error vector ``δx`` (``dim``,) with ``b = a ⊕ δx`` (module docstring's errors)."""
     dx = np.empty(dim)
     if dim == ALIGNED_DIM:
-        dx[AL_TH] = _log_rot(a.world_R_vision.T @ b.world_R_vision)
+        dx[AL_TH] = _so3_log(a.world_R_vision.T @ b.world_R_vision)
         dx[AL_P] = b.world_p_vision - a.world_p_vision
     dx[V] = b.body_velocity_m_s - a.body_velocity_m_s
-    dx[TH] = _log_rot(a.world_R_base.T @ b.world_R_base)
+    dx[TH] = _so3_log(a.world_R_base.T @ b.world_R_base)
     dx[R] = b.world_p_base - a.world_p_base
-    dx[THS] = _log_rot(a.world_R_foot.T @ b.world_R_foot)
+    dx[THS] = _so3_log(a.world_R_foot.T @ b.world_R_foot)
     dx[RS] = b.world_p_foot - a.world_p_foot
     dx[BG] = b.gyro_bias_rad_s - a.gyro_bias_rad_s
     dx[BA] = b.accel_bias_m_s2 - a.accel_bias_m_s2
@@ -1026,7 +1016,7 @@ class RigidBodyEkf:
         # Linearise at the interval's midpoint: with the start point, the change of b_v
         # over T leaves a ½ [Δv]× T error in Φ as large as the second-order terms.
         x = self._x
-        rot = self._pending_rot.dot(_exp(0.5 * T * omega))
+        rot = self._pending_rot.dot(_so3_exp(*(0.5 * T * omega).tolist()))
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T.dot(x.world_v_base))
         phi, half_qd = _transition_kernel(T, omega, rot, v_b, self._b_p_i, self._b_R_i,
                                           self._gravity, self._var_g, self._var_a,
