@@ -118,7 +118,7 @@ from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
 from graph_estimation.metrics import chi2_quantile
-from graph_estimation.rotations import inverse_transform, skew
+from graph_estimation.rotations import inverse_transform, skew, so3_exp_floats, so3_log_matrix
 from graph_estimation.small_linalg import cholesky, inverse
 
 _log = logging.getLogger(__name__)
@@ -143,74 +143,6 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 _EYE4 = np.eye(4)
 _EYE4.setflags(write=False)
-
-
-@kernel
-def _so3_exp(x: float, y: float, z: float) -> np.ndarray:
-    """Rodrigues' formula ``Exp(φ) = I + (sin θ/θ) [φ]× + ((1 - cos θ)/θ²) [φ]×²``, ``θ = |φ|``.
-
-    Its Taylor series below ``θ² = 1e-12`` (the error there is below 1e-24).
-    """
-    theta2 = x * x + y * y + z * z
-    if theta2 < 1e-12:
-        s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
-    else:
-        theta = math.sqrt(theta2)
-        s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
-    e = np.empty((3, 3))
-    e[0, 0], e[1, 1], e[2, 2] = (1.0 - c * (y * y + z * z), 1.0 - c * (x * x + z * z),
-                                 1.0 - c * (x * x + y * y))
-    e[0, 1], e[1, 0] = c * x * y - s * z, c * x * y + s * z
-    e[0, 2], e[2, 0] = c * x * z + s * y, c * x * z - s * y
-    e[1, 2], e[2, 1] = c * y * z - s * x, c * y * z + s * x
-    return e
-
-
-@kernel
-def _so3_log(r: np.ndarray) -> np.ndarray:
-    """``Log(R)`` (3,), the rotation vector with ``Exp(Log(R)) = R``, ``θ ∈ [0, π]``.
-
-    With ``v = (R₃₂ - R₂₃, R₁₃ - R₃₁, R₂₁ - R₁₂) = 2 sin θ a``, ``cos θ = (tr R - 1)/2``:
-    ``Log R = θ / (2 sin θ) v``, ``θ = atan2(|v|/2, cos θ)``, the factor's series
-    ``½ (1 + θ²/6)`` at small θ; near π (``cos θ < -0.99``,
-    where ``sin θ`` loses the axis) the axis is the column of
-    ``R + Rᵀ - (tr R - 1) I = 2 (1 - cos θ) a aᵀ`` with the largest diagonal entry,
-    normalised and signed by ``v``.
-    """
-    out = np.empty(3)
-    vx, vy, vz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
-    cos_theta = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
-    if cos_theta > 1.0:
-        cos_theta = 1.0
-    if cos_theta < -0.99:
-        theta = math.atan2(0.5 * math.sqrt(vx * vx + vy * vy + vz * vz), cos_theta)
-        trace_term = r[0, 0] + r[1, 1] + r[2, 2] - 1.0
-        m = np.empty((3, 3))
-        for i in range(3):
-            for j in range(3):
-                m[i, j] = r[i, j] + r[j, i]
-            m[i, i] -= trace_term
-        k = 0
-        if m[1, 1] > m[k, k]:
-            k = 1
-        if m[2, 2] > m[k, k]:
-            k = 2
-        norm = math.sqrt(m[0, k] ** 2 + m[1, k] ** 2 + m[2, k] ** 2)  # 2 (1 - cos θ) |a_k|
-        axis = np.empty(3)
-        for i in range(3):
-            axis[i] = m[i, k] / norm
-        if axis[0] * vx + axis[1] * vy + axis[2] * vz < 0.0:
-            theta = -theta
-        for i in range(3):
-            out[i] = theta * axis[i]
-        return out
-    sin_theta = 0.5 * math.sqrt(vx * vx + vy * vy + vz * vz)
-    if sin_theta < 1e-7:
-        factor = 0.5 + sin_theta * sin_theta / 12.0  # ½ (1 + θ²/6)
-    else:
-        factor = math.atan2(sin_theta, cos_theta) / (2.0 * sin_theta)
-    out[0], out[1], out[2] = factor * vx, factor * vy, factor * vz
-    return out
 
 
 @kernel
@@ -240,7 +172,7 @@ def _kinematics_kernel(rot: np.ndarray, pos: np.ndarray, foot_rot: np.ndarray,
             rel[i, j] = (pred_rot[0, i] * base_T_foot[0, j] + pred_rot[1, i] * base_T_foot[1, j]
                          + pred_rot[2, i] * base_T_foot[2, j])
     y = np.empty(6)
-    log = _so3_log(rel)
+    log = so3_log_matrix(rel)
     y[0], y[1], y[2] = log[0], log[1], log[2]
     h = np.zeros((6, 12))
     for i in range(3):
@@ -361,7 +293,7 @@ def _vision_residual_kernel(rot: np.ndarray, pos: np.ndarray, vision_rot: np.nda
             rel[i, j] = (rot[0, i] * world_T_base[0, j] + rot[1, i] * world_T_base[1, j]
                          + rot[2, i] * world_T_base[2, j])
     y = np.empty(6)
-    log = _so3_log(rel)
+    log = so3_log_matrix(rel)
     y[0], y[1], y[2] = log[0], log[1], log[2]
     h = np.zeros((6, columns))
     for i in range(3):
@@ -553,7 +485,7 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
         omega_dt_sum[0] += x
         omega_dt_sum[1] += y
         omega_dt_sum[2] += z
-        e = _so3_exp(x, y, z)
+        e = so3_exp_floats(x, y, z)
         new = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
@@ -588,13 +520,13 @@ def _retract_kernel(rot: np.ndarray, pos: np.ndarray, vel: np.ndarray, foot_rot:
     v_b = np.empty(3)
     for i in range(3):
         v_b[i] = rot[0, i] * vel[0] + rot[1, i] * vel[1] + rot[2, i] * vel[2] + dx[i]
-    new_rot = _compose(rot, _so3_exp(dx[3], dx[4], dx[5]))
+    new_rot = _compose(rot, so3_exp_floats(dx[3], dx[4], dx[5]))
     new_vel = np.empty(3)
     for i in range(3):
         new_vel[i] = new_rot[i, 0] * v_b[0] + new_rot[i, 1] * v_b[1] + new_rot[i, 2] * v_b[2]
-    new_foot_rot = _compose(foot_rot, _so3_exp(dx[9], dx[10], dx[11]))
+    new_foot_rot = _compose(foot_rot, so3_exp_floats(dx[9], dx[10], dx[11]))
     if with_alignment:
-        vision_rot = _compose(vision_rot, _so3_exp(dx[21], dx[22], dx[23]))
+        vision_rot = _compose(vision_rot, so3_exp_floats(dx[21], dx[22], dx[23]))
         vision_pos = _shifted(vision_pos, dx, 24)
     return (new_rot, _shifted(pos, dx, 6), new_vel, new_foot_rot, _shifted(foot_pos, dx, 12),
             _shifted(gyro_bias, dx, 15), _shifted(accel_bias, dx, 18), vision_rot, vision_pos)
@@ -672,12 +604,12 @@ def state_difference(a: RigidBodyState, b: RigidBodyState, dim: int = DIM) -> np
     """The error vector ``δx`` (``dim``,) with ``b = a ⊕ δx`` (module docstring's errors)."""
     dx = np.empty(dim)
     if dim == ALIGNED_DIM:
-        dx[AL_TH] = _so3_log(a.world_R_vision.T @ b.world_R_vision)
+        dx[AL_TH] = so3_log_matrix(a.world_R_vision.T @ b.world_R_vision)
         dx[AL_P] = b.world_p_vision - a.world_p_vision
     dx[V] = b.body_velocity_m_s - a.body_velocity_m_s
-    dx[TH] = _so3_log(a.world_R_base.T @ b.world_R_base)
+    dx[TH] = so3_log_matrix(a.world_R_base.T @ b.world_R_base)
     dx[R] = b.world_p_base - a.world_p_base
-    dx[THS] = _so3_log(a.world_R_foot.T @ b.world_R_foot)
+    dx[THS] = so3_log_matrix(a.world_R_foot.T @ b.world_R_foot)
     dx[RS] = b.world_p_foot - a.world_p_foot
     dx[BG] = b.gyro_bias_rad_s - a.gyro_bias_rad_s
     dx[BA] = b.accel_bias_m_s2 - a.accel_bias_m_s2
@@ -1016,7 +948,7 @@ class RigidBodyEkf:
         # Linearise at the interval's midpoint: with the start point, the change of b_v
         # over T leaves a ½ [Δv]× T error in Φ as large as the second-order terms.
         x = self._x
-        rot = self._pending_rot.dot(_so3_exp(*(0.5 * T * omega).tolist()))
+        rot = self._pending_rot.dot(so3_exp_floats(*(0.5 * T * omega).tolist()))
         v_b = 0.5 * (self._pending_v_b + x.world_R_base.T.dot(x.world_v_base))
         phi, half_qd = _transition_kernel(T, omega, rot, v_b, self._b_p_i, self._b_R_i,
                                           self._gravity, self._var_g, self._var_a,

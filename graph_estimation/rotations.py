@@ -1,7 +1,9 @@
 """Rotation helpers: quaternions (wxyz/xyzw), roll-pitch-yaw, SO(3) exp/log, 4x4 transforms.
 
 Everyone uses these; do not write them again elsewhere. Every function takes numpy arrays
-and is vectorised over leading axes (a ``(..., 3)`` vector gives a ``(..., 3, 3)`` matrix).
+and is vectorised over leading axes (a ``(..., 3)`` vector gives a ``(..., 3, 3)`` matrix),
+except :func:`so3_exp_floats` and :func:`so3_log_matrix`, the compiled single-rotation
+versions that the filters' kernels (:mod:`graph_estimation.jit`) call.
 
 Conventions:
 
@@ -14,9 +16,85 @@ Conventions:
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 import numpy.typing as npt
+
+from graph_estimation.jit import kernel
+
+
+@kernel
+def so3_exp_floats(x: float, y: float, z: float) -> np.ndarray:
+    """:func:`so3_exp` of one vector ``φ = (x, y, z)``, compiled (for the filters' kernels).
+
+    Rodrigues' formula ``Exp(φ) = I + (sin θ/θ) [φ]× + ((1 - cos θ)/θ²) [φ]×²``, its Taylor
+    series below ``θ² = 1e-12`` (the error there is below 1e-24).
+    """
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-12:
+        s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    e = np.empty((3, 3))
+    e[0, 0], e[1, 1], e[2, 2] = (1.0 - c * (y * y + z * z), 1.0 - c * (x * x + z * z),
+                                 1.0 - c * (x * x + y * y))
+    e[0, 1], e[1, 0] = c * x * y - s * z, c * x * y + s * z
+    e[0, 2], e[2, 0] = c * x * z + s * y, c * x * z - s * y
+    e[1, 2], e[2, 1] = c * y * z - s * x, c * y * z + s * x
+    return e
+
+
+@kernel
+def so3_log_matrix(r: np.ndarray) -> np.ndarray:
+    """:func:`so3_log` of one C-ordered (3, 3) matrix, compiled (for the filters' kernels).
+
+    ``Log(R)`` (3,), the rotation vector with ``Exp(Log(R)) = R``, ``θ ∈ [0, π]``.
+
+    With ``v = (R₃₂ - R₂₃, R₁₃ - R₃₁, R₂₁ - R₁₂) = 2 sin θ a``, ``cos θ = (tr R - 1)/2``:
+    ``Log R = θ / (2 sin θ) v``, ``θ = atan2(|v|/2, cos θ)``, the factor's series
+    ``½ (1 + θ²/6)`` at small θ; near π (``cos θ < -0.99``,
+    where ``sin θ`` loses the axis) the axis is the column of
+    ``R + Rᵀ - (tr R - 1) I = 2 (1 - cos θ) a aᵀ`` with the largest diagonal entry,
+    normalised and signed by ``v``.
+    """
+    out = np.empty(3)
+    vx, vy, vz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    cos_theta = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
+    if cos_theta > 1.0:
+        cos_theta = 1.0
+    if cos_theta < -0.99:
+        theta = math.atan2(0.5 * math.sqrt(vx * vx + vy * vy + vz * vz), cos_theta)
+        trace_term = r[0, 0] + r[1, 1] + r[2, 2] - 1.0
+        m = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                m[i, j] = r[i, j] + r[j, i]
+            m[i, i] -= trace_term
+        k = 0
+        if m[1, 1] > m[k, k]:
+            k = 1
+        if m[2, 2] > m[k, k]:
+            k = 2
+        norm = math.sqrt(m[0, k] ** 2 + m[1, k] ** 2 + m[2, k] ** 2)  # 2 (1 - cos θ) |a_k|
+        axis = np.empty(3)
+        for i in range(3):
+            axis[i] = m[i, k] / norm
+        if axis[0] * vx + axis[1] * vy + axis[2] * vz < 0.0:
+            theta = -theta
+        for i in range(3):
+            out[i] = theta * axis[i]
+        return out
+    sin_theta = 0.5 * math.sqrt(vx * vx + vy * vy + vz * vz)
+    if sin_theta < 1e-7:
+        factor = 0.5 + sin_theta * sin_theta / 12.0  # ½ (1 + θ²/6)
+    else:
+        factor = math.atan2(sin_theta, cos_theta) / (2.0 * sin_theta)
+    out[0], out[1], out[2] = factor * vx, factor * vy, factor * vz
+    return out
+
 
 RODRIGUES = gtsam.Rot3.Rodrigues
 """``Exp`` of three floats ``(wx, wy, wz)`` as a ``gtsam.Rot3``, for one rotation on a hot

@@ -486,23 +486,6 @@ def test_transition_kernel_noise_is_the_documented_q_d():
     np.testing.assert_allclose(2 * half_qd, G @ qc @ G.T * T, rtol=1e-12, atol=1e-18)
 
 
-@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-5, 0.3, 2.0, 3.0, math.pi - 1e-4, math.pi])
-def test_so3_kernels_match_gtsam(angle):
-    from graph_estimation.rigid_body_ekf import _so3_exp, _so3_log
-
-    rng = np.random.default_rng(6)
-    for _ in range(20):
-        axis = rng.normal(size=3)
-        phi = axis / np.linalg.norm(axis) * angle
-        R = gtsam.Rot3.Expmap(phi).matrix()
-        np.testing.assert_allclose(_so3_exp(*phi), R, atol=1e-14)
-        log = _so3_log(R)
-        np.testing.assert_allclose(_so3_exp(*log), R, atol=1e-11)
-        assert np.linalg.norm(log) == pytest.approx(angle, abs=1e-9)
-        if angle < 3.0:  # below π the rotation vector is unique
-            np.testing.assert_allclose(log, phi, atol=1e-12)
-
-
 def test_vision_noise_is_the_measurement_covariance_carried_to_the_base_pose():
     """J Σ Jᵀ of vision_base_pose against J from finite differences of the measured frame's
     pose (δθ in the frame, δp in the vision world) to the base pose (δθ in the base, δp in

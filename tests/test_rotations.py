@@ -1,9 +1,13 @@
 """Known answers and round trips for graph_estimation.rotations."""
 
+import math
+
+import gtsam
 import numpy as np
 import pytest
 
 from graph_estimation import rotations as rot
+from graph_estimation.rotations import so3_exp_floats, so3_log_matrix
 
 TOL = 1e-12
 """Tolerance for closed-form results [rad or unitless]."""
@@ -106,3 +110,18 @@ def test_interpolate_rotations_known_answer():
 def test_interpolate_vectors():
     out = rot.interpolate_vectors([0.0, 2.0], [[0.0, 1.0], [2.0, 5.0]], [1.0, 3.0])
     np.testing.assert_allclose(out, [[1.0, 3.0], [2.0, 5.0]])
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-5, 0.3, 2.0, 3.0, math.pi - 1e-4, math.pi])
+def test_compiled_single_rotation_exp_and_log_match_gtsam(angle):
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        phi = axis / np.linalg.norm(axis) * angle
+        R = gtsam.Rot3.Expmap(phi).matrix()
+        np.testing.assert_allclose(so3_exp_floats(*phi), R, atol=1e-14)
+        log = so3_log_matrix(R)
+        np.testing.assert_allclose(so3_exp_floats(*log), R, atol=1e-11)
+        assert np.linalg.norm(log) == pytest.approx(angle, abs=1e-9)
+        if angle < 3.0:  # below π the rotation vector is unique
+            np.testing.assert_allclose(log, phi, atol=1e-12)
