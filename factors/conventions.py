@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from graph_estimation.jit import kernel
+
 
 def pose_covariance_to_gtsam(parent_R_body: npt.ArrayLike, covariance: npt.ArrayLike) -> np.ndarray:
     """Project ``[δθ_body, δp_parent]`` covariance to GTSAM's ``[δθ_body, δp_body]``.
@@ -106,3 +108,33 @@ def floored_covariance(covariance: npt.ArrayLike, min_sigma: float) -> np.ndarra
     cov = 0.5 * (cov + cov.T)
     cov.flat[::cov.shape[0] + 1] += min_sigma**2
     return cov
+
+
+@kernel
+def floored_congruence(m: np.ndarray, covariance: np.ndarray, min_variance: float) -> np.ndarray:
+    """``½ (C + Cᵀ) + σ_min² I`` with ``C = M Σ Mᵀ``, compiled, for (6, 6) ``M`` and ``Σ``.
+
+    :func:`_congruence` then :func:`floored_covariance` in one call, for the factor
+    constructors' kernels (``M`` is their frame change).
+    """
+    n = m.shape[0]
+    half = np.empty((n, n))  # Σ Mᵀ
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += covariance[i, k] * m[j, k]
+            half[i, j] = acc
+    full = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += m[i, k] * half[k, j]
+            full[i, j] = acc
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (full[i, j] + full[j, i])
+        out[i, i] += min_variance
+    return out

@@ -19,6 +19,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from factors.conventions import floored_congruence
 from factors.robust import robust_noise
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.jit import kernel
@@ -49,25 +50,7 @@ def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, min_vari
         g[i, i] = 1.0
         for j in range(3):
             g[3 + i, 3 + j] = base_T_sole[j, i]
-    half = np.empty((6, 6))  # Σ Gᵀ
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += covariance[i, k] * g[j, k]
-            half[i, j] = acc
-    full = np.empty((6, 6))  # G Σ Gᵀ
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += g[i, k] * half[k, j]
-            full[i, j] = acc
-    out = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            out[i, j] = 0.5 * (full[i, j] + full[j, i])
-        out[i, i] += min_variance
+    out = floored_congruence(g, covariance, min_variance)
     for i in range(6):
         for j in range(6):
             out[i, j] /= confidence

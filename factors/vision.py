@@ -22,6 +22,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from factors.conventions import floored_congruence
 from factors.robust import robust_noise
 from graph_estimation.jit import kernel
 
@@ -69,26 +70,7 @@ def _base_covariance(vision_T_frame: np.ndarray, adjoint: np.ndarray, covariance
             for k in range(3):
                 acc += adjoint[i, 3 + k] * vision_T_frame[j, k]
             m[i, 3 + j] = acc
-    half = np.empty((6, 6))  # Σ (Ad G)ᵀ
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += covariance[i, k] * m[j, k]
-            half[i, j] = acc
-    full = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for k in range(6):
-                acc += m[i, k] * half[k, j]
-            full[i, j] = acc
-    out = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            out[i, j] = 0.5 * (full[i, j] + full[j, i])
-        out[i, i] += min_variance
-    return out
+    return floored_congruence(m, covariance, min_variance)
 
 
 def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,
