@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.jit import kernel
+from graph_estimation.small_linalg import product, product_t
 
 
 def pose_covariance_to_gtsam(parent_R_body: npt.ArrayLike, covariance: npt.ArrayLike) -> np.ndarray:
@@ -118,20 +119,7 @@ def floored_congruence(m: np.ndarray, covariance: np.ndarray, min_variance: floa
     constructors' kernels (``M`` is their frame change).
     """
     n = m.shape[0]
-    half = np.empty((n, n))  # Σ Mᵀ
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += covariance[i, k] * m[j, k]
-            half[i, j] = acc
-    full = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += m[i, k] * half[k, j]
-            full[i, j] = acc
+    full = product(m, product_t(covariance, m))  # M (Σ Mᵀ)
     out = np.empty((n, n))
     for i in range(n):
         for j in range(n):

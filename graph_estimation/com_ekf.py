@@ -46,6 +46,7 @@ from graph_estimation.config import ComEkfParams
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
+from graph_estimation.small_linalg import product, product_t
 
 STATE_DIM = 9
 G0_M_S2 = 9.81
@@ -112,7 +113,6 @@ class UpdateResult:
     innovation_covariance: np.ndarray
     mahalanobis: float
     accepted: bool
-
 
 
 def com_acceleration(x: npt.ArrayLike, u: ComInputs, mass_kg: float,
@@ -185,35 +185,11 @@ def _com_model(x: np.ndarray, u: np.ndarray, mass_kg: float, min_height_m: float
 
 
 @kernel
-def _product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a b`` (loops over ``a``'s rows, then ``b``'s rows, then its columns)."""
-    out = np.zeros((a.shape[0], b.shape[1]))
-    for i in range(a.shape[0]):
-        for k in range(a.shape[1]):
-            a_ik = a[i, k]
-            for j in range(b.shape[1]):
-                out[i, j] += a_ik * b[k, j]
-    return out
-
-
-@kernel
-def _product_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a bᵀ`` (loops as :func:`_product`'s)."""
-    out = np.zeros((a.shape[0], b.shape[0]))
-    for i in range(a.shape[0]):
-        for k in range(a.shape[1]):
-            a_ik = a[i, k]
-            for j in range(b.shape[0]):
-                out[i, j] += a_ik * b[j, k]
-    return out
-
-
-@kernel
 def _congruence_sum(a: np.ndarray, p: np.ndarray, b: np.ndarray, q: np.ndarray
                     ) -> np.ndarray:
     """``a p aᵀ + b q bᵀ`` of symmetric ``p``, ``q``: its upper triangle formed, mirrored."""
-    ap = _product(a, p)
-    bq = _product(b, q)
+    ap = product(a, p)
+    bq = product(b, q)
     n = a.shape[0]
     out = np.empty((n, n))
     for i in range(n):
@@ -331,7 +307,7 @@ def _acceleration_measurement(x: np.ndarray, u: np.ndarray, input_var: np.ndarra
     """
     accel, jac = _com_model(x, u, mass_kg, min_height_m, gravity_m_s2)
     b = jac[:, 9:]
-    noise = _product_t(_product(b, _input_covariance(input_var, zmp_cov)), b)
+    noise = product_t(product(b, _input_covariance(input_var, zmp_cov)), b)
     return accel, jac[:, :9].copy(), noise
 
 
@@ -450,9 +426,8 @@ class ComEkf:
             return
         self.x, self.P, self.last_transition = _predict_kernel(
             self.x, self.P, u.array, self._input_var, _as_float(u.zmp_covariance_m2),
-            float(dt_s),
-            self.mass_kg, self._min_height_m, self.gravity_m_s2, self._accel_psd,
-            self._force_psd)
+            float(dt_s), self.mass_kg, self._min_height_m, self.gravity_m_s2,
+            self._accel_psd, self._force_psd)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:

@@ -1,4 +1,6 @@
-"""Inverse and Cholesky factor of the filters' small matrices (3x3 to 9x9), without overhead.
+"""Small-matrix linear algebra for the filters: inverse, Cholesky factor, kernels' products.
+
+The inverse and Cholesky factor (3x3 to 9x9) skip numpy's overhead.
 
 ``np.linalg.inv`` and ``np.linalg.cholesky`` call LAPACK through numpy's gufuncs behind type
 checks and an ``errstate`` context that cost more than a 6x6 factorisation itself. These call
@@ -7,6 +9,10 @@ the project touches it) and so give the same bits on success. On failure the guf
 the result with NaN and emit numpy's ``RuntimeWarning`` ("invalid value encountered"); these
 then raise ``LinAlgError`` (also when warnings are turned into errors, ``-W error``). Unlike
 ``np.linalg.inv``, a matrix holding NaN raises too instead of giving NaN.
+
+:func:`product` and :func:`product_t` are ``A B`` and ``A Bᵀ`` compiled
+(:mod:`graph_estimation.jit`): numba's ``np.dot`` needs SciPy, which the project does not
+depend on.
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.linalg import _umath_linalg
 
-__all__ = ["cholesky", "inverse"]
+from graph_estimation.jit import kernel
+
+__all__ = ["cholesky", "inverse", "product", "product_t"]
 
 
 def _checked(gufunc: Callable[..., np.ndarray], matrix: np.ndarray, failure: str) -> np.ndarray:
@@ -46,3 +54,27 @@ def cholesky(matrix: np.ndarray) -> np.ndarray:
         numpy.linalg.LinAlgError: the matrix is not positive definite (or holds NaN).
     """
     return _checked(_umath_linalg.cholesky_lo, matrix, "Matrix is not positive definite")
+
+
+@kernel
+def product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a b`` (loops over ``a``'s rows, then ``b``'s rows, then its columns)."""
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            a_ik = a[i, k]
+            for j in range(b.shape[1]):
+                out[i, j] += a_ik * b[k, j]
+    return out
+
+
+@kernel
+def product_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a bᵀ`` (loops as :func:`product`'s)."""
+    out = np.zeros((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            a_ik = a[i, k]
+            for j in range(b.shape[0]):
+                out[i, j] += a_ik * b[j, k]
+    return out
