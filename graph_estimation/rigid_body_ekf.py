@@ -119,7 +119,7 @@ from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import inverse_transform, skew, so3_exp_floats, so3_log_matrix
-from graph_estimation.small_linalg import cholesky, inverse
+from graph_estimation.small_linalg import cholesky, inverse, product
 
 _log = logging.getLogger(__name__)
 
@@ -486,11 +486,7 @@ def _preintegrate_kernel(t0_s: float, t_s: np.ndarray, gyro: np.ndarray, accel: 
         omega_dt_sum[1] += y
         omega_dt_sum[2] += z
         e = so3_exp_floats(x, y, z)
-        new = np.empty((3, 3))
-        for i in range(3):
-            for j in range(3):
-                new[i, j] = rot[i, 0] * e[0, j] + rot[i, 1] * e[1, j] + rot[i, 2] * e[2, j]
-        rot = new
+        rot = product(rot, e)
     return prev - t0_s, rot, d_vel, d_pos, omega_dt_sum
 
 
@@ -520,13 +516,13 @@ def _retract_kernel(rot: np.ndarray, pos: np.ndarray, vel: np.ndarray, foot_rot:
     v_b = np.empty(3)
     for i in range(3):
         v_b[i] = rot[0, i] * vel[0] + rot[1, i] * vel[1] + rot[2, i] * vel[2] + dx[i]
-    new_rot = _compose(rot, so3_exp_floats(dx[3], dx[4], dx[5]))
+    new_rot = product(rot, so3_exp_floats(dx[3], dx[4], dx[5]))
     new_vel = np.empty(3)
     for i in range(3):
         new_vel[i] = new_rot[i, 0] * v_b[0] + new_rot[i, 1] * v_b[1] + new_rot[i, 2] * v_b[2]
-    new_foot_rot = _compose(foot_rot, so3_exp_floats(dx[9], dx[10], dx[11]))
+    new_foot_rot = product(foot_rot, so3_exp_floats(dx[9], dx[10], dx[11]))
     if with_alignment:
-        vision_rot = _compose(vision_rot, so3_exp_floats(dx[21], dx[22], dx[23]))
+        vision_rot = product(vision_rot, so3_exp_floats(dx[21], dx[22], dx[23]))
         vision_pos = _shifted(vision_pos, dx, 24)
     return (new_rot, _shifted(pos, dx, 6), new_vel, new_foot_rot, _shifted(foot_pos, dx, 12),
             _shifted(gyro_bias, dx, 15), _shifted(accel_bias, dx, 18), vision_rot, vision_pos)
@@ -542,16 +538,6 @@ def _shifted(v: np.ndarray, dx: np.ndarray, start: int) -> np.ndarray:
     out = np.empty(3)
     for i in range(3):
         out[i] = v[i] + dx[start + i]
-    return out
-
-
-@kernel
-def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``A B`` of two 3x3 matrices."""
-    out = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
     return out
 
 
