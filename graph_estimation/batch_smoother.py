@@ -43,7 +43,7 @@ from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
-from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
+from graph_estimation.measurements import EncoderSample, FootSample, ImuRun, arrival_runs
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
@@ -152,20 +152,24 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     detector_bias, bias_sigma = _detector_gyro_bias(log, config, gyro_bias, params)
     sole_yaw = monitor_for_log(log, config, noise, keep_history=True)
     # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test. The IMU
-    # samples come in log order: ω̇ is kept by index, and each keyframe notes how many
-    # samples came before it.
+    # comes in runs of consecutive samples in log order (arrival_runs), each run fed at once
+    # (a few compiled calls instead of three per sample: on the 20 s log at 1 kHz IMU this
+    # pass took 0.15 s sample by sample); ω̇ is kept by index, and each keyframe notes how
+    # many samples came before it.
     imu = log.imu
     angular_accel = np.empty_like(imu.gyro_rad_s)
     imu_seen = 0
     keyframes: list[tuple[int, EncoderSample, dict[str, FootObservation], bool]] = []
-    for m in arrival_order(log):
-        if isinstance(m, ImuSample):
-            stage2.observe_imu(m)
-            detector.observe_imu(m.t_s, m.gyro_rad_s, detector_bias)
+    for m in arrival_runs(log):
+        if isinstance(m, ImuRun):
+            run = slice(m.start, m.end)
+            t_run, gyro_run = imu.t_s[run], imu.gyro_rad_s[run]
+            angular_accel[run] = stage2.observe_imu_block(t_run, gyro_run,
+                                                          imu.specific_force_m_s2[run])
+            detector.observe_imu_block(t_run, gyro_run, detector_bias)
             if sole_yaw is not None:
-                sole_yaw.observe_imu(m.t_s, m.gyro_rad_s)
-            angular_accel[imu_seen] = stage2.angular_accel_imu_rad_s2
-            imu_seen += 1
+                sole_yaw.observe_imu_block(t_run, gyro_run)
+            imu_seen = m.end
         elif isinstance(m, FootSample):
             stage2.observe_foot(m)
         elif isinstance(m, EncoderSample):

@@ -150,6 +150,31 @@ def _carried_covariance(rot: np.ndarray, offsets: np.ndarray, neg_base_R_imu: np
     return out
 
 
+@kernel
+def _accumulate_imu(window: np.ndarray, t_s: float, gyro: np.ndarray, force: np.ndarray) -> None:
+    """Add one IMU sample to stage 2's keyframe window (:meth:`ComStage.take_front_end`).
+
+    ``window``: ``Σ f`` (3), ``Σ ω`` (3), the sample count, the latest sample spacing
+    ``t_k - t_{k-1}`` (kept while the times do not advance), ``t_{k-1}`` (NaN before the
+    first sample). In place.
+    """
+    for i in range(3):
+        window[i] += force[i]
+        window[3 + i] += gyro[i]
+    window[6] += 1.0
+    if not np.isnan(window[8]) and t_s > window[8]:
+        window[7] = t_s - window[8]
+    window[8] = t_s
+
+
+@kernel
+def _accumulate_imu_block(window: np.ndarray, t_s: np.ndarray, gyro: np.ndarray,
+                          force: np.ndarray) -> None:
+    """:func:`_accumulate_imu` over the rows of a block of samples."""
+    for k in range(t_s.shape[0]):
+        _accumulate_imu(window, t_s[k], gyro[k], force[k])
+
+
 def _mat_vec(m: Rows3, v: Sequence[float]) -> Vector3:
     """``M v`` on floats (numpy's per-call overhead dominates on 3-vectors)."""
     (a, b, c), (d, e, f), (g, h, i) = m
@@ -250,11 +275,8 @@ class ComStage:
                                for f in self.foot_frames}
         self._fsr_positions = dict(fsr_positions_m or {})
         self._latest_feet: dict[str, FootSample] = {}
-        self._imu_sum_f: Vector3 = (0.0, 0.0, 0.0)
-        self._imu_sum_w: Vector3 = (0.0, 0.0, 0.0)
-        self._imu_count = 0
-        self._imu_step_s = 0.01
-        self._last_imu_t_s: float | None = None
+        # The IMU window (:func:`_accumulate_imu`): Σ f, Σ ω, count, step, last time.
+        self._imu_window = np.array([0.0] * 7 + [0.01, np.nan])
         self._last_t_s: float | None = None
         self.ekf: ComEkf | None = None
         self.last_inputs: ComInputs | None = None
@@ -286,17 +308,35 @@ class ComStage:
 
     def observe_imu(self, sample: ImuSample) -> None:
         """Feed one IMU sample: updates ω̇ and the keyframe's mean specific force and rate."""
-        self._gyro_filter.update(sample.t_s, sample.gyro_rad_s)
-        # Sums on floats: numpy's per-call overhead dominates on 3-vectors.
-        fx, fy, fz = sample.specific_force_m_s2.tolist()
-        wx, wy, wz = sample.gyro_rad_s.tolist()
-        sf, sw = self._imu_sum_f, self._imu_sum_w
-        self._imu_sum_f = (sf[0] + fx, sf[1] + fy, sf[2] + fz)
-        self._imu_sum_w = (sw[0] + wx, sw[1] + wy, sw[2] + wz)
-        self._imu_count += 1
-        if self._last_imu_t_s is not None and sample.t_s > self._last_imu_t_s:
-            self._imu_step_s = sample.t_s - self._last_imu_t_s
-        self._last_imu_t_s = sample.t_s
+        gyro = np.ascontiguousarray(sample.gyro_rad_s, dtype=float)
+        force = np.ascontiguousarray(sample.specific_force_m_s2, dtype=float)
+        if force.shape != (3,):
+            raise InvalidParameter(f"IMU sample at {sample.t_s} s: specific force of shape "
+                                   f"{force.shape}, expected (3,)")
+        self._gyro_filter.update(sample.t_s, gyro)
+        _accumulate_imu(self._imu_window, sample.t_s, gyro, force)
+
+    def observe_imu_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray,
+                          specific_force_m_s2: np.ndarray) -> np.ndarray:
+        """Feed consecutive IMU samples, as :meth:`observe_imu` one by one.
+
+        Args:
+            t_s: sample times [s], (n,).
+            gyro_rad_s: angular rates, IMU frame [rad/s], (n, 3).
+            specific_force_m_s2: specific forces, IMU frame [m/s²], (n, 3).
+
+        Returns:
+            ω̇ after each sample, IMU frame [rad/s²], (n, 3)
+            (:attr:`angular_accel_imu_rad_s2` at each).
+        """
+        accel = self._gyro_filter.update_block(t_s, gyro_rad_s)
+        force = np.ascontiguousarray(specific_force_m_s2, dtype=float)
+        if force.shape != accel.shape:
+            raise InvalidParameter(f"IMU block: {force.shape} specific forces for "
+                                   f"{accel.shape[0]} gyro samples")
+        _accumulate_imu_block(self._imu_window, np.ascontiguousarray(t_s, dtype=float),
+                              np.ascontiguousarray(gyro_rad_s, dtype=float), force)
+        return accel
 
     def observe_foot(self, sample: FootSample) -> None:
         """Feed one foot sample: updates its Schmitt trigger and keeps it for the CoP."""
@@ -317,12 +357,12 @@ class ComStage:
         :meth:`update` takes it itself unless handed one; call it at each keyframe (each
         encoder sample) of a pass that feeds the front-end without running stage 2.
         """
+        window = self._imu_window
+        fx, fy, fz, wx, wy, wz, count, step_s, _ = window.tolist()
         front_end = KeyframeFrontEnd(dict(self._latest_feet),
                                      self._gyro_filter.angular_accel_rad_s2,
-                                     self._imu_sum_f, self._imu_sum_w, self._imu_count,
-                                     self._imu_step_s)
-        self._imu_sum_f = self._imu_sum_w = (0.0, 0.0, 0.0)
-        self._imu_count = 0
+                                     (fx, fy, fz), (wx, wy, wz), int(count), step_s)
+        window[:7] = 0.0
         return front_end
 
     # ---- keyframes ----------------------------------------------------------------------

@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from graph_estimation.config import ContactParams
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
 
 _log = logging.getLogger(__name__)
@@ -385,10 +386,12 @@ class GyroDifferentiator:
         ω̇_k = α_k ω̇_{k-1} + (1 - α_k) d_k
 
     Its group delay at low frequency is τ (16 ms at 10 Hz). Works at any, even irregular,
-    sample rate.
+    sample rate. One sample (:meth:`update`) or a run of them (:meth:`update_block`, the
+    batch smoother's front end) go through the same compiled step (:func:`_differentiate`).
 
     Attributes:
-        angular_accel_rad_s2: the current estimate [rad/s²], (3,), in the gyro's frame.
+        angular_accel_rad_s2: the current estimate [rad/s²], (3,), in the gyro's frame (a
+            new array at every read: callers may keep it).
     """
 
     def __init__(self, cutoff_hz: float) -> None:
@@ -400,43 +403,77 @@ class GyroDifferentiator:
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0):
             raise InvalidParameter(f"gyro differentiator cutoff {cutoff_hz} Hz: expected > 0")
         self._two_pi_fc = 2.0 * math.pi * cutoff_hz
-        self._last_t_s: float | None = None
-        self._last_dt_s = -1.0
-        self._alpha = 0.0
-        self._gain = 0.0
-        self._last_omega = (0.0, 0.0, 0.0)
-        self._accel = (0.0, 0.0, 0.0)
-        self.angular_accel_rad_s2 = np.zeros(3)
+        # t_{k-1} (NaN before the first sample), Δt_{k-1}, α, (1 - α)/Δt, ω_{k-1}, ω̇_{k-1}
+        self._state = np.array([math.nan, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    @property
+    def angular_accel_rad_s2(self) -> np.ndarray:
+        """The current estimate [rad/s²], (3,), gyro frame."""
+        return self._state[7:].copy()
 
     def update(self, t_s: float, gyro_rad_s: npt.ArrayLike) -> np.ndarray:
         """Feed one gyro sample; return ω̇ [rad/s²] (zero after the first sample).
-
-        Per sample on Python floats (numpy's per-call overhead dominates on 3-vectors); the
-        returned array is new at every sample (callers may keep it).
 
         Args:
             t_s: sample time [s].
             gyro_rad_s: angular rate [rad/s], (3,).
         """
-        wx, wy, wz = (gyro_rad_s.tolist() if isinstance(gyro_rad_s, np.ndarray)
-                      else np.asarray(gyro_rad_s, dtype=float).tolist())
-        if self._last_t_s is not None:
-            dt = t_s - self._last_t_s
-            if dt > 0.0:
-                if dt != self._last_dt_s:  # the same Δt at a fixed rate: one exp
-                    self._last_dt_s = dt
-                    self._alpha = math.exp(-self._two_pi_fc * dt)
-                    self._gain = (1.0 - self._alpha) / dt
-                # ω̇_k = α ω̇_{k-1} + ((1 - α)/Δt) (ω_k - ω_{k-1})
-                alpha, gain = self._alpha, self._gain
-                (ax, ay, az), (lx, ly, lz) = self._accel, self._last_omega
-                self._accel = accel = (alpha * ax + gain * (wx - lx),
-                                       alpha * ay + gain * (wy - ly),
-                                       alpha * az + gain * (wz - lz))
-                self.angular_accel_rad_s2 = np.array(accel)
-        self._last_t_s = t_s
-        self._last_omega = (wx, wy, wz)
-        return self.angular_accel_rad_s2
+        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
+        if gyro.shape != (3,):
+            raise InvalidParameter(f"gyro sample of shape {gyro.shape}: expected (3,)")
+        _differentiate(self._state, self._two_pi_fc, t_s, gyro)
+        return self._state[7:].copy()
+
+    def update_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray) -> np.ndarray:
+        """Feed consecutive samples, as :meth:`update` one by one; return ω̇ after each.
+
+        Args:
+            t_s: sample times [s], (n,).
+            gyro_rad_s: angular rates [rad/s], (n, 3).
+
+        Returns:
+            ω̇ after each sample [rad/s²], (n, 3).
+        """
+        times = np.ascontiguousarray(t_s, dtype=float)
+        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
+        if gyro.shape != (times.size, 3):
+            raise InvalidParameter(f"gyro block of shape {gyro.shape} for {times.size} times: "
+                                   f"expected ({times.size}, 3)")
+        out = np.empty_like(gyro)
+        _differentiate_block(self._state, self._two_pi_fc, times, gyro, out)
+        return out
+
+
+@kernel
+def _differentiate(state: np.ndarray, two_pi_fc: float, t_s: float, gyro: np.ndarray) -> None:
+    """One step of :class:`GyroDifferentiator` on its ``state``, in place.
+
+    ``state``: ``t_{k-1}`` (NaN before the first sample), ``Δt_{k-1}``, ``α`` and
+    ``(1 - α)/Δt`` for it (one exponential while the rate stays fixed), ``ω_{k-1}`` (3),
+    ``ω̇_{k-1}`` (3). A sample no later than the last one only replaces ``ω_{k-1}``.
+    """
+    if not math.isnan(state[0]):
+        dt = t_s - state[0]
+        if dt > 0.0:
+            if dt != state[1]:
+                state[1] = dt
+                state[2] = math.exp(-two_pi_fc * dt)
+                state[3] = (1.0 - state[2]) / dt
+            for i in range(3):  # ω̇_k = α ω̇_{k-1} + ((1 - α)/Δt) (ω_k - ω_{k-1})
+                state[7 + i] = state[2] * state[7 + i] + state[3] * (gyro[i] - state[4 + i])
+    state[0] = t_s
+    for i in range(3):
+        state[4 + i] = gyro[i]
+
+
+@kernel
+def _differentiate_block(state: np.ndarray, two_pi_fc: float, t_s: np.ndarray,
+                         gyro: np.ndarray, out: np.ndarray) -> None:
+    """:func:`_differentiate` over the rows of ``gyro``; ``out[k]`` the ω̇ after row k."""
+    for k in range(t_s.shape[0]):
+        _differentiate(state, two_pi_fc, t_s[k], gyro[k])
+        for i in range(3):
+            out[k, i] = state[7 + i]
 
 
 STANDING_MARGIN_S = 0.2

@@ -19,7 +19,11 @@ call, in loops over floats that numba compiles to machine code.
 - Kernels take floats, ints, bools and C-ordered arrays (a different layout compiles a
   second version, so callers pass ``np.ascontiguousarray`` where an array may be a view),
   and allocate their outputs (the filters rebind their arrays rather than write into them,
-  see :class:`~graph_estimation.rigid_body_ekf.RigidBodyEkf`). numba does not check
+  see :class:`~graph_estimation.rigid_body_ekf.RigidBodyEkf`). The per-sample IMU filters
+  are the exception: each keeps its state in a private array that its step updates in
+  place, and a block of samples runs the same step in a loop (e.g.
+  :class:`~graph_estimation.contacts.GyroDifferentiator`); a single sample then costs one
+  call of under a microsecond. numba does not check
   indices: the Python side checks shapes where a caller could get them wrong. Products are
   written as loops: numba's ``np.dot`` needs SciPy's BLAS, which the project does not
   depend on, and at these sizes loops are as fast. Slice arithmetic (``a[:3] += b``) is

@@ -49,6 +49,7 @@ import numpy.typing as npt
 
 from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapping
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.robot import Kinematics
@@ -164,8 +165,9 @@ class SoleYawMonitor:
         self._var_bias_walk = gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
         self.threshold = chi2_quantile(params.probability, params.phases)
         self._rotation = gtsam.Rot3()  # R(t), from the gyro, about an arbitrary start
-        self._sum = [0.0, 0.0, 0.0]  # Σ ω Δt since the last keyframe (IMU frame), floats
-        self._t_last_imu_s: float | None = None
+        # Σ ω Δt since the last keyframe (IMU frame), then the last sample's time (NaN
+        # before the first): :func:`_integrate_gyro`.
+        self._sum = np.array([0.0, 0.0, 0.0, math.nan])
         self._t_keyframe_s: float | None = None
         self._phases: dict[str, _Phase] = {}
         self._window: deque[float] = deque(maxlen=params.phases)
@@ -179,13 +181,19 @@ class SoleYawMonitor:
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
         """Accumulate one gyro sample [rad/s] (IMU frame) held over ``(t_prev, t_s]``."""
-        if self._t_last_imu_s is not None:
-            dt = t_s - self._t_last_imu_s
-            if dt > 0.0:
-                gx, gy, gz = gyro_rad_s.tolist()
-                sx, sy, sz = self._sum
-                self._sum = [sx + gx * dt, sy + gy * dt, sz + gz * dt]
-        self._t_last_imu_s = t_s
+        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
+        if gyro.shape != (3,):
+            raise InvalidParameter(f"gyro sample of shape {gyro.shape}: expected (3,)")
+        _integrate_gyro(self._sum, t_s, gyro)
+
+    def observe_imu_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray) -> None:
+        """:meth:`observe_imu` for consecutive samples: times (n,) [s], rates (n, 3) [rad/s]."""
+        times = np.ascontiguousarray(t_s, dtype=float)
+        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
+        if gyro.shape != (times.size, 3):
+            raise InvalidParameter(f"gyro block of shape {gyro.shape} for {times.size} times: "
+                                   f"expected ({times.size}, 3)")
+        _integrate_gyro_block(self._sum, times, gyro)
 
     def observe_keyframe(self, t_s: float, base_R_soles: Mapping[str, np.ndarray],
                          walking: bool, gyro_bias_rad_s: npt.ArrayLike,
@@ -211,14 +219,14 @@ class SoleYawMonitor:
             bias_var = held_sigma ** 2 + self._var_bias_walk * (t_s - t_held)
         if self._t_keyframe_s is not None:
             period = t_s - self._t_keyframe_s
-            (sx, sy, sz), (bx, by, bz) = self._sum, bias.tolist()
+            (sx, sy, sz), (bx, by, bz) = self._sum[:3].tolist(), bias.tolist()
             ix, iy, iz = sx - bx * period, sy - by * period, sz - bz * period
             # b_R_i (Σ ω Δt - b̂ T) on floats, then R ← R Exp(φ) (Rodrigues of floats)
             r0, r1, r2 = self._base_R_imu_rows
             self._rotation = self._rotation.compose(_RODRIGUES(
                 r0[0] * ix + r0[1] * iy + r0[2] * iz, r1[0] * ix + r1[1] * iy + r1[2] * iz,
                 r2[0] * ix + r2[1] * iy + r2[2] * iz))
-        self._sum = [0.0, 0.0, 0.0]
+        self._sum[:3] = 0.0
         self._t_keyframe_s = t_s
         for foot, base_R_sole in base_R_soles.items():
             phase = self._phases.get(foot)
@@ -321,3 +329,23 @@ def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoisePa
     return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
                           noise.gyro_noise_density_rad_s_sqrt_hz,
                           noise.gyro_bias_random_walk_rad_s2_sqrt_hz, keep_history)
+
+
+@kernel
+def _integrate_gyro(total: np.ndarray, t_s: float, gyro: np.ndarray) -> None:
+    """``Σ ω Δt += ω_k (t_k - t_{k-1})`` for ``t_k > t_{k-1}`` (the sample held over the
+    period before it), in place: ``total`` is ``Σ ω Δt`` (3) and ``t_{k-1}`` (NaN before
+    the first sample, which adds nothing)."""
+    if not math.isnan(total[3]):
+        dt = t_s - total[3]
+        if dt > 0.0:
+            for i in range(3):
+                total[i] += gyro[i] * dt
+    total[3] = t_s
+
+
+@kernel
+def _integrate_gyro_block(total: np.ndarray, t_s: np.ndarray, gyro: np.ndarray) -> None:
+    """:func:`_integrate_gyro` over the rows of a block of samples."""
+    for k in range(t_s.shape[0]):
+        _integrate_gyro(total, t_s[k], gyro[k])

@@ -46,3 +46,29 @@ def test_carried_covariance_is_its_equation(rows):
     np.testing.assert_allclose(carried, expected, rtol=KERNEL_RTOL,
                                atol=KERNEL_RTOL * np.abs(expected).max())
     np.testing.assert_array_equal(carried, carried.T)
+
+
+def test_imu_blocks_feed_stage2_as_its_samples_one_by_one(talos):
+    """``observe_imu_block`` over runs of a log's IMU: the same ω̇ after every sample and
+    the same keyframe windows (sums, count, spacing) as ``observe_imu`` sample by sample."""
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.measurements import ImuSample
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.1, vision_rate_hz=None)
+    rng = np.random.default_rng(0)
+    gyro = rng.normal(size=log.imu.gyro_rad_s.shape)
+    force = rng.normal(size=gyro.shape) + [0.0, 0.0, 9.81]
+    one, blocks = (ComStage.from_log(log, robot=talos) for _ in range(2))
+    for a, b in [(0, 7), (7, 8), (8, 40), (40, gyro.shape[0])]:
+        accel = []
+        for i in range(a, b):
+            one.observe_imu(ImuSample(float(log.imu.t_s[i]), gyro[i], force[i]))
+            accel.append(one.angular_accel_imu_rad_s2)
+        got = blocks.observe_imu_block(log.imu.t_s[a:b], gyro[a:b], force[a:b])
+        np.testing.assert_array_equal(got, np.array(accel))
+        expected, window = one.take_front_end(), blocks.take_front_end()
+        assert window.imu_count == expected.imu_count == b - a
+        assert window.imu_sum_specific_force_m_s2 == expected.imu_sum_specific_force_m_s2
+        assert window.imu_sum_rate_rad_s == expected.imu_sum_rate_rad_s
+        assert window.imu_step_s == expected.imu_step_s

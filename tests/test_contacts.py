@@ -136,3 +136,24 @@ def test_silent_foot_is_not_trusted_and_a_lifted_foot_is_no_support():
     assert detector.decide(0.12).support_foot is None
     # Without a time, staleness is not judged.
     assert detector.decide().support_foot == "l"
+
+
+def _irregular_gyro(n: int = 60, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Gyro samples at jittered times [s], one repeated (Δt = 0), and their rates [rad/s]."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, size=n))
+    t[n // 2] = t[n // 2 - 1]
+    return t, rng.normal(size=(n, 3))
+
+
+def test_gyro_differentiator_blocks_are_its_samples_one_by_one():
+    t, gyro = _irregular_gyro()
+    one = GyroDifferentiator(CUTOFF_HZ)
+    expected = np.array([one.update(ti, wi) for ti, wi in zip(t, gyro, strict=True)])
+    blocks = GyroDifferentiator(CUTOFF_HZ)
+    got = np.concatenate([blocks.update_block(t[a:b], gyro[a:b])
+                          for a, b in [(0, 1), (1, 17), (17, 17), (17, 60)]])
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(blocks.angular_accel_rad_s2, one.angular_accel_rad_s2)
+    with pytest.raises(InvalidParameter, match=r"gyro block of shape \(2, 3\) for 3 times"):
+        blocks.update_block(t[:3], gyro[:2])

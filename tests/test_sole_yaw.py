@@ -133,3 +133,24 @@ def test_offline_spans_judge_the_first_phases_with_the_later_ones() -> None:
     assert spans[0][0] == rigid.tested[0][0]
     twisting, _ = _walk(math.radians(2.0))
     assert twisting.rigid_spans() == []
+
+
+def test_gyro_blocks_are_its_samples_one_by_one():
+    """``observe_imu_block`` integrates ``Σ ω Δt`` as ``observe_imu`` does sample by sample
+    (jittered times, one repeated): the same rotation at the next keyframe, bit for bit."""
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(1e-3, 3e-3, size=50))
+    t[20] = t[19]
+    gyro = rng.normal(size=(50, 3)) * 0.3
+    one, blocks = (SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
+                   for _ in range(2))
+    for monitor in (one, blocks):
+        monitor.observe_keyframe(0.0, {}, True, np.zeros(3), 0.01)
+    for ti, wi in zip(t, gyro, strict=True):
+        one.observe_imu(ti, wi)
+    for a, b in [(0, 1), (1, 30), (30, 50)]:
+        blocks.observe_imu_block(t[a:b], gyro[a:b])
+    for monitor in (one, blocks):
+        monitor.observe_keyframe(t[-1], {}, True, np.zeros(3), 0.01)
+    np.testing.assert_array_equal(blocks._rotation.matrix(), one._rotation.matrix())
+    assert not np.allclose(one._rotation.matrix(), np.eye(3))  # it integrated something
