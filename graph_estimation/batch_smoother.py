@@ -773,13 +773,15 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
         if run_com:
             coms = com_pass(log, result.bases, config, robot, smooth=smooth_com,
                             kinematics=result.kinematics, front_ends=result.front_ends)
-    t_stage2 = time.perf_counter() - tic - t_stage1
-    info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
-            "com_smoothed": bool(run_com and smooth_com),
-            "diagnostics": {k: v for k, v in result.info.items()
-                            if k.startswith(("vision_", "keyframes_", "stances_"))}}
-    estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
-    return Trajectory.from_estimates(estimates, None, info)
+        t_stage2 = time.perf_counter() - tic - t_stage1
+        info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
+                "com_smoothed": bool(run_com and smooth_com),
+                "diagnostics": {k: v for k, v in result.info.items()
+                                if k.startswith(("vision_", "keyframes_", "stances_"))}}
+        # Still paused: with the collector back, these 2001 objects (20 s log) set off a
+        # full pass over everything the batch made (13 ms of cProfile time).
+        estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
+        return Trajectory.from_estimates(estimates, None, info)
 
 
 @contextlib.contextmanager
