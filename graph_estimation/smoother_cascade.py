@@ -229,7 +229,9 @@ class StandingDetector:
 @kernel
 def _low_pass_rate(state: np.ndarray, tau_s: float, t_s: float, gyro: np.ndarray,
                    bias: np.ndarray) -> None:
-    """One step of :class:`StandingDetector`'s low-pass, in place::
+    """One step of :class:`StandingDetector`'s low-pass, in place.
+
+    ::
 
         α = 1 - exp(-Δt / τ),   ω̄ ← ω̄ + α (ω_m - b̂_ω - ω̄)
 

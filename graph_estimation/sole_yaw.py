@@ -333,9 +333,11 @@ def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoisePa
 
 @kernel
 def _integrate_gyro(total: np.ndarray, t_s: float, gyro: np.ndarray) -> None:
-    """``Σ ω Δt += ω_k (t_k - t_{k-1})`` for ``t_k > t_{k-1}`` (the sample held over the
-    period before it), in place: ``total`` is ``Σ ω Δt`` (3) and ``t_{k-1}`` (NaN before
-    the first sample, which adds nothing)."""
+    """``Σ ω Δt += ω_k (t_k - t_{k-1})`` for ``t_k > t_{k-1}``, in place.
+
+    The sample is held over the period before it. ``total`` is ``Σ ω Δt`` (3) and
+    ``t_{k-1}`` (NaN before the first sample, which adds nothing).
+    """
     if not math.isnan(total[3]):
         dt = t_s - total[3]
         if dt > 0.0:

@@ -368,3 +368,20 @@ def test_the_cyclic_collector_is_paused_only_inside_the_batch():
         assert not gc.isenabled()  # a caller's own setting is left as it was
     finally:
         gc.enable()
+
+
+def test_pose_matrices_at_once_are_each_pose_and_fall_back_on_other_poses():
+    from factors.keys import L
+    from graph_estimation.batch_smoother import _pose_matrices
+
+    rng = np.random.default_rng(4)
+    values = gtsam.Values()
+    poses = {}
+    for key in (X(0), X(1), X(2), L(0)):
+        poses[key] = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        values.insert(key, pose3=poses[key])
+    wanted = [X(2), X(0), X(1), L(0)]
+    for matrices in (_pose_matrices(values, wanted), _pose_matrices(values, wanted[:3])):
+        assert set(matrices) >= set(wanted[:3])
+        for key, matrix in matrices.items():
+            np.testing.assert_array_equal(matrix, poses[key].matrix())

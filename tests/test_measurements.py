@@ -61,5 +61,5 @@ def test_arrival_runs_are_arrival_order_with_the_imu_in_runs():
                 else (type(s).__name__, s.t_arrival_s) for s in arrival_order(log)]
     assert expanded == expected
     assert runs[0][0] == 0 and runs[-1][1] == imu.t_s.size
-    assert all(end == start for (_, end), (start, _) in zip(runs, runs[1:]))
+    assert all(end == start for (_, end), (start, _) in zip(runs[:-1], runs[1:], strict=True))
     assert max(end - start for start, end in runs) == 10  # 1 kHz IMU, 100 Hz encoders
