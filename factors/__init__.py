@@ -6,6 +6,7 @@ and returns a factor; none holds state. Keys come from :mod:`factors.keys`.
 
 from factors.conventions import (
     floored_covariance,
+    pose3,
     pose_covariance_from_gtsam,
     pose_covariance_to_gtsam,
     state_covariance_from_gtsam,
@@ -21,7 +22,7 @@ from factors.vision import vision_base_measurement, vision_factor, vision_prior_
 __all__ = [
     "B", "L", "R", "V", "W", "X", "VISION_ALIGNMENT_KEY", "ROBUST_KERNELS", "STANCE_MODELS",
     "bias_prior", "floored_covariance", "foot_factor", "foot_key", "imu_factor",
-    "pose_covariance_from_gtsam", "pose_covariance_to_gtsam", "pose_prior",
+    "pose3", "pose_covariance_from_gtsam", "pose_covariance_to_gtsam", "pose_prior",
     "preintegration_params", "robust_noise", "slip_factor", "state_covariance_from_gtsam",
     "velocity_prior", "vision_base_measurement", "vision_factor", "vision_prior_factor",
 ]

@@ -13,11 +13,22 @@ The same relation holds for any 6x6 block pair inside a larger covariance.
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.jit import kernel
 from graph_estimation.small_linalg import product, product_t
+
+
+def pose3(world_T_body: npt.ArrayLike) -> gtsam.Pose3:
+    """The ``gtsam.Pose3`` of a homogeneous (4, 4) matrix.
+
+    By the constructor's keyword: Pose3 has five constructors, the matrix's last, and
+    passed positionally pybind tries the other four first (1.8 us a pose against 1.0 us,
+    GTSAM 4.3, measured). The smoothers make several per keyframe.
+    """
+    return gtsam.Pose3(mat=world_T_body)
 
 
 def pose_covariance_to_gtsam(parent_R_body: npt.ArrayLike, covariance: npt.ArrayLike) -> np.ndarray:

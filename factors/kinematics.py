@@ -19,7 +19,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from factors.conventions import floored_congruence
+from factors.conventions import floored_congruence, pose3
 from factors.robust import robust_noise
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.jit import kernel
@@ -66,6 +66,7 @@ def foot_factor(
     confidence: float = 1.0,
     huber_k: float | None = None,
     min_sigma: float = 1e-4,
+    measured: gtsam.Pose3 | None = None,
 ) -> gtsam.BetweenFactorPose3:
     """Factor between ``X_k`` (``world_T_base``) and a foot ``world_T_sole``.
 
@@ -79,6 +80,9 @@ def foot_factor(
         huber_k: Huber threshold [σ], or None.
         min_sigma: floor added in quadrature to every axis (rad or m), so that a singular
             leg still gives a proper noise model.
+        measured: ``base_T_sole`` as a Pose3 when the caller has made it already
+            (:class:`~graph_estimation.smoother_graph.KeyframeGraph` does, for the stance
+            bookkeeping), or None to make it here.
 
     Returns:
         The between factor.
@@ -88,8 +92,10 @@ def foot_factor(
     """
     if not 0.0 < confidence <= 1.0:
         raise InvalidParameter(f"contact confidence {confidence}, expected in (0, 1]")
-    measured = np.asarray(base_T_sole, dtype=float)
-    cov = _factor_covariance(measured, np.asarray(covariance, dtype=float), min_sigma ** 2,
+    matrix = np.asarray(base_T_sole, dtype=float)
+    cov = _factor_covariance(matrix, np.asarray(covariance, dtype=float), min_sigma ** 2,
                              max(confidence, MIN_CONFIDENCE))
     noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
-    return gtsam.BetweenFactorPose3(pose_key, foot_key, gtsam.Pose3(measured), noise)
+    if measured is None:
+        measured = pose3(matrix)
+    return gtsam.BetweenFactorPose3(pose_key, foot_key, measured, noise)

@@ -22,21 +22,25 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from factors.conventions import floored_congruence
+from factors.conventions import floored_congruence, pose3
 from factors.robust import robust_noise
 from graph_estimation.jit import kernel
 
 __all__ = ["vision_base_measurement", "vision_factor", "vision_prior_factor"]
 
 
-def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: npt.ArrayLike,
+Extrinsic = npt.ArrayLike | gtsam.Pose3
+"""A camera extrinsic ``base_T_frame``: (4, 4), or the Pose3 a caller keeps of it."""
+
+
+def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: Extrinsic,
                             covariance: npt.ArrayLike,
                             min_sigma: float = 1e-5) -> tuple[gtsam.Pose3, np.ndarray]:
     """The visual pose of the *base* in the vision world, and its GTSAM covariance.
 
     Args:
         vision_T_frame: measured pose of the camera (or measured frame), (4, 4).
-        base_T_frame: camera extrinsic, (4, 4).
+        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         min_sigma: floor added in quadrature (rad or m).
 
@@ -44,8 +48,9 @@ def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: npt.Arr
         ``vision_T_base`` and its (6, 6) covariance in the base's GTSAM tangent.
     """
     measured = np.asarray(vision_T_frame, dtype=float)
-    extrinsic = gtsam.Pose3(np.asarray(base_T_frame, dtype=float))
-    vision_T_base = gtsam.Pose3(measured).compose(extrinsic.inverse())
+    extrinsic = (base_T_frame if isinstance(base_T_frame, gtsam.Pose3)
+                 else pose3(np.asarray(base_T_frame, dtype=float)))
+    vision_T_base = pose3(measured).compose(extrinsic.inverse())
     return vision_T_base, _base_covariance(measured, extrinsic.AdjointMap(),
                                            np.asarray(covariance, dtype=float), min_sigma ** 2)
 
@@ -74,7 +79,7 @@ def _base_covariance(vision_T_frame: np.ndarray, adjoint: np.ndarray, covariance
 
 
 def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,
-                  base_T_frame: npt.ArrayLike, covariance: npt.ArrayLike, *,
+                  base_T_frame: Extrinsic, covariance: npt.ArrayLike, *,
                   kernel: str = "huber", kernel_k: float | None = None
                   ) -> gtsam.BetweenFactorPose3:
     """Visual pose factor on ``X_k`` with an estimated alignment ``W = world_T_vision``.
@@ -83,7 +88,7 @@ def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLi
         alignment_key: the key of ``world_T_vision`` (``factors.keys.VISION_ALIGNMENT_KEY``).
         pose_key: the keyframe at the capture time, ``X(k)``.
         vision_T_frame: the measured pose, (4, 4).
-        base_T_frame: camera extrinsic, (4, 4).
+        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         kernel: robust kernel against outliers (:func:`factors.robust.robust_noise`).
         kernel_k: its threshold [σ], or None for none.
@@ -97,7 +102,7 @@ def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLi
 
 
 def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
-                        vision_T_frame: npt.ArrayLike, base_T_frame: npt.ArrayLike,
+                        vision_T_frame: npt.ArrayLike, base_T_frame: Extrinsic,
                         covariance: npt.ArrayLike, *,
                         kernel: str = "huber", kernel_k: float | None = None
                         ) -> gtsam.PriorFactorPose3:
@@ -107,7 +112,7 @@ def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
         pose_key: ``X(k)``.
         world_T_vision: the alignment, (4, 4).
         vision_T_frame: the measured pose, (4, 4).
-        base_T_frame: camera extrinsic, (4, 4).
+        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         kernel: robust kernel (as :func:`vision_factor`).
         kernel_k: its threshold [σ], or None.
@@ -117,6 +122,6 @@ def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
         base tangent, which the left composition with a constant does not change).
     """
     measured, cov = vision_base_measurement(vision_T_frame, base_T_frame, covariance)
-    world_T_base = gtsam.Pose3(np.asarray(world_T_vision, dtype=float)).compose(measured)
+    world_T_base = pose3(np.asarray(world_T_vision, dtype=float)).compose(measured)
     noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), kernel_k, kernel)
     return gtsam.PriorFactorPose3(pose_key, world_T_base, noise)

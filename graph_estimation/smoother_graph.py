@@ -52,6 +52,7 @@ import factors
 from factors.keys import B, V, X, foot_key
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
+from graph_estimation.jit import kernel
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import yaw_of
 
@@ -296,25 +297,51 @@ class SmootherParams:
                         f"({self.lag_s})")
 
 
+@kernel
 def _mahalanobis2_3(r: np.ndarray, covariance: np.ndarray, floor: float) -> float:
-    """``d² = rᵀ Σ⁻¹ r`` with ``Σ = covariance + floor · I``, 3x3 symmetric, on floats.
+    """``d² = rᵀ Σ⁻¹ r`` with ``Σ = covariance + floor · I``, 3x3 symmetric, compiled.
 
     By the adjugate, ``Σ⁻¹ = adj(Σ) / det(Σ)``; with the upper triangle ``a b c / d e / f``::
 
         adj = [[df - e², ce - bf, be - cd], [·, af - c², bc - ae], [·, ·, ad - b²]]
         det = a (df - e²) + b (ce - bf) + c (be - cd)
-
-    The stance gate calls this for every stance foot at every keyframe; numpy's 3x3 solve
-    costs more in its call than in its arithmetic.
     """
-    x, y, z = r.tolist()
-    (a, b, c), (_, d, e), (_, _, f) = covariance.tolist()
-    a, d, f = a + floor, d + floor, f + floor
+    x, y, z = r[0], r[1], r[2]
+    a, b, c = covariance[0, 0] + floor, covariance[0, 1], covariance[0, 2]
+    d, e, f = covariance[1, 1] + floor, covariance[1, 2], covariance[2, 2] + floor
     aa, bb, cc = d * f - e * e, c * e - b * f, b * e - c * d
     dd, ee, ff = a * f - c * c, b * c - a * e, a * d - b * b
     det = a * aa + b * bb + c * cc
     return (aa * x * x + dd * y * y + ff * z * z
             + 2.0 * (bb * x * y + cc * x * z + ee * y * z)) / det
+
+
+@kernel
+def _stance_gate_distance2(base_T_sole: np.ndarray, covariance: np.ndarray,
+                           world_T_base: np.ndarray, world_p_sole: np.ndarray,
+                           floor: float) -> float:
+    """The stance gate's ``d²`` (:meth:`KeyframeGraph._moved`) in one call.
+
+    The kinematic sole position ``b_p_s`` against the one the predicted base
+    ``X̂ = (R̂, t̂)`` and the stance foot's position ``p_F`` give, with the position block
+    ``Σ_p`` of the kinematic covariance (over ``[δθ_sole, δp_base]``)::
+
+        r = b_p_s - R̂ᵀ (p_F - t̂),   d² = rᵀ (Σ_p + floor · I)⁻¹ r
+
+    (:func:`_mahalanobis2_3`). It runs for every stance foot at every keyframe: 1.1 us, where
+    numpy and GTSAM's ``transformTo`` took 3.1 us (measured).
+    """
+    r = np.empty(3)
+    for i in range(3):
+        acc = 0.0
+        for k in range(3):
+            acc += world_T_base[k, i] * (world_p_sole[k] - world_T_base[k, 3])
+        r[i] = base_T_sole[i, 3] - acc
+    position = np.empty((3, 3))
+    for i in range(3):
+        for k in range(3):
+            position[i, k] = covariance[3 + i, 3 + k]
+    return _mahalanobis2_3(r, position, floor)
 
 
 def _lever_arm_acceleration(omega: Sequence[_Component], omega_dot: Sequence[_Component] | None,
@@ -354,6 +381,14 @@ class FootObservation:
     confidence: float = 1.0
 
 
+def _sole_poses(feet: Mapping[str, FootObservation]) -> dict[str, gtsam.Pose3]:
+    """Each observation's ``base_T_sole`` as a Pose3, made once for its three uses.
+
+    The kinematic initialisation, a new stance's value and the factor.
+    """
+    return {frame: factors.pose3(obs.base_T_sole) for frame, obs in feet.items()}
+
+
 @dataclass(frozen=True, slots=True)
 class NavEstimate:
     """A keyframe's state as GTSAM objects (for prediction and initial values)."""
@@ -378,12 +413,38 @@ class FactorBatch:
         self.timestamps.update(other.timestamps)
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class _Keyframe:
+    """What a visual pose needs of its keyframe: its key index, time and initial state.
+
+    Attributes:
+        index: ``k`` of ``X(k)``.
+        t_s: its time [s].
+        world_T_base: its initial value.
+        velocity_world_m_s: its initial velocity [m/s].
+        gyro_rad_s: the IMU sample held at its time (IMU frame) [rad/s], or None.
+        bias: its bias estimate.
+    """
+
     index: int
     t_s: float
-    omega_base_rad_s: np.ndarray
-    body_velocity_m_s: np.ndarray
+    world_T_base: gtsam.Pose3
+    velocity_world_m_s: np.ndarray
+    gyro_rad_s: np.ndarray | None
+    bias: gtsam.imuBias.ConstantBias
+
+    def twist(self, base_R_imu: np.ndarray) -> np.ndarray:
+        """``[ω_b, v_b]``: the base's rate and velocity in the base frame, (6,).
+
+        ``ω_b = b_R_s (ω_m - b̂_g)`` and ``v_b = R̂ᵀ v``, computed when a visual pose
+        comes, not at every keyframe (most have none).
+        """
+        if self.gyro_rad_s is not None:
+            omega = base_R_imu @ (self.gyro_rad_s - self.bias.gyroscope())
+        else:
+            omega = np.zeros(3)
+        world_R_base = self.world_T_base.rotation().matrix()
+        return np.concatenate([omega, world_R_base.T @ self.velocity_world_m_s])
 
 
 @dataclass(slots=True)
@@ -446,6 +507,8 @@ class KeyframeGraph:
                                                             gtsam.imuBias.ConstantBias())
         self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
                                     else np.asarray(base_T_vision_frame, dtype=float))
+        self._vision_extrinsic = factors.pose3(self.base_T_vision_frame)
+        self._vision_extrinsic_inverse = self._vision_extrinsic.inverse()
         self._vision_covariance = np.diag([noise.vision_rotation_noise_rad**2] * 3
                                           + [noise.vision_position_noise_m**2] * 3)
         self.k = -1
@@ -493,16 +556,18 @@ class KeyframeGraph:
         batch.graph.add(factors.bias_prior(B(0), bias.accelerometer(), bias.gyroscope(),
                                            p.initial_accel_bias_sigma_m_s2,
                                            p.initial_gyro_bias_sigma_rad_s))
-        batch.values.insert(X(0), gtsam.Pose3(pose))
+        start_pose = factors.pose3(pose)
+        batch.values.insert(X(0), pose3=start_pose)  # the keywords: see add_keyframe
         batch.values.insert(V(0), velocity)
-        batch.values.insert(B(0), constant_bias=bias)  # the keyword: see add_keyframe
+        batch.values.insert(B(0), constant_bias=bias)
         batch.timestamps.update({X(0): t_s, V(0): t_s, B(0): t_s})
         self.k = 0
         self._t_integrated = t_s
         self._pim.resetIntegrationAndSetBias(bias)
         self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float).tolist()
-        self._remember(0, t_s, pose[:3, :3], velocity, bias)
-        self._add_feet(batch, 0, t_s, feet or {}, gtsam.Pose3(pose), {})
+        self._remember(0, t_s, start_pose, velocity.copy(), bias)
+        feet = feet or {}
+        self._add_feet(batch, 0, t_s, feet, _sole_poses(feet), start_pose, {})
         return batch
 
     def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
@@ -585,9 +650,24 @@ class KeyframeGraph:
                 the gyro bias the graph holds (a change of it between keyframes is not
                 seen here).
         """
-        hold = self._hold
+        if self._t_integrated is None:  # before the start: only the held value
+            for t, gyro, force in zip(t_s, gyro_rad_s, base_force_m_s2, strict=True):
+                self._hold(t, gyro, force)
+            return
+        # _hold's loop inlined, on locals: the batch smoother feeds every sample of the log
+        # here, and the call with its attribute look-ups cost 0.15 us of the 2.2 us a sample
+        # takes (measured, best of 7 x 20000 samples; the rest is integrateMeasurement).
+        integrate = self._pim.integrateMeasurement
+        t_integrated = self._t_integrated
+        gyro = force = None
         for t, gyro, force in zip(t_s, gyro_rad_s, base_force_m_s2, strict=True):
-            hold(t, gyro, force)
+            dt = t - t_integrated
+            if dt > 0:
+                integrate(force, gyro, dt)
+                t_integrated = t
+        self._t_integrated = t_integrated
+        if gyro is not None and force is not None:
+            self._last_imu = (gyro, force)
 
     def _hold(self, t_s: float, gyro_rad_s: np.ndarray, base_force_m_s2: np.ndarray) -> None:
         """Integrate this sample up to ``t_s`` (after :meth:`start`; :meth:`add_imu`), hold it."""
@@ -647,11 +727,12 @@ class KeyframeGraph:
         batch.graph.add(factors.imu_factor(i, j, self._pim))
         predicted = self._pim.predict(gtsam.NavState(previous.pose, previous.velocity),
                                       previous.bias)
-        pose = predicted.pose()
+        pose = predicted_pose = predicted.pose()
         velocity = np.asarray(predicted.velocity())
         foot_poses = foot_poses or {}
+        soles = _sole_poses(feet)
         if kinematic_initialisation:
-            anchor = self._anchor_pose(feet, foot_poses)
+            anchor = self._anchor_pose(feet, soles, foot_poses)
             if anchor is not None:
                 # A complementary filter: the IMU's velocity, pulled towards the legs'
                 # position over INIT_VELOCITY_TIME_CONSTANT_S (a finite difference of
@@ -667,23 +748,20 @@ class KeyframeGraph:
         batch.values.insert(V(j), velocity)
         batch.values.insert(B(j), constant_bias=previous.bias)
         batch.timestamps.update({X(j): t_s, V(j): t_s, B(j): t_s})
-        self._add_feet(batch, j, t_s, feet, pose, foot_poses, walking, predicted.pose())
+        self._add_feet(batch, j, t_s, feet, soles, pose, foot_poses, walking, predicted_pose)
         if self.world_T_vision is not None and self.params.vision_alignment == "estimated":
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
         self._pim.resetIntegrationAndSetBias(previous.bias)
         self._gyro_bias = np.asarray(previous.bias.gyroscope(), dtype=float).tolist()
         self.period_s = t_s - self._keyframe_times[-1]
-        self._remember(j, t_s, pose.rotation().matrix(), velocity, previous.bias)
+        self._remember(j, t_s, pose, velocity, previous.bias)
         return batch, NavEstimate(pose, velocity, previous.bias)
 
-    def _remember(self, k: int, t_s: float, world_R_base: np.ndarray, velocity: np.ndarray,
+    def _remember(self, k: int, t_s: float, world_T_base: gtsam.Pose3, velocity: np.ndarray,
                   bias: gtsam.imuBias.ConstantBias) -> None:
-        if self._last_imu is not None:
-            omega = self.base_R_imu @ (self._last_imu[0] - bias.gyroscope())
-        else:
-            omega = np.zeros(3)
-        self._keyframes.append(_Keyframe(k, t_s, omega, world_R_base.T @ velocity))
+        gyro = self._last_imu[0] if self._last_imu is not None else None
+        self._keyframes.append(_Keyframe(k, t_s, world_T_base, velocity, gyro, bias))
         self._keyframe_times.append(t_s)
 
     def forget_before(self, t_s: float) -> None:
@@ -693,9 +771,12 @@ class KeyframeGraph:
             del self._keyframes[:n]
             del self._keyframe_times[:n]
 
-    def _anchor_pose(self, feet: Mapping[str, FootObservation],
+    def _anchor_pose(self, feet: Mapping[str, FootObservation], soles: Mapping[str, gtsam.Pose3],
                      foot_poses: Mapping[int, gtsam.Pose3]) -> gtsam.Pose3 | None:
-        """``F · base_T_sole⁻¹`` for the most confident foot already in stance, or None."""
+        """``F · base_T_sole⁻¹`` for the most confident foot already in stance, or None.
+
+        ``soles`` holds each observation's ``base_T_sole`` as a Pose3 (:func:`_sole_poses`).
+        """
         best = None
         for index, frame in enumerate(self.foot_frames):
             track = self._feet[index]
@@ -704,12 +785,12 @@ class KeyframeGraph:
                     or track.key not in foot_poses:
                 continue
             if best is None or obs.confidence > best[0]:
-                best = (obs.confidence, foot_poses[track.key], obs.base_T_sole)
+                best = (obs.confidence, foot_poses[track.key], soles[frame])
         if best is None:
             return None
-        return best[1].compose(gtsam.Pose3(best[2]).inverse())
+        return best[1].compose(best[2].inverse())
 
-    def _moved(self, track: _FootTrack, obs: FootObservation, predicted: gtsam.Pose3,
+    def _moved(self, track: _FootTrack, obs: FootObservation, predicted: np.ndarray,
                world_T_sole: gtsam.Pose3) -> bool:
         """Has the stance foot moved? The stance gate (``stance_gate_probability``).
 
@@ -718,12 +799,12 @@ class KeyframeGraph:
         ``Σ = Σ_p,fk + σ_floor² I + σ_pred² I`` (:data:`STANCE_GATE_PREDICTION_SIGMA_M` for
         the prediction and the foot value), ``d² = rᵀ Σ⁻¹ r`` above the χ²(3) quantile
         counts; ``stance_reanchor_after`` keyframes in a row and the foot is taken to
-        have moved.
+        have moved. ``predicted`` is ``X̂``'s (4, 4) matrix (:func:`_stance_gate_distance2`).
         """
-        r = np.asarray(obs.base_T_sole, dtype=float)[:3, 3] - np.asarray(
-            predicted.transformTo(world_T_sole.translation()))
-        cov = np.asarray(obs.covariance, dtype=float)[3:, 3:]
-        if _mahalanobis2_3(r, cov, self._stance_gate_floor_m2) <= self._stance_gate:
+        d2 = _stance_gate_distance2(np.asarray(obs.base_T_sole, dtype=float),
+                                    np.asarray(obs.covariance, dtype=float), predicted,
+                                    world_T_sole.translation(), self._stance_gate_floor_m2)
+        if d2 <= self._stance_gate:
             track.moved = 0
             return False
         track.moved += 1
@@ -734,10 +815,13 @@ class KeyframeGraph:
         return True
 
     def _add_feet(self, batch: FactorBatch, j: int, t_s: float,
-                  feet: Mapping[str, FootObservation], pose: gtsam.Pose3,
-                  foot_poses: Mapping[int, gtsam.Pose3], walking: bool = False,
-                  predicted: gtsam.Pose3 | None = None) -> None:
+                  feet: Mapping[str, FootObservation], soles: Mapping[str, gtsam.Pose3],
+                  pose: gtsam.Pose3, foot_poses: Mapping[int, gtsam.Pose3],
+                  walking: bool = False, predicted: gtsam.Pose3 | None = None) -> None:
         """Stance bookkeeping and one kinematic factor per foot in ``feet``.
+
+        ``soles`` holds each observation's ``base_T_sole`` as a Pose3 (:func:`_sole_poses`);
+        ``predicted`` is the IMU-predicted base, for the stance gate (:meth:`_moved`).
 
         The factor's covariance is ``J Σ_q Jᵀ`` (the observation's) plus the floor
         ``diag(σ_θ², σ_θ², σ_θ², σ_p², σ_p², σ_p²)`` (``kinematic_*_floor``), plus, while
@@ -747,6 +831,7 @@ class KeyframeGraph:
         p = self.params
         slip = p.stance_model == "slip"
         floor = self._walking_floor if walking else self._floor
+        predicted_matrix = None
         for index, frame in enumerate(self.foot_frames):
             track = self._feet[index]
             obs = feet.get(frame)
@@ -754,17 +839,18 @@ class KeyframeGraph:
                 track.in_stance = False
                 continue
             previous_key = track.key if track.in_stance else None
-            if (previous_key is not None and predicted is not None
-                    and previous_key in foot_poses
-                    and self._moved(track, obs, predicted, foot_poses[previous_key])):
-                previous_key = None  # a new stance, unconnected to the old foot pose
+            if previous_key is not None and predicted is not None and previous_key in foot_poses:
+                if predicted_matrix is None:
+                    predicted_matrix = predicted.matrix()
+                if self._moved(track, obs, predicted_matrix, foot_poses[previous_key]):
+                    previous_key = None  # a new stance, unconnected to the old foot pose
             if slip or previous_key is None:
                 track.counter += 1
                 track.key = foot_key(index, track.counter)
                 if previous_key is not None and previous_key in foot_poses:
                     value = foot_poses[previous_key]
                 else:
-                    value = pose.compose(gtsam.Pose3(obs.base_T_sole))
+                    value = pose.compose(soles[frame])
                 batch.values.insert(track.key, value)
                 if slip and previous_key is not None:
                     batch.graph.add(factors.slip_factor(
@@ -777,7 +863,8 @@ class KeyframeGraph:
             cov = np.asarray(obs.covariance, dtype=float) + floor
             batch.graph.add(factors.foot_factor(X(j), track.key, obs.base_T_sole, cov,
                                                 confidence=max(obs.confidence, 1e-3),
-                                                huber_k=p.foot_huber_k))
+                                                huber_k=p.foot_huber_k,
+                                                measured=soles[frame]))
             batch.timestamps[track.key] = t_s
             track.in_stance = True
             track.t_s = t_s
@@ -843,11 +930,11 @@ class KeyframeGraph:
             covariance = self._vision_covariance
         # Move the measured base pose from t_c to t_k (|Δt| <= tolerance).
         dt = keyframe.t_s - t_capture_s
-        shift = np.concatenate([keyframe.omega_base_rad_s, keyframe.body_velocity_m_s]) * dt
-        base_T_frame = self.base_T_vision_frame
-        measured_base = gtsam.Pose3(vision_T_frame).compose(
-            gtsam.Pose3(base_T_frame).inverse()).compose(gtsam.Pose3.Expmap(shift))
-        vision_T_frame_k = measured_base.compose(gtsam.Pose3(base_T_frame)).matrix()
+        shift = keyframe.twist(self.base_R_imu) * dt
+        base_T_frame = self._vision_extrinsic
+        measured_base = factors.pose3(vision_T_frame).compose(
+            self._vision_extrinsic_inverse).compose(gtsam.Pose3.Expmap(shift))
+        vision_T_frame_k = measured_base.compose(base_T_frame).matrix()
         batch = FactorBatch() if into is None else into
         key = X(keyframe.index)
         if self.world_T_vision is None:
