@@ -35,7 +35,6 @@ The per-keyframe steps (a predict, a joint update) are each one compiled kernel
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -71,31 +70,21 @@ class ComInputs:
     zmp_covariance_m2: np.ndarray
 
     @classmethod
-    def from_floats(cls, zmp_m: Sequence[float], normal_force_n: float,
-                    angular_accel_xy_rad_s2: Sequence[float],
-                    inertia_xy_kg_m2: Sequence[float],
-                    zmp_covariance_m2: np.ndarray) -> ComInputs:
-        """The inputs from Python floats (a stage's per-keyframe path).
+    def from_array(cls, array: np.ndarray, zmp_covariance_m2: np.ndarray) -> ComInputs:
+        """The inputs from :attr:`array` (a stage's per-keyframe path, which builds it).
 
-        :attr:`floats` and :attr:`array` are kept; the vectors are views of :attr:`array`.
+        ``array`` is kept as :attr:`array`; the vectors are views of it.
         """
-        floats = (*zmp_m, normal_force_n, *inertia_xy_kg_m2, *angular_accel_xy_rad_s2)
-        array = np.array(floats)
-        u = cls(array[:3], normal_force_n, array[6:], array[4:6], zmp_covariance_m2)
-        u.__dict__["floats"] = floats  # the cached_properties' slots
-        u.__dict__["array"] = array
+        u = cls(array[:3], float(array[3]), array[6:], array[4:6], zmp_covariance_m2)
+        u.__dict__["array"] = array  # the cached_property's slot
         return u
 
     @cached_property
-    def floats(self) -> tuple[float, ...]:
-        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` as Python floats."""
-        return (*self.zmp_m.tolist(), float(self.normal_force_n),
-                *self.inertia_xy_kg_m2.tolist(), *self.angular_accel_xy_rad_s2.tolist())
-
-    @cached_property
     def array(self) -> np.ndarray:
-        """:attr:`floats` as a float64 array (8,): the kernels' ``u``."""
-        return np.array(self.floats)
+        """``(p_x, p_y, p_z, f_N, I_x, I_y, ω̇_x, ω̇_y)`` (8,), float64: the kernels' ``u``."""
+        return np.array((*self.zmp_m.tolist(), float(self.normal_force_n),
+                         *self.inertia_xy_kg_m2.tolist(),
+                         *self.angular_accel_xy_rad_s2.tolist()))
 
 
 @dataclass(frozen=True)

@@ -51,10 +51,10 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
 
-Stage 1's covariance is carried to the measurements by a compiled kernel
-(:func:`_carried_covariance`, :mod:`graph_estimation.jit`); 3-vector work (rotations, cross
-products, the inertia diagonal) is on Python floats, where numpy's per-call overhead would
-dominate.
+After the ZMP (on Python floats, :func:`~graph_estimation.contacts.zmp_of_feet`), one
+compiled kernel (:func:`_keyframe_measurements`, :mod:`graph_estimation.jit`) builds the
+EKF's inputs and both measurements with their covariance (stage 1's carried to them by
+:func:`_carried_covariance`): on 3-vectors numpy's per-call overhead would dominate.
 """
 
 from __future__ import annotations
@@ -86,8 +86,6 @@ _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
 
 Vector3 = tuple[float, float, float]
-Rows3 = Sequence[Sequence[float]]
-"""A 3x3 matrix as its rows of floats."""
 
 
 @kernel
@@ -175,18 +173,128 @@ def _accumulate_imu_block(window: np.ndarray, t_s: np.ndarray, gyro: np.ndarray,
         _accumulate_imu(window, t_s[k], gyro[k], force[k])
 
 
-def _mat_vec(m: Rows3, v: Sequence[float]) -> Vector3:
-    """``M v`` on floats (numpy's per-call overhead dominates on 3-vectors)."""
-    (a, b, c), (d, e, f), (g, h, i) = m
-    x, y, z = v
-    return a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+@kernel
+def _mat_vec(m: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``M (x, y, z)`` of a 3x3 ``M``, as floats."""
+    return (m[0, 0] * x + m[0, 1] * y + m[0, 2] * z, m[1, 0] * x + m[1, 1] * y + m[1, 2] * z,
+            m[2, 0] * x + m[2, 1] * y + m[2, 2] * z)
 
 
-def _cross(u: Sequence[float], v: Sequence[float]) -> Vector3:
+@kernel
+def _cross(ux: float, uy: float, uz: float, vx: float, vy: float, vz: float
+           ) -> tuple[float, float, float]:
     """``u × v`` on floats."""
-    ux, uy, uz = u
-    vx, vy, vz = v
     return uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
+@kernel
+def _mean_rate_base(base_R_imu: np.ndarray, rate_sum: tuple[float, float, float],
+                    imu_count: int, gyro_bias: np.ndarray) -> tuple[float, float, float]:
+    """``ω_b = b_R_imu (ω̄ - b_g)`` [rad/s], the window's mean rate; needs an IMU sample."""
+    n = imu_count
+    return _mat_vec(base_R_imu, rate_sum[0] / n - gyro_bias[0], rate_sum[1] / n - gyro_bias[1],
+                    rate_sum[2] / n - gyro_bias[2])
+
+
+@kernel
+def _imu_com_acceleration_base(base_R_imu: np.ndarray, base_p_imu: np.ndarray,
+                               base_c: np.ndarray, angular_accel_base: tuple[float, float, float],
+                               force_sum: tuple[float, float, float],
+                               rate_sum: tuple[float, float, float], imu_count: int,
+                               accel_bias: np.ndarray, gyro_bias: np.ndarray
+                               ) -> tuple[float, float, float]:
+    """``a_b`` of step 5, base axes [m/s²] (``c̈ = w_R_b a_b + g``); needs an IMU sample.
+
+    ``a_b = b_R_imu (ā - b_a) + ω̇_b × r + ω_b × (ω_b × r)`` with ``r = b_c - b_p_imu``,
+    ``ā`` the window's mean specific force (``force_sum / imu_count``).
+    """
+    n = imu_count
+    wx, wy, wz = _mean_rate_base(base_R_imu, rate_sum, imu_count, gyro_bias)
+    lx, ly, lz = base_c[0] - base_p_imu[0], base_c[1] - base_p_imu[1], base_c[2] - base_p_imu[2]
+    vx, vy, vz = _cross(wx, wy, wz, lx, ly, lz)
+    cx, cy, cz = _cross(wx, wy, wz, vx, vy, vz)  # centripetal
+    tx, ty, tz = _cross(angular_accel_base[0], angular_accel_base[1], angular_accel_base[2],
+                        lx, ly, lz)  # tangential
+    ax, ay, az = _mat_vec(base_R_imu, force_sum[0] / n - accel_bias[0],
+                          force_sum[1] / n - accel_bias[1], force_sum[2] / n - accel_bias[2])
+    return ax + (tx + cx), ay + (ty + cy), az + (tz + cz)
+
+
+@kernel
+def _keyframe_measurements(world_T_base: np.ndarray, pose_cov: np.ndarray,
+                           accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
+                           com_jacobian: np.ndarray, inertia_base: np.ndarray,
+                           zmp: tuple[float, float, float], normal_force: float,
+                           angular_accel_imu: np.ndarray,
+                           force_sum: tuple[float, float, float],
+                           rate_sum: tuple[float, float, float], imu_count: int,
+                           imu_step_s: float, with_accel: bool, base_R_imu: np.ndarray,
+                           base_p_imu: np.ndarray, neg_base_R_imu: np.ndarray,
+                           encoder_var: float, floor_var: float, accel_density_var: float,
+                           accel_model_var: float, gravity_m_s2: float
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The CoM EKF's inputs and measurements at a keyframe (:meth:`ComStage.update`).
+
+    Steps 1-2 and 4-5 of the module docstring, from the ZMP ``p`` and force ``f_N`` on.
+
+    With ``R, w_r_b`` the base pose, ``ω̇_b = b_R_imu ω̇_imu`` and
+    :func:`_carried_covariance`'s ``C`` over the offsets ``p - w_r_b``, ``R b_c`` and
+    (``with_accel``) ``R a_b`` (:func:`_imu_com_acceleration_base`)::
+
+        u   = (p, f_N, (I_w)_xx, (I_w)_yy, (R ω̇_b)_x, (R ω̇_b)_y),  (I_w)_ii = r_i I_b r_iᵀ
+        Σ_p = C[:3, :3]
+        z   = (w_r_b + R b_c, R a_b - (0, 0, g0)),     Σ_z = C[3:, 3:] + diag(σ_c² I, σ_ā² I)
+
+    where ``r_i`` are the rows of ``R`` (``I_b`` symmetric), ``σ_c`` the kinematic floor and
+    ``σ_ā² = σ_a² / T + σ_model²`` the IMU CoM acceleration's own noise per axis: the mean of
+    ``n`` samples spaced ``Δt`` averages white noise over ``T = n max(Δt, 10⁻⁴ s)``. Without
+    the acceleration (``with_accel`` false), ``z`` and ``Σ_z`` are the kinematic CoM's alone.
+
+    Returns:
+        ``u`` (:attr:`~graph_estimation.com_ekf.ComInputs.array`, (8,)), ``Σ_p`` (3, 3),
+        ``z`` (6,) or (3,) and ``Σ_z`` (6, 6) or (3, 3).
+    """
+    rot = world_T_base[:3, :3]
+    px, py, pz = world_T_base[0, 3], world_T_base[1, 3], world_T_base[2, 3]
+    ox, oy, oz = _mat_vec(rot, base_c[0], base_c[1], base_c[2])  # R b_c
+    dx, dy, dz = _mat_vec(base_R_imu, angular_accel_imu[0], angular_accel_imu[1],
+                          angular_accel_imu[2])  # ω̇_b
+    offsets = np.empty((3 if with_accel else 2, 3))
+    offsets[0, 0], offsets[0, 1], offsets[0, 2] = zmp[0] - px, zmp[1] - py, zmp[2] - pz
+    offsets[1, 0], offsets[1, 1], offsets[1, 2] = ox, oy, oz
+    if with_accel:
+        bx, by, bz = _imu_com_acceleration_base(base_R_imu, base_p_imu, base_c, (dx, dy, dz),
+                                                force_sum, rate_sum, imu_count, accel_bias,
+                                                gyro_bias)
+        offsets[2, 0], offsets[2, 1], offsets[2, 2] = _mat_vec(rot, bx, by, bz)  # R a_b
+    carried = _carried_covariance(rot, offsets, neg_base_R_imu, com_jacobian, pose_cov,
+                                  encoder_var)
+    u = np.empty(8)
+    u[0], u[1], u[2], u[3] = zmp[0], zmp[1], zmp[2], normal_force
+    for i in range(2):
+        r0, r1, r2 = rot[i, 0], rot[i, 1], rot[i, 2]
+        w0, w1, w2 = _mat_vec(inertia_base, r0, r1, r2)  # I_b r_iᵀ
+        u[4 + i] = r0 * w0 + r1 * w1 + r2 * w2
+    u[6], u[7], _ = _mat_vec(rot, dx, dy, dz)
+    size = 3 * offsets.shape[0] - 3
+    zmp_cov = np.empty((3, 3))
+    z_cov = np.empty((size, size))
+    for i in range(3):
+        for j in range(3):
+            zmp_cov[i, j] = carried[i, j]
+    for i in range(size):
+        for j in range(size):
+            z_cov[i, j] = carried[3 + i, 3 + j]
+    z = np.empty(size)
+    z[0], z[1], z[2] = px + ox, py + oy, pz + oz
+    for i in range(3):
+        z_cov[i, i] += floor_var
+    if with_accel:
+        z[3], z[4], z[5] = offsets[2, 0], offsets[2, 1], offsets[2, 2] - gravity_m_s2
+        accel_var = accel_density_var / (imu_count * max(imu_step_s, 1e-4)) + accel_model_var
+        for i in range(3, 6):
+            z_cov[i, i] += accel_var
+    return u, zmp_cov, z, z_cov
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,13 +369,14 @@ class ComStage:
             raise RobotModelError(f"stream 'encoders', field 'joint_names': {exc}") from None
         self._in_model_order = np.array_equal(self._joint_index, np.arange(robot.nj))
         base_T_imu = np.asarray(base_T_imu, dtype=float)
-        self._base_R_imu_rows: Rows3 = base_T_imu[:3, :3].tolist()
-        self._base_p_imu: Vector3 = tuple(base_T_imu[:3, 3].tolist())  # type: ignore[assignment]
-        self._neg_base_R_imu = -base_T_imu[:3, :3]
+        self._base_R_imu = np.ascontiguousarray(base_T_imu[:3, :3])
+        self._base_p_imu = np.ascontiguousarray(base_T_imu[:3, 3])
+        self._neg_base_R_imu = -self._base_R_imu
+        # the measurement noise besides stage 1's (_keyframe_measurements)
         self._encoder_var = float(noise.encoder_noise_rad) ** 2
-        self._measurement_noise = np.zeros((6, 6))  # see update()
-        self._measurement_noise[:3, :3] = _I3 * config.com_ekf.com_kinematic_floor_m ** 2
-        self._averaging_s = 0.0
+        self._floor_var = float(config.com_ekf.com_kinematic_floor_m) ** 2
+        self._accel_density_var = float(noise.accel_noise_density_m_s2_sqrt_hz) ** 2
+        self._accel_model_var = float(config.com_ekf.com_accel_model_sigma_m_s2) ** 2
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -420,8 +529,10 @@ class ComStage:
                front_end: KeyframeFrontEnd | None = None) -> ComEstimate:
         """Run stage 2 at a keyframe (module docstring, steps 1-6).
 
-        Stage 1's covariance and the encoders' are carried to the ZMP, the kinematic CoM
-        and the IMU CoM acceleration in one kernel (:func:`_carried_covariance`),
+        The inputs and measurements after the ZMP are one kernel
+        (:func:`_keyframe_measurements`). Stage 1's covariance and the encoders' are carried
+        to the ZMP, the kinematic CoM and the IMU CoM acceleration by
+        :func:`_carried_covariance`,
         ``C = J diag(Σ_15, Σ_q) Jᵀ`` with ``J`` (9, 15 + nj) stacking their Jacobians over
         ``[δθ, δp, δv, δb_a, δb_g, δq]``::
 
@@ -449,115 +560,49 @@ class ComStage:
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
         world_T_base = base.world_T_base
-        r0, r1, r2 = world_T_base[:3].tolist()
-        rot_rows = r0[:3], r1[:3], r2[:3]
-        pos = r0[3], r1[3], r2[3]
-        rot = world_T_base[:3, :3]
-        base_c_array, com_jacobian = kin.com_and_jacobian()
-        base_c = base_c_array.tolist()
+        base_c, com_jacobian = kin.com_and_jacobian()
         zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
-        com_offset = _mat_vec(rot_rows, base_c)  # R b_c
-        com_world = [p + o for p, o in zip(pos, com_offset, strict=True)]
-        omega_dot_b = _mat_vec(self._base_R_imu_rows, fe.angular_accel_imu_rad_s2.tolist())
-        # R a_b, the IMU CoM acceleration without gravity (step 5)
-        accel_rotated = (_mat_vec(rot_rows, self._imu_com_acceleration_base(
-            base, base_c, omega_dot_b, fe)) if self.ekf is not None and fe.imu_count else None)
-        zx, zy, zz = zmp
-        offsets = [(zx - pos[0], zy - pos[1], zz - pos[2]), com_offset]
-        if accel_rotated is not None:
-            offsets.append(accel_rotated)
-        carried = _carried_covariance(rot, np.array(offsets), self._neg_base_R_imu,
-                                      com_jacobian, base.covariance, self._encoder_var)
-        u = ComInputs.from_floats(zmp, normal_force, _mat_vec(rot_rows, omega_dot_b)[:2],
-                                  _inertia_xy(rot_rows, kin.centroidal_inertia().tolist()),
-                                  carried[:3, :3])
+        with_accel = self.ekf is not None and fe.imu_count > 0
+        u_array, zmp_cov, z, z_cov = _keyframe_measurements(
+            world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s, base_c,
+            com_jacobian, kin.centroidal_inertia(), zmp, normal_force,
+            fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2, fe.imu_sum_rate_rad_s,
+            fe.imu_count, fe.imu_step_s, with_accel, self._base_R_imu, self._base_p_imu,
+            self._neg_base_R_imu, self._encoder_var, self._floor_var, self._accel_density_var,
+            self._accel_model_var, self.gravity_m_s2)
+        u = ComInputs.from_array(u_array, zmp_cov)
         self.last_inputs = u
-        # [[Σ_c, Σ_ca], [Σ_ac, Σ_a]]: stage 1's and the encoders' part, plus the floor and
-        # the IMU's own noise
-        measurement_cov = carried[3:, 3:]
-        if accel_rotated is not None:
-            self._set_accel_variance(fe)
-        size = len(measurement_cov)  # 3 without the IMU measurement
-        measurement_cov += self._measurement_noise[:size, :size]
-        cov_c = measurement_cov[:3, :3]
-
         if self.ekf is None:
-            self.ekf = self._start(base, base_c, com_world, cov_c, fe)
+            self.ekf = self._start(base, base_c, z, z_cov, fe)
         else:
             assert self._last_t_s is not None
             self.ekf.predict(u, base.t_s - self._last_t_s)
-            if accel_rotated is None:
-                self.last_update = self.ekf.update_position(com_world, cov_c)
+            if with_accel:
+                self.last_update = self.ekf.update_stacked(z, z_cov, u)
             else:
-                ax, ay, az = accel_rotated
-                self.last_update = self.ekf.update_stacked(
-                    [*com_world, ax, ay, az - self.gravity_m_s2], measurement_cov, u)
+                self.last_update = self.ekf.update_position(z, z_cov)
         self._last_t_s = base.t_s
         x = self.ekf.x.copy()
         return ComEstimate(base.t_s, x[:3], x[3:6], x[6:], self.ekf.P.copy())
 
-    def _start(self, base: BaseEstimate, base_c: Sequence[float], com_world: Sequence[float],
+    def _start(self, base: BaseEstimate, base_c: np.ndarray, com_world: np.ndarray,
                cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
-        """The CoM EKF at the first keyframe: ``c`` kinematic, ``ċ = v + R (ω_b × b_c)``."""
+        """The CoM EKF at the first keyframe: ``c`` kinematic, ``ċ = v + R (ω_b × b_c)``.
+
+        ``ω_b`` is the window's mean rate (:func:`_mean_rate_base`), zero without an IMU
+        sample.
+        """
         params = self.config.com_ekf
-        omega_b = self._mean_rate_base(base, fe)
+        omega_b = (_mean_rate_base(self._base_R_imu, fe.imu_sum_rate_rad_s, fe.imu_count,
+                                   base.gyro_bias_rad_s) if fe.imu_count else (0.0, 0.0, 0.0))
         velocity = base.velocity_world_m_s + base.world_T_base[:3, :3].dot(
-            _cross(omega_b, base_c))
+            _cross(*omega_b, *base_c.tolist()))
         x0 = np.concatenate([com_world, velocity, np.zeros(3)])
         p0 = np.zeros((9, 9))
         p0[:3, :3] = cov_c
         p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
         p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
         return ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
-
-    def _mean_rate_base(self, base: BaseEstimate, fe: KeyframeFrontEnd) -> Vector3:
-        """``ω_b = b_R_imu (ω̄ - b_g)`` [rad/s], the window's mean rate (zero without one)."""
-        n = fe.imu_count
-        if n == 0:
-            return 0.0, 0.0, 0.0
-        bx, by, bz = base.gyro_bias_rad_s.tolist()
-        sx, sy, sz = fe.imu_sum_rate_rad_s
-        return _mat_vec(self._base_R_imu_rows, (sx / n - bx, sy / n - by, sz / n - bz))
-
-    def _imu_com_acceleration_base(self, base: BaseEstimate, base_c: Sequence[float],
-                                   angular_accel_base: Vector3,
-                                   fe: KeyframeFrontEnd) -> Vector3:
-        """``a_b`` of step 5, base axes [m/s²] (``c̈ = w_R_b a_b + g``); needs an IMU sample.
-
-        ``a_b = b_R_imu (ā - b_a) + ω̇_b × r + ω_b × (ω_b × r)`` with ``r = b_c - b_p_imu``.
-        """
-        n = fe.imu_count
-        bx, by, bz = base.accel_bias_m_s2.tolist()
-        sx, sy, sz = fe.imu_sum_specific_force_m_s2
-        omega_b = self._mean_rate_base(base, fe)
-        lever = [c - p for c, p in zip(base_c, self._base_p_imu, strict=True)]
-        centripetal = _cross(omega_b, _cross(omega_b, lever))
-        tangential = _cross(angular_accel_base, lever)
-        ax, ay, az = _mat_vec(self._base_R_imu_rows, (sx / n - bx, sy / n - by, sz / n - bz))
-        return (ax + (tangential[0] + centripetal[0]), ay + (tangential[1] + centripetal[1]),
-                az + (tangential[2] + centripetal[2]))
-
-    def _set_accel_variance(self, fe: KeyframeFrontEnd) -> None:
-        """The IMU CoM acceleration's noise besides stage 1's pose [m²/s⁴] into its block.
-
-        Per axis, ``σ_a² / T + σ_model²``: the mean of n samples spaced Δt averages white
-        noise over ``T = n Δt``. (The block keeps it while the window does not change.)
-        """
-        averaging_s = fe.imu_count * max(fe.imu_step_s, 1e-4)
-        if averaging_s != self._averaging_s:
-            self._averaging_s = averaging_s
-            self._measurement_noise[3:, 3:] = _I3 * (
-                self.noise.accel_noise_density_m_s2_sqrt_hz ** 2 / averaging_s
-                + self.config.com_ekf.com_accel_model_sigma_m_s2 ** 2)
-
-
-def _inertia_xy(rot_rows: Rows3, inertia_base: Rows3) -> Vector3 | tuple[float, float]:
-    """The x and y diagonal of ``I_w = R I_b Rᵀ`` [kg m²]: ``(I_w)_ii = r_i I_b r_iᵀ``."""
-    out = []
-    for row in rot_rows[:2]:
-        weighted = _mat_vec(inertia_base, row)  # I_b r_iᵀ (I_b symmetric)
-        out.append(row[0] * weighted[0] + row[1] * weighted[1] + row[2] * weighted[2])
-    return out[0], out[1]
 
 
 def _normal_force(sample: FootSample) -> float:

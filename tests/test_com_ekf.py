@@ -266,13 +266,14 @@ def test_a_gated_update_keeps_the_state():
                        gate_mahalanobis=2.0 * d_ref).accepted
 
 
-def test_inputs_from_floats_are_the_inputs():
-    u = ComInputs.from_floats((0.1, -0.2, 0.01), 880.0, (0.3, -0.4), (8.0, 7.0), np.eye(3))
+def test_inputs_from_their_array_are_the_inputs():
     v = ComInputs(np.array([0.1, -0.2, 0.01]), 880.0, np.array([0.3, -0.4]),
                   np.array([8.0, 7.0]), np.eye(3))
+    np.testing.assert_array_equal(v.array, [0.1, -0.2, 0.01, 880.0, 8.0, 7.0, 0.3, -0.4])
+    u = ComInputs.from_array(v.array.copy(), np.eye(3))
     for name in ("zmp_m", "angular_accel_xy_rad_s2", "inertia_xy_kg_m2", "array"):
         np.testing.assert_array_equal(getattr(u, name), getattr(v, name), err_msg=name)
-    assert u.floats == v.floats == tuple(v.array.tolist())
+    assert u.normal_force_n == v.normal_force_n
 
 
 # ---- against the simulator ------------------------------------------------------------------
