@@ -29,7 +29,8 @@ noise is propagated through the input Jacobian ``B = ∂c̈/∂u`` into the proc
 into the acceleration measurement's noise.
 
 The per-keyframe steps (a predict, a joint update) are each one compiled kernel
-(:mod:`graph_estimation.jit`) whose docstring holds its equations.
+(:mod:`graph_estimation.jit`) whose docstring holds its equations; a stage's keyframe runs
+both in one call (:meth:`ComEkf.predict_and_update`).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.config import ComEkfParams
-from graph_estimation.errors import GraphEstimationError
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
 from graph_estimation.small_linalg import product, product_t
@@ -332,6 +333,42 @@ def _stacked_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.nda
     return residual, _joseph_update(x, cov, residual, h, r, math.inf)
 
 
+@kernel
+def _predict_update_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray,
+                           input_var: np.ndarray, zmp_cov: np.ndarray, dt_s: float,
+                           mass_kg: float, min_height_m: float, gravity_m_s2: float,
+                           accel_psd: float, force_psd: float, z: np.ndarray,
+                           z_cov: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                      _JosephResult]:
+    """:meth:`ComEkf.predict_and_update`: a prediction, then an update (ungated).
+
+    The prediction is :func:`_predict_kernel`'s, none for ``Δt <= 0`` (``F = I``). The
+    update is :func:`_stacked_update`'s for ``z`` of 6 rows, the kinematic CoM's for 3
+    (:func:`_joseph_update` with ``y = z - c``, ``H = [I 0 0]``, ``R = z_cov``).
+
+    Returns:
+        The predicted ``x⁻`` (9,), ``P⁻`` (9, 9), ``F`` (9, 9), the residual ``y`` and
+        :func:`_joseph_update`'s result.
+    """
+    if dt_s > 0.0:
+        x_pred, p_pred, f = _predict_kernel(x, cov, u, input_var, zmp_cov, dt_s, mass_kg,
+                                            min_height_m, gravity_m_s2, accel_psd, force_psd)
+    else:
+        x_pred, p_pred, f = x, cov, np.eye(STATE_DIM)
+    if z.shape[0] == 6:
+        residual, result = _stacked_update(x_pred, p_pred, z, z_cov, u, input_var, zmp_cov,
+                                           mass_kg, min_height_m, gravity_m_s2)
+        return x_pred, p_pred, f, residual, result
+    residual = np.empty(3)
+    h = np.zeros((3, STATE_DIM))
+    for i in range(3):
+        residual[i] = z[i] - x_pred[i]
+        h[i, i] = 1.0
+    return x_pred, p_pred, f, residual, _joseph_update(x_pred, p_pred, residual, h, z_cov,
+                                                       math.inf)
+
+
 def _as_float(matrix: npt.ArrayLike) -> np.ndarray:
     """A C-ordered float64 array for a kernel.
 
@@ -411,12 +448,48 @@ class ComEkf:
         over (c, ċ), and the external force random walk, ``σ_f² Δt``.
         """
         if dt_s <= 0.0:
-            self.last_transition = self._eye9
+            self._predicted(self.x, self.P, self._eye9)
             return
-        self.x, self.P, self.last_transition = _predict_kernel(
+        self._predicted(*_predict_kernel(
             self.x, self.P, u.array, self._input_var, _as_float(u.zmp_covariance_m2),
             float(dt_s), self.mass_kg, self._min_height_m, self.gravity_m_s2,
-            self._accel_psd, self._force_psd)
+            self._accel_psd, self._force_psd))
+
+    def _predicted(self, x: np.ndarray, cov: np.ndarray, transition: np.ndarray) -> None:
+        """Take a prediction's ``x⁻``, ``P⁻`` and ``F`` (a subclass may record them)."""
+        self.x, self.P, self.last_transition = x, cov, transition
+
+    def predict_and_update(self, u: ComInputs, dt_s: float, measurement: npt.ArrayLike,
+                           covariance: npt.ArrayLike) -> UpdateResult:
+        """:meth:`predict`, then :meth:`update_stacked` or :meth:`update_position`, in one call.
+
+        The same steps in one kernel (:func:`_predict_update_kernel`), for a stage's
+        keyframe: the update is :meth:`update_stacked`'s for a ``measurement`` of 6 rows
+        (kinematic CoM [m] then IMU CoM acceleration [m/s²]), :meth:`update_position`'s for
+        3 (the kinematic CoM).
+
+        Args:
+            u: the inputs over the step (and of the acceleration model).
+            dt_s: the step [s].
+            measurement: (6,) or (3,), world frame.
+            covariance: its noise covariance besides the inputs' (6, 6) or (3, 3).
+
+        Raises:
+            InvalidParameter: the measurement is neither 3 nor 6 rows, or its covariance
+                not square of that size.
+            GraphEstimationError: ``S`` is not positive definite (the prediction is kept).
+        """
+        z, z_cov = _as_float(measurement), _as_float(covariance)
+        if z.shape not in ((3,), (6,)) or z_cov.shape != z.shape * 2:
+            raise InvalidParameter(f"CoM EKF update: measurement of shape {z.shape} with "
+                                   f"covariance {z_cov.shape}, expected (3,) or (6,) with "
+                                   f"(3, 3) or (6, 6)")
+        x, cov, transition, residual, result = _predict_update_kernel(
+            self.x, self.P, u.array, self._input_var, _as_float(u.zmp_covariance_m2),
+            float(dt_s), self.mass_kg, self._min_height_m, self.gravity_m_s2,
+            self._accel_psd, self._force_psd, z, z_cov)
+        self._predicted(x, cov, transition)
+        return self._take(residual, result)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:

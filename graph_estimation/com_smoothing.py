@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graph_estimation.com_ekf import ComEkf, ComInputs
+from graph_estimation.com_ekf import ComEkf
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import InvalidParameter
@@ -147,10 +147,10 @@ class _RecordingComEkf(ComEkf):
         """A recording EKF in the state of ``ekf``."""
         return cls(ekf.mass_kg, ekf.params, ekf.x, ekf.P, ekf.gravity_m_s2)
 
-    def predict(self, u: ComInputs, dt_s: float) -> None:
-        """:meth:`ComEkf.predict`, recording the prediction."""
-        super().predict(u, dt_s)
-        self.predicted = (self.x, self.P, self.last_transition)  # replaced, never written
+    def _predicted(self, x: np.ndarray, cov: np.ndarray, transition: np.ndarray) -> None:
+        """Take a prediction (of any :class:`ComEkf` step that predicts), recording it."""
+        super()._predicted(x, cov, transition)
+        self.predicted = (x, cov, transition)  # replaced, never written
 
 
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,

@@ -576,11 +576,8 @@ class ComStage:
             self.ekf = self._start(base, base_c, z, z_cov, fe)
         else:
             assert self._last_t_s is not None
-            self.ekf.predict(u, base.t_s - self._last_t_s)
-            if with_accel:
-                self.last_update = self.ekf.update_stacked(z, z_cov, u)
-            else:
-                self.last_update = self.ekf.update_position(z, z_cov)
+            self.last_update = self.ekf.predict_and_update(u, base.t_s - self._last_t_s, z,
+                                                           z_cov)
         self._last_t_s = base.t_s
         x = self.ekf.x.copy()
         return ComEstimate(base.t_s, x[:3], x[3:6], x[6:], self.ekf.P.copy())

@@ -17,7 +17,7 @@ from graph_estimation.com_ekf import (
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.contacts import combined_zmp, cop_from_wrench
 from graph_estimation.ekf_cascade import EkfCascade
-from graph_estimation.errors import GraphEstimationError
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.replay import run_online
 from graph_estimation.robot import RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
@@ -247,6 +247,38 @@ def test_updates_are_the_joseph_form(seed):
         _assert_close(ekf.x, x_ref)
         _assert_close(ekf.P, p_ref)
         np.testing.assert_array_equal(ekf.P, ekf.P.T)
+
+
+@pytest.mark.parametrize(("rows", "dt"), [(6, 0.01), (3, 0.01), (6, 0.0)])
+def test_predict_and_update_is_a_predict_then_an_update(rows, dt):
+    """The one-call keyframe step: the same numbers as its two steps (the same kernels)."""
+    rng = np.random.default_rng(rows)
+    x, u = _state(rng), _inputs(rng)
+    p = _covariance(rng, 9, 1e-3)
+    z_cov = _covariance(rng, rows, 1e-3)
+    z = np.concatenate([x[:3], com_acceleration(x, u, MASS_KG)])[:rows] + 0.01
+    steps, fused = (ComEkf(MASS_KG, ComEkfParams(), x, p) for _ in range(2))
+    steps.predict(u, dt)
+    x_pred, p_pred = steps.x, steps.P
+    want = (steps.update_stacked(z, z_cov, u) if rows == 6
+            else steps.update_position(z, z_cov))
+    got = fused.predict_and_update(u, dt, z, z_cov)
+    np.testing.assert_array_equal(fused.last_transition, steps.last_transition)
+    np.testing.assert_array_equal(got.innovation, want.innovation)
+    np.testing.assert_array_equal(got.innovation_covariance, want.innovation_covariance)
+    assert (got.mahalanobis, got.accepted) == (want.mahalanobis, want.accepted)
+    np.testing.assert_array_equal(fused.x, steps.x)
+    np.testing.assert_array_equal(fused.P, steps.P)
+    assert not np.array_equal(fused.x, x_pred) and not np.array_equal(fused.P, p_pred)
+
+
+def test_predict_and_update_rejects_a_measurement_of_another_size():
+    rng = np.random.default_rng(0)
+    ekf = ComEkf(MASS_KG, ComEkfParams(), _state(rng), np.eye(9))
+    with pytest.raises(InvalidParameter, match=r"^CoM EKF update: measurement of shape "
+                       r"\(4,\) with covariance \(4, 4\), expected \(3,\) or \(6,\) with "
+                       r"\(3, 3\) or \(6, 6\)$"):
+        ekf.predict_and_update(_inputs(rng), 0.01, np.zeros(4), np.eye(4))
 
 
 def test_a_gated_update_keeps_the_state():
