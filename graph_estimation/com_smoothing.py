@@ -47,37 +47,60 @@ class _ComStep:
 def rts_smooth_com(steps: Sequence[_ComStep]) -> list[ComEstimate]:
     """The Rauch-Tung-Striebel backward pass over the forward CoM EKF (module docstring).
 
-    The gains need only the forward pass, so they are solved for all steps in one batched
-    call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both covariances symmetric); the
-    recursion on ``x_{k|N}, P_{k|N}`` runs step by step in :func:`_rts_backward`. A step
-    without a prediction (the first) restarts the recursion from its filtered estimate.
+    A step without a prediction (the first) restarts the recursion from its filtered
+    estimate (:func:`_smoothed`).
     """
-    out = [s.filtered for s in steps]
-    if not out:
-        return out
-    n = len(out)
-    states = np.concatenate([np.array([e.position_m for e in out]),
-                             np.array([e.velocity_m_s for e in out]),
-                             np.array([e.external_force_n for e in out])], axis=1)
-    filtered_p = np.array([e.covariance for e in out])
-    linked = [k for k, ahead in enumerate(steps[1:]) if ahead.transition is not None
-              and ahead.predicted_p is not None and ahead.predicted_x is not None]
+    filtered = [s.filtered for s in steps]
+    if not filtered:
+        return []
+    states = np.concatenate([np.array([e.position_m for e in filtered]),
+                             np.array([e.velocity_m_s for e in filtered]),
+                             np.array([e.external_force_n for e in filtered])], axis=1)
+    predictions = [(s.predicted_x, s.predicted_p, s.transition)
+                   if s.transition is not None and s.predicted_p is not None
+                   and s.predicted_x is not None else None for s in steps]
+    return _smoothed([e.t_s for e in filtered], states, np.array([e.covariance for e in filtered]),
+                     predictions)
+
+
+_Prediction = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A step's prediction from the step before, ``(x_{k+1|k}, P_{k+1|k}, F_{k+1})``."""
+
+
+def _smoothed(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarray,
+              predictions: Sequence[_Prediction | None]) -> list[ComEstimate]:
+    """The RTS pass over the filtered ``x_{k|k}`` (n, 9), ``P_{k|k}`` (n, 9, 9).
+
+    ``predictions[k]`` is step ``k``'s prediction from step ``k - 1``, or None where the
+    recursion restarts (the first step). The gains need only the forward pass, so they are
+    solved for all steps in one batched call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both
+    covariances symmetric); the recursion on ``x_{k|N}, P_{k|N}`` runs step by step in
+    :func:`_rts_backward`.
+    """
+    n = len(times_s)
+    linked = [k for k in range(n - 1) if predictions[k + 1] is not None]
     if not linked:
-        return out
+        return _estimates(times_s, states, filtered_p)
     is_linked = np.zeros(n, dtype=np.bool_)
     is_linked[linked] = True
     gains_t = np.zeros((n, 9, 9))
     predicted_x = np.zeros((n, 9))
     predicted_p = np.zeros((n, 9, 9))
-    ahead = [k + 1 for k in linked]
-    transitions = np.array([steps[k].transition for k in ahead])
-    predicted_x[linked] = np.array([steps[k].predicted_x for k in ahead])
-    predicted_p[linked] = np.array([steps[k].predicted_p for k in ahead])
+    ahead = [a for a in predictions[1:] if a is not None]  # of the steps after `linked`
+    transitions = np.array([a[2] for a in ahead])
+    predicted_x[linked] = np.array([a[0] for a in ahead])
+    predicted_p[linked] = np.array([a[1] for a in ahead])
     gains_t[linked] = np.linalg.solve(predicted_p[linked], transitions @ filtered_p[linked])
-    x, p = _rts_backward(states, filtered_p, gains_t, predicted_x, predicted_p, is_linked)
-    for k in linked:
-        out[k] = ComEstimate(out[k].t_s, x[k, :3], x[k, 3:6], x[k, 6:], p[k])
-    return out
+    return _estimates(times_s, *_rts_backward(states, filtered_p, gains_t, predicted_x,
+                                              predicted_p, is_linked))
+
+
+def _estimates(times_s: Sequence[float], states: np.ndarray, covariances: np.ndarray
+               ) -> list[ComEstimate]:
+    """One estimate per row of ``states`` (n, 9), ``covariances`` (n, 9, 9) (views of them)."""
+    position, velocity, force = states[:, :3], states[:, 3:6], states[:, 6:]
+    return [ComEstimate(t_s, position[k], velocity[k], force[k], covariances[k])
+            for k, t_s in enumerate(times_s)]
 
 
 @kernel
@@ -183,21 +206,28 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
                                f"encoder sample ({log.encoders.t_s.size})")
     keyframes = (zip(log.encoders.position_rad, front_ends, strict=True) if front_ends
                  else _fed_front_end(log, stage2))
-    steps: list[_ComStep] = []
+    times_s: list[float] = []
+    states: list[np.ndarray] = []  # x_{k|k}, P_{k|k}: the EKF's own (never written into)
+    covariances: list[np.ndarray] = []
+    predictions: list[_Prediction | None] = []
     # As many keyframes as bases (fewer bases than encoder samples: the rest are None).
     for k, (base, (q, front_end)) in enumerate(zip(bases, keyframes, strict=False)):
         kin = kinematics[k] if k < len(kinematics) else None
-        step = _ComStep(stage2.update(base, q, kinematics=kin, front_end=front_end))
-        ekf = stage2.ekf
+        ekf = stage2.step(base, q, kinematics=kin, front_end=front_end)
+        prediction = None
         if isinstance(ekf, _RecordingComEkf):
-            if ekf.predicted is not None:
-                step.predicted_x, step.predicted_p, step.transition = ekf.predicted
-                ekf.predicted = None
-        elif ekf is not None and smooth:
-            stage2.ekf = _RecordingComEkf.like(ekf)
-        steps.append(step)
-    result: list[ComEstimate | None] = list(rts_smooth_com(steps) if smooth
-                                            else [s.filtered for s in steps])
+            prediction, ekf.predicted = ekf.predicted, None
+        elif smooth:
+            stage2.ekf = ekf = _RecordingComEkf.like(ekf)
+        times_s.append(base.t_s)
+        states.append(ekf.x)
+        covariances.append(ekf.P)
+        predictions.append(prediction)
+    result: list[ComEstimate | None] = []
+    if times_s:
+        x, p = np.array(states), np.array(covariances)
+        result.extend(_smoothed(times_s, x, p, predictions) if smooth
+                      else _estimates(times_s, x, p))
     return result + [None] * (len(bases) - len(result))
 
 

@@ -13,6 +13,7 @@ API::
     contact = stage.contacts.decide()               # stage 1's support foot (shared)
     kin = stage.kinematics(q_log_order)             # one FK pass, share it with stage 1
     com = stage.update(base, q_log_order, kinematics=kin)   # -> ComEstimate
+    ekf = stage.step(base, q_log_order, kinematics=kin)     # the same, -> the CoM EKF
 
 A pass that feeds the front-end without running stage 2 (the batch graph build) records
 ``stage.take_front_end()`` at each encoder sample; ``update(..., front_end=...)`` (and the
@@ -527,7 +528,18 @@ class ComStage:
     def update(self, base: BaseEstimate, q_joints: npt.ArrayLike,
                kinematics: Kinematics | None = None,
                front_end: KeyframeFrontEnd | None = None) -> ComEstimate:
-        """Run stage 2 at a keyframe (module docstring, steps 1-6).
+        """Run stage 2 at a keyframe (:meth:`step`, the same arguments); its CoM estimate."""
+        ekf = self.step(base, q_joints, kinematics, front_end)
+        x = ekf.x.copy()
+        return ComEstimate(base.t_s, x[:3], x[3:6], x[6:], ekf.P.copy())
+
+    def step(self, base: BaseEstimate, q_joints: npt.ArrayLike,
+             kinematics: Kinematics | None = None,
+             front_end: KeyframeFrontEnd | None = None) -> ComEkf:
+        """Run stage 2 at a keyframe (module docstring, steps 1-6), without an estimate.
+
+        :meth:`update` builds the estimate; a pass that keeps the EKF's arrays itself (the
+        offline :func:`~graph_estimation.com_smoothing.com_pass`) calls this.
 
         The inputs and measurements after the ZMP are one kernel
         (:func:`_keyframe_measurements`). Stage 1's covariance and the encoders' are carried
@@ -555,7 +567,7 @@ class ComStage:
                 (default: take it now from this stage's own front-end).
 
         Returns:
-            The CoM estimate at ``base.t_s``.
+            The CoM EKF (:attr:`ekf`) at ``base.t_s``.
         """
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
@@ -579,8 +591,7 @@ class ComStage:
             self.last_update = self.ekf.predict_and_update(u, base.t_s - self._last_t_s, z,
                                                            z_cov)
         self._last_t_s = base.t_s
-        x = self.ekf.x.copy()
-        return ComEstimate(base.t_s, x[:3], x[3:6], x[6:], self.ekf.P.copy())
+        return self.ekf
 
     def _start(self, base: BaseEstimate, base_c: np.ndarray, com_world: np.ndarray,
                cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
