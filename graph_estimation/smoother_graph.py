@@ -413,7 +413,7 @@ class FactorBatch:
         self.timestamps.update(other.timestamps)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per keyframe, and frozen fields cost 0.6 us more
 class _Keyframe:
     """What a visual pose needs of its keyframe: its key index, time and initial state.
 
@@ -851,7 +851,7 @@ class KeyframeGraph:
                     value = foot_poses[previous_key]
                 else:
                     value = pose.compose(soles[frame])
-                batch.values.insert(track.key, value)
+                batch.values.insert(track.key, pose3=value)
                 if slip and previous_key is not None:
                     batch.graph.add(factors.slip_factor(
                         previous_key, track.key, t_s - track.t_s,
