@@ -214,6 +214,32 @@ def test_foot_factor_with_robot_model(talos) -> None:
     assert factor.error(values) == pytest.approx(0.0, abs=1e-12)
 
 
+def test_factors_take_the_poses_a_caller_has_made() -> None:
+    """A Pose3 made by the caller (the keyframe graph keeps them) gives the same factors."""
+    rng = np.random.default_rng(RNG_SEED)
+    world_T_base, base_T_sole, base_T_cam = (_random_pose(rng), _random_pose(rng, 0.5),
+                                             _random_pose(rng, 0.3))
+    assert np.array_equal(factors.pose3(base_T_sole).matrix(), base_T_sole)
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3(world_T_base @ transform(so3_exp([0.01, 0, 0]), [0, 0, 0])))
+    values.insert(L(0), gtsam.Pose3(world_T_base @ base_T_sole))
+    values.insert(W(0), gtsam.Pose3(_random_pose(rng)))
+    a = rng.normal(size=(6, 6)) * 0.01
+    cov = a @ a.T + 1e-6 * np.eye(6)
+    from_matrix = factors.foot_factor(X(0), L(0), base_T_sole, cov, huber_k=3.0)
+    from_pose = factors.foot_factor(X(0), L(0), base_T_sole, cov, huber_k=3.0,
+                                    measured=factors.pose3(base_T_sole))
+    assert from_pose.error(values) == from_matrix.error(values) > 0.0
+    vision_T_cam, world_T_vision = _random_pose(rng), _random_pose(rng)
+    extrinsic = factors.pose3(base_T_cam)
+    estimated = [factors.vision_factor(W(0), X(0), vision_T_cam, base_T_frame, cov)
+                 for base_T_frame in (base_T_cam, extrinsic)]
+    held = [factors.vision_prior_factor(X(0), world_T_vision, vision_T_cam, base_T_frame, cov)
+            for base_T_frame in (base_T_cam, extrinsic)]
+    for want, got in (estimated, held):
+        assert got.error(values) == want.error(values) > 0.0
+
+
 # ---- stance --------------------------------------------------------------------------------
 
 def test_slip_factor_sigma_scales_with_sqrt_dt_and_jacobians() -> None:

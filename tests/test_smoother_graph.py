@@ -2,9 +2,15 @@
 
 import gtsam
 import numpy as np
+import pytest
 from smoother_scenarios import BASE_T_IMU, FEET, noise_params
 
-from graph_estimation.smoother_graph import KeyframeGraph, NavEstimate, SmootherParams
+from graph_estimation.smoother_graph import (
+    KeyframeGraph,
+    NavEstimate,
+    SmootherParams,
+    _stance_gate_distance2,
+)
 
 SEED = 7
 SAMPLES = 50
@@ -73,3 +79,22 @@ def test_each_imu_sample_stands_for_the_period_before_its_stamp() -> None:
     for k in (0, 1, 2):  # each sample over the period after its stamp: one sample late
         held_after.integrateMeasurement(force, rates[k], 1e-3)
     assert not np.allclose(got, held_after.deltaRij().matrix(), atol=1e-6)
+
+
+def test_stance_gate_distance_equals_the_pose_algebra() -> None:
+    """The gate's kernel: ``r = b_p_s - X̂⁻¹ p_F`` (GTSAM's transformTo) and
+    ``d² = rᵀ (Σ_p + f I)⁻¹ r`` (a linear solve), Σ_p the position block of the 6x6."""
+    rng = np.random.default_rng(SEED)
+    floor = 5e-6
+    for _ in range(50):
+        predicted = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        foot = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        base_T_sole = predicted.between(foot).matrix()
+        base_T_sole[:3, 3] += rng.normal(size=3) * 1e-2
+        a = rng.normal(size=(6, 6)) * 1e-3
+        cov = a @ a.T
+        r = base_T_sole[:3, 3] - predicted.transformTo(foot.translation())
+        want = r @ np.linalg.solve(cov[3:, 3:] + floor * np.eye(3), r)
+        got = _stance_gate_distance2(base_T_sole, cov, predicted.matrix(),
+                                     foot.translation(), floor)
+        assert got == pytest.approx(want, rel=1e-9)
