@@ -513,6 +513,8 @@ class KeyframeGraph:
                                           + [noise.vision_position_noise_m**2] * 3)
         self.k = -1
         self._t_integrated: float | None = None
+        # The bias held for the samples' lever-arm term, and its gyro part as floats.
+        self._held_bias: gtsam.imuBias.ConstantBias | None = None
         self._gyro_bias = [0.0, 0.0, 0.0]
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self._keyframes: list[_Keyframe] = []
@@ -564,7 +566,7 @@ class KeyframeGraph:
         self.k = 0
         self._t_integrated = t_s
         self._pim.resetIntegrationAndSetBias(bias)
-        self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float).tolist()
+        self._hold_bias(bias)
         self._remember(0, t_s, start_pose, velocity.copy(), bias)
         feet = feet or {}
         self._add_feet(batch, 0, t_s, feet, _sole_poses(feet), start_pose, {})
@@ -753,10 +755,20 @@ class KeyframeGraph:
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
         self._pim.resetIntegrationAndSetBias(previous.bias)
-        self._gyro_bias = np.asarray(previous.bias.gyroscope(), dtype=float).tolist()
+        self._hold_bias(previous.bias)
         self.period_s = t_s - self._keyframe_times[-1]
         self._remember(j, t_s, pose, velocity, previous.bias)
         return batch, NavEstimate(pose, velocity, previous.bias)
+
+    def _hold_bias(self, bias: gtsam.imuBias.ConstantBias) -> None:
+        """Hold ``bias`` for the next samples (:meth:`add_imu`, :meth:`base_specific_force`).
+
+        Its gyro part as floats is made again only for another bias object: the batch
+        smoother passes the same one at every keyframe.
+        """
+        if bias is not self._held_bias:
+            self._held_bias = bias
+            self._gyro_bias = np.asarray(bias.gyroscope(), dtype=float).tolist()
 
     def _remember(self, k: int, t_s: float, world_T_base: gtsam.Pose3, velocity: np.ndarray,
                   bias: gtsam.imuBias.ConstantBias) -> None:
