@@ -43,7 +43,7 @@ from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
-from graph_estimation.measurements import EncoderSample, FootSample, ImuRun, arrival_runs
+from graph_estimation.measurements import foot_sample
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
@@ -151,50 +151,64 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     detector = StandingDetector(config.rigid_body_ekf)
     detector_bias, bias_sigma = _detector_gyro_bias(log, config, gyro_bias, params)
     sole_yaw = monitor_for_log(log, config, noise, keep_history=True)
-    # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test. The IMU
-    # comes in runs of consecutive samples in log order (arrival_runs), each run fed at once
-    # (a few compiled calls instead of three per sample: on the 20 s log at 1 kHz IMU this
-    # pass took 0.15 s sample by sample); ω̇ is kept by index, and each keyframe notes how
-    # many samples came before it.
-    imu = log.imu
+    # Pass 1, the front end: contacts, standing, kinematics, the sole-yaw test, one
+    # encoder sample at a time, each after the IMU and foot samples up to its time (ties
+    # before it), as they arrive online (measurements.arrival_order). Within that window
+    # the order of the IMU and the feet does not matter (their filters share no state), so
+    # the window's IMU goes in as one block (a few compiled calls instead of three per
+    # sample: on the 20 s log at 1 kHz IMU this pass took 0.15 s sample by sample in
+    # arrival order). ω̇ is kept by index, and each keyframe notes how many IMU samples
+    # came before it.
+    imu, encoders = log.imu, log.encoders
     angular_accel = np.empty_like(imu.gyro_rad_s)
+    imu_until = np.searchsorted(imu.t_s, encoders.t_s, "right").tolist()
+    feet_until = [np.searchsorted(foot.t_s, encoders.t_s, "right").tolist() for foot in log.feet]
+    feet_seen = [0] * len(log.feet)
     imu_seen = 0
-    keyframes: list[tuple[int, EncoderSample, dict[str, FootObservation], bool]] = []
-    for m in arrival_runs(log):
-        if isinstance(m, ImuRun):
-            run = slice(m.start, m.end)
-            t_run, gyro_run = imu.t_s[run], imu.gyro_rad_s[run]
-            angular_accel[run] = stage2.observe_imu_block(t_run, gyro_run,
-                                                          imu.specific_force_m_s2[run])
-            detector.observe_imu_block(t_run, gyro_run, detector_bias)
-            if sole_yaw is not None:
-                sole_yaw.observe_imu_block(t_run, gyro_run)
-            imu_seen = m.end
-        elif isinstance(m, FootSample):
-            stage2.observe_foot(m)
-        elif isinstance(m, EncoderSample):
-            front_ends.append(stage2.take_front_end())
-            sample_times.append(m.t_s)
-            if times and m.t_s - times[-1] < params.min_keyframe_interval_s:
-                counts["keyframes_merged"] += 1  # see SmootherParams
-                sample_keyframes.append(len(times) - 1)
-                sample_kinematics.append(None)
-                continue
-            sample_keyframes.append(len(times))
-            kin = stage2.kinematics(m.position_rad)
-            sample_kinematics.append(kin)
-            contact = stage2.contacts.decide(m.t_s)
-            standing = detector.update(m.t_s, len(contact.stance_feet), len(contact.in_contact))
-            stance = anchoring_feet(contact, standing, params.walking_anchor)
-            counts["keyframes_without_support"] += not stance
-            counts["keyframes_standing"] += standing
-            feet = stance_observations(kin, stance, noise.encoder_noise_rad)
-            if sole_yaw is not None:
-                soles = sole_orientations(kin, contact.stance_feet,
-                                          {f: obs.base_T_sole for f, obs in feet.items()})
-                sole_yaw.observe_keyframe(m.t_s, soles, not standing, detector_bias, bias_sigma)
-            keyframes.append((imu_seen, m, feet, standing))
-            times.append(m.t_s)
+
+    def feed_imu(start: int, end: int) -> None:
+        run = slice(start, end)
+        t_run, gyro_run = imu.t_s[run], imu.gyro_rad_s[run]
+        angular_accel[run] = stage2.observe_imu_block(t_run, gyro_run,
+                                                      imu.specific_force_m_s2[run])
+        detector.observe_imu_block(t_run, gyro_run, detector_bias)
+        if sole_yaw is not None:
+            sole_yaw.observe_imu_block(t_run, gyro_run)
+
+    keyframes: list[tuple[int, float, dict[str, FootObservation], bool]] = []
+    for i, t_s in enumerate(encoders.t_s.tolist()):
+        if imu_until[i] > imu_seen:
+            feed_imu(imu_seen, imu_until[i])
+            imu_seen = imu_until[i]
+        for f, foot in enumerate(log.feet):
+            for j in range(feet_seen[f], feet_until[f][i]):
+                stage2.observe_foot(foot_sample(foot, j))
+            feet_seen[f] = feet_until[f][i]
+        front_ends.append(stage2.take_front_end())
+        sample_times.append(t_s)
+        if times and t_s - times[-1] < params.min_keyframe_interval_s:
+            counts["keyframes_merged"] += 1  # see SmootherParams
+            sample_keyframes.append(len(times) - 1)
+            sample_kinematics.append(None)
+            continue
+        sample_keyframes.append(len(times))
+        kin = stage2.kinematics(encoders.position_rad[i])
+        sample_kinematics.append(kin)
+        contact = stage2.contacts.decide(t_s)
+        standing = detector.update(t_s, len(contact.stance_feet), len(contact.in_contact))
+        stance = anchoring_feet(contact, standing, params.walking_anchor)
+        counts["keyframes_without_support"] += not stance
+        counts["keyframes_standing"] += standing
+        feet = stance_observations(kin, stance, noise.encoder_noise_rad)
+        if sole_yaw is not None:
+            soles = sole_orientations(kin, contact.stance_feet,
+                                      {f: obs.base_T_sole for f, obs in feet.items()})
+            sole_yaw.observe_keyframe(t_s, soles, not standing, detector_bias, bias_sigma)
+        keyframes.append((imu_seen, t_s, feet, standing))
+        times.append(t_s)
+    if imu.t_s.size > imu_seen:  # the samples after the last encoder sample
+        feed_imu(imu_seen, imu.t_s.size)
+        imu_seen = imu.t_s.size
     # Pass 2, the graph, with the walking soles' yaw trusted in the phases found rigid.
     rigid_at = np.zeros(len(times), dtype=bool)
     if sole_yaw is not None:
@@ -206,7 +220,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     imu_added = 0
     imu_times_s = imu.t_s.tolist()
     base_force_m_s2: np.ndarray | None = None
-    for index, (imu_end, m, feet, standing) in enumerate(keyframes):
+    for index, (imu_end, t_s, feet, standing) in enumerate(keyframes):
         assert nav is None or nav.bias is bias, "the batch holds its start bias"
         _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added,
                          imu_end)
@@ -216,7 +230,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             graph.set_walking_foot_yaw_sigma(sole_yaw.params.walking_yaw_sigma_rad(
                 rigid, params.walking_foot_yaw_sigma_rad))
         if nav is None:
-            batch.merge(graph.start(m.t_s, initial.world_T_base, initial.velocity_world_m_s,
+            batch.merge(graph.start(t_s, initial.world_T_base, initial.velocity_world_m_s,
                                     bias, feet))
             nav = NavEstimate(gtsam.Pose3(initial.world_T_base),
                               np.asarray(initial.velocity_world_m_s, dtype=float), bias)
@@ -225,7 +239,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             base_force_m_s2 = graph.base_specific_force(
                 imu.gyro_rad_s, imu.specific_force_m_s2, angular_accel)
         else:
-            _, nav = graph.add_keyframe(m.t_s, feet, nav, kinematic_initialisation=True,
+            _, nav = graph.add_keyframe(t_s, feet, nav, kinematic_initialisation=True,
                                         foot_poses=foot_poses, walking=not standing, into=batch)
         active = graph.active_foot_keys()
         for key in active.values():

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graph_estimation.log import SensorLog
+from graph_estimation.log import FootStream, SensorLog
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,18 +82,6 @@ Measurement = ImuSample | EncoderSample | FootSample | VisionSample
 _PRIORITY_IMU, _PRIORITY_FOOT, _PRIORITY_ENCODER, _PRIORITY_VISION = range(4)
 
 
-@dataclass(frozen=True, slots=True)
-class ImuRun:
-    """Consecutive IMU samples of a log, ``start .. end - 1``, with nothing arriving between.
-
-    What :func:`arrival_runs` yields in place of their :class:`ImuSample` objects, for a
-    front end that takes the IMU in blocks (the batch smoother's graph build).
-    """
-
-    start: int
-    end: int
-
-
 def arrival_order(log: SensorLog) -> Iterator[Measurement]:
     """Yield every sample of ``log`` in the order an online estimator would receive it.
 
@@ -112,24 +100,6 @@ def arrival_order(log: SensorLog) -> Iterator[Measurement]:
             yield ImuSample(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i])
         else:
             yield _sample(log, s, i)
-
-
-def arrival_runs(log: SensorLog) -> Iterator[ImuRun | EncoderSample | FootSample | VisionSample]:
-    """:func:`arrival_order` with each run of consecutive IMU samples as one :class:`ImuRun`.
-
-    The same order; a run ends where another stream's sample arrives (at a 1 kHz IMU and
-    100 Hz encoders, runs of about 10). The IMU samples arrive in log order (their times
-    increase, ties by position), so the runs tile ``0 .. n_imu`` in order.
-    """
-    streams, index = _arrival_streams(log)
-    starts = np.flatnonzero(np.diff(np.concatenate(([1], streams))) != 0)  # a run or sample
-    for a, b in zip(starts.tolist(), [*starts[1:].tolist(), len(streams)], strict=True):
-        s = streams[a]
-        if s == 0:
-            yield ImuRun(index[a], index[b - 1] + 1)
-        else:
-            for k in range(a, b):
-                yield _sample(log, s, index[k])
 
 
 def _arrival_streams(log: SensorLog) -> tuple[list[int], list[int]]:
@@ -153,10 +123,7 @@ def _sample(log: SensorLog, stream: int, i: int) -> EncoderSample | FootSample |
     """Sample ``i`` of a non-IMU ``stream`` (:func:`_arrival_streams`' numbering)."""
     n_feet = len(log.feet)
     if stream <= n_feet:
-        foot = log.feet[stream - 1]
-        return FootSample(float(foot.t_s[i]), foot.frame,
-                          None if foot.wrench is None else foot.wrench[i],
-                          None if foot.fsr_forces_n is None else foot.fsr_forces_n[i])
+        return foot_sample(log.feet[stream - 1], i)
     if stream == n_feet + 1:
         enc = log.encoders
         return EncoderSample(float(enc.t_s[i]), enc.position_rad[i],
@@ -166,3 +133,10 @@ def _sample(log: SensorLog, stream: int, i: int) -> EncoderSample | FootSample |
     return VisionSample(float(vision.t_capture_s[i]), float(vision.t_arrival_s[i]),
                         vision.position_m[i], vision.quat_wxyz[i],
                         None if vision.covariance is None else vision.covariance[i])
+
+
+def foot_sample(foot: FootStream, i: int) -> FootSample:
+    """Sample ``i`` of one foot's stream."""
+    return FootSample(float(foot.t_s[i]), foot.frame,
+                      None if foot.wrench is None else foot.wrench[i],
+                      None if foot.fsr_forces_n is None else foot.fsr_forces_n[i])

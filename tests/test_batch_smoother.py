@@ -385,3 +385,34 @@ def test_pose_matrices_at_once_are_each_pose_and_fall_back_on_other_poses():
         assert set(matrices) >= set(wanted[:3])
         for key, matrix in matrices.items():
             np.testing.assert_array_equal(matrix, poses[key].matrix())
+
+
+def test_graph_build_front_end_is_the_arrival_order_one(talos):
+    """Pass 1 feeds each encoder sample's window of IMU (as one block) and foot samples;
+    stage 2's front-end at every encoder sample is the one of feeding the log sample by
+    sample in arrival order, exactly (simulated walk, 1 kHz IMU, vision arriving late)."""
+    import dataclasses
+
+    from graph_estimation.batch_smoother import build_graph
+    from graph_estimation.com_smoothing import _fed_front_end
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.replay import initial_state
+    from graph_estimation.sim import simulate
+    from graph_estimation.smoother_cascade import smoother_params
+
+    log = simulate("straight", 2.0, seed=0, imu_rate_hz=1000.0)
+    config = CascadeConfig()
+    config = dataclasses.replace(config, noise=config.noise_for(log))
+    built = build_graph(log, smoother_params(config), config, True, initial_state(log),
+                        ComStage.from_log(log, config, talos))
+    fed = [fe for _, fe in _fed_front_end(log, ComStage.from_log(log, config, talos))]
+    assert len(built.front_ends) == len(fed) == log.encoders.t_s.size
+    for got, expected in zip(built.front_ends, fed, strict=True):
+        np.testing.assert_array_equal(got.angular_accel_imu_rad_s2,
+                                      expected.angular_accel_imu_rad_s2)
+        assert {f: s.t_s for f, s in got.feet.items()} == {f: s.t_s
+                                                            for f, s in expected.feet.items()}
+        assert (got.imu_sum_specific_force_m_s2, got.imu_sum_rate_rad_s, got.imu_count,
+                got.imu_step_s) == (expected.imu_sum_specific_force_m_s2,
+                                    expected.imu_sum_rate_rad_s, expected.imu_count,
+                                    expected.imu_step_s)

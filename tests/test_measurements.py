@@ -42,24 +42,3 @@ def test_ties_put_imu_and_feet_before_the_encoder_that_closes_the_keyframe():
     kinds = [type(s) for s in arrival_order(log)][:4]
     assert kinds == [ImuSample, FootSample, FootSample, EncoderSample]
 
-
-def test_arrival_runs_are_arrival_order_with_the_imu_in_runs():
-    """Expanding each run into its samples gives arrival_order exactly; runs tile the IMU."""
-    from graph_estimation.measurements import ImuRun, arrival_runs
-
-    log = standing_log(duration_s=1.0, imu_rate_hz=1000.0, vision_rate_hz=30.0,
-                       vision_delay_s=0.2)
-    expanded, runs = [], []
-    for m in arrival_runs(log):
-        if isinstance(m, ImuRun):
-            runs.append((m.start, m.end))
-            expanded += [("imu", i) for i in range(m.start, m.end)]
-        else:
-            expanded.append((type(m).__name__, m.t_arrival_s))
-    imu = log.imu
-    expected = [("imu", int(np.searchsorted(imu.t_s, s.t_s))) if isinstance(s, ImuSample)
-                else (type(s).__name__, s.t_arrival_s) for s in arrival_order(log)]
-    assert expanded == expected
-    assert runs[0][0] == 0 and runs[-1][1] == imu.t_s.size
-    assert all(end == start for (_, end), (start, _) in zip(runs[:-1], runs[1:], strict=True))
-    assert max(end - start for start, end in runs) == 10  # 1 kHz IMU, 100 Hz encoders
