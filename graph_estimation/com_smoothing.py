@@ -26,12 +26,14 @@ import numpy as np
 from graph_estimation.com_ekf import ComEkf
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
-from graph_estimation.errors import InvalidParameter
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, ComEstimate
 from graph_estimation.jit import kernel
+from graph_estimation.kalman import inverse_cholesky, inverse_from_cholesky
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, arrival_order
 from graph_estimation.robot import Kinematics, RobotModel
+from graph_estimation.small_linalg import product
 
 __all__ = ["com_pass", "rts_smooth_com"]
 
@@ -72,27 +74,26 @@ def _smoothed(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarr
     """The RTS pass over the filtered ``x_{k|k}`` (n, 9), ``P_{k|k}`` (n, 9, 9).
 
     ``predictions[k]`` is step ``k``'s prediction from step ``k - 1``, or None where the
-    recursion restarts (the first step). The gains need only the forward pass, so they are
-    solved for all steps in one batched call, ``C_kᵀ = P_{k+1|k}⁻¹ F_{k+1} P_{k|k}`` (both
-    covariances symmetric); the recursion on ``x_{k|N}, P_{k|N}`` runs step by step in
-    :func:`_rts_backward`.
+    recursion restarts (the first step); :func:`_rts_backward` runs the recursion.
+
+    Raises:
+        GraphEstimationError: a predicted covariance is not positive definite.
     """
     n = len(times_s)
     linked = [k for k in range(n - 1) if predictions[k + 1] is not None]
     if not linked:
         return _estimates(times_s, states, filtered_p)
-    is_linked = np.zeros(n, dtype=np.bool_)
-    is_linked[linked] = True
-    gains_t = np.zeros((n, 9, 9))
-    predicted_x = np.zeros((n, 9))
-    predicted_p = np.zeros((n, 9, 9))
     ahead = [a for a in predictions[1:] if a is not None]  # of the steps after `linked`
-    transitions = np.array([a[2] for a in ahead])
-    predicted_x[linked] = np.array([a[0] for a in ahead])
-    predicted_p[linked] = np.array([a[1] for a in ahead])
-    gains_t[linked] = np.linalg.solve(predicted_p[linked], transitions @ filtered_p[linked])
-    return _estimates(times_s, *_rts_backward(states, filtered_p, gains_t, predicted_x,
-                                              predicted_p, is_linked))
+    row = np.full(n, -1)
+    row[linked] = np.arange(len(linked))
+    x, p, failed = _rts_backward(states, filtered_p, np.array([a[0] for a in ahead]),
+                                 np.array([a[1] for a in ahead]),
+                                 np.array([a[2] for a in ahead]), row)
+    if failed >= 0:
+        raise GraphEstimationError(f"CoM RTS pass: the predicted covariance of step "
+                                   f"{failed + 1} (t = {times_s[failed + 1]} s) is not "
+                                   f"positive definite")
+    return _estimates(times_s, x, p)
 
 
 def _estimates(times_s: Sequence[float], states: np.ndarray, covariances: np.ndarray
@@ -104,17 +105,24 @@ def _estimates(times_s: Sequence[float], states: np.ndarray, covariances: np.nda
 
 
 @kernel
-def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, gains_t: np.ndarray,
-                  predicted_x: np.ndarray, predicted_p: np.ndarray, linked: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, predicted_x: np.ndarray,
+                  predicted_p: np.ndarray, transitions: np.ndarray, row: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """The smoothed ``x_{k|N}``, ``P_{k|N}`` (stacked) from the last step back.
 
-    Row ``k`` of ``gains_t``, ``predicted_x``, ``predicted_p`` holds ``C_kᵀ``,
-    ``x_{k+1|k}`` and ``P_{k+1|k}`` where ``linked[k]`` (step ``k + 1`` predicted from
-    step ``k``); elsewhere the recursion restarts from the filtered estimate::
+    Where step ``k + 1`` was predicted from step ``k``, ``row[k]`` is the row of
+    ``predicted_x``, ``predicted_p``, ``transitions`` holding its ``x_{k+1|k}``,
+    ``P_{k+1|k}``, ``F_{k+1}``; elsewhere (``row[k] < 0``) the recursion restarts from the
+    filtered estimate. With ``P_{k+1|k} = C Cᵀ`` (Cholesky, :mod:`graph_estimation.kalman`)
+    and both covariances symmetric::
 
+        C_kᵀ    = P_{k+1|k}⁻¹ F_{k+1} P_{k|k},     P_{k+1|k}⁻¹ = C⁻ᵀ C⁻¹
         x_{k|N} = x_{k|k} + C_k (x_{k+1|N} - x_{k+1|k})
         P_{k|N} = P_{k|k} + C_k (P_{k+1|N} - P_{k+1|k}) C_kᵀ      (symmetrised)
+
+    Returns:
+        ``x_{k|N}`` (n, 9), ``P_{k|N}`` (n, 9, 9) and -1, or at the first ``P_{k+1|k}``
+        (from the last step back) that is not positive definite, the inputs and that ``k``.
     """
     n, dim = states.shape
     x = states.copy()
@@ -123,11 +131,16 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, gains_t: np.ndarra
     diff = np.empty((dim, dim))
     half = np.empty((dim, dim))
     for k in range(n - 2, -1, -1):
-        if not linked[k]:
+        r = row[k]
+        if r < 0:
             continue
-        g = gains_t[k]  # C_kᵀ
+        inv_chol = inverse_cholesky(predicted_p[r])
+        if inv_chol.shape[0] != dim:
+            return states, filtered_p, k
+        g = product(inverse_from_cholesky(inv_chol),
+                    product(transitions[r], filtered_p[k]))  # C_kᵀ
         for i in range(dim):
-            d[i] = x[k + 1, i] - predicted_x[k, i]
+            d[i] = x[k + 1, i] - predicted_x[r, i]
         for j in range(dim):
             acc = 0.0
             for i in range(dim):
@@ -135,7 +148,7 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, gains_t: np.ndarra
             x[k, j] += acc
         for i in range(dim):
             for j in range(dim):
-                diff[i, j] = p[k + 1, i, j] - predicted_p[k, i, j]
+                diff[i, j] = p[k + 1, i, j] - predicted_p[r, i, j]
         for i in range(dim):  # (P_{k+1|N} - P_{k+1|k}) C_kᵀ
             for j in range(dim):
                 acc = 0.0
@@ -153,7 +166,7 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, gains_t: np.ndarra
                 p[k, i, j] += 0.5 * (acc + acc_t)
                 if j != i:
                     p[k, j, i] = p[k, i, j]
-    return x, p
+    return x, p, -1
 
 
 class _RecordingComEkf(ComEkf):

@@ -15,7 +15,52 @@ import numpy as np
 
 from graph_estimation.jit import kernel
 
-__all__ = ["joseph_update"]
+__all__ = ["inverse_cholesky", "inverse_from_cholesky", "joseph_update"]
+
+
+@kernel
+def inverse_cholesky(S: np.ndarray) -> np.ndarray:
+    """``C⁻¹`` (lower triangular, (m, m)) of the Cholesky factor ``S = C Cᵀ`` of a symmetric ``S``.
+
+    Empty (0, 0) when ``S`` is not positive definite (or holds NaN). Reads the lower
+    triangle.
+    """
+    m = S.shape[0]
+    chol = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1):
+            acc = S[a, b]
+            for k in range(b):
+                acc -= chol[a, k] * chol[b, k]
+            if a == b:
+                if not acc > 0.0:  # also NaN
+                    return np.empty((0, 0))
+                chol[a, a] = math.sqrt(acc)
+            else:
+                chol[a, b] = acc / chol[b, b]
+    inv_chol = np.zeros((m, m))
+    for a in range(m):
+        inv_chol[a, a] = 1.0 / chol[a, a]
+        for b in range(a):
+            acc = 0.0
+            for k in range(b, a):
+                acc -= chol[a, k] * inv_chol[k, b]
+            inv_chol[a, b] = acc / chol[a, a]
+    return inv_chol
+
+
+@kernel
+def inverse_from_cholesky(inv_chol: np.ndarray) -> np.ndarray:
+    """``S⁻¹ = C⁻ᵀ C⁻¹`` from :func:`inverse_cholesky`'s ``C⁻¹``, symmetric."""
+    m = inv_chol.shape[0]
+    s_inv = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1):
+            acc = 0.0
+            for k in range(a, m):
+                acc += inv_chol[k, a] * inv_chol[k, b]
+            s_inv[a, b] = s_inv[b, a] = acc
+    return s_inv
 
 
 @kernel
@@ -56,26 +101,9 @@ def joseph_update(P: np.ndarray, Hc: np.ndarray, col0: int, R: np.ndarray, y: np
         for b in range(a + 1, m):
             S[a, b] = S[b, a] = 0.5 * (S[a, b] + S[b, a])
     empty = np.empty((0, 0))
-    chol = np.zeros((m, m))
-    for a in range(m):
-        for b in range(a + 1):
-            acc = S[a, b]
-            for k in range(b):
-                acc -= chol[a, k] * chol[b, k]
-            if a == b:
-                if not acc > 0.0:  # also NaN
-                    return S, -1.0, empty, np.empty(0), empty
-                chol[a, a] = math.sqrt(acc)
-            else:
-                chol[a, b] = acc / chol[b, b]
-    inv_chol = np.zeros((m, m))  # C⁻¹, lower triangular
-    for a in range(m):
-        inv_chol[a, a] = 1.0 / chol[a, a]
-        for b in range(a):
-            acc = 0.0
-            for k in range(b, a):
-                acc -= chol[a, k] * inv_chol[k, b]
-            inv_chol[a, b] = acc / chol[a, a]
+    inv_chol = inverse_cholesky(S)  # C⁻¹
+    if inv_chol.shape[0] != m:
+        return S, -1.0, empty, np.empty(0), empty
     whitened = np.zeros(m)  # C⁻¹ y
     for a in range(m):
         for k in range(a + 1):
@@ -85,13 +113,7 @@ def joseph_update(P: np.ndarray, Hc: np.ndarray, col0: int, R: np.ndarray, y: np
         d2 += whitened[a] * whitened[a]
     if not d2 <= gate:  # NaN too
         return S, d2, empty, np.empty(0), empty
-    s_inv = np.zeros((m, m))
-    for a in range(m):
-        for b in range(a + 1):
-            acc = 0.0
-            for k in range(a, m):
-                acc += inv_chol[k, a] * inv_chol[k, b]
-            s_inv[a, b] = s_inv[b, a] = acc
+    s_inv = inverse_from_cholesky(inv_chol)
     K = np.zeros((n, m))
     dx = np.zeros(n)
     for i in range(n):

@@ -142,3 +142,17 @@ def test_rts_pass_is_the_batch_least_squares_solution_of_a_linear_system():
         np.testing.assert_allclose(got, mean[k], atol=1e-9)
         np.testing.assert_allclose(est.covariance, cov[k * dim:(k + 1) * dim,
                                                         k * dim:(k + 1) * dim], atol=1e-9)
+
+
+def test_rts_pass_names_a_predicted_covariance_not_positive_definite():
+    from graph_estimation.com_smoothing import _ComStep, rts_smooth_com
+    from graph_estimation.errors import GraphEstimationError
+    from graph_estimation.estimator import ComEstimate
+
+    x, p = np.zeros(9), np.eye(9)
+    steps = [_ComStep(ComEstimate(0.01 * k, x[:3], x[3:6], x[6:], p)) for k in range(3)]
+    for k, predicted_p in [(1, np.eye(9)), (2, -np.eye(9))]:
+        steps[k].predicted_x, steps[k].predicted_p, steps[k].transition = x, predicted_p, p
+    with pytest.raises(GraphEstimationError, match=r"^CoM RTS pass: the predicted covariance "
+                       r"of step 2 \(t = 0.02 s\) is not positive definite$"):
+        rts_smooth_com(steps)

@@ -1,9 +1,10 @@
-"""The shared Joseph-form update against the full-matrix Joseph form in numpy."""
+"""The shared Joseph-form update against the full-matrix Joseph form in numpy, its Cholesky
+inverse against numpy's."""
 
 import numpy as np
 import pytest
 
-from graph_estimation.kalman import joseph_update
+from graph_estimation.kalman import inverse_cholesky, inverse_from_cholesky, joseph_update
 
 
 @pytest.mark.parametrize("gate", [1e9, 0.5])
@@ -47,3 +48,23 @@ def test_joseph_update_refuses_a_nan_residual():
     S, d2, K, dx, P_new = joseph_update(P, np.eye(3, 9), 0, np.eye(3),
                                         np.array([np.nan, 0.0, 0.0]), np.inf)
     assert np.isnan(d2) and K.size == dx.size == P_new.size == 0
+
+
+def test_inverse_cholesky_is_the_inverse_factor():
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(9, 9))
+    S = a @ a.T + np.eye(9) * 1e-3
+    inv_chol = inverse_cholesky(S)
+    np.testing.assert_allclose(inv_chol, np.linalg.inv(np.linalg.cholesky(S)), rtol=1e-10,
+                               atol=1e-12 * np.abs(inv_chol).max())
+    s_inv = inverse_from_cholesky(inv_chol)
+    np.testing.assert_allclose(s_inv, np.linalg.inv(S), rtol=1e-9,
+                               atol=1e-12 * np.abs(s_inv).max())
+    np.testing.assert_array_equal(s_inv, s_inv.T)
+
+
+@pytest.mark.parametrize("bad", [-1.0, np.nan])
+def test_inverse_cholesky_of_a_matrix_not_positive_definite_is_empty(bad):
+    S = np.eye(4)
+    S[2, 2] = bad
+    assert inverse_cholesky(S).shape == (0, 0)
