@@ -820,7 +820,11 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
         # Still paused: with the collector back, these 2001 objects (20 s log) set off a
         # full pass over everything the batch made (13 ms of cProfile time).
         estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
-        return Trajectory.from_estimates(estimates, None, info)
+        trajectory = Trajectory.from_estimates(estimates, None, info)
+        # Freed by reference counting here, before the collector is back: else its first
+        # pass walks the 26000 objects that would still be alive (11 ms of cProfile time).
+        del result, coms, estimates
+    return trajectory
 
 
 @contextlib.contextmanager
