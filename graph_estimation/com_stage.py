@@ -486,13 +486,16 @@ class ComStage:
     def kinematics(self, q_joints: npt.ArrayLike) -> Kinematics:
         """One forward-kinematics pass at ``q_joints`` (log order), to share with stage 1.
 
-        Stage 2's CoM and its Jacobian (step 4) are taken from the pass now: the robot
-        model keeps one pass, and a later query after another ``q`` (the batch graph build
-        makes every keyframe's before stage 2 runs) would redo it.
+        What stage 2 reads from it, the CoM and its Jacobian (step 4) and every foot's pose
+        (step 1, also of a foot stage 1 does not ask for), is taken from the pass now: the
+        robot model keeps one pass, and a later query after another ``q`` (the batch graph
+        build makes every keyframe's before stage 2 runs) would redo it.
         """
         # kinematics() keeps its own copy of q
         kin = self.robot.kinematics(q_joints if self._in_model_order else self.model_q(q_joints))
         kin.com_and_jacobian()
+        for frame in self.foot_frames:
+            kin.base_T_frame(frame)
         return kin
 
     def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
