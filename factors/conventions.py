@@ -8,7 +8,8 @@ translation error is ``δp = R̂ δu``: δu is in the body frame. So, with
 
     Σ_project = G Σ_gtsam Gᵀ            Σ_gtsam = Gᵀ Σ_project G
 
-The same relation holds for any 6x6 block pair inside a larger covariance.
+The same relation holds for any 6x6 block pair inside a larger covariance. The project's
+poses are homogeneous (4, 4) matrices; :func:`pose3` makes GTSAM's ``Pose3`` of one.
 """
 
 from __future__ import annotations
