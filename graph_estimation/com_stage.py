@@ -484,19 +484,10 @@ class ComStage:
         return self.robot.to_model_order(q_joints, self._joint_index)
 
     def kinematics(self, q_joints: npt.ArrayLike) -> Kinematics:
-        """One forward-kinematics pass at ``q_joints`` (log order), to share with stage 1.
-
-        What stage 2 reads from it, the CoM and its Jacobian (step 4) and every foot's pose
-        (step 1, also of a foot stage 1 does not ask for), is taken from the pass now: the
-        robot model keeps one pass, and a later query after another ``q`` (the batch graph
-        build makes every keyframe's before stage 2 runs) would redo it.
-        """
-        # kinematics() keeps its own copy of q
-        kin = self.robot.kinematics(q_joints if self._in_model_order else self.model_q(q_joints))
-        kin.com_and_jacobian()
-        for frame in self.foot_frames:
-            kin.base_T_frame(frame)
-        return kin
+        """One forward-kinematics pass at ``q_joints`` (log order), to share with stage 1."""
+        if self._in_model_order:  # kinematics() keeps its own copy
+            return self.robot.kinematics(q_joints)
+        return self.robot.kinematics(self.model_q(q_joints))
 
     def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
              feet: Mapping[str, FootSample]) -> tuple[Vector3, float]:
