@@ -521,10 +521,13 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     if tree is None:
         tree = graph.linearize(values).eliminateMultifrontal(gtsam.Ordering(list(order)))
     dims = values.dims()
-    cliques = []
-    seen: set[int] = set()
+    # The cliques in elimination order, (keys: frontals then separator, frontal count, R,
+    # S), and each frontal key's clique. R and S are copied C-ordered and writeable: GTSAM
+    # hands them in Fortran order, read-only, and each layout would compile the kernel again.
+    cliques: list[tuple[list[int], int, np.ndarray, np.ndarray]] = []
+    home: dict[int, int] = {}
     for key in order:
-        if key in seen:
+        if key in home:
             continue
         conditional = tree[key].conditional()
         keys = conditional.keys()
@@ -533,60 +536,51 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         while size < r.shape[0]:
             size += dims[keys[n]]
             n += 1
-        seen.update(keys[:n])
-        cliques.append((keys[:n], keys[n:], r, conditional.S()))
-    # Planned before the walk: each clique's parent, where its separator sits in the
-    # parent's joint, and where each wanted group sits in its own joint (over its
-    # frontals, then its separator).
-    home = {key: i for i, (frontals, _, _, _) in enumerate(cliques) for key in frontals}
-    offsets = []
-    for frontals, separator, _, _ in cliques:
-        at, n = {}, 0
-        for key in (*frontals, *separator):
-            at[key] = n
-            n += dims[key]
-        offsets.append(at)
+        for frontal in keys[:n]:
+            home[frontal] = len(cliques)
+        cliques.append((keys, n, np.array(r, order="C"), np.array(conditional.S(), order="C")))
     # The parent eliminates the separator key eliminated first (GTSAM lists a separator's
     # keys in no such order: with the slip stance model, a foot key may come first).
     rank = {key: n for n, key in enumerate(order)}
-    parents = [home[min(separator, key=rank.__getitem__)] if separator else -1
-               for _, separator, _, _ in cliques]
-    known: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
-    no_rows = np.zeros(0, dtype=np.int64)
-    places = [_as_rows(_positions(offsets[parent], separator, dims, known), known)
-              if parent >= 0 else no_rows
-              for parent, (_, separator, _, _) in zip(parents, cliques, strict=True)]
-    picks: list[list[tuple[int, slice | np.ndarray]]] = [[] for _ in cliques]
-    for g, group in enumerate(groups):
-        i = home[group[0]]
-        if any(key not in offsets[i] for key in group):
-            raise InvalidParameter(
-                f"joint_marginals: group {g}'s keys {[k for k in group if k not in offsets[i]]} "
-                "are neither eliminated with its first key nor in that clique's separator")
-        picks[i].append((g, _positions(offsets[i], group, dims, known)))
+    parents = [home[min(keys[n:], key=rank.__getitem__)] if len(keys) > n else -1
+               for keys, n, _, _ in cliques]
     children = [0] * len(cliques)
     for parent in parents:
         if parent >= 0:
             children[parent] += 1
+    wanted: dict[int, list[int]] = {}  # clique -> the groups read from its joint
+    for g, group in enumerate(groups):
+        wanted.setdefault(home[group[0]], []).append(g)
     out: list[np.ndarray | None] = [None] * len(groups)
-    joints: dict[int, np.ndarray] = {}  # the joints a clique still to come conditions on
-    no_parent = np.zeros((0, 0))
+    # The joints (and where each key sits in them) that a clique still to come conditions on.
+    joints: dict[int, tuple[np.ndarray, dict[int, int]]] = {}
+    known: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
+    no_parent, no_rows = np.zeros((0, 0)), np.zeros(0, dtype=np.int64)
     for i in range(len(cliques) - 1, -1, -1):  # parents before their children
+        keys, n, r, s = cliques[i]
+        at, row = {}, 0  # each key's first row in this clique's joint
+        for key in keys:
+            at[key] = row
+            row += dims[key]
         parent = parents[i]
-        _, _, r, s = cliques[i]
-        # C-ordered and writeable throughout: GTSAM hands some blocks in Fortran order or
-        # read-only, and each variant would compile the kernel again.
-        joint = _clique_joint(np.require(r, float, ("C", "W")),
-                              np.require(s, float, ("C", "W")),
-                              joints[parent] if parent >= 0 else no_parent, places[i])
-        if parent >= 0:
+        if parent < 0:
+            joint = _clique_joint(r, s, no_parent, no_rows)
+        else:
+            parent_joint, parent_at = joints[parent]
+            place = _as_rows(_positions(parent_at, keys[n:], dims, known), known)
+            joint = _clique_joint(r, s, parent_joint, place)
             children[parent] -= 1
             if not children[parent]:
                 del joints[parent]
         if children[i]:
-            joints[i] = joint
-        for g, index in picks[i]:
-            out[g] = _submatrix(joint, index).copy()
+            joints[i] = (joint, at)
+        for g in wanted.get(i, ()):
+            if any(key not in at for key in groups[g]):
+                raise InvalidParameter(
+                    f"joint_marginals: group {g}'s keys "
+                    f"{[k for k in groups[g] if k not in at]} are neither eliminated with its "
+                    "first key nor in that clique's separator")
+            out[g] = _submatrix(joint, _positions(at, groups[g], dims, known)).copy()
     assert all(c is not None for c in out), "every group's first key is eliminated"
     return out  # type: ignore[return-value]
 
