@@ -19,6 +19,7 @@ Forces are ground-on-foot, [N]; the sole frame has z along the sole's normal, up
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Mapping, Sequence
@@ -160,9 +161,9 @@ class ContactState:
         """Whether two or more feet are in contact."""
         return sum(self.in_contact.values()) >= 2
 
-    @property
+    @functools.cached_property
     def stance_feet(self) -> tuple[str, ...]:
-        """The feet in contact."""
+        """The feet in contact (made once: a keyframe asks for them three times)."""
         return tuple(f for f, c in self.in_contact.items() if c)
 
 
