@@ -572,12 +572,13 @@ class ComStage:
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
         world_T_base = base.world_T_base
-        base_c, com_jacobian = kin.com_and_jacobian()
+        # first: the feet's poses the stance did not ask for then come from the same pass
+        base_c, com_jacobian, inertia_base = kin.centroidal()
         zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
         with_accel = self.ekf is not None and fe.imu_count > 0
         u_array, zmp_cov, z, z_cov = _keyframe_measurements(
             world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s, base_c,
-            com_jacobian, kin.centroidal_inertia(), zmp, normal_force,
+            com_jacobian, inertia_base, zmp, normal_force,
             fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2, fe.imu_sum_rate_rad_s,
             fe.imu_count, fe.imu_step_s, with_accel, self._base_R_imu, self._base_p_imu,
             self._neg_base_R_imu, self._encoder_var, self._floor_var, self._accel_density_var,

@@ -11,7 +11,10 @@ use :meth:`RobotModel.joint_index` to map a log's column order onto it.
 
 For speed (the estimators call this at 100 Hz-1 kHz), :meth:`RobotModel.kinematics` runs one
 forward-kinematics-plus-Jacobians pass for a ``q`` and returns a :class:`Kinematics` that
-answers every frame and CoM query for that ``q`` from the cached ``pin.Data``.
+answers every frame query for that ``q`` from the cached ``pin.Data``. The CoM, its Jacobian
+and the centroidal inertia come together from one CCRBA pass in a second ``pin.Data``
+(:meth:`Kinematics.centroidal`), which also holds the joint placements of its ``q``: a
+frame pose asked after it needs no second kinematics pass.
 
 Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
 costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
@@ -137,12 +140,19 @@ class Kinematics:
             self._robot._compute(self)
         return self._robot._data
 
+    def _placements(self) -> pin.Data:
+        """A ``pin.Data`` whose joint placements are this ``q``'s (the CCRBA one, if it is)."""
+        robot = self._robot
+        if robot._owner is not self and robot._inertia_owner is self:
+            return robot._inertia_data
+        return self._data()
+
     def base_T_frame(self, frame: str) -> np.ndarray:
         """Pose of ``frame`` in the base frame, (4, 4) (read-only: cached)."""
         fid = self._robot._frame_id(frame)
         if fid not in self._frames:
             robot = self._robot
-            data = self._data()
+            data = self._placements()
             pin.updateFramePlacement(robot.model, data, fid)
             pose = data.oMf[fid].homogeneous  # a new array
             if not robot._base_is_origin:
@@ -167,39 +177,37 @@ class Kinematics:
             self._jacobians[fid] = out
         return self._jacobians[fid]
 
-    def _com_and_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._com is None:
-            robot = self._robot
-            data = self._data()
-            jcom = pin.jacobianCenterOfMass(robot.model, data, False)[:, _FREE_FLYER_NV:]
-            com = data.com[0].copy()  # data.com is a view into the cached data
-            if not robot._base_is_origin:
-                inv = robot._origin_T_base_inv
-                com = inv[:3, :3].dot(com) + inv[:3, 3]
-                jcom = robot._base_R_origin.dot(jcom)
-            com.setflags(write=False)
-            jcom.setflags(write=False)
-            self._com = (com, jcom)
-        return self._com
+    def centroidal(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``base_c`` [m] (3,), ``J_c`` (3, nj) and ``I_G`` [kg m²] (3, 3), read-only: cached.
+
+        One CCRBA pass (:meth:`RobotModel.centroidal_inertia`) gives all three: with the
+        floating base at rest at the identity, the centroidal momentum matrix's linear rows
+        are the CoM's, ``A_G[:3] = m ∂ċ/∂v``, so ``J_c = A_G[:3, 6:] / m`` (pinocchio's
+        ``jacobianCenterOfMass`` to rounding, without a joint-Jacobian pass for this ``q``).
+        """
+        if self._com is None or self._inertia is None:
+            com, jcom, inertia = self._robot._centroidal(self.q, self)
+            for array in (com, jcom, inertia):
+                array.setflags(write=False)
+            self._com, self._inertia = (com, jcom), inertia
+        return self._com[0], self._com[1], self._inertia
 
     def centroidal_inertia(self) -> np.ndarray:
         """:meth:`RobotModel.centroidal_inertia` at this ``q`` (3, 3), read-only: cached."""
-        if self._inertia is None:
-            self._inertia = self._robot._centroidal_inertia(self.q)
-            self._inertia.setflags(write=False)
-        return self._inertia
+        return self.centroidal()[2]
 
     def com_and_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
         """``base_c`` [m] (3,) and ``J_c`` (3, nj) without copies (read-only: cached)."""
-        return self._com_and_jacobian()
+        base_c, jacobian, _ = self.centroidal()
+        return base_c, jacobian
 
     def base_com(self) -> np.ndarray:
         """CoM in the base frame [m], (3,)."""
-        return self._com_and_jacobian()[0].copy()
+        return self.com_and_jacobian()[0].copy()
 
     def com_jacobian(self) -> np.ndarray:
         """``base_ċ = J_c q̇``, (3, nj), base axes."""
-        return self._com_and_jacobian()[1].copy()
+        return self.com_and_jacobian()[1].copy()
 
     def foot_measurement(self, frame: str,
                          encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -229,7 +237,7 @@ class Kinematics:
     def com_measurement(self,
                         encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """CoM in the base frame [m] (3,) and its covariance ``J_c Σ_q J_cᵀ`` [m²] (3, 3)."""
-        com, jac = self._com_and_jacobian()
+        com, jac = self.com_and_jacobian()
         return com.copy(), self._robot._propagate(jac, encoder_noise_rad)
 
 
@@ -285,7 +293,8 @@ class RobotModel:
         self._data = model.createData()
         self._sigma_arrays: dict[float, np.ndarray] = {}  # see _encoder_sigmas
         self._inertia_data = model.createData()
-        self._owner: Kinematics | None = None
+        self._owner: Kinematics | None = None  # whose q the joint Jacobians in _data are
+        self._inertia_owner: Kinematics | None = None  # whose q _inertia_data holds
         self._q_full = pin.neutral(model)
         self._q_full[:_FREE_FLYER_NQ] = [0, 0, 0, 0, 0, 0, 1]
         self._inertia_q = self._q_full.copy()
@@ -493,18 +502,30 @@ class RobotModel:
         The locked (composite) inertia ``I_G`` of the centroidal dynamics, ``L ≈ I_G ω``,
         from pinocchio's CCRBA.
         """
-        return self._centroidal_inertia(self._checked_q(q_joints))
+        return self._centroidal(self._checked_q(q_joints), None)[2]
 
-    def _centroidal_inertia(self, q: np.ndarray) -> np.ndarray:
+    def _centroidal(self, q: np.ndarray, owner: Kinematics | None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`Kinematics.centroidal` at ``q`` (new arrays), from one CCRBA pass.
+
+        The pass goes into its own ``pin.Data``, so the joint Jacobians of another ``q`` in
+        the first stay valid; its joint placements are then ``owner``'s
+        (:meth:`Kinematics.base_T_frame` reads them).
+        """
+        data = self._inertia_data
         q_full = self._inertia_q
         q_full[_FREE_FLYER_NQ:] = q
-        # its own Data, so the cached kinematics of the current q stay valid
-        pin.ccrba(self.model, self._inertia_data, q_full, self._zero_v)
-        inertia = self._inertia_data.Ig.inertia
-        if self._base_is_origin:
-            return np.array(inertia)
-        rot = self._base_R_origin
-        return rot.dot(inertia).dot(rot.T)
+        pin.ccrba(self.model, data, q_full, self._zero_v)
+        self._inertia_owner = owner
+        com = data.com[0].copy()  # data.com is a view into the cached data
+        jcom = data.Ag[:3, _FREE_FLYER_NV:] / self.mass_kg
+        inertia = np.array(data.Ig.inertia)
+        if not self._base_is_origin:
+            inv, rot = self._origin_T_base_inv, self._base_R_origin
+            com = inv[:3, :3].dot(com) + inv[:3, 3]
+            jcom = rot.dot(jcom)
+            inertia = rot.dot(inertia).dot(rot.T)
+        return com, jcom, inertia
 
     def frame_in_base(self, frame: str) -> np.ndarray:
         """Pose of a frame fixed to the base body (e.g. the IMU), ``base_T_frame`` (4, 4).

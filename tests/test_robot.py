@@ -63,6 +63,33 @@ def test_com_matches_pinocchio(talos):
     np.testing.assert_allclose(talos.base_com(q), expected, atol=1e-12)
 
 
+def test_centroidal_matches_pinocchio_com_jacobian(talos):
+    """One CCRBA pass: the CoM and its Jacobian equal pinocchio's own routines for them."""
+    q = random_q(talos, 11)
+    q_full = np.concatenate([[0, 0, 0, 0, 0, 0, 1], q])
+    data = talos.model.createData()
+    expected_jacobian = pin.jacobianCenterOfMass(talos.model, data, q_full)[:, 6:]
+    com, jacobian, inertia = talos.kinematics(q).centroidal()
+    np.testing.assert_allclose(com, data.com[0], atol=1e-14)
+    np.testing.assert_allclose(jacobian, expected_jacobian, atol=1e-14)
+    np.testing.assert_allclose(inertia, talos.centroidal_inertia(q), atol=1e-14)
+
+
+def test_a_frame_pose_after_centroidal_is_that_q_s(talos):
+    """A frame asked after the CCRBA pass comes from it: the same pose, the data kept."""
+    q1, q2 = random_q(talos, 12), random_q(talos, 13)
+    k1 = talos.kinematics(q1)
+    k2 = talos.kinematics(q2)  # its joint Jacobians in the cached data
+    k1.centroidal()
+    fresh = talos.model.createData()
+    q1_full = np.concatenate([[0, 0, 0, 0, 0, 0, 1], q1])
+    pin.framesForwardKinematics(talos.model, fresh, q1_full)
+    fid = talos.model.getFrameId("left_sole_link")
+    np.testing.assert_array_equal(k1.base_T_frame("left_sole_link"), fresh.oMf[fid].homogeneous)
+    np.testing.assert_allclose(k2.frame_jacobian("right_sole_link"),
+                               talos.frame_jacobian(q2, "right_sole_link"), atol=1e-14)
+
+
 def test_talos_mass_and_names(talos):
     assert talos.mass_kg == pytest.approx(TALOS_MASS_KG, abs=1e-6)
     assert talos.base_frame == "base_link"
