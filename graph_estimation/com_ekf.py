@@ -333,19 +333,22 @@ def _stacked_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.nda
     return residual, _joseph_update(x, cov, residual, h, r, math.inf)
 
 
+PredictUpdateResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, _JosephResult]
+"""``(x⁻, P⁻, F, y, (x⁺, P⁺, S, d, status))`` of :func:`predict_update_kernel`."""
+
+
 @kernel
-def _predict_update_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray,
-                           input_var: np.ndarray, zmp_cov: np.ndarray, dt_s: float,
-                           mass_kg: float, min_height_m: float, gravity_m_s2: float,
-                           accel_psd: float, force_psd: float, z: np.ndarray,
-                           z_cov: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                      _JosephResult]:
+def predict_update_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray, zmp_cov: np.ndarray,
+                          dt_s: float, z: np.ndarray, z_cov: np.ndarray,
+                          input_var: np.ndarray, mass_kg: float, min_height_m: float,
+                          gravity_m_s2: float, accel_psd: float, force_psd: float
+                          ) -> PredictUpdateResult:
     """:meth:`ComEkf.predict_and_update`: a prediction, then an update (ungated).
 
     The prediction is :func:`_predict_kernel`'s, none for ``Δt <= 0`` (``F = I``). The
     update is :func:`_stacked_update`'s for ``z`` of 6 rows, the kinematic CoM's for 3
-    (:func:`_joseph_update` with ``y = z - c``, ``H = [I 0 0]``, ``R = z_cov``).
+    (:func:`_joseph_update` with ``y = z - c``, ``H = [I 0 0]``, ``R = z_cov``). The
+    arguments from ``input_var`` on are the filter's own (:attr:`ComEkf.kernel_constants`).
 
     Returns:
         The predicted ``x⁻`` (9,), ``P⁻`` (9, 9), ``F`` (9, 9), the residual ``y`` and
@@ -394,6 +397,9 @@ class ComEkf:
         last_update: the latest measurement update, or None.
         last_transition: ``F`` (9, 9) of the latest :meth:`predict` (identity for a step of
             zero length or before any), read-only.
+        kernel_constants: :func:`predict_update_kernel`'s last arguments, the filter's own:
+            ``Σ_u`` less the ZMP's (6, 6, read-only), ``m``, ``h_min``, ``g0``, ``q``,
+            ``σ_f²`` (:meth:`take_step`).
     """
 
     def __init__(self, mass_kg: float, params: ComEkfParams, x0: npt.ArrayLike,
@@ -423,6 +429,10 @@ class ComEkf:
         self._eye9 = np.eye(STATE_DIM)
         self._eye9.setflags(write=False)
         self.last_transition: np.ndarray = self._eye9
+        self._input_var.setflags(write=False)
+        self.kernel_constants: tuple[np.ndarray, float, float, float, float, float] = (
+            self._input_var, self.mass_kg, self._min_height_m, self.gravity_m_s2,
+            self._accel_psd, self._force_psd)
 
     def input_covariance(self, u: ComInputs) -> np.ndarray:
         """Covariance of ``u = (p, f_N, ω̇_x, ω̇_y)`` (6, 6): the ZMP's own plus the fixed σ."""
@@ -463,7 +473,7 @@ class ComEkf:
                            covariance: npt.ArrayLike) -> UpdateResult:
         """:meth:`predict`, then :meth:`update_stacked` or :meth:`update_position`, in one call.
 
-        The same steps in one kernel (:func:`_predict_update_kernel`), for a stage's
+        The same steps in one kernel (:func:`predict_update_kernel`), for a stage's
         keyframe: the update is :meth:`update_stacked`'s for a ``measurement`` of 6 rows
         (kinematic CoM [m] then IMU CoM acceleration [m/s²]), :meth:`update_position`'s for
         3 (the kinematic CoM).
@@ -484,11 +494,24 @@ class ComEkf:
             raise InvalidParameter(f"CoM EKF update: measurement of shape {z.shape} with "
                                    f"covariance {z_cov.shape}, expected (3,) or (6,) with "
                                    f"(3, 3) or (6, 6)")
-        x, cov, transition, residual, result = _predict_update_kernel(
-            self.x, self.P, u.array, self._input_var, _as_float(u.zmp_covariance_m2),
-            float(dt_s), self.mass_kg, self._min_height_m, self.gravity_m_s2,
-            self._accel_psd, self._force_psd, z, z_cov)
-        self._predicted(x, cov, transition)
+        return self.take_step(*predict_update_kernel(
+            self.x, self.P, u.array, _as_float(u.zmp_covariance_m2), float(dt_s), z, z_cov,
+            *self.kernel_constants))
+
+    def take_step(self, predicted_x: np.ndarray, predicted_p: np.ndarray,
+                  transition: np.ndarray, residual: np.ndarray,
+                  result: _JosephResult) -> UpdateResult:
+        """Keep a step of :func:`predict_update_kernel` (:meth:`predict_and_update`).
+
+        A stage that builds its measurements and steps the filter in one kernel of its own
+        (:func:`~graph_estimation.com_stage._keyframe_step`) runs
+        :func:`predict_update_kernel` there on :attr:`x`, :attr:`P` and
+        :attr:`kernel_constants`, and hands its result here.
+
+        Raises:
+            GraphEstimationError: ``S`` is not positive definite (the prediction is kept).
+        """
+        self._predicted(predicted_x, predicted_p, transition)
         return self._take(residual, result)
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,

@@ -55,7 +55,8 @@ cascade a cascade.
 After the ZMP (on Python floats, :func:`~graph_estimation.contacts.zmp_of_feet`), one
 compiled kernel (:func:`_keyframe_measurements`, :mod:`graph_estimation.jit`) builds the
 EKF's inputs and both measurements with their covariance (stage 1's carried to them by
-:func:`_carried_covariance`): on 3-vectors numpy's per-call overhead would dominate.
+:func:`_carried_covariance`): on 3-vectors numpy's per-call overhead would dominate. After
+the first keyframe the same call also steps the EKF (:func:`_keyframe_step`, steps 3 and 6).
 """
 
 from __future__ import annotations
@@ -67,7 +68,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from graph_estimation.com_ekf import ComEkf, ComInputs, UpdateResult
+from graph_estimation.com_ekf import (
+    ComEkf,
+    ComInputs,
+    PredictUpdateResult,
+    UpdateResult,
+    predict_update_kernel,
+)
 from graph_estimation.config import CascadeConfig, NoiseParams
 from graph_estimation.contacts import (
     ContactDetector,
@@ -222,14 +229,14 @@ def _imu_com_acceleration_base(base_R_imu: np.ndarray, base_p_imu: np.ndarray,
 
 
 @kernel
-def _keyframe_measurements(world_T_base: np.ndarray, pose_cov: np.ndarray,
+def _keyframe_measurements(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndarray,
                            accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
                            com_jacobian: np.ndarray, inertia_base: np.ndarray,
                            zmp: tuple[float, float, float], normal_force: float,
                            angular_accel_imu: np.ndarray,
                            force_sum: tuple[float, float, float],
                            rate_sum: tuple[float, float, float], imu_count: int,
-                           imu_step_s: float, with_accel: bool, base_R_imu: np.ndarray,
+                           imu_step_s: float, base_R_imu: np.ndarray,
                            base_p_imu: np.ndarray, neg_base_R_imu: np.ndarray,
                            encoder_var: float, floor_var: float, accel_density_var: float,
                            accel_model_var: float, gravity_m_s2: float
@@ -296,6 +303,41 @@ def _keyframe_measurements(world_T_base: np.ndarray, pose_cov: np.ndarray,
         for i in range(3, 6):
             z_cov[i, i] += accel_var
     return u, zmp_cov, z, z_cov
+
+
+@kernel
+def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndarray,
+                   accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
+                   com_jacobian: np.ndarray, inertia_base: np.ndarray,
+                   zmp: tuple[float, float, float], normal_force: float,
+                   angular_accel_imu: np.ndarray, force_sum: tuple[float, float, float],
+                   rate_sum: tuple[float, float, float], imu_count: int, imu_step_s: float,
+                   base_R_imu: np.ndarray, base_p_imu: np.ndarray,
+                   neg_base_R_imu: np.ndarray, encoder_var: float, floor_var: float,
+                   accel_density_var: float, accel_model_var: float, gravity_m_s2: float,
+                   x: np.ndarray, cov: np.ndarray, dt_s: float, input_var: np.ndarray,
+                   mass_kg: float, min_height_m: float, ekf_gravity_m_s2: float,
+                   accel_psd: float, force_psd: float
+                   ) -> tuple[np.ndarray, np.ndarray, PredictUpdateResult]:
+    """A keyframe's measurements and the CoM EKF's step on them, in one call.
+
+    :func:`_keyframe_measurements` (the arguments up to ``gravity_m_s2``), then
+    :func:`~graph_estimation.com_ekf.predict_update_kernel` from ``x, P`` over ``dt_s``
+    with its ``u, Σ_p, z, Σ_z`` (the arguments from ``input_var`` on are
+    :attr:`ComEkf.kernel_constants <graph_estimation.com_ekf.ComEkf.kernel_constants>`).
+
+    Returns:
+        ``u``, ``Σ_p`` and the EKF step's result (for
+        :meth:`~graph_estimation.com_ekf.ComEkf.take_step`).
+    """
+    u, zmp_cov, z, z_cov = _keyframe_measurements(
+        with_accel, world_T_base, pose_cov, accel_bias, gyro_bias, base_c, com_jacobian,
+        inertia_base, zmp, normal_force, angular_accel_imu, force_sum, rate_sum, imu_count,
+        imu_step_s, base_R_imu, base_p_imu, neg_base_R_imu, encoder_var, floor_var,
+        accel_density_var, accel_model_var, gravity_m_s2)
+    return u, zmp_cov, predict_update_kernel(x, cov, u, zmp_cov, dt_s, z, z_cov, input_var,
+                                             mass_kg, min_height_m, ekf_gravity_m_s2,
+                                             accel_psd, force_psd)
 
 
 @dataclass(frozen=True, slots=True)
@@ -372,12 +414,14 @@ class ComStage:
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self._base_R_imu = np.ascontiguousarray(base_T_imu[:3, :3])
         self._base_p_imu = np.ascontiguousarray(base_T_imu[:3, 3])
-        self._neg_base_R_imu = -self._base_R_imu
-        # the measurement noise besides stage 1's (_keyframe_measurements)
-        self._encoder_var = float(noise.encoder_noise_rad) ** 2
-        self._floor_var = float(config.com_ekf.com_kinematic_floor_m) ** 2
-        self._accel_density_var = float(noise.accel_noise_density_m_s2_sqrt_hz) ** 2
-        self._accel_model_var = float(config.com_ekf.com_accel_model_sigma_m_s2) ** 2
+        # _keyframe_measurements' last arguments: the IMU's pose, then the measurement
+        # noise besides stage 1's (σ_q², σ_c², σ_a², σ_model²) and g0
+        self._measurement_constants = (
+            self._base_R_imu, self._base_p_imu, -self._base_R_imu,
+            float(noise.encoder_noise_rad) ** 2,
+            float(config.com_ekf.com_kinematic_floor_m) ** 2,
+            float(noise.accel_noise_density_m_s2_sqrt_hz) ** 2,
+            float(config.com_ekf.com_accel_model_sigma_m_s2) ** 2, self.gravity_m_s2)
         self.contacts = ContactDetector(self.foot_frames, config.contacts, self.mass_kg,
                                         gravity_m_s2)
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
@@ -389,7 +433,7 @@ class ComStage:
         self._imu_window = np.array([0.0] * 7 + [0.01, np.nan])
         self._last_t_s: float | None = None
         self.ekf: ComEkf | None = None
-        self.last_inputs: ComInputs | None = None
+        self._last_inputs: tuple[np.ndarray, np.ndarray] | None = None  # u, Σ_p
         self.last_update: UpdateResult | None = None
 
     @classmethod
@@ -455,6 +499,13 @@ class ComStage:
                                    f"{list(self.foot_frames)}")
         self._latest_feet[sample.frame] = sample
         self.contacts.observe(sample.frame, sample.t_s, _normal_force(sample))
+
+    @property
+    def last_inputs(self) -> ComInputs | None:
+        """The inputs of the latest update (None before any)."""
+        if self._last_inputs is None:
+            return None
+        return ComInputs.from_array(*self._last_inputs)
 
     @property
     def angular_accel_imu_rad_s2(self) -> np.ndarray:
@@ -541,8 +592,9 @@ class ComStage:
         :meth:`update` builds the estimate; a pass that keeps the EKF's arrays itself (the
         offline :func:`~graph_estimation.com_smoothing.com_pass`) calls this.
 
-        The inputs and measurements after the ZMP are one kernel
-        (:func:`_keyframe_measurements`). Stage 1's covariance and the encoders' are carried
+        The inputs and measurements after the ZMP, and the EKF's predict and update, are one
+        kernel (:func:`_keyframe_step`; :func:`_keyframe_measurements` alone at the first
+        keyframe, which starts the EKF). Stage 1's covariance and the encoders' are carried
         to the ZMP, the kinematic CoM and the IMU CoM acceleration by
         :func:`_carried_covariance`,
         ``C = J diag(Σ_15, Σ_q) Jᵀ`` with ``J`` (9, 15 + nj) stacking their Jacobians over
@@ -575,22 +627,22 @@ class ComStage:
         # first: the feet's poses the stance did not ask for then come from the same pass
         base_c, com_jacobian, inertia_base = kin.centroidal()
         zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
-        with_accel = self.ekf is not None and fe.imu_count > 0
-        u_array, zmp_cov, z, z_cov = _keyframe_measurements(
-            world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s, base_c,
-            com_jacobian, inertia_base, zmp, normal_force,
-            fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2, fe.imu_sum_rate_rad_s,
-            fe.imu_count, fe.imu_step_s, with_accel, self._base_R_imu, self._base_p_imu,
-            self._neg_base_R_imu, self._encoder_var, self._floor_var, self._accel_density_var,
-            self._accel_model_var, self.gravity_m_s2)
-        u = ComInputs.from_array(u_array, zmp_cov)
-        self.last_inputs = u
-        if self.ekf is None:
+        keyframe = (world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s,
+                    base_c, com_jacobian, inertia_base, zmp, normal_force,
+                    fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2,
+                    fe.imu_sum_rate_rad_s, fe.imu_count, fe.imu_step_s,
+                    *self._measurement_constants)
+        ekf = self.ekf
+        if ekf is None:
+            u_array, zmp_cov, z, z_cov = _keyframe_measurements(False, *keyframe)
             self.ekf = self._start(base, base_c, z, z_cov, fe)
         else:
             assert self._last_t_s is not None
-            self.last_update = self.ekf.predict_and_update(u, base.t_s - self._last_t_s, z,
-                                                           z_cov)
+            u_array, zmp_cov, result = _keyframe_step(
+                fe.imu_count > 0, *keyframe, ekf.x, ekf.P, base.t_s - self._last_t_s,
+                *ekf.kernel_constants)
+            self.last_update = ekf.take_step(*result)
+        self._last_inputs = (u_array, zmp_cov)
         self._last_t_s = base.t_s
         return self.ekf
 

@@ -3,7 +3,11 @@
 import numpy as np
 import pytest
 
-from graph_estimation.com_stage import _carried_covariance, _keyframe_measurements
+from graph_estimation.com_stage import (
+    _carried_covariance,
+    _keyframe_measurements,
+    _keyframe_step,
+)
 from graph_estimation.rotations import quat_wxyz_to_matrix
 
 KERNEL_RTOL = 1e-12
@@ -86,9 +90,9 @@ def test_keyframe_measurements_are_their_equations(with_accel):
     rate_sum = tuple((rng.normal(size=3) * count).tolist())
     encoder_var, floor_var, density_var, model_var, gravity = 1e-6, 1e-4, 4e-4, 0.09, 9.81
     u, zmp_cov, z, z_cov = _keyframe_measurements(
-        world_T_base, pose_cov, accel_bias, gyro_bias, base_c, com_jacobian, inertia,
-        tuple(zmp.tolist()), normal_force, angular_accel_imu, force_sum, rate_sum, count,
-        step_s, with_accel, _BASE_R_IMU, base_p_imu, -_BASE_R_IMU, encoder_var, floor_var,
+        with_accel, world_T_base, pose_cov, accel_bias, gyro_bias, base_c, com_jacobian,
+        inertia, tuple(zmp.tolist()), normal_force, angular_accel_imu, force_sum, rate_sum,
+        count, step_s, _BASE_R_IMU, base_p_imu, -_BASE_R_IMU, encoder_var, floor_var,
         density_var, model_var, gravity)
 
     angular_accel_base = _BASE_R_IMU @ angular_accel_imu
@@ -111,6 +115,41 @@ def test_keyframe_measurements_are_their_equations(with_accel):
                             ("z", z, want_z), ("z_cov", z_cov, want_z_cov)]:
         np.testing.assert_allclose(got, want, rtol=KERNEL_RTOL,
                                    atol=KERNEL_RTOL * np.abs(want).max(), err_msg=name)
+
+
+@pytest.mark.parametrize("with_accel", [False, True])
+def test_keyframe_step_is_the_measurements_then_the_ekf_step(with_accel):
+    """The fused kernel equals ``_keyframe_measurements`` then ``ComEkf.predict_and_update``."""
+    from graph_estimation.com_ekf import ComEkf, ComInputs
+    from graph_estimation.config import ComEkfParams
+
+    rng = np.random.default_rng(8)
+    world_T_base = np.eye(4)
+    world_T_base[:3, :3] = _random_rotation(rng)
+    world_T_base[:3, 3] = rng.normal(size=3) + [0.0, 0.0, 1.0]
+    a = rng.normal(size=(3, 3))
+    keyframe = (world_T_base, _pose_covariance(rng), rng.normal(size=3) * 0.1,
+                rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
+                rng.normal(size=(3, NJ)) * 0.1, a @ a.T + np.eye(3), (0.02, -0.01, 0.0),
+                850.0, rng.normal(size=3), tuple((rng.normal(size=3) * 10).tolist()),
+                tuple((rng.normal(size=3) * 10).tolist()), 10, 1e-3, _BASE_R_IMU,
+                rng.normal(size=3) * 0.1, -_BASE_R_IMU, 1e-6, 1e-4, 4e-4, 0.09, 9.81)
+    x0 = np.concatenate([world_T_base[:3, 3] + [0.0, 0.0, 0.1], rng.normal(size=6) * 0.1])
+    expected = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
+    fused = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
+    u, zmp_cov, z, z_cov = _keyframe_measurements(with_accel, *keyframe)
+    want = expected.predict_and_update(ComInputs.from_array(u, zmp_cov), 0.01, z, z_cov)
+    got_u, got_zmp_cov, result = _keyframe_step(with_accel, *keyframe, fused.x, fused.P, 0.01,
+                                                *fused.kernel_constants)
+    got = fused.take_step(*result)
+    np.testing.assert_array_equal(got_u, u)
+    np.testing.assert_array_equal(got_zmp_cov, zmp_cov)
+    np.testing.assert_array_equal(fused.x, expected.x)
+    np.testing.assert_array_equal(fused.P, expected.P)
+    np.testing.assert_array_equal(fused.last_transition, expected.last_transition)
+    np.testing.assert_array_equal(got.innovation, want.innovation)
+    np.testing.assert_array_equal(got.innovation_covariance, want.innovation_covariance)
+    assert got.mahalanobis == want.mahalanobis and got.accepted == want.accepted
 
 
 def test_imu_blocks_feed_stage2_as_its_samples_one_by_one(talos):
