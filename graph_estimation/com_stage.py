@@ -24,7 +24,7 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 1. The world pose of each foot ``w_T_i = w_T_b · b_T_i(q)``; its CoP from the wrench
    (:func:`~graph_estimation.contacts.cop_from_wrench`) or the FSR cells; the combined
    ZMP ``p`` and vertical force ``f_N`` (:func:`~graph_estimation.contacts.combined_zmp`,
-   on floats: :func:`~graph_estimation.contacts.zmp_of_feet`).
+   compiled: :func:`~graph_estimation.contacts.zmp_of_soles`).
    The ZMP's covariance is stage 1's pose covariance carried to the ZMP point:
    ``p = w_r_b + w_R_b · b_p``, ``J = [-R [b_p]×, I]``, ``Σ_p = J Σ_pose Jᵀ``.
 2. The base angular acceleration from the gyro differentiator, in the world:
@@ -52,11 +52,11 @@ At each :meth:`ComStage.update` (keyframe time ``t = base.t_s``):
 Stage 1's pose covariance thus enters every stage-2 measurement, which is what makes the
 cascade a cascade.
 
-After the ZMP (on Python floats, :func:`~graph_estimation.contacts.zmp_of_feet`), one
-compiled kernel (:func:`_keyframe_measurements`, :mod:`graph_estimation.jit`) builds the
-EKF's inputs and both measurements with their covariance (stage 1's carried to them by
+One compiled kernel (:func:`_keyframe_measurements`, :mod:`graph_estimation.jit`) builds
+the EKF's inputs and both measurements with their covariance (stage 1's carried to them by
 :func:`_carried_covariance`): on 3-vectors numpy's per-call overhead would dominate. After
-the first keyframe the same call also steps the EKF (:func:`_keyframe_step`, steps 3 and 6).
+the first keyframe one call does the ZMP, that and the EKF's step (:func:`_keyframe_step`,
+steps 1-6).
 """
 
 from __future__ import annotations
@@ -79,10 +79,9 @@ from graph_estimation.config import CascadeConfig, NoiseParams
 from graph_estimation.contacts import (
     ContactDetector,
     GyroDifferentiator,
-    cop_from_fsr,
-    cop_from_wrench,
-    sole_cop,
-    zmp_of_feet,
+    fsr_wrench,
+    wrench_in_sole,
+    zmp_of_soles,
 )
 from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
@@ -92,6 +91,8 @@ from graph_estimation.robot import Kinematics, RobotModel
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)
+_NO_WRENCH = np.zeros(6)
+_NO_WRENCH.setflags(write=False)
 
 Vector3 = tuple[float, float, float]
 
@@ -309,7 +310,7 @@ def _keyframe_measurements(with_accel: bool, world_T_base: np.ndarray, pose_cov:
 def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndarray,
                    accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
                    com_jacobian: np.ndarray, inertia_base: np.ndarray,
-                   zmp: tuple[float, float, float], normal_force: float,
+                   base_T_soles: tuple[np.ndarray, ...], sole_wrenches: np.ndarray,
                    angular_accel_imu: np.ndarray, force_sum: tuple[float, float, float],
                    rate_sum: tuple[float, float, float], imu_count: int, imu_step_s: float,
                    base_R_imu: np.ndarray, base_p_imu: np.ndarray,
@@ -319,8 +320,10 @@ def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndar
                    mass_kg: float, min_height_m: float, ekf_gravity_m_s2: float,
                    accel_psd: float, force_psd: float
                    ) -> tuple[np.ndarray, np.ndarray, PredictUpdateResult]:
-    """A keyframe's measurements and the CoM EKF's step on them, in one call.
+    """A keyframe's ZMP, measurements and the CoM EKF's step on them, in one call.
 
+    The ZMP and ``f_N`` from the feet
+    (:func:`~graph_estimation.contacts.zmp_of_soles` of ``base_T_soles, sole_wrenches``),
     :func:`_keyframe_measurements` (the arguments up to ``gravity_m_s2``), then
     :func:`~graph_estimation.com_ekf.predict_update_kernel` from ``x, P`` over ``dt_s``
     with its ``u, Σ_p, z, Σ_z`` (the arguments from ``input_var`` on are
@@ -330,6 +333,7 @@ def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndar
         ``u``, ``Σ_p`` and the EKF step's result (for
         :meth:`~graph_estimation.com_ekf.ComEkf.take_step`).
     """
+    zmp, normal_force = zmp_of_soles(world_T_base, base_T_soles, sole_wrenches)
     u, zmp_cov, z, z_cov = _keyframe_measurements(
         with_accel, world_T_base, pose_cov, accel_bias, gyro_bias, base_c, com_jacobian,
         inertia_base, zmp, normal_force, angular_accel_imu, force_sum, rate_sum, imu_count,
@@ -540,41 +544,46 @@ class ComStage:
             return self.robot.kinematics(q_joints)
         return self.robot.kinematics(self.model_q(q_joints))
 
-    def _zmp(self, world_T_base: np.ndarray, kin: Kinematics,
-             feet: Mapping[str, FootSample]) -> tuple[Vector3, float]:
-        """The combined ZMP [m] and vertical force [N] in the world (step 1)."""
-        loads = []
+    def _soles(self, kin: Kinematics, feet: Mapping[str, FootSample]
+               ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """Each foot's pose in the base and wrench in it (step 1; :func:`zmp_of_soles`).
+
+        A wrench in the sole frame is taken as it is; a foot without a sample pushes
+        nothing; a sensor frame's wrench or FSR cells are moved to the sole
+        (:meth:`_sole_wrench`).
+
+        Returns:
+            ``b_T_i`` (a tuple of read-only (4, 4) arrays) and the wrenches (k, 6).
+        """
+        poses = []
+        wrenches = []
         for frame in self.foot_frames:
             sample = feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
-            pose = world_T_base.dot(base_T_sole)[:3].tolist()
             if sample is None:
-                loads.append((pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+                wrenches.append(_NO_WRENCH)
             elif sample.wrench is not None and self._wrench_frames[frame] == frame:
-                fx, fy, fz, tx, ty, _ = sample.wrench.tolist()
-                loads.append((pose, sole_cop(fz, tx, ty), (fx, fy, fz)))
+                wrenches.append(sample.wrench)
             else:
-                cop, force = self._cop_and_force(sample, kin, base_T_sole)
-                loads.append((pose, cop.tolist(), force.tolist()))
-        return zmp_of_feet(loads)
+                wrenches.append(self._sole_wrench(sample, kin, base_T_sole))
+            poses.append(base_T_sole)
+        return tuple(poses), np.array(wrenches, dtype=float)
 
-    def _cop_and_force(self, sample: FootSample, kin: Kinematics,
-                       base_T_sole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A foot's CoP [m] and force [N] in its sole frame, from a sensor frame or FSR cells.
+    def _sole_wrench(self, sample: FootSample, kin: Kinematics,
+                     base_T_sole: np.ndarray) -> np.ndarray:
+        """A foot's wrench in its sole frame, about its origin, from a sensor frame or FSR cells.
 
-        (:meth:`_zmp` handles a wrench in the sole frame itself, on floats.)
+        (:func:`~graph_estimation.contacts.wrench_in_sole`,
+        :func:`~graph_estimation.contacts.fsr_wrench`; :meth:`_soles` takes a wrench in the
+        sole frame itself as it is.)
         """
         frame = sample.frame
         if sample.wrench is not None:
             sole_T_sensor = np.linalg.solve(base_T_sole,
                                             kin.base_T_frame(self._wrench_frames[frame]))
-            rot = sole_T_sensor[:3, :3]
-            return (cop_from_wrench(sample.wrench, sole_T_sensor[:3, 3], rot),
-                    rot.dot(sample.wrench[:3]))
+            return wrench_in_sole(sample.wrench, sole_T_sensor[:3, 3], sole_T_sensor[:3, :3])
         assert sample.fsr_forces_n is not None
-        cells = self._fsr_positions[frame]
-        return (cop_from_fsr(sample.fsr_forces_n, cells),
-                np.array([0.0, 0.0, float(np.clip(sample.fsr_forces_n, 0.0, None).sum())]))
+        return fsr_wrench(sample.fsr_forces_n, self._fsr_positions[frame])
 
     def update(self, base: BaseEstimate, q_joints: npt.ArrayLike,
                kinematics: Kinematics | None = None,
@@ -626,21 +635,21 @@ class ComStage:
         world_T_base = base.world_T_base
         # first: the feet's poses the stance did not ask for then come from the same pass
         base_c, com_jacobian, inertia_base = kin.centroidal()
-        zmp, normal_force = self._zmp(world_T_base, kin, fe.feet)
-        keyframe = (world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s,
-                    base_c, com_jacobian, inertia_base, zmp, normal_force,
-                    fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2,
-                    fe.imu_sum_rate_rad_s, fe.imu_count, fe.imu_step_s,
-                    *self._measurement_constants)
+        soles, wrenches = self._soles(kin, fe.feet)
+        pose = (world_T_base, base.covariance, base.accel_bias_m_s2, base.gyro_bias_rad_s,
+                base_c, com_jacobian, inertia_base)
+        imu = (fe.angular_accel_imu_rad_s2, fe.imu_sum_specific_force_m_s2,
+               fe.imu_sum_rate_rad_s, fe.imu_count, fe.imu_step_s, *self._measurement_constants)
         ekf = self.ekf
         if ekf is None:
-            u_array, zmp_cov, z, z_cov = _keyframe_measurements(False, *keyframe)
+            zmp = zmp_of_soles(world_T_base, soles, wrenches)
+            u_array, zmp_cov, z, z_cov = _keyframe_measurements(False, *pose, *zmp, *imu)
             self.ekf = self._start(base, base_c, z, z_cov, fe)
         else:
             assert self._last_t_s is not None
             u_array, zmp_cov, result = _keyframe_step(
-                fe.imu_count > 0, *keyframe, ekf.x, ekf.P, base.t_s - self._last_t_s,
-                *ekf.kernel_constants)
+                fe.imu_count > 0, *pose, soles, wrenches, *imu, ekf.x, ekf.P,
+                base.t_s - self._last_t_s, *ekf.kernel_constants)
             self.last_update = ekf.take_step(*result)
         self._last_inputs = (u_array, zmp_cov)
         self._last_t_s = base.t_s

@@ -9,7 +9,8 @@ decisions:
   double support) that stage 1 needs.
 - :func:`cop_from_wrench`, :func:`cop_from_fsr`: each foot's centre of pressure in its sole
   frame; :func:`combined_zmp`: the double-support ZMP and the vertical ground reaction force
-  in the world frame, through the base pose and the kinematics.
+  in the world frame, through the base pose and the kinematics (compiled, from the soles'
+  wrenches: :func:`zmp_of_soles`, stage 2's per-keyframe path).
 - :func:`standing_gyro_bias`: the mean gyro over the standing start of a log.
 - :class:`GyroDifferentiator`: the low-pass-filtered derivative of the gyro, the base angular
   acceleration of the flywheel term (the paper's eq. 5 input ω̇).
@@ -259,9 +260,8 @@ def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None
     """Centre of pressure of one foot, on its sole plane, in the sole frame [m].
 
     The wrench (force f then torque τ, ground on foot) is first moved to the sole frame
-    origin: ``f_s = R f``, ``τ_s = R τ + p × f_s`` with ``(R, p)`` the sensor's pose in the
-    sole frame. The CoP is the point of the sole plane ``z = 0`` about which the horizontal
-    moment vanishes, ``τ_s = p_cop × f_s + (0, 0, τ_z)``::
+    origin (:func:`wrench_in_sole`). The CoP is the point of the sole plane ``z = 0`` about
+    which the horizontal moment vanishes, ``τ_s = p_cop × f_s + (0, 0, τ_z)``::
 
         p_cop = (-τ_y / f_z,  τ_x / f_z,  0)
 
@@ -273,19 +273,44 @@ def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None
     Returns:
         (3,) [m]; the sole origin when ``f_z`` is below :data:`MIN_NORMAL_FORCE_N`.
     """
-    w = np.asarray(wrench, dtype=float)
-    if sole_R_sensor is not None or sole_p_sensor_m is not None:
-        force, torque = w[:3], w[3:]
-        if sole_R_sensor is not None:
-            rot = np.asarray(sole_R_sensor, dtype=float)
-            force, torque = rot @ force, rot @ torque
-        if sole_p_sensor_m is not None:
-            torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
-        w = np.concatenate((force, torque))
+    w = wrench_in_sole(wrench, sole_p_sensor_m, sole_R_sensor)
     _, _, fz, tx, ty, _ = w.tolist()  # floats: numpy's per-call overhead on 3-vectors
     return np.array(sole_cop(fz, tx, ty))
 
 
+def wrench_in_sole(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,
+                   sole_R_sensor: npt.ArrayLike | None = None) -> np.ndarray:
+    """A sensor's wrench moved to the sole frame, about its origin, (6,) [N, N m].
+
+    ``f_s = R f``, ``τ_s = R τ + p × f_s`` with ``(R, p)`` the sensor's pose in the sole
+    frame (defaults: aligned, at the sole origin).
+    """
+    w = np.asarray(wrench, dtype=float)
+    if sole_R_sensor is None and sole_p_sensor_m is None:
+        return w
+    force, torque = w[:3], w[3:]
+    if sole_R_sensor is not None:
+        rot = np.asarray(sole_R_sensor, dtype=float)
+        force, torque = rot @ force, rot @ torque
+    if sole_p_sensor_m is not None:
+        torque = torque + np.cross(np.asarray(sole_p_sensor_m, dtype=float), force)
+    return np.concatenate((force, torque))
+
+
+def fsr_wrench(forces_n: npt.ArrayLike, positions_m: npt.ArrayLike) -> np.ndarray:
+    """FSR cells' normal forces as one wrench about the sole origin, (6,) [N, N m].
+
+    ``f = (0, 0, Σ_i f_i)``, ``τ = Σ_i p_i × (0, 0, f_i) = (Σ_i y_i f_i, -Σ_i x_i f_i, 0)``
+    (negative readings clipped to 0): its CoP on the sole plane (:func:`sole_cop`) is
+    :func:`cop_from_fsr`'s ``x, y`` (a cell's height does not move the vertical force's
+    line of action).
+    """
+    f = np.clip(np.asarray(forces_n, dtype=float), 0.0, None)
+    cells = np.asarray(positions_m, dtype=float)
+    return np.array([0.0, 0.0, f.sum(), f @ cells[:, 1], -(f @ cells[:, 0]), 0.0])
+
+
+@kernel
 def sole_cop(force_z_n: float, torque_x_n_m: float,
              torque_y_n_m: float) -> tuple[float, float, float]:
     """:func:`cop_from_wrench` on floats, for a wrench already in the sole frame [m].
@@ -339,40 +364,73 @@ def combined_zmp(world_T_feet: Sequence[np.ndarray], sole_cops_m: Sequence[np.nd
         ``(p, f_N)``: the ZMP in the world [m] (3,) and the vertical force [N]; with no
         foot loaded, the mean of the sole origins and 0 N.
     """
-    zmp, total = zmp_of_feet([(np.asarray(pose, dtype=float)[:3].tolist(),
-                               np.asarray(cop, dtype=float).tolist(),
-                               np.asarray(force, dtype=float).tolist())
-                              for pose, cop, force in zip(world_T_feet, sole_cops_m,
-                                                          sole_forces_n, strict=True)])
+    poses = np.ascontiguousarray(np.asarray(world_T_feet, dtype=float).reshape(-1, 4, 4)[:, :3])
+    loads = np.ascontiguousarray(np.concatenate(
+        [np.asarray(sole_cops_m, dtype=float).reshape(-1, 3),
+         np.asarray(sole_forces_n, dtype=float).reshape(-1, 3)], axis=1))
+    if poses.shape[0] != loads.shape[0]:
+        raise InvalidParameter(f"combined ZMP: {poses.shape[0]} foot poses for "
+                               f"{loads.shape[0]} CoPs and forces")
+    zmp, total = zmp_of_loads(poses, loads)
     return np.array(zmp), total
 
 
-def zmp_of_feet(feet: Sequence[tuple[Sequence[Sequence[float]], Sequence[float],
-                                     Sequence[float]]]
-                ) -> tuple[tuple[float, float, float], float]:
-    """:func:`combined_zmp` on Python floats (numpy's per-call overhead on 3-vectors).
+@kernel
+def zmp_of_loads(world_T_feet: np.ndarray, loads: np.ndarray
+                 ) -> tuple[tuple[float, float, float], float]:
+    """:func:`combined_zmp` over arrays: the ZMP [m] as floats and ``f_N`` [N].
 
-    Per foot: the top three rows of ``w_T_i``, ``cop_i`` and ``f_i`` (sole frame). Returns
-    the ZMP as floats.
+    ``world_T_feet`` (k, 3, 4) are the top rows of the feet's ``w_T_i``, ``loads`` (k, 6)
+    their ``(cop_i, f_i)`` in the sole frame; the loop sums over the feet in order.
     """
     total = wx = wy = wz = 0.0
-    for (r0, r1, r2), (cx, cy, cz), (f0, f1, f2) in feet:
-        r00, r01, r02, tx = r0
-        r10, r11, r12, ty = r1
-        r20, r21, r22, tz = r2
-        fz = r20 * f0 + r21 * f1 + r22 * f2
+    n = loads.shape[0]
+    for i in range(n):
+        r = world_T_feet[i]
+        cx, cy, cz, f0, f1, f2 = (loads[i, 0], loads[i, 1], loads[i, 2], loads[i, 3],
+                                  loads[i, 4], loads[i, 5])
+        fz = r[2, 0] * f0 + r[2, 1] * f1 + r[2, 2] * f2
         if fz < MIN_NORMAL_FORCE_N:
             continue
-        wx += fz * (r00 * cx + r01 * cy + r02 * cz + tx)
-        wy += fz * (r10 * cx + r11 * cy + r12 * cz + ty)
-        wz += fz * (r20 * cx + r21 * cy + r22 * cz + tz)
+        wx += fz * (r[0, 0] * cx + r[0, 1] * cy + r[0, 2] * cz + r[0, 3])
+        wy += fz * (r[1, 0] * cx + r[1, 1] * cy + r[1, 2] * cz + r[1, 3])
+        wz += fz * (r[2, 0] * cx + r[2, 1] * cy + r[2, 2] * cz + r[2, 3])
         total += fz
     if total <= 0.0:
-        n = len(feet)
-        return (sum(r0[3] for (r0, _, _), _, _ in feet) / n,
-                sum(r1[3] for (_, r1, _), _, _ in feet) / n,
-                sum(r2[3] for (_, _, r2), _, _ in feet) / n), 0.0
+        mx = my = mz = 0.0
+        for i in range(n):
+            mx += world_T_feet[i, 0, 3]
+            my += world_T_feet[i, 1, 3]
+            mz += world_T_feet[i, 2, 3]
+        return (mx / n, my / n, mz / n), 0.0
     return (wx / total, wy / total, wz / total), total
+
+
+@kernel
+def zmp_of_soles(world_T_base: np.ndarray, base_T_soles: tuple[np.ndarray, ...],
+                 sole_wrenches: np.ndarray) -> tuple[tuple[float, float, float], float]:
+    """:func:`combined_zmp` from each sole's pose in the base and its wrench, as floats.
+
+    ``w_T_i = w_T_b b_T_i`` for the poses ``b_T_i`` (a tuple of (4, 4) arrays of one
+    type); ``sole_wrenches`` (k, 6) are each foot's ``(f, τ)`` in its sole frame, about
+    its origin, so ``cop_i`` is :func:`sole_cop`'s and ``f_i = f``
+    (:func:`zmp_of_loads` then weighs them).
+    """
+    n = len(base_T_soles)
+    poses = np.empty((n, 3, 4))
+    loads = np.empty((n, 6))
+    for i in range(n):
+        sole = base_T_soles[i]
+        for r in range(3):
+            for c in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += world_T_base[r, m] * sole[m, c]
+                poses[i, r, c] = acc
+        w = sole_wrenches[i]
+        loads[i, 0], loads[i, 1], loads[i, 2] = sole_cop(w[2], w[3], w[4])
+        loads[i, 3], loads[i, 4], loads[i, 5] = w[0], w[1], w[2]
+    return zmp_of_loads(poses, loads)
 
 
 class GyroDifferentiator:

@@ -8,6 +8,7 @@ from graph_estimation.com_stage import (
     _keyframe_measurements,
     _keyframe_step,
 )
+from graph_estimation.contacts import zmp_of_soles
 from graph_estimation.rotations import quat_wxyz_to_matrix
 
 KERNEL_RTOL = 1e-12
@@ -118,8 +119,9 @@ def test_keyframe_measurements_are_their_equations(with_accel):
 
 
 @pytest.mark.parametrize("with_accel", [False, True])
-def test_keyframe_step_is_the_measurements_then_the_ekf_step(with_accel):
-    """The fused kernel equals ``_keyframe_measurements`` then ``ComEkf.predict_and_update``."""
+def test_keyframe_step_is_the_zmp_the_measurements_then_the_ekf_step(with_accel):
+    """The fused kernel equals ``zmp_of_soles``, ``_keyframe_measurements`` then
+    ``ComEkf.predict_and_update``, to the bit."""
     from graph_estimation.com_ekf import ComEkf, ComInputs
     from graph_estimation.config import ComEkfParams
 
@@ -127,19 +129,29 @@ def test_keyframe_step_is_the_measurements_then_the_ekf_step(with_accel):
     world_T_base = np.eye(4)
     world_T_base[:3, :3] = _random_rotation(rng)
     world_T_base[:3, 3] = rng.normal(size=3) + [0.0, 0.0, 1.0]
+    soles = []
+    for y in (0.1, -0.1):
+        sole = np.eye(4)
+        sole[:3, :3] = _random_rotation(rng)
+        sole[:3, 3] = [0.0, y, -1.0]
+        sole.setflags(write=False)
+        soles.append(sole)
+    wrenches = np.array([[5.0, -3.0, 400.0, 4.0, -2.0, 0.1], [1.0, 2.0, 300.0, -3.0, 6.0, 0.0]])
     a = rng.normal(size=(3, 3))
-    keyframe = (world_T_base, _pose_covariance(rng), rng.normal(size=3) * 0.1,
-                rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
-                rng.normal(size=(3, NJ)) * 0.1, a @ a.T + np.eye(3), (0.02, -0.01, 0.0),
-                850.0, rng.normal(size=3), tuple((rng.normal(size=3) * 10).tolist()),
-                tuple((rng.normal(size=3) * 10).tolist()), 10, 1e-3, _BASE_R_IMU,
-                rng.normal(size=3) * 0.1, -_BASE_R_IMU, 1e-6, 1e-4, 4e-4, 0.09, 9.81)
+    pose = (world_T_base, _pose_covariance(rng), rng.normal(size=3) * 0.1,
+            rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1,
+            rng.normal(size=(3, NJ)) * 0.1, a @ a.T + np.eye(3))
+    imu = (rng.normal(size=3), tuple((rng.normal(size=3) * 10).tolist()),
+           tuple((rng.normal(size=3) * 10).tolist()), 10, 1e-3, _BASE_R_IMU,
+           rng.normal(size=3) * 0.1, -_BASE_R_IMU, 1e-6, 1e-4, 4e-4, 0.09, 9.81)
     x0 = np.concatenate([world_T_base[:3, 3] + [0.0, 0.0, 0.1], rng.normal(size=6) * 0.1])
     expected = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
     fused = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
-    u, zmp_cov, z, z_cov = _keyframe_measurements(with_accel, *keyframe)
+    zmp = zmp_of_soles(world_T_base, tuple(soles), wrenches)
+    u, zmp_cov, z, z_cov = _keyframe_measurements(with_accel, *pose, *zmp, *imu)
     want = expected.predict_and_update(ComInputs.from_array(u, zmp_cov), 0.01, z, z_cov)
-    got_u, got_zmp_cov, result = _keyframe_step(with_accel, *keyframe, fused.x, fused.P, 0.01,
+    got_u, got_zmp_cov, result = _keyframe_step(with_accel, *pose, tuple(soles), wrenches,
+                                                *imu, fused.x, fused.P, 0.01,
                                                 *fused.kernel_constants)
     got = fused.take_step(*result)
     np.testing.assert_array_equal(got_u, u)
@@ -176,3 +188,44 @@ def test_imu_blocks_feed_stage2_as_its_samples_one_by_one(talos):
         assert window.imu_sum_specific_force_m_s2 == expected.imu_sum_specific_force_m_s2
         assert window.imu_sum_rate_rad_s == expected.imu_sum_rate_rad_s
         assert window.imu_step_s == expected.imu_step_s
+
+
+def test_stage_zmp_of_a_sensor_frame_wrench_and_fsr_cells(talos):
+    """A wrench measured in the ankle frame and FSR cells: the stage's ZMP input equals
+    ``combined_zmp`` of ``cop_from_wrench`` and ``cop_from_fsr`` (their own equations)."""
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.config import NoiseParams
+    from graph_estimation.contacts import combined_zmp, cop_from_fsr, cop_from_wrench
+    from graph_estimation.estimator import BaseEstimate
+    from graph_estimation.measurements import FootSample
+
+    feet = ("left_sole_link", "right_sole_link")
+    cells = np.array([[0.1, 0.05, 0.0], [0.1, -0.05, 0.0], [-0.1, 0.05, 0.0],
+                      [-0.1, -0.05, 0.0]])
+    stage = ComStage(talos, talos.joint_names, feet, talos.mass_kg, np.eye(4), NoiseParams(),
+                     wrench_frames={"left_sole_link": "leg_left_6_link"},
+                     fsr_positions_m={"right_sole_link": cells})
+    wrench = np.array([5.0, -3.0, 420.0, 6.0, -9.0, 0.3])
+    fsr = np.array([120.0, 80.0, 60.0, -5.0])
+    stage.observe_foot(FootSample(0.0, feet[0], wrench, None))
+    stage.observe_foot(FootSample(0.0, feet[1], None, fsr))
+    q = np.random.default_rng(3).uniform(-0.2, 0.2, talos.nj)
+    world_T_base = np.eye(4)
+    world_T_base[:3, :3] = quat_wxyz_to_matrix(np.array([0.99, 0.05, -0.1, 0.2]) / np.sqrt(1.0326))
+    world_T_base[:3, 3] = [0.1, 0.0, 1.0]
+    base = BaseEstimate(0.0, world_T_base, np.zeros(3), np.zeros(3), np.zeros(3),
+                        np.eye(15) * 1e-6)
+    stage.update(base, q)
+
+    kin = talos.kinematics(q)
+    sole_T_sensor = np.linalg.solve(kin.base_T_frame(feet[0]),
+                                    kin.base_T_frame("leg_left_6_link"))
+    rot = sole_T_sensor[:3, :3]
+    expected, force = combined_zmp(
+        [world_T_base @ kin.base_T_frame(f) for f in feet],
+        [cop_from_wrench(wrench, sole_T_sensor[:3, 3], rot), cop_from_fsr(fsr, cells)],
+        [rot @ wrench[:3], np.array([0.0, 0.0, 260.0])])
+    inputs = stage.last_inputs
+    np.testing.assert_allclose(inputs.zmp_m, expected, rtol=KERNEL_RTOL, atol=KERNEL_RTOL)
+    assert force > 600.0  # both feet loaded
+    assert inputs.normal_force_n == pytest.approx(force, rel=KERNEL_RTOL)

@@ -14,6 +14,9 @@ from graph_estimation.contacts import (
     contact_confidence,
     cop_from_fsr,
     cop_from_wrench,
+    fsr_wrench,
+    sole_cop,
+    zmp_of_soles,
 )
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.rotations import so3_exp, transform
@@ -87,6 +90,16 @@ def test_cop_from_fsr_is_the_weighted_mean():
     np.testing.assert_allclose(cop_from_fsr([30, 10, 0, -5], cells), [0.1, 0.025, 0.0])
 
 
+def test_fsr_wrench_has_the_cells_cop_and_total_force():
+    cells = np.array([[0.1, 0.05, 0], [0.1, -0.05, 0], [-0.1, 0.05, 0], [-0.1, -0.05, 0]])
+    forces = np.array([30.0, 10.0, 0.0, -5.0])
+    wrench = fsr_wrench(forces, cells)
+    np.testing.assert_allclose(sole_cop(wrench[2], wrench[3], wrench[4]),
+                               cop_from_fsr(forces, cells), atol=1e-15)
+    np.testing.assert_array_equal(wrench[[0, 1, 5]], np.zeros(3))
+    assert wrench[2] == 40.0
+
+
 def test_combined_zmp_and_normal_force():
     left = transform(np.eye(3), [0.0, 0.1, 0.0])
     right = transform(so3_exp([0.0, 0.0, 0.3]), [0.2, -0.1, 0.05])
@@ -97,6 +110,40 @@ def test_combined_zmp_and_normal_force():
     assert fn == pytest.approx(400.0)
     _, fn_air = combined_zmp([left, right], [np.zeros(3)] * 2, [np.zeros(3)] * 2)
     assert fn_air == 0.0
+
+
+ZMP_RTOL = 1e-12
+"""The compiled ZMP's loops against numpy's products (rounding only)."""
+
+
+def _zmp_reference(world_T_base, base_T_soles, wrenches):
+    """The ZMP of sole wrenches in numpy: ``w_T_i = w_T_b b_T_i``, the CoP on each sole."""
+    points, vertical = [], []
+    for base_T_sole, w in zip(base_T_soles, wrenches, strict=True):
+        world_T_sole = world_T_base @ base_T_sole
+        cop = np.array([-w[4] / w[2], w[3] / w[2], 0.0]) if w[2] >= 1.0 else np.zeros(3)
+        points.append(world_T_sole[:3, :3] @ cop + world_T_sole[:3, 3])
+        vertical.append((world_T_sole[:3, :3] @ w[:3])[2])
+    weights = np.array([f if f >= 1.0 else 0.0 for f in vertical])
+    if weights.sum() <= 0.0:
+        return np.mean([(world_T_base @ b)[:3, 3] for b in base_T_soles], axis=0), 0.0
+    return weights @ np.array(points) / weights.sum(), weights.sum()
+
+
+@pytest.mark.parametrize("forces_z", [(400.0, 300.0), (400.0, 0.5), (0.0, 0.2)])
+def test_zmp_of_soles_is_its_equation(forces_z):
+    """Both feet loaded, one below the 1 N floor, neither: against numpy."""
+    world_T_base = transform(so3_exp([0.1, -0.2, 0.7]), [0.3, -0.1, 1.0])
+    soles = tuple(transform(so3_exp(axis), offset) for axis, offset in
+                  (([0.05, 0.0, 0.1], [0.0, 0.1, -0.9]), ([0.0, -0.1, -0.2], [0.1, -0.1, -0.95])))
+    for sole in soles:
+        sole.setflags(write=False)
+    wrenches = np.array([[5.0, -3.0, forces_z[0], 4.0, -2.0, 0.1],
+                         [1.0, 2.0, forces_z[1], -3.0, 6.0, 0.0]])
+    zmp, normal_force = zmp_of_soles(world_T_base, soles, wrenches)
+    expected, expected_force = _zmp_reference(world_T_base, soles, wrenches)
+    np.testing.assert_allclose(zmp, expected, rtol=ZMP_RTOL, atol=ZMP_RTOL)
+    assert normal_force == pytest.approx(expected_force, rel=ZMP_RTOL, abs=ZMP_RTOL)
 
 
 GYRO_RATE_HZ = 1000.0
