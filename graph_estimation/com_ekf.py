@@ -418,7 +418,9 @@ class ComEkf:
         self.gravity_m_s2 = float(gravity_m_s2)
         self.x = np.array(x0, dtype=float)
         self.P = np.array(P0, dtype=float)
-        self.last_update: UpdateResult | None = None
+        # the latest update, its UpdateResult's fields until last_update is read
+        self._last_update: UpdateResult | tuple[np.ndarray, np.ndarray, float, bool] | None
+        self._last_update = None
         p = params
         self._min_height_m = float(p.min_com_height_m)
         self._accel_psd = float(p.com_accel_noise_density_m_s2_sqrt_hz) ** 2
@@ -494,25 +496,40 @@ class ComEkf:
             raise InvalidParameter(f"CoM EKF update: measurement of shape {z.shape} with "
                                    f"covariance {z_cov.shape}, expected (3,) or (6,) with "
                                    f"(3, 3) or (6, 6)")
-        return self.take_step(*predict_update_kernel(
+        self.take_step(*predict_update_kernel(
             self.x, self.P, u.array, _as_float(u.zmp_covariance_m2), float(dt_s), z, z_cov,
             *self.kernel_constants))
+        return self._last_result()
 
     def take_step(self, predicted_x: np.ndarray, predicted_p: np.ndarray,
-                  transition: np.ndarray, residual: np.ndarray,
-                  result: _JosephResult) -> UpdateResult:
+                  transition: np.ndarray, residual: np.ndarray, result: _JosephResult) -> None:
         """Keep a step of :func:`predict_update_kernel` (:meth:`predict_and_update`).
 
         A stage that builds its measurements and steps the filter in one kernel of its own
         (:func:`~graph_estimation.com_stage._keyframe_step`) runs
         :func:`predict_update_kernel` there on :attr:`x`, :attr:`P` and
-        :attr:`kernel_constants`, and hands its result here.
+        :attr:`kernel_constants`, and hands its result here; :attr:`last_update` is the
+        update's.
 
         Raises:
             GraphEstimationError: ``S`` is not positive definite (the prediction is kept).
         """
         self._predicted(predicted_x, predicted_p, transition)
-        return self._take(residual, result)
+        self._take(residual, result)
+
+    @property
+    def last_update(self) -> UpdateResult | None:
+        """The latest measurement update, or None (built when first read)."""
+        latest = self._last_update
+        if isinstance(latest, tuple):
+            latest = self._last_update = UpdateResult(*latest)
+        return latest
+
+    def _last_result(self) -> UpdateResult:
+        """:attr:`last_update` after an update (never None)."""
+        result = self.last_update
+        assert result is not None
+        return result
 
     def _update(self, residual: np.ndarray, h: np.ndarray, r: np.ndarray,
                 gate_mahalanobis: float | None = None) -> UpdateResult:
@@ -522,10 +539,14 @@ class ComEkf:
             GraphEstimationError: ``S = H P Hᵀ + R`` is not positive definite.
         """
         gate = math.inf if gate_mahalanobis is None else float(gate_mahalanobis)
-        return self._take(residual, _joseph_update(self.x, self.P, residual, h, r, gate))
+        self._take(residual, _joseph_update(self.x, self.P, residual, h, r, gate))
+        return self._last_result()
 
-    def _take(self, residual: np.ndarray, result: _JosephResult) -> UpdateResult:
+    def _take(self, residual: np.ndarray, result: _JosephResult) -> None:
         """Keep a :func:`_joseph_update`'s ``x⁺, P⁺`` when accepted, and its result.
+
+        The :class:`UpdateResult` is built when :attr:`last_update` is read (a stage's
+        keyframe does not read it).
 
         Raises:
             GraphEstimationError: ``S`` is not positive definite.
@@ -537,8 +558,7 @@ class ComEkf:
         accepted = status == _ACCEPTED
         if accepted:
             self.x, self.P = x, cov
-        self.last_update = UpdateResult(residual, s, d, accepted)
-        return self.last_update
+        self._last_update = (residual, s, d, accepted)
 
     def update_position(self, com_m: npt.ArrayLike, covariance_m2: npt.ArrayLike
                         ) -> UpdateResult:
@@ -587,7 +607,8 @@ class ComEkf:
             np.asarray(covariance, dtype=float), u.array, self._input_var,
             _as_float(u.zmp_covariance_m2), self.mass_kg, self._min_height_m,
             self.gravity_m_s2)
-        return self._take(residual, result)
+        self._take(residual, result)
+        return self._last_result()
 
     def update_acceleration(self, com_accel_m_s2: npt.ArrayLike, covariance: npt.ArrayLike,
                             u: ComInputs) -> UpdateResult:

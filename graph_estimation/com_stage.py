@@ -438,7 +438,6 @@ class ComStage:
         self._last_t_s: float | None = None
         self.ekf: ComEkf | None = None
         self._last_inputs: tuple[np.ndarray, np.ndarray] | None = None  # u, Σ_p
-        self.last_update: UpdateResult | None = None
 
     @classmethod
     def from_log(cls, log: object, config: CascadeConfig | None = None,
@@ -503,6 +502,11 @@ class ComStage:
                                    f"{list(self.foot_frames)}")
         self._latest_feet[sample.frame] = sample
         self.contacts.observe(sample.frame, sample.t_s, _normal_force(sample))
+
+    @property
+    def last_update(self) -> UpdateResult | None:
+        """The CoM EKF's latest measurement update (None before the second keyframe)."""
+        return None if self.ekf is None else self.ekf.last_update
 
     @property
     def last_inputs(self) -> ComInputs | None:
@@ -650,7 +654,7 @@ class ComStage:
             u_array, zmp_cov, result = _keyframe_step(
                 fe.imu_count > 0, *pose, soles, wrenches, *imu, ekf.x, ekf.P,
                 base.t_s - self._last_t_s, *ekf.kernel_constants)
-            self.last_update = ekf.take_step(*result)
+            ekf.take_step(*result)
         self._last_inputs = (u_array, zmp_cov)
         self._last_t_s = base.t_s
         return self.ekf

@@ -515,11 +515,11 @@ class RobotModel:
         data = self._inertia_data
         q_full = self._inertia_q
         q_full[_FREE_FLYER_NQ:] = q
-        pin.ccrba(self.model, data, q_full, self._zero_v)
+        momentum_matrix = pin.ccrba(self.model, data, q_full, self._zero_v)  # data.Ag
         self._inertia_owner = owner
         com = data.com[0].copy()  # data.com is a view into the cached data
-        jcom = data.Ag[:3, _FREE_FLYER_NV:] / self.mass_kg
-        inertia = np.array(data.Ig.inertia)
+        jcom = momentum_matrix[:3, _FREE_FLYER_NV:] / self.mass_kg
+        inertia = data.Ig.inertia  # a new array (the Inertia's matrix by value)
         if not self._base_is_origin:
             inv, rot = self._origin_T_base_inv, self._base_R_origin
             com = inv[:3, :3].dot(com) + inv[:3, 3]

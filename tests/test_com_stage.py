@@ -153,7 +153,8 @@ def test_keyframe_step_is_the_zmp_the_measurements_then_the_ekf_step(with_accel)
     got_u, got_zmp_cov, result = _keyframe_step(with_accel, *pose, tuple(soles), wrenches,
                                                 *imu, fused.x, fused.P, 0.01,
                                                 *fused.kernel_constants)
-    got = fused.take_step(*result)
+    fused.take_step(*result)
+    got = fused.last_update
     np.testing.assert_array_equal(got_u, u)
     np.testing.assert_array_equal(got_zmp_cov, zmp_cov)
     np.testing.assert_array_equal(fused.x, expected.x)
