@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 
 from factors import state_covariance_from_gtsam
-from factors.keys import VISION_ALIGNMENT_KEY, B, V, X
+from factors.keys import B, V, X
 from graph_estimation.com_smoothing import com_pass
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
@@ -723,8 +723,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
             f"{info['iterations']} optimiser iterations, final error "
             f"{info['final_error']:.4g})") from None
     keyframes = len(built.times_s)
-    foot_keys = {key for feet in built.foot_keys for key in feet.values()}
-    pose_of = _pose_matrices(result, [X(k) for k in range(keyframes)] + sorted(foot_keys))
+    pose_of = _pose_matrices(result)
     poses = [pose_of[X(k)] for k in range(keyframes)]
     covariances = state_covariance_from_gtsam(np.array([pose[:3, :3] for pose in poses]),
                                               np.array(joints))
@@ -754,26 +753,22 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
                        built.front_ends)
 
 
-def _pose_matrices(values: gtsam.Values, keys: Sequence[int]) -> dict[int, np.ndarray]:
-    """The 4x4 matrix of each Pose3 ``keys`` holds in ``values``, by key.
+def _pose_matrices(values: gtsam.Values) -> dict[int, np.ndarray]:
+    """The 4x4 matrix of every Pose3 in ``values``, by key, read at once.
 
-    At once through ``gtsam.utilities.extractPose3`` (every Pose3 of ``values`` in key
-    order, rows ``[R row by row, t]``) when ``keys`` are all of them (the batch's poses,
-    feet and, if estimated, the vision alignment: that key is added here); one
-    ``atPose3`` per key otherwise. On the 20 s log at 1 kHz IMU (2001 keyframes) 1 ms
-    against 7 ms one by one.
+    ``gtsam.utilities.extractPose3`` gives every Pose3 in key order as rows
+    ``[R row by row, t]``, ``allPose3s`` their keys. On the 20 s log at 1 kHz IMU (2001
+    keyframes, their feet and the vision alignment) about 1 ms against 7 ms for one
+    ``atPose3`` per key.
     """
-    wanted = set(keys)
-    if values.exists(VISION_ALIGNMENT_KEY):
-        wanted.add(VISION_ALIGNMENT_KEY)
+    keys = sorted(gtsam.utilities.allPose3s(values).keys())
     rows = gtsam.utilities.extractPose3(values)
-    if rows.shape[0] != len(wanted) or not wanted.issubset(values.keys()):
-        return {key: values.atPose3(key).matrix() for key in keys}  # other Pose3 values
-    matrices = np.zeros((rows.shape[0], 4, 4))
+    assert rows.shape == (len(keys), 12), "one row per Pose3"
+    matrices = np.zeros((len(keys), 4, 4))
     matrices[:, :3, :3] = rows[:, :9].reshape(-1, 3, 3)
     matrices[:, :3, 3] = rows[:, 9:]
     matrices[:, 3, 3] = 1.0
-    return dict(zip(sorted(wanted), matrices, strict=True))
+    return dict(zip(keys, matrices, strict=True))
 
 
 def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
@@ -811,12 +806,11 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
                 "com_smoothed": bool(run_com and smooth_com),
                 "diagnostics": {k: v for k, v in result.info.items()
                                 if k.startswith(("vision_", "keyframes_", "stances_"))}}
-        # Still paused: with the collector back, these 2001 objects (20 s log) set off a
-        # full pass over everything the batch made (13 ms of cProfile time).
         estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
         trajectory = Trajectory.from_estimates(estimates, None, info)
-        # Freed by reference counting here, before the collector is back: else its first
-        # pass walks the 26000 objects that would still be alive (11 ms of cProfile time).
+        # Freed by reference counting while the collector is still paused: re-enabled with
+        # the batch's objects alive (some 26000 on the 20 s log), its first pass walks them
+        # all (cProfile: 15-19 ms in the block's exit, none once they are freed first).
         del result, coms, estimates
     return trajectory
 

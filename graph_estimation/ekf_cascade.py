@@ -49,6 +49,7 @@ from graph_estimation.sole_yaw import (
     monitor_for_log,
     sole_orientations,
 )
+from graph_estimation.stillness import GyroLowPass
 
 _log = logging.getLogger(__name__)
 
@@ -106,10 +107,7 @@ class EkfCascade(OnlineCascade):
         self._counts: dict[str, int] = {}
         self._still_since_s: float | None = None
         self._standing = False
-        self._rate_lowpass = (0.0, 0.0, 0.0)
-        self._lowpass_dt_s = math.nan
-        self._lowpass_alpha = 0.0
-        self._last_imu_t_s: float | None = None
+        self._stillness = GyroLowPass(self.ekf.params.standing_time_constant_s)
         self._stance_open = False  # a support foot is down since its stance began
         self._kinematics_gated = 0  # kinematic updates gated in a row
 
@@ -189,23 +187,8 @@ class EkfCascade(OnlineCascade):
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
 
     def _observe_stillness(self, sample: ImuSample) -> None:
-        """Low-pass the bias-corrected gyro: ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``.
-
-        On Python floats (numpy's per-call overhead dominates on 3-vectors).
-        """
-        if self._last_imu_t_s is not None:
-            dt = sample.t_s - self._last_imu_t_s
-            if dt != self._lowpass_dt_s:  # the same Δt at a fixed rate: one exp
-                self._lowpass_dt_s = dt
-                self._lowpass_alpha = 1.0 - math.exp(
-                    -max(dt, 0.0) / self.ekf.params.standing_time_constant_s)
-            alpha = self._lowpass_alpha
-            (wx, wy, wz), (bx, by, bz) = (sample.gyro_rad_s.tolist(),
-                                          self.ekf.gyro_bias_rad_s.tolist())
-            lx, ly, lz = self._rate_lowpass
-            self._rate_lowpass = (lx + alpha * (wx - bx - lx), ly + alpha * (wy - by - ly),
-                                  lz + alpha * (wz - bz - lz))
-        self._last_imu_t_s = sample.t_s
+        """Low-pass the bias-corrected gyro (:mod:`~graph_estimation.stillness`)."""
+        self._stillness.observe(sample.t_s, sample.gyro_rad_s, self.ekf.gyro_bias_rad_s)
 
     def _update_standing(self, t_s: float) -> None:
         """Standing: the low-passed rate stayed small for ``standing_after_s``.
@@ -217,7 +200,7 @@ class EkfCascade(OnlineCascade):
         the sole-yaw test finds the soles rigid (:meth:`_test_sole_yaw`).
         """
         params = self.ekf.params
-        still = math.hypot(*self._rate_lowpass) < params.standing_rate_threshold_rad_s
+        still = self._stillness.speed_rad_s() < params.standing_rate_threshold_rad_s
         if not still:
             self._still_since_s = None
         elif self._still_since_s is None:

@@ -22,9 +22,12 @@ call, in loops over floats that numba compiles to machine code.
   see :class:`~graph_estimation.rigid_body_ekf.RigidBodyEkf`). The per-sample IMU filters
   are the exception: each keeps its state in a private array that its step updates in
   place, and a block of samples runs the same step in a loop (e.g.
-  :class:`~graph_estimation.contacts.GyroDifferentiator`); a single sample then costs one
-  call of under a microsecond. numba does not check
-  indices: the Python side checks shapes where a caller could get them wrong. Products are
+  :class:`~graph_estimation.contacts.GyroDifferentiator`), so the batch smoother's block
+  and an online sample share one implementation. A single sample costs a compiled call:
+  0.5-0.8 us per filter on the project's machine, about what their Python float code
+  cost (``ComStage.observe_imu``, which feeds two of them: 1.9 us against 1.5 us).
+  numba does not check indices: the Python side checks shapes where a caller could get
+  them wrong (:func:`~graph_estimation.measurements.imu_vector`). Products are
   written as loops: numba's ``np.dot`` needs SciPy's BLAS, which the project does not
   depend on, and at these sizes loops are as fast. Slice arithmetic (``a[:3] += b``) is
   avoided too: numba compiles an array expression's broadcasting machinery, seconds of

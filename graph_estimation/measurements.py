@@ -11,7 +11,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
+from graph_estimation.errors import InvalidParameter
 from graph_estimation.log import FootStream, SensorLog
 
 
@@ -94,19 +96,6 @@ def arrival_order(log: SensorLog) -> Iterator[Measurement]:
     Yields:
         One measurement object per sample.
     """
-    imu = log.imu
-    for s, i in zip(*_arrival_streams(log), strict=True):
-        if s == 0:
-            yield ImuSample(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i])
-        else:
-            yield _sample(log, s, i)
-
-
-def _arrival_streams(log: SensorLog) -> tuple[list[int], list[int]]:
-    """The arrival order of every sample: its stream and its index there.
-
-    Streams: 0 the IMU, 1 .. F the feet, F + 1 the encoders, F + 2 the vision.
-    """
     times = [log.imu.t_s, *(f.t_s for f in log.feet), log.encoders.t_s]
     kinds = [_PRIORITY_IMU, *([_PRIORITY_FOOT] * len(log.feet)), _PRIORITY_ENCODER]
     if log.vision is not None:
@@ -116,23 +105,21 @@ def _arrival_streams(log: SensorLog) -> tuple[list[int], list[int]]:
     index_in = np.concatenate([np.arange(t.size) for t in times])
     priority = np.concatenate([np.full(t.size, k) for t, k in zip(times, kinds, strict=True)])
     order = np.lexsort((index_in, priority, np.concatenate(times)))
-    return stream_of[order].tolist(), index_in[order].tolist()
-
-
-def _sample(log: SensorLog, stream: int, i: int) -> EncoderSample | FootSample | VisionSample:
-    """Sample ``i`` of a non-IMU ``stream`` (:func:`_arrival_streams`' numbering)."""
+    imu, enc, vision = log.imu, log.encoders, log.vision
     n_feet = len(log.feet)
-    if stream <= n_feet:
-        return foot_sample(log.feet[stream - 1], i)
-    if stream == n_feet + 1:
-        enc = log.encoders
-        return EncoderSample(float(enc.t_s[i]), enc.position_rad[i],
-                             None if enc.velocity_rad_s is None else enc.velocity_rad_s[i])
-    vision = log.vision
-    assert vision is not None
-    return VisionSample(float(vision.t_capture_s[i]), float(vision.t_arrival_s[i]),
-                        vision.position_m[i], vision.quat_wxyz[i],
-                        None if vision.covariance is None else vision.covariance[i])
+    for s, i in zip(stream_of[order].tolist(), index_in[order].tolist(), strict=True):
+        if s == 0:
+            yield ImuSample(float(imu.t_s[i]), imu.gyro_rad_s[i], imu.specific_force_m_s2[i])
+        elif s <= n_feet:
+            yield foot_sample(log.feet[s - 1], i)
+        elif s == n_feet + 1:
+            yield EncoderSample(float(enc.t_s[i]), enc.position_rad[i],
+                                None if enc.velocity_rad_s is None else enc.velocity_rad_s[i])
+        else:
+            assert vision is not None
+            yield VisionSample(float(vision.t_capture_s[i]), float(vision.t_arrival_s[i]),
+                               vision.position_m[i], vision.quat_wxyz[i],
+                               None if vision.covariance is None else vision.covariance[i])
 
 
 def foot_sample(foot: FootStream, i: int) -> FootSample:
@@ -140,3 +127,33 @@ def foot_sample(foot: FootStream, i: int) -> FootSample:
     return FootSample(float(foot.t_s[i]), foot.frame,
                       None if foot.wrench is None else foot.wrench[i],
                       None if foot.fsr_forces_n is None else foot.fsr_forces_n[i])
+
+
+def imu_vector(value: npt.ArrayLike, field: str, t_s: float) -> np.ndarray:
+    """One IMU sample's ``field`` as the compiled filters take it: C-ordered floats, (3,).
+
+    Raises:
+        InvalidParameter: naming the field and the sample's time, when it is not (3,).
+    """
+    vector = np.ascontiguousarray(value, dtype=float)
+    if vector.shape != (3,):
+        raise InvalidParameter(f"IMU sample at t = {t_s:.6g} s: {field} has shape "
+                               f"{vector.shape}, expected (3,)")
+    return vector
+
+
+def imu_block(t_s: npt.ArrayLike, rows: npt.ArrayLike, field: str
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Consecutive IMU samples' times (n,) and ``field`` rows (n, 3), C-ordered floats.
+
+    Raises:
+        InvalidParameter: naming the field and the block's first time, when the shapes
+            are not (n,) and (n, 3).
+    """
+    times = np.ascontiguousarray(t_s, dtype=float)
+    block = np.ascontiguousarray(rows, dtype=float)
+    if times.ndim != 1 or block.shape != (times.size, 3):
+        start = f"t = {times.flat[0]:.6g} s" if times.size else "an empty block"
+        raise InvalidParameter(f"IMU samples from {start}: times of shape {times.shape} and "
+                               f"{field} of shape {block.shape}, expected (n,) and (n, 3)")
+    return times, block

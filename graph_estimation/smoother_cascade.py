@@ -47,7 +47,6 @@ from graph_estimation.contacts import ContactState, standing_gyro_bias
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.fixed_lag_smoother import FixedLagSmoother
-from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import (
     EncoderSample,
@@ -66,6 +65,7 @@ from graph_estimation.sole_yaw import (
     monitor_for_log,
     sole_orientations,
 )
+from graph_estimation.stillness import GyroLowPass
 from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
@@ -180,9 +180,7 @@ class StandingDetector:
         self._tau_s = params.standing_time_constant_s
         self._threshold_rad_s = params.standing_rate_threshold_rad_s
         self._after_s = params.standing_after_s
-        # The low-pass (:func:`_low_pass_rate`): t_{k-1} (NaN before the first sample),
-        # Δt_{k-1} and its gain, ω̄.
-        self._rate = np.array([math.nan, -1.0, 0.0, 0.0, 0.0, 0.0])
+        self._rate = GyroLowPass(self._tau_s)
         self._still_since_s: float | None = None
         self._all_down_since_s: float | None = None
         self._first = True
@@ -190,27 +188,16 @@ class StandingDetector:
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray, gyro_bias_rad_s: np.ndarray) -> None:
         """Low-pass one gyro sample [rad/s] (IMU frame) minus the current bias estimate."""
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        bias = np.ascontiguousarray(gyro_bias_rad_s, dtype=float)
-        if gyro.shape != (3,) or bias.shape != (3,):
-            raise InvalidParameter(f"standing detector: gyro {gyro.shape} and bias "
-                                   f"{bias.shape}, expected (3,) each")
-        _low_pass_rate(self._rate, self._tau_s, t_s, gyro, bias)
+        self._rate.observe(t_s, gyro_rad_s, gyro_bias_rad_s)
 
     def observe_imu_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray,
                           gyro_bias_rad_s: np.ndarray) -> None:
         """:meth:`observe_imu` for consecutive samples (times (n,), rates (n, 3)), one bias."""
-        times = np.ascontiguousarray(t_s, dtype=float)
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        bias = np.ascontiguousarray(gyro_bias_rad_s, dtype=float)
-        if gyro.shape != (times.size, 3) or bias.shape != (3,):
-            raise InvalidParameter(f"standing detector: gyro block {gyro.shape} for "
-                                   f"{times.size} times and bias {bias.shape}")
-        _low_pass_rate_block(self._rate, self._tau_s, times, gyro, bias)
+        self._rate.observe_block(t_s, gyro_rad_s, gyro_bias_rad_s)
 
     def update(self, t_s: float, feet_down: int, feet: int) -> bool:
         """The decision at keyframe time ``t_s`` [s], with ``feet_down`` of ``feet`` in contact."""
-        still = feet_down > 0 and math.hypot(*self._rate[3:].tolist()) < self._threshold_rad_s
+        still = feet_down > 0 and self._rate.speed_rad_s() < self._threshold_rad_s
         self._still_since_s = (None if not still
                                else t_s if self._still_since_s is None else self._still_since_s)
         all_down = feet_down == feet > 0
@@ -224,37 +211,6 @@ class StandingDetector:
         self.standing = any(since is not None and t_s - since >= self._after_s
                             for since in (self._still_since_s, self._all_down_since_s))
         return self.standing
-
-
-@kernel
-def _low_pass_rate(state: np.ndarray, tau_s: float, t_s: float, gyro: np.ndarray,
-                   bias: np.ndarray) -> None:
-    """One step of :class:`StandingDetector`'s low-pass, in place.
-
-    ::
-
-        α = 1 - exp(-Δt / τ),   ω̄ ← ω̄ + α (ω_m - b̂_ω - ω̄)
-
-    ``state``: ``t_{k-1}`` (NaN before the first sample, which leaves ``ω̄`` at zero),
-    ``Δt_{k-1}`` and its ``α`` (one exponential while the rate stays fixed), ``ω̄`` (3).
-    A sample at or before ``t_{k-1}`` has ``Δt = 0``: no gain.
-    """
-    if not math.isnan(state[0]):
-        dt = max(t_s - state[0], 0.0)
-        if dt != state[1]:
-            state[1] = dt
-            state[2] = 1.0 - math.exp(-dt / tau_s)
-        for i in range(3):
-            state[3 + i] += state[2] * (gyro[i] - bias[i] - state[3 + i])
-    state[0] = t_s
-
-
-@kernel
-def _low_pass_rate_block(state: np.ndarray, tau_s: float, t_s: np.ndarray, gyro: np.ndarray,
-                         bias: np.ndarray) -> None:
-    """:func:`_low_pass_rate` over the rows of a block of samples."""
-    for k in range(t_s.shape[0]):
-        _low_pass_rate(state, tau_s, t_s[k], gyro[k], bias)
 
 
 def anchoring_feet(contact: ContactState, standing: bool, walking_anchor: str

@@ -772,7 +772,9 @@ class KeyframeGraph:
 
     def _remember(self, k: int, t_s: float, world_T_base: gtsam.Pose3, velocity: np.ndarray,
                   bias: gtsam.imuBias.ConstantBias) -> None:
-        gyro = self._last_imu[0] if self._last_imu is not None else None
+        # A copy: the record outlives the sample (a visual pose may come up to the lag
+        # later), and a live caller may reuse its buffer.
+        gyro = np.array(self._last_imu[0], dtype=float) if self._last_imu is not None else None
         self._keyframes.append(_Keyframe(k, t_s, world_T_base, velocity, gyro, bias))
         self._keyframe_times.append(t_s)
 

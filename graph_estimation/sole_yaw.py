@@ -51,6 +51,7 @@ from graph_estimation.config import CascadeConfig, NoiseParams, params_from_mapp
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
+from graph_estimation.measurements import imu_block, imu_vector
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.robot import Kinematics
 from graph_estimation.rotations import RODRIGUES as _RODRIGUES
@@ -181,19 +182,12 @@ class SoleYawMonitor:
 
     def observe_imu(self, t_s: float, gyro_rad_s: np.ndarray) -> None:
         """Accumulate one gyro sample [rad/s] (IMU frame) held over ``(t_prev, t_s]``."""
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        if gyro.shape != (3,):
-            raise InvalidParameter(f"gyro sample of shape {gyro.shape}: expected (3,)")
-        _integrate_gyro(self._sum, t_s, gyro)
+        t = float(t_s)
+        _integrate_gyro(self._sum, t, imu_vector(gyro_rad_s, "gyro_rad_s", t))
 
     def observe_imu_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """:meth:`observe_imu` for consecutive samples: times (n,) [s], rates (n, 3) [rad/s]."""
-        times = np.ascontiguousarray(t_s, dtype=float)
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        if gyro.shape != (times.size, 3):
-            raise InvalidParameter(f"gyro block of shape {gyro.shape} for {times.size} times: "
-                                   f"expected ({times.size}, 3)")
-        _integrate_gyro_block(self._sum, times, gyro)
+        _integrate_gyro_block(self._sum, *imu_block(t_s, gyro_rad_s, "gyro_rad_s"))
 
     def observe_keyframe(self, t_s: float, base_R_soles: Mapping[str, np.ndarray],
                          walking: bool, gyro_bias_rad_s: npt.ArrayLike,

@@ -370,21 +370,22 @@ def test_the_cyclic_collector_is_paused_only_inside_the_batch():
         gc.enable()
 
 
-def test_pose_matrices_at_once_are_each_pose_and_fall_back_on_other_poses():
-    from factors.keys import L
+def test_pose_matrices_at_once_are_every_pose_by_key():
+    """Poses of keyframes, a foot and the vision alignment, with a velocity among them."""
+    from factors.keys import VISION_ALIGNMENT_KEY, L
     from graph_estimation.batch_smoother import _pose_matrices
 
     rng = np.random.default_rng(4)
     values = gtsam.Values()
     poses = {}
-    for key in (X(0), X(1), X(2), L(0)):
+    for key in (X(2), X(0), L(0), VISION_ALIGNMENT_KEY, X(1)):
         poses[key] = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
         values.insert(key, pose3=poses[key])
-    wanted = [X(2), X(0), X(1), L(0)]
-    for matrices in (_pose_matrices(values, wanted), _pose_matrices(values, wanted[:3])):
-        assert set(matrices) >= set(wanted[:3])
-        for key, matrix in matrices.items():
-            np.testing.assert_array_equal(matrix, poses[key].matrix())
+    values.insert(V(0), np.ones(3))
+    matrices = _pose_matrices(values)
+    assert set(matrices) == set(poses)
+    for key, matrix in matrices.items():
+        np.testing.assert_array_equal(matrix, poses[key].matrix())
 
 
 def test_graph_build_front_end_is_the_arrival_order_one(talos):

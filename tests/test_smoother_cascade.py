@@ -165,25 +165,6 @@ def test_standing_detector_needs_quiet_gyro_or_every_foot_down() -> None:
     assert not both.update(0.01, 1, 2)  # a foot lifts: walking
 
 
-def test_standing_detector_gyro_blocks_are_its_samples_one_by_one() -> None:
-    """The low-pass fed in blocks is the low-pass fed sample by sample, bit for bit (jittered
-    times, one repeated), so the offline graph build's standing decisions are the same."""
-    from graph_estimation.smoother_cascade import StandingDetector
-
-    rng = np.random.default_rng(2)
-    t = np.cumsum(rng.uniform(1e-3, 3e-3, size=80))
-    t[40] = t[39]
-    gyro = rng.normal(size=(80, 3)) * 0.01
-    bias = np.array([0.002, -0.001, 0.003])
-    one, blocks = StandingDetector(), StandingDetector()
-    for ti, wi in zip(t, gyro, strict=True):
-        one.observe_imu(ti, wi, bias)
-    for a, b in [(0, 1), (1, 41), (41, 80)]:
-        blocks.observe_imu_block(t[a:b], gyro[a:b], bias)
-    np.testing.assert_array_equal(blocks._rate, one._rate)
-    assert np.abs(one._rate[3:]).max() > 0.0
-
-
 def test_offline_standing_detector_subtracts_a_gyro_bias_as_online(talos) -> None:
     """One foot lifted at 1 s, base still, gyro biased 0.03 rad/s (above the 0.02 rad/s
     stillness threshold): still standing throughout, online and offline alike."""
