@@ -646,18 +646,19 @@ class ComStage:
                fe.imu_sum_rate_rad_s, fe.imu_count, fe.imu_step_s, *self._measurement_constants)
         ekf = self.ekf
         if ekf is None:
-            zmp = zmp_of_soles(world_T_base, soles, wrenches)
-            u_array, zmp_cov, z, z_cov = _keyframe_measurements(False, *pose, *zmp, *imu)
-            self.ekf = self._start(base, base_c, z, z_cov, fe)
+            zmp, normal_force = zmp_of_soles(world_T_base, soles, wrenches)
+            measurement_args = (False, *pose, zmp, normal_force, *imu)
+            u_array, zmp_cov, z, z_cov = _keyframe_measurements(*measurement_args)
+            ekf = self.ekf = self._start(base, base_c, z, z_cov, fe)
         else:
             assert self._last_t_s is not None
-            u_array, zmp_cov, result = _keyframe_step(
-                fe.imu_count > 0, *pose, soles, wrenches, *imu, ekf.x, ekf.P,
-                base.t_s - self._last_t_s, *ekf.kernel_constants)
+            step_args = (fe.imu_count > 0, *pose, soles, wrenches, *imu, ekf.x, ekf.P,
+                         base.t_s - self._last_t_s, *ekf.kernel_constants)
+            u_array, zmp_cov, result = _keyframe_step(*step_args)
             ekf.take_step(*result)
         self._last_inputs = (u_array, zmp_cov)
         self._last_t_s = base.t_s
-        return self.ekf
+        return ekf
 
     def _start(self, base: BaseEstimate, base_c: np.ndarray, com_world: np.ndarray,
                cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
