@@ -396,7 +396,7 @@ class ComEkf:
         P: covariance (9, 9).
         last_update: the latest measurement update, or None.
         last_transition: ``F`` (9, 9) of the latest :meth:`predict` (identity for a step of
-            zero length or before any), read-only.
+            zero length or before any); shared, not to be modified.
         kernel_constants: :func:`predict_update_kernel`'s last arguments, the filter's own:
             ``Σ_u`` less the ZMP's (6, 6, read-only), ``m``, ``h_min``, ``g0``, ``q``,
             ``σ_f²`` (:meth:`take_step`).

@@ -86,7 +86,7 @@ from graph_estimation.contacts import (
 from graph_estimation.errors import InvalidParameter, RobotModelError
 from graph_estimation.estimator import BaseEstimate, ComEstimate
 from graph_estimation.jit import kernel
-from graph_estimation.measurements import FootSample, ImuSample
+from graph_estimation.measurements import FootSample, ImuSample, imu_block, imu_vector
 from graph_estimation.robot import Kinematics, RobotModel
 
 _log = logging.getLogger(__name__)
@@ -95,6 +95,8 @@ _NO_WRENCH = np.zeros(6)
 _NO_WRENCH.setflags(write=False)
 
 Vector3 = tuple[float, float, float]
+_BASE_SHAPES = ((4, 4), (15, 15), (3,), (3,), (3,))
+"""What :meth:`ComStage.step` reads of a :class:`BaseEstimate`."""
 
 
 @kernel
@@ -465,13 +467,11 @@ class ComStage:
 
     def observe_imu(self, sample: ImuSample) -> None:
         """Feed one IMU sample: updates ω̇ and the keyframe's mean specific force and rate."""
-        gyro = np.ascontiguousarray(sample.gyro_rad_s, dtype=float)
-        force = np.ascontiguousarray(sample.specific_force_m_s2, dtype=float)
-        if force.shape != (3,):
-            raise InvalidParameter(f"IMU sample at {sample.t_s} s: specific force of shape "
-                                   f"{force.shape}, expected (3,)")
-        self._gyro_filter.update(sample.t_s, gyro)
-        _accumulate_imu(self._imu_window, sample.t_s, gyro, force)
+        t = float(sample.t_s)
+        gyro = imu_vector(sample.gyro_rad_s, "gyro_rad_s", t)
+        force = imu_vector(sample.specific_force_m_s2, "specific_force_m_s2", t)
+        self._gyro_filter.update(t, gyro)
+        _accumulate_imu(self._imu_window, t, gyro, force)
 
     def observe_imu_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray,
                           specific_force_m_s2: np.ndarray) -> np.ndarray:
@@ -485,14 +485,15 @@ class ComStage:
         Returns:
             ω̇ after each sample, IMU frame [rad/s²], (n, 3)
             (:attr:`angular_accel_imu_rad_s2` at each).
+
+        Raises:
+            InvalidParameter: the shapes are not (n,), (n, 3) and (n, 3) (checked before
+                anything is fed).
         """
-        accel = self._gyro_filter.update_block(t_s, gyro_rad_s)
-        force = np.ascontiguousarray(specific_force_m_s2, dtype=float)
-        if force.shape != accel.shape:
-            raise InvalidParameter(f"IMU block: {force.shape} specific forces for "
-                                   f"{accel.shape[0]} gyro samples")
-        _accumulate_imu_block(self._imu_window, np.ascontiguousarray(t_s, dtype=float),
-                              np.ascontiguousarray(gyro_rad_s, dtype=float), force)
+        times, gyro = imu_block(t_s, gyro_rad_s, "gyro_rad_s")
+        _, force = imu_block(times, specific_force_m_s2, "specific_force_m_s2")
+        accel = self._gyro_filter.update_block(times, gyro)
+        _accumulate_imu_block(self._imu_window, times, gyro, force)
         return accel
 
     def observe_foot(self, sample: FootSample) -> None:
@@ -633,7 +634,19 @@ class ComStage:
 
         Returns:
             The CoM EKF (:attr:`ekf`) at ``base.t_s``.
+
+        Raises:
+            InvalidParameter: ``base``'s arrays have the wrong shapes (the kernels read
+                them unchecked).
         """
+        shapes = (np.shape(base.world_T_base), np.shape(base.covariance),
+                  np.shape(base.accel_bias_m_s2), np.shape(base.gyro_bias_rad_s),
+                  np.shape(base.velocity_world_m_s))
+        if shapes != _BASE_SHAPES:
+            raise InvalidParameter(
+                f"stage 2 at t = {base.t_s:.6g} s: stage 1's world_T_base, covariance, "
+                f"accel_bias_m_s2, gyro_bias_rad_s, velocity_world_m_s have shapes {shapes}, "
+                f"expected {_BASE_SHAPES}")
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
         world_T_base = base.world_T_base

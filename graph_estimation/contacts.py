@@ -33,6 +33,7 @@ from graph_estimation.config import ContactParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.jit import kernel
 from graph_estimation.log import SensorLog
+from graph_estimation.measurements import imu_block, imu_vector
 
 _log = logging.getLogger(__name__)
 
@@ -477,10 +478,8 @@ class GyroDifferentiator:
             t_s: sample time [s].
             gyro_rad_s: angular rate [rad/s], (3,).
         """
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        if gyro.shape != (3,):
-            raise InvalidParameter(f"gyro sample of shape {gyro.shape}: expected (3,)")
-        _differentiate(self._state, self._two_pi_fc, t_s, gyro)
+        t = float(t_s)
+        _differentiate(self._state, self._two_pi_fc, t, imu_vector(gyro_rad_s, "gyro_rad_s", t))
         return self._state[7:].copy()
 
     def update_block(self, t_s: np.ndarray, gyro_rad_s: np.ndarray) -> np.ndarray:
@@ -493,11 +492,7 @@ class GyroDifferentiator:
         Returns:
             ω̇ after each sample [rad/s²], (n, 3).
         """
-        times = np.ascontiguousarray(t_s, dtype=float)
-        gyro = np.ascontiguousarray(gyro_rad_s, dtype=float)
-        if gyro.shape != (times.size, 3):
-            raise InvalidParameter(f"gyro block of shape {gyro.shape} for {times.size} times: "
-                                   f"expected ({times.size}, 3)")
+        times, gyro = imu_block(t_s, gyro_rad_s, "gyro_rad_s")
         out = np.empty_like(gyro)
         _differentiate_block(self._state, self._two_pi_fc, times, gyro, out)
         return out

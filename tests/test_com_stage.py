@@ -230,3 +230,45 @@ def test_stage_zmp_of_a_sensor_frame_wrench_and_fsr_cells(talos):
     np.testing.assert_allclose(inputs.zmp_m, expected, rtol=KERNEL_RTOL, atol=KERNEL_RTOL)
     assert force > 600.0  # both feet loaded
     assert inputs.normal_force_n == pytest.approx(force, rel=KERNEL_RTOL)
+
+
+def test_a_bad_imu_block_is_refused_before_anything_is_fed(talos):
+    """A force block of the wrong shape: an error naming the field, and neither ω̇ nor the
+    keyframe window has moved (they would disagree after a half-fed block)."""
+    import re
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import InvalidParameter
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.1, vision_rate_hz=None)
+    stage2 = ComStage.from_log(log, robot=talos)
+    t, gyro = log.imu.t_s[:5], np.ones((5, 3))
+    with pytest.raises(InvalidParameter, match=re.escape(
+            f"IMU samples from t = {t[0]:.6g} s: times of shape (5,) and specific_force_m_s2 "
+            "of shape (5, 2), expected (n,) and (n, 3)")):
+        stage2.observe_imu_block(t, gyro, np.zeros((5, 2)))
+    np.testing.assert_array_equal(stage2.angular_accel_imu_rad_s2, np.zeros(3))
+    assert stage2.take_front_end().imu_count == 0
+
+
+
+def test_stage2_refuses_a_base_estimate_of_the_wrong_shapes(talos):
+    """A gyro bias of (6,) (say [b_a, b_g]) was read as its first three values."""
+    import dataclasses
+    import re
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import InvalidParameter
+    from graph_estimation.estimator import BaseEstimate
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.1, vision_rate_hz=None)
+    stage2 = ComStage.from_log(log, robot=talos)
+    base = BaseEstimate(0.0, np.eye(4), np.zeros(3), np.zeros(3), np.zeros(3), np.eye(15))
+    bad = dataclasses.replace(base, gyro_bias_rad_s=np.zeros(6))
+    with pytest.raises(InvalidParameter, match=re.escape(
+            "stage 2 at t = 0 s: stage 1's world_T_base, covariance, accel_bias_m_s2, "
+            "gyro_bias_rad_s, velocity_world_m_s have shapes ((4, 4), (15, 15), (3,), (6,), "
+            "(3,)), expected ((4, 4), (15, 15), (3,), (3,), (3,))")):
+        stage2.update(bad, log.encoders.position_rad[0])

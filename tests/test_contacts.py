@@ -1,6 +1,7 @@
 """Contact front-end: Schmitt trigger, confidence, support foot, CoP/ZMP, gyro differentiator."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -202,5 +203,10 @@ def test_gyro_differentiator_blocks_are_its_samples_one_by_one():
                           for a, b in [(0, 1), (1, 17), (17, 17), (17, 60)]])
     np.testing.assert_array_equal(got, expected)
     np.testing.assert_array_equal(blocks.angular_accel_rad_s2, one.angular_accel_rad_s2)
-    with pytest.raises(InvalidParameter, match=r"gyro block of shape \(2, 3\) for 3 times"):
+    with pytest.raises(InvalidParameter, match=re.escape(
+            f"IMU samples from t = {t[0]:.6g} s: times of shape (3,) and gyro_rad_s of "
+            "shape (2, 3), expected (n,) and (n, 3)")):
         blocks.update_block(t[:3], gyro[:2])
+    with pytest.raises(InvalidParameter, match=re.escape(
+            "IMU sample at t = 1 s: gyro_rad_s has shape (2,), expected (3,)")):
+        blocks.update(1.0, gyro[0, :2])
