@@ -137,7 +137,7 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
     """Run estimator ``name`` over the log's first :data:`WARM_UP_S` and drop the result.
 
     It loads the compiled kernels (:mod:`graph_estimation.jit`; on a cold cache it compiles
-    them, about 18 s in all) with the argument types of this log, so that ``runtime_s``
+    them, about 23 s in all) with the argument types of this log, so that ``runtime_s``
     measures the estimator and not numba. A failure here is left for the real run to
     report.
     """
