@@ -129,7 +129,6 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, predicted_x: np.nd
     p = filtered_p.copy()
     d = np.empty(dim)
     diff = np.empty((dim, dim))
-    half = np.empty((dim, dim))
     for k in range(n - 2, -1, -1):
         r = row[k]
         if r < 0:
@@ -149,12 +148,7 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, predicted_x: np.nd
         for i in range(dim):
             for j in range(dim):
                 diff[i, j] = p[k + 1, i, j] - predicted_p[r, i, j]
-        for i in range(dim):  # (P_{k+1|N} - P_{k+1|k}) C_kᵀ
-            for j in range(dim):
-                acc = 0.0
-                for m in range(dim):
-                    acc += diff[i, m] * g[m, j]
-                half[i, j] = acc
+        half = product(diff, g)  # (P_{k+1|N} - P_{k+1|k}) C_kᵀ
         for i in range(dim):
             for j in range(i, dim):
                 acc = 0.0

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from graph_estimation.jit import kernel
+from graph_estimation.small_linalg import product
 
 __all__ = ["inverse_cholesky", "inverse_from_cholesky", "joseph_update"]
 
@@ -114,14 +115,9 @@ def joseph_update(P: np.ndarray, Hc: np.ndarray, col0: int, R: np.ndarray, y: np
     if not d2 <= gate:  # NaN too
         return S, d2, empty, np.empty(0), empty
     s_inv = inverse_from_cholesky(inv_chol)
-    K = np.zeros((n, m))
+    K = product(pht, s_inv)
     dx = np.zeros(n)
     for i in range(n):
-        for a in range(m):
-            acc = 0.0
-            for b in range(m):
-                acc += pht[i, b] * s_inv[b, a]
-            K[i, a] = acc
         for a in range(m):
             dx[i] += K[i, a] * y[a]
     M = P.copy()
