@@ -362,14 +362,25 @@ def predict_update_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray, zmp_cov
     if z.shape[0] == 6:
         residual, result = _stacked_update(x_pred, p_pred, z, z_cov, u, input_var, zmp_cov,
                                            mass_kg, min_height_m, gravity_m_s2)
-        return x_pred, p_pred, f, residual, result
+    else:
+        residual, result = _position_update(x_pred, p_pred, z, z_cov)
+    return x_pred, p_pred, f, residual, result
+
+
+@kernel
+def _position_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.ndarray
+                     ) -> tuple[np.ndarray, _JosephResult]:
+    """The kinematic CoM's update, ungated: ``y = z - c``, ``H = [I 0 0]``, ``R = z_cov``.
+
+    Returns:
+        ``y`` (3,) and :func:`_joseph_update`'s result.
+    """
     residual = np.empty(3)
     h = np.zeros((3, STATE_DIM))
     for i in range(3):
-        residual[i] = z[i] - x_pred[i]
+        residual[i] = z[i] - x[i]
         h[i, i] = 1.0
-    return x_pred, p_pred, f, residual, _joseph_update(x_pred, p_pred, residual, h, z_cov,
-                                                       math.inf)
+    return residual, _joseph_update(x, cov, residual, h, z_cov, math.inf)
 
 
 def _as_float(matrix: npt.ArrayLike) -> np.ndarray:
@@ -380,8 +391,6 @@ def _as_float(matrix: npt.ArrayLike) -> np.ndarray:
     return np.ascontiguousarray(matrix, dtype=float)
 
 
-_H_POSITION = np.eye(3, STATE_DIM)
-_H_POSITION.setflags(write=False)
 """The kinematic CoM's ``H = [I 0 0]`` (3, 9)."""
 
 
@@ -562,9 +571,18 @@ class ComEkf:
 
     def update_position(self, com_m: npt.ArrayLike, covariance_m2: npt.ArrayLike
                         ) -> UpdateResult:
-        """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3)."""
-        residual = np.asarray(com_m, dtype=float) - self.x[:3]
-        return self._update(residual, _H_POSITION, np.asarray(covariance_m2, dtype=float))
+        """Fuse a kinematic CoM ``z = c + n``, world [m], with covariance [m²] (3, 3).
+
+        Raises:
+            InvalidParameter: the shapes are not (3,) and (3, 3).
+            GraphEstimationError: ``S`` is not positive definite.
+        """
+        z, z_cov = _as_float(com_m), _as_float(covariance_m2)
+        if z.shape != (3,) or z_cov.shape != (3, 3):
+            raise InvalidParameter(f"CoM EKF position update: measurement of shape {z.shape} "
+                                   f"with covariance {z_cov.shape}, expected (3,) with (3, 3)")
+        self._take(*_position_update(self.x, self.P, z, z_cov))
+        return self._last_result()
 
     def update_joint(self, com_m: npt.ArrayLike, com_covariance_m2: npt.ArrayLike,
                      com_accel_m_s2: npt.ArrayLike, accel_covariance: npt.ArrayLike,

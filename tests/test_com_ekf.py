@@ -281,6 +281,15 @@ def test_predict_and_update_rejects_a_measurement_of_another_size():
         ekf.predict_and_update(_inputs(rng), 0.01, np.zeros(4), np.eye(4))
 
 
+def test_position_update_rejects_a_measurement_of_another_size():
+    """Its kernel reads three rows unchecked: a (2,) CoM would read past its end."""
+    rng = np.random.default_rng(0)
+    ekf = ComEkf(MASS_KG, ComEkfParams(), _state(rng), np.eye(9))
+    with pytest.raises(InvalidParameter, match=r"^CoM EKF position update: measurement of "
+                       r"shape \(2,\) with covariance \(3, 3\), expected \(3,\) with \(3, 3\)$"):
+        ekf.update_position(np.zeros(2), np.eye(3))
+
+
 def test_a_gated_update_keeps_the_state():
     rng = np.random.default_rng(6)
     x = _state(rng)
