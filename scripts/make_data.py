@@ -4,7 +4,9 @@
 
 Each log is ``simulate(scenario, duration, seed, imu_noise)`` saved with
 ``graph_estimation.log_io.save_log``; the list below is the whole recipe, so the files
-can be rebuilt bit for bit on a machine with the same MuJoCo and pinocchio versions.
+can be rebuilt bit for bit with the same MuJoCo and pinocchio versions on a similar CPU
+(on another, MuJoCo's contact solver rounds differently and the walk drifts apart by a
+fraction of a millimetre over 10 s: tests/test_sim.py).
 """
 
 from __future__ import annotations

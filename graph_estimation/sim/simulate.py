@@ -75,6 +75,12 @@ CONTACT_THRESHOLD_N = 5.0
 BASE_HEIGHT_BAND_M = (0.80, 1.15)
 """Base height above the support beyond which the robot has fallen [m]."""
 GRAVITY_M_S2 = 9.81
+INITIAL_SOLE_DEPTH_M = 1e-4
+"""How far the soles start below the floor [m]. The half-sitting start puts them on it,
+at a distance that is zero up to rounding, and MuJoCo makes a contact only below zero:
+depending on the CPU's rounding, one sole, both or neither carried the robot at the first
+physics step (the rest fell freely for 1 ms, the first IMU sample reading about half of g).
+A tenth of a millimetre below, all eight corners are in contact from the start."""
 
 
 class RobotFell(GraphEstimationError):
@@ -256,7 +262,7 @@ def _run_physics(scen: Scenario, duration_s: float, settings: SensorSettings,
     kd = float(-m.actuator_biasprm[0, 2])  # position servo: bias = -kp q - kv q̇
 
     q0 = plan.q0
-    d.qpos[:3] = q0[:3]
+    d.qpos[:3] = q0[:3] - [0.0, 0.0, INITIAL_SOLE_DEPTH_M]
     d.qpos[3] = q0[6]
     d.qpos[4:7] = q0[3:6]
     d.qpos[walker.leg_qpos] = q0[7:]
