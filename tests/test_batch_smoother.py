@@ -1,7 +1,6 @@
 """The offline smoother: whole-graph optimisation, agreement with the online mode, CoM RTS."""
 
 import math
-import re
 
 import gtsam
 import numpy as np
@@ -17,17 +16,15 @@ from smoother_scenarios import (
 
 from factors.keys import B, V, X
 from graph_estimation.batch_smoother import (
-    _clique_joint,
     elimination_order,
     gauss_newton,
-    joint_marginals,
     optimise,
 )
 from graph_estimation.com_ekf import ComEkf, ComInputs
 from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
-from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import ComEstimate
+from graph_estimation.marginals import joint_marginals
 from graph_estimation.smoother_graph import (
     FactorBatch,
     KeyframeGraph,
@@ -312,43 +309,6 @@ def test_joint_marginals_of_an_unanchored_graph_raise() -> None:
     graph, values = _unanchored_pair(gtsam.Pose3())
     with pytest.raises(RuntimeError, match="Indeterminate linear system"):
         joint_marginals(graph, values, [X(0), X(1)], [(X(0),)])
-
-
-def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across_it() -> None:
-    """Two unconnected poses: two root cliques, each its prior's covariance; no joint group."""
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    for k, sigma in enumerate((0.1, 0.3)):
-        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(),
-                                         gtsam.noiseModel.Isotropic.Sigma(6, sigma)))
-        values.insert(X(k), gtsam.Pose3())
-    got = joint_marginals(graph, values, [X(0), X(1)], [(X(0),), (X(1),)])
-    for cov, sigma in zip(got, (0.1, 0.3), strict=True):
-        np.testing.assert_allclose(cov, sigma**2 * np.eye(6), rtol=1e-12)
-    with pytest.raises(InvalidParameter, match=re.escape(
-            f"joint_marginals: group 0's keys [{X(1)}] are neither eliminated with its first "
-            "key nor in that clique's separator")):
-        joint_marginals(graph, values, [X(0), X(1)], [(X(0), X(1))])
-
-
-def test_clique_joint_equals_the_equations_with_numpy() -> None:
-    """``Σ_FF = R⁻¹R⁻ᵀ + K Σ_SS Kᵀ``, ``Σ_FS = K Σ_SS``, ``K = -R⁻¹S``, ``Σ_SS`` gathered."""
-    rng = np.random.default_rng(SEED)
-    f, n, m = 15, 9, 20
-    r = np.triu(rng.normal(size=(f, f))) + np.diag(rng.uniform(0.5, 5.0, f))
-    s = rng.normal(size=(f, n))
-    a = rng.normal(size=(m, m))
-    parent = a @ a.T + np.eye(m)
-    place = rng.choice(m, size=n, replace=False).astype(np.int64)
-    sep = parent[place[:, None], place]
-    r_inv = np.linalg.inv(r)
-    gain = -r_inv @ s
-    want = np.block([[r_inv @ r_inv.T + gain @ sep @ gain.T, gain @ sep],
-                     [(gain @ sep).T, sep]])
-    got = _clique_joint(r, s, parent, place)
-    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
-    root = _clique_joint(r, np.zeros((f, 0)), np.zeros((0, 0)), np.zeros(0, dtype=np.int64))
-    np.testing.assert_allclose(root, r_inv @ r_inv.T, rtol=1e-10, atol=1e-14)
 
 
 def test_the_cyclic_collector_is_paused_only_inside_the_batch():
