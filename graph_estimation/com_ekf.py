@@ -368,6 +368,16 @@ def predict_update_kernel(x: np.ndarray, cov: np.ndarray, u: np.ndarray, zmp_cov
 
 
 @kernel
+def step_failed(result: PredictUpdateResult) -> bool:
+    """Whether :meth:`ComEkf.take_step` raises on ``result``: ``S`` not positive definite.
+
+    For a kernel that runs :func:`predict_update_kernel` over many keyframes and stops
+    where the filter would.
+    """
+    return result[4][4] == _NOT_POSITIVE_DEFINITE
+
+
+@kernel
 def _position_update(x: np.ndarray, cov: np.ndarray, z: np.ndarray, z_cov: np.ndarray
                      ) -> tuple[np.ndarray, _JosephResult]:
     """The kinematic CoM's update, ungated: ``y = z - c``, ``H = [I 0 0]``, ``R = z_cov``.

@@ -14,6 +14,7 @@ API::
     kin = stage.kinematics(q_log_order)             # one FK pass, share it with stage 1
     com = stage.update(base, q_log_order, kinematics=kin)   # -> ComEstimate
     ekf = stage.step(base, q_log_order, kinematics=kin)     # the same, -> the CoM EKF
+    run = stage.steps(bases, qs, front_ends)        # step at each, one kernel (offline)
 
 A pass that feeds the front-end without running stage 2 (the batch graph build) records
 ``stage.take_front_end()`` at each encoder sample; ``update(..., front_end=...)`` (and the
@@ -56,7 +57,9 @@ One compiled kernel (:func:`_keyframe_measurements`, :mod:`graph_estimation.jit`
 the EKF's inputs and both measurements with their covariance (stage 1's carried to them by
 :func:`_carried_covariance`): on 3-vectors numpy's per-call overhead would dominate. After
 the first keyframe one call does the ZMP, that and the EKF's step (:func:`_keyframe_step`,
-steps 1-6).
+steps 1-6). The offline pass over a whole log (:meth:`ComStage.steps`) gathers every
+keyframe's inputs first and runs that same kernel over them in one call
+(:func:`_keyframe_steps`), instead of one call per keyframe.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ from graph_estimation.com_ekf import (
     PredictUpdateResult,
     UpdateResult,
     predict_update_kernel,
+    step_failed,
 )
 from graph_estimation.config import CascadeConfig, NoiseParams
 from graph_estimation.contacts import (
@@ -95,8 +99,10 @@ _NO_WRENCH = np.zeros(6)
 _NO_WRENCH.setflags(write=False)
 
 Vector3 = tuple[float, float, float]
+_BASE_FIELDS = ("world_T_base", "covariance", "accel_bias_m_s2", "gyro_bias_rad_s",
+                "velocity_world_m_s")
 _BASE_SHAPES = ((4, 4), (15, 15), (3,), (3,), (3,))
-"""What :meth:`ComStage.step` reads of a :class:`BaseEstimate`."""
+"""What :meth:`ComStage.step` reads of a :class:`BaseEstimate`, and their shapes."""
 
 
 @kernel
@@ -346,6 +352,74 @@ def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndar
                                              accel_psd, force_psd)
 
 
+@kernel
+def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
+                    cov: np.ndarray, world_T_base: np.ndarray, pose_cov: np.ndarray,
+                    accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
+                    com_jacobian: np.ndarray, inertia_base: np.ndarray,
+                    base_T_soles: np.ndarray, sole_wrenches: np.ndarray,
+                    angular_accel_imu: np.ndarray, force_sum: np.ndarray,
+                    rate_sum: np.ndarray, imu_count: np.ndarray, imu_step_s: np.ndarray,
+                    base_R_imu: np.ndarray, base_p_imu: np.ndarray,
+                    neg_base_R_imu: np.ndarray, encoder_var: float, floor_var: float,
+                    accel_density_var: float, accel_model_var: float, gravity_m_s2: float,
+                    input_var: np.ndarray, mass_kg: float, min_height_m: float,
+                    ekf_gravity_m_s2: float, accel_psd: float, force_psd: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                               int, np.ndarray, np.ndarray, PredictUpdateResult]:
+    """:func:`_keyframe_step` at keyframes ``first, first + 1, ...`` in turn, from ``x, P``.
+
+    Row ``i`` of the stacked per-keyframe arguments (``t_s`` to ``imu_step_s``; the soles
+    ``b_T_i`` (m, k, 4, 4) and their wrenches (m, k, 6)) is keyframe ``first + i``'s, as
+    :meth:`ComStage.step` hands them to :func:`_keyframe_step` (the IMU CoM acceleration
+    where the window holds a sample, ``Δt = t_k - t_{k-1}`` with ``t_{first-1} =
+    last_t_s``); the arguments from ``base_R_imu`` on are the constants it takes. Each step
+    starts from the one before's ``x_{k|k}, P_{k|k}``, so the pass is the per-keyframe
+    path's, to the bit. It stops at a step whose ``S`` is not positive definite
+    (:func:`~graph_estimation.com_ekf.step_failed`).
+
+    Returns:
+        For ``n = first + m`` rows, of which the first ``first`` are left for the caller:
+        ``x_{k|k}`` (n, 9), ``P_{k|k}`` (n, 9, 9), the predictions ``x_{k|k-1}`` (n, 9),
+        ``P_{k|k-1}`` (n, 9, 9) and ``F_k`` (n, 9, 9); the number of keyframes stepped
+        (``m`` unless one failed); and the last step's ``u``, ``Σ_p`` and result (for
+        :meth:`~graph_estimation.com_ekf.ComEkf.take_step`, which raises on a failed one).
+    """
+    m = t_s.shape[0]
+    n = first + m
+    filtered_x = np.empty((n, 9))
+    filtered_p = np.empty((n, 9, 9))
+    predicted_x = np.empty((n, 9))
+    predicted_p = np.empty((n, 9, 9))
+    transitions = np.empty((n, 9, 9))
+    i = 0
+    while True:
+        u, zmp_cov, result = _keyframe_step(
+            imu_count[i] > 0, world_T_base[i], pose_cov[i], accel_bias[i], gyro_bias[i],
+            base_c[i], com_jacobian[i], inertia_base[i], base_T_soles[i],  # type: ignore[arg-type]
+            sole_wrenches[i], angular_accel_imu[i],
+            (force_sum[i, 0], force_sum[i, 1], force_sum[i, 2]),
+            (rate_sum[i, 0], rate_sum[i, 1], rate_sum[i, 2]), imu_count[i], imu_step_s[i],
+            base_R_imu, base_p_imu, neg_base_R_imu, encoder_var, floor_var,
+            accel_density_var, accel_model_var, gravity_m_s2, x, cov, t_s[i] - last_t_s,
+            input_var, mass_kg, min_height_m, ekf_gravity_m_s2, accel_psd, force_psd)
+        x_pred, p_pred, f = result[0], result[1], result[2]
+        x, cov = result[4][0], result[4][1]  # x_{k|k}, P_{k|k} (the prediction if not updated)
+        k = first + i
+        for a in range(9):
+            filtered_x[k, a] = x[a]
+            predicted_x[k, a] = x_pred[a]
+            for b in range(9):
+                filtered_p[k, a, b] = cov[a, b]
+                predicted_p[k, a, b] = p_pred[a, b]
+                transitions[k, a, b] = f[a, b]
+        if step_failed(result) or i == m - 1:
+            return (filtered_x, filtered_p, predicted_x, predicted_p, transitions, i + 1, u,
+                    zmp_cov, result)
+        last_t_s = t_s[i]
+        i += 1
+
+
 @dataclass(frozen=True, slots=True)
 class KeyframeFrontEnd:
     """Everything :meth:`ComStage.update` reads from the front-end at one keyframe.
@@ -371,6 +445,28 @@ class KeyframeFrontEnd:
     imu_sum_rate_rad_s: Vector3
     imu_count: int
     imu_step_s: float
+
+
+@dataclass(frozen=True)
+class KeyframeSteps:
+    """The CoM EKF over a run of keyframes (:meth:`ComStage.steps`), stacked by keyframe.
+
+    Attributes:
+        filtered_x: ``x_{k|k}`` (n, 9).
+        filtered_p: ``P_{k|k}`` (n, 9, 9).
+        predicted_x: ``x_{k|k-1}``, keyframe ``k``'s prediction from the one before (n, 9);
+            NaN in row 0 when the run started the EKF (:attr:`started`).
+        predicted_p: ``P_{k|k-1}`` (n, 9, 9), the same way.
+        transitions: ``F_k`` of that prediction (n, 9, 9; the identity for ``Δt <= 0``).
+        started: whether the run's first keyframe started the EKF (it predicts nothing).
+    """
+
+    filtered_x: np.ndarray
+    filtered_p: np.ndarray
+    predicted_x: np.ndarray
+    predicted_p: np.ndarray
+    transitions: np.ndarray
+    started: bool
 
 
 class ComStage:
@@ -553,15 +649,26 @@ class ComStage:
                ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
         """Each foot's pose in the base and wrench in it (step 1; :func:`zmp_of_soles`).
 
+        Returns:
+            ``b_T_i`` (a tuple of read-only (4, 4) arrays) and the wrenches (k, 6)
+            (:meth:`_sole_loads`).
+        """
+        poses, wrenches = self._sole_loads(kin, feet)
+        return tuple(poses), np.array(wrenches, dtype=float)
+
+    def _sole_loads(self, kin: Kinematics, feet: Mapping[str, FootSample]
+                    ) -> tuple[list[np.ndarray], list[npt.ArrayLike]]:
+        """Each foot's pose in the base and wrench in it, as lists (one entry per foot).
+
         A wrench in the sole frame is taken as it is; a foot without a sample pushes
         nothing; a sensor frame's wrench or FSR cells are moved to the sole
         (:meth:`_sole_wrench`).
 
         Returns:
-            ``b_T_i`` (a tuple of read-only (4, 4) arrays) and the wrenches (k, 6).
+            ``b_T_i`` (read-only (4, 4) arrays) and the wrenches ((6,) each).
         """
         poses = []
-        wrenches = []
+        wrenches: list[npt.ArrayLike] = []
         for frame in self.foot_frames:
             sample = feet.get(frame)
             base_T_sole = kin.base_T_frame(frame)
@@ -572,7 +679,7 @@ class ComStage:
             else:
                 wrenches.append(self._sole_wrench(sample, kin, base_T_sole))
             poses.append(base_T_sole)
-        return tuple(poses), np.array(wrenches, dtype=float)
+        return poses, wrenches
 
     def _sole_wrench(self, sample: FootSample, kin: Kinematics,
                      base_T_sole: np.ndarray) -> np.ndarray:
@@ -639,14 +746,7 @@ class ComStage:
             InvalidParameter: ``base``'s arrays have the wrong shapes (the kernels read
                 them unchecked).
         """
-        shapes = (np.shape(base.world_T_base), np.shape(base.covariance),
-                  np.shape(base.accel_bias_m_s2), np.shape(base.gyro_bias_rad_s),
-                  np.shape(base.velocity_world_m_s))
-        if shapes != _BASE_SHAPES:
-            raise InvalidParameter(
-                f"stage 2 at t = {base.t_s:.6g} s: stage 1's world_T_base, covariance, "
-                f"accel_bias_m_s2, gyro_bias_rad_s, velocity_world_m_s have shapes {shapes}, "
-                f"expected {_BASE_SHAPES}")
+        _check_base(base)
         kin = kinematics if kinematics is not None else self.kinematics(q_joints)
         fe = front_end if front_end is not None else self.take_front_end()
         world_T_base = base.world_T_base
@@ -673,6 +773,113 @@ class ComStage:
         self._last_t_s = base.t_s
         return ekf
 
+    def steps(self, bases: Sequence[BaseEstimate], q_joints: Sequence[npt.ArrayLike],
+              front_ends: Sequence[KeyframeFrontEnd],
+              kinematics: Sequence[Kinematics | None] = ()) -> KeyframeSteps:
+        """:meth:`step` at each of ``bases`` in turn, all after the start in one kernel.
+
+        The same as calling :meth:`step` keyframe by keyframe, to the bit, and the stage is
+        left as that leaves it (:attr:`ekf` at the last keyframe, :attr:`last_inputs` and
+        :attr:`last_update` its). The first keyframe, when it starts the EKF, is
+        :meth:`step`'s; every later keyframe's inputs (the kinematics' CoM, Jacobian,
+        inertia and soles, the front-end) are gathered and stacked, and
+        :func:`_keyframe_steps` runs their :func:`_keyframe_step` in turn. An error
+        :meth:`step` would raise at keyframe ``k`` is raised once the keyframes before
+        ``k`` are stepped, so it is the first a keyframe-by-keyframe pass meets.
+
+        Args:
+            bases: stage 1's estimate at each keyframe, in time order.
+            q_joints: each keyframe's joint positions [rad], log order (at least as many).
+            front_ends: each keyframe's front-end (:meth:`take_front_end`; as many).
+            kinematics: each keyframe's forward kinematics where already computed (None
+                entries and missing ones are computed).
+
+        Returns:
+            The filtered states and the predictions, one row per base.
+
+        Raises:
+            InvalidParameter: a base's arrays have the wrong shapes (:meth:`step`).
+            GraphEstimationError: an innovation covariance is not positive definite
+                (:meth:`~graph_estimation.com_ekf.ComEkf.take_step`).
+        """
+        n = len(bases)
+        started = self.ekf is None and n > 0
+        first = 1 if started else 0
+        if started:
+            ekf = self.step(bases[0], q_joints[0], kinematics[0] if kinematics else None,
+                            front_ends[0])
+            x0, p0 = ekf.x, ekf.P
+        centroidal: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        soles: list[list[np.ndarray]] = []
+        wrenches: list[list[npt.ArrayLike]] = []
+        pending: Exception | None = None
+        try:
+            for k in range(first, n):  # what needs the kinematics; the rest is stacked after
+                kin = kinematics[k] if k < len(kinematics) else None
+                if kin is None:
+                    kin = self.kinematics(q_joints[k])
+                inputs = kin.centroidal()
+                poses, loads = self._sole_loads(kin, front_ends[k].feet)
+                centroidal.append(inputs)
+                soles.append(poses)
+                wrenches.append(loads)
+        except Exception as exc:  # raised below, after the keyframes before it
+            pending = exc
+        stop = first + len(soles)  # step checks a base's shapes first: its error comes first
+        stacked, misshapen = _stacked_bases(bases[first:min(stop + 1, n)])
+        if misshapen is not None and first + misshapen[0] <= stop:
+            stop, pending = first + misshapen[0], misshapen[1]
+        rows = self._run(first, bases[first:stop], stacked, centroidal[:stop - first],
+                         soles[:stop - first], wrenches[:stop - first],
+                         front_ends[first:stop])
+        if pending is not None:
+            raise pending
+        if started:
+            rows[0][0], rows[1][0] = x0, p0
+            for predicted in rows[2:]:
+                predicted[0] = np.nan
+        return KeyframeSteps(*rows, started)
+
+    def _run(self, first: int, bases: Sequence[BaseEstimate], stacked: list[np.ndarray],
+             centroidal: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+             soles: Sequence[Sequence[np.ndarray]], wrenches: Sequence[Sequence[npt.ArrayLike]],
+             front_ends: Sequence[KeyframeFrontEnd]
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`_keyframe_steps` over ``bases`` (after ``first`` rows), the EKF kept.
+
+        Returns:
+            Its ``x_{k|k}``, ``P_{k|k}``, ``x_{k|k-1}``, ``P_{k|k-1}``, ``F_k``
+            (``first + len(bases)`` rows, the first ``first`` for the caller to fill).
+
+        Raises:
+            GraphEstimationError: an innovation covariance is not positive definite.
+        """
+        m = len(bases)
+        if m == 0:
+            return (np.empty((first, 9)), np.empty((first, 9, 9)), np.empty((first, 9)),
+                    np.empty((first, 9, 9)), np.empty((first, 9, 9)))
+        ekf = self.ekf
+        assert ekf is not None and self._last_t_s is not None
+        feet = len(self.foot_frames)
+        base_c, com_jacobian, inertia_base = (np.array(a) for a in zip(*centroidal,
+                                                                        strict=True))
+        imu = (np.array([fe.angular_accel_imu_rad_s2 for fe in front_ends], dtype=float),
+               np.array([fe.imu_sum_specific_force_m_s2 for fe in front_ends], dtype=float),
+               np.array([fe.imu_sum_rate_rad_s for fe in front_ends], dtype=float),
+               np.array([fe.imu_count for fe in front_ends], dtype=np.int64),
+               np.array([fe.imu_step_s for fe in front_ends], dtype=float))
+        world_T_base, pose_cov, accel_bias, gyro_bias = (a[:m] for a in stacked[:4])
+        args = (first, np.array([b.t_s for b in bases], dtype=float), self._last_t_s, ekf.x,
+                ekf.P, world_T_base, pose_cov, accel_bias, gyro_bias, base_c, com_jacobian,
+                inertia_base, np.array(soles, dtype=float).reshape(m, feet, 4, 4),
+                np.array(wrenches, dtype=float).reshape(m, feet, 6), *imu,
+                *self._measurement_constants, *ekf.kernel_constants)
+        *rows, done, u, zmp_cov, result = _keyframe_steps(*args)
+        ekf.take_step(*result)  # raises where step would
+        self._last_inputs = (u, zmp_cov)
+        self._last_t_s = bases[done - 1].t_s
+        return rows[0], rows[1], rows[2], rows[3], rows[4]
+
     def _start(self, base: BaseEstimate, base_c: np.ndarray, com_world: np.ndarray,
                cov_c: np.ndarray, fe: KeyframeFrontEnd) -> ComEkf:
         """The CoM EKF at the first keyframe: ``c`` kinematic, ``ċ = v + R (ω_b × b_c)``.
@@ -691,6 +898,47 @@ class ComStage:
         p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
         p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
         return ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
+
+
+def _check_base(base: BaseEstimate) -> None:
+    """Raise unless ``base``'s arrays have the shapes the kernels read (:data:`_BASE_SHAPES`).
+
+    Raises:
+        InvalidParameter: naming the keyframe time and the shapes.
+    """
+    shapes = (np.shape(base.world_T_base), np.shape(base.covariance),
+              np.shape(base.accel_bias_m_s2), np.shape(base.gyro_bias_rad_s),
+              np.shape(base.velocity_world_m_s))
+    if shapes != _BASE_SHAPES:
+        raise InvalidParameter(
+            f"stage 2 at t = {base.t_s:.6g} s: stage 1's world_T_base, covariance, "
+            f"accel_bias_m_s2, gyro_bias_rad_s, velocity_world_m_s have shapes {shapes}, "
+            f"expected {_BASE_SHAPES}")
+
+
+def _stacked_bases(bases: Sequence[BaseEstimate]
+                   ) -> tuple[list[np.ndarray], tuple[int, InvalidParameter] | None]:
+    """The :data:`_BASE_FIELDS` of ``bases`` stacked (float64), and the first misshapen base.
+
+    Returns:
+        One array per field, over the bases before the first whose arrays
+        :func:`_check_base` rejects; that base's index and error (None if all pass).
+    """
+    if not bases:
+        return [np.empty((0, *shape)) for shape in _BASE_SHAPES], None
+    try:
+        stacked = [np.array([getattr(b, name) for b in bases], dtype=float)
+                   for name in _BASE_FIELDS]
+        if all(a.shape[1:] == shape for a, shape in zip(stacked, _BASE_SHAPES, strict=True)):
+            return stacked, None
+    except ValueError:  # ragged
+        pass
+    for k, base in enumerate(bases):
+        try:
+            _check_base(base)
+        except InvalidParameter as exc:
+            return _stacked_bases(bases[:k])[0], (k, exc)
+    raise AssertionError("the bases stack to the wrong shapes, yet each has the right ones")
 
 
 def _normal_force(sample: FootSample) -> float:

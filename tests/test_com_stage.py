@@ -272,3 +272,141 @@ def test_stage2_refuses_a_base_estimate_of_the_wrong_shapes(talos):
             "gyro_bias_rad_s, velocity_world_m_s have shapes ((4, 4), (15, 15), (3,), (6,), "
             "(3,)), expected ((4, 4), (15, 15), (3,), (3,), (3,))")):
         stage2.update(bad, log.encoders.position_rad[0])
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """A short walk's log, robot, configuration, EKF-cascade bases, joint positions and
+    recorded front-ends (one per keyframe)."""
+    import dataclasses
+
+    from graph_estimation.com_smoothing import _fed_front_end
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.config import CascadeConfig
+    from graph_estimation.ekf_cascade import EkfCascade
+    from graph_estimation.measurements import arrival_order
+    from graph_estimation.robot import RobotModel
+    from graph_estimation.sim import simulate
+
+    log = simulate("straight", 1.5, seed=2, imu_rate_hz=1000.0)
+    robot = RobotModel.from_source(log.metadata.robot)
+    config = CascadeConfig()
+    config = dataclasses.replace(config, noise=config.noise_for(log))
+    cascade = EkfCascade.from_log(log, config, robot=robot)
+    bases = [est.base for m in arrival_order(log) if (est := cascade.feed(m)) is not None]
+    fed = list(_fed_front_end(log, ComStage.from_log(log, config, robot)))
+    return log, robot, config, bases, [q for q, _ in fed], [fe for _, fe in fed]
+
+
+def _stepped(walk, bases):
+    """``ComStage.step`` keyframe by keyframe over ``bases``, recording each prediction:
+    the stage and its ``x_{k|k}``, ``P_{k|k}``, ``(x_{k|k-1}, P_{k|k-1}, F_k)`` per keyframe."""
+    from graph_estimation.com_smoothing import _RecordingComEkf
+    from graph_estimation.com_stage import ComStage
+
+    log, robot, config, _, q, front_ends = walk
+    stage = ComStage.from_log(log, config, robot)
+    filtered, predicted = [], []
+    for k, base in enumerate(bases):
+        ekf = stage.step(base, q[k], front_end=front_ends[k])
+        if k == 0:
+            stage.ekf = ekf = _RecordingComEkf.like(ekf)
+        filtered.append((ekf.x, ekf.P))
+        predicted.append(ekf.predicted)
+    return stage, filtered, predicted
+
+
+def test_steps_over_a_walk_are_step_keyframe_by_keyframe_to_the_bit(walk):
+    """One kernel over the keyframes after the first: the same filtered states, predictions
+    and transitions as ``step`` at each, and the stage carries on from the last the same."""
+    from graph_estimation.com_stage import ComStage
+
+    log, robot, config, bases, q, front_ends = walk
+    stepped, filtered, predicted = _stepped(walk, bases[:-1])
+    stage = ComStage.from_log(log, config, robot)
+    run = stage.steps(bases[:-1], q, front_ends)
+    assert run.started and run.filtered_x.shape == (len(bases) - 1, 9)
+    for name, got, want in [("x", run.filtered_x, [x for x, _ in filtered]),
+                            ("P", run.filtered_p, [p for _, p in filtered]),
+                            ("x_pred", run.predicted_x[1:], [a[0] for a in predicted[1:]]),
+                            ("P_pred", run.predicted_p[1:], [a[1] for a in predicted[1:]]),
+                            ("F", run.transitions[1:], [a[2] for a in predicted[1:]])]:
+        np.testing.assert_array_equal(got, np.array(want), err_msg=name)
+    for rows in (run.predicted_x, run.predicted_p, run.transitions):
+        assert np.isnan(rows[0]).all()  # the start predicts nothing
+    np.testing.assert_array_equal(stage.last_inputs.zmp_m, stepped.last_inputs.zmp_m)
+    np.testing.assert_array_equal(stage.last_inputs.zmp_covariance_m2,
+                                  stepped.last_inputs.zmp_covariance_m2)
+    assert stage.last_update.mahalanobis == stepped.last_update.mahalanobis
+    k = len(bases) - 1
+    got = stage.update(bases[k], q[k], front_end=front_ends[k])
+    want = stepped.update(bases[k], q[k], front_end=front_ends[k])
+    np.testing.assert_array_equal(got.position_m, want.position_m)
+    np.testing.assert_array_equal(got.covariance, want.covariance)
+
+
+def test_steps_raise_steps_error_where_the_innovation_covariance_is_not_positive_definite(walk):
+    """A NaN pose covariance at one keyframe: the same error as ``step`` there, and the EKF
+    left at that keyframe's prediction, as ``step`` leaves it."""
+    import dataclasses
+    import re
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import GraphEstimationError
+
+    log, robot, config, bases, q, front_ends = walk
+    bad = 30
+    bases = list(bases[:bad + 10])
+    bases[bad] = dataclasses.replace(bases[bad], covariance=np.full((15, 15), np.nan))
+    message = re.escape("CoM EKF update: the innovation covariance is not positive definite "
+                        "(diagonal [nan, nan, nan, nan, nan, nan])")
+    stepped = ComStage.from_log(log, config, robot)
+    with pytest.raises(GraphEstimationError, match=f"^{message}$"):
+        for k, base in enumerate(bases):
+            stepped.step(base, q[k], front_end=front_ends[k])
+    assert k == bad
+    stage = ComStage.from_log(log, config, robot)
+    with pytest.raises(GraphEstimationError, match=f"^{message}$"):
+        stage.steps(bases, q, front_ends)
+    np.testing.assert_array_equal(stage.ekf.x, stepped.ekf.x)
+    np.testing.assert_array_equal(stage.ekf.P, stepped.ekf.P)
+
+
+@pytest.mark.parametrize("failing_first", [False, True])
+def test_steps_raise_the_error_step_meets_first(walk, failing_first):
+    """A misshapen base at one keyframe: ``step``'s shape error, unless an innovation
+    covariance fails at an earlier keyframe (its error, as keyframe by keyframe)."""
+    import dataclasses
+    import re
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import GraphEstimationError, InvalidParameter
+
+    log, robot, config, bases, q, front_ends = walk
+    bases = list(bases[:20])
+    bases[12] = dataclasses.replace(bases[12], gyro_bias_rad_s=np.zeros(6))
+    if failing_first:
+        bases[9] = dataclasses.replace(bases[9], covariance=np.full((15, 15), np.nan))
+        error, message = GraphEstimationError, "^CoM EKF update: the innovation covariance"
+    else:
+        error, message = InvalidParameter, re.escape(
+            f"stage 2 at t = {bases[12].t_s:.6g} s: stage 1's world_T_base, covariance, "
+            "accel_bias_m_s2, gyro_bias_rad_s, velocity_world_m_s have shapes ((4, 4), "
+            "(15, 15), (3,), (6,), (3,)), expected ((4, 4), (15, 15), (3,), (3,), (3,))")
+    with pytest.raises(error, match=message) as raised:
+        ComStage.from_log(log, config, robot).steps(bases, q, front_ends)
+    assert isinstance(raised.value, InvalidParameter) != failing_first
+
+
+@pytest.mark.parametrize("count", [0, 1, 2])
+def test_steps_over_no_one_or_two_keyframes_are_steps(walk, count):
+    """The start alone, or none: ``step``'s (the kernel runs from the second keyframe)."""
+    from graph_estimation.com_stage import ComStage
+
+    log, robot, config, bases, q, front_ends = walk
+    stepped, filtered, _ = _stepped(walk, bases[:count])
+    run = ComStage.from_log(log, config, robot).steps(bases[:count], q, front_ends)
+    assert run.started == (count > 0)
+    np.testing.assert_array_equal(run.filtered_x, np.array([x for x, _ in filtered]).reshape(-1, 9))
+    np.testing.assert_array_equal(run.filtered_p,
+                                  np.array([p for _, p in filtered]).reshape(-1, 9, 9))
