@@ -1,19 +1,22 @@
 """Stage 2 offline: the CoM EKF forward over a smoothed base, then a Rauch-Tung-Striebel pass.
 
 The forward pass is the shared :class:`~graph_estimation.com_stage.ComStage` fed the log in
-arrival order with each keyframe's smoothed base estimate. With the filtered
-``x_{k|k}, P_{k|k}``, the prediction ``x_{k+1|k}, P_{k+1|k}`` and the transition Jacobian
+arrival order with each keyframe's smoothed base estimate, all keyframes in one compiled
+call (:meth:`~graph_estimation.com_stage.ComStage.steps`: the per-keyframe
+:meth:`~graph_estimation.com_stage.ComStage.step`'s kernel in a loop, to the bit). With the
+filtered ``x_{k|k}, P_{k|k}``, the prediction ``x_{k+1|k}, P_{k+1|k}`` and the transition Jacobian
 ``F_{k+1}`` of each step, the backward pass is::
 
     C_k     = P_{k|k} F_{k+1}ᵀ P_{k+1|k}⁻¹
     x_{k|N} = x_{k|k} + C_k (x_{k+1|N} - x_{k+1|k})
     P_{k|N} = P_{k|k} + C_k (P_{k+1|N} - P_{k+1|k}) C_kᵀ
 
-(the prediction and ``F`` are those of the forward pass, kept by the EKF as it predicts;
-the measurement updates between are the EKF's.) The forward pass reuses the forward
-kinematics stage 1 computed for each keyframe when it is handed them, and the front-end
-(:class:`~graph_estimation.com_stage.KeyframeFrontEnd`) recorded at each keyframe by a pass
-that already fed the log to it, instead of feeding the log a second time.
+(the prediction and ``F`` are those of the forward pass, which returns them stacked with
+the filtered states; the measurement updates between are the EKF's.) The forward pass
+reuses the forward kinematics stage 1 computed for each keyframe when it is handed them,
+and the front-end (:class:`~graph_estimation.com_stage.KeyframeFrontEnd`) recorded at each
+keyframe by a pass that already fed the log to it, instead of feeding the log a second
+time.
 """
 
 from __future__ import annotations
@@ -86,9 +89,21 @@ def _smoothed(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarr
     ahead = [a for a in predictions[1:] if a is not None]  # of the steps after `linked`
     row = np.full(n, -1)
     row[linked] = np.arange(len(linked))
-    x, p, failed = _rts_backward(states, filtered_p, np.array([a[0] for a in ahead]),
-                                 np.array([a[1] for a in ahead]),
-                                 np.array([a[2] for a in ahead]), row)
+    return _smoothed_rows(times_s, states, filtered_p, np.array([a[0] for a in ahead]),
+                          np.array([a[1] for a in ahead]), np.array([a[2] for a in ahead]),
+                          row)
+
+
+def _smoothed_rows(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarray,
+                   predicted_x: np.ndarray, predicted_p: np.ndarray, transitions: np.ndarray,
+                   row: np.ndarray) -> list[ComEstimate]:
+    """:func:`_smoothed` with the predictions stacked, as :func:`_rts_backward` takes them.
+
+    Raises:
+        GraphEstimationError: a predicted covariance is not positive definite.
+    """
+    x, p, failed = _rts_backward(states, filtered_p, predicted_x, predicted_p, transitions,
+                                 row)
     if failed >= 0:
         raise GraphEstimationError(f"CoM RTS pass: the predicted covariance of step "
                                    f"{failed + 1} (t = {times_s[failed + 1]} s) is not "
@@ -167,7 +182,9 @@ class _RecordingComEkf(ComEkf):
     """The CoM EKF, keeping each prediction's ``x_{k+1|k}``, ``P_{k+1|k}`` and ``F_{k+1}``.
 
     ``F`` is the transition Jacobian at the filtered state the prediction starts from; a
-    step of zero length predicts nothing (``F = I``). Read and cleared by :func:`com_pass`.
+    step of zero length predicts nothing (``F = I``). The per-keyframe path's record of
+    what :meth:`~graph_estimation.com_stage.ComStage.steps` returns stacked (the tests
+    compare the two).
     """
 
     predicted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -189,8 +206,9 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
              front_ends: Sequence[KeyframeFrontEnd] = ()) -> list[ComEstimate | None]:
     """Stage 2 forward over the smoothed base (and RTS backward when ``smooth``).
 
-    The RTS pass takes each step's prediction from the forward EKF itself
-    (:class:`_RecordingComEkf`), so the forward pass predicts once per step.
+    The forward pass is one :meth:`ComStage.steps` over the keyframes (the front-ends are
+    all taken first when not handed: they do not depend on the EKF); the RTS pass takes
+    each step's prediction from it, so the forward pass predicts once per step.
 
     Args:
         log: the log.
@@ -211,30 +229,21 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
     if front_ends and len(front_ends) != log.encoders.t_s.size:
         raise InvalidParameter(f"com_pass: {len(front_ends)} front-ends, expected one per "
                                f"encoder sample ({log.encoders.t_s.size})")
-    keyframes = (zip(log.encoders.position_rad, front_ends, strict=True) if front_ends
-                 else _fed_front_end(log, stage2))
-    times_s: list[float] = []
-    states: list[np.ndarray] = []  # x_{k|k}, P_{k|k}: the EKF's own (never written into)
-    covariances: list[np.ndarray] = []
-    predictions: list[_Prediction | None] = []
+    q_joints: Sequence[np.ndarray] = list(log.encoders.position_rad)
+    if not front_ends:
+        fed = list(_fed_front_end(log, stage2))
+        q_joints, front_ends = [q for q, _ in fed], [fe for _, fe in fed]
     # As many keyframes as bases (fewer bases than encoder samples: the rest are None).
-    for k, (base, (q, front_end)) in enumerate(zip(bases, keyframes, strict=False)):
-        kin = kinematics[k] if k < len(kinematics) else None
-        ekf = stage2.step(base, q, kinematics=kin, front_end=front_end)
-        prediction = None
-        if isinstance(ekf, _RecordingComEkf):
-            prediction, ekf.predicted = ekf.predicted, None
-        elif smooth:
-            stage2.ekf = ekf = _RecordingComEkf.like(ekf)
-        times_s.append(base.t_s)
-        states.append(ekf.x)
-        covariances.append(ekf.P)
-        predictions.append(prediction)
+    keyframes = bases[:len(front_ends)]
+    run = stage2.steps(keyframes, q_joints, front_ends, kinematics)
+    times_s = [base.t_s for base in keyframes]
     result: list[ComEstimate | None] = []
     if times_s:
-        x, p = np.array(states), np.array(covariances)
-        result.extend(_smoothed(times_s, x, p, predictions) if smooth
-                      else _estimates(times_s, x, p))
+        # Step k's prediction (row k) links it to step k - 1; the first starts the EKF.
+        result.extend(_smoothed_rows(times_s, run.filtered_x, run.filtered_p,
+                                     run.predicted_x[1:], run.predicted_p[1:],
+                                     run.transitions[1:], np.arange(len(times_s) - 1))
+                      if smooth else _estimates(times_s, run.filtered_x, run.filtered_p))
     return result + [None] * (len(bases) - len(result))
 
 
