@@ -366,7 +366,7 @@ def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
                     input_var: np.ndarray, mass_kg: float, min_height_m: float,
                     ekf_gravity_m_s2: float, accel_psd: float, force_psd: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                               int, np.ndarray, np.ndarray, PredictUpdateResult]:
+                               np.ndarray, np.ndarray, int, PredictUpdateResult]:
     """:func:`_keyframe_step` at keyframes ``first, first + 1, ...`` in turn, from ``x, P``.
 
     Row ``i`` of the stacked per-keyframe arguments (``t_s`` to ``imu_step_s``; the soles
@@ -381,8 +381,9 @@ def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
     Returns:
         For ``n = first + m`` rows, of which the first ``first`` are left for the caller:
         ``x_{k|k}`` (n, 9), ``P_{k|k}`` (n, 9, 9), the predictions ``x_{k|k-1}`` (n, 9),
-        ``P_{k|k-1}`` (n, 9, 9) and ``F_k`` (n, 9, 9); the number of keyframes stepped
-        (``m`` unless one failed); and the last step's ``u``, ``Σ_p`` and result (for
+        ``P_{k|k-1}`` (n, 9, 9) and ``F_k`` (n, 9, 9), the inputs ``u`` (n, 8) and ``Σ_p``
+        (n, 3, 3); the number of keyframes stepped before a failed one (``m`` if none
+        failed); and the last step's result (for
         :meth:`~graph_estimation.com_ekf.ComEkf.take_step`, which raises on a failed one).
     """
     m = t_s.shape[0]
@@ -392,6 +393,8 @@ def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
     predicted_x = np.empty((n, 9))
     predicted_p = np.empty((n, 9, 9))
     transitions = np.empty((n, 9, 9))
+    inputs = np.empty((n, 8))
+    zmp_covs = np.empty((n, 3, 3))
     i = 0
     while True:
         u, zmp_cov, result = _keyframe_step(
@@ -413,9 +416,15 @@ def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
                 filtered_p[k, a, b] = cov[a, b]
                 predicted_p[k, a, b] = p_pred[a, b]
                 transitions[k, a, b] = f[a, b]
-        if step_failed(result) or i == m - 1:
-            return (filtered_x, filtered_p, predicted_x, predicted_p, transitions, i + 1, u,
-                    zmp_cov, result)
+        for a in range(8):
+            inputs[k, a] = u[a]
+        for a in range(3):
+            for b in range(3):
+                zmp_covs[k, a, b] = zmp_cov[a, b]
+        failed = step_failed(result)
+        if failed or i == m - 1:
+            return (filtered_x, filtered_p, predicted_x, predicted_p, transitions, inputs,
+                    zmp_covs, i if failed else i + 1, result)
         last_t_s = t_s[i]
         i += 1
 
@@ -874,10 +883,12 @@ class ComStage:
                 inertia_base, np.array(soles, dtype=float).reshape(m, feet, 4, 4),
                 np.array(wrenches, dtype=float).reshape(m, feet, 6), *imu,
                 *self._measurement_constants, *ekf.kernel_constants)
-        *rows, done, u, zmp_cov, result = _keyframe_steps(*args)
+        *rows, inputs, zmp_covs, done, result = _keyframe_steps(*args)
+        if done:  # the last keyframe stepped, as step leaves the stage
+            self._last_inputs = (inputs[first + done - 1].copy(),
+                                 zmp_covs[first + done - 1].copy())
+            self._last_t_s = bases[done - 1].t_s
         ekf.take_step(*result)  # raises where step would
-        self._last_inputs = (u, zmp_cov)
-        self._last_t_s = bases[done - 1].t_s
         return rows[0], rows[1], rows[2], rows[3], rows[4]
 
     def _start(self, base: BaseEstimate, base_c: np.ndarray, com_world: np.ndarray,

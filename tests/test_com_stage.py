@@ -346,8 +346,9 @@ def test_steps_over_a_walk_are_step_keyframe_by_keyframe_to_the_bit(walk):
 
 
 def test_steps_raise_steps_error_where_the_innovation_covariance_is_not_positive_definite(walk):
-    """A NaN pose covariance at one keyframe: the same error as ``step`` there, and the EKF
-    left at that keyframe's prediction, as ``step`` leaves it."""
+    """A NaN pose covariance at one keyframe: the same error as ``step`` there, and the stage
+    left as ``step`` leaves it (the EKF at that keyframe's prediction, the inputs and time
+    of the one before)."""
     import dataclasses
     import re
 
@@ -370,6 +371,8 @@ def test_steps_raise_steps_error_where_the_innovation_covariance_is_not_positive
         stage.steps(bases, q, front_ends)
     np.testing.assert_array_equal(stage.ekf.x, stepped.ekf.x)
     np.testing.assert_array_equal(stage.ekf.P, stepped.ekf.P)
+    np.testing.assert_array_equal(stage.last_inputs.zmp_m, stepped.last_inputs.zmp_m)
+    assert stage._last_t_s == stepped._last_t_s == bases[bad - 1].t_s
 
 
 @pytest.mark.parametrize("failing_first", [False, True])
