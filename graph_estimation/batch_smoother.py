@@ -31,7 +31,7 @@ import numpy as np
 
 from factors import state_covariance_from_gtsam
 from factors.keys import B, V, X
-from graph_estimation.com_smoothing import com_pass
+from graph_estimation.com_smoothing import com_pass_rows
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.contacts import (
@@ -40,7 +40,7 @@ from graph_estimation.contacts import (
     standing_gyro_bias_and_window,
 )
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.estimator import BaseEstimate, ComEstimate, Estimate, InitialState
+from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.log import SensorLog
 from graph_estimation.marginals import joint_marginals
 from graph_estimation.measurements import foot_sample
@@ -79,6 +79,7 @@ class BatchResult:
         front_ends: stage 2's front-end at every encoder sample
             (:meth:`~graph_estimation.com_stage.ComStage.take_front_end`), for stage 2 to
             reuse instead of feeding the log again.
+        arrays: ``bases``' fields stacked, for :func:`smooth_log`'s trajectory.
     """
 
     times_s: np.ndarray
@@ -87,6 +88,17 @@ class BatchResult:
     info: dict[str, object]
     kinematics: list[Kinematics | None] = dataclasses.field(default_factory=list)
     front_ends: list[KeyframeFrontEnd] = dataclasses.field(default_factory=list)
+    arrays: _BaseArrays | None = None
+
+
+@dataclass(frozen=True)
+class _BaseArrays:
+    """:class:`BatchResult.bases`' fields, one row per encoder sample."""
+
+    world_T_base: np.ndarray  # (N, 4, 4)
+    velocity_world_m_s: np.ndarray  # (N, 3)
+    bias: np.ndarray  # (N, 6): [b_a, b_g]
+    covariance: np.ndarray  # (N, 15, 15)
 
 
 @dataclass
@@ -520,13 +532,12 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     velocities = gtsam.utilities.extractVectors(result, "v")  # V(0 ..), in key order
     if velocities.shape != (keyframes, 3):
         velocities = np.array([result.atVector(V(k)) for k in range(keyframes)])
-    keyframe_bases = []
-    for k, t in enumerate(built.times_s):
-        bias = result.atConstantBias(B(k)).vector()  # [b_a, b_g]
-        keyframe_bases.append(BaseEstimate(
-            t_s=t, world_T_base=poses[k], velocity_world_m_s=velocities[k],
-            accel_bias_m_s2=bias[:3], gyro_bias_rad_s=bias[3:], covariance=covariances[k],
-            world_T_feet={frame: pose_of[key] for frame, key in built.foot_keys[k].items()}))
+    biases = np.array([result.atConstantBias(B(k)).vector() for k in range(keyframes)])
+    keyframe_bases = [BaseEstimate(
+        t_s=t, world_T_base=poses[k], velocity_world_m_s=velocities[k],
+        accel_bias_m_s2=biases[k, :3], gyro_bias_rad_s=biases[k, 3:], covariance=covariances[k],
+        world_T_feet={frame: pose_of[key] for frame, key in built.foot_keys[k].items()})
+        for k, t in enumerate(built.times_s)]
     # One estimate per encoder sample: a merged sample gets its keyframe's (as online).
     bases = [keyframe_bases[k] if keyframe_bases[k].t_s == t
              else dataclasses.replace(keyframe_bases[k], t_s=t)
@@ -539,8 +550,11 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
               "build %.2f s, optimise %.2f s, marginals %.2f s", len(bases),
               built.batch.graph.size(), info["iterations"], info["initial_error"],
               info["final_error"], t_build, t_opt, t_marg)
+    rows = np.array(built.sample_keyframes)
+    arrays = _BaseArrays(np.array(poses)[rows], velocities[rows], biases[rows],
+                         covariances[rows])
     return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics,
-                       built.front_ends)
+                       built.front_ends, arrays)
 
 
 def _pose_matrices(values: gtsam.Values) -> dict[int, np.ndarray]:
@@ -587,22 +601,52 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
     with _cyclic_gc_paused():
         result = smooth_base(log, config, use_vision, initial, robot, params)
         t_stage1 = time.perf_counter() - tic
-        coms: list[ComEstimate | None] = [None] * len(result.bases)
+        com = None
         if run_com:
-            coms = com_pass(log, result.bases, config, robot, smooth=smooth_com,
-                            kinematics=result.kinematics, front_ends=result.front_ends)
+            com = com_pass_rows(log, result.bases, config, robot, smooth=smooth_com,
+                                kinematics=result.kinematics, front_ends=result.front_ends)
         t_stage2 = time.perf_counter() - tic - t_stage1
         info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
                 "com_smoothed": bool(run_com and smooth_com),
                 "diagnostics": {k: v for k, v in result.info.items()
                                 if k.startswith(("vision_", "keyframes_", "stances_"))}}
-        estimates = [Estimate(b, c) for b, c in zip(result.bases, coms, strict=True)]
-        trajectory = Trajectory.from_estimates(estimates, None, info)
+        trajectory = _trajectory(result, com, info)
         # Freed by reference counting while the collector is still paused: re-enabled with
         # the batch's objects alive (some 26000 on the 20 s log), its first pass walks them
         # all (cProfile: 15-19 ms in the block's exit, none once they are freed first).
-        del result, coms, estimates
+        del result, com
     return trajectory
+
+
+def _trajectory(result: BatchResult,
+                com: tuple[Sequence[float], np.ndarray, np.ndarray] | None,
+                info: Mapping[str, object]) -> Trajectory:
+    """The trajectory of :func:`smooth_log`, from the stacked estimates.
+
+    ``com``: :func:`~graph_estimation.com_smoothing.com_pass_rows`' times, states and
+    covariances (its rows the first encoder samples, NaN after them), or None for no CoM.
+    Stacked directly rather than through 2001 estimate objects
+    (:meth:`Trajectory.from_estimates`) on the 20 s log.
+    """
+    arrays = result.arrays
+    assert arrays is not None, "smooth_base fills them"
+    com_x = com_p = None
+    if com is not None:
+        n = len(result.times_s)
+        com_x, com_p = np.full((n, 9), np.nan), np.full((n, 9, 9), np.nan)
+        com_x[:len(com[0])], com_p[:len(com[0])] = com[1], com[2]
+    return Trajectory(
+        t_s=np.array(result.times_s, dtype=float),
+        base_position_m=np.ascontiguousarray(arrays.world_T_base[:, :3, 3]),
+        base_rotation=np.ascontiguousarray(arrays.world_T_base[:, :3, :3]),
+        base_velocity_m_s=arrays.velocity_world_m_s,
+        accel_bias_m_s2=np.ascontiguousarray(arrays.bias[:, :3]),
+        gyro_bias_rad_s=np.ascontiguousarray(arrays.bias[:, 3:]),
+        base_covariance=arrays.covariance,
+        com_position_m=None if com_x is None else np.ascontiguousarray(com_x[:, :3]),
+        com_velocity_m_s=None if com_x is None else np.ascontiguousarray(com_x[:, 3:6]),
+        external_force_n=None if com_x is None else np.ascontiguousarray(com_x[:, 6:]),
+        com_covariance=com_p, info=dict(info))
 
 
 @contextlib.contextmanager

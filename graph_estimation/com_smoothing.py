@@ -38,7 +38,7 @@ from graph_estimation.measurements import EncoderSample, FootSample, ImuSample, 
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.small_linalg import product
 
-__all__ = ["com_pass", "rts_smooth_com"]
+__all__ = ["com_pass", "com_pass_rows", "rts_smooth_com"]
 
 
 @dataclass
@@ -89,15 +89,17 @@ def _smoothed(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarr
     ahead = [a for a in predictions[1:] if a is not None]  # of the steps after `linked`
     row = np.full(n, -1)
     row[linked] = np.arange(len(linked))
-    return _smoothed_rows(times_s, states, filtered_p, np.array([a[0] for a in ahead]),
-                          np.array([a[1] for a in ahead]), np.array([a[2] for a in ahead]),
-                          row)
+    return _estimates(times_s, *_smoothed_rows(
+        times_s, states, filtered_p, np.array([a[0] for a in ahead]),
+        np.array([a[1] for a in ahead]), np.array([a[2] for a in ahead]), row))
 
 
 def _smoothed_rows(times_s: Sequence[float], states: np.ndarray, filtered_p: np.ndarray,
                    predicted_x: np.ndarray, predicted_p: np.ndarray, transitions: np.ndarray,
-                   row: np.ndarray) -> list[ComEstimate]:
-    """:func:`_smoothed` with the predictions stacked, as :func:`_rts_backward` takes them.
+                   row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_smoothed`'s ``x_{k|N}``, ``P_{k|N}``, the predictions stacked.
+
+    As :func:`_rts_backward` takes them.
 
     Raises:
         GraphEstimationError: a predicted covariance is not positive definite.
@@ -108,7 +110,7 @@ def _smoothed_rows(times_s: Sequence[float], states: np.ndarray, filtered_p: np.
         raise GraphEstimationError(f"CoM RTS pass: the predicted covariance of step "
                                    f"{failed + 1} (t = {times_s[failed + 1]} s) is not "
                                    f"positive definite")
-    return _estimates(times_s, x, p)
+    return x, p
 
 
 def _estimates(times_s: Sequence[float], states: np.ndarray, covariances: np.ndarray
@@ -225,6 +227,24 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
     Returns:
         One CoM estimate per keyframe.
     """
+    times_s, x, p = com_pass_rows(log, bases, config, robot, smooth, kinematics, front_ends)
+    result: list[ComEstimate | None] = list(_estimates(times_s, x, p))
+    return result + [None] * (len(bases) - len(result))
+
+
+def com_pass_rows(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
+                  robot: RobotModel, smooth: bool = True,
+                  kinematics: Sequence[Kinematics | None] = (),
+                  front_ends: Sequence[KeyframeFrontEnd] = ()
+                  ) -> tuple[list[float], np.ndarray, np.ndarray]:
+    """:func:`com_pass` (the same arguments), its estimates stacked.
+
+    For a caller that stacks them again (the offline cascade's trajectory).
+
+    Returns:
+        The times [s] of the first ``n = min(len(bases), encoder samples)`` keyframes,
+        ``x = [c, ċ, f_ext]`` (n, 9) and ``P`` (n, 9, 9).
+    """
     stage2 = ComStage.from_log(log, config, robot)
     if front_ends and len(front_ends) != log.encoders.t_s.size:
         raise InvalidParameter(f"com_pass: {len(front_ends)} front-ends, expected one per "
@@ -237,14 +257,12 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
     keyframes = bases[:len(front_ends)]
     run = stage2.steps(keyframes, q_joints, front_ends, kinematics)
     times_s = [base.t_s for base in keyframes]
-    result: list[ComEstimate | None] = []
-    if times_s:
-        # Step k's prediction (row k) links it to step k - 1; the first starts the EKF.
-        result.extend(_smoothed_rows(times_s, run.filtered_x, run.filtered_p,
-                                     run.predicted_x[1:], run.predicted_p[1:],
-                                     run.transitions[1:], np.arange(len(times_s) - 1))
-                      if smooth else _estimates(times_s, run.filtered_x, run.filtered_p))
-    return result + [None] * (len(bases) - len(result))
+    if not times_s or not smooth:
+        return times_s, run.filtered_x, run.filtered_p
+    # Step k's prediction (row k) links it to step k - 1; the first starts the EKF.
+    x, p = _smoothed_rows(times_s, run.filtered_x, run.filtered_p, run.predicted_x[1:],
+                          run.predicted_p[1:], run.transitions[1:], np.arange(len(times_s) - 1))
+    return times_s, x, p
 
 
 def _fed_front_end(log: SensorLog, stage2: ComStage

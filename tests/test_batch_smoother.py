@@ -285,6 +285,32 @@ def test_com_pass_with_the_batch_kinematics_and_front_end_is_the_same_as_without
         np.testing.assert_array_equal(a.covariance, b.covariance)
 
 
+@pytest.mark.parametrize("run_com", [True, False])
+def test_offline_trajectory_stacks_the_bases_and_com_pass_estimates(talos, run_com) -> None:
+    """smooth_log stacks its arrays directly: the same as stacking the estimate objects."""
+    from graph_estimation.batch_smoother import smooth_base, smooth_log
+    from graph_estimation.estimator import Estimate
+    from graph_estimation.sim import simulate
+    from graph_estimation.trajectory import Trajectory
+
+    log = simulate("straight", 2.0, seed=1, imu_noise="nao")
+    config = CascadeConfig()
+    got = smooth_log(log, config, robot=talos, run_com=run_com)
+    result = smooth_base(log, config, robot=talos)
+    coms = (com_pass(log, result.bases, config, talos, kinematics=result.kinematics,
+                     front_ends=result.front_ends) if run_com else [None] * len(result.bases))
+    want = Trajectory.from_estimates([Estimate(b, c) for b, c in zip(result.bases, coms,
+                                                                     strict=True)])
+    for name in ("t_s", "base_position_m", "base_rotation", "base_velocity_m_s",
+                 "accel_bias_m_s2", "gyro_bias_rad_s", "base_covariance", "com_position_m",
+                 "com_velocity_m_s", "external_force_n", "com_covariance"):
+        a, b = getattr(got, name), getattr(want, name)
+        if b is None:
+            assert a is None, name
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
 def _unanchored_pair(second: gtsam.Pose3) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """Two poses tied only to each other: the gauge is free, Cholesky must fail."""
     graph = gtsam.NonlinearFactorGraph()
