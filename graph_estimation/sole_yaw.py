@@ -55,6 +55,7 @@ from graph_estimation.measurements import imu_block, imu_vector
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.robot import Kinematics
 from graph_estimation.rotations import RODRIGUES as _RODRIGUES
+from graph_estimation.rotations import so3_log_matrix
 
 __all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "gyro_bias_sigma",
            "monitor_for_log", "sole_orientations"]
@@ -108,26 +109,22 @@ class SoleYawParams:
 
 @dataclass
 class _Phase:
-    """A stance phase: ``R`` (a ``gtsam.Rot3``) and ``b_R_s`` at its first and latest keyframes.
+    """A stance phase: ``R`` and ``b_R_s`` (3, 3) at its first and latest keyframes.
 
-    ``R_s = R b_R_s`` is formed only when read (``Rot3`` is immutable, and the kinematics
-    cache their poses read-only, so nothing kept here changes afterwards).
+    ``R`` is the monitor's gyro rotation's matrix at that keyframe, ``b_R_s`` the sole's
+    kinematic orientation (or its pose, (4, 4)); ``R_s = R b_R_s`` is formed only when read
+    (the monitor makes a new ``R`` matrix at every keyframe, and the kinematics cache their
+    poses read-only, so nothing kept here changes afterwards).
     """
 
     t_start_s: float
-    start: tuple[gtsam.Rot3, np.ndarray]
+    start: tuple[np.ndarray, np.ndarray]
     t_last_s: float
-    last: tuple[gtsam.Rot3, np.ndarray]
+    last: tuple[np.ndarray, np.ndarray]
 
     def turned_rad(self) -> float:
-        """``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z``.
-
-        Formed as ``R_s(t_start)ᵀ R_s(t_end) = b_R_s(t_start)ᵀ (R(t_start)ᵀ R(t_end))
-        b_R_s(t_end)``.
-        """
-        between = self.start[0].between(self.last[0]).matrix()
-        relative = self.start[1][:3, :3].T.dot(between).dot(self.last[1][:3, :3])
-        return float(gtsam.Rot3.Logmap(gtsam.Rot3(relative))[2])
+        """``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z`` (:func:`_turned_rad`)."""
+        return _turned_rad(self.start[0], self.start[1], self.last[0], self.last[1])
 
 
 class SoleYawMonitor:
@@ -160,8 +157,7 @@ class SoleYawMonitor:
                 bounded however long the run.
         """
         self.params = params
-        self._base_R_imu_rows = tuple(tuple(row) for row in
-                                      np.asarray(base_R_imu, dtype=float).tolist())
+        self._base_R_imu = np.array(base_R_imu, dtype=float)  # C-ordered, for the kernel
         self._var_gyro = gyro_noise_density_rad_s_sqrt_hz ** 2
         self._var_bias_walk = gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
         self.threshold = chi2_quantile(params.probability, params.phases)
@@ -207,24 +203,20 @@ class SoleYawMonitor:
             gyro_bias_sigma_rad_s: its σ about the vertical (``σ_b``) [rad/s].
         """
         if self._held is None:
-            bias, bias_var = np.asarray(gyro_bias_rad_s, dtype=float), gyro_bias_sigma_rad_s ** 2
+            bias, bias_var = _bias_vector(gyro_bias_rad_s, t_s), gyro_bias_sigma_rad_s ** 2
         else:
             t_held, bias, held_sigma = self._held
             bias_var = held_sigma ** 2 + self._var_bias_walk * (t_s - t_held)
         if self._t_keyframe_s is not None:
-            period = t_s - self._t_keyframe_s
-            (sx, sy, sz), (bx, by, bz) = self._sum[:3].tolist(), bias.tolist()
-            ix, iy, iz = sx - bx * period, sy - by * period, sz - bz * period
-            # b_R_i (Σ ω Δt - b̂ T) on floats, then R ← R Exp(φ) (Rodrigues of floats)
-            r0, r1, r2 = self._base_R_imu_rows
-            self._rotation = self._rotation.compose(_RODRIGUES(
-                r0[0] * ix + r0[1] * iy + r0[2] * iz, r1[0] * ix + r1[1] * iy + r1[2] * iz,
-                r2[0] * ix + r2[1] * iy + r2[2] * iz))
-        self._sum[:3] = 0.0
+            self._rotation = self._rotation.compose(_RODRIGUES(*_rotation_vector(
+                self._sum, t_s - self._t_keyframe_s, bias, self._base_R_imu)))
+        else:
+            self._sum[:3] = 0.0
         self._t_keyframe_s = t_s
+        rotation = self._rotation.matrix()  # a new array, kept by the phases
         for foot, base_R_sole in base_R_soles.items():
             phase = self._phases.get(foot)
-            now = (self._rotation, base_R_sole)
+            now = (rotation, base_R_sole)
             if phase is None or not walking:
                 self._phases[foot] = _Phase(t_s, now, t_s, now)
                 continue
@@ -323,6 +315,67 @@ def monitor_for_log(log: SensorLog, config: CascadeConfig | None, noise: NoisePa
     return SoleYawMonitor(params, log.imu.base_T_imu[:3, :3],
                           noise.gyro_noise_density_rad_s_sqrt_hz,
                           noise.gyro_bias_random_walk_rad_s2_sqrt_hz, keep_history)
+
+
+def _bias_vector(gyro_bias_rad_s: npt.ArrayLike, t_s: float) -> np.ndarray:
+    """The gyro bias as :func:`_rotation_vector` takes it: C-ordered floats, (3,).
+
+    Raises:
+        InvalidParameter: it is not (3,).
+    """
+    bias = np.ascontiguousarray(gyro_bias_rad_s, dtype=float)
+    if bias.shape != (3,):
+        raise InvalidParameter(f"sole-yaw keyframe at t = {t_s:.6g} s: gyro_bias_rad_s has "
+                               f"shape {bias.shape}, expected (3,)")
+    return bias
+
+
+@kernel
+def _rotation_vector(total: np.ndarray, period_s: float, bias: np.ndarray,
+                     base_R_imu: np.ndarray) -> tuple[float, float, float]:
+    """``φ = b_R_i (Σ ω Δt - b̂ T)`` over the ``T`` since the last keyframe, then ``Σ ω Δt = 0``.
+
+    ``total`` is :func:`_integrate_gyro`'s (``Σ ω Δt`` (3), then the last sample's time,
+    kept); the rotation vector ``φ`` in the base frame [rad], for ``R ← R Exp(φ)``
+    (:meth:`SoleYawMonitor.observe_keyframe`).
+    """
+    ix = total[0] - bias[0] * period_s
+    iy = total[1] - bias[1] * period_s
+    iz = total[2] - bias[2] * period_s
+    for i in range(3):
+        total[i] = 0.0
+    r = base_R_imu
+    return (r[0, 0] * ix + r[0, 1] * iy + r[0, 2] * iz, r[1, 0] * ix + r[1, 1] * iy + r[1, 2] * iz,
+            r[2, 0] * ix + r[2, 1] * iy + r[2, 2] * iz)
+
+
+@kernel
+def _turned_rad(start_R: np.ndarray, start_b_R_s: np.ndarray, last_R: np.ndarray,
+                last_b_R_s: np.ndarray) -> float:
+    """:meth:`_Phase.turned_rad`: ``δ = [Log(R_s(t_start)ᵀ R_s(t_end))]_z``, one call.
+
+    Formed as ``R_s(t_start)ᵀ R_s(t_end) = b_R_s(t_start)ᵀ (R(t_start)ᵀ R(t_end))
+    b_R_s(t_end)`` (the orientations' top-left (3, 3) blocks: a (4, 4) pose does as well),
+    the logarithm by :func:`~graph_estimation.rotations.so3_log_matrix`. It replaces
+    seven GTSAM and numpy calls (``Rot3.between``, two products, ``Rot3.Logmap``) for a
+    trusted sole at every keyframe, to rounding (1e-16 rad).
+    """
+    between = np.empty((3, 3))  # R(t_start)ᵀ R(t_end)
+    for i in range(3):
+        for j in range(3):
+            between[i, j] = (start_R[0, i] * last_R[0, j] + start_R[1, i] * last_R[1, j]
+                             + start_R[2, i] * last_R[2, j])
+    left = np.empty((3, 3))  # b_R_s(t_start)ᵀ (R(t_start)ᵀ R(t_end))
+    for i in range(3):
+        for j in range(3):
+            left[i, j] = (start_b_R_s[0, i] * between[0, j] + start_b_R_s[1, i] * between[1, j]
+                          + start_b_R_s[2, i] * between[2, j])
+    relative = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            relative[i, j] = (left[i, 0] * last_b_R_s[0, j] + left[i, 1] * last_b_R_s[1, j]
+                              + left[i, 2] * last_b_R_s[2, j])
+    return so3_log_matrix(relative)[2]
 
 
 @kernel

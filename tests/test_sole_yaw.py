@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams
+from graph_estimation.sole_yaw import SoleYawMonitor, SoleYawParams, _rotation_vector, _turned_rad
 
 GYRO_NOISE = 0.002
 """Gyro noise density [rad/s/√Hz] (the simulator's ``nao`` IMU)."""
@@ -154,3 +154,48 @@ def test_gyro_blocks_are_its_samples_one_by_one():
         monitor.observe_keyframe(t[-1], {}, True, np.zeros(3), 0.01)
     np.testing.assert_array_equal(blocks._rotation.matrix(), one._rotation.matrix())
     assert not np.allclose(one._rotation.matrix(), np.eye(3))  # it integrated something
+
+
+ROUNDING_RAD = 1e-15
+"""Two ways of forming the same small rotation agree to this [rad]."""
+
+
+def test_the_compiled_turn_is_the_gtsam_one() -> None:
+    """``_turned_rad`` against ``[Log(b_R_s0ᵀ (R0ᵀ R1) b_R_s1)]_z`` in GTSAM and numpy (the
+    formula it replaced), with poses (4, 4) or rotations (3, 3) for the soles."""
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        r0, r1, s0, s1 = (gtsam.Rot3.Expmap(rng.normal(size=3)) for _ in range(4))
+        s1 = s0.compose(gtsam.Rot3.Expmap(rng.normal(size=3) * 0.05))  # the sole turns a little
+        r1 = r0.compose(gtsam.Rot3.Expmap(rng.normal(size=3) * 0.05))
+        between = r0.between(r1).matrix()
+        relative = s0.matrix().T.dot(between).dot(s1.matrix())
+        expected = gtsam.Rot3.Logmap(gtsam.Rot3(relative))[2]
+        pose0, pose1 = np.eye(4), np.eye(4)
+        pose0[:3, :3], pose1[:3, :3] = s0.matrix(), s1.matrix()
+        pose0[:3, 3] = rng.normal(size=3)
+        for soles in ((s0.matrix(), s1.matrix()), (pose0, pose1)):
+            got = _turned_rad(r0.matrix(), soles[0], r1.matrix(), soles[1])
+            assert got == pytest.approx(expected, abs=ROUNDING_RAD)
+
+
+def test_the_compiled_rotation_vector_is_the_float_formula() -> None:
+    """``_rotation_vector``: ``b_R_i (Σ ω Δt - b̂ T)`` as the monitor's float code formed it,
+    bit for bit, and the sum restarted (the last sample's time kept)."""
+    rng = np.random.default_rng(3)
+    base_R_imu = gtsam.Rot3.Expmap(rng.normal(size=3)).matrix()
+    total = np.array([*rng.normal(size=3), 1.25])
+    bias, period = rng.normal(size=3) * 0.01, 0.01
+    (sx, sy, sz), (bx, by, bz) = total[:3].tolist(), bias.tolist()
+    ix, iy, iz = sx - bx * period, sy - by * period, sz - bz * period
+    expected = tuple(r[0] * ix + r[1] * iy + r[2] * iz for r in base_R_imu.tolist())
+    assert _rotation_vector(total, period, bias, np.ascontiguousarray(base_R_imu)) == expected
+    np.testing.assert_array_equal(total, [0.0, 0.0, 0.0, 1.25])
+
+
+def test_a_bias_of_the_wrong_shape_is_refused() -> None:
+    monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
+    with pytest.raises(InvalidParameter) as excinfo:
+        monitor.observe_keyframe(0.5, {}, True, np.zeros(2), 0.01)
+    assert str(excinfo.value) == ("sole-yaw keyframe at t = 0.5 s: gyro_bias_rad_s has shape "
+                                  "(2,), expected (3,)")
