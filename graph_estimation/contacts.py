@@ -20,11 +20,10 @@ Forces are ground-on-foot, [N]; the sole frame has z along the sole's normal, up
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -130,7 +129,7 @@ def contact_confidence(normal_force_n: float | npt.ArrayLike, make_threshold_n: 
         The confidence, same shape as the input (a float for a scalar).
     """
     width = make_threshold_n - break_threshold_n
-    if isinstance(normal_force_n, float | int):  # the per-sample path, without numpy
+    if isinstance(normal_force_n, (float, int)):  # the per-sample path, without numpy
         u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width),
                     0.0), 1.0)
         return u * u * (3.0 - 2.0 * u)
@@ -157,16 +156,25 @@ class ContactState:
     support_foot: str | None
     switched: bool
     stale: tuple[str, ...] = ()
+    _stance_feet: tuple[str, ...] | None = field(default=None, repr=False, compare=False)
 
     @property
     def double_support(self) -> bool:
         """Whether two or more feet are in contact."""
         return sum(self.in_contact.values()) >= 2
 
-    @functools.cached_property
+    @property
     def stance_feet(self) -> tuple[str, ...]:
-        """The feet in contact (made once: a keyframe asks for them three times)."""
-        return tuple(f for f, c in self.in_contact.items() if c)
+        """The feet in contact, in the order of ``in_contact``.
+
+        Made once (a keyframe asks for them three times), by :meth:`ContactDetector.decide`
+        as it decides, else at the first call.
+        """
+        feet = self._stance_feet
+        if feet is None:
+            feet = tuple(f for f, c in self.in_contact.items() if c)
+            object.__setattr__(self, "_stance_feet", feet)
+        return feet
 
 
 class ContactDetector:
@@ -239,21 +247,31 @@ class ContactDetector:
         """
         stale: tuple[str, ...] = ()
         if t_s is not None:
-            last = self._last_t_s
-            stale = tuple(f for f in self.foot_frames
-                          if (seen := last[f]) is None or t_s - seen > self.stale_after_s)
-        contact = {f: t.in_contact and f not in stale for f, t in self._triggers.items()}
+            last, after = self._last_t_s, self.stale_after_s
+            silent = [f for f in self.foot_frames
+                      if (seen := last[f]) is None or t_s - seen > after]
+            if silent:
+                stale = tuple(silent)
+        # One loop for both maps, in the order of foot_frames (that of the triggers).
+        contact: dict[str, bool] = {}
+        confidence: dict[str, float] = {}
+        down: list[str] = []
+        force, make, brk = self._force_n, self.make_threshold_n, self.break_threshold_n
+        for f, trigger in self._triggers.items():
+            if stale and f in stale:
+                contact[f], confidence[f] = False, 0.0
+                continue
+            contact[f] = trigger.in_contact
+            confidence[f] = float(contact_confidence(force[f], make, brk))
+            if trigger.in_contact:
+                down.append(f)
         previous = self.support_foot
         if previous is None or not contact[previous]:
-            down = [f for f in self.foot_frames if contact[f]]
             # No foot down (or only silent ones): nothing to anchor to until one lands.
             self.support_foot = max(down, key=lambda f: self._force_n[f]) if down else None
-        confidence = {f: 0.0 if f in stale else float(contact_confidence(
-            self._force_n[f], self.make_threshold_n, self.break_threshold_n))
-            for f in self.foot_frames}
         return ContactState(contact, confidence, self.support_foot,
                             switched=previous is not None and self.support_foot != previous,
-                            stale=stale)
+                            stale=stale, _stance_feet=tuple(down))
 
 
 def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,

@@ -208,8 +208,10 @@ class StandingDetector:
             self._all_down_since_s = None
         elif self._all_down_since_s is None:
             self._all_down_since_s = t_s
-        self.standing = any(since is not None and t_s - since >= self._after_s
-                            for since in (self._still_since_s, self._all_down_since_s))
+        still_since, all_down_since, after = (self._still_since_s, self._all_down_since_s,
+                                              self._after_s)
+        self.standing = ((still_since is not None and t_s - still_since >= after)
+                         or (all_down_since is not None and t_s - all_down_since >= after))
         return self.standing
 
 

@@ -45,7 +45,8 @@ class GyroLowPass:
 
     def speed_rad_s(self) -> float:
         """``|ω̄|`` [rad/s]."""
-        return math.hypot(*self._state[3:].tolist())
+        _, _, _, x, y, z = self._state.tolist()  # one call for the slice and the list
+        return math.hypot(x, y, z)
 
     def observe(self, t_s: float, gyro_rad_s: np.ndarray, gyro_bias_rad_s: np.ndarray) -> None:
         """One gyro sample [rad/s] and the current bias estimate [rad/s], IMU frame."""

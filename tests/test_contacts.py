@@ -9,6 +9,7 @@ import pytest
 from graph_estimation.config import ContactParams
 from graph_estimation.contacts import (
     ContactDetector,
+    ContactState,
     GyroDifferentiator,
     SchmittTrigger,
     combined_zmp,
@@ -184,6 +185,23 @@ def test_silent_foot_is_not_trusted_and_a_lifted_foot_is_no_support():
     assert detector.decide(0.12).support_foot is None
     # Without a time, staleness is not judged.
     assert detector.decide().support_foot == "l"
+
+
+def test_the_decided_stance_feet_are_those_of_the_contact_map():
+    """``decide`` hands its state the feet it found down; a state made by hand derives them
+    from ``in_contact``: the same tuple, and the two states compare equal."""
+    detector = ContactDetector(("l", "r", "m"), ContactParams(min_switch_time_s=0.0,
+                                                              stale_after_s=0.05), 33.08, 9.81)
+    for foot, force in (("l", 300.0), ("r", 20.0), ("m", 250.0)):
+        detector.observe(foot, 0.0, force)
+    detector.observe("l", 0.1, 300.0)  # "m" falls silent, "r" stays up
+    for t_s in (0.0, 0.1):
+        state = detector.decide(t_s)
+        by_hand = ContactState(dict(state.in_contact), dict(state.confidence),
+                               state.support_foot, state.switched, state.stale)
+        assert by_hand == state and repr(by_hand) == repr(state)
+        assert by_hand.stance_feet == state.stance_feet == (("l", "m") if t_s == 0.0
+                                                            else ("l",))
 
 
 def _irregular_gyro(n: int = 60, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
