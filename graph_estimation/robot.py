@@ -129,8 +129,9 @@ class Kinematics:
     def __init__(self, robot: RobotModel, q: np.ndarray) -> None:
         self._robot = robot
         self.q = q
-        self._frames: dict[int, np.ndarray] = {}
-        self._jacobians: dict[int, np.ndarray] = {}
+        # Caches by frame name, so that a query for a known frame is one dict look-up.
+        self._frames: dict[str, np.ndarray] = {}
+        self._jacobians: dict[str, np.ndarray] = {}
         self._com: tuple[np.ndarray, np.ndarray] | None = None
         self._inertia: np.ndarray | None = None
         robot._compute(self)
@@ -149,33 +150,33 @@ class Kinematics:
 
     def base_T_frame(self, frame: str) -> np.ndarray:
         """Pose of ``frame`` in the base frame, (4, 4) (read-only: cached)."""
-        fid = self._robot._frame_id(frame)
-        if fid not in self._frames:
+        pose = self._frames.get(frame)
+        if pose is None:
             robot = self._robot
-            data = self._placements()
-            pin.updateFramePlacement(robot.model, data, fid)
-            pose = data.oMf[fid].homogeneous  # a new array
+            fid = robot._frame_id(frame)
+            # updateFramePlacement returns data.oMf[fid]; .homogeneous is a new array
+            pose = pin.updateFramePlacement(robot.model, self._placements(), fid).homogeneous
             if not robot._base_is_origin:
                 pose = robot._origin_T_base_inv.dot(pose)
             pose.setflags(write=False)
-            self._frames[fid] = pose
-        return self._frames[fid]
+            self._frames[frame] = pose
+        return pose
 
     def frame_jacobian(self, frame: str) -> np.ndarray:
         """``J``, rows [linear; angular] in base axes, (6, nj), read-only (see the class doc)."""
-        fid = self._robot._frame_id(frame)
-        if fid not in self._jacobians:
+        out = self._jacobians.get(frame)
+        if out is None:
             robot = self._robot
-            data = self._data()
-            jac = pin.getFrameJacobian(robot.model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            jac = pin.getFrameJacobian(robot.model, self._data(), robot._frame_id(frame),
+                                       pin.LOCAL_WORLD_ALIGNED)
             out = jac[:, _FREE_FLYER_NV:].copy()
             if not robot._base_is_origin:
                 rot = robot._base_R_origin
                 out[:3] = rot.dot(out[:3])
                 out[3:] = rot.dot(out[3:])
             out.setflags(write=False)
-            self._jacobians[fid] = out
-        return self._jacobians[fid]
+            self._jacobians[frame] = out
+        return out
 
     def centroidal(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``base_c`` [m] (3,), ``J_c`` (3, nj) and ``I_G`` [kg m²] (3, 3), read-only: cached.
@@ -229,8 +230,12 @@ class Kinematics:
         Returns:
             ``base_T_foot`` (4, 4) and its covariance (6, 6).
         """
-        pose = self.base_T_frame(frame)
-        jac = self.frame_jacobian(frame)
+        pose = self._frames.get(frame)
+        if pose is None:
+            pose = self.base_T_frame(frame)
+        jac = self._jacobians.get(frame)
+        if jac is None:
+            jac = self.frame_jacobian(frame)
         return pose.copy(), _foot_covariance(pose, jac,
                                              self._robot._encoder_sigmas(encoder_noise_rad))
 
@@ -435,8 +440,9 @@ class RobotModel:
 
     # ---- kinematics ---------------------------------------------------------------------
 
-    def _checked_q(self, q_joints: npt.ArrayLike) -> np.ndarray:
-        q = np.asarray(q_joints, dtype=float)
+    def _checked_q(self, q_joints: npt.ArrayLike, copy: bool | None = None) -> np.ndarray:
+        """``q_joints`` as floats, (nj,), a copy with ``copy`` (else only when it must be)."""
+        q = np.array(q_joints, dtype=float, copy=copy)
         if q.shape != (self.nj,):
             raise RobotModelError(f"robot '{self.name}': joint vector of shape {q.shape}, "
                                   f"expected ({self.nj},) in the order of joint_names")
@@ -455,6 +461,10 @@ class RobotModel:
 
         One array per scalar σ, kept (a keyframe asks for the same σ for every foot).
         """
+        if type(encoder_noise_rad) is float:  # the usual call, one dict look-up
+            sigmas = self._sigma_arrays.get(encoder_noise_rad)
+            if sigmas is not None:
+                return sigmas
         if isinstance(encoder_noise_rad, float | int) or np.ndim(encoder_noise_rad) == 0:
             sigma = float(encoder_noise_rad)  # type: ignore[arg-type]
             if sigma not in self._sigma_arrays:
@@ -478,7 +488,7 @@ class RobotModel:
         Args:
             q_joints: joint positions [rad], (nj,), model order.
         """
-        return Kinematics(self, self._checked_q(q_joints).copy())
+        return Kinematics(self, self._checked_q(q_joints, copy=True))
 
     def base_T_frame(self, q_joints: npt.ArrayLike, frame: str) -> np.ndarray:
         """Pose of ``frame`` in the base frame at ``q``, (4, 4)."""

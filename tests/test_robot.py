@@ -249,6 +249,27 @@ def test_cached_results_are_read_only(talos):
         kin.frame_jacobian("left_sole_link")[0, 0] = 1.0
 
 
+def test_every_spelling_of_one_sigma_and_every_query_order_give_the_same_measurement(talos):
+    """A float σ (looked up at once), an int, a numpy scalar and one σ per joint; the pose
+    and Jacobian asked before the measurement or not: the same arrays, bit for bit."""
+    q = random_q(talos, 16)
+    want_pose, want_cov = talos.kinematics(q).foot_measurement("left_sole_link", 2.0)
+    for sigma in (2.0, 2, np.float64(2.0), np.full(talos.nj, 2.0)):
+        for warm in (False, True):
+            kin = talos.kinematics(q)
+            if warm:
+                kin.base_T_frame("left_sole_link")
+                kin.frame_jacobian("left_sole_link")
+            pose, cov = kin.foot_measurement("left_sole_link", sigma)
+            np.testing.assert_array_equal(pose, want_pose)
+            np.testing.assert_array_equal(cov, want_cov)
+    kin = talos.kinematics(q)
+    for query in (kin.base_T_frame, kin.frame_jacobian,
+                  lambda frame: kin.foot_measurement(frame, 1e-3)):
+        with pytest.raises(RobotModelError, match="robot 'talos_reduced' has no frame 'l_sole'"):
+            query("l_sole")
+
+
 def test_foot_covariance_is_jacobian_of_the_pose_error(talos):
     """J' = d[Log(R̂ᵀ R(q)), p(q) - p̂]/dq by central differences; Σ(σ=1) must equal J' J'ᵀ."""
     q = random_q(talos, 14)
