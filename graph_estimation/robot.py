@@ -169,8 +169,9 @@ class Kinematics:
             robot = self._robot
             jac = pin.getFrameJacobian(robot.model, self._data(), robot._frame_id(frame),
                                        pin.LOCAL_WORLD_ALIGNED)
-            out = jac[:, _FREE_FLYER_NV:].copy()
+            out = jac[:, _FREE_FLYER_NV:]  # a view of a new array (a copy cost 0.7 us)
             if not robot._base_is_origin:
+                out = out.copy()
                 rot = robot._base_R_origin
                 out[:3] = rot.dot(out[:3])
                 out[3:] = rot.dot(out[3:])
@@ -525,10 +526,13 @@ class RobotModel:
         data = self._inertia_data
         q_full = self._inertia_q
         q_full[_FREE_FLYER_NQ:] = q
-        momentum_matrix = pin.ccrba(self.model, data, q_full, self._zero_v)  # data.Ag
+        momentum_matrix = pin.ccrba(self.model, data, q_full, self._zero_v)  # data.Ag, a copy
         self._inertia_owner = owner
         com = data.com[0].copy()  # data.com is a view into the cached data
-        jcom = momentum_matrix[:3, _FREE_FLYER_NV:] / self.mass_kg
+        # The block copied first: numpy divides a contiguous array at half the cost of a
+        # strided block (0.8 against 1.7 us), the same quotients.
+        jcom = momentum_matrix[:3, _FREE_FLYER_NV:].copy()
+        jcom /= self.mass_kg
         inertia = data.Ig.inertia  # a new array (the Inertia's matrix by value)
         if not self._base_is_origin:
             inv, rot = self._origin_T_base_inv, self._base_R_origin
