@@ -128,15 +128,22 @@ def contact_confidence(normal_force_n: float | npt.ArrayLike, make_threshold_n: 
     Returns:
         The confidence, same shape as the input (a float for a scalar).
     """
-    width = make_threshold_n - break_threshold_n
     if isinstance(normal_force_n, (float, int)):  # the per-sample path, without numpy
-        u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width),
-                    0.0), 1.0)
-        return u * u * (3.0 - 2.0 * u)
+        return _confidence(normal_force_n, make_threshold_n, break_threshold_n)
+    width = make_threshold_n - break_threshold_n
     s = np.clip((np.asarray(normal_force_n, dtype=float) - (break_threshold_n - 0.5 * width))
                 / (2.0 * width), 0.0, 1.0)
     out = s * s * (3.0 - 2.0 * s)
     return float(out) if out.ndim == 0 else out
+
+
+def _confidence(normal_force_n: float, make_threshold_n: float,
+                break_threshold_n: float) -> float:
+    """:func:`contact_confidence` of one force, on floats (Python floats in, one out)."""
+    width = make_threshold_n - break_threshold_n
+    u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width), 0.0),
+            1.0)
+    return u * u * (3.0 - 2.0 * u)
 
 
 @dataclass(frozen=True)
@@ -200,6 +207,8 @@ class ContactDetector:
         make, brk = params.thresholds_n(mass_kg, gravity_m_s2)
         self.make_threshold_n = make
         self.break_threshold_n = brk
+        # As Python floats, so that _confidence of a float force gives one (decide).
+        self._band_n = (float(make), float(brk))
         self.foot_frames = tuple(foot_frames)
         self._triggers = {f: SchmittTrigger(make, brk, params.min_switch_time_s)
                           for f in self.foot_frames}
@@ -256,22 +265,23 @@ class ContactDetector:
         contact: dict[str, bool] = {}
         confidence: dict[str, float] = {}
         down: list[str] = []
-        force, make, brk = self._force_n, self.make_threshold_n, self.break_threshold_n
+        force, (make, brk) = self._force_n, self._band_n
         for f, trigger in self._triggers.items():
             if stale and f in stale:
                 contact[f], confidence[f] = False, 0.0
                 continue
             contact[f] = trigger.in_contact
-            confidence[f] = float(contact_confidence(force[f], make, brk))
+            confidence[f] = _confidence(force[f], make, brk)
             if trigger.in_contact:
                 down.append(f)
         previous = self.support_foot
         if previous is None or not contact[previous]:
             # No foot down (or only silent ones): nothing to anchor to until one lands.
             self.support_foot = max(down, key=lambda f: self._force_n[f]) if down else None
+        # Positional: 0.4 us less than keywords in a frozen dataclass's __init__.
         return ContactState(contact, confidence, self.support_foot,
-                            switched=previous is not None and self.support_foot != previous,
-                            stale=stale, _stance_feet=tuple(down))
+                            previous is not None and self.support_foot != previous, stale,
+                            tuple(down))
 
 
 def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,
