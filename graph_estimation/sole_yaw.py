@@ -155,9 +155,15 @@ class SoleYawMonitor:
             keep_history: keep every tested phase in :attr:`tested` (offline, for
                 :meth:`rigid_spans`); online only the window is kept, so memory stays
                 bounded however long the run.
+
+        Raises:
+            InvalidParameter: ``base_R_imu`` is not (3, 3).
         """
         self.params = params
-        self._base_R_imu = np.array(base_R_imu, dtype=float)  # C-ordered, for the kernel
+        self._base_R_imu = np.array(base_R_imu, dtype=float, order="C")  # for the kernel
+        if self._base_R_imu.shape != (3, 3):
+            raise InvalidParameter(f"sole-yaw test: base_R_imu has shape "
+                                   f"{self._base_R_imu.shape}, expected (3, 3)")
         self._var_gyro = gyro_noise_density_rad_s_sqrt_hz ** 2
         self._var_bias_walk = gyro_bias_random_walk_rad_s2_sqrt_hz ** 2
         self.threshold = chi2_quantile(params.probability, params.phases)

@@ -193,6 +193,12 @@ def test_the_compiled_rotation_vector_is_the_float_formula() -> None:
     np.testing.assert_array_equal(total, [0.0, 0.0, 0.0, 1.25])
 
 
+def test_an_imu_rotation_of_the_wrong_shape_is_refused() -> None:
+    with pytest.raises(InvalidParameter) as excinfo:
+        SoleYawMonitor(SoleYawParams(), np.eye(4), GYRO_NOISE, 1e-5)
+    assert str(excinfo.value) == "sole-yaw test: base_R_imu has shape (4, 4), expected (3, 3)"
+
+
 def test_a_bias_of_the_wrong_shape_is_refused() -> None:
     monitor = SoleYawMonitor(SoleYawParams(), np.eye(3), GYRO_NOISE, 1e-5)
     with pytest.raises(InvalidParameter) as excinfo:
