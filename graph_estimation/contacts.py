@@ -20,11 +20,10 @@ Forces are ground-on-foot, [N]; the sole frame has z along the sole's normal, up
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -129,15 +128,22 @@ def contact_confidence(normal_force_n: float | npt.ArrayLike, make_threshold_n: 
     Returns:
         The confidence, same shape as the input (a float for a scalar).
     """
+    if isinstance(normal_force_n, (float, int)):  # the per-sample path, without numpy
+        return _confidence(normal_force_n, make_threshold_n, break_threshold_n)
     width = make_threshold_n - break_threshold_n
-    if isinstance(normal_force_n, float | int):  # the per-sample path, without numpy
-        u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width),
-                    0.0), 1.0)
-        return u * u * (3.0 - 2.0 * u)
     s = np.clip((np.asarray(normal_force_n, dtype=float) - (break_threshold_n - 0.5 * width))
                 / (2.0 * width), 0.0, 1.0)
     out = s * s * (3.0 - 2.0 * s)
     return float(out) if out.ndim == 0 else out
+
+
+def _confidence(normal_force_n: float, make_threshold_n: float,
+                break_threshold_n: float) -> float:
+    """:func:`contact_confidence` of one force, on floats (Python floats in, one out)."""
+    width = make_threshold_n - break_threshold_n
+    u = min(max((normal_force_n - (break_threshold_n - 0.5 * width)) / (2.0 * width), 0.0),
+            1.0)
+    return u * u * (3.0 - 2.0 * u)
 
 
 @dataclass(frozen=True)
@@ -157,16 +163,25 @@ class ContactState:
     support_foot: str | None
     switched: bool
     stale: tuple[str, ...] = ()
+    _stance_feet: tuple[str, ...] | None = field(default=None, repr=False, compare=False)
 
     @property
     def double_support(self) -> bool:
         """Whether two or more feet are in contact."""
         return sum(self.in_contact.values()) >= 2
 
-    @functools.cached_property
+    @property
     def stance_feet(self) -> tuple[str, ...]:
-        """The feet in contact (made once: a keyframe asks for them three times)."""
-        return tuple(f for f, c in self.in_contact.items() if c)
+        """The feet in contact, in the order of ``in_contact``.
+
+        Made once (a keyframe asks for them three times), by :meth:`ContactDetector.decide`
+        as it decides, else at the first call.
+        """
+        feet = self._stance_feet
+        if feet is None:
+            feet = tuple(f for f, c in self.in_contact.items() if c)
+            object.__setattr__(self, "_stance_feet", feet)
+        return feet
 
 
 class ContactDetector:
@@ -192,6 +207,8 @@ class ContactDetector:
         make, brk = params.thresholds_n(mass_kg, gravity_m_s2)
         self.make_threshold_n = make
         self.break_threshold_n = brk
+        # As Python floats, so that _confidence of a float force gives one (decide).
+        self._band_n = (float(make), float(brk))
         self.foot_frames = tuple(foot_frames)
         self._triggers = {f: SchmittTrigger(make, brk, params.min_switch_time_s)
                           for f in self.foot_frames}
@@ -239,21 +256,32 @@ class ContactDetector:
         """
         stale: tuple[str, ...] = ()
         if t_s is not None:
-            last = self._last_t_s
-            stale = tuple(f for f in self.foot_frames
-                          if (seen := last[f]) is None or t_s - seen > self.stale_after_s)
-        contact = {f: t.in_contact and f not in stale for f, t in self._triggers.items()}
+            last, after = self._last_t_s, self.stale_after_s
+            silent = [f for f in self.foot_frames
+                      if (seen := last[f]) is None or t_s - seen > after]
+            if silent:
+                stale = tuple(silent)
+        # One loop for both maps, in the order of foot_frames (that of the triggers).
+        contact: dict[str, bool] = {}
+        confidence: dict[str, float] = {}
+        down: list[str] = []
+        force, (make, brk) = self._force_n, self._band_n
+        for f, trigger in self._triggers.items():
+            if stale and f in stale:
+                contact[f], confidence[f] = False, 0.0
+                continue
+            contact[f] = trigger.in_contact
+            confidence[f] = _confidence(force[f], make, brk)
+            if trigger.in_contact:
+                down.append(f)
         previous = self.support_foot
         if previous is None or not contact[previous]:
-            down = [f for f in self.foot_frames if contact[f]]
             # No foot down (or only silent ones): nothing to anchor to until one lands.
             self.support_foot = max(down, key=lambda f: self._force_n[f]) if down else None
-        confidence = {f: 0.0 if f in stale else float(contact_confidence(
-            self._force_n[f], self.make_threshold_n, self.break_threshold_n))
-            for f in self.foot_frames}
+        # Positional: 0.4 us less than keywords in a frozen dataclass's __init__.
         return ContactState(contact, confidence, self.support_foot,
-                            switched=previous is not None and self.support_foot != previous,
-                            stale=stale)
+                            previous is not None and self.support_foot != previous, stale,
+                            tuple(down))
 
 
 def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,
