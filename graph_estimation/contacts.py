@@ -163,7 +163,8 @@ class ContactState:
     support_foot: str | None
     switched: bool
     stale: tuple[str, ...] = ()
-    _stance_feet: tuple[str, ...] | None = field(default=None, repr=False, compare=False)
+    _stance_feet: tuple[str, ...] | None = field(default=None, init=False, repr=False,
+                                                 compare=False)
 
     @property
     def double_support(self) -> bool:
@@ -205,10 +206,9 @@ class ContactDetector:
             gravity_m_s2: gravity [m/s²].
         """
         make, brk = params.thresholds_n(mass_kg, gravity_m_s2)
-        self.make_threshold_n = make
-        self.break_threshold_n = brk
         # As Python floats, so that _confidence of a float force gives one (decide).
-        self._band_n = (float(make), float(brk))
+        self.make_threshold_n = float(make)
+        self.break_threshold_n = float(brk)
         self.foot_frames = tuple(foot_frames)
         self._triggers = {f: SchmittTrigger(make, brk, params.min_switch_time_s)
                           for f in self.foot_frames}
@@ -265,7 +265,7 @@ class ContactDetector:
         contact: dict[str, bool] = {}
         confidence: dict[str, float] = {}
         down: list[str] = []
-        force, (make, brk) = self._force_n, self._band_n
+        force, make, brk = self._force_n, self.make_threshold_n, self.break_threshold_n
         for f, trigger in self._triggers.items():
             if stale and f in stale:
                 contact[f], confidence[f] = False, 0.0
@@ -279,9 +279,12 @@ class ContactDetector:
             # No foot down (or only silent ones): nothing to anchor to until one lands.
             self.support_foot = max(down, key=lambda f: self._force_n[f]) if down else None
         # Positional: 0.4 us less than keywords in a frozen dataclass's __init__.
-        return ContactState(contact, confidence, self.support_foot,
-                            previous is not None and self.support_foot != previous, stale,
-                            tuple(down))
+        state = ContactState(contact, confidence, self.support_foot,
+                             previous is not None and self.support_foot != previous, stale)
+        # The feet in contact, found in the loop above (not an init field: a copy made by
+        # dataclasses.replace works them out again from its own in_contact).
+        object.__setattr__(state, "_stance_feet", tuple(down))
+        return state
 
 
 def cop_from_wrench(wrench: npt.ArrayLike, sole_p_sensor_m: npt.ArrayLike | None = None,
@@ -436,12 +439,13 @@ def zmp_of_loads(world_T_feet: np.ndarray, loads: np.ndarray
 
 
 @kernel
-def zmp_of_soles(world_T_base: np.ndarray, base_T_soles: tuple[np.ndarray, ...],
+def zmp_of_soles(world_T_base: np.ndarray, base_T_soles: np.ndarray,
                  sole_wrenches: np.ndarray) -> tuple[tuple[float, float, float], float]:
     """:func:`combined_zmp` from each sole's pose in the base and its wrench, as floats.
 
-    ``w_T_i = w_T_b b_T_i`` for the poses ``b_T_i`` (a tuple of (4, 4) arrays of one
-    type); ``sole_wrenches`` (k, 6) are each foot's ``(f, τ)`` in its sole frame, about
+    ``w_T_i = w_T_b b_T_i`` for the poses ``b_T_i`` (k, 4, 4) (stage 2 stacks them; a
+    tuple of (4, 4) arrays of one type does as well); ``sole_wrenches`` (k, 6) are each
+    foot's ``(f, τ)`` in its sole frame, about
     its origin, so ``cop_i`` is :func:`sole_cop`'s and ``f_i = f``
     (:func:`zmp_of_loads` then weighs them).
     """

@@ -169,9 +169,10 @@ class Kinematics:
             robot = self._robot
             jac = pin.getFrameJacobian(robot.model, self._data(), robot._frame_id(frame),
                                        pin.LOCAL_WORLD_ALIGNED)
-            out = jac[:, _FREE_FLYER_NV:]  # a view of a new array (a copy cost 0.7 us)
+            # C-ordered, as the kernels take it (jit.py; a view would compile another
+            # version of them), and owning its data (read-only below)
+            out = np.ascontiguousarray(jac[:, _FREE_FLYER_NV:])
             if not robot._base_is_origin:
-                out = out.copy()
                 rot = robot._base_R_origin
                 out[:3] = rot.dot(out[:3])
                 out[3:] = rot.dot(out[3:])
@@ -441,9 +442,12 @@ class RobotModel:
 
     # ---- kinematics ---------------------------------------------------------------------
 
-    def _checked_q(self, q_joints: npt.ArrayLike, copy: bool | None = None) -> np.ndarray:
-        """``q_joints`` as floats, (nj,), a copy with ``copy`` (else only when it must be)."""
-        q = np.array(q_joints, dtype=float, copy=copy)
+    def _checked_q(self, q_joints: npt.ArrayLike, copy: bool = False) -> np.ndarray:
+        """``q_joints`` as floats, (nj,), a copy with ``copy`` (else only when it must be).
+
+        Not ``np.array(..., copy=None)``: numpy 1.26, which the project admits, refuses it.
+        """
+        q = np.array(q_joints, dtype=float) if copy else np.asarray(q_joints, dtype=float)
         if q.shape != (self.nj,):
             raise RobotModelError(f"robot '{self.name}': joint vector of shape {q.shape}, "
                                   f"expected ({self.nj},) in the order of joint_names")

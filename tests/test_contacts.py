@@ -1,5 +1,6 @@
 """Contact front-end: Schmitt trigger, confidence, support foot, CoP/ZMP, gyro differentiator."""
 
+import dataclasses
 import math
 import re
 
@@ -202,6 +203,9 @@ def test_the_decided_stance_feet_are_those_of_the_contact_map():
         assert by_hand == state and repr(by_hand) == repr(state)
         assert by_hand.stance_feet == state.stance_feet == (("l", "m") if t_s == 0.0
                                                             else ("l",))
+    # A copy with another contact map works its stance feet out from that map.
+    moved = dataclasses.replace(state, in_contact={"l": False, "r": True, "m": True})
+    assert moved.stance_feet == ("r", "m") and moved.double_support
 
 
 def _irregular_gyro(n: int = 60, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
