@@ -318,7 +318,7 @@ def _keyframe_measurements(with_accel: bool, world_T_base: np.ndarray, pose_cov:
 def _keyframe_step(with_accel: bool, world_T_base: np.ndarray, pose_cov: np.ndarray,
                    accel_bias: np.ndarray, gyro_bias: np.ndarray, base_c: np.ndarray,
                    com_jacobian: np.ndarray, inertia_base: np.ndarray,
-                   base_T_soles: tuple[np.ndarray, ...], sole_wrenches: np.ndarray,
+                   base_T_soles: np.ndarray, sole_wrenches: np.ndarray,
                    angular_accel_imu: np.ndarray, force_sum: tuple[float, float, float],
                    rate_sum: tuple[float, float, float], imu_count: int, imu_step_s: float,
                    base_R_imu: np.ndarray, base_p_imu: np.ndarray,
@@ -399,7 +399,7 @@ def _keyframe_steps(first: int, t_s: np.ndarray, last_t_s: float, x: np.ndarray,
     while True:
         u, zmp_cov, result = _keyframe_step(
             imu_count[i] > 0, world_T_base[i], pose_cov[i], accel_bias[i], gyro_bias[i],
-            base_c[i], com_jacobian[i], inertia_base[i], base_T_soles[i],  # type: ignore[arg-type]
+            base_c[i], com_jacobian[i], inertia_base[i], base_T_soles[i],
             sole_wrenches[i], angular_accel_imu[i],
             (force_sum[i, 0], force_sum[i, 1], force_sum[i, 2]),
             (rate_sum[i, 0], rate_sum[i, 1], rate_sum[i, 2]), imu_count[i], imu_step_s[i],
@@ -655,15 +655,16 @@ class ComStage:
         return self.robot.kinematics(self.model_q(q_joints))
 
     def _soles(self, kin: Kinematics, feet: Mapping[str, FootSample]
-               ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Each foot's pose in the base and wrench in it (step 1; :func:`zmp_of_soles`).
 
         Returns:
-            ``b_T_i`` (a tuple of read-only (4, 4) arrays) and the wrenches (k, 6)
-            (:meth:`_sole_loads`).
+            ``b_T_i`` (k, 4, 4) and the wrenches (k, 6) (:meth:`_sole_loads`), stacked as
+            :meth:`steps` stacks them, so that both hand the kernels one type (each type
+            compiles its own version of them: jit.py).
         """
         poses, wrenches = self._sole_loads(kin, feet)
-        return tuple(poses), np.array(wrenches, dtype=float)
+        return np.array(poses, dtype=float), np.array(wrenches, dtype=float)
 
     def _sole_loads(self, kin: Kinematics, feet: Mapping[str, FootSample]
                     ) -> tuple[list[np.ndarray], list[npt.ArrayLike]]:
@@ -719,8 +720,8 @@ class ComStage:
              front_end: KeyframeFrontEnd | None = None) -> ComEkf:
         """Run stage 2 at a keyframe (module docstring, steps 1-6), without an estimate.
 
-        :meth:`update` builds the estimate; a pass that keeps the EKF's arrays itself (the
-        offline :func:`~graph_estimation.com_smoothing.com_pass`) calls this.
+        :meth:`update` builds the estimate from it; :meth:`steps` runs it over many
+        keyframes at once (the offline :func:`~graph_estimation.com_smoothing.com_pass`).
 
         The inputs and measurements after the ZMP, and the EKF's predict and update, are one
         kernel (:func:`_keyframe_step`; :func:`_keyframe_measurements` alone at the first
@@ -872,9 +873,19 @@ class ComStage:
         feet = len(self.foot_frames)
         base_c, com_jacobian, inertia_base = (np.array(a) for a in zip(*centroidal,
                                                                         strict=True))
-        imu = (np.array([fe.angular_accel_imu_rad_s2 for fe in front_ends], dtype=float),
-               np.array([fe.imu_sum_specific_force_m_s2 for fe in front_ends], dtype=float),
-               np.array([fe.imu_sum_rate_rad_s for fe in front_ends], dtype=float),
+        for kinematic in (base_c, com_jacobian, inertia_base):
+            # read-only, as step hands the kernels Kinematics' cached arrays (one type)
+            kinematic.setflags(write=False)
+        windows: list[np.ndarray] = []
+        try:
+            windows = [np.array([getattr(fe, name) for fe in front_ends], dtype=float)
+                       for name in _WINDOW_FIELDS]
+        except ValueError:  # ragged
+            pass
+        if any(window.shape != (m, 3) for window in windows) or not windows:
+            _check_front_ends(bases, front_ends)  # raises, naming the first
+        angular_accel, force_sum, rate_sum = windows
+        imu = (angular_accel, force_sum, rate_sum,
                np.array([fe.imu_count for fe in front_ends], dtype=np.int64),
                np.array([fe.imu_step_s for fe in front_ends], dtype=float))
         world_T_base, pose_cov, accel_bias, gyro_bias = (a[:m] for a in stacked[:4])
@@ -909,6 +920,26 @@ class ComStage:
         p0[3:6, 3:6] = _I3 * params.initial_velocity_sigma_m_s ** 2
         p0[6:, 6:] = _I3 * params.initial_external_force_sigma_n ** 2
         return ComEkf(self.mass_kg, params, x0, p0, self.gravity_m_s2)
+
+
+_WINDOW_FIELDS = ("angular_accel_imu_rad_s2", "imu_sum_specific_force_m_s2",
+                  "imu_sum_rate_rad_s")
+"""The front-end's 3-vectors that :func:`_keyframe_steps` reads stacked, unchecked."""
+
+
+def _check_front_ends(bases: Sequence[BaseEstimate],
+                      front_ends: Sequence[KeyframeFrontEnd]) -> None:
+    """Raise unless every front-end's IMU window holds 3-vectors (the kernel reads them).
+
+    Raises:
+        InvalidParameter: naming the first keyframe time and field that do not.
+    """
+    for base, fe in zip(bases, front_ends, strict=True):
+        for name in _WINDOW_FIELDS:
+            shape = np.shape(getattr(fe, name))
+            if shape != (3,):
+                raise InvalidParameter(f"stage 2 at t = {base.t_s:.6g} s: the front-end's "
+                                       f"{name} has shape {shape}, expected (3,)")
 
 
 def _check_base(base: BaseEstimate) -> None:

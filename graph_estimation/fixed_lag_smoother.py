@@ -323,9 +323,12 @@ class FixedLagSmoother:
             self._foot_poses[key] = foot
             feet[frame] = foot.matrix()
         self.nav = NavEstimate(pose, velocity, bias)
+        # C-ordered, writeable arrays (GTSAM hands a Fortran-ordered matrix and read-only
+        # vectors): stage 2's kernels then run the offline cascade's compiled versions
+        # instead of compiling their own (jit.py).
         self.estimate = BaseEstimate(
-            t_s=t_s, world_T_base=pose.matrix(), velocity_world_m_s=velocity,
-            accel_bias_m_s2=np.asarray(bias.accelerometer()),
-            gyro_bias_rad_s=np.asarray(bias.gyroscope()), covariance=covariance,
+            t_s=t_s, world_T_base=np.array(pose.matrix(), order="C"),
+            velocity_world_m_s=velocity, accel_bias_m_s2=np.array(bias.accelerometer()),
+            gyro_bias_rad_s=np.array(bias.gyroscope()), covariance=covariance,
             world_T_feet=feet)
         return self.estimate

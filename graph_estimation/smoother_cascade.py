@@ -58,7 +58,12 @@ from graph_estimation.measurements import (
 from graph_estimation.replay import initial_state
 from graph_estimation.robot import Kinematics, RobotModel
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
-from graph_estimation.smoother_graph import FootObservation, KeyframeGraph, SmootherParams
+from graph_estimation.smoother_graph import (
+    FootObservation,
+    KeyframeGraph,
+    NavEstimate,
+    SmootherParams,
+)
 from graph_estimation.sole_yaw import (
     SoleYawMonitor,
     gyro_bias_sigma,
@@ -264,8 +269,9 @@ class SmootherCascade(OnlineCascade):
         self._initial = initial
         self._noise = noise
         self._run_com = run_com
-        self._gyro_bias = np.zeros(3) if gyro_bias_rad_s is None else np.asarray(
+        self._gyro_bias = np.zeros(3) if gyro_bias_rad_s is None else np.array(
             gyro_bias_rad_s, dtype=float)
+        self._bias_of: tuple[NavEstimate | None, np.ndarray] = (None, self._gyro_bias)
         self._started = False
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
@@ -316,14 +322,27 @@ class SmootherCascade(OnlineCascade):
         """Counts by reason: the cascade's and stage 1's (``vision_outside_window``...)."""
         return {**self._counts, **self.smoother.diagnostics}
 
+    def _current_gyro_bias(self) -> np.ndarray:
+        """The gyro bias the detectors subtract: the smoother's newest, else the start's.
+
+        A writeable copy made once per keyframe: GTSAM hands a read-only vector, for which
+        the compiled filters would compile versions of their own (jit.py).
+        """
+        nav = self.smoother.nav
+        if nav is None:
+            return self._gyro_bias
+        held, bias = self._bias_of
+        if nav is not held:
+            bias = np.array(nav.bias.gyroscope())
+            self._bias_of = (nav, bias)
+        return bias
+
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
             self.stage2.observe_imu(measurement)
-            nav = self.smoother.nav
             self.standing.observe_imu(measurement.t_s, measurement.gyro_rad_s,
-                                      self._gyro_bias if nav is None
-                                      else nav.bias.gyroscope())
+                                      self._current_gyro_bias())
             self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
                                   measurement.specific_force_m_s2,
                                   self.stage2.angular_accel_imu_rad_s2)
@@ -361,11 +380,9 @@ class SmootherCascade(OnlineCascade):
         self._counts["keyframes_standing"] += standing
         feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
         if self.sole_yaw is not None:
-            nav = self.smoother.nav
             rigid_before = self.sole_yaw.rigid
             rigid = trust_sole_yaw(self.sole_yaw, self.smoother.graph, sample.t_s, kin, contact,
-                                   feet, not standing,
-                                   self._gyro_bias if nav is None else nav.bias.gyroscope(),
+                                   feet, not standing, self._current_gyro_bias(),
                                    self._gyro_bias_sigma)
             self._counts["sole_yaw_rigid_switches"] += rigid != rigid_before
             self._counts["keyframes_sole_yaw_rigid"] += rigid

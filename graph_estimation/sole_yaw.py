@@ -202,8 +202,8 @@ class SoleYawMonitor:
 
         Args:
             t_s: keyframe time [s].
-            base_R_soles: the kinematic orientation (or pose) of every sole in contact, not
-                written in afterwards (it is kept until the phase ends).
+            base_R_soles: the kinematic orientation (or pose) of every sole in contact
+                (copied: the phases keep it).
             walking: the robot walks (a standing keyframe restarts the phases).
             gyro_bias_rad_s: the caller's gyro bias estimate (IMU frame).
             gyro_bias_sigma_rad_s: its σ about the vertical (``σ_b``) [rad/s].
@@ -219,10 +219,13 @@ class SoleYawMonitor:
         else:
             self._sum[:3] = 0.0
         self._t_keyframe_s = t_s
-        rotation = self._rotation.matrix()  # a new array, kept by the phases
+        # New C-ordered, writeable arrays kept by the phases, the one layout the kernel
+        # (_turned_rad) is compiled for: GTSAM's matrix is Fortran-ordered, a sole's pose
+        # may be a read-only cached array (jit.py).
+        rotation = np.array(self._rotation.matrix(), order="C")
         for foot, base_R_sole in base_R_soles.items():
             phase = self._phases.get(foot)
-            now = (rotation, base_R_sole)
+            now = (rotation, np.array(base_R_sole, dtype=float, order="C"))
             if phase is None or not walking:
                 self._phases[foot] = _Phase(t_s, now, t_s, now)
                 continue
@@ -329,7 +332,7 @@ def _bias_vector(gyro_bias_rad_s: npt.ArrayLike, t_s: float) -> np.ndarray:
     Raises:
         InvalidParameter: it is not (3,).
     """
-    bias = np.ascontiguousarray(gyro_bias_rad_s, dtype=float)
+    bias = np.array(gyro_bias_rad_s, dtype=float)  # C-ordered, writeable, ours (it is held)
     if bias.shape != (3,):
         raise InvalidParameter(f"sole-yaw keyframe at t = {t_s:.6g} s: gyro_bias_rad_s has "
                                f"shape {bias.shape}, expected (3,)")
@@ -364,7 +367,7 @@ def _turned_rad(start_R: np.ndarray, start_b_R_s: np.ndarray, last_R: np.ndarray
     b_R_s(t_end)`` (the orientations' top-left (3, 3) blocks: a (4, 4) pose does as well),
     the logarithm by :func:`~graph_estimation.rotations.so3_log_matrix`. It replaces
     seven GTSAM and numpy calls (``Rot3.between``, two products, ``Rot3.Logmap``) for a
-    trusted sole at every keyframe, to rounding (1e-16 rad).
+    trusted sole at every keyframe, to rounding (within 1e-15 rad, tested).
     """
     between = np.empty((3, 3))  # R(t_start)ᵀ R(t_end)
     for i in range(3):

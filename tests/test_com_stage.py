@@ -301,7 +301,8 @@ def walk():
 def _stepped(walk, bases):
     """``ComStage.step`` keyframe by keyframe over ``bases``, recording each prediction:
     the stage and its ``x_{k|k}``, ``P_{k|k}``, ``(x_{k|k-1}, P_{k|k-1}, F_k)`` per keyframe."""
-    from graph_estimation.com_smoothing import _RecordingComEkf
+    from recording_ekf import RecordingComEkf
+
     from graph_estimation.com_stage import ComStage
 
     log, robot, config, _, q, front_ends = walk
@@ -310,7 +311,7 @@ def _stepped(walk, bases):
     for k, base in enumerate(bases):
         ekf = stage.step(base, q[k], front_end=front_ends[k])
         if k == 0:
-            stage.ekf = ekf = _RecordingComEkf.like(ekf)
+            stage.ekf = ekf = RecordingComEkf.like(ekf)
         filtered.append((ekf.x, ekf.P))
         predicted.append(ekf.predicted)
     return stage, filtered, predicted
@@ -413,3 +414,23 @@ def test_steps_over_no_one_or_two_keyframes_are_steps(walk, count):
     np.testing.assert_array_equal(run.filtered_x, np.array([x for x, _ in filtered]).reshape(-1, 9))
     np.testing.assert_array_equal(run.filtered_p,
                                   np.array([p for _, p in filtered]).reshape(-1, 9, 9))
+
+
+@pytest.mark.parametrize("ragged", [False, True])
+def test_steps_refuse_a_front_end_whose_imu_window_is_not_three_vectors(walk, ragged):
+    """The kernel reads the stacked windows unchecked: a misshapen one is named, by keyframe."""
+    import dataclasses
+    import re
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import InvalidParameter
+
+    log, robot, config, bases, q, front_ends = walk
+    front_ends = list(front_ends)
+    first = 7 if ragged else 1  # one among good ones, or all after the start (not ragged)
+    for k in range(first, first + 1 if ragged else len(front_ends)):
+        front_ends[k] = dataclasses.replace(front_ends[k], imu_sum_rate_rad_s=(0.0, 0.0))
+    message = re.escape(f"stage 2 at t = {bases[first].t_s:.6g} s: the front-end's "
+                        "imu_sum_rate_rad_s has shape (2,), expected (3,)")
+    with pytest.raises(InvalidParameter, match=f"^{message}$"):
+        ComStage.from_log(log, config, robot).steps(bases[:20], q, front_ends)
