@@ -59,8 +59,8 @@ from graph_estimation.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BatchResult", "build_graph", "elimination_order", "gauss_newton", "optimise",
-           "smooth_log"]
+__all__ = ["BaseArrays", "BatchResult", "build_graph", "elimination_order", "gauss_newton",
+           "optimise", "smooth_log"]
 
 
 @dataclass
@@ -88,17 +88,24 @@ class BatchResult:
     info: dict[str, object]
     kinematics: list[Kinematics | None] = dataclasses.field(default_factory=list)
     front_ends: list[KeyframeFrontEnd] = dataclasses.field(default_factory=list)
-    arrays: _BaseArrays | None = None
+    arrays: BaseArrays | None = None
 
 
 @dataclass(frozen=True)
-class _BaseArrays:
-    """:class:`BatchResult.bases`' fields, one row per encoder sample."""
+class BaseArrays:
+    """:class:`BatchResult`'s ``bases``, their fields stacked: one row per encoder sample.
 
-    world_T_base: np.ndarray  # (N, 4, 4)
-    velocity_world_m_s: np.ndarray  # (N, 3)
-    bias: np.ndarray  # (N, 6): [b_a, b_g]
-    covariance: np.ndarray  # (N, 15, 15)
+    Attributes:
+        world_T_base: (N, 4, 4).
+        velocity_world_m_s: (N, 3) [m/s].
+        bias: (N, 6): ``[b_a, b_g]`` [m/s², rad/s], IMU frame.
+        covariance: (N, 15, 15) over ``[δθ, δp, δv, δb_a, δb_g]``.
+    """
+
+    world_T_base: np.ndarray
+    velocity_world_m_s: np.ndarray
+    bias: np.ndarray
+    covariance: np.ndarray
 
 
 @dataclass
@@ -551,7 +558,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
               built.batch.graph.size(), info["iterations"], info["initial_error"],
               info["final_error"], t_build, t_opt, t_marg)
     rows = np.array(built.sample_keyframes)
-    arrays = _BaseArrays(np.array(poses)[rows], velocities[rows], biases[rows],
+    arrays = BaseArrays(np.array(poses)[rows], velocities[rows], biases[rows],
                          covariances[rows])
     return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics,
                        built.front_ends, arrays)

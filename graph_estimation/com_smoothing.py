@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graph_estimation.com_ekf import ComEkf
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
@@ -178,28 +177,6 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, predicted_x: np.nd
                 if j != i:
                     p[k, j, i] = p[k, i, j]
     return x, p, -1
-
-
-class _RecordingComEkf(ComEkf):
-    """The CoM EKF, keeping each prediction's ``x_{k+1|k}``, ``P_{k+1|k}`` and ``F_{k+1}``.
-
-    ``F`` is the transition Jacobian at the filtered state the prediction starts from; a
-    step of zero length predicts nothing (``F = I``). The per-keyframe path's record of
-    what :meth:`~graph_estimation.com_stage.ComStage.steps` returns stacked (the tests
-    compare the two).
-    """
-
-    predicted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-
-    @classmethod
-    def like(cls, ekf: ComEkf) -> _RecordingComEkf:
-        """A recording EKF in the state of ``ekf``."""
-        return cls(ekf.mass_kg, ekf.params, ekf.x, ekf.P, ekf.gravity_m_s2)
-
-    def _predicted(self, x: np.ndarray, cov: np.ndarray, transition: np.ndarray) -> None:
-        """Take a prediction (of any :class:`ComEkf` step that predicts), recording it."""
-        super()._predicted(x, cov, transition)
-        self.predicted = (x, cov, transition)  # replaced, never written
 
 
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,

@@ -1,9 +1,8 @@
 """Joint marginal covariances of key groups, read off one Bayes tree by selected inversion.
 
 The batch smoother (:mod:`graph_estimation.batch_smoother`) needs the joint marginal of
-``X_k, V_k, B_k`` at every keyframe. ``gtsam.Marginals`` eliminates again for every query
-(0.2 ms per keyframe, once the batch smoother's largest cost); :func:`joint_marginals`
-walks the tree of the last elimination once, from the root down.
+``X_k, V_k, B_k`` at every keyframe: :func:`joint_marginals` walks the tree of its last
+elimination once, from the root down, instead of asking ``gtsam.Marginals`` per keyframe.
 """
 
 from __future__ import annotations
@@ -38,13 +37,14 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     theirs, and the cost is linear in the log's length. Each clique's joint is one
     compiled kernel (:func:`_clique_joint`): on the 20 s log at 1 kHz IMU the marginals
     step (this and the estimates read after it) took 0.075-0.078 s against 0.093-0.101 s
-    with a dozen numpy products per clique (min CPU of 5 runs, 3 interleaved rounds).
-    Exact: the same numbers as
+    with a dozen numpy products per clique (min CPU of 5 runs, 3 interleaved rounds, sixth
+    session's machine). One kernel for the whole tree, fed the cliques' R, S and rows
+    stacked, was slower: this function alone 75 ms against 65 ms (min CPU of 7 x 3
+    calls, seventh session's machine), as stacking the rows in Python cost more than the
+    calls it spared. Exact: the same numbers as
     ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
     which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
-    largest cost before). One kernel for the whole tree, fed the cliques' R, S and rows
-    stacked, was slower: 75 ms against 65 ms on the same log (min CPU of 7 x 3 calls,
-    seventh session), as stacking the rows in Python cost more than the calls it spared.
+    largest cost before).
 
     Args:
         graph: the factor graph.

@@ -5,6 +5,7 @@ import math
 import gtsam
 import numpy as np
 import pytest
+from recording_ekf import RecordingComEkf
 from smoother_scenarios import (
     BASE_T_IMU,
     FEET,
@@ -21,7 +22,7 @@ from graph_estimation.batch_smoother import (
     optimise,
 )
 from graph_estimation.com_ekf import ComEkf, ComInputs
-from graph_estimation.com_smoothing import _ComStep, _RecordingComEkf, com_pass, rts_smooth_com
+from graph_estimation.com_smoothing import _ComStep, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.estimator import ComEstimate
 from graph_estimation.marginals import joint_marginals
@@ -252,7 +253,7 @@ def test_recording_ekf_keeps_the_prediction_the_plain_ekf_makes() -> None:
                   inertia_xy_kg_m2=np.array([8.0, 7.0]), zmp_covariance_m2=np.eye(3) * 1e-4)
     x0 = np.concatenate([[0.05, 0.0, 0.9], rng.normal(size=3) * 0.1, rng.normal(size=3)])
     plain = ComEkf(90.0, ComEkfParams(), x0, np.eye(9) * 1e-3)
-    recording = _RecordingComEkf.like(plain)
+    recording = RecordingComEkf.like(plain)
     _, transition, _ = plain.transition(u, 0.01)
     plain.predict(u, 0.01)
     recording.predict(u, 0.01)

@@ -387,6 +387,8 @@ def test_shipped_straight_log_is_current() -> None:
         return {k: v for k, v in log.metadata.attributes.items() if not k.endswith("_version")}
 
     assert recipe(shipped) == recipe(fresh), "data/ is stale: run scripts/make_data.py"
+    for foot in shipped.feet:  # both soles carry the standing robot from the first step
+        assert foot.wrench[0, 2] > 0.4 * shipped.metadata.mass_kg * 9.81, foot.frame
     for a, b in ((shipped.truth.base_position_m, fresh.truth.base_position_m),
                  (shipped.truth.com_position_m, fresh.truth.com_position_m)):
         np.testing.assert_allclose(a, b, atol=0.002, err_msg="data/ is stale: run "

@@ -451,6 +451,7 @@ def _make_log(scen: Scenario, duration_s: float, seed: int, imu_noise: str,
                                 "feet": settings.feet_rate_hz,
                                 "truth": settings.truth_rate_hz}),
         "gait": json.dumps(asdict(scen.gait)),
+        "initial_sole_depth_m": repr(INITIAL_SOLE_DEPTH_M),
         "scenario_parameters": json.dumps({k: v for k, v in asdict(scen).items()
                                            if k not in ("gait", "name", "description")}),
         "pushes": json.dumps([[a, b, f.tolist()] for a, b, f in run["pushes"]]),
