@@ -31,30 +31,38 @@ MIN_CONFIDENCE = 1e-3
 
 
 @kernel
-def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, min_variance: float,
-                       confidence: float) -> np.ndarray:
+def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, added: np.ndarray,
+                       min_variance: float, confidence: float) -> np.ndarray:
     """The factor's covariance over GTSAM's ``[δθ_sole, δp_sole]``, (6, 6).
 
-    ``Σ`` over ``[δθ_sole, δp_base]`` rotated
+    ``Σ`` over ``[δθ_sole, δp_base]`` plus the caller's model-error covariance ``Σ_add``
+    over the same axes, rotated
     (:func:`~factors.conventions.pose_covariance_to_gtsam`, ``G = blockdiag(I, Rᵀ)``,
     ``R = base_R_sole``), symmetrised and floored
     (:func:`~factors.conventions.floored_covariance`), divided by the confidence ``c``::
 
-        C = G Σ Gᵀ,   Σ_gtsam = (½ (C + Cᵀ) + σ_min² I) / c
+        C = G (Σ + Σ_add) Gᵀ,   Σ_gtsam = (½ (C + Cᵀ) + σ_min² I) / c
 
-    in one call: the two functions and the division are seven numpy calls, 8 us of every
-    kinematic factor's 16 us (measured).
+    in one call: the sum, the two functions and the division are eight numpy calls, 8 us
+    of every kinematic factor's 16 us (measured).
     """
     g = np.zeros((6, 6))
     for i in range(3):
         g[i, i] = 1.0
         for j in range(3):
             g[3 + i, 3 + j] = base_T_sole[j, i]
-    out = floored_congruence(g, covariance, min_variance)
+    total = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            total[i, j] = covariance[i, j] + added[i, j]
+    out = floored_congruence(g, total, min_variance)
     for i in range(6):
         for j in range(6):
             out[i, j] /= confidence
     return out
+
+
+_NO_ADDED_COVARIANCE = np.zeros((6, 6))
 
 
 def foot_factor(
@@ -67,6 +75,7 @@ def foot_factor(
     huber_k: float | None = None,
     min_sigma: float = 1e-4,
     measured: gtsam.Pose3 | None = None,
+    added_covariance: np.ndarray | None = None,
 ) -> gtsam.BetweenFactorPose3:
     """Factor between ``X_k`` (``world_T_base``) and a foot ``world_T_sole``.
 
@@ -83,6 +92,9 @@ def foot_factor(
         measured: ``base_T_sole`` as a Pose3 when the caller has made it already
             (:class:`~graph_estimation.smoother_graph.KeyframeGraph` does, for the stance
             bookkeeping), or None to make it here.
+        added_covariance: a (6, 6) model-error covariance over the same axes as
+            ``covariance``, added to it before the rotation (the smoother's floors, see
+            :meth:`~graph_estimation.smoother_graph.KeyframeGraph._add_feet`), or None.
 
     Returns:
         The between factor.
@@ -93,8 +105,9 @@ def foot_factor(
     if not 0.0 < confidence <= 1.0:
         raise InvalidParameter(f"contact confidence {confidence}, expected in (0, 1]")
     matrix = np.asarray(base_T_sole, dtype=float)
-    cov = _factor_covariance(matrix, np.asarray(covariance, dtype=float), min_sigma ** 2,
-                             max(confidence, MIN_CONFIDENCE))
+    added = _NO_ADDED_COVARIANCE if added_covariance is None else added_covariance
+    cov = _factor_covariance(matrix, np.asarray(covariance, dtype=float), added,
+                             min_sigma ** 2, max(confidence, MIN_CONFIDENCE))
     noise = robust_noise(gtsam.noiseModel.Gaussian.Covariance(cov), huber_k)
     if measured is None:
         measured = pose3(matrix)

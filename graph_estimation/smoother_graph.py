@@ -344,6 +344,21 @@ def _stance_gate_distance2(base_T_sole: np.ndarray, covariance: np.ndarray,
     return _mahalanobis2_3(r, position, floor)
 
 
+@kernel
+def _pulled_velocity(velocity: np.ndarray, anchor_p: np.ndarray, predicted_p: np.ndarray,
+                     time_constant_s: float) -> np.ndarray:
+    """The IMU's velocity pulled towards the legs' position, (3,) [m/s], compiled.
+
+    ``v + (p_anchor - p_pred) / τ`` (:meth:`KeyframeGraph.add_keyframe`, the batch
+    smoother's initial values): the three numpy operations in one call, the same
+    rounding (a subtraction, a division, an addition per axis).
+    """
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = velocity[i] + (anchor_p[i] - predicted_p[i]) / time_constant_s
+    return out
+
+
 def _lever_arm_acceleration(omega: Sequence[_Component], omega_dot: Sequence[_Component] | None,
                             lever: Sequence[float]) -> tuple[_Component, _Component, _Component]:
     """``ω × (ω × r) + ω̇ × r``, the IMU's acceleration relative to the base origin.
@@ -454,6 +469,10 @@ class _FootTrack:
     counter: int = 0
     t_s: float = 0.0
     moved: int = 0  # keyframes in a row whose kinematics put the foot off its stance pose
+    # The stance foot's value the gate last read, and its position: the batch smoother
+    # passes the same Pose3 for a whole stance phase, so its translation is read once.
+    value: gtsam.Pose3 | None = None
+    position: np.ndarray | None = None
 
 
 class KeyframeGraph:
@@ -569,7 +588,7 @@ class KeyframeGraph:
         self._hold_bias(bias)
         self._remember(0, t_s, start_pose, velocity.copy(), bias)
         feet = feet or {}
-        self._add_feet(batch, 0, t_s, feet, _sole_poses(feet), start_pose, {})
+        self._add_feet(batch, X(0), t_s, feet, _sole_poses(feet), start_pose, {})
         return batch
 
     def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
@@ -739,18 +758,21 @@ class KeyframeGraph:
                 # A complementary filter: the IMU's velocity, pulled towards the legs'
                 # position over INIT_VELOCITY_TIME_CONSTANT_S (a finite difference of
                 # the kinematic positions, 1 mm of noise per 10 ms, is 0.1 m/s off).
-                correction = anchor.translation() - pose.translation()
-                velocity = velocity + correction / max(INIT_VELOCITY_TIME_CONSTANT_S,
-                                                       t_s - self._keyframe_times[-1])
+                velocity = _pulled_velocity(velocity, anchor.translation(), pose.translation(),
+                                            max(INIT_VELOCITY_TIME_CONSTANT_S,
+                                                t_s - self._keyframe_times[-1]))
                 pose = anchor
         # By keyword: Values.insert has 47 overloads and ConstantBias is the 44th; passed
         # positionally it costs 36 us to dispatch, by name 12 us (Pose3: 6 -> 3 us; GTSAM
         # 4.3, measured). This runs at every keyframe.
-        batch.values.insert(X(j), pose3=pose)
-        batch.values.insert(V(j), velocity)
-        batch.values.insert(B(j), constant_bias=previous.bias)
-        batch.timestamps.update({X(j): t_s, V(j): t_s, B(j): t_s})
-        self._add_feet(batch, j, t_s, feet, soles, pose, foot_poses, walking, predicted_pose)
+        pose_key, velocity_key, bias_key = X(j), V(j), B(j)
+        batch.values.insert(pose_key, pose3=pose)
+        batch.values.insert(velocity_key, velocity)
+        batch.values.insert(bias_key, constant_bias=previous.bias)
+        timestamps = batch.timestamps
+        timestamps[pose_key] = timestamps[velocity_key] = timestamps[bias_key] = t_s
+        self._add_feet(batch, pose_key, t_s, feet, soles, pose, foot_poses, walking,
+                       predicted_pose)
         if self.world_T_vision is not None and self.params.vision_alignment == "estimated":
             batch.timestamps[factors.VISION_ALIGNMENT_KEY] = t_s
         self.k = j
@@ -804,8 +826,8 @@ class KeyframeGraph:
             return None
         return best[1].compose(best[2].inverse())
 
-    def _moved(self, track: _FootTrack, obs: FootObservation, predicted: np.ndarray,
-               world_T_sole: gtsam.Pose3) -> bool:
+    def _moved(self, track: _FootTrack, base_T_sole: np.ndarray, covariance: np.ndarray,
+               predicted: np.ndarray, world_T_sole: gtsam.Pose3) -> bool:
         """Has the stance foot moved? The stance gate (``stance_gate_probability``).
 
         The sole position the kinematics give, ``b_p_s``, against the one the IMU-predicted
@@ -813,11 +835,15 @@ class KeyframeGraph:
         ``Σ = Σ_p,fk + σ_floor² I + σ_pred² I`` (:data:`STANCE_GATE_PREDICTION_SIGMA_M` for
         the prediction and the foot value), ``d² = rᵀ Σ⁻¹ r`` above the χ²(3) quantile
         counts; ``stance_reanchor_after`` keyframes in a row and the foot is taken to
-        have moved. ``predicted`` is ``X̂``'s (4, 4) matrix (:func:`_stance_gate_distance2`).
+        have moved. ``base_T_sole`` and ``covariance`` are the observation's as float
+        arrays, ``predicted`` is ``X̂``'s (4, 4) matrix (:func:`_stance_gate_distance2`).
         """
-        d2 = _stance_gate_distance2(np.asarray(obs.base_T_sole, dtype=float),
-                                    np.asarray(obs.covariance, dtype=float), predicted,
-                                    world_T_sole.translation(), self._stance_gate_floor_m2)
+        position = track.position
+        if world_T_sole is not track.value or position is None:
+            track.value = world_T_sole
+            track.position = position = world_T_sole.translation()
+        d2 = _stance_gate_distance2(base_T_sole, covariance, predicted, position,
+                                    self._stance_gate_floor_m2)
         if d2 <= self._stance_gate:
             track.moved = 0
             return False
@@ -828,14 +854,15 @@ class KeyframeGraph:
         self.stances_reanchored += 1
         return True
 
-    def _add_feet(self, batch: FactorBatch, j: int, t_s: float,
+    def _add_feet(self, batch: FactorBatch, pose_key: int, t_s: float,
                   feet: Mapping[str, FootObservation], soles: Mapping[str, gtsam.Pose3],
                   pose: gtsam.Pose3, foot_poses: Mapping[int, gtsam.Pose3],
                   walking: bool = False, predicted: gtsam.Pose3 | None = None) -> None:
         """Stance bookkeeping and one kinematic factor per foot in ``feet``.
 
-        ``soles`` holds each observation's ``base_T_sole`` as a Pose3 (:func:`_sole_poses`);
-        ``predicted`` is the IMU-predicted base, for the stance gate (:meth:`_moved`).
+        ``pose_key`` is the keyframe's ``X(k)``; ``soles`` holds each observation's
+        ``base_T_sole`` as a Pose3 (:func:`_sole_poses`); ``predicted`` is the IMU-predicted
+        base, for the stance gate (:meth:`_moved`).
 
         The factor's covariance is ``J Σ_q Jᵀ`` (the observation's) plus the floor
         ``diag(σ_θ², σ_θ², σ_θ², σ_p², σ_p², σ_p²)`` (``kinematic_*_floor``), plus, while
@@ -852,11 +879,14 @@ class KeyframeGraph:
             if obs is None:
                 track.in_stance = False
                 continue
+            base_T_sole = np.asarray(obs.base_T_sole, dtype=float)
+            covariance = np.asarray(obs.covariance, dtype=float)
             previous_key = track.key if track.in_stance else None
             if previous_key is not None and predicted is not None and previous_key in foot_poses:
                 if predicted_matrix is None:
                     predicted_matrix = predicted.matrix()
-                if self._moved(track, obs, predicted_matrix, foot_poses[previous_key]):
+                if self._moved(track, base_T_sole, covariance, predicted_matrix,
+                               foot_poses[previous_key]):
                     previous_key = None  # a new stance, unconnected to the old foot pose
             if slip or previous_key is None:
                 track.counter += 1
@@ -874,20 +904,21 @@ class KeyframeGraph:
                         slip_position_m_sqrt_s=max(
                             self.noise.foot_position_random_walk_m_sqrt_s, 1e-9)))
             assert track.key is not None
-            cov = np.asarray(obs.covariance, dtype=float) + floor
-            batch.graph.add(factors.foot_factor(X(j), track.key, obs.base_T_sole, cov,
+            batch.graph.add(factors.foot_factor(pose_key, track.key, base_T_sole, covariance,
                                                 confidence=max(obs.confidence, 1e-3),
                                                 huber_k=p.foot_huber_k,
-                                                measured=soles[frame]))
+                                                measured=soles[frame], added_covariance=floor))
             batch.timestamps[track.key] = t_s
             track.in_stance = True
             track.t_s = t_s
 
     def active_foot_keys(self) -> dict[str, int]:
         """Key of each foot in stance at the newest keyframe, by sole frame."""
-        return {frame: track.key for frame, track in zip(self.foot_frames, self._feet,
-                                                           strict=True)
-                if track.in_stance and track.key is not None}
+        keys = {}
+        for frame, track in zip(self.foot_frames, self._feet, strict=True):
+            if track.in_stance and track.key is not None:
+                keys[frame] = track.key
+        return keys
 
     # ---- vision ------------------------------------------------------------------------
 

@@ -178,10 +178,30 @@ def test_foot_factor_covariance_equals_the_conventions_floor_and_confidence() ->
     base_T_sole = _random_pose(rng, 0.5)
     a = rng.normal(size=(6, 6)) * 0.01
     cov = a @ a.T + rng.normal(size=(6, 6)) * 1e-6  # not symmetric: the kernel symmetrises
+    added = np.diag(rng.uniform(1e-6, 1e-4, size=6))
     want = factors.floored_covariance(
-        factors.pose_covariance_to_gtsam(base_T_sole[:3, :3], cov), 2e-3) / 0.7
-    got = _factor_covariance(base_T_sole, cov, 2e-3 ** 2, 0.7)
+        factors.pose_covariance_to_gtsam(base_T_sole[:3, :3], cov + added), 2e-3) / 0.7
+    got = _factor_covariance(base_T_sole, cov, added, 2e-3 ** 2, 0.7)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
+def test_foot_factor_adds_the_callers_covariance_as_the_sum_did() -> None:
+    """``added_covariance`` gives the very factor of ``covariance + added_covariance``."""
+    rng = np.random.default_rng(RNG_SEED)
+    world_T_base, base_T_sole = _random_pose(rng), _random_pose(rng, 0.5)
+    a = rng.normal(size=(6, 6)) * 0.01
+    cov = a @ a.T
+    added = np.diag(rng.uniform(1e-6, 1e-4, size=6))
+    summed = factors.foot_factor(X(0), L(0), base_T_sole, cov + added, confidence=0.8,
+                                 huber_k=3.0)
+    apart = factors.foot_factor(X(0), L(0), base_T_sole, cov, confidence=0.8, huber_k=3.0,
+                                added_covariance=added)
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3(world_T_base))
+    values.insert(L(0), gtsam.Pose3(world_T_base @ transform(so3_exp([0.02, 0, 0]),
+                                                             [0, 0.01, 0]) @ base_T_sole))
+    assert np.array_equal(apart.noiseModel().noise().R(), summed.noiseModel().noise().R())
+    assert apart.error(values) == summed.error(values) > 0.0
 
 
 def test_foot_factor_confidence_scales_and_huber_bounds() -> None:

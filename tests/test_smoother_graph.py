@@ -9,6 +9,8 @@ from graph_estimation.smoother_graph import (
     KeyframeGraph,
     NavEstimate,
     SmootherParams,
+    _FootTrack,
+    _pulled_velocity,
     _stance_gate_distance2,
 )
 
@@ -98,3 +100,29 @@ def test_stance_gate_distance_equals_the_pose_algebra() -> None:
         got = _stance_gate_distance2(base_T_sole, cov, predicted.matrix(),
                                      foot.translation(), floor)
         assert got == pytest.approx(want, rel=1e-9)
+
+
+def test_pulled_velocity_rounds_as_the_numpy_operations() -> None:
+    """The kernel is ``velocity + (anchor - predicted) / τ``, bit for bit."""
+    rng = np.random.default_rng(SEED)
+    for _ in range(200):
+        velocity, anchor, predicted = rng.normal(size=(3, 3))
+        tau = float(rng.uniform(0.01, 0.2))
+        want = velocity + (anchor - predicted) / tau
+        np.testing.assert_array_equal(_pulled_velocity(velocity, anchor, predicted, tau), want)
+
+
+def test_stance_gate_reads_a_new_foot_value_and_keeps_a_known_one() -> None:
+    """The gate keeps the stance foot's position while its value is the same object."""
+    graph = _graph(gtsam.imuBias.ConstantBias())
+    track = _FootTrack()
+    predicted = gtsam.Pose3()
+    base_T_sole = np.eye(4)
+    base_T_sole[:3, 3] = [0.0, 0.1, -0.6]
+    cov = 1e-6 * np.eye(6)
+    near = gtsam.Pose3(gtsam.Rot3(), base_T_sole[:3, 3])
+    far = gtsam.Pose3(gtsam.Rot3(), base_T_sole[:3, 3] + [0.5, 0.0, 0.0])
+    for value, moved in ((near, 0), (near, 0), (far, 1), (far, 2), (near, 0)):
+        assert not graph._moved(track, base_T_sole, cov, predicted.matrix(), value)
+        assert track.moved == moved and track.value is value
+        np.testing.assert_array_equal(track.position, value.translation())
