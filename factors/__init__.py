@@ -17,10 +17,16 @@ from factors.kinematics import foot_factor
 from factors.priors import bias_prior, pose_prior, velocity_prior
 from factors.robust import ROBUST_KERNELS, robust_noise
 from factors.stance import STANCE_MODELS, slip_factor
-from factors.vision import vision_base_measurement, vision_factor, vision_prior_factor
+from factors.vision import (
+    FrameExtrinsic,
+    vision_base_measurement,
+    vision_factor,
+    vision_prior_factor,
+)
 
 __all__ = [
     "B", "L", "R", "V", "W", "X", "VISION_ALIGNMENT_KEY", "ROBUST_KERNELS", "STANCE_MODELS",
+    "FrameExtrinsic",
     "bias_prior", "floored_covariance", "foot_factor", "foot_key", "imu_factor",
     "pose3", "pose_covariance_from_gtsam", "pose_covariance_to_gtsam", "pose_prior",
     "preintegration_params", "robust_noise", "slip_factor", "state_covariance_from_gtsam",

@@ -18,6 +18,8 @@ extrinsic, ``ξ_base = Ad(base_T_frame) ξ_frame`` (a right perturbation
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gtsam
 import numpy as np
 import numpy.typing as npt
@@ -26,32 +28,65 @@ from factors.conventions import floored_congruence, pose3
 from factors.robust import robust_noise
 from graph_estimation.jit import kernel
 
-__all__ = ["vision_base_measurement", "vision_factor", "vision_prior_factor"]
+__all__ = ["FrameExtrinsic", "vision_base_measurement", "vision_factor", "vision_prior_factor"]
 
 
-Extrinsic = npt.ArrayLike | gtsam.Pose3
-"""A camera extrinsic ``base_T_frame``: (4, 4), or the Pose3 a caller keeps of it."""
+@dataclass(frozen=True, slots=True)
+class FrameExtrinsic:
+    """A camera extrinsic ``base_T_frame`` with what every visual factor reads of it.
+
+    Made once (:meth:`of`) by a caller that attaches many visual poses through the same
+    extrinsic (the keyframe graph: the batch smoother attaches hundreds): its inverse and
+    its adjoint ``Ad(base_T_frame)`` are then not recomputed for each.
+
+    Attributes:
+        pose: ``base_T_frame``.
+        inverse: ``frame_T_base``.
+        adjoint: ``Ad(base_T_frame)``, (6, 6), C-ordered (:func:`_base_covariance`).
+    """
+
+    pose: gtsam.Pose3
+    inverse: gtsam.Pose3
+    adjoint: np.ndarray
+
+    @classmethod
+    def of(cls, base_T_frame: npt.ArrayLike | gtsam.Pose3) -> FrameExtrinsic:
+        """The extrinsic of a (4, 4) ``base_T_frame`` or of its Pose3."""
+        pose = (base_T_frame if isinstance(base_T_frame, gtsam.Pose3)
+                else pose3(np.asarray(base_T_frame, dtype=float)))
+        return cls(pose, pose.inverse(), np.ascontiguousarray(pose.AdjointMap()))
 
 
-def vision_base_measurement(vision_T_frame: npt.ArrayLike, base_T_frame: Extrinsic,
+Extrinsic = npt.ArrayLike | gtsam.Pose3 | FrameExtrinsic
+"""A camera extrinsic ``base_T_frame``: (4, 4), the Pose3 a caller keeps of it, or its
+:class:`FrameExtrinsic`."""
+
+
+def vision_base_measurement(vision_T_frame: npt.ArrayLike | gtsam.Pose3,
+                            base_T_frame: Extrinsic,
                             covariance: npt.ArrayLike,
                             min_sigma: float = 1e-5) -> tuple[gtsam.Pose3, np.ndarray]:
     """The visual pose of the *base* in the vision world, and its GTSAM covariance.
 
     Args:
-        vision_T_frame: measured pose of the camera (or measured frame), (4, 4).
-        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
+        vision_T_frame: measured pose of the camera (or measured frame), (4, 4), or the
+            Pose3 a caller has made of it.
+        base_T_frame: camera extrinsic (:data:`Extrinsic`).
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         min_sigma: floor added in quadrature (rad or m).
 
     Returns:
         ``vision_T_base`` and its (6, 6) covariance in the base's GTSAM tangent.
     """
-    measured = np.asarray(vision_T_frame, dtype=float)
-    extrinsic = (base_T_frame if isinstance(base_T_frame, gtsam.Pose3)
-                 else pose3(np.asarray(base_T_frame, dtype=float)))
-    vision_T_base = pose3(measured).compose(extrinsic.inverse())
-    return vision_T_base, _base_covariance(measured, extrinsic.AdjointMap(),
+    if isinstance(vision_T_frame, gtsam.Pose3):
+        measured_pose, measured = vision_T_frame, np.ascontiguousarray(vision_T_frame.matrix())
+    else:
+        measured = np.asarray(vision_T_frame, dtype=float)
+        measured_pose = pose3(measured)
+    extrinsic = (base_T_frame if isinstance(base_T_frame, FrameExtrinsic)
+                 else FrameExtrinsic.of(base_T_frame))
+    vision_T_base = measured_pose.compose(extrinsic.inverse)
+    return vision_T_base, _base_covariance(measured, extrinsic.adjoint,
                                            np.asarray(covariance, dtype=float), min_sigma ** 2)
 
 
@@ -78,7 +113,8 @@ def _base_covariance(vision_T_frame: np.ndarray, adjoint: np.ndarray, covariance
     return floored_congruence(m, covariance, min_variance)
 
 
-def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLike,
+def vision_factor(alignment_key: int, pose_key: int,
+                  vision_T_frame: npt.ArrayLike | gtsam.Pose3,
                   base_T_frame: Extrinsic, covariance: npt.ArrayLike, *,
                   kernel: str = "huber", kernel_k: float | None = None
                   ) -> gtsam.BetweenFactorPose3:
@@ -87,8 +123,8 @@ def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLi
     Args:
         alignment_key: the key of ``world_T_vision`` (``factors.keys.VISION_ALIGNMENT_KEY``).
         pose_key: the keyframe at the capture time, ``X(k)``.
-        vision_T_frame: the measured pose, (4, 4).
-        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
+        vision_T_frame: the measured pose, (4, 4) or a Pose3.
+        base_T_frame: camera extrinsic (:data:`Extrinsic`).
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         kernel: robust kernel against outliers (:func:`factors.robust.robust_noise`).
         kernel_k: its threshold [σ], or None for none.
@@ -102,7 +138,8 @@ def vision_factor(alignment_key: int, pose_key: int, vision_T_frame: npt.ArrayLi
 
 
 def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
-                        vision_T_frame: npt.ArrayLike, base_T_frame: Extrinsic,
+                        vision_T_frame: npt.ArrayLike | gtsam.Pose3,
+                        base_T_frame: Extrinsic,
                         covariance: npt.ArrayLike, *,
                         kernel: str = "huber", kernel_k: float | None = None
                         ) -> gtsam.PriorFactorPose3:
@@ -111,8 +148,8 @@ def vision_prior_factor(pose_key: int, world_T_vision: npt.ArrayLike,
     Args:
         pose_key: ``X(k)``.
         world_T_vision: the alignment, (4, 4).
-        vision_T_frame: the measured pose, (4, 4).
-        base_T_frame: camera extrinsic, (4, 4) or a Pose3.
+        vision_T_frame: the measured pose, (4, 4) or a Pose3.
+        base_T_frame: camera extrinsic (:data:`Extrinsic`).
         covariance: (6, 6) over ``[δθ_frame, δp_vision]``.
         kernel: robust kernel (as :func:`vision_factor`).
         kernel_k: its threshold [σ], or None.

@@ -526,8 +526,8 @@ class KeyframeGraph:
                                                             gtsam.imuBias.ConstantBias())
         self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
                                     else np.asarray(base_T_vision_frame, dtype=float))
-        self._vision_extrinsic = factors.pose3(self.base_T_vision_frame)
-        self._vision_extrinsic_inverse = self._vision_extrinsic.inverse()
+        # Its inverse and adjoint made once for every visual pose (factors.FrameExtrinsic).
+        self._vision_extrinsic = factors.FrameExtrinsic.of(self.base_T_vision_frame)
         self._vision_covariance = np.diag([noise.vision_rotation_noise_rad**2] * 3
                                           + [noise.vision_position_noise_m**2] * 3)
         self.k = -1
@@ -978,8 +978,10 @@ class KeyframeGraph:
         shift = keyframe.twist(self.base_R_imu) * dt
         base_T_frame = self._vision_extrinsic
         measured_base = factors.pose3(vision_T_frame).compose(
-            self._vision_extrinsic_inverse).compose(gtsam.Pose3.Expmap(shift))
-        vision_T_frame_k = measured_base.compose(base_T_frame).matrix()
+            base_T_frame.inverse).compose(gtsam.Pose3.Expmap(shift))
+        # A Pose3: the factor reads it as its matrix would give it (Pose3 of a Pose3's
+        # matrix is the same pose, bit for bit), without one more conversion.
+        vision_T_frame_k = measured_base.compose(base_T_frame.pose)
         batch = FactorBatch() if into is None else into
         key = X(keyframe.index)
         if self.world_T_vision is None:

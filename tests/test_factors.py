@@ -252,12 +252,22 @@ def test_factors_take_the_poses_a_caller_has_made() -> None:
     assert from_pose.error(values) == from_matrix.error(values) > 0.0
     vision_T_cam, world_T_vision = _random_pose(rng), _random_pose(rng)
     extrinsic = factors.pose3(base_T_cam)
-    estimated = [factors.vision_factor(W(0), X(0), vision_T_cam, base_T_frame, cov)
-                 for base_T_frame in (base_T_cam, extrinsic)]
-    held = [factors.vision_prior_factor(X(0), world_T_vision, vision_T_cam, base_T_frame, cov)
-            for base_T_frame in (base_T_cam, extrinsic)]
-    for want, got in (estimated, held):
-        assert got.error(values) == want.error(values) > 0.0
+    made = [(vision_T_cam, base_T_cam), (vision_T_cam, extrinsic),
+            (vision_T_cam, factors.FrameExtrinsic.of(base_T_cam)),
+            (factors.pose3(vision_T_cam), factors.FrameExtrinsic.of(extrinsic))]
+    estimated = [factors.vision_factor(W(0), X(0), measured, base_T_frame, cov)
+                 for measured, base_T_frame in made]
+    held = [factors.vision_prior_factor(X(0), world_T_vision, measured, base_T_frame, cov)
+            for measured, base_T_frame in made]
+    for kind in (estimated, held):
+        want = kind[0]
+        for got in kind[1:]:
+            assert got.error(values) == want.error(values) > 0.0
+            assert np.array_equal(got.noiseModel().R(), want.noiseModel().R())
+            assert np.array_equal(got.measured().matrix() if hasattr(got, "measured")
+                                  else got.prior().matrix(),
+                                  want.measured().matrix() if hasattr(want, "measured")
+                                  else want.prior().matrix())
 
 
 # ---- stance --------------------------------------------------------------------------------
