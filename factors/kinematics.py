@@ -63,6 +63,7 @@ def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, added: n
 
 
 _NO_ADDED_COVARIANCE = np.zeros((6, 6))
+_NO_ADDED_COVARIANCE.flags.writeable = False
 
 
 def foot_factor(

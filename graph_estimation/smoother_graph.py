@@ -749,7 +749,7 @@ class KeyframeGraph:
         predicted = self._pim.predict(gtsam.NavState(previous.pose, previous.velocity),
                                       previous.bias)
         pose = predicted_pose = predicted.pose()
-        velocity = np.asarray(predicted.velocity())
+        velocity = predicted.velocity()  # a new array, writeable
         foot_poses = foot_poses or {}
         soles = _sole_poses(feet)
         if kinematic_initialisation:
