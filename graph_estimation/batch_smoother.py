@@ -235,6 +235,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             first = np.searchsorted(times, start, "left")
             rigid_at[first:np.searchsorted(times, end, "right")] = True
         counts["keyframes_sole_yaw_rigid"] = int(rigid_at.sum())
+    rigid_flags: list[bool] = rigid_at.tolist()  # read per keyframe: no numpy scalars
     rigid = False
     imu_added = 0
     imu_times_s = imu.t_s.tolist()
@@ -244,8 +245,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added,
                          imu_end)
         imu_added = imu_end
-        if sole_yaw is not None and rigid_at[index] != rigid:
-            rigid = bool(rigid_at[index])
+        if sole_yaw is not None and rigid_flags[index] != rigid:
+            rigid = rigid_flags[index]
             graph.set_walking_foot_yaw_sigma(sole_yaw.params.walking_yaw_sigma_rad(
                 rigid, params.walking_foot_yaw_sigma_rad))
         if nav is None:
