@@ -137,9 +137,9 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
     """Run estimator ``name`` over the log's first :data:`WARM_UP_S` and drop the result.
 
     It loads the compiled kernels (:mod:`graph_estimation.jit`; on a cold cache it compiles
-    them, about 23 s in all) with the argument types of this log, so that ``runtime_s``
-    measures the estimator and not numba. A failure here is left for the real run to
-    report.
+    them, about 34 s in all on the project's machine) with the argument types of this log,
+    so that ``runtime_s`` measures the estimator and not numba. A failure here is left for
+    the real run to report.
     """
     head = log_head(log, WARM_UP_S)
     if head is None:

@@ -7,8 +7,9 @@ hundreds of them; the profile has no single hot spot left to tune. The kernels w
 call, in loops over floats that numba compiles to machine code.
 
 - Each kernel is compiled on its first call and cached beside its module (``__pycache__``):
-  a fresh clone pays about 23 s for all of them once (on the project's 2-core machine),
-  later processes load them in well under a second. Where the package directory is
+  a fresh clone pays about 34 s for all of them once (on the project's 2-core machine in
+  the seventh session, 23 s on the sixth's faster one), later processes load them in well
+  under a second. Where the package directory is
   read-only, numba caches under ``NUMBA_CACHE_DIR`` when set, else under the user's
   ``~/.cache/numba``. :func:`~graph_estimation.estimators.run_estimator` runs each
   estimator over the log's first second before the timed run, so that its reported speed
