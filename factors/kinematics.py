@@ -43,8 +43,8 @@ def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, added: n
 
         C = G (Σ + Σ_add) Gᵀ,   Σ_gtsam = (½ (C + Cᵀ) + σ_min² I) / c
 
-    in one call: the sum, the two functions and the division are eight numpy calls, 8 us
-    of every kinematic factor's 16 us (measured).
+    in one call: the two functions and the division were seven numpy calls, 8 us of every
+    kinematic factor's 16 us (measured, fifth session), and the sum an eighth.
     """
     g = np.zeros((6, 6))
     for i in range(3):
