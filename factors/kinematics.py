@@ -44,7 +44,7 @@ def _factor_covariance(base_T_sole: np.ndarray, covariance: np.ndarray, added: n
         C = G (Σ + Σ_add) Gᵀ,   Σ_gtsam = (½ (C + Cᵀ) + σ_min² I) / c
 
     in one call: the two functions and the division were seven numpy calls, 8 us of every
-    kinematic factor's 16 us (measured, fifth session), and the sum an eighth.
+    kinematic factor's 16 us (measured when it was written), and the sum is an eighth.
     """
     g = np.zeros((6, 6))
     for i in range(3):
