@@ -21,12 +21,16 @@ Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
   not fatal: :meth:`FixedLagSmoother._restart` starts a fresh QR smoother from the last
   estimate and counts ``isam2_restarts``.
 - the marginal covariance is asked for once per keyframe, jointly for ``X, V, B``.
-- key timestamps are rounded down to blocks of ``marginalise_every_s`` (0.1 s), so keys
-  are marginalised ten at a time rather than at every update. In the updates between,
-  iSAM2 orders the keys of the new factors last, which puts the newest ``X, V, B`` in the
-  root clique: both the update and the marginal are then cheap (measured on the
-  simulator's 30 s ``straight`` log: 3.6 + 4.7 ms per keyframe without blocks). The
-  window therefore spans between ``lag_s`` and ``lag_s + marginalise_every_s``.
+- key timestamps are rounded down to blocks of ``marginalise_every_s`` (0.05 s), so keys
+  are marginalised five keyframes at a time rather than at every update. In the updates
+  between, iSAM2 orders the keys of the new factors last, which puts the newest
+  ``X, V, B`` in the root clique: both the update and the marginal are then cheap
+  (measured on the simulator's 30 s ``straight`` log: 3.6 + 4.7 ms per keyframe without
+  blocks). The block's keyframe costs more, and sets the p99: on the 20 s ``straight`` at
+  1 kHz IMU, 0.1 s blocks gave p99 6.8-7.7 ms, mean 1.99-2.08 ms, and 0.05 s blocks
+  5.1-5.6 ms, 1.77-1.95 ms (interleaved runs, seventh session), the same ATE (0.430 cm)
+  and, on the compare logs, the same figures to the third digit. The window therefore
+  spans between ``lag_s`` and ``lag_s + marginalise_every_s``.
 
 Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
 """

@@ -234,7 +234,7 @@ class SmootherParams:
     vision_time_tolerance_s: float = 0.0055
     window_margin_s: float = 0.03
     min_keyframe_interval_s: float = 0.002
-    marginalise_every_s: float = 0.1
+    marginalise_every_s: float = 0.05
     initial_rotation_sigma_rad: float = math.radians(0.1)
     initial_position_sigma_m: float = 0.001
     initial_velocity_sigma_m_s: float = 0.02

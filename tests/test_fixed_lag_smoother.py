@@ -162,11 +162,11 @@ def test_slip_stance_model_runs_and_is_accurate(scenario) -> None:
 
 
 def test_failed_isam2_update_restarts_and_keeps_estimating(scenario) -> None:
-    """The slip model under Cholesky, relinearised at 0.01, hits an indeterminate system on
-    this walker (measured); the smoother restarts from its last estimate with QR and stays
-    accurate."""
+    """The slip model under Cholesky, relinearised at 0.01 and marginalised in 0.1 s
+    blocks, hits an indeterminate system on this walker (measured; with 0.05 s blocks it
+    does not); the smoother restarts from its last estimate with QR and stays accurate."""
     params = SmootherParams(stance_model="slip", isam2_factorization="CHOLESKY",
-                            relinearize_threshold=0.01)
+                            relinearize_threshold=0.01, marginalise_every_s=0.1)
     smoother, estimates = run_fixed_lag(scenario, params=params, stop_s=1.5,
                                         skip_vision=lambda e: True)
     assert smoother.diagnostics.get("isam2_restarts", 0) >= 1
