@@ -113,8 +113,8 @@ class _Phase:
 
     ``R`` is the monitor's gyro rotation's matrix at that keyframe, ``b_R_s`` the sole's
     kinematic orientation (or its pose, (4, 4)); ``R_s = R b_R_s`` is formed only when read
-    (the monitor makes a new ``R`` matrix at every keyframe, and the kinematics cache their
-    poses read-only, so nothing kept here changes afterwards).
+    (both are copies the monitor makes at that keyframe, so nothing kept here changes
+    afterwards).
     """
 
     t_start_s: float
