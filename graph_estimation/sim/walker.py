@@ -23,11 +23,12 @@ import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import mujoco
 import numpy as np
 import pinocchio as pin
+
+from graph_estimation.robot_data import ExampleRobot, load_example_robot
 
 ROBOT_NAME = "talos_reduced"
 """The robot's name in the logs' ``RobotSource``: example-robot-data's ``talos`` loader, which
@@ -79,21 +80,19 @@ class TerrainPatch:
 
 
 @functools.lru_cache(maxsize=1)
-def _talos_loader() -> Any:
-    """example-robot-data's loader, built once (parsing the URDF takes most of a second)."""
-    import example_robot_data.robots_loader as loaders
-
-    return loaders.TalosLoader()
+def _talos() -> ExampleRobot:
+    """example-robot-data's Talos, built once (without its meshes: 14 ms instead of 1.1 s)."""
+    return load_example_robot("talos")
 
 
 def urdf_path() -> Path:
     """Path of ``talos_reduced.urdf`` inside example-robot-data."""
-    return Path(_talos_loader().df_path)
+    return _talos().urdf_path
 
 
 def half_sitting() -> dict[str, float]:
     """Half-sitting angle [rad] of every actuated joint of the full URDF, from the SRDF."""
-    robot = _talos_loader().robot
+    robot = _talos()
     model = robot.model
     return {model.names[j]: float(robot.q0[model.joints[j].idx_q])
             for j in range(2, model.njoints)}
@@ -106,7 +105,7 @@ def locked_joints() -> dict[str, float]:
 
 def build_pinocchio_model() -> pin.Model:
     """The 12-DoF (plus free flyer) pinocchio model the estimators rebuild from the log."""
-    robot = _talos_loader().robot
+    robot = _talos()
     model = robot.model
     ids = [model.getJointId(name) for name in locked_joints()]
     return pin.buildReducedModel(model, ids, robot.q0)
