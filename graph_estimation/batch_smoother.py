@@ -277,7 +277,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                 counts["vision_outside_window"] += 1
                 continue
             # The keyframe's pose only for the first measurement (the alignment's value).
-            world_T_base = (batch.values.atPose3(X(graph._keyframes[k].index))
+            world_T_base = (batch.values.atPose3(X(graph.keyframe_key_index(k)))
                             if graph.world_T_vision is None else None)
             cov = None if vision.covariance is None else vision.covariance[i]
             graph.vision_factor(float(t_capture), poses[i], cov, -np.inf, world_T_base,

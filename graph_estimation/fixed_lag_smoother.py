@@ -225,7 +225,7 @@ class FixedLagSmoother:
                 pose = None
                 m = self.graph.keyframe_at(item.t_capture_s)
                 if m is not None and self.graph.world_T_vision is None:
-                    index = self.graph._keyframes[m].index
+                    index = self.graph.keyframe_key_index(m)
                     pose = (batch.values.atPose3(X(index)) if batch.values.exists(X(index))
                             else self._smoother.calculateEstimatePose3(X(index)))
                 batch.merge(self.graph.vision_factor(item.t_capture_s, item.vision_T_frame,

@@ -935,6 +935,10 @@ class KeyframeGraph:
             return None
         return best
 
+    def keyframe_key_index(self, m: int) -> int:
+        """``k`` of ``X(k)`` for keyframe ``m`` of :meth:`keyframe_at`."""
+        return self._keyframes[m].index
+
     def vision_factor(self, t_capture_s: float, vision_T_frame: np.ndarray,
                       covariance: np.ndarray | None, earliest_t_s: float,
                       world_T_base: gtsam.Pose3 | None = None,
