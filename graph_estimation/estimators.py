@@ -237,4 +237,4 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
 
         cascade = GtsamLeggedPeer.from_log(log, config,
                                            variant=name.removeprefix("gtsam-legged-"))
-    return GuardedCascade(cascade, n_joints=len(log.encoders.joint_names))
+    return GuardedCascade.for_log(cascade, log)

@@ -236,9 +236,12 @@ def corrupted_stream(log: SensorLog, start_s: float, duration_s: float = 1.0, ev
                      seed: int = 0) -> Iterator[Measurement]:
     """``arrival_order(log)`` with bad samples mixed in during the window, for the online guard.
 
-    In the window, every ``every``-th sample is followed by a corrupted copy of itself: a NaN
-    (IMU, foot, encoder), a duplicate with the same timestamp, a sample from 50 ms in the
-    past, or a visual pose with a non-unit quaternion; which one is drawn at random.
+    In the window, every ``every``-th sample is followed by a corrupted copy of itself, of a
+    kind drawn at random: a NaN (IMU, foot, encoder), a duplicate with the same timestamp, a
+    sample from 50 ms in the past, one stamped 1000 s in the future, or a finite sample no
+    sensor could give (a 100 rad/s gyro, an encoder row one joint short, a foot wrench of
+    5 numbers). A visual pose is followed by one with a non-unit quaternion, a covariance
+    flattened to 36 numbers, or a capture time 1000 s ahead.
     """
     rng = np.random.default_rng(seed)
     t0 = float(log.imu.t_s[0])
@@ -247,9 +250,13 @@ def corrupted_stream(log: SensorLog, start_s: float, duration_s: float = 1.0, ev
         in_window = t0 + start_s <= m.t_arrival_s < t0 + start_s + duration_s
         if not in_window or index % every:
             continue
-        kind = rng.integers(3)
+        kind = rng.integers(5)
         if isinstance(m, VisionSample):
-            yield dataclasses.replace(m, quat_wxyz=2.0 * m.quat_wxyz)
+            cov = np.eye(6) if m.covariance is None else m.covariance
+            yield [dataclasses.replace(m, quat_wxyz=2.0 * m.quat_wxyz),
+                   dataclasses.replace(m, covariance=cov.ravel()),
+                   dataclasses.replace(m, t_capture_s=m.t_capture_s + 1000.0,
+                                       t_arrival_s=m.t_arrival_s + 1000.0)][kind % 3]
         elif kind == 0:
             field = {ImuSample: "gyro_rad_s", EncoderSample: "position_rad",
                      FootSample: "wrench"}[type(m)]
@@ -258,8 +265,16 @@ def corrupted_stream(log: SensorLog, start_s: float, duration_s: float = 1.0, ev
                 yield dataclasses.replace(m, **{field: np.full_like(value, np.nan)})
         elif kind == 1:
             yield m
-        else:
+        elif kind == 2:
             yield dataclasses.replace(m, t_s=m.t_s - 0.05)
+        elif kind == 3:
+            yield dataclasses.replace(m, t_s=m.t_s + 1000.0)
+        elif isinstance(m, ImuSample):
+            yield dataclasses.replace(m, gyro_rad_s=m.gyro_rad_s + np.array([100.0, 0, 0]))
+        elif isinstance(m, EncoderSample):
+            yield dataclasses.replace(m, position_rad=m.position_rad[:-1])
+        elif m.wrench is not None:
+            yield dataclasses.replace(m, wrench=m.wrench[:5])
 
 
 @dataclass(frozen=True)
@@ -330,7 +345,8 @@ def fault_cases(fault_s: float = 8.0, outage_start_s: float = 4.0,
         FaultCase("encoder_jump", "the left knee reads 0.1 rad more from mid-stance on",
                   "straight", t, 0.0,
                   inject=lambda log: encoder_jump(log, _left(log), _left_knee(log), t)),
-        FaultCase("corrupt_stream", "NaN, duplicate, backwards samples for 1 s", "straight", t,
+        FaultCase("corrupt_stream", "NaN, duplicate, backwards, future, out-of-range and "
+                  "misshapen samples for 1 s", "straight", t,
                   1.0, stream=lambda log: corrupted_stream(log, t, 1.0)),
         FaultCase("slip", "the stance foot slides on a low-friction patch", "slip", 0.0,
                   math.inf, inject=lambda log: log),

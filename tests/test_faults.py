@@ -61,7 +61,8 @@ def _check(outcome, peak_max_m, recovery_max_s):
 def test_what_was_skipped_is_reported(outcomes, cascade):
     corrupt = outcomes[("corrupt_stream", cascade)].diagnostics
     for reason in ("nonfinite_imu", "nonfinite_encoders", "duplicate_imu", "backwards_imu",
-                   "vision_invalid"):
+                   "vision_invalid", "ahead_imu", "ahead_encoders", "imu_out_of_range",
+                   "wrong_shape_encoders"):
         assert corrupt.get(reason, 0) > 0, reason
     late = outcomes[("vision_too_late", cascade)].diagnostics
     assert any(("old" in k or "window" in k or "buffer" in k) and v > 0 for k, v in late.items())
