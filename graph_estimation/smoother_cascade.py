@@ -273,6 +273,7 @@ class SmootherCascade(OnlineCascade):
             gyro_bias_rad_s, dtype=float)
         self._bias_of: tuple[NavEstimate | None, np.ndarray] = (None, self._gyro_bias)
         self._started = False
+        self._imu_seen = False  # a keyframe after the start needs IMU data in between
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
         self.sole_yaw = sole_yaw
@@ -348,11 +349,15 @@ class SmootherCascade(OnlineCascade):
                                   self.stage2.angular_accel_imu_rad_s2)
             if self.sole_yaw is not None:
                 self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
+            self._imu_seen = True
             return None
         if isinstance(measurement, FootSample):
             self.stage2.observe_foot(measurement)
             return None
         if isinstance(measurement, EncoderSample):
+            if self._started and not self._imu_seen:  # its IMU factor would have no data
+                self._counts["encoders_before_imu"] += 1
+                return None
             return self._keyframe(measurement)
         if isinstance(measurement, VisionSample):
             if not self.use_vision:

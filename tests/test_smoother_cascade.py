@@ -50,6 +50,23 @@ def test_vision_can_be_switched_off(standing, talos) -> None:
     assert traj.info["diagnostics"]["vision_unused"] == standing.vision.t_capture_s.size
 
 
+def test_keyframes_wait_for_the_imu(standing, talos) -> None:
+    # The IMU starts 0.2 s after the encoders: the keyframes in between have nothing to
+    # integrate between them; they are skipped and counted, and the cascade goes on.
+    from graph_estimation.measurements import ImuSample, arrival_order
+
+    cascade = SmootherCascade.from_log(standing, robot=talos, run_com=False)
+    t0 = float(standing.encoders.t_s[0])
+    estimates = [cascade.feed(m) for m in arrival_order(standing)
+                 if not (isinstance(m, ImuSample) and m.t_s < t0 + 0.2)]
+    skipped = int(np.sum(standing.encoders.t_s[1:] < t0 + 0.2))
+    assert cascade.diagnostics["encoders_before_imu"] == skipped > 0
+    produced = [e for e in estimates if e is not None]
+    assert len(produced) == standing.encoders.t_s.size - skipped
+    np.testing.assert_allclose(produced[-1].base.world_T_base[:3, 3], [0, 0, 1.0],
+                               atol=STANDING_TOL_M)
+
+
 def test_config_section_is_read_and_checked() -> None:
     config = CascadeConfig(sections={"fixed_lag_smoother": {"lag_s": 0.5,
                                                             "stance_model": "slip"}})
