@@ -1367,9 +1367,11 @@ class RigidBodyEkf:
         # The measurement model reads the filter's state: that at t_c, queue set aside.
         current, queue = self._x, self._queue
         self._x, self._queue = state, []
-        w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
-        y, Hc = self._vision_residual(w_T_b, vision_T_base)
-        self._x, self._queue = current, queue
+        try:
+            w_T_b, noise, vision_T_base = self.vision_base_pose(z, cov, b_T_f)
+            y, Hc = self._vision_residual(w_T_b, vision_T_base)
+        finally:  # a bad measurement must not leave the filter rewound to t_c
+            self._x, self._queue = current, queue
         cols = slice(3, 3 + Hc.shape[1])
         # H touches the columns cols only: P_j Φ_aᵀ + Q_a and P_c on those.
         phi_a_cols = phi_a[cols]

@@ -129,6 +129,37 @@ def test_sim_replay_beats_naive(straight_log):
     assert results["replay"]["diagnostics"]["vision_replays"] > 100
 
 
+def test_a_failed_visual_update_leaves_the_filter_as_it_was(straight_log):
+    # Behind no guard (which drops it), a pose whose covariance is 36 numbers in a row
+    # fails in the measurement model, evaluated at the capture time: the filter must come
+    # back to where it was, exactly as if the pose had never come.
+    from numba.core.errors import TypingError
+
+    from graph_estimation.measurements import VisionSample, arrival_order
+
+    measurements = list(arrival_order(straight_log))
+    bad = next(i for i, m in enumerate(measurements)
+               if isinstance(m, VisionSample) and m.t_capture_s >= 4.0)
+
+    def positions(feed_bad):
+        cascade = EkfCascade.from_log(straight_log, SIM_CONFIG)
+        out = []
+        for i, m in enumerate(measurements):
+            if i == bad:
+                if feed_bad:
+                    t_before = cascade.ekf.x.t_s
+                    with pytest.raises(TypingError):
+                        cascade.feed(dataclasses.replace(m, covariance=np.eye(6).ravel()))
+                    assert cascade.ekf.x.t_s == t_before
+                continue
+            estimate = cascade.feed(m)
+            if estimate is not None:
+                out.append(estimate.base.world_T_base[:3, 3])
+        return np.array(out)
+
+    np.testing.assert_array_equal(positions(True), positions(False))
+
+
 def test_vision_unused_is_counted_and_bad_mode_rejected(straight_log):
     short = dataclasses.replace(straight_log)
     cascade = EkfCascade.from_log(short, SIM_CONFIG, use_vision=False)
