@@ -9,9 +9,10 @@ one by one from a robot, where anything can happen. :class:`GuardedCascade` wrap
   the wrong number of joints, a foot sample whose wrench or cells differ from its stream's
   layout in the log);
 - an IMU reading beyond any gyro's or accelerometer's full scale on an axis,
-  :data:`MAX_GYRO_RAD_S` or :data:`MAX_SPECIFIC_FORCE_M_S2` (``imu_out_of_range``): a
-  finite spike the sensor cannot have measured, which one keyframe's preintegration would
-  carry into every later pose;
+  :data:`~graph_estimation.log.MAX_GYRO_RAD_S` or
+  :data:`~graph_estimation.log.MAX_SPECIFIC_FORCE_M_S2` (``imu_out_of_range``; a log is
+  refused for one): a finite spike the sensor cannot have measured, which one keyframe's
+  preintegration would carry into every later pose;
 - a proprioceptive sample not newer than the previous one of its stream: a duplicate or a
   timestamp going backwards (``duplicate_<stream>``, ``backwards_<stream>``);
 - a sample from the future: a proprioceptive one more than ``max_lead_s`` ahead of every
@@ -48,7 +49,12 @@ import numpy as np
 
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.estimator import Estimate, OnlineCascade
-from graph_estimation.log import SensorLog
+from graph_estimation.log import (
+    MAX_GYRO_RAD_S,
+    MAX_SPECIFIC_FORCE_M_S2,
+    SensorLog,
+    not_covariances,
+)
 from graph_estimation.measurements import (
     EncoderSample,
     FootSample,
@@ -63,14 +69,6 @@ RECENT_CAPTURES = 256
 """How many visual capture times are remembered to recognise a duplicate."""
 QUATERNION_NORM_TOLERANCE = 1e-3
 """A visual pose whose quaternion norm is further than this from 1 is dropped."""
-COVARIANCE_SYMMETRY_TOLERANCE = 1e-9
-"""A visual covariance ``P`` with ``max|P - Pᵀ| > tol · max|P|`` is dropped."""
-MAX_GYRO_RAD_S = 35.0
-"""An angular rate beyond this on an axis is dropped [rad/s]: 2000 °/s, the largest full
-scale of common MEMS gyros (BMI088, ADIS16470). The walking logs stay under 1.7 rad/s."""
-MAX_SPECIFIC_FORCE_M_S2 = 240.0
-"""A specific force beyond this on an axis is dropped [m/s²]: about 24 g, the BMI088's full
-scale. The walking logs stay under 19 m/s² (the simulated pushes' impacts included)."""
 MAX_LEAD_S = 0.5
 """Default ``max_lead_s`` [s]: how far a sample may run ahead of the streams' newest time."""
 
@@ -97,15 +95,7 @@ def _covariance_ok(covariance: np.ndarray | None) -> bool:
     if covariance is None:
         return True
     p = np.asarray(covariance, dtype=float)
-    if p.shape != (6, 6):
-        return False
-    if np.abs(p - p.T).max() > COVARIANCE_SYMMETRY_TOLERANCE * np.abs(p).max():
-        return False
-    try:
-        np.linalg.cholesky(p)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    return p.shape == (6, 6) and not not_covariances(p[None])[0]
 
 
 class GuardedCascade(OnlineCascade):

@@ -28,6 +28,20 @@ from graph_estimation.errors import InvalidLog
 FORMAT_NAME = "graph-estimation-log"
 FORMAT_VERSION = 1
 
+MAX_GYRO_RAD_S = 35.0
+"""The largest angular rate an IMU sample may read on an axis [rad/s]: 2000 °/s, the
+largest full scale of common MEMS gyros (BMI088, ADIS16470). A reading beyond is not a
+measurement; one such sample carried through a preintegration moves every later pose.
+The project's walking logs stay under 1.7 rad/s."""
+MAX_SPECIFIC_FORCE_M_S2 = 240.0
+"""The largest specific force an IMU sample may read on an axis [m/s²]: about 24 g, the
+BMI088's full scale. The project's walking logs stay under 19 m/s² (pushes included)."""
+MAX_IMU_GAP_S = 1.0
+"""The longest the IMU may be silent within the encoders' span [s] (the estimators
+integrate it between keyframes, 10 ms apart)."""
+COVARIANCE_SYMMETRY_TOLERANCE = 1e-9
+"""A covariance ``P`` with ``max|P - Pᵀ| > tol · max|P|`` is not symmetric."""
+
 TRUTH_SOURCES = ("simulator", "vicon", "model-based")
 """Allowed labels for where a ground-truth field comes from."""
 
@@ -100,6 +114,30 @@ def _checked_quaternions(value: Any, n: int, stream: str, name: str) -> np.ndarr
     return quat
 
 
+def _check_range(array: np.ndarray, limit: float, unit: str, what: str, stream: str,
+                 name: str) -> None:
+    beyond = np.abs(array) > limit
+    if beyond.any():
+        index = int(np.argwhere(beyond)[0][0])
+        value = float(array[index][beyond[index]][0])
+        raise InvalidLog(f"{value:.6g} {unit} on an axis, beyond {what} ({limit:g} {unit})",
+                         stream=stream, field=name, index=index)
+
+
+def not_covariances(matrices: np.ndarray) -> np.ndarray:
+    """Which of the finite square matrices (n, d, d) are not symmetric positive-definite.
+
+    Symmetric within :data:`COVARIANCE_SYMMETRY_TOLERANCE` of the largest entry, and every
+    eigenvalue of the symmetric part positive. Returns (n,) booleans.
+    """
+    m = np.asarray(matrices, dtype=float)
+    scale = np.abs(m).max(axis=(1, 2))
+    asymmetric = np.abs(m - m.transpose(0, 2, 1)).max(axis=(1, 2)) > (
+        COVARIANCE_SYMMETRY_TOLERANCE * scale)
+    smallest = np.linalg.eigvalsh(0.5 * (m + m.transpose(0, 2, 1)))[:, 0]
+    return asymmetric | ~(smallest > 0)
+
+
 def _checked_transform(value: Any, stream: str, name: str) -> np.ndarray:
     transform = _checked(value, (4, 4), stream, name)
     rotation = transform[:3, :3]
@@ -134,9 +172,13 @@ class ImuStream:
         name = "imu"
         t = _checked_times(self.t_s, name)
         object.__setattr__(self, "t_s", t)
-        for attr in ("gyro_rad_s", "specific_force_m_s2"):
+        for attr, limit, unit, what in (
+                ("gyro_rad_s", MAX_GYRO_RAD_S, "rad/s", "any gyro's full scale"),
+                ("specific_force_m_s2", MAX_SPECIFIC_FORCE_M_S2, "m/s²",
+                 "any accelerometer's full scale")):
             array = _checked(getattr(self, attr), (None, 3), name, attr)
             _check_length(array, t.size, name, attr)
+            _check_range(array, limit, unit, what, name, attr)
             object.__setattr__(self, attr, array)
         object.__setattr__(self, "base_T_imu", _checked_transform(self.base_T_imu, name,
                                                                   "base_T_imu"))
@@ -278,6 +320,10 @@ class VisionStream:
         if self.covariance is not None:
             cov = _checked(self.covariance, (None, 6, 6), name, "covariance")
             _check_length(cov, capture.size, name, "covariance")
+            bad = not_covariances(cov) if cov.size else np.zeros(0, dtype=bool)
+            if bad.any():
+                raise InvalidLog("not a symmetric positive-definite matrix", stream=name,
+                                 field="covariance", index=int(np.argmax(bad)))
             object.__setattr__(self, "covariance", cov)
 
 
@@ -474,6 +520,31 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
                          field="specific_force_m_s2")
 
 
+def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
+    """The IMU runs over the encoders' span without a gap of :data:`MAX_IMU_GAP_S`.
+
+    Between keyframes (encoder samples) the estimators integrate the IMU, holding its last
+    sample over a gap: over seconds that is no measurement. Times in milliseconds, an IMU
+    that stops early or starts late, or one sample, are refused here rather than estimated.
+    """
+    if encoder_t_s.size == 0:
+        return
+    first, last = float(encoder_t_s[0]), float(encoder_t_s[-1])
+    # The IMU's times over the span, and its last one before and first one after it.
+    lo = max(int(np.searchsorted(imu_t_s, first, "right")) - 1, 0)
+    hi = min(int(np.searchsorted(imu_t_s, last, "left")) + 1, imu_t_s.size)
+    times = np.concatenate([[first], imu_t_s[lo:hi], [last]])
+    times = np.clip(times, first, last)
+    gaps = np.diff(times)
+    if gaps.size and gaps.max() > MAX_IMU_GAP_S:
+        k = int(np.argmax(gaps))
+        raise InvalidLog(
+            f"no sample from {times[k]:.6g} to {times[k + 1]:.6g} s ({gaps[k]:.6g} s, more "
+            f"than {MAX_IMU_GAP_S:g} s) within the encoders' {first:.6g}-{last:.6g} s "
+            "(the estimators integrate the IMU between keyframes)", stream="imu", field="t_s",
+            index=lo + max(k - 1, 0) if imu_t_s.size else None)
+
+
 @dataclass(frozen=True)
 class SensorLog:
     """One run: metadata, IMU, encoders, feet, optional vision and ground truth.
@@ -503,10 +574,13 @@ class SensorLog:
         feet = tuple(self.feet)
         object.__setattr__(self, "feet", feet)
         frames = tuple(f.frame for f in feet)
+        if len(set(frames)) != len(frames):
+            raise InvalidLog(f"a foot frame twice in {list(frames)}", stream="feet")
         if frames != self.metadata.foot_frames:
             raise InvalidLog(f"foot streams {list(frames)} do not match metadata.foot_frames "
                              f"{list(self.metadata.foot_frames)}", stream="feet")
         _check_accelerometer_units(self.imu, self.metadata.gravity_m_s2)
+        _check_imu_coverage(self.imu.t_s, self.encoders.t_s)
         truth = self.truth
         if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(
                 feet):

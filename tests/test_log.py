@@ -142,6 +142,67 @@ def test_accelerometer_in_g_is_detected(log):
 
 
 def test_implausible_accelerometer_scale(log):
-    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 100)
-    with pytest.raises(InvalidLog, match="median magnitude 981.000 m/s², expected about 9.81"):
+    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 20)
+    with pytest.raises(InvalidLog, match="median magnitude 196.200 m/s², expected about 9.81"):
         dataclasses.replace(log, imu=imu)
+
+
+def test_imu_readings_beyond_full_scale_are_named(log):
+    force = log.imu.specific_force_m_s2.copy()
+    force[300, 2] = 1e6
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log.imu, specific_force_m_s2=force)
+    assert str(info.value) == ("stream 'imu', field 'specific_force_m_s2', sample 300: 1e+06 "
+                               "m/s² on an axis, beyond any accelerometer's full scale "
+                               "(240 m/s²)")
+    gyro = log.imu.gyro_rad_s.copy()
+    gyro[12, 0] = -40.0
+    with pytest.raises(InvalidLog, match=r"field 'gyro_rad_s', sample 12: -40 rad/s on an axis, "
+                                         r"beyond any gyro's full scale \(35 rad/s\)"):
+        dataclasses.replace(log.imu, gyro_rad_s=gyro)
+
+
+def _imu_rows(log, keep):
+    imu = log.imu
+    return dataclasses.replace(imu, t_s=imu.t_s[keep], gyro_rad_s=imu.gyro_rad_s[keep],
+                               specific_force_m_s2=imu.specific_force_m_s2[keep])
+
+
+def test_the_imu_must_cover_the_encoders():
+    log = standing_log(duration_s=4.0)
+    t = log.imu.t_s
+    gap = (t < 1.0) | (t > 2.5)  # 1.5 s without the IMU
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log, imu=_imu_rows(log, gap))
+    assert str(info.value).startswith(
+        "stream 'imu', field 't_s', sample 999: no sample from 0.999 to 2.501 s (1.502 s, "
+        "more than 1 s) within the encoders' 0-3.99 s")
+    with pytest.raises(InvalidLog, match="no sample from 0 to 3.99 s"):
+        dataclasses.replace(log, imu=_imu_rows(log, t < 0.0005))        # one sample
+    with pytest.raises(InvalidLog, match="no sample from 2 to 3.99 s"):
+        dataclasses.replace(log, imu=_imu_rows(log, t <= 2.0))          # stops early
+    at_500_hz = standing_log(duration_s=4.0, imu_rate_hz=500.0)
+    in_ms = dataclasses.replace(at_500_hz.imu, t_s=at_500_hz.imu.t_s * 1000.0)
+    with pytest.raises(InvalidLog, match="sample 0: no sample from 0 to 2 s"):
+        dataclasses.replace(at_500_hz, imu=in_ms)                         # milliseconds
+    short = _imu_rows(log, (t < 1.0) | (t > 1.9))                          # 0.9 s: allowed
+    assert dataclasses.replace(log, imu=short).imu.t_s.size == short.t_s.size
+
+
+def test_vision_covariance_must_be_a_covariance(log):
+    n = log.vision.t_capture_s.size
+    cov = np.tile(1e-4 * np.eye(6), (n, 1, 1))
+    assert dataclasses.replace(log.vision, covariance=cov).covariance is not None
+    for bad in (-1e-4 * np.eye(6), np.zeros((6, 6)), 1e-4 * np.eye(6) + 5.0 * np.eye(6, k=1)):
+        cov_bad = cov.copy()
+        cov_bad[5] = bad
+        with pytest.raises(InvalidLog, match=r"^stream 'vision', field 'covariance', sample 5: "
+                                             r"not a symmetric positive-definite matrix$"):
+            dataclasses.replace(log.vision, covariance=cov_bad)
+
+
+def test_a_foot_frame_twice_is_refused(log):
+    twin = dataclasses.replace(log.feet[1], frame=log.feet[0].frame)
+    meta = dataclasses.replace(log.metadata, foot_frames=(log.feet[0].frame,) * 2)
+    with pytest.raises(InvalidLog, match=r"stream 'feet': a foot frame twice in"):
+        dataclasses.replace(log, feet=(log.feet[0], twin), metadata=meta)
