@@ -85,7 +85,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_import_icub(args: argparse.Namespace) -> int:
     from graph_estimation.icub import import_icub
     from graph_estimation.log_io import save_log
+    from graph_estimation.outputs import check_output_file
 
+    check_output_file(args.output)
     log = import_icub(args.mat_file, urdf_path=args.urdf)
     if args.synthetic_vision:
         from graph_estimation.synthetic_vision import with_synthetic_vision
@@ -117,7 +119,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.scenario is None or args.output is None:
         raise GraphEstimationError("simulate needs --scenario and -o (or --list)")
     from graph_estimation.log_io import save_log
+    from graph_estimation.outputs import check_output_file
 
+    check_output_file(args.output)
     progress = None if args.quiet else _progress_bar(f"simulating {args.scenario}")
     log = sim.simulate(args.scenario, duration_s=args.duration, seed=args.seed,
                        imu_noise=args.imu_noise, progress=progress)
@@ -144,7 +148,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     from graph_estimation.estimators import run_estimator
     from graph_estimation.log_io import load_log
-    from graph_estimation.outputs import write_run
+    from graph_estimation.outputs import prepare_output_dir, write_run
 
     config = None
     if args.config is not None:
@@ -153,6 +157,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
     log = load_log(args.log)
     name = _estimator_name(args)
+    prepare_output_dir(args.output)
     progress = None if args.quiet else _progress_bar(f"{name} on {log.metadata.name}")
     trajectory = run_estimator(name, log, config=config, lag_s=args.lag, progress=progress)
     metrics = write_run(trajectory, log, args.output)
@@ -194,11 +199,12 @@ def _log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False) -> tuple[Path, bool]:
+                 quiet: bool = False) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
 
     Returns:
-        The report's path, and whether the comparison was interrupted (Ctrl-C).
+        The report's path, whether the comparison was interrupted (Ctrl-C), and the
+        failed runs' messages.
     """
     from graph_estimation.comparison import DEFAULT_ESTIMATORS, compare
     from graph_estimation.estimators import ESTIMATORS
@@ -210,8 +216,11 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     if unknown:
         raise GraphEstimationError(f"unknown estimator(s) {unknown}; known: "
                                    f"{', '.join(ESTIMATORS)}")
+    from graph_estimation.outputs import prepare_output_dir
+
     files = _log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
+    prepare_output_dir(out_dir)
     bar = None if quiet else _progress_bar("comparing")
 
     def progress(done: int, total: int, result: object) -> None:
@@ -222,7 +231,17 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
                       lag_s=lag_s, jobs=jobs, progress=progress)
     planned = len(logs) * len(names)
     interrupted = len(results) < planned or any(r.interrupted for r in results)
-    return write_report(results, logs, out_dir, planned_runs=planned), interrupted
+    failed = [f"{r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
+    return write_report(results, logs, out_dir, planned_runs=planned), interrupted, failed
+
+
+def _said_failures(failed: Sequence[str], planned_of: str) -> int:
+    """Print the failed runs (the report has them too); the exit status they give."""
+    if not failed:
+        return 0
+    print(f"graph-estimation: error: {len(failed)} {planned_of} failed; the first: "
+          f"{failed[0]}", file=sys.stderr)
+    return EXIT_ERROR
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -242,23 +261,24 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                                progress=None if bar is None else lambda d, n: bar(d / n))
     if not logs:
         raise GraphEstimationError("compare needs LOG files or folders, or --simulate")
-    report, interrupted = compare_logs(logs, args.output, estimators, args.config,
-                                       args.lag, args.jobs, args.quiet)
+    report, interrupted, failed = compare_logs(logs, args.output, estimators, args.config,
+                                               args.lag, args.jobs, args.quiet)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
     print(f"report: {report}")
-    return 0
+    return _said_failures(failed, "run(s)")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    report, interrupted = compare_logs([DATA_DIR], args.output, jobs=args.jobs, quiet=args.quiet)
+    report, interrupted, failed = compare_logs([DATA_DIR], args.output, jobs=args.jobs,
+                                               quiet=args.quiet)
     if interrupted:
         print(f"demo interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
     print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
           f"{report}")
-    return 0
+    return _said_failures(failed, "demo run(s)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,8 +3,10 @@
 :func:`compare` runs every (log, estimator) pair, in parallel worker processes when asked,
 scores each run with :func:`graph_estimation.evaluation.score`, and :func:`aggregate`
 summarises each estimator over the logs as mean and standard deviation. A run that fails
-on bad input (a :class:`GraphEstimationError`) is recorded with its message and the others
-go on; any other exception is a bug and propagates.
+is recorded with its message and the others go on: on bad input (a
+:class:`GraphEstimationError`) the message is the error's; any other exception is a bug,
+logged with its traceback at ERROR level and recorded as ``unexpected <type>: ...``, so
+that one run's bug does not lose the report of all the others.
 """
 
 from __future__ import annotations
@@ -73,6 +75,12 @@ def run_one(log_path: str, estimator: str, config_path: str | None = None,
         trajectory = run_estimator(estimator, log, config=config, lag_s=lag_s)
     except GraphEstimationError as exc:
         return RunResult(log_path, log.metadata.name, estimator, None, {}, str(exc))
+    except Exception as exc:  # a bug: said loudly, and the other runs go on
+        _log.error("%s on %s: unexpected %s", estimator, log_path, type(exc).__name__,
+                   exc_info=True)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return RunResult(log_path, log.metadata.name, estimator, None, {},
+                         f"unexpected {type(exc).__name__}: {first}")
     return RunResult(log_path, log.metadata.name, estimator, trajectory,
                      score(trajectory, log))
 

@@ -138,13 +138,14 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
 
     It loads the compiled kernels (:mod:`graph_estimation.jit`; on a cold cache it compiles
     them, about 34 s in all on the project's machine) with the argument types of this log,
-    so that ``runtime_s`` measures the estimator and not numba. A failure here is left for
-    the real run to report.
+    so that ``runtime_s`` measures the estimator and not numba. A failure here (one of bad
+    input: the head of a log whose streams start late may be no log) is left for the real
+    run to report; an interrupt (Ctrl-C) ends the whole run.
     """
-    head = log_head(log, WARM_UP_S)
-    if head is None:
-        return
     try:
+        head = log_head(log, WARM_UP_S)
+        if head is None:
+            return
         if name.startswith("smoother-offline"):
             from graph_estimation.smoother_cascade import smooth_offline
 
@@ -153,7 +154,9 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
         else:
             from graph_estimation.replay import run_online
 
-            run_online(build_online_cascade(name, head, config, lag_s, robot), head)
+            warm = run_online(build_online_cascade(name, head, config, lag_s, robot), head)
+            if warm.info.get("interrupted"):
+                raise KeyboardInterrupt  # the user's, caught in run_online: not a warm-up's
     except GraphEstimationError as exc:
         _log.debug("warm-up of %s on the first %.1f s failed (%s); the run goes on", name,
                    WARM_UP_S, exc)

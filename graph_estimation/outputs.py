@@ -9,7 +9,10 @@ A run folder holds:
 - ``truth.tum``: the true base pose at the keyframes, when the log has it;
 - ``metrics.json``: :func:`graph_estimation.evaluation.score` and the run's diagnostics.
 
-Every file is written to a temporary name and renamed, so a folder never holds half a file.
+Every file is written to a temporary name and renamed, so a folder never holds half a file;
+one an earlier run wrote and this one does not (``com.tum`` without stage 2, ``truth.tum``
+without truth) is removed, so the folder holds one run. :func:`prepare_output_dir` checks
+the folder before the work, whose result would otherwise be lost.
 """
 
 from __future__ import annotations
@@ -23,12 +26,48 @@ from typing import Any
 import numpy as np
 
 from graph_estimation.atomic import write_atomic
+from graph_estimation.errors import GraphEstimationError
 from graph_estimation.evaluation import score
 from graph_estimation.log import SensorLog
 from graph_estimation.metrics import associate
 from graph_estimation.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from graph_estimation.trajectory import Trajectory, save_trajectory
 from graph_estimation.tum import write_tum
+
+RUN_FILES = ("trajectory.h5", "base.tum", "com.tum", "truth.tum", "metrics.json")
+"""What :func:`write_run` writes; a file of these it does not write this time is removed."""
+
+
+def prepare_output_dir(out_dir: str | os.PathLike[str]) -> Path:
+    """Create the output folder and check it can be written, before any work is done.
+
+    Raises:
+        GraphEstimationError: the path is a file, under one, or cannot be written (the
+            run would otherwise fail after the estimation, its result lost).
+    """
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".graph-estimation-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise GraphEstimationError(f"output folder '{out}': cannot write there "
+                                   f"({exc.strerror or exc})") from None
+    return out
+
+
+def check_output_file(path: str | os.PathLike[str]) -> Path:
+    """Check a file can be written at ``path`` (its folder created), before any work.
+
+    Raises:
+        GraphEstimationError: ``path`` is a folder, or its folder cannot be written.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise GraphEstimationError(f"output file '{target}' is a folder")
+    prepare_output_dir(target.parent)
+    return target
 
 
 def _json_safe(value: Any) -> Any:
@@ -61,8 +100,7 @@ def write_run(trajectory: Trajectory, log: SensorLog, out_dir: str | os.PathLike
     Returns:
         The content of ``metrics.json``.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_dir(out_dir)
     save_trajectory(trajectory, out / "trajectory.h5")
     write_atomic(out / "base.tum", lambda tmp: write_tum(
         tmp, trajectory.t_s, trajectory.base_position_m, trajectory.base_quat_wxyz,
@@ -74,6 +112,8 @@ def write_run(trajectory: Trajectory, log: SensorLog, out_dir: str | os.PathLike
         write_atomic(out / "com.tum", lambda tmp: write_tum(
             tmp, trajectory.t_s[finite], com[finite], identity,
             comment="CoM position (orientation unused)"))
+    written = {"trajectory.h5", "base.tum", "metrics.json"} | ({"com.tum"} if com is not None
+                                                              else set())
     truth = log.truth
     if truth is not None and truth.base_position_m is not None:
         assert truth.base_quat_wxyz is not None
@@ -84,7 +124,11 @@ def write_run(trajectory: Trajectory, log: SensorLog, out_dir: str | os.PathLike
             write_atomic(out / "truth.tum", lambda tmp: write_tum(
                 tmp, assoc.t_s, true_p, matrix_to_quat_wxyz(true_R),
                 comment=f"true base pose ({truth.sources.get('base_position_m', '')})"))
+            written.add("truth.tum")
     metrics = {"log": log.metadata.name, "estimator": trajectory.info.get("estimator"),
                "figures": score(trajectory, log), "info": dict(trajectory.info)}
     write_json(out / "metrics.json", metrics)
+    for name in RUN_FILES:  # an earlier run's, not this one's
+        if name not in written:
+            (out / name).unlink(missing_ok=True)
     return metrics

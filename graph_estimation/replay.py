@@ -79,7 +79,11 @@ def run_online(cascade: OnlineCascade, log: SensorLog,
 
     Returns:
         The trajectory of keyframe estimates, with ``update_s`` the compute time spent on
-        all the measurements that led to each keyframe.
+        all the measurements that led to each keyframe; after an interrupt (Ctrl-C), those
+        made until then, marked ``info["interrupted"]``.
+
+    Raises:
+        KeyboardInterrupt: an interrupt before the first keyframe (nothing to keep).
     """
     estimates: list[Estimate] = []
     update_s: list[float] = []
@@ -99,6 +103,8 @@ def run_online(cascade: OnlineCascade, log: SensorLog,
                 if progress is not None and len(estimates) % 100 == 0:
                     progress(min(1.0, (estimate.base.t_s - t_start) / duration))
     except KeyboardInterrupt:
+        if not estimates:
+            raise  # nothing to keep
         interrupted = True
         _log.warning("interrupted after %d keyframes; keeping what was estimated",
                      len(estimates))

@@ -153,3 +153,65 @@ def test_unknown_joint_names_the_stream_and_field(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert "stream 'encoders', field 'joint_names'" in err and "'knee_of_doom'" in err
+
+
+def test_an_unwritable_output_is_refused_before_the_run(log_path, tmp_path, monkeypatch, capsys):
+    from graph_estimation import estimators
+
+    def not_reached(*args, **kwargs):
+        raise AssertionError("the run started before the output was checked")
+
+    monkeypatch.setattr(estimators, "run_estimator", not_reached)
+    taken = tmp_path / "a_file"
+    taken.write_text("")
+    for out in (taken, taken / "sub"):
+        assert main(["run", str(log_path), "-q", "-o", str(out)]) == EXIT_ERROR
+        err = capsys.readouterr().err
+        assert err.startswith(f"graph-estimation: error: output folder '{out}': cannot write "
+                              "there (") and "Traceback" not in err
+    assert main(["simulate", "--scenario", "stand", "-q", "-o", str(tmp_path)]) == EXIT_ERROR
+    assert f"output file '{tmp_path}' is a folder" in capsys.readouterr().err
+
+
+def test_a_reused_output_folder_holds_one_run(log_path, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "com.tum").write_text("# an earlier run's CoM\n")
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
+                 str(out)]) == 0
+    assert not (out / "com.tum").exists()  # the peer has no CoM: the old file would lie
+
+
+def test_ctrl_c_before_the_first_keyframe(log_path, tmp_path, monkeypatch, capsys):
+    from graph_estimation import replay
+    from graph_estimation.cli import EXIT_INTERRUPTED
+
+    monkeypatch.setattr(replay, "arrival_order", _interrupt_after(3))
+    status = main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
+                   str(tmp_path / "run")])
+    assert status == EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "graph-estimation: interrupted\n"
+
+
+def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monkeypatch,
+                                                         capsys):
+    from graph_estimation import comparison
+
+    real = comparison.run_estimator
+
+    def buggy(name, log, **kwargs):
+        if name == "gtsam-legged-fls":
+            raise RuntimeError("a bug in one run")
+        return real(name, log, **kwargs)
+
+    monkeypatch.setattr(comparison, "run_estimator", buggy)
+    out = tmp_path / "cmp"
+    status = main(["compare", str(log_path), "-o", str(out), "-q", "--estimators",
+                   "gtsam-legged-ekf,gtsam-legged-fls"])
+    assert status == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert ("graph-estimation: error: 1 run(s) failed; the first: gtsam-legged-fls on "
+            "synthetic/standing: unexpected RuntimeError: a bug in one run") in err
+    data = json.loads((out / "metrics.json").read_text())
+    assert "gtsam-legged-ekf" in data["estimators"]  # the other run's figures are kept
+    assert (out / "report.md").exists()

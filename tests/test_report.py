@@ -28,7 +28,7 @@ def _swaying_log(duration_s=2.0):
 def report_dir(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
     log_path = save_log(_swaying_log(), tmp / "sway.h5")
-    _, interrupted = compare_logs([log_path], tmp / "out", estimators=PEERS, quiet=True)
+    _, interrupted, _ = compare_logs([log_path], tmp / "out", estimators=PEERS, quiet=True)
     assert not interrupted
     return tmp
 
