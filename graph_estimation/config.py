@@ -32,6 +32,7 @@ deviations (``..._std_...`` keys, per sample) are converted with the sample rate
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import logging
 import math
@@ -547,6 +548,8 @@ def load_config(path: str | Path) -> CascadeConfig:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise InvalidParameter(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise InvalidParameter(f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
         mapping = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
@@ -554,6 +557,32 @@ def load_config(path: str | Path) -> CascadeConfig:
     if not isinstance(mapping, Mapping):
         raise InvalidParameter(f"{path}: expected a table of sections at the top level")
     try:
-        return config_from_mapping(mapping)
+        config = config_from_mapping(mapping)
+        _check_module_sections(config)
     except InvalidParameter as exc:
         raise InvalidParameter(f"{path}: {exc}") from None
+    return config
+
+
+def _check_module_sections(config: CascadeConfig) -> None:
+    """Every section kept for another module is one a module reads, and valid for it.
+
+    A file's sections are checked whole when it is read, whichever estimator runs: a
+    misspelt ``[fixed_lag_smootherr]`` would otherwise be ignored, and an error in
+    ``[fixed_lag_smoother]`` found only by a smoother run.
+    """
+    from graph_estimation.smoother_cascade import CONFIG_SECTION as SMOOTHER_SECTION
+    from graph_estimation.smoother_graph import SmootherParams
+    from graph_estimation.sole_yaw import CONFIG_SECTION as SOLE_YAW_SECTION
+    from graph_estimation.sole_yaw import SoleYawParams
+
+    readers: dict[str, type] = {SMOOTHER_SECTION: SmootherParams,
+                                SOLE_YAW_SECTION: SoleYawParams}
+    for name in config.sections:
+        if name not in readers:
+            known = sorted([*_KNOWN_SECTIONS, *readers])
+            close = difflib.get_close_matches(name, known, n=1)
+            hint = f" (did you mean [{close[0]}]?)" if close else ""
+            raise InvalidParameter(f"unknown section [{name}]{hint}; sections are "
+                                   f"{', '.join(f'[{k}]' for k in known)}")
+        params_from_mapping(readers[name], config.sections, name)

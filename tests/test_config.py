@@ -54,6 +54,17 @@ def test_bad_files(tmp_path):
         load_config(bad)
     with pytest.raises(InvalidParameter, match="are .toml or .json"):
         load_config(tmp_path / "c.yaml")
+    bad.write_text("[fixed_lag_smootherr]\nlag_s = 3.0\n")  # misspelt: would be ignored
+    with pytest.raises(InvalidParameter, match=r"c.toml: unknown section \[fixed_lag_smootherr\] "
+                                               r"\(did you mean \[fixed_lag_smoother\]\?\)"):
+        load_config(bad)
+    bad.write_text("[fixed_lag_smoother]\nfoo = 1\n")  # checked whichever estimator runs
+    with pytest.raises(InvalidParameter, match=r"c.toml: section \[fixed_lag_smoother\]: "
+                                               r"unknown parameter\(s\) \['foo'\]"):
+        load_config(bad)
+    bad.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(InvalidParameter, match="c.toml: not UTF-8 text"):
+        load_config(bad)
     assert params_from_mapping(RigidBodyEkfParams, {}, "absent") == RigidBodyEkfParams()
     with pytest.raises(InvalidParameter, match="kinematic_gate_probability"):
         RigidBodyEkfParams(kinematic_gate_probability=0.0)
