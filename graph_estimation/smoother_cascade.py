@@ -16,7 +16,15 @@ interface of the EKF cascade, so scripts swap them. In arrival order it
   (:class:`~graph_estimation.com_stage.ComStage`) run on it;
 - on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
   keyframe of its capture time, out of order; one older than the window is refused and
-  counted (``vision_outside_window``).
+  counted (``vision_outside_window``);
+- while the encoders are silent for more than :data:`ENCODER_SILENCE_S` and the IMU
+  goes on: a keyframe with no kinematic factor every encoder period, at an IMU sample's
+  time (``keyframes_without_encoders``; no estimate is returned for it). Not when every
+  stream stops together (the iCub ``com_sinusoid`` log has 38 such gaps of up to 0.17 s):
+  that would only break the stances in two. Without them a 2 s
+  encoder dropout was one 2 s IMU factor with no keyframe for the visual poses of those
+  2 s: the simulated ``straight`` log came out of it 30 cm off and was still 23 cm off
+  4 s later, where the EKF, which takes a pose at any time, was 1.0 cm off.
 
 :func:`smooth_offline` is the offline counterpart (``batch_smoother.py``): the same factors
 over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base.
@@ -76,6 +84,12 @@ from graph_estimation.trajectory import Trajectory
 _log = logging.getLogger(__name__)
 
 CONFIG_SECTION = "fixed_lag_smoother"
+
+ENCODER_SILENCE_S = 0.05
+"""Encoders silent this long [s] (5 keyframes at 100 Hz): keyframes go on at IMU times."""
+TIME_ROUNDING_S = 1e-6
+"""Slack on "one encoder period since the last keyframe" [s]: stamps of 0.002 s steps
+differ by 0.00999... s, and the keyframes would fall every 12 ms instead of 10."""
 """The configuration section :class:`SmootherParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
@@ -274,6 +288,8 @@ class SmootherCascade(OnlineCascade):
         self._bias_of: tuple[NavEstimate | None, np.ndarray] = (None, self._gyro_bias)
         self._started = False
         self._imu_seen = False  # a keyframe after the start needs IMU data in between
+        self._last_encoder_t_s = self._last_imu_t_s = -math.inf
+        self._encoder_period_s = 0.01  # the last interval between encoder samples [s]
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
         self.sole_yaw = sole_yaw
@@ -350,6 +366,13 @@ class SmootherCascade(OnlineCascade):
             if self.sole_yaw is not None:
                 self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             self._imu_seen = True
+            t, since_imu = measurement.t_s, measurement.t_s - self._last_imu_t_s
+            self._last_imu_t_s = t
+            if (self._started and t - self._last_encoder_t_s > ENCODER_SILENCE_S
+                    and since_imu <= ENCODER_SILENCE_S  # not the end of a gap of every stream
+                    and t - self.smoother.graph.newest_t_s
+                    >= self._encoder_period_s - TIME_ROUNDING_S):
+                self._keyframe_without_encoders(t)
             return None
         if isinstance(measurement, FootSample):
             self.stage2.observe_foot(measurement)
@@ -358,6 +381,10 @@ class SmootherCascade(OnlineCascade):
             if self._started and not self._imu_seen:  # its IMU factor would have no data
                 self._counts["encoders_before_imu"] += 1
                 return None
+            interval = measurement.t_s - self._last_encoder_t_s
+            if 0.0 < interval <= ENCODER_SILENCE_S:
+                self._encoder_period_s = interval
+            self._last_encoder_t_s = measurement.t_s
             return self._keyframe(measurement)
         if isinstance(measurement, VisionSample):
             if not self.use_vision:
@@ -373,6 +400,12 @@ class SmootherCascade(OnlineCascade):
                 _log.debug("%s", exc)
             return None
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _keyframe_without_encoders(self, t_s: float) -> None:
+        """A keyframe at ``t_s`` while the encoders are silent: IMU and vision only."""
+        base = self.smoother.add_keyframe(t_s, {})
+        self._counts["keyframes_without_encoders"] += 1
+        self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
 
     def _keyframe(self, sample: EncoderSample) -> Estimate:
         kin = self.stage2.kinematics(sample.position_rad)

@@ -67,6 +67,36 @@ def test_keyframes_wait_for_the_imu(standing, talos) -> None:
                                atol=STANDING_TOL_M)
 
 
+ENCODER_GAP_AFTER_M = 0.03
+"""Online error just after a 2 s encoder dropout mid-walk [m] (measured 1.0 cm, 0.8 cm on
+turn; 30 cm before keyframes went on at IMU times)."""
+ENCODER_GAP_END_M = 0.015
+"""The same, 4 s later at the end of the log [m] (measured 0.3 cm; 23 cm before)."""
+
+
+def test_keyframes_go_on_through_an_encoder_dropout(talos) -> None:
+    from pathlib import Path
+
+    from graph_estimation.log_io import load_log
+    from graph_estimation.measurements import EncoderSample, arrival_order
+    from graph_estimation.rotations import interpolate_vectors
+
+    log = load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5")
+    cascade = SmootherCascade.from_log(log, robot=talos, run_com=False)
+    estimates = [cascade.feed(m) for m in arrival_order(log)
+                 if not (isinstance(m, EncoderSample) and 4.0 <= m.t_s < 6.0)]
+    out = [e for e in estimates if e is not None]
+    t = np.array([e.base.t_s for e in out])
+    error = np.linalg.norm(np.array([e.base.world_T_base[:3, 3] for e in out])
+                           - interpolate_vectors(log.truth.t_s, log.truth.base_position_m, t),
+                           axis=1)
+    assert len(out) == int(np.sum((log.encoders.t_s < 4.0) | (log.encoders.t_s >= 6.0)))
+    assert error[np.searchsorted(t, 6.0)] < ENCODER_GAP_AFTER_M
+    assert error[-1] < ENCODER_GAP_END_M
+    # one keyframe every encoder period from 50 ms into the dropout
+    assert 190 <= cascade.diagnostics["keyframes_without_encoders"] <= 196
+
+
 def test_config_section_is_read_and_checked() -> None:
     config = CascadeConfig(sections={"fixed_lag_smoother": {"lag_s": 0.5,
                                                             "stance_model": "slip"}})
