@@ -5,7 +5,12 @@ capture, whenever it arrived), using the same factors as the online smoother
 (:class:`~graph_estimation.smoother_graph.KeyframeGraph`). Initial values: leg odometry
 (each new pose ``X_k = F · base_T_sole(q_k)⁻¹`` from a stance foot's initial value; the
 IMU prediction when no foot is down), which stays within centimetres of the truth where an
-IMU-only dead reckoning would drift by metres. The graph is optimised by Gauss-Newton in
+IMU-only dead reckoning would drift by metres. While the encoders are silent and the IMU
+goes on, keyframes without kinematics come at IMU times as online
+(:data:`~graph_estimation.smoother_cascade.ENCODER_SILENCE_S`; ``keyframes_without_encoders``),
+so that the visual poses of the dropout have keyframes: a 2 s dropout on the simulated
+``straight`` log cost 24 cm without them (the robust visual kernel then left the poses
+after it unheard), 0.6 cm with them. The graph is optimised by Gauss-Newton in
 time order (:func:`gauss_newton`; Levenberg-Marquardt on request or when a step fails), and
 the joint marginal of ``X_k, V_k, B_k`` is read for every keyframe from its last elimination,
 by selected inversion down the Bayes tree (:func:`~graph_estimation.marginals.joint_marginals`).
@@ -144,6 +149,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         The graph, values, keyframe times and per-keyframe stance keys.
     """
     from graph_estimation.smoother_cascade import (
+        ENCODER_SILENCE_S,
+        TIME_ROUNDING_S,
         StandingDetector,
         anchoring_feet,
         stance_observations,
@@ -162,7 +169,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     foot_poses: dict[int, gtsam.Pose3] = {}
     nav: NavEstimate | None = None
     counts = {"keyframes_without_support": 0, "keyframes_standing": 0, "keyframes_merged": 0,
-              "vision_used": 0, "vision_outside_window": 0}
+              "keyframes_without_encoders": 0, "encoders_before_imu": 0, "vision_used": 0,
+              "vision_outside_window": 0}
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
     sample_kinematics: list[Kinematics | None] = []
@@ -195,7 +203,24 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             sole_yaw.observe_imu_block(t_run, gyro_run)
 
     keyframes: list[tuple[int, float, dict[str, FootObservation], bool]] = []
+    imu_times = imu.t_s.tolist()
+    last_encoder_t, encoder_period, standing = -math.inf, 0.01, False
     for i, t_s in enumerate(encoders.t_s.tolist()):
+        if times and t_s - last_encoder_t > ENCODER_SILENCE_S:
+            # The encoders were silent: keyframes at IMU times, as online (module docstring).
+            for j in range(imu_seen, imu_until[i]):
+                t_j = imu_times[j]
+                if (t_j - last_encoder_t > ENCODER_SILENCE_S
+                        and (j == 0 or t_j - imu_times[j - 1] <= ENCODER_SILENCE_S)
+                        and t_j - times[-1] >= encoder_period - TIME_ROUNDING_S):
+                    feed_imu(imu_seen, j + 1)
+                    imu_seen = j + 1
+                    keyframes.append((imu_seen, t_j, {}, standing))
+                    times.append(t_j)
+                    counts["keyframes_without_encoders"] += 1
+        if 0.0 < t_s - last_encoder_t <= ENCODER_SILENCE_S:
+            encoder_period = t_s - last_encoder_t
+        last_encoder_t = t_s
         if imu_until[i] > imu_seen:
             feed_imu(imu_seen, imu_until[i])
             imu_seen = imu_until[i]
@@ -205,8 +230,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             feet_seen[f] = feet_until[f][i]
         front_ends.append(stage2.take_front_end())
         sample_times.append(t_s)
-        if times and t_s - times[-1] < params.min_keyframe_interval_s:
-            counts["keyframes_merged"] += 1  # see SmootherParams
+        if times and (t_s - times[-1] < params.min_keyframe_interval_s or not imu_seen):
+            # Merged (see SmootherParams), or no IMU yet to integrate since the start (as
+            # online, which outputs nothing for it): the sample takes the last keyframe's.
+            counts["keyframes_merged" if imu_seen else "encoders_before_imu"] += 1
             sample_keyframes.append(len(times) - 1)
             sample_kinematics.append(None)
             continue
@@ -284,6 +311,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
                                 into=batch)
             counts["vision_used"] += 1
     counts["stances_reanchored"] = graph.stances_reanchored
+    counts["keyframes_imu_silent"] = graph.keyframes_imu_silent
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
                   sample_kinematics, counts, front_ends)
 
@@ -616,8 +644,8 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
         t_stage2 = time.perf_counter() - tic - t_stage1
         info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
                 "com_smoothed": bool(run_com and smooth_com),
-                "diagnostics": {k: v for k, v in result.info.items()
-                                if k.startswith(("vision_", "keyframes_", "stances_"))}}
+                "diagnostics": {k: v for k, v in result.info.items() if k.startswith(
+                    ("vision_", "keyframes_", "stances_", "encoders_"))}}
         trajectory = _trajectory(result, com, info)
         # Freed by reference counting while the collector is still paused: re-enabled with
         # the batch's objects alive (some 26000 on the 20 s log), its first pass walks them

@@ -60,7 +60,7 @@ def imu_gap(log: SensorLog, start_s: float, duration_s: float = 0.1) -> SensorLo
 
 
 def encoder_gap(log: SensorLog, start_s: float, duration_s: float = 0.5) -> SensorLog:
-    """No encoder samples (hence no keyframes) in the window."""
+    """No encoder samples in the window (the smoothers' keyframes go on at IMU times)."""
     keep = ~_window(log.encoders.t_s, start_s, duration_s)
     return dataclasses.replace(log, encoders=_keep(
         log.encoders, ("t_s", "position_rad", "velocity_rad_s"), keep))

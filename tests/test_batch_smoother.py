@@ -404,3 +404,31 @@ def test_graph_build_front_end_is_the_arrival_order_one(talos):
                 got.imu_step_s) == (expected.imu_sum_specific_force_m_s2,
                                     expected.imu_sum_rate_rad_s, expected.imu_count,
                                     expected.imu_step_s)
+
+
+
+OFFLINE_DROPOUT_M = {"encoder_gap": 0.015, "imu_gap": 0.03}
+"""Offline error anywhere on the log with a 2 s dropout mid-walk [m]: of the encoders
+(measured 0.6 cm, the clean log's 0.61; 24 cm before keyframes went on at IMU times), of
+the IMU (1.0 cm; 8.9 cm while the held sample counted as measured)."""
+DROPOUT_COUNTS = {"encoder_gap": "keyframes_without_encoders", "imu_gap": "keyframes_imu_silent"}
+
+
+@pytest.mark.parametrize("fault", ["encoder_gap", "imu_gap"])
+def test_the_batch_rides_out_a_sensor_dropout(fault) -> None:
+    from pathlib import Path
+
+    from graph_estimation import faults
+    from graph_estimation.log_io import load_log
+    from graph_estimation.rotations import interpolate_vectors
+    from graph_estimation.smoother_cascade import smooth_offline
+
+    log = getattr(faults, fault)(
+        load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5"), 4.0, 2.0)
+    trajectory = smooth_offline(log, run_com=False)
+    error = np.linalg.norm(trajectory.base_position_m - interpolate_vectors(
+        log.truth.t_s, log.truth.base_position_m, trajectory.t_s), axis=1)
+    assert len(trajectory) == log.encoders.t_s.size  # one row per encoder sample, as ever
+    assert error.max() < OFFLINE_DROPOUT_M[fault]
+    # every encoder period from 50 ms into the dropout to its end
+    assert 190 <= trajectory.info[DROPOUT_COUNTS[fault]] <= 196
