@@ -124,6 +124,8 @@ class FixedLagSmoother:
         counts = dict(self._counts)
         if self.graph.stances_reanchored:
             counts["stances_reanchored"] = self.graph.stances_reanchored
+        if self.graph.keyframes_imu_silent:
+            counts["keyframes_imu_silent"] = self.graph.keyframes_imu_silent
         return counts
 
     def start(self, t_s: float, world_T_base: npt.ArrayLike, velocity_world_m_s: npt.ArrayLike,

@@ -69,6 +69,19 @@ and the stance foot's current value together."""
 INIT_VELOCITY_TIME_CONSTANT_S = 0.1
 """Time constant of the batch smoother's initial velocity, IMU pulled to the legs [s]."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
+IMU_HOLD_S = 0.05
+"""The IMU silent longer than this at a keyframe [s] (5 keyframes at 100 Hz; iCub's own
+gaps stay under 27 ms): the interval's factor says the motion was not measured."""
+SILENT_ACCEL_DENSITY_M_S2_SQRT_HZ = 1.0
+"""White-noise density standing for the unmeasured acceleration while the IMU is silent,
+about the held sample's [m/s²/√Hz]: the velocity then wanders 1 m/s in a second."""
+SILENT_GYRO_DENSITY_RAD_S_SQRT_HZ = 0.1
+"""The same for the unmeasured angular rate [rad/s/√Hz]: 0.1 rad in a second, about what
+a walking base turns by besides its held rate (the simulated walks turn at up to 0.4
+rad/s). Chosen, with the accelerometer's, among (2, 0.5), (0.5, 0.2) and (1, 0.1) on the
+three 10 s simulated logs in ``data/`` with a 2 s dropout: the online smoother's peak
+error there 11-12, 14 and 4 cm (offline 1.4-1.6, 0.9-1.1, 1.0-1.3 cm); the looser gyro
+also left the system indeterminate once per log (an iSAM2 restart)."""
 
 _Component = TypeVar("_Component", float, np.ndarray)
 
@@ -524,6 +537,15 @@ class KeyframeGraph:
             base_T_imu=rotation_only, integration_sigma_m_s=params.integration_sigma_m_s)
         self._pim = gtsam.PreintegratedCombinedMeasurements(self.imu_params,
                                                             gtsam.imuBias.ConstantBias())
+        self._silent_imu_params = factors.preintegration_params(
+            gravity_m_s2=gravity_m_s2,
+            accel_noise_density_m_s2_sqrt_hz=SILENT_ACCEL_DENSITY_M_S2_SQRT_HZ,
+            gyro_noise_density_rad_s_sqrt_hz=SILENT_GYRO_DENSITY_RAD_S_SQRT_HZ,
+            accel_bias_random_walk_m_s3_sqrt_hz=max(noise.accel_bias_random_walk_m_s3_sqrt_hz,
+                                                    1e-6),
+            gyro_bias_random_walk_rad_s2_sqrt_hz=max(noise.gyro_bias_random_walk_rad_s2_sqrt_hz,
+                                                     1e-7),
+            base_T_imu=rotation_only, integration_sigma_m_s=params.integration_sigma_m_s)
         self.base_T_vision_frame = (np.eye(4) if base_T_vision_frame is None
                                     else np.asarray(base_T_vision_frame, dtype=float))
         # Its inverse and adjoint made once for every visual pose (factors.FrameExtrinsic).
@@ -536,6 +558,8 @@ class KeyframeGraph:
         self._held_bias: gtsam.imuBias.ConstantBias | None = None
         self._gyro_bias = [0.0, 0.0, 0.0]
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_imu_t_s = -math.inf  # the newest sample's time (held after it)
+        self.keyframes_imu_silent = 0  # keyframes with the silent IMU's factor
         self._keyframes: list[_Keyframe] = []
         self._keyframe_times: list[float] = []
         self._feet = [_FootTrack() for _ in self.foot_frames]
@@ -689,6 +713,23 @@ class KeyframeGraph:
         self._t_integrated = t_integrated
         if gyro is not None and force is not None:
             self._last_imu = (gyro, force)
+            self._last_imu_t_s = t
+
+    def _silent_pim(self, dt_s: float, bias: gtsam.imuBias.ConstantBias
+                    ) -> gtsam.PreintegratedCombinedMeasurements:
+        """The keyframe interval's preintegration while the IMU has been silent.
+
+        The last sample held over ``dt_s``, with the white-noise densities of motion
+        nobody measured (:data:`SILENT_ACCEL_DENSITY_M_S2_SQRT_HZ`,
+        :data:`SILENT_GYRO_DENSITY_RAD_S_SQRT_HZ`) instead of the sensor's: held over a
+        2 s IMU dropout with the sensor's noise, it claimed a motion the feet disagreed
+        with (the simulated ``straight`` log: 89 cm off a second after it).
+        """
+        assert self._last_imu is not None
+        pim = gtsam.PreintegratedCombinedMeasurements(self._silent_imu_params, bias)
+        pim.integrateMeasurement(self._last_imu[1], self._last_imu[0], dt_s)
+        self.keyframes_imu_silent += 1
+        return pim
 
     def _hold(self, t_s: float, gyro_rad_s: np.ndarray, base_force_m_s2: np.ndarray) -> None:
         """Integrate this sample up to ``t_s`` (after :meth:`start`; :meth:`add_imu`), hold it."""
@@ -698,6 +739,7 @@ class KeyframeGraph:
                 self._pim.integrateMeasurement(base_force_m_s2, gyro_rad_s, dt)
                 self._t_integrated = t_s
         self._last_imu = (gyro_rad_s, base_force_m_s2)
+        self._last_imu_t_s = t_s
 
     def set_walking_foot_yaw_sigma(self, sigma_rad: float) -> None:
         """Use ``sigma_rad`` for the walking soles' yaw from the next keyframe on [rad].
@@ -745,9 +787,12 @@ class KeyframeGraph:
         batch = FactorBatch() if into is None else into
         if self._pim.deltaTij() <= 0:
             raise InvalidParameter(f"keyframe at {t_s} s has no IMU data since the last one")
-        batch.graph.add(factors.imu_factor(i, j, self._pim))
-        predicted = self._pim.predict(gtsam.NavState(previous.pose, previous.velocity),
-                                      previous.bias)
+        pim = self._pim
+        if t_s - self._last_imu_t_s > IMU_HOLD_S and self._last_imu is not None:
+            pim = self._silent_pim(t_s - self._keyframe_times[-1], previous.bias)
+        batch.graph.add(factors.imu_factor(i, j, pim))
+        predicted = pim.predict(gtsam.NavState(previous.pose, previous.velocity),
+                                previous.bias)
         pose = predicted_pose = predicted.pose()
         velocity = predicted.velocity()  # a new array, writeable
         foot_poses = foot_poses or {}

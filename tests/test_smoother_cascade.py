@@ -97,6 +97,30 @@ def test_keyframes_go_on_through_an_encoder_dropout(talos) -> None:
     assert 190 <= cascade.diagnostics["keyframes_without_encoders"] <= 196
 
 
+IMU_DROPOUT_M = 0.06
+"""Online error anywhere on the log with a 2 s IMU dropout mid-walk [m] (measured 4.2 cm,
+in the dropout; 89 cm a second after it while the held sample counted as measured)."""
+
+
+def test_an_imu_dropout_is_not_taken_for_motion(talos) -> None:
+    from pathlib import Path
+
+    from graph_estimation.faults import imu_gap
+    from graph_estimation.log_io import load_log
+    from graph_estimation.rotations import interpolate_vectors
+
+    log = imu_gap(load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5"),
+                  4.0, 2.0)
+    cascade = SmootherCascade.from_log(log, robot=talos, run_com=False)
+    traj = run_online(cascade, log)
+    error = np.linalg.norm(traj.base_position_m - interpolate_vectors(
+        log.truth.t_s, log.truth.base_position_m, traj.t_s), axis=1)
+    assert len(traj) == log.encoders.t_s.size
+    assert error.max() < IMU_DROPOUT_M
+    # every keyframe from 50 ms into the dropout to its end
+    assert 190 <= cascade.diagnostics["keyframes_imu_silent"] <= 196
+
+
 def test_config_section_is_read_and_checked() -> None:
     config = CascadeConfig(sections={"fixed_lag_smoother": {"lag_s": 0.5,
                                                             "stance_model": "slip"}})
