@@ -17,6 +17,7 @@ Frames and units (see ``docs/LOG_FORMAT.md`` for the on-disk schema):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,9 +37,11 @@ The project's walking logs stay under 1.7 rad/s."""
 MAX_SPECIFIC_FORCE_M_S2 = 240.0
 """The largest specific force an IMU sample may read on an axis [m/s²]: about 24 g, the
 BMI088's full scale. The project's walking logs stay under 19 m/s² (pushes included)."""
-MAX_IMU_GAP_S = 1.0
-"""The longest the IMU may be silent within the encoders' span [s] (the estimators
-integrate it between keyframes, 10 ms apart)."""
+MAX_IMU_GAP_FRACTION = 0.5
+"""The largest part of the encoders' span the IMU may be silent for in one gap (the
+estimators ride out a dropout, saying so, but not a log that is mostly without IMU)."""
+MAX_IMU_PERIOD_S = 0.1
+"""The longest median IMU period over the encoders' span [s] (10 Hz)."""
 COVARIANCE_SYMMETRY_TOLERANCE = 1e-9
 """A covariance ``P`` with ``max|P - Pᵀ| > tol · max|P|`` is not symmetric."""
 
@@ -521,28 +524,34 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
 
 
 def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
-    """The IMU runs over the encoders' span without a gap of :data:`MAX_IMU_GAP_S`.
+    """The IMU runs over the encoders' span: at 10 Hz or more, never silent for half of it.
 
-    Between keyframes (encoder samples) the estimators integrate the IMU, holding its last
-    sample over a gap: over seconds that is no measurement. Times in milliseconds, an IMU
-    that stops early or starts late, or one sample, are refused here rather than estimated.
+    Between keyframes (encoder samples) the estimators integrate the IMU. They ride out a
+    dropout (the smoothers with keyframes whose IMU factor says the motion was not
+    measured), but a log that is mostly without IMU (one sample, an IMU that stops early
+    or starts late, times in milliseconds) is refused here rather than estimated.
     """
-    if encoder_t_s.size == 0:
+    if encoder_t_s.size < 2:
         return
     first, last = float(encoder_t_s[0]), float(encoder_t_s[-1])
+    span = last - first
     # The IMU's times over the span, and its last one before and first one after it.
     lo = max(int(np.searchsorted(imu_t_s, first, "right")) - 1, 0)
     hi = min(int(np.searchsorted(imu_t_s, last, "left")) + 1, imu_t_s.size)
-    times = np.concatenate([[first], imu_t_s[lo:hi], [last]])
-    times = np.clip(times, first, last)
+    times = np.clip(np.concatenate([[first], imu_t_s[lo:hi], [last]]), first, last)
     gaps = np.diff(times)
-    if gaps.size and gaps.max() > MAX_IMU_GAP_S:
-        k = int(np.argmax(gaps))
-        raise InvalidLog(
-            f"no sample from {times[k]:.6g} to {times[k + 1]:.6g} s ({gaps[k]:.6g} s, more "
-            f"than {MAX_IMU_GAP_S:g} s) within the encoders' {first:.6g}-{last:.6g} s "
-            "(the estimators integrate the IMU between keyframes)", stream="imu", field="t_s",
-            index=lo + max(k - 1, 0) if imu_t_s.size else None)
+    k = int(np.argmax(gaps))
+    where = f"within the encoders' {first:.6g}-{last:.6g} s"
+    if gaps[k] > MAX_IMU_GAP_FRACTION * span:
+        raise InvalidLog(f"no sample from {times[k]:.6g} to {times[k + 1]:.6g} s, "
+                         f"{100 * gaps[k] / span:.0f}% of the time {where}", stream="imu",
+                         field="t_s", index=lo + max(k - 1, 0))
+    inside = imu_t_s[(imu_t_s >= first) & (imu_t_s <= last)]
+    period = float(np.median(np.diff(inside))) if inside.size > 1 else math.inf
+    if period > MAX_IMU_PERIOD_S:
+        raise InvalidLog(f"median period {period:.6g} s {where}, more than "
+                         f"{MAX_IMU_PERIOD_S:g} s (times in milliseconds?)", stream="imu",
+                         field="t_s")
 
 
 @dataclass(frozen=True)

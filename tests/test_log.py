@@ -171,22 +171,21 @@ def _imu_rows(log, keep):
 def test_the_imu_must_cover_the_encoders():
     log = standing_log(duration_s=4.0)
     t = log.imu.t_s
-    gap = (t < 1.0) | (t > 2.5)  # 1.5 s without the IMU
     with pytest.raises(InvalidLog) as info:
-        dataclasses.replace(log, imu=_imu_rows(log, gap))
-    assert str(info.value).startswith(
-        "stream 'imu', field 't_s', sample 999: no sample from 0.999 to 2.501 s (1.502 s, "
-        "more than 1 s) within the encoders' 0-3.99 s")
-    with pytest.raises(InvalidLog, match="no sample from 0 to 3.99 s"):
+        dataclasses.replace(log, imu=_imu_rows(log, (t < 1.0) | (t > 3.1)))   # 2.1 of 3.99 s
+    assert str(info.value) == (
+        "stream 'imu', field 't_s', sample 999: no sample from 0.999 to 3.101 s, 53% of the "
+        "time within the encoders' 0-3.99 s")
+    with pytest.raises(InvalidLog, match="sample 0: no sample from 0 to 3.99 s, 100%"):
         dataclasses.replace(log, imu=_imu_rows(log, t < 0.0005))        # one sample
-    with pytest.raises(InvalidLog, match="no sample from 2 to 3.99 s"):
-        dataclasses.replace(log, imu=_imu_rows(log, t <= 2.0))          # stops early
-    at_500_hz = standing_log(duration_s=4.0, imu_rate_hz=500.0)
-    in_ms = dataclasses.replace(at_500_hz.imu, t_s=at_500_hz.imu.t_s * 1000.0)
-    with pytest.raises(InvalidLog, match="sample 0: no sample from 0 to 2 s"):
-        dataclasses.replace(at_500_hz, imu=in_ms)                         # milliseconds
-    short = _imu_rows(log, (t < 1.0) | (t > 1.9))                          # 0.9 s: allowed
-    assert dataclasses.replace(log, imu=short).imu.t_s.size == short.t_s.size
+    with pytest.raises(InvalidLog, match="no sample from 1.5 to 3.99 s, 62%"):
+        dataclasses.replace(log, imu=_imu_rows(log, t <= 1.5))          # stops early
+    in_ms = dataclasses.replace(log.imu, t_s=log.imu.t_s * 1000.0)
+    with pytest.raises(InvalidLog, match=r"field 't_s': median period 1 s within the encoders' "
+                                         r"0-3.99 s, more than 0.1 s \(times in milliseconds\?\)"):
+        dataclasses.replace(log, imu=in_ms)
+    dropout = _imu_rows(log, (t < 1.0) | (t > 2.5))                        # 1.5 s: ridden out
+    assert dataclasses.replace(log, imu=dropout).imu.t_s.size == dropout.t_s.size
 
 
 def test_vision_covariance_must_be_a_covariance(log):
