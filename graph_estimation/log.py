@@ -117,6 +117,31 @@ def _checked_quaternions(value: Any, n: int, stream: str, name: str) -> np.ndarr
     return quat
 
 
+def _mapping(value: Any, stream: str, name: str) -> Mapping[Any, Any]:
+    """``value`` if it is a mapping (a JSON object), else an :class:`InvalidLog`."""
+    if not isinstance(value, Mapping):
+        raise InvalidLog(f"expected an object of names and values, got "
+                         f"{type(value).__name__}", stream=stream, field=name)
+    return value
+
+
+def _number(value: Any, stream: str, name: str) -> float:
+    """``value`` as a float if it is a number (not a bool or a string), else InvalidLog."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InvalidLog(f"expected a number, got {type(value).__name__} {value!r}",
+                         stream=stream, field=name)
+    return float(value)
+
+
+def _names(value: Any, stream: str, name: str) -> tuple[str, ...]:
+    """``value`` as a tuple of names if it is a list of strings, else InvalidLog."""
+    if isinstance(value, str) or not isinstance(value, list | tuple) or not all(
+            isinstance(v, str) for v in value):
+        raise InvalidLog(f"expected a list of names, got {type(value).__name__} {value!r}",
+                         stream=stream, field=name)
+    return tuple(value)
+
+
 def _check_range(array: np.ndarray, limit: float, unit: str, what: str, stream: str,
                  name: str) -> None:
     beyond = np.abs(array) > limit
@@ -408,7 +433,7 @@ class GroundTruth:
                                                f"sole_quat_wxyz/{sole}")
         object.__setattr__(self, "sole_position_m", positions)
         object.__setattr__(self, "sole_quat_wxyz", quats)
-        sources = {str(k): str(v) for k, v in self.sources.items()}
+        sources = {str(k): str(v) for k, v in _mapping(self.sources, name, "sources").items()}
         for present in self.present_fields():
             if present not in sources:
                 raise InvalidLog(f"no source label for '{present}' (one of {TRUTH_SOURCES})",
@@ -452,8 +477,9 @@ class RobotSource:
         if (self.example_robot_data is None) == (self.urdf_path is None):
             raise InvalidLog("give exactly one of example_robot_data and urdf_path",
                              stream="metadata", field="robot")
-        object.__setattr__(self, "locked_joints",
-                           {str(k): float(v) for k, v in self.locked_joints.items()})
+        locked = _mapping(self.locked_joints, "metadata", "robot.locked_joints")
+        object.__setattr__(self, "locked_joints", {
+            str(k): _number(v, "metadata", f"robot.locked_joints.{k}") for k, v in locked.items()})
 
 
 @dataclass(frozen=True)
@@ -484,9 +510,15 @@ class LogMetadata:
     attributes: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "foot_frames", tuple(str(f) for f in self.foot_frames))
+        object.__setattr__(self, "foot_frames", _names(self.foot_frames, "metadata",
+                                                       "foot_frames"))
         if not self.foot_frames:
             raise InvalidLog("no foot frames", stream="metadata", field="foot_frames")
+        for attr in ("mass_kg", "gravity_m_s2"):
+            object.__setattr__(self, attr, _number(getattr(self, attr), "metadata", attr))
+        if self.time_origin_unix_s is not None:
+            object.__setattr__(self, "time_origin_unix_s", _number(
+                self.time_origin_unix_s, "metadata", "time_origin_unix_s"))
         if not (np.isfinite(self.mass_kg) and self.mass_kg > 0):
             raise InvalidLog(f"mass {self.mass_kg} kg, expected > 0", stream="metadata",
                              field="mass_kg")
@@ -494,14 +526,16 @@ class LogMetadata:
             raise InvalidLog(f"gravity {self.gravity_m_s2} m/s², expected about 9.81",
                              stream="metadata", field="gravity_m_s2")
         noise = {}
-        for key, value in self.noise.items():
+        for key, value in _mapping(self.noise, "metadata", "noise").items():
+            value = _number(value, "metadata", f"noise.{key}")
             if not (np.isfinite(value) and value >= 0):
                 raise InvalidLog(f"noise '{key}' = {value}, expected finite and >= 0",
                                  stream="metadata", field="noise")
             noise[str(key)] = float(value)
         object.__setattr__(self, "noise", noise)
-        object.__setattr__(self, "attributes",
-                           {str(k): str(v) for k, v in self.attributes.items()})
+        object.__setattr__(self, "attributes", {
+            str(k): str(v) for k, v in _mapping(self.attributes, "metadata",
+                                                "attributes").items()})
 
 
 def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:

@@ -1,6 +1,7 @@
 """Log files: lossless round trip, atomic writes, and clear errors for bad files."""
 
 import dataclasses
+import re
 
 import h5py
 import numpy as np
@@ -123,6 +124,44 @@ def test_missing_dataset_inside_file(tmp_path):
     with h5py.File(path, "r+") as f:
         del f["encoders/position_rad"]
     with pytest.raises(InvalidLog, match="stream 'encoders': incomplete"):
+        load_log(path)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda m: m.update(noise=[1, 2]),
+     "stream 'metadata', field 'noise': expected an object of names and values, got list"),
+    (lambda m: m["robot"].update(locked_joints=["x"]),
+     "field 'robot.locked_joints': expected an object of names and values, got list"),
+    (lambda m: m["robot"].update(locked_joints={"j": "x"}),
+     "field 'robot.locked_joints.j': expected a number, got str 'x'"),
+    (lambda m: m.update(attributes=[1]), "field 'attributes': expected an object"),
+    (lambda m: m.update(mass_kg="90"), "field 'mass_kg': expected a number, got str '90'"),
+    (lambda m: m.update(noise={"encoder_noise_rad": None}),
+     "field 'noise.encoder_noise_rad': expected a number, got NoneType None"),
+    (lambda m: m.update(foot_frames="lr"), "field 'foot_frames': expected a list of names"),
+    (lambda m: m.update(time_origin_unix_s="yesterday"),
+     "field 'time_origin_unix_s': expected a number"),
+])
+def test_metadata_of_the_wrong_json_type_is_named(tmp_path, edit, message):
+    import json
+
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        meta = json.loads(f.attrs["metadata"])
+        edit(meta)
+        f.attrs["metadata"] = json.dumps(meta)
+    with pytest.raises(InvalidLog, match=re.escape(message)):
+        load_log(path)
+
+
+def test_joint_names_of_the_wrong_json_type_are_named(tmp_path):
+    import json
+
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        f["encoders"].attrs["joint_names"] = json.dumps(5)
+    with pytest.raises(InvalidLog, match="stream 'encoders', field 'joint_names': expected a "
+                                         "JSON list of names, got 5"):
         load_log(path)
 
 
