@@ -521,6 +521,12 @@ class ComStage:
             self._joint_index = robot.joint_index(list(joint_names), allow_missing=True)
         except RobotModelError as exc:
             raise RobotModelError(f"stream 'encoders', field 'joint_names': {exc}") from None
+        missing = sorted(set(robot.joint_names) - set(joint_names))
+        if missing:  # held at 0 rad: said, as a joint dropped by mistake costs centimetres
+            _log.warning("stream 'encoders', field 'joint_names': the log lacks %d of robot "
+                         "'%s''s joints (%s%s); they are held at 0 rad (lock them in "
+                         "metadata.robot.locked_joints to say so)", len(missing), robot.name,
+                         ", ".join(missing[:4]), ", ..." if len(missing) > 4 else "")
         self._in_model_order = np.array_equal(self._joint_index, np.arange(robot.nj))
         base_T_imu = np.asarray(base_T_imu, dtype=float)
         self._base_R_imu = np.ascontiguousarray(base_T_imu[:3, :3])

@@ -426,8 +426,8 @@ class RobotModel:
                 f"{_some(self.joint_names, unknown[0])}, ... ({self.nj} in all)")
         missing = [n for n in self.joint_names if n not in set(names)]
         if missing and not allow_missing:
-            raise RobotModelError(f"the log lacks model joint(s) {missing}; lock them "
-                                  "(locked_joints) or pass allow_missing=True")
+            raise RobotModelError(f"the log lacks model joint(s) {missing}; lock them at "
+                                  "their angle (metadata.robot.locked_joints)")
         return np.array([position[n] for n in names], dtype=int)
 
     def to_model_order(self, values: npt.ArrayLike, index: np.ndarray) -> np.ndarray:

@@ -434,3 +434,18 @@ def test_steps_refuse_a_front_end_whose_imu_window_is_not_three_vectors(walk, ra
                         "imu_sum_rate_rad_s has shape (2,), expected (3,)")
     with pytest.raises(InvalidParameter, match=f"^{message}$"):
         ComStage.from_log(log, config, robot).steps(bases[:20], q, front_ends)
+
+
+def test_joints_the_log_lacks_are_said(talos, caplog):
+    # The synthetic standing log measures the legs only: the arms are held at 0 rad.
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.1, vision_rate_hz=None)
+    with caplog.at_level("WARNING", logger="graph_estimation.com_stage"):
+        ComStage.from_log(log, robot=talos)
+    lacking = talos.nj - len(log.encoders.joint_names)
+    assert lacking > 0
+    assert (f"stream 'encoders', field 'joint_names': the log lacks {lacking} of robot "
+            "'talos_reduced''s joints (arm_left_1_joint") in caplog.text
+    assert "they are held at 0 rad" in caplog.text
