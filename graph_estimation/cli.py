@@ -99,14 +99,27 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     return 0
 
 
+_bar_open = False
+"""A progress bar is on stderr's last line, unfinished (an error then starts a new line)."""
+
+
 def _progress_bar(label: str) -> Callable[[float], None]:
     def show(fraction: float) -> None:
+        global _bar_open
         filled = int(30 * fraction)
         end = "\n" if fraction >= 1.0 else ""
         print(f"\r{label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%",
               end=end, file=sys.stderr, flush=True)
+        _bar_open = fraction < 1.0
 
     return show
+
+
+def _stderr_line(text: str) -> None:
+    """Print ``text`` on a line of its own on stderr (after an unfinished progress bar)."""
+    global _bar_open
+    print(("\n" if _bar_open else "") + text, file=sys.stderr)
+    _bar_open = False
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -239,8 +252,8 @@ def _said_failures(failed: Sequence[str], planned_of: str) -> int:
     """Print the failed runs (the report has them too); the exit status they give."""
     if not failed:
         return 0
-    print(f"graph-estimation: error: {len(failed)} {planned_of} failed; the first: "
-          f"{failed[0]}", file=sys.stderr)
+    _stderr_line(f"graph-estimation: error: {len(failed)} {planned_of} failed; the first: "
+                 f"{failed[0]}")
     return EXIT_ERROR
 
 
@@ -279,6 +292,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
           f"{report}")
     return _said_failures(failed, "demo run(s)")
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected 1 or more")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -343,13 +367,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="comma-separated names (default: all; see graph_estimation.estimators)")
     cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
     cmp.add_argument("--lag", type=float, default=None, help="smoother lag [s]")
-    cmp.add_argument("-j", "--jobs", type=int, default=1, help="worker processes")
+    cmp.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes")
     cmp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     cmp.set_defaults(func=_cmd_compare)
 
     demo = sub.add_parser("demo", help="compare every estimator on the logs shipped in data/")
     demo.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="OUTDIR")
-    demo.add_argument("-j", "--jobs", type=int, default=2, help="worker processes")
+    demo.add_argument("-j", "--jobs", type=_positive_int, default=2, help="worker processes")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
     return parser
@@ -363,10 +387,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except GraphEstimationError as exc:
-        print(f"graph-estimation: error: {exc}", file=sys.stderr)
+        _stderr_line(f"graph-estimation: error: {exc}")
         return EXIT_ERROR
     except KeyboardInterrupt:
-        print("graph-estimation: interrupted", file=sys.stderr)
+        _stderr_line("graph-estimation: interrupted")
         return EXIT_INTERRUPTED
 
 

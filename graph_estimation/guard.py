@@ -33,7 +33,8 @@ one by one from a robot, where anything can happen. :class:`GuardedCascade` wrap
 
 Every drop is counted under its reason in :attr:`GuardedCascade.diagnostics`, together with
 the wrapped cascade's own counts, and logged once per reason at WARNING level, naming the
-dropped sample. Anything that is not a measurement at all is refused with
+dropped sample; a field that is no number at all (None, a string) is
+``malformed_<stream>``. Anything that is not a measurement at all is refused with
 :class:`~graph_estimation.errors.InvalidParameter`.
 """
 
@@ -84,6 +85,13 @@ class FootLayout:
 
     wrench: bool
     fsr_cells: int | None
+
+
+def _stream(m: Measurement) -> str:
+    """The stream's name in the drop reasons."""
+    if isinstance(m, FootSample):
+        return f"foot_{m.frame}"
+    return {ImuSample: "imu", EncoderSample: "encoders", VisionSample: "vision"}[type(m)]
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
@@ -151,9 +159,10 @@ class GuardedCascade(OnlineCascade):
 
     def _drop(self, reason: str, measurement: Measurement) -> None:
         if reason not in self._counts:
-            _log.warning("dropping %s: %s sample at t = %.6g s (further drops of this kind are "
+            _log.warning("dropping %s: %s sample at t = %s s (further drops of this kind are "
                          "counted, not logged)", reason, type(measurement).__name__,
-                         measurement.t_s)
+                         f"{measurement.t_s:.6g}" if isinstance(measurement.t_s, int | float)
+                         else repr(measurement.t_s))
         self._counts[reason] = self._counts.get(reason, 0) + 1
 
     def _in_order(self, stream: str, measurement: Measurement) -> bool:
@@ -262,7 +271,12 @@ class GuardedCascade(OnlineCascade):
         Raises:
             InvalidParameter: ``measurement`` is not one of the four sample types.
         """
-        if not self._accept(measurement):
+        try:
+            accepted = self._accept(measurement)
+        except (TypeError, ValueError):  # a field that is no number at all (None, a string)
+            accepted = False
+            self._drop(f"malformed_{_stream(measurement)}", measurement)
+        if not accepted:
             return None
         return self.cascade.feed(measurement)
 

@@ -51,6 +51,10 @@ TRUTH_SOURCES = ("simulator", "vicon", "model-based")
 
 def _as_array(value: Any, stream: str, name: str, dtype: type = np.float64) -> np.ndarray:
     try:
+        kind = np.asarray(value).dtype.kind
+        if dtype is np.float64 and kind not in "iuf":  # not booleans, complex, strings
+            raise InvalidLog(f"of dtype kind '{kind}', expected real numbers", stream=stream,
+                             field=name)
         array: np.ndarray = np.ascontiguousarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise InvalidLog(f"cannot be read as {dtype.__name__}: {exc}", stream=stream,

@@ -215,3 +215,22 @@ def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monk
     data = json.loads((out / "metrics.json").read_text())
     assert "gtsam-legged-ekf" in data["estimators"]  # the other run's figures are kept
     assert (out / "report.md").exists()
+
+
+def test_an_error_after_a_progress_bar_starts_a_line(capsys):
+    from graph_estimation.cli import _progress_bar, _stderr_line
+
+    _progress_bar("run")(0.5)
+    _stderr_line("graph-estimation: error: x")
+    _stderr_line("graph-estimation: error: y")  # the bar is closed: no empty line
+    assert capsys.readouterr().err.endswith("50.0%\ngraph-estimation: error: x\n"
+                                            "graph-estimation: error: y\n")
+
+
+def test_bad_seeds_and_job_counts(tmp_path, capsys):
+    assert main(["simulate", "--scenario", "stand", "--seed", "-1", "-q", "-o",
+                 str(tmp_path / "x.h5")]) == EXIT_ERROR
+    assert "seed = -1, expected an integer >= 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["compare", str(tmp_path), "-j", "0", "-o", str(tmp_path / "c")])
+    assert "argument -j/--jobs: 0: expected 1 or more" in capsys.readouterr().err

@@ -167,3 +167,14 @@ def test_anything_else_is_refused_by_name():
         guard.feed("x")
     with pytest.raises(InvalidParameter, match="max_lead_s must be > 0 s, got 0"):
         GuardedCascade(Recorder(), n_joints=2, max_lead_s=0)
+
+
+def test_fields_that_are_no_numbers_are_dropped():
+    inner = Recorder()
+    guard = GuardedCascade(inner, n_joints=2)
+    guard.feed(ImuSample(None, np.zeros(3), np.array([0.0, 0.0, 9.81])))     # no time
+    guard.feed(ImuSample(0.0, np.array(["a", "b", "c"]), np.zeros(3)))        # strings
+    guard.feed(EncoderSample("0.01", np.zeros(2), None))
+    guard.feed(imu(0.001))
+    assert [m.t_s for m in inner.seen] == [0.001]
+    assert guard.diagnostics == {"own_count": 1, "malformed_imu": 2, "malformed_encoders": 1}

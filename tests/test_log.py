@@ -205,3 +205,11 @@ def test_a_foot_frame_twice_is_refused(log):
     meta = dataclasses.replace(log.metadata, foot_frames=(log.feet[0].frame,) * 2)
     with pytest.raises(InvalidLog, match=r"stream 'feet': a foot frame twice in"):
         dataclasses.replace(log, feet=(log.feet[0], twin), metadata=meta)
+
+
+@pytest.mark.parametrize(("make", "kind"), [(lambda g: g > 0, "b"), (lambda g: g + 0j, "c"),
+                                            (lambda g: g.astype(str), "U")])
+def test_streams_hold_real_numbers(log, make, kind):
+    with pytest.raises(InvalidLog, match=f"field 'gyro_rad_s': of dtype kind '{kind}', "
+                                         "expected real numbers"):
+        dataclasses.replace(log.imu, gyro_rad_s=make(log.imu.gyro_rad_s))

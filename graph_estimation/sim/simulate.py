@@ -217,6 +217,8 @@ def simulate(scenario: str | Scenario, duration_s: float, seed: int, imu_noise: 
     """
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise InvalidParameter(f"duration_s = {duration_s}, expected > 0")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InvalidParameter(f"seed = {seed!r}, expected an integer >= 0 (numpy's seeds)")
     if imu_noise not in sn.IMU_PRESETS:
         raise InvalidParameter(f"imu_noise '{imu_noise}', expected one of "
                                f"{', '.join(sn.IMU_PRESETS)}")
