@@ -7,7 +7,7 @@ capture, whenever it arrived), using the same factors as the online smoother
 IMU prediction when no foot is down), which stays within centimetres of the truth where an
 IMU-only dead reckoning would drift by metres. While the encoders are silent and the IMU
 goes on, keyframes without kinematics come at IMU times as online
-(:data:`~graph_estimation.smoother_cascade.ENCODER_SILENCE_S`; ``keyframes_without_encoders``),
+(:func:`~graph_estimation.smoother_cascade.encoder_silence`; ``keyframes_without_encoders``),
 so that the visual poses of the dropout have keyframes: a 2 s dropout on the simulated
 ``straight`` log cost 24 cm without them (the robust visual kernel then left the poses
 after it unheard), 0.6 cm with them. The graph is optimised by Gauss-Newton in
@@ -149,10 +149,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         The graph, values, keyframe times and per-keyframe stance keys.
     """
     from graph_estimation.smoother_cascade import (
-        ENCODER_SILENCE_S,
         TIME_ROUNDING_S,
         StandingDetector,
         anchoring_feet,
+        encoder_silence,
         stance_observations,
     )
 
@@ -204,22 +204,21 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
 
     keyframes: list[tuple[int, float, dict[str, FootObservation], bool]] = []
     imu_times = imu.t_s.tolist()
-    last_encoder_t, encoder_period, standing = -math.inf, 0.01, False
+    silence, encoder_period = encoder_silence(encoders.t_s)
+    last_encoder_t, standing = -math.inf, False
     for i, t_s in enumerate(encoders.t_s.tolist()):
-        if times and t_s - last_encoder_t > ENCODER_SILENCE_S:
+        if times and t_s - last_encoder_t > silence:
             # The encoders were silent: keyframes at IMU times, as online (module docstring).
             for j in range(imu_seen, imu_until[i]):
                 t_j = imu_times[j]
-                if (t_j - last_encoder_t > ENCODER_SILENCE_S
-                        and (j == 0 or t_j - imu_times[j - 1] <= ENCODER_SILENCE_S)
+                if (t_j - last_encoder_t > silence
+                        and (j == 0 or t_j - imu_times[j - 1] <= silence)
                         and t_j - times[-1] >= encoder_period - TIME_ROUNDING_S):
                     feed_imu(imu_seen, j + 1)
                     imu_seen = j + 1
                     keyframes.append((imu_seen, t_j, {}, standing))
                     times.append(t_j)
                     counts["keyframes_without_encoders"] += 1
-        if 0.0 < t_s - last_encoder_t <= ENCODER_SILENCE_S:
-            encoder_period = t_s - last_encoder_t
         last_encoder_t = t_s
         if imu_until[i] > imu_seen:
             feed_imu(imu_seen, imu_until[i])

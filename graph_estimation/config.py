@@ -15,7 +15,8 @@ File layout (TOML; JSON has the same nesting)::
     [rigid_body_ekf]              # RigidBodyEkfParams
     [com_ekf]                     # ComEkfParams
     [gyro_filter]                 # GyroFilterParams
-    [fixed_lag_smoother]          # any other section is kept, unparsed, in CascadeConfig.sections
+    [fixed_lag_smoother]          # kept, unparsed, in CascadeConfig.sections (as [sole_yaw]);
+                                  # load_config checks them and refuses unknown sections
     lag_s = 1.0
 
 Another module reads its own section with :func:`params_from_mapping`, e.g.

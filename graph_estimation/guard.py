@@ -95,6 +95,9 @@ def _stream(m: Measurement) -> str:
 
 
 def _finite(*arrays: np.ndarray | None) -> bool:
+    """Every value finite; a complex array raises TypeError (the guard's ``malformed_``)."""
+    if any(a is not None and np.iscomplexobj(a) for a in arrays):
+        raise TypeError("complex values")
     return all(a is None or bool(np.isfinite(a).all()) for a in arrays)
 
 

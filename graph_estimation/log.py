@@ -29,19 +29,22 @@ from graph_estimation.errors import InvalidLog
 FORMAT_NAME = "graph-estimation-log"
 FORMAT_VERSION = 1
 
-MAX_GYRO_RAD_S = 35.0
-"""The largest angular rate an IMU sample may read on an axis [rad/s]: 2000 °/s, the
-largest full scale of common MEMS gyros (BMI088, ADIS16470). A reading beyond is not a
-measurement; one such sample carried through a preintegration moves every later pose.
-The project's walking logs stay under 1.7 rad/s."""
-MAX_SPECIFIC_FORCE_M_S2 = 240.0
-"""The largest specific force an IMU sample may read on an axis [m/s²]: about 24 g, the
-BMI088's full scale. The project's walking logs stay under 19 m/s² (pushes included)."""
+MAX_GYRO_RAD_S = 70.0
+"""The largest angular rate an IMU sample may read on an axis [rad/s]: 4000 °/s, the
+largest full scale of common MEMS gyros (ICM-42686; BMI088 and ADIS16470 have 2000 °/s).
+A reading beyond is not a measurement; one such sample carried through a preintegration
+moves every later pose. The project's walking logs stay under 1.7 rad/s."""
+MAX_SPECIFIC_FORCE_M_S2 = 400.0
+"""The largest specific force an IMU sample may read on an axis [m/s²]: about 40 g, the
+largest full scale of common MEMS accelerometers (ADIS16470; ICM-42686 32 g, BMI088
+24 g). The project's walking logs stay under 19 m/s² (pushes included)."""
 MAX_IMU_GAP_FRACTION = 0.5
 """The largest part of the encoders' span the IMU may be silent for in one gap (the
 estimators ride out a dropout, saying so, but not a log that is mostly without IMU)."""
-MAX_IMU_PERIOD_S = 0.1
-"""The longest median IMU period over the encoders' span [s] (10 Hz)."""
+MAX_IMU_PERIOD_S = 0.02
+"""The longest median IMU period over the encoders' span [s] (50 Hz): slower, the
+smoothers' keyframes, 10 ms apart, would hold a sample for longer than they call the IMU
+silent (``smoother_graph.IMU_HOLD_S``)."""
 COVARIANCE_SYMMETRY_TOLERANCE = 1e-9
 """A covariance ``P`` with ``max|P - Pᵀ| > tol · max|P|`` is not symmetric."""
 
@@ -204,13 +207,9 @@ class ImuStream:
         name = "imu"
         t = _checked_times(self.t_s, name)
         object.__setattr__(self, "t_s", t)
-        for attr, limit, unit, what in (
-                ("gyro_rad_s", MAX_GYRO_RAD_S, "rad/s", "any gyro's full scale"),
-                ("specific_force_m_s2", MAX_SPECIFIC_FORCE_M_S2, "m/s²",
-                 "any accelerometer's full scale")):
+        for attr in ("gyro_rad_s", "specific_force_m_s2"):
             array = _checked(getattr(self, attr), (None, 3), name, attr)
             _check_length(array, t.size, name, attr)
-            _check_range(array, limit, unit, what, name, attr)
             object.__setattr__(self, attr, array)
         object.__setattr__(self, "base_T_imu", _checked_transform(self.base_T_imu, name,
                                                                   "base_T_imu"))
@@ -627,6 +626,12 @@ class SensorLog:
             raise InvalidLog(f"foot streams {list(frames)} do not match metadata.foot_frames "
                              f"{list(self.metadata.foot_frames)}", stream="feet")
         _check_accelerometer_units(self.imu, self.metadata.gravity_m_s2)
+        # After the unit test, whose message says more of a whole stream in other units.
+        _check_range(self.imu.gyro_rad_s, MAX_GYRO_RAD_S, "rad/s",
+                     "the largest full scale of common MEMS gyros", "imu", "gyro_rad_s")
+        _check_range(self.imu.specific_force_m_s2, MAX_SPECIFIC_FORCE_M_S2, "m/s²",
+                     "the largest full scale of common MEMS accelerometers", "imu",
+                     "specific_force_m_s2")
         _check_imu_coverage(self.imu.t_s, self.encoders.t_s)
         truth = self.truth
         if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(

@@ -17,8 +17,8 @@ interface of the EKF cascade, so scripts swap them. In arrival order it
 - on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
   keyframe of its capture time, out of order; one older than the window is refused and
   counted (``vision_outside_window``);
-- while the encoders are silent for more than :data:`ENCODER_SILENCE_S` and the IMU
-  goes on: a keyframe with no kinematic factor every encoder period, at an IMU sample's
+- while the encoders are silent for more than :func:`encoder_silence` (50 ms at 100 Hz)
+  and the IMU goes on: a keyframe with no kinematic factor every encoder period, at an IMU sample's
   time (``keyframes_without_encoders``; no estimate is returned for it). Not when every
   stream stops together (the iCub ``com_sinusoid`` log has 38 such gaps of up to 0.17 s):
   that would only break the stances in two. Without them a 2 s
@@ -84,17 +84,30 @@ from graph_estimation.trajectory import Trajectory
 _log = logging.getLogger(__name__)
 
 CONFIG_SECTION = "fixed_lag_smoother"
+"""The configuration section :class:`SmootherParams` is read from."""
 
 ENCODER_SILENCE_S = 0.05
-"""Encoders silent this long [s] (5 keyframes at 100 Hz): keyframes go on at IMU times."""
+"""Encoders silent this long [s] (5 keyframes at 100 Hz), or three of their periods if
+that is longer: keyframes go on at IMU times."""
 TIME_ROUNDING_S = 1e-6
 """Slack on "one encoder period since the last keyframe" [s]: stamps of 0.002 s steps
 differ by 0.00999... s, and the keyframes would fall every 12 ms instead of 10."""
-"""The configuration section :class:`SmootherParams` is read from."""
 
 __all__ = ["SmootherCascade", "StandingDetector", "anchoring_feet", "smooth_offline",
            "smoother_params", "trust_sole_yaw",
            "CONFIG_SECTION"]
+
+
+def encoder_silence(encoder_t_s: np.ndarray) -> tuple[float, float]:
+    """How long the encoders must be silent for keyframes at IMU times, and their period.
+
+    The period is the encoders' median interval (0.01 s for fewer than two samples); the
+    silence :data:`ENCODER_SILENCE_S` or three periods, whichever is longer, so that
+    slower encoders (20 Hz, 10 Hz) are not taken for silent between their samples.
+    Returns ``(silence_s, period_s)``.
+    """
+    period = float(np.median(np.diff(encoder_t_s))) if encoder_t_s.size > 1 else 0.01
+    return max(ENCODER_SILENCE_S, 3.0 * period), period
 
 
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
@@ -263,7 +276,8 @@ class SmootherCascade(OnlineCascade):
                  noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
                  gyro_bias_rad_s: np.ndarray | None = None,
                  standing: StandingDetector | None = None,
-                 sole_yaw: SoleYawMonitor | None = None) -> None:
+                 sole_yaw: SoleYawMonitor | None = None,
+                 encoder_period_s: float = 0.01) -> None:
         """Assemble a cascade (see :meth:`from_log` for the usual way).
 
         Args:
@@ -276,6 +290,7 @@ class SmootherCascade(OnlineCascade):
             gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
             standing: the standing detector (default: the EKF's default thresholds).
             sole_yaw: the sole-yaw test, or None (the walking soles' yaw never trusted).
+            encoder_period_s: the encoders' period [s] (:func:`encoder_silence`).
         """
         self.smoother = smoother
         self.stage2 = stage2
@@ -289,7 +304,8 @@ class SmootherCascade(OnlineCascade):
         self._started = False
         self._imu_seen = False  # a keyframe after the start needs IMU data in between
         self._last_encoder_t_s = self._last_imu_t_s = -math.inf
-        self._encoder_period_s = 0.01  # the last interval between encoder samples [s]
+        self._encoder_silence_s, self._encoder_period_s = encoder_silence(
+            np.array([0.0, encoder_period_s]))
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
         self.sole_yaw = sole_yaw
@@ -332,7 +348,8 @@ class SmootherCascade(OnlineCascade):
                 if params.gyro_bias_from_standing_s > 0 else None)
         return cls(smoother, stage2, initial or initial_state(log), noise,
                    use_vision and log.vision is not None, run_com, bias,
-                   StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise))
+                   StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise),
+                   encoder_silence(log.encoders.t_s)[1])
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
@@ -368,8 +385,9 @@ class SmootherCascade(OnlineCascade):
             self._imu_seen = True
             t, since_imu = measurement.t_s, measurement.t_s - self._last_imu_t_s
             self._last_imu_t_s = t
-            if (self._started and t - self._last_encoder_t_s > ENCODER_SILENCE_S
-                    and since_imu <= ENCODER_SILENCE_S  # not the end of a gap of every stream
+            silence = self._encoder_silence_s
+            if (self._started and t - self._last_encoder_t_s > silence
+                    and since_imu <= silence  # not the end of a gap of every stream
                     and t - self.smoother.graph.newest_t_s
                     >= self._encoder_period_s - TIME_ROUNDING_S):
                 self._keyframe_without_encoders(t)
@@ -381,9 +399,6 @@ class SmootherCascade(OnlineCascade):
             if self._started and not self._imu_seen:  # its IMU factor would have no data
                 self._counts["encoders_before_imu"] += 1
                 return None
-            interval = measurement.t_s - self._last_encoder_t_s
-            if 0.0 < interval <= ENCODER_SILENCE_S:
-                self._encoder_period_s = interval
             self._last_encoder_t_s = measurement.t_s
             return self._keyframe(measurement)
         if isinstance(measurement, VisionSample):

@@ -70,8 +70,10 @@ INIT_VELOCITY_TIME_CONSTANT_S = 0.1
 """Time constant of the batch smoother's initial velocity, IMU pulled to the legs [s]."""
 OFFLINE_OPTIMIZERS = ("levenberg_marquardt", "gauss_newton")
 IMU_HOLD_S = 0.05
-"""The IMU silent longer than this at a keyframe [s] (5 keyframes at 100 Hz; iCub's own
-gaps stay under 27 ms): the interval's factor says the motion was not measured."""
+"""The IMU silent longer than this at a keyframe, or between two samples [s] (5 keyframes
+at 100 Hz): the interval's factor says the motion was not measured (:meth:`KeyframeGraph.
+_silent_pim`). iCub ``walk_1m``'s own gaps stay under 27 ms; ``com_sinusoid``'s, up to
+0.17 s, pause every stream at once."""
 SILENT_ACCEL_DENSITY_M_S2_SQRT_HZ = 1.0
 """White-noise density standing for the unmeasured acceleration while the IMU is silent,
 about the held sample's [m/s²/√Hz]: the velocity then wanders 1 m/s in a second."""
@@ -79,9 +81,10 @@ SILENT_GYRO_DENSITY_RAD_S_SQRT_HZ = 0.1
 """The same for the unmeasured angular rate [rad/s/√Hz]: 0.1 rad in a second, about what
 a walking base turns by besides its held rate (the simulated walks turn at up to 0.4
 rad/s). Chosen, with the accelerometer's, among (2, 0.5), (0.5, 0.2) and (1, 0.1) on the
-three 10 s simulated logs in ``data/`` with a 2 s dropout: the online smoother's peak
-error there 11-12, 14 and 4 cm (offline 1.4-1.6, 0.9-1.1, 1.0-1.3 cm); the looser gyro
-also left the system indeterminate once per log (an iSAM2 restart)."""
+``straight``, ``turn`` and ``push`` 10 s simulated logs in ``data/`` with a 2 s dropout:
+the online smoother's peak error there 11-12, 14 and 4 cm (offline 1.4-1.6, 0.9-1.1,
+1.0-1.3 cm); the looser gyro also left the system indeterminate once per log (an iSAM2
+restart)."""
 
 _Component = TypeVar("_Component", float, np.ndarray)
 
@@ -559,6 +562,7 @@ class KeyframeGraph:
         self._gyro_bias = [0.0, 0.0, 0.0]
         self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self._last_imu_t_s = -math.inf  # the newest sample's time (held after it)
+        self._silent_step = False  # a sample integrated over more than IMU_HOLD_S since
         self.keyframes_imu_silent = 0  # keyframes with the silent IMU's factor
         self._keyframes: list[_Keyframe] = []
         self._keyframe_times: list[float] = []
@@ -705,12 +709,15 @@ class KeyframeGraph:
         integrate = self._pim.integrateMeasurement
         t_integrated = self._t_integrated
         gyro = force = None
+        longest = 0.0
         for t, gyro, force in zip(t_s, gyro_rad_s, base_force_m_s2, strict=True):
             dt = t - t_integrated
             if dt > 0:
                 integrate(force, gyro, dt)
                 t_integrated = t
+                longest = dt if dt > longest else longest
         self._t_integrated = t_integrated
+        self._silent_step |= longest > IMU_HOLD_S
         if gyro is not None and force is not None:
             self._last_imu = (gyro, force)
             self._last_imu_t_s = t
@@ -723,7 +730,12 @@ class KeyframeGraph:
         nobody measured (:data:`SILENT_ACCEL_DENSITY_M_S2_SQRT_HZ`,
         :data:`SILENT_GYRO_DENSITY_RAD_S_SQRT_HZ`) instead of the sensor's: held over a
         2 s IMU dropout with the sensor's noise, it claimed a motion the feet disagreed
-        with (the simulated ``straight`` log: 89 cm off a second after it).
+        with (the simulated ``straight`` log: 89 cm off a second after it). Silent: the
+        IMU has been quiet for :data:`IMU_HOLD_S` at the keyframe, or one of the
+        interval's samples came that long after the one before (the IMU starting late,
+        or back first after every stream paused). The interval's real samples, if any,
+        give way to the held one: an approximation for the one keyframe a dropout begins
+        or ends in.
         """
         assert self._last_imu is not None
         pim = gtsam.PreintegratedCombinedMeasurements(self._silent_imu_params, bias)
@@ -738,6 +750,7 @@ class KeyframeGraph:
             if dt > 0:
                 self._pim.integrateMeasurement(base_force_m_s2, gyro_rad_s, dt)
                 self._t_integrated = t_s
+                self._silent_step |= dt > IMU_HOLD_S
         self._last_imu = (gyro_rad_s, base_force_m_s2)
         self._last_imu_t_s = t_s
 
@@ -788,8 +801,10 @@ class KeyframeGraph:
         if self._pim.deltaTij() <= 0:
             raise InvalidParameter(f"keyframe at {t_s} s has no IMU data since the last one")
         pim = self._pim
-        if t_s - self._last_imu_t_s > IMU_HOLD_S and self._last_imu is not None:
+        if ((self._silent_step or t_s - self._last_imu_t_s > IMU_HOLD_S)
+                and self._last_imu is not None):
             pim = self._silent_pim(t_s - self._keyframe_times[-1], previous.bias)
+        self._silent_step = False
         batch.graph.add(factors.imu_factor(i, j, pim))
         predicted = pim.predict(gtsam.NavState(previous.pose, previous.velocity),
                                 previous.bias)

@@ -137,6 +137,11 @@ def test_a_sample_from_the_future_is_dropped_and_its_stream_goes_on(caplog):
                                  "vision_ahead": 1}
     # The IMU's and the encoders' wrong stamps agree (1000 s ahead), but samples on time
     # came between them: two faults, not a jump of the clock.
+    guard.feed(imu(1000.0))
+    guard.feed(EncoderSample(0.03, np.zeros(2), None))
+    guard.feed(EncoderSample(1000.01, np.zeros(2), None))
+    assert inner.seen[-1].t_s == 0.03
+    assert guard.diagnostics["ahead_imu"] == 2 and guard.diagnostics["ahead_encoders"] == 2
 
 
 def test_a_pause_or_a_stream_left_alone_is_not_from_the_future():
@@ -175,6 +180,7 @@ def test_fields_that_are_no_numbers_are_dropped():
     guard.feed(ImuSample(None, np.zeros(3), np.array([0.0, 0.0, 9.81])))     # no time
     guard.feed(ImuSample(0.0, np.array(["a", "b", "c"]), np.zeros(3)))        # strings
     guard.feed(EncoderSample("0.01", np.zeros(2), None))
+    guard.feed(ImuSample(0.0005, np.zeros(3) + 0j, np.zeros(3)))                # complex
     guard.feed(imu(0.001))
     assert [m.t_s for m in inner.seen] == [0.001]
-    assert guard.diagnostics == {"own_count": 1, "malformed_imu": 2, "malformed_encoders": 1}
+    assert guard.diagnostics == {"own_count": 1, "malformed_imu": 3, "malformed_encoders": 1}

@@ -142,8 +142,8 @@ def test_accelerometer_in_g_is_detected(log):
 
 
 def test_implausible_accelerometer_scale(log):
-    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 20)
-    with pytest.raises(InvalidLog, match="median magnitude 196.200 m/s², expected about 9.81"):
+    imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 100)
+    with pytest.raises(InvalidLog, match="median magnitude 981.000 m/s², expected about 9.81"):
         dataclasses.replace(log, imu=imu)
 
 
@@ -151,15 +151,16 @@ def test_imu_readings_beyond_full_scale_are_named(log):
     force = log.imu.specific_force_m_s2.copy()
     force[300, 2] = 1e6
     with pytest.raises(InvalidLog) as info:
-        dataclasses.replace(log.imu, specific_force_m_s2=force)
+        dataclasses.replace(log, imu=dataclasses.replace(log.imu, specific_force_m_s2=force))
     assert str(info.value) == ("stream 'imu', field 'specific_force_m_s2', sample 300: 1e+06 "
-                               "m/s² on an axis, beyond any accelerometer's full scale "
-                               "(240 m/s²)")
+                               "m/s² on an axis, beyond the largest full scale of common MEMS "
+                               "accelerometers (400 m/s²)")
     gyro = log.imu.gyro_rad_s.copy()
-    gyro[12, 0] = -40.0
-    with pytest.raises(InvalidLog, match=r"field 'gyro_rad_s', sample 12: -40 rad/s on an axis, "
-                                         r"beyond any gyro's full scale \(35 rad/s\)"):
-        dataclasses.replace(log.imu, gyro_rad_s=gyro)
+    gyro[12, 0] = -80.0
+    with pytest.raises(InvalidLog, match=r"field 'gyro_rad_s', sample 12: -80 rad/s on an axis, "
+                                         r"beyond the largest full scale of common MEMS gyros "
+                                         r"\(70 rad/s\)"):
+        dataclasses.replace(log, imu=dataclasses.replace(log.imu, gyro_rad_s=gyro))
 
 
 def _imu_rows(log, keep):
@@ -182,7 +183,7 @@ def test_the_imu_must_cover_the_encoders():
         dataclasses.replace(log, imu=_imu_rows(log, t <= 1.5))          # stops early
     in_ms = dataclasses.replace(log.imu, t_s=log.imu.t_s * 1000.0)
     with pytest.raises(InvalidLog, match=r"field 't_s': median period 1 s within the encoders' "
-                                         r"0-3.99 s, more than 0.1 s \(times in milliseconds\?\)"):
+                                         r"0-3.99 s, more than 0.02 s \(times in milliseconds\?\)"):
         dataclasses.replace(log, imu=in_ms)
     dropout = _imu_rows(log, (t < 1.0) | (t > 2.5))                        # 1.5 s: ridden out
     assert dataclasses.replace(log, imu=dropout).imu.t_s.size == dropout.t_s.size

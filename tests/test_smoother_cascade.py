@@ -61,6 +61,8 @@ def test_keyframes_wait_for_the_imu(standing, talos) -> None:
                  if not (isinstance(m, ImuSample) and m.t_s < t0 + 0.2)]
     skipped = int(np.sum(standing.encoders.t_s[1:] < t0 + 0.2))
     assert cascade.diagnostics["encoders_before_imu"] == skipped > 0
+    # the first IMU sample came 0.2 s after the start: that interval was not measured
+    assert cascade.diagnostics["keyframes_imu_silent"] == 1
     produced = [e for e in estimates if e is not None]
     assert len(produced) == standing.encoders.t_s.size - skipped
     np.testing.assert_allclose(produced[-1].base.world_T_base[:3, 3], [0, 0, 1.0],
@@ -119,6 +121,28 @@ def test_an_imu_dropout_is_not_taken_for_motion(talos) -> None:
     assert error.max() < IMU_DROPOUT_M
     # every keyframe from 50 ms into the dropout to its end
     assert 190 <= cascade.diagnostics["keyframes_imu_silent"] <= 196
+
+
+def test_slow_encoders_are_not_taken_for_silent(talos) -> None:
+    # Encoders at 10 Hz: 0.1 s between samples is their period, not a dropout (the silence
+    # is three periods); no keyframe at IMU times, none merged, online or offline.
+    import dataclasses
+    from pathlib import Path
+
+    from graph_estimation.log_io import load_log
+
+    log = load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5")
+    enc = log.encoders
+    every = np.arange(0, enc.t_s.size, 10)
+    slow = dataclasses.replace(log, encoders=dataclasses.replace(
+        enc, t_s=enc.t_s[every], position_rad=enc.position_rad[every],
+        velocity_rad_s=None if enc.velocity_rad_s is None else enc.velocity_rad_s[every]))
+    online = SmootherCascade.from_log(slow, robot=talos, run_com=False)
+    run_online(online, slow)
+    offline = smooth_offline(slow, robot=talos, run_com=False)
+    for diagnostics in (online.diagnostics, offline.info):
+        assert diagnostics.get("keyframes_without_encoders", 0) == 0
+        assert diagnostics.get("keyframes_merged", 0) == 0
 
 
 def test_config_section_is_read_and_checked() -> None:
