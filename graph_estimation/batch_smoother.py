@@ -10,10 +10,15 @@ goes on, keyframes without kinematics come at IMU times as online
 (:func:`~graph_estimation.smoother_cascade.encoder_silence`; ``keyframes_without_encoders``),
 so that the visual poses of the dropout have keyframes: a 2 s dropout on the simulated
 ``straight`` log cost 24 cm without them (the robust visual kernel then left the poses
-after it unheard), 0.6 cm with them. The graph is optimised by Gauss-Newton in
-time order (:func:`gauss_newton`; Levenberg-Marquardt on request or when a step fails), and
-the joint marginal of ``X_k, V_k, B_k`` is read for every keyframe from its last elimination,
-by selected inversion down the Bayes tree (:func:`~graph_estimation.marginals.joint_marginals`).
+after it unheard), 0.6 cm with them. Unlike online, none come after the last encoder
+sample (the batch's keyframes end with the encoders). Online and offline alike, the
+encoder sample that ends a dropout may fall within ``min_keyframe_interval_s`` of such a
+keyframe and be merged into it, its kinematics unused (one sample per dropout).
+
+The graph is optimised by Gauss-Newton in time order (:func:`gauss_newton`;
+Levenberg-Marquardt on request or when a step fails), and the joint marginal of
+``X_k, V_k, B_k`` is read for every keyframe from its last elimination, by selected
+inversion down the Bayes tree (:func:`~graph_estimation.marginals.joint_marginals`).
 
 Stage 2 then runs forward over the smoothed base with a Rauch-Tung-Striebel backward pass
 (:mod:`graph_estimation.com_smoothing`), reusing the forward kinematics stage 1 computed

@@ -117,6 +117,7 @@ from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.estimator import BaseEstimate, InitialState
 from graph_estimation.jit import kernel
 from graph_estimation.kalman import joseph_update
+from graph_estimation.log import not_covariances
 from graph_estimation.metrics import chi2_quantile
 from graph_estimation.rotations import inverse_transform, skew, so3_exp_floats, so3_log_matrix
 from graph_estimation.small_linalg import cholesky, inverse, product
@@ -1130,15 +1131,24 @@ class RigidBodyEkf:
             The update, or None when the measurement only aligned or was skipped.
 
         Raises:
-            InvalidParameter: the filter was built with ``vision=False``.
+            InvalidParameter: the filter was built with ``vision=False``, or the pose is not
+                3 + 4 numbers or its covariance not symmetric positive-definite 6x6 (refused
+                before any path is chosen: the replay paths rewind the filter first).
         """
         if not self._vision:
             raise InvalidParameter("update_vision: this filter was built with vision=False")
-        z = _EYE4.copy()
         q = np.asarray(quat_wxyz, dtype=float)
-        z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
-        z[:3, 3] = np.asarray(position_m, dtype=float)
+        p = np.asarray(position_m, dtype=float)
         cov = self._vision_cov if covariance is None else np.asarray(covariance, dtype=float)
+        if q.shape != (4,) or p.shape != (3,) or cov.shape != (6, 6) or not np.isfinite(
+                cov).all() or not_covariances(cov[None])[0]:
+            raise InvalidParameter(
+                f"update_vision at t_capture_s {t_capture_s:.6g} s: position of shape "
+                f"{p.shape}, quaternion {q.shape}, covariance {cov.shape}; expected (3,), (4,) "
+                "and a symmetric positive-definite (6, 6)")
+        z = _EYE4.copy()
+        z[:3, :3] = gtsam.Rot3.Quaternion(*q).matrix()
+        z[:3, 3] = p
         b_T_f = _EYE4 if base_T_frame is None else np.asarray(base_T_frame, dtype=float)
         event = ("vision", t_capture_s, z, cov, b_T_f)
         if self.delay_mode == "naive" or not self._buffer or t_capture_s >= self._t_latest_s:

@@ -129,17 +129,17 @@ def test_sim_replay_beats_naive(straight_log):
     assert results["replay"]["diagnostics"]["vision_replays"] > 100
 
 
-def test_a_failed_visual_update_leaves_the_filter_as_it_was(straight_log):
-    # Behind no guard (which drops it), a pose whose covariance is 36 numbers in a row
-    # fails in the measurement model, evaluated at the capture time: the filter must come
-    # back to where it was, exactly as if the pose had never come.
-    from numba.core.errors import TypingError
-
+@pytest.mark.parametrize("which", ["first", "later"])
+def test_a_bad_visual_pose_leaves_the_filter_as_it_was(straight_log, which):
+    # Behind no guard (which drops it), a pose whose covariance is 36 numbers in a row is
+    # refused before the filter rewinds to its capture time, on the replay path (the
+    # first pose, which aligns) and on the correction path alike: the estimates are those
+    # of a run that never saw it.
     from graph_estimation.measurements import VisionSample, arrival_order
 
     measurements = list(arrival_order(straight_log))
-    bad = next(i for i, m in enumerate(measurements)
-               if isinstance(m, VisionSample) and m.t_capture_s >= 4.0)
+    bad = next(i for i, m in enumerate(measurements) if isinstance(m, VisionSample)
+               and (which == "first" or m.t_capture_s >= 4.0))
 
     def positions(feed_bad):
         cascade = EkfCascade.from_log(straight_log, SIM_CONFIG)
@@ -148,7 +148,7 @@ def test_a_failed_visual_update_leaves_the_filter_as_it_was(straight_log):
             if i == bad:
                 if feed_bad:
                     t_before = cascade.ekf.x.t_s
-                    with pytest.raises(TypingError):
+                    with pytest.raises(InvalidParameter, match=r"covariance \(36,\); expected"):
                         cascade.feed(dataclasses.replace(m, covariance=np.eye(6).ravel()))
                     assert cascade.ekf.x.t_s == t_before
                 continue
@@ -157,7 +157,8 @@ def test_a_failed_visual_update_leaves_the_filter_as_it_was(straight_log):
                 out.append(estimate.base.world_T_base[:3, 3])
         return np.array(out)
 
-    np.testing.assert_array_equal(positions(True), positions(False))
+    # Reading ``ekf.x`` integrates the queued IMU samples at once: rounding only.
+    np.testing.assert_allclose(positions(True), positions(False), rtol=0, atol=1e-9)
 
 
 def test_vision_unused_is_counted_and_bad_mode_rejected(straight_log):
