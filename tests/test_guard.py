@@ -184,3 +184,14 @@ def test_fields_that_are_no_numbers_are_dropped():
     guard.feed(imu(0.001))
     assert [m.t_s for m in inner.seen] == [0.001]
     assert guard.diagnostics == {"own_count": 1, "malformed_imu": 3, "malformed_encoders": 1}
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_a_nan_on_any_imu_axis_is_dropped(axis):
+    # The fast path compares every axis alone (Python's max() would skip a NaN after the first).
+    for field in ("gyro", "force"):
+        guard = GuardedCascade(Recorder(), n_joints=2)
+        gyro, force = np.zeros(3), np.array([0.0, 0.0, 9.81])
+        (gyro if field == "gyro" else force)[axis] = np.nan
+        guard.feed(ImuSample(0.0, gyro, force))
+        assert guard.diagnostics == {"own_count": 1, "nonfinite_imu": 1}
