@@ -544,6 +544,10 @@ class ComStage:
         self._gyro_filter = GyroDifferentiator(config.gyro_filter.cutoff_hz)
         self._wrench_frames = {f: (wrench_frames or {}).get(f, f) or f
                                for f in self.foot_frames}
+        for foot, frame in self._wrench_frames.items():
+            if frame != foot and not robot.has_frame(frame):
+                raise RobotModelError(f"stream 'feet/{foot}', field 'wrench_frame': robot "
+                                      f"'{robot.name}' has no frame '{frame}'")
         self._fsr_positions = dict(fsr_positions_m or {})
         self._latest_feet: dict[str, FootSample] = {}
         # The IMU window (:func:`_accumulate_imu`): Σ f, Σ ω, count, step, last time.

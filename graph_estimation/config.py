@@ -147,7 +147,11 @@ class NoiseParams:
                 _log.info("noise key '%s' not used", key)
                 continue
             values[target] = float(value)
-        return dataclasses.replace(base, **values)
+        try:
+            return dataclasses.replace(base, **values)
+        except InvalidParameter as exc:  # the log's own figure: say whose
+            raise InvalidParameter(f"log '{log.metadata.name}', metadata noise: {exc}"
+                                   ) from None
 
 
 def _std_key_target(key: str) -> str | None:

@@ -449,3 +449,18 @@ def test_joints_the_log_lacks_are_said(talos, caplog):
     assert (f"stream 'encoders', field 'joint_names': the log lacks {lacking} of robot "
             "'talos_reduced''s joints (arm_left_1_joint") in caplog.text
     assert "they are held at 0 rad" in caplog.text
+
+
+def test_an_unknown_wrench_frame_names_its_stream(talos):
+    import dataclasses
+
+    from graph_estimation.com_stage import ComStage
+    from graph_estimation.errors import RobotModelError
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.1, vision_rate_hz=None)
+    bad = dataclasses.replace(log, feet=(dataclasses.replace(log.feet[0], wrench_frame="nosuch"),
+                                         *log.feet[1:]))
+    with pytest.raises(RobotModelError, match=f"^stream 'feet/{log.feet[0].frame}', field "
+                                              "'wrench_frame': robot '.*' has no frame 'nosuch'$"):
+        ComStage.from_log(bad, robot=talos)

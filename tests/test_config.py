@@ -88,6 +88,18 @@ class _Log:
     imu = _Imu()
 
 
+def test_a_log_noise_figure_out_of_range_names_the_log():
+    import dataclasses
+
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.5)
+    meta = dataclasses.replace(log.metadata, noise={"gyro_noise_density_rad_s_sqrt_hz": 0.0})
+    with pytest.raises(InvalidParameter, match=r"^log 'synthetic/standing', metadata noise: "
+                                               r"NoiseParams.gyro_noise_density_rad_s_sqrt_hz"):
+        NoiseParams.from_log(dataclasses.replace(log, metadata=meta))
+
+
 def test_noise_from_log_takes_publishers_std_as_densities():
     noise = NoiseParams.from_log(_Log())
     assert noise.gyro_noise_density_rad_s_sqrt_hz == 0.01
