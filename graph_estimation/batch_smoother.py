@@ -154,10 +154,10 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         The graph, values, keyframe times and per-keyframe stance keys.
     """
     from graph_estimation.smoother_cascade import (
-        TIME_ROUNDING_S,
         StandingDetector,
         anchoring_feet,
         encoder_silence,
+        keyframe_without_encoders_due,
         stance_observations,
     )
 
@@ -216,9 +216,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             # The encoders were silent: keyframes at IMU times, as online (module docstring).
             for j in range(imu_seen, imu_until[i]):
                 t_j = imu_times[j]
-                if (t_j - last_encoder_t > silence
-                        and (j == 0 or t_j - imu_times[j - 1] <= silence)
-                        and t_j - times[-1] >= encoder_period - TIME_ROUNDING_S):
+                if keyframe_without_encoders_due(t_j, last_encoder_t,
+                                                 imu_times[j - 1] if j else -math.inf,
+                                                 times[-1], silence, encoder_period):
                     feed_imu(imu_seen, j + 1)
                     imu_seen = j + 1
                     keyframes.append((imu_seen, t_j, {}, standing))

@@ -235,7 +235,7 @@ class EncoderStream:
         name = "encoders"
         t = _checked_times(self.t_s, name)
         object.__setattr__(self, "t_s", t)
-        names = tuple(str(n) for n in self.joint_names)
+        names = _names(self.joint_names, name, "joint_names")
         if len(set(names)) != len(names):
             dup = next(n for n in names if names.count(n) > 1)
             raise InvalidLog(f"joint '{dup}' listed twice", stream=name, field="joint_names")

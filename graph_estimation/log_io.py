@@ -138,14 +138,6 @@ def _json_attr(group: h5py.Group | h5py.File, name: str, stream: str) -> Any:
         raise InvalidLog(f"not valid JSON: {exc}", stream=stream, field=name) from None
 
 
-def _json_names(group: h5py.Group, name: str, stream: str) -> tuple[str, ...]:
-    names = _json_attr(group, name, stream)
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise InvalidLog(f"expected a JSON list of names, got {names!r}", stream=stream,
-                         field=name)
-    return tuple(names)
-
-
 def _group(f: h5py.File | h5py.Group, name: str, required: bool = True) -> h5py.Group | None:
     if name not in f:
         if required:
@@ -188,7 +180,7 @@ def _read(f: h5py.File) -> SensorLog:
     enc_group = _group(f, "encoders")
     assert enc_group is not None
     encoders = _build(EncoderStream, "encoders",
-                      joint_names=_json_names(enc_group, "joint_names", "encoders"),
+                      joint_names=_json_attr(enc_group, "joint_names", "encoders"),
                       **_read_arrays(enc_group, _ENCODER_ARRAYS, "encoders"))
     feet_group = _group(f, "feet")
     assert feet_group is not None

@@ -110,6 +110,19 @@ def encoder_silence(encoder_t_s: np.ndarray) -> tuple[float, float]:
     return max(ENCODER_SILENCE_S, 3.0 * period), period
 
 
+def keyframe_without_encoders_due(t_s: float, last_encoder_t_s: float,
+                                  previous_imu_t_s: float, newest_keyframe_t_s: float,
+                                  silence_s: float, period_s: float) -> bool:
+    """Whether an IMU sample at ``t_s`` opens a keyframe without kinematics (both smoothers).
+
+    The encoders silent for more than ``silence_s``, the IMU not itself coming back from a
+    gap that long (a pause of every stream), and an encoder period since the newest
+    keyframe (:func:`encoder_silence`). All times [s].
+    """
+    return (t_s - last_encoder_t_s > silence_s and t_s - previous_imu_t_s <= silence_s
+            and t_s - newest_keyframe_t_s >= period_s - TIME_ROUNDING_S)
+
+
 def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
     """The smoother's parameters from ``config`` (section ``[fixed_lag_smoother]``).
 
@@ -383,13 +396,11 @@ class SmootherCascade(OnlineCascade):
             if self.sole_yaw is not None:
                 self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             self._imu_seen = True
-            t, since_imu = measurement.t_s, measurement.t_s - self._last_imu_t_s
+            t, previous = measurement.t_s, self._last_imu_t_s
             self._last_imu_t_s = t
-            silence = self._encoder_silence_s
-            if (self._started and t - self._last_encoder_t_s > silence
-                    and since_imu <= silence  # not the end of a gap of every stream
-                    and t - self.smoother.graph.newest_t_s
-                    >= self._encoder_period_s - TIME_ROUNDING_S):
+            if self._started and keyframe_without_encoders_due(
+                    t, self._last_encoder_t_s, previous, self.smoother.graph.newest_t_s,
+                    self._encoder_silence_s, self._encoder_period_s):
                 self._keyframe_without_encoders(t)
             return None
         if isinstance(measurement, FootSample):

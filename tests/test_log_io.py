@@ -161,7 +161,7 @@ def test_joint_names_of_the_wrong_json_type_are_named(tmp_path):
     with h5py.File(path, "r+") as f:
         f["encoders"].attrs["joint_names"] = json.dumps(5)
     with pytest.raises(InvalidLog, match="stream 'encoders', field 'joint_names': expected a "
-                                         "JSON list of names, got 5"):
+                                         "list of names, got int 5"):
         load_log(path)
 
 
