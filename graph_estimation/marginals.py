@@ -12,7 +12,6 @@ from collections.abc import Mapping, Sequence
 import gtsam
 import numpy as np
 
-from graph_estimation.errors import InvalidParameter
 from graph_estimation.jit import kernel
 
 __all__ = ["joint_marginals"]
@@ -52,7 +51,9 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         order: the elimination order
             (:func:`~graph_estimation.batch_smoother.elimination_order`); a group's first key
             must be eliminated first among its keys, the others in the same clique or in
-            its separator (true of ``X_k, V_k, B_k``, which the IMU factor ties).
+            its separator (true of ``X_k, V_k, B_k``, which the IMU factor ties); a group
+            whose keys lie in cliques apart (a one-keyframe log's ``X_0, V_0, B_0``, with a
+            prior each and no factor between them) is read from ``gtsam.Marginals``.
         groups: the key groups, e.g. ``(X_k, V_k, B_k)`` per keyframe.
         bayes_tree: the graph already eliminated in ``order`` (the batch smoother's last
             Gauss-Newton tree), or None to linearise at ``values`` and eliminate here.
@@ -63,9 +64,6 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     Raises:
         RuntimeError: GTSAM's elimination failed (an indeterminate system).
-        InvalidParameter: a group's keys are neither eliminated with its first key nor in
-            that clique's separator (say separate priors on ``X_0, V_0, B_0`` with no IMU
-            factor between them: a one-keyframe graph).
     """
     tree = bayes_tree
     if tree is None:
@@ -125,13 +123,17 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         if children[i]:
             joints[i] = (joint, at)
         for g in wanted.get(i, ()):
-            if any(key not in at for key in groups[g]):
-                raise InvalidParameter(
-                    f"joint_marginals: group {g}'s keys "
-                    f"{[k for k in groups[g] if k not in at]} are neither eliminated with its "
-                    "first key nor in that clique's separator")
-            out[g] = _submatrix(joint, _positions(at, groups[g], dims, known)).copy()
-    assert all(c is not None for c in out), "every group's first key is eliminated"
+            if all(key in at for key in groups[g]):
+                out[g] = _submatrix(joint, _positions(at, groups[g], dims, known)).copy()
+    apart = [g for g, cov in enumerate(out) if cov is None]
+    if apart:
+        # Keys in cliques apart: independent given no factor between them, or tied only
+        # through a clique's ancestors. GTSAM's general query (slow, but for few groups: a
+        # one-keyframe log's X, V, B with a prior each).
+        marginals = gtsam.Marginals(graph, values)
+        for g in apart:
+            joint_marginal = marginals.jointMarginalCovariance(gtsam.KeyVector(groups[g]))
+            out[g] = np.block([[joint_marginal.at(a, b) for b in groups[g]] for a in groups[g]])
     return out  # type: ignore[return-value]
 
 

@@ -92,6 +92,7 @@ def log_setup(log: SensorLog) -> dict[str, Any]:
         span = log.vision.t_capture_s[-1] - log.vision.t_capture_s[0]
         setup["vision"] = {
             "rate_hz": (log.vision.t_capture_s.size - 1) / span if span > 0 else None,
+            "frames": int(log.vision.t_capture_s.size),
             "delay_ms_min": 1e3 * float(delay.min()), "delay_ms_max": 1e3 * float(delay.max()),
             "synthetic": "synthetic" in " ".join(meta.attributes.values()).lower()
             or meta.source == "simulator",
@@ -99,12 +100,20 @@ def log_setup(log: SensorLog) -> dict[str, Any]:
     return setup
 
 
+def _rate_text(vision: dict[str, Any]) -> str:
+    """The visual stream's rate, or its frame count when its captures span no time."""
+    if vision["rate_hz"] is not None:
+        return f"{vision['rate_hz']:.0f} Hz"
+    frames = vision.get("frames", 1)
+    return f"{frames} frame{'s' if frames != 1 else ''} at one capture time"
+
+
 def _setup_text(setups: Sequence[dict[str, Any]]) -> str:
     lines = ["## Setup", ""]
     for s in setups:
         vision = s["vision"]
         vision_text = ("no vision stream (proprioceptive only)" if vision is None else
-                       f"vision {vision['rate_hz']:.0f} Hz, delay {vision['delay_ms_min']:.0f}-"
+                       f"vision {_rate_text(vision)}, delay {vision['delay_ms_min']:.0f}-"
                        f"{vision['delay_ms_max']:.0f} ms"
                        + (" (synthetic)" if vision["synthetic"] else ""))
         attrs = s["attributes"]

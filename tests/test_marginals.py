@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import re
-
 import gtsam
 import numpy as np
-import pytest
 
 from factors.keys import X
-from graph_estimation.errors import InvalidParameter
 from graph_estimation.marginals import _clique_joint, joint_marginals
 
 SEED = 4
@@ -40,7 +36,7 @@ def test_several_groups_per_clique_and_across_separators_equal_gtsams() -> None:
 
 
 def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across_it() -> None:
-    """Two unconnected poses: two root cliques, each its prior's covariance; no joint group."""
+    """Two unconnected poses: two root cliques, each its prior's covariance; jointly, both."""
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for k, sigma in enumerate((0.1, 0.3)):
@@ -50,10 +46,11 @@ def test_joint_marginals_of_independent_variables_as_a_forest_and_a_group_across
     got = joint_marginals(graph, values, [X(0), X(1)], [(X(0),), (X(1),)])
     for cov, sigma in zip(got, (0.1, 0.3), strict=True):
         np.testing.assert_allclose(cov, sigma**2 * np.eye(6), rtol=1e-12)
-    with pytest.raises(InvalidParameter, match=re.escape(
-            f"joint_marginals: group 0's keys [{X(1)}] are neither eliminated with its first "
-            "key nor in that clique's separator")):
-        joint_marginals(graph, values, [X(0), X(1)], [(X(0), X(1))])
+    # A group across the two trees (GTSAM's query): block-diagonal, in the group's order.
+    (joint,) = joint_marginals(graph, values, [X(0), X(1)], [(X(1), X(0))])
+    expected = np.zeros((12, 12))
+    expected[:6, :6], expected[6:, 6:] = 0.3**2 * np.eye(6), 0.1**2 * np.eye(6)
+    np.testing.assert_allclose(joint, expected, rtol=1e-12, atol=1e-15)
 
 
 def test_clique_joint_equals_the_equations_with_numpy() -> None:

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from graph_estimation import metrics
+from graph_estimation import metrics, report
 from graph_estimation.cli import compare_logs
 from graph_estimation.log_io import save_log
 from graph_estimation.rotations import quat_wxyz_to_matrix
@@ -81,3 +81,17 @@ def test_report_without_ground_truth(tmp_path):
     yaw = np.loadtxt(tmp_path / "out" / "runs" / "synthetic_standing" / "gtsam-legged-ekf" /
                      "base.tum")
     assert yaw.shape == (200, 8)
+
+
+def test_setup_of_a_log_with_one_visual_frame():
+    """One visual pose spans no time, so has no rate: the setup says so (it had crashed)."""
+    log = standing_log(duration_s=1.0)
+    v = log.vision
+    one = dataclasses.replace(v, t_capture_s=v.t_capture_s[:1], t_arrival_s=v.t_arrival_s[:1],
+                              position_m=v.position_m[:1], quat_wxyz=v.quat_wxyz[:1],
+                              covariance=None if v.covariance is None else v.covariance[:1])
+    setup = report.log_setup(dataclasses.replace(log, vision=one))
+    assert setup["vision"]["rate_hz"] is None
+    text = report._setup_text([setup])
+    assert "vision 1 frame at one capture time" in text
+    assert "vision 30 Hz" in report._setup_text([report.log_setup(log)])

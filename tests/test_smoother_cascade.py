@@ -177,6 +177,27 @@ def test_online_and_offline_agree_on_the_last_keyframe(walk) -> None:
     assert offline.info["vision_used"] > 0
 
 
+def test_a_one_keyframe_log_gives_the_priors_online_and_offline(talos) -> None:
+    """One encoder sample: the estimate is the initial state with its priors, in both modes.
+
+    Offline, ``X_0, V_0, B_0`` each have a prior and no factor between them: the joint
+    marginal spans three Bayes-tree roots (it had raised an internal error).
+    """
+    log = standing_log(duration_s=0.005, vision_rate_hz=None)
+    assert log.encoders.t_s.size == 1
+    online = run_online(SmootherCascade.from_log(log, robot=talos, run_com=False), log)
+    offline = smooth_offline(log, robot=talos, run_com=False)
+    assert len(online) == len(offline) == 1
+    np.testing.assert_allclose(offline.base_position_m, online.base_position_m, atol=1e-9)
+    np.testing.assert_allclose(offline.base_covariance, online.base_covariance,
+                               rtol=1e-6, atol=1e-15)
+    covariance = offline.base_covariance[0]
+    assert np.all(np.diag(covariance) > 0)
+    for a, b in ((slice(0, 6), slice(6, 9)), (slice(0, 6), slice(9, 15)),
+                 (slice(6, 9), slice(9, 15))):  # the priors are independent
+        np.testing.assert_array_equal(covariance[a, b], 0.0)
+
+
 def test_offline_without_com(standing, talos) -> None:
     traj = smooth_offline(standing, robot=talos, run_com=False, use_vision=False)
     assert traj.com_position_m is None
