@@ -133,10 +133,12 @@ def _mapping(value: Any, stream: str, name: str) -> Mapping[Any, Any]:
 
 
 def _number(value: Any, stream: str, name: str) -> float:
-    """``value`` as a float if it is a number (not a bool or a string), else InvalidLog."""
+    """``value`` as a float if it is a finite number (not a bool or a string), else InvalidLog."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise InvalidLog(f"expected a number, got {type(value).__name__} {value!r}",
                          stream=stream, field=name)
+    if not math.isfinite(value):
+        raise InvalidLog(f"non-finite value {value}", stream=stream, field=name)
     return float(value)
 
 
@@ -585,7 +587,7 @@ def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
                          field="t_s", index=lo + max(k - 1, 0))
     inside = imu_t_s[(imu_t_s >= first) & (imu_t_s <= last)]
     period = float(np.median(np.diff(inside))) if inside.size > 1 else math.inf
-    if period > MAX_IMU_PERIOD_S:
+    if period > MAX_IMU_PERIOD_S + 1e-9:  # 50 Hz stamps' float rounding is not slower
         raise InvalidLog(f"median period {period:.6g} s {where}, more than "
                          f"{MAX_IMU_PERIOD_S:g} s (times in milliseconds?)", stream="imu",
                          field="t_s")

@@ -164,14 +164,34 @@ def _read_metadata(f: h5py.File) -> LogMetadata:
     return _build(LogMetadata, "metadata", robot=robot, **meta)
 
 
+def _format_version(value: object) -> int:
+    """The file's ``format_version`` attribute as an integer: an integer, or its digits.
+
+    A fraction (1.7) is no version of this format: ``int()`` would read it as 1.
+    """
+    if value is None:
+        raise InvalidLog("missing: every log file states its format version",
+                         field="format_version")
+    text = value.decode(errors="replace") if isinstance(value, bytes) else value
+    if isinstance(text, str) and text.strip().isdigit():
+        return int(text)
+    if isinstance(text, bool | np.bool_) or not isinstance(text, int | np.integer
+                                                           | float | np.floating):
+        raise InvalidLog(f"{text!r} is not a version number", field="format_version")
+    if not float(text).is_integer():
+        raise InvalidLog(f"{text} is not an integer version", field="format_version")
+    return int(text)
+
+
 def _read(f: h5py.File) -> SensorLog:
     fmt = f.attrs.get("format")
     fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
     if fmt != FORMAT_NAME:
         raise InvalidLog(f"not a {FORMAT_NAME} file (format attribute {fmt!r})")
-    version = int(f.attrs.get("format_version", -1))
+    version = _format_version(f.attrs.get("format_version"))
     if version != FORMAT_VERSION:
-        raise InvalidLog(f"format version {version}, this reader knows {FORMAT_VERSION}")
+        raise InvalidLog(f"format version {version}, this reader knows {FORMAT_VERSION}",
+                         field="format_version")
     metadata = _read_metadata(f)
     imu_group = _group(f, "imu")
     assert imu_group is not None

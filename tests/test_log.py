@@ -185,6 +185,9 @@ def test_the_imu_must_cover_the_encoders():
     with pytest.raises(InvalidLog, match=r"field 't_s': median period 1 s within the encoders' "
                                          r"0-3.99 s, more than 0.02 s \(times in milliseconds\?\)"):
         dataclasses.replace(log, imu=in_ms)
+    every_20th = _imu_rows(log, slice(None, None, 20))  # 50 Hz, as LOG_FORMAT.md allows
+    assert np.median(np.diff(every_20th.t_s)) > 0.02  # by float rounding: still 50 Hz
+    assert dataclasses.replace(log, imu=every_20th).imu.t_s.size == every_20th.t_s.size
     dropout = _imu_rows(log, (t < 1.0) | (t > 2.5))                        # 1.5 s: ridden out
     assert dataclasses.replace(log, imu=dropout).imu.t_s.size == dropout.t_s.size
 

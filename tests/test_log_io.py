@@ -108,6 +108,33 @@ def test_other_hdf5_file(tmp_path):
         load_log(path)
 
 
+@pytest.mark.parametrize(("version", "message"), [
+    (1.7, "1.7 is not an integer version"),        # int() had read it as version 1
+    ("1.7", "'1.7' is not a version number"),
+    ("abc", "'abc' is not a version number"),
+    (2, "format version 2, this reader knows 1"),
+    (None, "missing: every log file states its format version"),
+])
+def test_a_format_version_that_is_not_this_one_is_named(tmp_path, version, message):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        if version is None:
+            del f.attrs["format_version"]
+        else:
+            f.attrs["format_version"] = version
+    with pytest.raises(InvalidLog) as info:
+        load_log(path)
+    assert str(info.value) == f"{path}: field 'format_version': {message}"
+
+
+@pytest.mark.parametrize("version", [1, 1.0, "1", np.int32(1)])
+def test_format_version_one_is_read_however_it_is_stored(tmp_path, version):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = version
+    assert load_log(path).encoders.t_s.size > 0
+
+
 def test_invalid_data_inside_file_names_stream_field_sample(tmp_path):
     path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
     with h5py.File(path, "r+") as f:
@@ -141,6 +168,10 @@ def test_missing_dataset_inside_file(tmp_path):
     (lambda m: m.update(foot_frames="lr"), "field 'foot_frames': expected a list of names"),
     (lambda m: m.update(time_origin_unix_s="yesterday"),
      "field 'time_origin_unix_s': expected a number"),
+    (lambda m: m["robot"].update(locked_joints={"j": float("nan")}),  # JSON's NaN
+     "field 'robot.locked_joints.j': non-finite value nan"),
+    (lambda m: m.update(time_origin_unix_s=float("inf")),
+     "field 'time_origin_unix_s': non-finite value inf"),
 ])
 def test_metadata_of_the_wrong_json_type_is_named(tmp_path, edit, message):
     import json
