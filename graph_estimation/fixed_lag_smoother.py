@@ -13,7 +13,9 @@ Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
   the smoother broken. Every visual factor's keyframe is therefore checked against the
   window before it is added (it must stay ``window_margin_s`` inside the window after the
   update); older measurements raise :class:`StaleMeasurement` from :meth:`add_vision`, or,
-  if they aged out while pending, are counted in :attr:`diagnostics`.
+  if they aged out while pending, are counted in :attr:`diagnostics`. Those still waiting
+  for a keyframe at or after their capture time (the last ones of a log) are counted
+  ``vision_pending``.
 - ``findUnusedFactorSlots = True``, else the factor slots grow without bound.
 - the timestamps of the stance-foot keys (and of the vision alignment) are refreshed at
   every keyframe, so a long stance is not marginalised and updates stay small.
@@ -126,6 +128,8 @@ class FixedLagSmoother:
             counts["stances_reanchored"] = self.graph.stances_reanchored
         if self.graph.keyframes_imu_silent:
             counts["keyframes_imu_silent"] = self.graph.keyframes_imu_silent
+        if self._pending:
+            counts["vision_pending"] = len(self._pending)
         return counts
 
     def start(self, t_s: float, world_T_base: npt.ArrayLike, velocity_world_m_s: npt.ArrayLike,

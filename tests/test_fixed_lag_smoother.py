@@ -71,6 +71,7 @@ def test_delayed_visual_pose_lands_on_its_keyframe_and_changes_the_estimate(scen
     off = vision_T_base.copy()
     off[:3, 3] += [0.05, 0.0, 0.0]
     with_vision.add_vision(t_capture, off, np.diag([1e-6] * 3 + [1e-4] * 3))
+    assert with_vision.diagnostics["vision_pending"] == 2  # until the next keyframe
     t_next = t_stop + 0.01
     feet = next(e for e in scenario.events if e.kind == "keyframe" and e.t_s > t_stop).data["feet"]
     for s in (base, with_vision):
@@ -80,6 +81,7 @@ def test_delayed_visual_pose_lands_on_its_keyframe_and_changes_the_estimate(scen
     a = base.add_keyframe(t_next, feet)
     b = with_vision.add_keyframe(t_next, feet)
     assert with_vision.diagnostics["vision_used"] == 2
+    assert "vision_pending" not in with_vision.diagnostics
     keys = {tuple(with_vision._smoother.getFactors().at(i).keys())
             for i in range(with_vision._smoother.getFactors().size())
             if with_vision._smoother.getFactors().exists(i)}

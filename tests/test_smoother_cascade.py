@@ -39,7 +39,13 @@ def test_online_cascade_on_a_standing_robot(standing, talos) -> None:
                                atol=STANDING_TOL_M)
     assert np.abs(so3_log(traj.base_rotation)).max() < STANDING_TOL_RAD
     assert traj.com_position_m is not None and np.isfinite(traj.com_position_m).all()
-    assert traj.info["diagnostics"]["vision_used"] > 0
+    diagnostics = traj.info["diagnostics"]
+    assert diagnostics["vision_used"] > 0
+    # Every visual pose is accounted for (one delayed past the log's last keyframe is
+    # counted pending: tests/test_fixed_lag_smoother.py).
+    assert sum(diagnostics.get(reason, 0) for reason in (
+        "vision_used", "vision_pending", "vision_outside_window", "vision_before_start"
+    )) == standing.vision.t_capture_s.size
     assert traj.base_covariance.shape == (len(traj), 15, 15)
 
 
