@@ -50,7 +50,7 @@ from graph_estimation.contacts import (
     standing_gyro_bias_and_window,
 )
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.estimator import BaseEstimate, InitialState
+from graph_estimation.estimator import BaseEstimate, InitialState, unobserved_base
 from graph_estimation.log import SensorLog
 from graph_estimation.marginals import joint_marginals
 from graph_estimation.measurements import foot_sample
@@ -560,10 +560,12 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
                                  [(X(k), V(k), B(k)) for k in range(len(built.times_s))], tree)
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()[0]
+        unobserved = unobserved_base(built.counts, len(built.times_s))
         raise GraphEstimationError(
             f"batch smoother on '{log.metadata.name}': the marginals failed ({first}; "
             f"{info['iterations']} optimiser iterations, final error "
-            f"{info['final_error']:.4g})") from None
+            f"{info['final_error']:.4g})" + (f"; {unobserved}" if unobserved else "")
+        ) from None
     keyframes = len(built.times_s)
     pose_of = _pose_matrices(result)
     poses = [pose_of[X(k)] for k in range(keyframes)]

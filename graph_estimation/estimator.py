@@ -96,6 +96,34 @@ class Estimate:
     com: ComEstimate | None
 
 
+UNSUPPORTED_FRACTION = 0.5
+"""The part of a run's keyframes without a foot in contact beyond which, with no visual
+pose used either, :func:`unobserved_base` speaks up."""
+
+
+def unobserved_base(diagnostics: Mapping[str, int], keyframes: int) -> str | None:
+    """Why a run's base position is unobserved, or None: no foot down and no vision.
+
+    Only the feet (on the ground) and the visual poses observe the base position; without
+    either, at more than :data:`UNSUPPORTED_FRACTION` of the keyframes, it is the IMU's
+    dead reckoning, metres off within seconds. The estimate's covariance grows to say so;
+    the run is not refused (a robot lifted off the ground is a legal log), but a reader of
+    its figures is told.
+
+    Args:
+        diagnostics: a run's counts (``keyframes_without_support``, ``vision_used`` or
+            ``vision_applied``).
+        keyframes: the run's keyframes.
+    """
+    without = int(diagnostics.get("keyframes_without_support", 0))
+    seen = int(diagnostics.get("vision_used", 0)) + int(diagnostics.get("vision_applied", 0))
+    if keyframes <= 0 or seen or without <= UNSUPPORTED_FRACTION * keyframes:
+        return None
+    return (f"no foot in contact at {without} of {keyframes} keyframes and no visual pose "
+            "used: the base position there is the IMU's dead reckoning (its covariance "
+            "grows to say how far off)")
+
+
 class OnlineCascade(abc.ABC):
     """A causal estimator: fed measurements in arrival order, one estimate per keyframe.
 

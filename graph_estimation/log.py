@@ -38,9 +38,10 @@ MAX_SPECIFIC_FORCE_M_S2 = 400.0
 """The largest specific force an IMU sample may read on an axis [m/s²]: about 40 g, the
 largest full scale of common MEMS accelerometers (ADIS16470; ICM-42686 32 g, BMI088
 24 g). The project's walking logs stay under 19 m/s² (pushes included)."""
-MAX_IMU_GAP_FRACTION = 0.5
-"""The largest part of the encoders' span the IMU may be silent for in one gap (the
-estimators ride out a dropout, saying so, but not a log that is mostly without IMU)."""
+MAX_GAP_FRACTION = 0.5
+"""The largest part of the encoders' span the IMU or a foot's sensors may be silent for in
+one gap (the estimators ride out a dropout, saying so, but not a log that is mostly
+without IMU, or without a foot's forces: the contact decision would be made blind)."""
 MAX_IMU_PERIOD_S = 0.02
 """The longest median IMU period over the encoders' span [s] (50 Hz): slower, the
 smoothers' keyframes, 10 ms apart, would hold a sample for longer than they call the IMU
@@ -562,35 +563,48 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
                          field="specific_force_m_s2")
 
 
-def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
-    """The IMU runs over the encoders' span: at 10 Hz or more, never silent for half of it.
+def _check_coverage(t_s: np.ndarray, encoder_t_s: np.ndarray, stream: str) -> None:
+    """``stream`` is never silent for more than :data:`MAX_GAP_FRACTION` of the encoders' span.
 
-    Between keyframes (encoder samples) the estimators integrate the IMU. They ride out a
-    dropout (the smoothers with keyframes whose IMU factor says the motion was not
-    measured), but a log that is mostly without IMU (one sample, an IMU that stops early
-    or starts late, times in milliseconds) is refused here rather than estimated.
+    The estimators ride out a dropout (saying so), not a stream that is mostly missing:
+    one sample, a sensor that stops early or starts late.
     """
     if encoder_t_s.size < 2:
         return
     first, last = float(encoder_t_s[0]), float(encoder_t_s[-1])
     span = last - first
-    # The IMU's times over the span, and its last one before and first one after it.
-    lo = max(int(np.searchsorted(imu_t_s, first, "right")) - 1, 0)
-    hi = min(int(np.searchsorted(imu_t_s, last, "left")) + 1, imu_t_s.size)
-    times = np.clip(np.concatenate([[first], imu_t_s[lo:hi], [last]]), first, last)
+    # The stream's times over the span, and its last one before and first one after it.
+    lo = max(int(np.searchsorted(t_s, first, "right")) - 1, 0)
+    hi = min(int(np.searchsorted(t_s, last, "left")) + 1, t_s.size)
+    times = np.clip(np.concatenate([[first], t_s[lo:hi], [last]]), first, last)
     gaps = np.diff(times)
     k = int(np.argmax(gaps))
-    where = f"within the encoders' {first:.6g}-{last:.6g} s"
-    if gaps[k] > MAX_IMU_GAP_FRACTION * span:
+    if gaps[k] > MAX_GAP_FRACTION * span:
         raise InvalidLog(f"no sample from {times[k]:.6g} to {times[k + 1]:.6g} s, "
-                         f"{100 * gaps[k] / span:.0f}% of the time {where}", stream="imu",
-                         field="t_s", index=lo + max(k - 1, 0))
+                         f"{100 * gaps[k] / span:.0f}% of the time within the encoders' "
+                         f"{first:.6g}-{last:.6g} s", stream=stream, field="t_s",
+                         index=lo + max(k - 1, 0))
+
+
+def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
+    """The IMU runs over the encoders' span: at 50 Hz or more, never silent for half of it.
+
+    Between keyframes (encoder samples) the estimators integrate the IMU. They ride out a
+    dropout (the smoothers with keyframes whose IMU factor says the motion was not
+    measured), but a log that is mostly without IMU (one sample, an IMU that stops early
+    or starts late, times in milliseconds) is refused here rather than estimated
+    (:func:`_check_coverage`, and the median period against :data:`MAX_IMU_PERIOD_S`).
+    """
+    _check_coverage(imu_t_s, encoder_t_s, "imu")
+    if encoder_t_s.size < 2:
+        return
+    first, last = float(encoder_t_s[0]), float(encoder_t_s[-1])
     inside = imu_t_s[(imu_t_s >= first) & (imu_t_s <= last)]
     period = float(np.median(np.diff(inside))) if inside.size > 1 else math.inf
     if period > MAX_IMU_PERIOD_S + 1e-9:  # 50 Hz stamps' float rounding is not slower
-        raise InvalidLog(f"median period {period:.6g} s {where}, more than "
-                         f"{MAX_IMU_PERIOD_S:g} s (times in milliseconds?)", stream="imu",
-                         field="t_s")
+        raise InvalidLog(f"median period {period:.6g} s within the encoders' "
+                         f"{first:.6g}-{last:.6g} s, more than {MAX_IMU_PERIOD_S:g} s "
+                         "(times in milliseconds?)", stream="imu", field="t_s")
 
 
 @dataclass(frozen=True)
@@ -635,6 +649,8 @@ class SensorLog:
                      "the largest full scale of common MEMS accelerometers", "imu",
                      "specific_force_m_s2")
         _check_imu_coverage(self.imu.t_s, self.encoders.t_s)
+        for foot in feet:
+            _check_coverage(foot.t_s, self.encoders.t_s, f"feet/{foot.frame}")
         truth = self.truth
         if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(
                 feet):

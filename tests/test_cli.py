@@ -234,3 +234,31 @@ def test_bad_seeds_and_job_counts(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["compare", str(tmp_path), "-j", "0", "-o", str(tmp_path / "c")])
     assert "argument -j/--jobs: 0: expected 1 or more" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("estimator", [["ekf"], ["smoother", "--mode", "online"]])
+def test_a_run_with_nothing_observing_the_base_says_so(tmp_path, capsys, estimator):
+    """Feet never loaded and no vision: a legal log (a robot lifted off the floor), but the
+    base position is dead reckoning; the run says so on stderr and still writes it."""
+    import dataclasses
+
+    import numpy as np
+
+    log = standing_log(duration_s=1.0, vision_rate_hz=None)
+    lifted = tuple(dataclasses.replace(
+        foot, wrench=None if foot.wrench is None else np.zeros_like(foot.wrench),
+        fsr_forces_n=None if foot.fsr_forces_n is None else np.zeros_like(foot.fsr_forces_n))
+        for foot in log.feet)
+    path = save_log(dataclasses.replace(log, feet=lifted), tmp_path / "lifted.h5")
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--estimator", *estimator, "-q", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    keyframes = log.encoders.t_s.size
+    assert (f"graph-estimation: warning: no foot in contact at {keyframes} of {keyframes} "
+            "keyframes and no visual pose used: the base position there is the IMU's dead "
+            "reckoning") in err
+    assert (out / "trajectory.h5").exists()
+    # The same log standing on its feet: no warning.
+    assert main(["run", str(save_log(log, tmp_path / "standing.h5")), "--estimator",
+                 *estimator, "-q", "-o", str(tmp_path / "run2")]) == 0
+    assert "warning" not in capsys.readouterr().err

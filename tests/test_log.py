@@ -192,6 +192,26 @@ def test_the_imu_must_cover_the_encoders():
     assert dataclasses.replace(log, imu=dropout).imu.t_s.size == dropout.t_s.size
 
 
+def test_the_feet_must_cover_the_encoders():
+    """A foot's sensors, like the IMU, may drop out, but not be missing for most of the log."""
+    log = standing_log(duration_s=4.0)
+    foot = log.feet[0]
+
+    def rows(keep):
+        return dataclasses.replace(foot, t_s=foot.t_s[keep], **{
+            name: getattr(foot, name)[keep] for name in ("wrench", "fsr_forces_n")
+            if getattr(foot, name) is not None})
+
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log, feet=(rows(slice(0, 1)), *log.feet[1:]))   # one sample
+    assert str(info.value) == (
+        f"stream 'feet/{foot.frame}', field 't_s', sample 0: no sample from 0 to 3.99 s, "
+        "100% of the time within the encoders' 0-3.99 s")
+    dropout = rows((foot.t_s < 1.0) | (foot.t_s > 2.5))                    # 1.5 s: ridden out
+    assert dataclasses.replace(log, feet=(dropout, *log.feet[1:])).feet[0].t_s.size == \
+        dropout.t_s.size
+
+
 def test_vision_covariance_must_be_a_covariance(log):
     n = log.vision.t_capture_s.size
     cov = np.tile(1e-4 * np.eye(6), (n, 1, 1))
