@@ -19,6 +19,7 @@ import datetime
 import os
 import platform
 import re
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -152,6 +153,25 @@ def save_png(figure: Figure, path: Path) -> Path:
     return write_atomic(path, write)
 
 
+def log_labels(log_paths: Sequence[str], logs: Mapping[str, SensorLog]) -> dict[str, str]:
+    """A distinct label per log: its ``metadata.name``, with the file's name where shared.
+
+    Two simulated logs differing only in duration share a name; keyed by it, the report
+    had shown one log's figures twice and lost the other's.
+    """
+    names = {path: logs[path].metadata.name for path in log_paths}
+    shared = Counter(names.values())
+    labels = {path: name if shared[name] == 1 else f"{name} ({Path(path).name})"
+              for path, name in names.items()}
+    seen: Counter[str] = Counter()
+    for path in log_paths:  # the same file name in two folders: numbered
+        label = labels[path]
+        seen[label] += 1
+        if seen[label] > 1:
+            labels[path] = f"{label} #{seen[label]}"
+    return labels
+
+
 def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
                  out_dir: str | os.PathLike[str], write_runs: bool = True,
                  planned_runs: int | None = None) -> Path:
@@ -168,7 +188,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     log_paths = list(dict.fromkeys(r.log_path for r in results))
-    names = {path: logs[path].metadata.name for path in log_paths}
+    names = log_labels(log_paths, logs)
     per_log = {names[p]: {r.estimator: r.figures for r in results if r.log_path == p}
                for p in log_paths}
     summary = aggregate(results)
@@ -187,13 +207,13 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
              "this report.", ""]
     lines += ["## Summary" + (" (mean ± std over the logs)" if len(log_paths) > 1 else ""), "",
               table(summary, with_std=len(log_paths) > 1), ""]
-    partial = [f"{r.estimator} on {r.log_name}" for r in results if r.interrupted]
+    partial = [f"{r.estimator} on {names[r.log_path]}" for r in results if r.interrupted]
     if partial or (planned_runs is not None and len(results) < planned_runs):
         lines += [f"**Interrupted**: {len(results) - len(partial)} of "
                   f"{planned_runs or len(results)} runs finished"
                   + (f"; cut short: {', '.join(partial)}" if partial else "")
                   + ". The figures are those of what was processed.", ""]
-    failed = [f"- {r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
+    failed = [f"- {r.estimator} on {names[r.log_path]}: {r.error}" for r in results if r.error]
     if failed:
         lines += ["Failed runs:", "", *failed, ""]
     lines += ["Estimators: " + "; ".join(f"`{n}` {ESTIMATORS[n].description}"
@@ -202,10 +222,10 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
     updates: dict[str, list[np.ndarray]] = {}
     for path in log_paths:
         log = logs[path]
-        slug = _slug(log.metadata.name)
+        slug = _slug(names[path])
         runs = {r.estimator: r.trajectory for r in results
                 if r.log_path == path and r.trajectory is not None}
-        lines += [f"## {log.metadata.name}", "", table(per_log[names[path]]), ""]
+        lines += [f"## {names[path]}", "", table(per_log[names[path]]), ""]
         fig_dir = out / "figures" / slug
         fig_dir.mkdir(parents=True, exist_ok=True)
         for stem, make in plots.FIGURE_MAKERS.items():
@@ -213,7 +233,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
             if figure is None:
                 continue
             save_png(figure, fig_dir / f"{stem}.png")
-            lines += [f"![{log.metadata.name}: {stem}](figures/{slug}/{stem}.png)", ""]
+            lines += [f"![{names[path]}: {stem}](figures/{slug}/{stem}.png)", ""]
         for name, trajectory in runs.items():
             if trajectory.update_s is not None:
                 updates.setdefault(name, []).append(trajectory.update_s)

@@ -95,3 +95,23 @@ def test_setup_of_a_log_with_one_visual_frame():
     text = report._setup_text([setup])
     assert "vision 1 frame at one capture time" in text
     assert "vision 30 Hz" in report._setup_text([report.log_setup(log)])
+
+
+def test_two_logs_of_one_name_keep_their_own_figures(tmp_path):
+    """Logs differing only in duration share ``metadata.name``: each keeps its section."""
+    short, long = _swaying_log(duration_s=1.5), _swaying_log(duration_s=2.5)
+    assert short.metadata.name == long.metadata.name
+    paths = [save_log(short, tmp_path / "short.h5"), save_log(long, tmp_path / "long.h5")]
+    compare_logs(paths, tmp_path / "out", estimators=PEERS[:1], quiet=True)
+    data = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    name = short.metadata.name
+    assert data["logs"] == [f"{name} (short.h5)", f"{name} (long.h5)"]
+    drifts = [data["per_log"][label]["gtsam-legged-ekf"]["base_yaw_rmse_deg"]
+              for label in data["logs"]]
+    assert drifts[0] < drifts[1]  # the yaw rate integrates for 0.5 s against 1.5 s
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert f"## {name} (short.h5)" in text and f"## {name} (long.h5)" in text
+    runs = sorted(p.name for p in (tmp_path / "out" / "runs").iterdir())
+    assert len(runs) == 2
+    assert report.log_labels(["a/x.h5", "b/x.h5"], {"a/x.h5": short, "b/x.h5": long}) == {
+        "a/x.h5": f"{name} (x.h5)", "b/x.h5": f"{name} (x.h5) #2"}
