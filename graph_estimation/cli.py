@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -144,17 +145,46 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _estimator_name(args: argparse.Namespace) -> str:
-    """The named estimator (graph_estimation.estimators) the ``run`` options select."""
+    """The named estimator (graph_estimation.estimators) the ``run`` options select.
+
+    An option the selected estimator would not use is an error rather than ignored (a
+    ``--no-vision`` run that used vision had looked like a proprioceptive figure).
+    """
+    given = {"--mode": args.mode is not None, "--delay-mode": args.delay_mode is not None,
+             "--no-vision": args.no_vision, "--lag": args.lag is not None}
+
+    def refuse(option: str, why: str) -> None:
+        if given[option]:
+            raise GraphEstimationError(f"{option} {why}")
+
     if args.estimator == "ekf":
         if args.mode == "offline":
             raise GraphEstimationError("--mode offline is for --estimator smoother")
+        refuse("--lag", "is for --estimator smoother (the fixed-lag window)")
         if args.no_vision:
+            refuse("--delay-mode", "says how visual poses are applied; --no-vision uses none")
             return "ekf-proprio"
         return "ekf-naive" if args.delay_mode == "naive" else "ekf"
     if args.estimator == "smoother":
+        refuse("--delay-mode", "is for --estimator ekf (the smoother adds every visual pose "
+               "at its capture time)")
         if args.mode == "offline":
+            refuse("--lag", "is for --mode online (offline smooths the whole log at once)")
             return "smoother-offline-proprio" if args.no_vision else "smoother-offline"
         return "smoother-online-proprio" if args.no_vision else "smoother-online"
+    from graph_estimation.estimators import ESTIMATORS
+
+    if args.estimator not in ESTIMATORS:
+        raise GraphEstimationError(
+            f"unknown estimator '{args.estimator}'; known: ekf, smoother (with --mode, "
+            f"--no-vision, --delay-mode), or by variant: {', '.join(ESTIMATORS)}")
+    variant = "names its own variant; give --estimator ekf or smoother with {{}} instead"
+    for option in ("--mode", "--delay-mode", "--no-vision"):
+        refuse(option, f"with --estimator {args.estimator}: "
+               + ("the peers take no vision" if args.estimator.startswith("gtsam-")
+                  else f"'{args.estimator}' " + variant.format(option)))
+    if not args.estimator.startswith("smoother-online"):
+        refuse("--lag", f"is for the online smoother, not --estimator {args.estimator}")
     return args.estimator
 
 
@@ -262,13 +292,16 @@ def _said_failures(failed: Sequence[str], planned_of: str) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    estimators = args.estimators.split(",") if args.estimators else None
+    estimators = (list(dict.fromkeys(e.strip() for e in args.estimators.split(",") if e.strip()))
+                  if args.estimators else None)
     logs = list(args.logs)
+    if args.seeds is not None and not args.simulate:
+        raise GraphEstimationError("--seeds is for the simulated sweep: give --simulate too")
     if args.simulate:
         from graph_estimation.sim.sweep import simulate_sweep
 
         try:
-            seeds = [int(s) for s in args.seeds.split(",")]
+            seeds = [int(s) for s in (args.seeds or "0").split(",")]
         except ValueError:
             raise GraphEstimationError(f"--seeds '{args.seeds}': expected integers like 0,1,2"
                                        ) from None
@@ -298,6 +331,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _said_failures(failed, "demo run(s)")
 
 
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{value:g}: expected a number > 0")
+    return value
+
+
 def _positive_int(text: str) -> int:
     """An argparse type: an integer >= 1."""
     try:
@@ -309,21 +353,40 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("graph-estimation")
+    except PackageNotFoundError:  # run from a source tree without installing
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``graph-estimation`` command."""
     parser = argparse.ArgumentParser(
         prog="graph-estimation",
         description="State estimation for walking humanoids: floating base and centre of mass.")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log what the estimators note (unused noise keys, skipped "
+                             "samples, restarts)")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    # -v after the subcommand too; SUPPRESS keeps a subcommand from resetting it.
+    verbose = argparse.ArgumentParser(add_help=False)
+    verbose.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                         help="as before the subcommand")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    info = sub.add_parser("info", help="summarise a log: streams, rates, duration, truth, robot")
+    info = sub.add_parser("info", parents=[verbose],
+                          help="summarise a log: streams, rates, duration, truth, robot")
     info.add_argument("logs", nargs="+", type=Path, metavar="LOG")
     info.set_defaults(func=_cmd_info)
 
-    imp = sub.add_parser("import", help="convert a recording into a log")
+    imp = sub.add_parser("import", parents=[verbose],
+                         help="convert a recording into a log")
     imp_sub = imp.add_subparsers(dest="kind", required=True)
-    icub = imp_sub.add_parser("icub", help="an iCub .mat recording (MATLAB v7.3) with Vicon")
+    icub = imp_sub.add_parser("icub", parents=[verbose],
+                              help="an iCub .mat recording (MATLAB v7.3) with Vicon")
     icub.add_argument("mat_file", type=Path, metavar="MAT_FILE")
     icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG")
     icub.add_argument("--urdf", type=Path, default=None,
@@ -333,49 +396,61 @@ def build_parser() -> argparse.ArgumentParser:
     icub.add_argument("--seed", type=int, default=0, help="seed of the synthetic vision")
     icub.set_defaults(func=_cmd_import_icub)
 
-    simulate = sub.add_parser("simulate", help="simulate a humanoid walking in MuJoCo")
+    simulate = sub.add_parser("simulate", parents=[verbose],
+                              help="simulate a humanoid walking in MuJoCo")
     simulate.add_argument("--list", action="store_true", help="list the scenarios")
     simulate.add_argument("--scenario", default=None)
-    simulate.add_argument("--duration", type=float, default=30.0, help="seconds (default 30)")
+    simulate.add_argument("--duration", type=_positive_float, default=30.0,
+                          help="seconds (default 30)")
     simulate.add_argument("--seed", type=int, default=0)
     simulate.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
     simulate.add_argument("-o", "--output", type=Path, default=None, metavar="LOG")
     simulate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     simulate.set_defaults(func=_cmd_simulate)
 
-    run = sub.add_parser("run", help="run one estimator on a log and write its outputs")
+    run = sub.add_parser("run", parents=[verbose],
+                         help="run one estimator on a log and write its outputs")
     run.add_argument("log", type=Path, metavar="LOG")
     run.add_argument("--estimator", default="ekf",
-                     help="ekf, smoother, or a peer (gtsam-legged-ekf, gtsam-legged-fls)")
-    run.add_argument("--mode", choices=("online", "offline"), default="online",
-                     help="smoother: causal fixed-lag (online) or batch (offline)")
-    run.add_argument("--delay-mode", choices=("replay", "naive"), default="replay",
-                     help="ekf: apply delayed vision at its capture time or on arrival")
-    run.add_argument("--lag", type=float, default=None, help="smoother lag [s] (default 1)")
+                     help="ekf or smoother (default ekf; the options below select the "
+                          "variant), a variant by name (ekf-naive, smoother-offline-proprio, "
+                          "...), or a peer (gtsam-legged-ekf, gtsam-legged-fls)")
+    run.add_argument("--mode", choices=("online", "offline"), default=None,
+                     help="smoother: causal fixed-lag (online, the default) or batch (offline)")
+    run.add_argument("--delay-mode", choices=("replay", "naive"), default=None,
+                     help="ekf: apply delayed vision at its capture time (replay, the "
+                          "default) or on arrival (naive)")
+    run.add_argument("--lag", type=_positive_float, default=None,
+                     help="online smoother lag [s] (default 1)")
     run.add_argument("--no-vision", action="store_true", help="proprioceptive only")
     run.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
     run.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
 
-    cmp = sub.add_parser("compare", help="run the estimators on logs; write a report")
+    cmp = sub.add_parser("compare", parents=[verbose],
+                         help="run the estimators on logs; write a report")
     cmp.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                      help="log files, or folders of *.h5 logs")
     cmp.add_argument("--simulate", default=None, metavar="SCENARIOS",
                      help="also simulate these scenarios (comma-separated) for every --seeds")
-    cmp.add_argument("--seeds", default="0", help="seeds of the simulated sweep, e.g. 0,1,2")
-    cmp.add_argument("--duration", type=float, default=30.0, help="simulated log length [s]")
+    cmp.add_argument("--seeds", default=None,
+                     help="seeds of the simulated sweep, e.g. 0,1,2 (default 0)")
+    cmp.add_argument("--duration", type=_positive_float, default=30.0,
+                     help="simulated log length [s]")
     cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
     cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     cmp.add_argument("--estimators", default=None,
                      help="comma-separated names (default: all; see graph_estimation.estimators)")
     cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
-    cmp.add_argument("--lag", type=float, default=None, help="smoother lag [s]")
+    cmp.add_argument("--lag", type=_positive_float, default=None,
+                     help="online smoother lag [s]")
     cmp.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes")
     cmp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     cmp.set_defaults(func=_cmd_compare)
 
-    demo = sub.add_parser("demo", help="compare every estimator on the logs shipped in data/")
+    demo = sub.add_parser("demo", parents=[verbose],
+                          help="compare every estimator on the logs shipped in data/")
     demo.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="OUTDIR")
     demo.add_argument("-j", "--jobs", type=_positive_int, default=2, help="worker processes")
     demo.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

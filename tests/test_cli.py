@@ -262,3 +262,48 @@ def test_a_run_with_nothing_observing_the_base_says_so(tmp_path, capsys, estimat
     assert main(["run", str(save_log(log, tmp_path / "standing.h5")), "--estimator",
                  *estimator, "-q", "-o", str(tmp_path / "run2")]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    (["--estimator", "ekf-naive", "--no-vision"], "--no-vision with --estimator ekf-naive"),
+    (["--estimator", "smoother-offline", "--mode", "online"],
+     "--mode with --estimator smoother-offline"),
+    (["--estimator", "ekf", "--lag", "2"], "--lag is for --estimator smoother"),
+    (["--estimator", "smoother", "--mode", "offline", "--lag", "2"], "--lag is for --mode online"),
+    (["--estimator", "smoother", "--delay-mode", "naive"], "--delay-mode is for --estimator ekf"),
+    (["--estimator", "gtsam-legged-fls", "--no-vision"], "the peers take no vision"),
+    (["--estimator", "ekf", "--no-vision", "--delay-mode", "naive"],
+     "--delay-mode says how visual poses are applied; --no-vision uses none"),
+    (["--estimator", "smoother-ofline"], "unknown estimator 'smoother-ofline'; known: ekf, "
+                                         "smoother (with --mode"),
+])
+def test_run_refuses_an_option_its_estimator_would_ignore(log_path, tmp_path, capsys, options,
+                                                          message):
+    """An option the estimator would not use is an error, and nothing is written."""
+    out = tmp_path / "run"
+    assert main(["run", str(log_path), *options, "-o", str(out)]) == EXIT_ERROR
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_options_out_of_range_are_named_by_argparse(log_path, tmp_path, capsys):
+    for argv in (["run", str(log_path), "--estimator", "smoother", "--lag", "-1"],
+                 ["simulate", "--scenario", "straight", "--duration", "0"]):
+        with pytest.raises(SystemExit) as info:
+            main([*argv, "-o", str(tmp_path / "x")])
+        assert info.value.code == 2
+        assert "expected a number > 0" in capsys.readouterr().err
+    assert main(["compare", str(log_path), "--seeds", "1,2", "-o", str(tmp_path / "c")]) == 2
+    assert "--seeds is for the simulated sweep" in capsys.readouterr().err
+
+
+def test_verbose_after_the_subcommand_and_version(log_path, capsys):
+    from graph_estimation.cli import build_parser
+
+    assert build_parser().parse_args(["info", str(log_path), "-v"]).verbose is True
+    assert build_parser().parse_args(["-v", "info", str(log_path)]).verbose is True
+    assert build_parser().parse_args(["info", str(log_path)]).verbose is False
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.startswith("graph-estimation ")
