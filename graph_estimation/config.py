@@ -8,8 +8,8 @@ or JSON file (:func:`load_config`), or with the sensor noise read from a log
 
 File layout (TOML; JSON has the same nesting)::
 
-    [noise]                       # NoiseParams; omit the section to take the noise from the log
-    gyro_noise_density_rad_s_sqrt_hz = 1.7e-4
+    [noise]                       # NoiseParams: the fields given replace the log's (the
+    gyro_noise_density_rad_s_sqrt_hz = 1.7e-4  # others stay the log's, else the defaults)
     [contacts]                    # ContactParams
     make_threshold_n = 150.0
     [rigid_body_ekf]              # RigidBodyEkfParams
@@ -25,9 +25,10 @@ parameter file is validated the same way (unknown keys are errors, not silently 
 
 Noise conventions: white sensor noise is given as a continuous-time density (σ of the rate
 of one sample at rate f_s is ``density · √f_s``), bias random walks as the density of the
-bias' derivative, foot random walks as ``[m/√s]`` and ``[rad/√s]``. Discrete standard
-deviations (``..._std_...`` keys, per sample) are converted with the sample rate f_s:
-``density = σ / √f_s`` (:meth:`NoiseParams.from_log`).
+bias' derivative, foot random walks as ``[m/√s]`` and ``[rad/√s]``. A log's
+``..._std_...`` metadata keys (the iCub importer's) are taken as the densities of the same
+name, not converted by the sample rate, as the recording's own EKF used them
+(:meth:`NoiseParams.from_log` says why).
 """
 
 from __future__ import annotations
@@ -397,6 +398,9 @@ class CascadeConfig:
 
     Attributes:
         noise: sensor noise, or None to take it from the log (:meth:`NoiseParams.from_log`).
+        noise_fields: the fields of ``noise`` a file's ``[noise]`` section gave: these
+            replace the log's, whose other figures stay (a one-line section had silently
+            put every other figure back to the defaults). None: ``noise`` is used whole.
         contacts: contact detection.
         gyro_filter: the gyro differentiator of stage 2.
         rigid_body_ekf: stage 1 of the EKF cascade.
@@ -406,6 +410,7 @@ class CascadeConfig:
     """
 
     noise: NoiseParams | None = None
+    noise_fields: tuple[str, ...] | None = None
     contacts: ContactParams = field(default_factory=ContactParams)
     gyro_filter: GyroFilterParams = field(default_factory=GyroFilterParams)
     rigid_body_ekf: RigidBodyEkfParams = field(default_factory=RigidBodyEkfParams)
@@ -419,12 +424,25 @@ class CascadeConfig:
                    f"a {kind.__name__}")
         _check(self.noise is None or isinstance(self.noise, NoiseParams), self, "noise",
                self.noise, "a NoiseParams or None")
+        names = {f.name for f in dataclasses.fields(NoiseParams)}
+        _check(self.noise_fields is None or (self.noise is not None and all(
+            name in names for name in self.noise_fields)), self, "noise_fields",
+            self.noise_fields, "NoiseParams field names, with noise given")
         object.__setattr__(self, "sections", types.MappingProxyType(
             {str(k): types.MappingProxyType(dict(v)) for k, v in self.sections.items()}))
 
     def noise_for(self, log: Any) -> NoiseParams:
-        """The configured noise, or the log's (:meth:`NoiseParams.from_log`) when None."""
-        return self.noise if self.noise is not None else NoiseParams.from_log(log)
+        """The noise a run on ``log`` uses (:attr:`noise`, :attr:`noise_fields`).
+
+        The log's (:meth:`NoiseParams.from_log`) when ``noise`` is None; ``noise`` whole
+        when ``noise_fields`` is None; else the log's with the fields given replaced.
+        """
+        if self.noise is None:
+            return NoiseParams.from_log(log)
+        if self.noise_fields is None:
+            return self.noise
+        return dataclasses.replace(NoiseParams.from_log(log), **{
+            name: getattr(self.noise, name) for name in self.noise_fields})
 
 
 _KNOWN_SECTIONS: dict[str, type] = {
@@ -519,7 +537,8 @@ def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:
         mapping: section name -> table.
 
     Returns:
-        The configuration; ``noise`` is None when there is no ``[noise]`` section.
+        The configuration; ``noise`` is None when there is no ``[noise]`` section, else
+        its fields given are ``noise_fields``.
     """
     for name, table in mapping.items():
         if not isinstance(table, Mapping):
@@ -528,7 +547,8 @@ def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:
     parsed: dict[str, Any] = {name: params_from_mapping(kind, mapping, name)
               for name, kind in _KNOWN_SECTIONS.items() if name != "noise" or name in mapping}
     other = {k: v for k, v in mapping.items() if k not in _KNOWN_SECTIONS}
-    return CascadeConfig(sections=other, **parsed)
+    noise_fields = tuple(mapping["noise"]) if "noise" in mapping else None
+    return CascadeConfig(sections=other, noise_fields=noise_fields, **parsed)
 
 
 def load_config(path: str | Path) -> CascadeConfig:

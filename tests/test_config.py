@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import pytest
@@ -42,6 +43,25 @@ def test_toml_and_json(tmp_path):
     config = load_config(js)
     assert config.noise is None and config.contacts.min_switch_time_s == 0.02
     assert isinstance(CascadeConfig(), CascadeConfig)
+
+
+def test_a_noise_section_replaces_only_the_log_noise_it_names(tmp_path):
+    """A one-line [noise] keeps the log's other figures (it had put them all to defaults)."""
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=0.5)
+    from_log = NoiseParams.from_log(log)
+    assert from_log != NoiseParams()  # the test log states its own noise
+    path = tmp_path / "c.toml"
+    path.write_text("[noise]\ngyro_noise_density_rad_s_sqrt_hz = 1.7e-3\n")
+    config = load_config(path)
+    assert config.noise_fields == ("gyro_noise_density_rad_s_sqrt_hz",)
+    assert config.noise_for(log) == dataclasses.replace(
+        from_log, gyro_noise_density_rad_s_sqrt_hz=1.7e-3)
+    whole = CascadeConfig(noise=NoiseParams())  # from Python: used whole, as given
+    assert whole.noise_for(log) == NoiseParams()
+    with pytest.raises(InvalidParameter, match="noise_fields"):
+        CascadeConfig(noise=NoiseParams(), noise_fields=("gyro",))
 
 
 def test_bad_files(tmp_path):
