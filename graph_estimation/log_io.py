@@ -14,6 +14,7 @@ Writes are atomic: the file is written next to its destination and renamed into 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Callable
@@ -238,6 +239,19 @@ def _read(f: h5py.File) -> SensorLog:
                      vision=vision, truth=truth)
 
 
+def _urdf_beside(log: SensorLog, folder: Path) -> SensorLog:
+    """``log`` with a relative ``metadata.robot.urdf_path`` made absolute from ``folder``.
+
+    A relative path is the log file's folder's (LOG_FORMAT.md), not the working
+    directory's: a log and its URDF moved together keep working from anywhere.
+    """
+    urdf = log.metadata.robot.urdf_path
+    if urdf is None or Path(urdf).is_absolute():
+        return log
+    robot = dataclasses.replace(log.metadata.robot, urdf_path=str((folder / urdf).absolute()))
+    return dataclasses.replace(log, metadata=dataclasses.replace(log.metadata, robot=robot))
+
+
 def load_log(path: str | os.PathLike[str]) -> SensorLog:
     """Read and validate a log written by :func:`save_log`.
 
@@ -256,7 +270,7 @@ def load_log(path: str | os.PathLike[str]) -> SensorLog:
         raise InvalidLog(f"{path}: no such file")
     try:
         with h5py.File(path, "r") as f:
-            return _read(f)
+            return _urdf_beside(_read(f), path.parent)
     except InvalidLog as exc:
         located = InvalidLog(f"{path}: {exc}")
         located.stream, located.field, located.index = exc.stream, exc.field, exc.index

@@ -244,3 +244,19 @@ def test_saved_file_has_the_usual_permissions(tmp_path):
     finally:
         os.umask(mask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_a_relative_urdf_path_is_the_log_folders(tmp_path, monkeypatch):
+    """Resolved against the log file's folder, whatever the working directory."""
+    log = standing_log(duration_s=0.5)
+    robot = dataclasses.replace(log.metadata.robot, example_robot_data=None,
+                                urdf_path="robots/my.urdf")
+    log = dataclasses.replace(log, metadata=dataclasses.replace(log.metadata, robot=robot))
+    (tmp_path / "logs").mkdir()
+    path = save_log(log, tmp_path / "logs" / "log.h5")
+    monkeypatch.chdir(tmp_path)
+    assert load_log(path).metadata.robot.urdf_path == str(tmp_path / "logs" / "robots" / "my.urdf")
+    absolute = dataclasses.replace(robot, urdf_path="/opt/robot.urdf")
+    save_log(dataclasses.replace(log, metadata=dataclasses.replace(log.metadata, robot=absolute)),
+             path)
+    assert load_log(path).metadata.robot.urdf_path == "/opt/robot.urdf"
