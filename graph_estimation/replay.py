@@ -8,7 +8,6 @@ what it had, marked ``interrupted`` in ``info``, so nothing computed is lost.
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable, Iterable
 
@@ -19,8 +18,6 @@ from graph_estimation.log import SensorLog
 from graph_estimation.measurements import Measurement, arrival_order
 from graph_estimation.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.trajectory import Trajectory
-
-_log = logging.getLogger(__name__)
 
 STANDING_WINDOW_S = 0.5
 """How much of the log's start is averaged to level the base when there is no truth [s]."""
@@ -105,9 +102,8 @@ def run_online(cascade: OnlineCascade, log: SensorLog,
     except KeyboardInterrupt:
         if not estimates:
             raise  # nothing to keep
+        # Marked, not logged: the caller says what it keeps (the warm-up keeps nothing).
         interrupted = True
-        _log.warning("interrupted after %d keyframes; keeping what was estimated",
-                     len(estimates))
     if progress is not None:
         progress(1.0)
     run_info = dict(info or {})

@@ -307,3 +307,19 @@ def test_verbose_after_the_subcommand_and_version(log_path, capsys):
         main(["--version"])
     assert info.value.code == 0
     assert capsys.readouterr().out.startswith("graph-estimation ")
+
+
+def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypatch, capsys,
+                                                               caplog):
+    """The warm-up's keyframes are dropped: nothing may claim they were kept."""
+    from graph_estimation import replay
+    from graph_estimation.cli import EXIT_INTERRUPTED
+
+    path = save_log(standing_log(duration_s=2.0), tmp_path / "standing.h5")
+    monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))  # in the first 1 s
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--estimator", "ekf", "-q", "-o", str(out)]) == \
+        EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "graph-estimation: interrupted\n"
+    assert "keeping" not in caplog.text
+    assert not (out / "trajectory.h5").exists()
