@@ -420,6 +420,11 @@ class RobotModel:
         """
         position = {n: i for i, n in enumerate(self.joint_names)}
         unknown = [n for n in names if n not in position]
+        locked = [n for n in unknown if n in self.locked_joints]
+        if locked:
+            raise RobotModelError(
+                f"joint(s) {locked} are measured by the log and locked by its metadata "
+                "(metadata.robot.locked_joints): a joint is one or the other")
         if unknown:
             raise RobotModelError(
                 f"robot '{self.name}' has no joint(s) {unknown}; it has "

@@ -180,6 +180,11 @@ def test_joint_index_and_errors(talos):
         talos.joint_index([*talos.joint_names, "leg_left_9_joint"])
     with pytest.raises(RobotModelError, match="the log lacks model joint"):
         talos.joint_index(talos.joint_names[:-1])
+    locked = talos.joint_names[-1]
+    reduced = RobotModel.from_example_robot_data("talos_reduced", {locked: 0.0})
+    with pytest.raises(RobotModelError, match=re.escape(
+            f"joint(s) ['{locked}'] are measured by the log and locked by its metadata")):
+        reduced.joint_index(talos.joint_names)
     assert talos.joint_index(talos.joint_names[:-1], allow_missing=True).size == talos.nj - 1
     with pytest.raises(RobotModelError, match="has no frame 'l_sole'; it has"):
         talos.base_T_frame(np.zeros(talos.nj), "l_sole")
