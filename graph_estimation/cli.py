@@ -189,7 +189,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from graph_estimation.estimator import unobserved_base
+    from graph_estimation.estimator import run_warnings
     from graph_estimation.estimators import run_estimator
     from graph_estimation.log_io import load_log
     from graph_estimation.outputs import prepare_output_dir, write_run
@@ -216,9 +216,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     counts = {k: v for k, v in diagnostics.items() if v}
     if counts:
         print("  diagnostics: " + ", ".join(f"{k}={v}" for k, v in counts.items()))
-    unobserved = unobserved_base(diagnostics, len(trajectory))
-    if unobserved is not None:
-        _stderr_line(f"graph-estimation: warning: {unobserved}")
+    for warning in run_warnings(diagnostics, len(trajectory)):
+        _stderr_line(f"graph-estimation: warning: {warning}")
     if trajectory.info.get("interrupted"):
         print(f"  interrupted: the outputs hold the {len(trajectory)} keyframes processed")
         return EXIT_INTERRUPTED

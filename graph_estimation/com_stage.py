@@ -571,6 +571,8 @@ class ComStage:
         if robot is None:
             robot = RobotModel.from_source(meta.robot)
         feet = log.feet  # type: ignore[attr-defined]
+        robot.check_encoder_range(log.encoders.joint_names,  # type: ignore[attr-defined]
+                                  log.encoders.position_rad)  # type: ignore[attr-defined]
         return cls(robot, log.encoders.joint_names,  # type: ignore[attr-defined]
                    meta.foot_frames, meta.mass_kg,
                    log.imu.base_T_imu,  # type: ignore[attr-defined]

@@ -124,6 +124,30 @@ def unobserved_base(diagnostics: Mapping[str, int], keyframes: int) -> str | Non
             "grows to say how far off)")
 
 
+NO_CONTACT_FRACTION = 0.9
+"""The part of a run's keyframes without a foot in contact beyond which
+:func:`run_warnings` asks for the foot sensors to be checked."""
+
+
+def run_warnings(diagnostics: Mapping[str, int], keyframes: int) -> list[str]:
+    """What a reader of a run's figures should be told, from its counts.
+
+    :func:`unobserved_base`, and a robot that was (almost) never on its feet: legal (a
+    robot held in the air), but more often a foot sensor of the wrong sign or unit (a
+    flipped wrench reads every keyframe unsupported).
+    """
+    warnings = []
+    unobserved = unobserved_base(diagnostics, keyframes)
+    if unobserved is not None:
+        warnings.append(unobserved)
+    without = int(diagnostics.get("keyframes_without_support", 0))
+    if keyframes > 0 and without > NO_CONTACT_FRACTION * keyframes:
+        warnings.append(f"no foot in contact at {without} of {keyframes} keyframes: if the "
+                        "robot stood or walked, check the foot sensors (the ground-on-foot "
+                        "force, +z out of the sole, in newtons)")
+    return warnings
+
+
 class OnlineCascade(abc.ABC):
     """A causal estimator: fed measurements in arrival order, one estimate per keyframe.
 

@@ -561,6 +561,15 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
         raise InvalidLog(f"median magnitude {median:.3f} m/s², expected about {gravity_m_s2} "
                          "for a robot on its feet: wrong unit or broken sensor", stream="imu",
                          field="specific_force_m_s2")
+    # A specific force reads +g upward: in the base frame of a humanoid on its feet (z up,
+    # tilted by tens of degrees at most) its z is about +g; about -g is a flipped sign or
+    # a base_T_imu upside down. A robot lying down (z near 0) is not refused.
+    up = float(np.median(imu.specific_force_m_s2 @ imu.base_T_imu[2, :3]))
+    if up < -0.5 * gravity_m_s2:
+        raise InvalidLog(f"median z in the base frame {up:.3f} m/s²: the accelerometer reads "
+                         "gravity downward (expected about +g for a robot on its feet: a "
+                         "flipped sign, or base_T_imu upside down?)", stream="imu",
+                         field="specific_force_m_s2")
 
 
 def _check_coverage(t_s: np.ndarray, encoder_t_s: np.ndarray, stream: str) -> None:

@@ -134,6 +134,7 @@ class GtsamLeggedPeer(OnlineCascade):
         meta = log.metadata
         robot = RobotModel.from_source(meta.robot)
         joint_index = robot.joint_index(log.encoders.joint_names)
+        robot.check_encoder_range(log.encoders.joint_names, log.encoders.position_rad)
 
         def detector() -> ContactDetector:
             return ContactDetector(meta.foot_frames, config.contacts, meta.mass_kg,

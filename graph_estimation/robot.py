@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from graph_estimation.errors import RobotModelError
+from graph_estimation.errors import InvalidLog, RobotModelError
 from graph_estimation.jit import kernel
 from graph_estimation.log import RobotSource
 
@@ -43,6 +43,12 @@ _ERD_ALIASES = {"talos_reduced": "talos"}
 
 _FREE_FLYER_NQ = 7
 _FREE_FLYER_NV = 6
+
+JOINT_LIMIT_MARGIN_RAD = 0.5
+"""How far beyond the model's limits an encoder may read before a log is refused [rad]:
+past calibration offsets and a URDF's conservative limits, short of angles in degrees (a
+walking knee at 40 against a limit near 2.5). The logs shipped and both iCub logs stay
+within their limits (at most 0.35 rad inside, measured)."""
 
 
 def _some(names: Iterable[str], wanted: str, count: int = 6) -> str:
@@ -434,6 +440,44 @@ class RobotModel:
             raise RobotModelError(f"the log lacks model joint(s) {missing}; lock them at "
                                   "their angle (metadata.robot.locked_joints)")
         return np.array([position[n] for n in names], dtype=int)
+
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The joints' position limits from the model (URDF), lower and upper, (nj,) [rad]."""
+        lower = np.array(self.model.lowerPositionLimit[_FREE_FLYER_NQ:], dtype=float)
+        upper = np.array(self.model.upperPositionLimit[_FREE_FLYER_NQ:], dtype=float)
+        return lower, upper
+
+    def check_encoder_range(self, names: Sequence[str], position_rad: np.ndarray) -> None:
+        """Refuse encoder angles beyond the joint limits by :data:`JOINT_LIMIT_MARGIN_RAD`.
+
+        Joints the model lacks, and those without finite limits (``upper <= lower`` or
+        infinite), are not checked.
+
+        Args:
+            names: the log's joint names, in its column order.
+            position_rad: the log's encoder angles, (N, len(names)).
+
+        Raises:
+            InvalidLog: naming the stream, field, sample and joint (angles in degrees, a
+                wrong joint order or offset).
+        """
+        lower, upper = self.joint_limits()
+        known = [i for i, name in enumerate(names) if name in self.joint_names]
+        if not known:
+            return
+        index = self.joint_index([names[i] for i in known], allow_missing=True)
+        lo, hi = lower[index], upper[index]
+        checked = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+        q = np.asarray(position_rad)[:, known]
+        margin = JOINT_LIMIT_MARGIN_RAD
+        beyond = checked & ((q < lo - margin) | (q > hi + margin))
+        if beyond.any():
+            sample, column = (int(v) for v in np.argwhere(beyond)[0])
+            raise InvalidLog(
+                f"joint '{names[known[column]]}' at {q[sample, column]:.4g} rad, beyond its "
+                f"limits in robot '{self.name}', [{lo[column]:.3g}, {hi[column]:.3g}] rad, by "
+                f"more than {margin} rad (angles in degrees? columns in another order?)",
+                stream="encoders", field="position_rad", index=sample)
 
     def to_model_order(self, values: npt.ArrayLike, index: np.ndarray) -> np.ndarray:
         """Reorder joint values (..., len(index)) from a log's columns to model order (..., nj).

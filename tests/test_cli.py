@@ -257,6 +257,8 @@ def test_a_run_with_nothing_observing_the_base_says_so(tmp_path, capsys, estimat
     assert (f"graph-estimation: warning: no foot in contact at {keyframes} of {keyframes} "
             "keyframes and no visual pose used: the base position there is the IMU's dead "
             "reckoning") in err
+    assert (f"graph-estimation: warning: no foot in contact at {keyframes} of {keyframes} "
+            "keyframes: if the robot stood or walked, check the foot sensors") in err
     assert (out / "trajectory.h5").exists()
     # The same log standing on its feet: no warning.
     assert main(["run", str(save_log(log, tmp_path / "standing.h5")), "--estimator",

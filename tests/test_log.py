@@ -1,6 +1,7 @@
 """Validation of the in-memory sensor log: every rejection names stream, field and sample."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -145,6 +146,20 @@ def test_implausible_accelerometer_scale(log):
     imu = dataclasses.replace(log.imu, specific_force_m_s2=log.imu.specific_force_m_s2 * 100)
     with pytest.raises(InvalidLog, match="median magnitude 981.000 m/s², expected about 9.81"):
         dataclasses.replace(log, imu=imu)
+
+
+def test_accelerometer_reading_gravity_downward_is_refused(log):
+    """A flipped sign (or an IMU extrinsic upside down) reads -g in the base frame."""
+    flipped = dataclasses.replace(log.imu, specific_force_m_s2=-log.imu.specific_force_m_s2)
+    with pytest.raises(InvalidLog, match=re.escape(
+            "stream 'imu', field 'specific_force_m_s2': median z in the base frame -9.810 "
+            "m/s²: the accelerometer reads gravity downward")):
+        dataclasses.replace(log, imu=flipped)
+    upside_down = np.diag([1.0, -1.0, -1.0, 1.0])  # the IMU mounted upside down, and said so
+    mounted = dataclasses.replace(flipped, base_T_imu=upside_down)
+    assert dataclasses.replace(log, imu=mounted).imu is mounted
+    lying = np.eye(4)[[2, 1, 0, 3]] * np.array([1.0, 1.0, -1.0, 1.0])  # z horizontal
+    assert dataclasses.replace(log, imu=dataclasses.replace(log.imu, base_T_imu=lying)).imu
 
 
 def test_imu_readings_beyond_full_scale_are_named(log):

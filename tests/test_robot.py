@@ -7,9 +7,9 @@ import pinocchio as pin
 import pytest
 
 from graph_estimation import rotations as rot
-from graph_estimation.errors import RobotModelError
+from graph_estimation.errors import InvalidLog, RobotModelError
 from graph_estimation.log import RobotSource
-from graph_estimation.robot import RobotModel, locked_all_except
+from graph_estimation.robot import JOINT_LIMIT_MARGIN_RAD, RobotModel, locked_all_except
 
 FD_STEP_RAD = 1e-6
 """Central-difference step [rad]."""
@@ -327,3 +327,19 @@ def test_a_base_frame_off_the_root_joint_expresses_everything_in_it(talos):
     np.testing.assert_allclose(ours.com_jacobian(), rotation @ theirs.com_jacobian(), atol=1e-12)
     np.testing.assert_allclose(ours.centroidal_inertia(),
                                rotation @ theirs.centroidal_inertia() @ rotation.T, atol=1e-10)
+
+
+def test_encoder_angles_beyond_the_limits_are_refused(talos):
+    """Degrees for radians: a walking knee reads 40, its limit is near 2.5 rad."""
+    names = list(talos.joint_names)
+    lower, upper = talos.joint_limits()
+    q = np.tile(0.5 * (lower + upper), (5, 1))
+    talos.check_encoder_range(names, q)  # within
+    q[:, 3] = upper[3] + 0.9 * JOINT_LIMIT_MARGIN_RAD  # past the limit, within the margin
+    talos.check_encoder_range(names, q)
+    q[2, 3] = np.degrees(upper[3])
+    with pytest.raises(InvalidLog, match=re.escape(
+            f"stream 'encoders', field 'position_rad', sample 2: joint '{names[3]}' at")) as info:
+        talos.check_encoder_range(names, q)
+    assert "(angles in degrees?" in str(info.value)
+    talos.check_encoder_range([*names[:3], "not_a_joint", *names[4:]], q)  # not the model's
