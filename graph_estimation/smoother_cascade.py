@@ -27,7 +27,8 @@ interface of the EKF cascade, so scripts swap them. In arrival order it
   4 s later, where the EKF, which takes a pose at any time, was 1.0 cm off.
 
 :func:`smooth_offline` is the offline counterpart (``batch_smoother.py``): the same factors
-over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base.
+over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base,
+followed by a Rauch-Tung-Striebel backward pass (``com_smoothing.py``).
 
 Parameters come from the ``[fixed_lag_smoother]`` section of the configuration
 (:class:`~graph_estimation.smoother_graph.SmootherParams`).
@@ -467,7 +468,12 @@ class SmootherCascade(OnlineCascade):
 def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                    initial: InitialState | None = None, robot: RobotModel | None = None,
                    run_com: bool = True, params: SmootherParams | None = None) -> Trajectory:
-    """The whole log smoothed in batch, then stage 2 forward over the smoothed base.
+    """The whole log smoothed in batch, then stage 2 forward over the smoothed base and back.
+
+    Stage 2 is the CoM EKF run forward over the smoothed base, then a Rauch-Tung-Striebel
+    backward pass over it (:func:`~graph_estimation.batch_smoother.smooth_log` with its
+    default ``smooth_com=True``, which this function does not change; call ``smooth_log``
+    with ``smooth_com=False`` for the forward EKF's CoM alone).
 
     Args:
         log: the log.
