@@ -16,7 +16,12 @@ import numpy as np
 from graph_estimation.estimator import Estimate, InitialState, OnlineCascade
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import Measurement, arrival_order
-from graph_estimation.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.rotations import (
+    interpolate_rotations,
+    interpolate_vectors,
+    quat_wxyz_to_matrix,
+    transform,
+)
 from graph_estimation.trajectory import Trajectory
 
 STANDING_WINDOW_S = 0.5
@@ -24,31 +29,47 @@ STANDING_WINDOW_S = 0.5
 
 
 def initial_state(log: SensorLog) -> InitialState:
-    """The state an estimator starts from on ``log``.
+    """The state an estimator starts from on ``log``, at the start of its estimation.
 
-    With ground truth of the base, the first true pose and velocity (the default for logs
-    with truth, so trajectories need no alignment to be scored). Without, the base starts
-    at the origin with zero yaw, levelled by the mean accelerometer reading over the first
-    :data:`STANDING_WINDOW_S` seconds (the robot is assumed still there): the gravity
-    direction in the base frame is ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and
-    pitch are those that rotate ``ĝ_b`` onto the world z axis.
+    The state is at ``t0``, the later of the first IMU and the first encoder sample: an IMU
+    started before the encoders is not integrated before the first keyframe (the EKF had
+    integrated it from the truth of the first keyframe: 10 cm off on a log whose IMU
+    started 1 s early). With ground truth of the base, the true pose and velocity at the
+    first encoder sample, the first keyframe (the truth's first sample if it starts later;
+    the default for logs with truth, so trajectories need no alignment to be scored). Without, the base starts at the origin with zero yaw,
+    levelled by the mean accelerometer reading over the :data:`STANDING_WINDOW_S` seconds
+    from ``t0`` (the robot is assumed still there): the gravity direction in the base frame
+    is ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and pitch are those that rotate
+    ``ĝ_b`` onto the world z axis.
 
     Args:
         log: the log.
 
     Returns:
-        The initial state at the first IMU sample.
+        The initial state at ``t0``.
     """
-    t0 = float(log.imu.t_s[0])
+    t0 = max(float(log.imu.t_s[0]), float(log.encoders.t_s[0]))
     truth = log.truth
     if truth is not None and truth.base_position_m is not None:
         assert truth.base_quat_wxyz is not None
-        world_T_base = transform(quat_wxyz_to_matrix(truth.base_quat_wxyz[0]),
-                                 truth.base_position_m[0])
-        velocity = (truth.base_linear_velocity_m_s[0]
-                    if truth.base_linear_velocity_m_s is not None else np.zeros(3))
-        return InitialState(t0, world_T_base, np.array(velocity, dtype=float), from_truth=True)
-    standing = log.imu.t_s <= t0 + STANDING_WINDOW_S
+        velocity_truth = truth.base_linear_velocity_m_s
+        first_keyframe = float(log.encoders.t_s[0])
+        if first_keyframe <= truth.t_s[0]:
+            rotation = quat_wxyz_to_matrix(truth.base_quat_wxyz[0])
+            position, velocity = truth.base_position_m[0], (
+                velocity_truth[0] if velocity_truth is not None else np.zeros(3))
+        else:  # the encoders start after the truth
+            at = np.array([first_keyframe])
+            rotation = interpolate_rotations(truth.t_s, quat_wxyz_to_matrix(
+                truth.base_quat_wxyz), at)[0]
+            position = interpolate_vectors(truth.t_s, truth.base_position_m, at)[0]
+            velocity = (interpolate_vectors(truth.t_s, velocity_truth, at)[0]
+                        if velocity_truth is not None else np.zeros(3))
+        return InitialState(t0, transform(rotation, position), np.array(velocity, dtype=float),
+                            from_truth=True)
+    standing = (log.imu.t_s >= t0) & (log.imu.t_s <= t0 + STANDING_WINDOW_S)
+    if not standing.any():
+        standing = log.imu.t_s <= log.imu.t_s[0] + STANDING_WINDOW_S
     base_R_imu = log.imu.base_T_imu[:3, :3]
     up_base = base_R_imu @ log.imu.specific_force_m_s2[standing].mean(axis=0)
     up_base /= np.linalg.norm(up_base)

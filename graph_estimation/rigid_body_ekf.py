@@ -847,12 +847,13 @@ class RigidBodyEkf:
         omega_dot = _ZERO3 if angular_accel_imu_rad_s2 is None else angular_accel_imu_rad_s2
         sample = (t_s, gyro_rad_s, specific_force_m_s2, omega_dot)
         if not self._started:
-            # The first sample only starts the clock (the state is at initial.t_s).
+            # The state is at initial.t_s: samples before it are not integrated (an IMU
+            # started before the encoders, replay.initial_state), one at it starts the clock.
+            if t_s < self._t_latest_s:
+                self._count("imu_before_start")
+                return
             self._started = True
-            if t_s <= self._t_latest_s:
-                self._x.t_s = self._t_latest_s = t_s
-                if self._buffer:
-                    self._segments[-1].start_state.t_s = t_s
+            if t_s == self._t_latest_s:
                 return
         if t_s <= self._t_latest_s:
             self._count("imu_not_after_state")

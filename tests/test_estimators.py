@@ -49,3 +49,31 @@ def test_the_warm_up_leaves_the_run_as_it_would_be(walk, name):
     np.testing.assert_array_equal(got.base_position_m, expected.base_position_m)
     np.testing.assert_array_equal(got.base_covariance, expected.base_covariance)
     np.testing.assert_array_equal(got.com_position_m, expected.com_position_m)
+
+
+@pytest.mark.parametrize("name", ["ekf", "smoother-online"])
+def test_encoders_starting_after_the_imu_start_every_estimator_there(name):
+    """The IMU (and truth) run from 0 s, the encoders from 1 s: every estimator starts at the
+    first keyframe from the truth there, the EKF integrating no IMU before it. (The online
+    smoother had started at 1 s from the pose at 0 s: 6.4 cm ATE; the EKF, with a truth
+    starting at 1 s too, 10 cm.)"""
+    from pathlib import Path
+
+    from graph_estimation import faults
+    from graph_estimation.evaluation import score
+    from graph_estimation.log_io import load_log
+    from graph_estimation.replay import initial_state
+
+    log = faults.encoder_gap(load_log(Path(__file__).parents[1] / "data" /
+                                      "sim_straight_10s.h5"), 0.0, 1.0)
+    assert log.encoders.t_s[0] == 1.0 and log.imu.t_s[0] == 0.0 == log.truth.t_s[0]
+    start = initial_state(log)
+    assert start.t_s == 1.0
+    k = int(np.searchsorted(log.truth.t_s, 1.0))
+    np.testing.assert_allclose(start.world_T_base[:3, 3], log.truth.base_position_m[k],
+                               atol=1e-6)
+    trajectory = run_estimator(name, log)
+    assert trajectory.t_s[0] == 1.0
+    assert score(trajectory, log)["base_position_ate_m"] < 0.01
+    if name == "ekf":
+        assert trajectory.info["diagnostics"]["imu_before_start"] == np.sum(log.imu.t_s < 1.0)
