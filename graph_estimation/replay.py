@@ -36,10 +36,11 @@ def initial_state(log: SensorLog) -> InitialState:
     integrated it from the truth of the first keyframe: 10 cm off on a log whose IMU
     started 1 s early). With ground truth of the base, the true pose and velocity at the
     first encoder sample, the first keyframe (the truth's first sample if it starts later;
-    the default for logs with truth, so trajectories need no alignment to be scored). Without, the base starts at the origin with zero yaw,
-    levelled by the mean accelerometer reading over the :data:`STANDING_WINDOW_S` seconds
-    from ``t0`` (the robot is assumed still there): the gravity direction in the base frame
-    is ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and pitch are those that rotate
+    the default for logs with truth, so trajectories need no alignment to be scored).
+    Without, the base starts at the origin with zero yaw, levelled by the mean
+    accelerometer reading over the :data:`STANDING_WINDOW_S` seconds from ``t0`` (the robot
+    is assumed still there): the gravity direction in the base frame is
+    ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and pitch are those that rotate
     ``ĝ_b`` onto the world z axis.
 
     Args:
