@@ -478,6 +478,10 @@ class KeyframeSteps:
     started: bool
 
 
+_SAID_MISSING: set[tuple[str, tuple[str, ...]]] = set()
+"""The (robot, joints) a log lacked that were already warned of in this process."""
+
+
 class ComStage:
     """Stage 2 of a cascade (module docstring): contact front-end, ω̇ filter, CoM EKF.
 
@@ -522,7 +526,11 @@ class ComStage:
         except RobotModelError as exc:
             raise RobotModelError(f"stream 'encoders', field 'joint_names': {exc}") from None
         missing = sorted(set(robot.joint_names) - set(joint_names))
-        if missing:  # held at 0 rad: said, as a joint dropped by mistake costs centimetres
+        if (missing and (robot.name, tuple(missing)) not in _SAID_MISSING
+                and _log.isEnabledFor(logging.WARNING)):  # not in a silenced warm-up
+            # Held at 0 rad: said (once per process: the offline smoother builds two
+            # stages), as a joint dropped by mistake costs centimetres.
+            _SAID_MISSING.add((robot.name, tuple(missing)))
             _log.warning("stream 'encoders', field 'joint_names': the log lacks %d of robot "
                          "'%s''s joints (%s%s); they are held at 0 rad (lock them in "
                          "metadata.robot.locked_joints to say so)", len(missing), robot.name,

@@ -142,6 +142,8 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
     input: the head of a log whose streams start late may be no log) is left for the real
     run to report; an interrupt (Ctrl-C) ends the whole run.
     """
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)  # the run says it again: the warm-up is not seen
     try:
         head = log_head(log, WARM_UP_S)
         if head is None:
@@ -160,6 +162,8 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
     except GraphEstimationError as exc:
         _log.debug("warm-up of %s on the first %.1f s failed (%s); the run goes on", name,
                    WARM_UP_S, exc)
+    finally:
+        logging.disable(previous)
 
 
 def log_head(log: SensorLog, duration_s: float) -> SensorLog | None:

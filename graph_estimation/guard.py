@@ -180,7 +180,7 @@ class GuardedCascade(OnlineCascade):
 
     def _drop(self, reason: str, measurement: Measurement) -> None:
         if reason not in self._counts:
-            _log.warning("dropping %s: %s sample at t = %s s (further drops of this kind are "
+            _log.warning("dropping %s: the %s at t = %s s (further drops of this kind are "
                          "counted, not logged)", reason, type(measurement).__name__,
                          f"{measurement.t_s:.6g}" if isinstance(measurement.t_s, int | float)
                          else repr(measurement.t_s))

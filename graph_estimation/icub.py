@@ -176,7 +176,7 @@ def _read_fields(path: Path) -> dict[str, np.ndarray]:
     """Every known field as (samples, channels), checked; errors name the file and field."""
     where = str(path)
     if not path.is_file():
-        raise InvalidLog("no such file", stream=where)
+        raise InvalidLog(f"{where}: no such file")
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:

@@ -106,9 +106,10 @@ def _checked_times(value: Any, stream: str, name: str = "t_s") -> np.ndarray:
     return times
 
 
-def _check_length(array: np.ndarray, n: int, stream: str, name: str) -> None:
+def _check_length(array: np.ndarray, n: int, stream: str, name: str,
+                  times: str = "t_s") -> None:
     if array.shape[0] != n:
-        raise InvalidLog(f"{array.shape[0]} samples, but the stream's t_s has {n}",
+        raise InvalidLog(f"{array.shape[0]} samples, but the stream's {times} has {n}",
                          stream=stream, field=name)
 
 
@@ -334,7 +335,7 @@ class VisionStream:
         name = "vision"
         capture = _checked_times(self.t_capture_s, name, "t_capture_s")
         arrival = _checked(self.t_arrival_s, (None,), name, "t_arrival_s")
-        _check_length(arrival, capture.size, name, "t_arrival_s")
+        _check_length(arrival, capture.size, name, "t_arrival_s", "t_capture_s")
         early = arrival < capture
         if early.any():
             index = int(np.argmax(early))
@@ -345,7 +346,7 @@ class VisionStream:
         object.__setattr__(self, "t_capture_s", capture)
         object.__setattr__(self, "t_arrival_s", arrival)
         position = _checked(self.position_m, (None, 3), name, "position_m")
-        _check_length(position, capture.size, name, "position_m")
+        _check_length(position, capture.size, name, "position_m", "t_capture_s")
         object.__setattr__(self, "position_m", position)
         object.__setattr__(self, "quat_wxyz",
                            _checked_quaternions(self.quat_wxyz, capture.size, name, "quat_wxyz"))
@@ -353,7 +354,7 @@ class VisionStream:
                            _checked_transform(self.base_T_frame, name, "base_T_frame"))
         if self.covariance is not None:
             cov = _checked(self.covariance, (None, 6, 6), name, "covariance")
-            _check_length(cov, capture.size, name, "covariance")
+            _check_length(cov, capture.size, name, "covariance", "t_capture_s")
             bad = not_covariances(cov) if cov.size else np.zeros(0, dtype=bool)
             if bad.any():
                 raise InvalidLog("not a symmetric positive-definite matrix", stream=name,
@@ -612,8 +613,9 @@ def _check_imu_coverage(imu_t_s: np.ndarray, encoder_t_s: np.ndarray) -> None:
     period = float(np.median(np.diff(inside))) if inside.size > 1 else math.inf
     if period > MAX_IMU_PERIOD_S + 1e-9:  # 50 Hz stamps' float rounding is not slower
         raise InvalidLog(f"median period {period:.6g} s within the encoders' "
-                         f"{first:.6g}-{last:.6g} s, more than {MAX_IMU_PERIOD_S:g} s "
-                         "(times in milliseconds?)", stream="imu", field="t_s")
+                         f"{first:.6g}-{last:.6g} s, more than {MAX_IMU_PERIOD_S:g} s (an "
+                         "IMU slower than 50 Hz, or times in milliseconds?)", stream="imu",
+                         field="t_s")
 
 
 @dataclass(frozen=True)

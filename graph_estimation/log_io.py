@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -153,8 +154,16 @@ def _group(f: h5py.File | h5py.Group, name: str, required: bool = True) -> h5py.
 def _build(kind: Callable[..., Any], stream: str, **kwargs: Any) -> Any:
     try:
         return kind(**kwargs)
-    except TypeError as exc:  # a required field was absent from the file
-        raise InvalidLog(f"incomplete: {exc}", stream=stream) from None
+    except TypeError as exc:  # a required field absent from the file, or one unknown
+        text = str(exc)
+        missing = re.findall(r"'(\w+)'", text.split("argument", 1)[-1])
+        if "missing" in text and missing:
+            said = f"missing field(s) {', '.join(repr(m) for m in missing)}"
+        elif "unexpected keyword argument" in text and missing:
+            said = f"unknown field {missing[0]!r}"
+        else:
+            said = text
+        raise InvalidLog(f"incomplete: {said}", stream=stream) from None
 
 
 def _read_metadata(f: h5py.File) -> LogMetadata:
@@ -207,9 +216,12 @@ def _read(f: h5py.File) -> SensorLog:
     assert feet_group is not None
     feet = []
     for index in range(len(feet_group)):
+        stream = f"feet/{index}"
+        if str(index) not in feet_group:
+            raise InvalidLog(f"missing: the feet groups are 0 to {len(feet_group) - 1}, found "
+                             f"{sorted(feet_group)}", stream=stream)
         group = _group(feet_group, str(index))
         assert group is not None
-        stream = f"feet/{index}"
         feet.append(_build(FootStream, stream, frame=str(_attr(group, "frame", stream)),
                            wrench_frame=str(_attr(group, "wrench_frame", stream)),
                            **_read_arrays(group, _FOOT_ARRAYS, stream)))
@@ -266,8 +278,13 @@ def load_log(path: str | os.PathLike[str]) -> SensorLog:
             version, or holds data that fails validation; the message names the file.
     """
     path = Path(path)
+    if path.is_dir():
+        raise InvalidLog(f"{path}: a folder, not a log file")
     if not path.is_file():
         raise InvalidLog(f"{path}: no such file")
+    if path.suffix.lower() == ".mat":
+        raise InvalidLog(f"{path}: a MATLAB file, not a log (an iCub recording? "
+                         "graph-estimation import icub MAT_FILE -o LOG makes one)")
     try:
         with h5py.File(path, "r") as f:
             return _urdf_beside(_read(f), path.parent)

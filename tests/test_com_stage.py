@@ -436,14 +436,18 @@ def test_steps_refuse_a_front_end_whose_imu_window_is_not_three_vectors(walk, ra
         ComStage.from_log(log, config, robot).steps(bases[:20], q, front_ends)
 
 
-def test_joints_the_log_lacks_are_said(talos, caplog):
+def test_joints_the_log_lacks_are_said_once(talos, caplog, monkeypatch):
     # The synthetic standing log measures the legs only: the arms are held at 0 rad.
+    from graph_estimation import com_stage
     from graph_estimation.com_stage import ComStage
     from graph_estimation.testing import standing_log
 
+    monkeypatch.setattr(com_stage, "_SAID_MISSING", set())  # as in a fresh process
     log = standing_log(duration_s=0.1, vision_rate_hz=None)
     with caplog.at_level("WARNING", logger="graph_estimation.com_stage"):
         ComStage.from_log(log, robot=talos)
+        ComStage.from_log(log, robot=talos)  # the offline smoother's second stage
+    assert caplog.text.count("the log lacks") == 1
     lacking = talos.nj - len(log.encoders.joint_names)
     assert lacking > 0
     assert (f"stream 'encoders', field 'joint_names': the log lacks {lacking} of robot "

@@ -124,7 +124,7 @@ def test_a_sample_from_the_future_is_dropped_and_its_stream_goes_on(caplog):
     guard.feed(EncoderSample(0.0, np.zeros(2), None))
     with caplog.at_level("WARNING", logger="graph_estimation.guard"):
         guard.feed(imu(1000.0))                                                # a bad stamp
-    assert "ahead_imu: ImuSample sample at t = 1000 s" in caplog.text
+    assert "ahead_imu: the ImuSample at t = 1000 s" in caplog.text
     guard.feed(imu(0.002))                                                     # goes on
     guard.feed(EncoderSample(0.01, np.zeros(2), None))
     guard.feed(EncoderSample(1000.01, np.zeros(2), None))                      # a bad stamp

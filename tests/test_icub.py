@@ -195,7 +195,7 @@ def test_damaged_files_raise_invalid_log_only(damaged_files, icub_dir):
 
 def test_missing_file(tmp_path, icub_dir):
     path = tmp_path / "absent.mat"
-    with pytest.raises(InvalidLog, match=re.escape(f"stream '{path}': no such file")):
+    with pytest.raises(InvalidLog, match=re.escape(f"{path}: no such file")):
         import_icub(path, urdf_path=icub_dir / "iCubGenova04.urdf")
 
 

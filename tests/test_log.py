@@ -198,7 +198,8 @@ def test_the_imu_must_cover_the_encoders():
         dataclasses.replace(log, imu=_imu_rows(log, t <= 1.5))          # stops early
     in_ms = dataclasses.replace(log.imu, t_s=log.imu.t_s * 1000.0)
     with pytest.raises(InvalidLog, match=r"field 't_s': median period 1 s within the encoders' "
-                                         r"0-3.99 s, more than 0.02 s \(times in milliseconds\?\)"):
+                                         r"0-3.99 s, more than 0.02 s \(an IMU slower than "
+                                         r"50 Hz, or times in milliseconds\?\)"):
         dataclasses.replace(log, imu=in_ms)
     every_20th = _imu_rows(log, slice(None, None, 20))  # 50 Hz, as LOG_FORMAT.md allows
     assert np.median(np.diff(every_20th.t_s)) > 0.02  # by float rounding: still 50 Hz

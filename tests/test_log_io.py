@@ -260,3 +260,36 @@ def test_a_relative_urdf_path_is_the_log_folders(tmp_path, monkeypatch):
     save_log(dataclasses.replace(log, metadata=dataclasses.replace(log.metadata, robot=absolute)),
              path)
     assert load_log(path).metadata.robot.urdf_path == "/opt/robot.urdf"
+
+
+def test_a_file_that_is_no_log_is_named_for_what_it_is(tmp_path):
+    with pytest.raises(InvalidLog, match=re.escape(f"{tmp_path}: a folder, not a log file")):
+        load_log(tmp_path)
+    mat = tmp_path / "walk_1m.mat"
+    mat.write_bytes(b"MATLAB")
+    with pytest.raises(InvalidLog, match=r"a MATLAB file, not a log \(an iCub recording\? "
+                                         r"graph-estimation import icub MAT_FILE -o LOG"):
+        load_log(mat)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda f: f.move("feet/1", "feet/one"),
+     "stream 'feet/1': missing: the feet groups are 0 to 1, found ['0', 'one']"),
+    (lambda f: f.attrs.__setitem__("metadata", f.attrs["metadata"].replace('"mass_kg"', '"m"')),
+     "stream 'metadata': incomplete: unknown field 'm'"),
+    (lambda f: _drop_mass(f), "stream 'metadata': incomplete: missing field(s) 'mass_kg'"),
+])
+def test_a_renamed_or_missing_part_is_named(tmp_path, edit, message):
+    path = save_log(standing_log(duration_s=0.5), tmp_path / "log.h5")
+    with h5py.File(path, "r+") as f:
+        edit(f)
+    with pytest.raises(InvalidLog, match=re.escape(message)):
+        load_log(path)
+
+
+def _drop_mass(f):
+    import json
+
+    meta = json.loads(f.attrs["metadata"])
+    del meta["mass_kg"]
+    f.attrs["metadata"] = json.dumps(meta)
