@@ -105,6 +105,18 @@ _bar_open = False
 
 
 def _progress_bar(label: str) -> Callable[[float], None]:
+    """A progress bar on stderr; to a file or a pipe, a line at each quarter instead."""
+    if not sys.stderr.isatty():
+        said = [-1]
+
+        def lines(fraction: float) -> None:
+            quarter = int(4 * min(max(fraction, 0.0), 1.0))
+            if quarter > said[0]:
+                said[0] = quarter
+                print(f"{label}: {25 * quarter}%", file=sys.stderr, flush=True)
+
+        return lines
+
     def show(fraction: float) -> None:
         global _bar_open
         filled = int(30 * fraction)

@@ -217,9 +217,12 @@ def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monk
     assert (out / "report.md").exists()
 
 
-def test_an_error_after_a_progress_bar_starts_a_line(capsys):
+def test_an_error_after_a_progress_bar_starts_a_line(capsys, monkeypatch):
+    import sys
+
     from graph_estimation.cli import _progress_bar, _stderr_line
 
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # a terminal
     _progress_bar("run")(0.5)
     _stderr_line("graph-estimation: error: x")
     _stderr_line("graph-estimation: error: y")  # the bar is closed: no empty line
@@ -325,3 +328,12 @@ def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypa
     assert capsys.readouterr().err == "graph-estimation: interrupted\n"
     assert "keeping" not in caplog.text
     assert not (out / "trajectory.h5").exists()
+
+
+def test_progress_to_a_file_is_a_line_per_quarter(capsys):
+    from graph_estimation.cli import _progress_bar
+
+    show = _progress_bar("run")  # stderr captured: no terminal
+    for fraction in (0.0, 0.1, 0.3, 0.3, 0.6, 0.8, 1.0, 1.0):
+        show(fraction)
+    assert capsys.readouterr().err == "run: 0%\nrun: 25%\nrun: 50%\nrun: 75%\nrun: 100%\n"
