@@ -65,7 +65,7 @@ from graph_estimation.smoother_graph import (
     SmootherParams,
 )
 from graph_estimation.sole_yaw import monitor_for_log, sole_orientations
-from graph_estimation.trajectory import Trajectory
+from graph_estimation.trajectory import Trajectory, stacked_feet
 
 _log = logging.getLogger(__name__)
 
@@ -688,7 +688,7 @@ def _trajectory(result: BatchResult,
         com_position_m=None if com_x is None else np.ascontiguousarray(com_x[:, :3]),
         com_velocity_m_s=None if com_x is None else np.ascontiguousarray(com_x[:, 3:6]),
         external_force_n=None if com_x is None else np.ascontiguousarray(com_x[:, 6:]),
-        com_covariance=com_p, info=dict(info))
+        com_covariance=com_p, feet=stacked_feet(result.bases), info=dict(info))
 
 
 @contextlib.contextmanager

@@ -17,7 +17,7 @@ import numpy as np
 
 from graph_estimation.atomic import write_atomic
 from graph_estimation.errors import InvalidLog
-from graph_estimation.estimator import Estimate
+from graph_estimation.estimator import BaseEstimate, Estimate
 from graph_estimation.rotations import matrix_to_quat_wxyz
 
 TRAJECTORY_FORMAT = "graph-estimation-trajectory"
@@ -39,6 +39,9 @@ class Trajectory:
             no estimate yet; None when the run had no stage 2.
         com_covariance: (K, 9, 9) or None.
         update_s: compute time spent on the measurements of each keyframe [s], (K,).
+        feet: ``world_T_sole`` of each foot the estimator tracked, by sole frame, (K, 4, 4),
+            NaN at the keyframes it held no pose of that foot (the EKF: its support foot;
+            the smoothers: the feet in stance); empty for the GTSAM peers.
         info: free-form description of the run (estimator, options, diagnostics).
     """
 
@@ -54,6 +57,7 @@ class Trajectory:
     external_force_n: np.ndarray | None = None
     com_covariance: np.ndarray | None = None
     update_s: np.ndarray | None = None
+    feet: Mapping[str, np.ndarray] = field(default_factory=dict)
     info: Mapping[str, object] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -104,11 +108,22 @@ class Trajectory:
             external_force_n=com_field("external_force_n", nan3),
             com_covariance=com_field("covariance", nan9),
             update_s=None if update_s is None else np.asarray(update_s, dtype=float),
+            feet=stacked_feet(bases),
             info=dict(info or {}),
         )
 
 
-_ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name != "info")
+def stacked_feet(bases: Sequence[BaseEstimate]) -> dict[str, np.ndarray]:
+    """Each foot's ``world_T_sole`` over the keyframes, (K, 4, 4), NaN where not held."""
+    frames = list(dict.fromkeys(frame for b in bases for frame in b.world_T_feet))
+    feet = {frame: np.full((len(bases), 4, 4), np.nan) for frame in frames}
+    for k, base in enumerate(bases):
+        for frame, pose in base.world_T_feet.items():
+            feet[frame][k] = pose
+    return feet
+
+
+_ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name not in ("info", "feet"))
 
 
 def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Path:
@@ -122,6 +137,8 @@ def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Pat
                 value = getattr(trajectory, name)
                 if value is not None:
                     f.create_dataset(name, data=value)
+            for frame, poses in trajectory.feet.items():
+                f.create_dataset(f"feet/{frame}/world_T_sole", data=poses)
 
     return write_atomic(path, write)
 
@@ -133,8 +150,14 @@ def load_trajectory(path: str | os.PathLike[str]) -> Trajectory:
         with h5py.File(path, "r") as f:
             if f.attrs.get("format") != TRAJECTORY_FORMAT:
                 raise InvalidLog(f"{path}: not a {TRAJECTORY_FORMAT} file")
+            version = f.attrs.get("format_version")
+            if version != TRAJECTORY_VERSION:
+                raise InvalidLog(f"{path}: format version {version}, this reader knows "
+                                 f"{TRAJECTORY_VERSION}")
             arrays = {name: f[name][()] for name in _ARRAY_FIELDS if name in f}
+            feet = {frame: group["world_T_sole"][()] for frame, group in f["feet"].items()
+                    } if "feet" in f else {}
             info = json.loads(f.attrs["info"])
     except (OSError, KeyError, ValueError) as exc:
         raise InvalidLog(f"{path}: unreadable trajectory ({type(exc).__name__}: {exc})") from None
-    return Trajectory(info=info, **arrays)
+    return Trajectory(info=info, feet=feet, **arrays)
