@@ -41,7 +41,7 @@ import math
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -493,6 +493,15 @@ def _convert(value: Any, annotation: Any, where: str) -> Any:
     return value
 
 
+def _closest(name: str, options: Sequence[str]) -> str | None:
+    """The option a misspelt ``name`` likely meant: one it begins, else the closest spelt."""
+    extended = sorted((o for o in options if o.startswith(name)), key=len)
+    if extended:
+        return extended[0]
+    close = difflib.get_close_matches(name, options, n=1)
+    return close[0] if close else None
+
+
 def params_from_mapping(cls: type[T], mapping: Mapping[str, Any], section: str) -> T:
     """Build the parameter dataclass ``cls`` from ``mapping[section]`` (defaults elsewhere).
 
@@ -523,11 +532,16 @@ def params_from_mapping(cls: type[T], mapping: Mapping[str, Any], section: str) 
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(raw) - set(fields))
     if unknown:
-        raise InvalidParameter(f"section [{section}]: unknown parameter(s) {unknown}; "
+        close = _closest(unknown[0], list(fields))
+        hint = f" (did you mean '{close}'?)" if close else ""
+        raise InvalidParameter(f"section [{section}]: unknown parameter(s) {unknown}{hint}; "
                                f"{cls.__name__} has {sorted(fields)}")
     values = {name: _convert(value, hints.get(name, Any), f"[{section}] {name}")
               for name, value in raw.items()}
-    return cls(**values)
+    try:
+        return cls(**values)
+    except InvalidParameter as exc:  # a range check: say which section
+        raise InvalidParameter(f"section [{section}]: {exc}") from None
 
 
 def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:

@@ -97,14 +97,17 @@ class SoleYawParams:
 
     def __post_init__(self) -> None:
         """Validate (:class:`~graph_estimation.errors.InvalidParameter` names the field)."""
+        # The configuration's message style: ``Class.field = value: expected ...``.
         if self.phases < 1:
-            raise InvalidParameter(f"sole_yaw.phases: {self.phases}, expected >= 1")
+            raise InvalidParameter(f"SoleYawParams.phases = {self.phases}: expected >= 1")
         if not 0.0 < self.probability < 1.0:
-            raise InvalidParameter(f"sole_yaw.probability: {self.probability}, expected in (0, 1)")
+            raise InvalidParameter(f"SoleYawParams.probability = {self.probability}: expected "
+                                   "in (0, 1)")
         for name in ("min_phase_s", "max_turn_in_stance_rad", "rigid_walking_foot_yaw_sigma_rad"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
-                raise InvalidParameter(f"sole_yaw.{name}: {value}, expected finite and >= 0")
+                raise InvalidParameter(f"SoleYawParams.{name} = {value}: expected a finite "
+                                       "number >= 0")
 
 
 @dataclass

@@ -67,7 +67,12 @@ def test_a_noise_section_replaces_only_the_log_noise_it_names(tmp_path):
 def test_bad_files(tmp_path):
     bad = tmp_path / "c.toml"
     bad.write_text("[rigid_body_ekf]\nvision_gate = 0.9\n")
-    with pytest.raises(InvalidParameter, match=r"unknown parameter\(s\) \['vision_gate'\]"):
+    with pytest.raises(InvalidParameter, match=r"unknown parameter\(s\) \['vision_gate'\] "
+                                               r"\(did you mean 'vision_gate_probability'\?\)"):
+        load_config(bad)
+    bad.write_text("[com_ekf]\nzmp_sigma_m = -1.0\n")  # a range error names its section
+    with pytest.raises(InvalidParameter, match=r"c.toml: section \[com_ekf\]: "
+                                               r"ComEkfParams.zmp_sigma_m = -1.0: expected"):
         load_config(bad)
     bad.write_text("[rigid_body_ekf]\nvision_gate_probability = 'x'\n")
     with pytest.raises(InvalidParameter, match="expected a number"):

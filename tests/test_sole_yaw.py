@@ -85,13 +85,13 @@ def test_a_trusted_sole_that_turns_mid_stance_is_distrusted_before_lift_off() ->
 
 
 def test_parameters_are_checked() -> None:
-    with pytest.raises(InvalidParameter, match="sole_yaw.phases"):
+    with pytest.raises(InvalidParameter, match="SoleYawParams.phases = "):
         SoleYawParams(phases=0)
-    with pytest.raises(InvalidParameter, match="sole_yaw.probability"):
+    with pytest.raises(InvalidParameter, match="SoleYawParams.probability = "):
         SoleYawParams(probability=1.0)
-    with pytest.raises(InvalidParameter, match="sole_yaw.min_phase_s"):
+    with pytest.raises(InvalidParameter, match="SoleYawParams.min_phase_s = "):
         SoleYawParams(min_phase_s=-1.0)
-    with pytest.raises(InvalidParameter, match="sole_yaw.max_turn_in_stance_rad"):
+    with pytest.raises(InvalidParameter, match="SoleYawParams.max_turn_in_stance_rad = "):
         SoleYawParams(max_turn_in_stance_rad=math.nan)
 
 
