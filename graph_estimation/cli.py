@@ -78,9 +78,16 @@ def describe_log(log: SensorLog, path: str = "") -> str:
 def _cmd_info(args: argparse.Namespace) -> int:
     from graph_estimation.log_io import load_log
 
-    for path in args.logs:
-        print(describe_log(load_log(path), str(path)))
-    return 0
+    failed = 0
+    for n, path in enumerate(args.logs):
+        if n:
+            print()  # a blank line between logs
+        try:
+            print(describe_log(load_log(path), str(path)))
+        except GraphEstimationError as exc:  # the other logs are still described
+            _stderr_line(f"graph-estimation: error: {exc}")
+            failed += 1
+    return EXIT_ERROR if failed else 0
 
 
 def _cmd_import_icub(args: argparse.Namespace) -> int:

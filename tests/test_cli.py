@@ -22,6 +22,16 @@ def test_info_describes_streams(log_path, capsys):
     assert "truth        100 samples" in out and "base_position_m (simulator)" in out
 
 
+def test_info_on_several_logs_describes_each_and_says_which_failed(log_path, tmp_path,
+                                                                    capsys):
+    missing = tmp_path / "none.h5"
+    assert main(["info", str(log_path), str(missing), str(log_path)]) == EXIT_ERROR
+    captured = capsys.readouterr()
+    assert captured.out.count("imu          1000 samples") == 2
+    assert "\n\n" in captured.out  # a blank line between the logs
+    assert captured.err == f"graph-estimation: error: {missing}: no such file\n"
+
+
 def test_truncated_log_gives_one_line_and_exit_2(log_path, capsys):
     data = log_path.read_bytes()
     log_path.write_bytes(data[: len(data) // 2])
