@@ -20,7 +20,7 @@ import numpy as np
 
 from graph_estimation import metrics
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.log import SensorLog
+from graph_estimation.log import GroundTruth, SensorLog
 from graph_estimation.rotations import interpolate_vectors, quat_wxyz_to_matrix
 from graph_estimation.trajectory import Trajectory
 
@@ -81,7 +81,10 @@ def score(trajectory: Trajectory, log: SensorLog) -> dict[str, Any]:
     out.update(timing_figures(trajectory, log.duration_s))
     out["keyframes"] = len(trajectory)
     truth = log.truth
-    if truth is None or truth.base_position_m is None:
+    if truth is None:
+        return out
+    _com_figures(trajectory, truth, out)  # with or without a true base pose
+    if truth.base_position_m is None:
         return out
     assert truth.base_quat_wxyz is not None
     assoc = metrics.associate(trajectory.t_s, truth.t_s, truth.base_position_m,
@@ -116,16 +119,25 @@ def score(trajectory: Trajectory, log: SensorLog) -> dict[str, Any]:
     pose_nees = _nees(metrics.pose_errors(est_R, est_p, true_R, true_p), cov[:, :6, :6])
     if pose_nees is not None:
         out["pose_nees"] = pose_nees.mean
+    return out
+
+
+def _com_figures(trajectory: Trajectory, truth: GroundTruth, out: dict[str, Any]) -> None:
+    """The CoM position, velocity and external-force RMSE into ``out``, where truth has them.
+
+    A log's CoM reference needs no true base pose.
+    """
+    assoc = metrics.associate(trajectory.t_s, truth.t_s)
+    m = assoc.mask
     for field, truth_field, key in (
             ("com_position_m", "com_position_m", "com_position_rmse_m"),
             ("com_velocity_m_s", "com_velocity_m_s", "com_velocity_rmse_mps"),
             ("external_force_n", "external_force_n", "external_force_rmse_n")):
         estimate, reference = getattr(trajectory, field), getattr(truth, truth_field)
-        if estimate is None or reference is None:
+        if estimate is None or reference is None or assoc.t_s.size < 2:
             continue
         est_c = estimate[m]
         true_c = interpolate_vectors(truth.t_s, reference, assoc.t_s)
         finite = _finite_rows(est_c)
         if finite.sum() >= 2:
             out[key] = metrics.rmse(est_c[finite], true_c[finite])
-    return out

@@ -77,3 +77,23 @@ def test_encoders_starting_after_the_imu_start_every_estimator_there(name):
     assert score(trajectory, log)["base_position_ate_m"] < 0.01
     if name == "ekf":
         assert trajectory.info["diagnostics"]["imu_before_start"] == np.sum(log.imu.t_s < 1.0)
+
+
+def test_the_com_is_scored_without_a_true_base_pose(walk):
+    """A truth with the CoM but no base pose (a CoM-only reference) still scores the CoM."""
+    import dataclasses
+
+    from graph_estimation.evaluation import score
+
+    trajectory = run_estimator("ekf", walk)
+    full = score(trajectory, walk)
+    truth = walk.truth
+    gone = ("base_position_m", "base_quat_wxyz", "base_linear_velocity_m_s",
+            "base_angular_velocity_rad_s")
+    com_only = dataclasses.replace(
+        truth, **dict.fromkeys(gone), sources={k: v for k, v in truth.sources.items()
+                                               if k not in gone})
+    figures = score(trajectory, dataclasses.replace(walk, truth=com_only))
+    assert figures["base_position_ate_m"] is None and full["base_position_ate_m"] is not None
+    for key in ("com_position_rmse_m", "com_velocity_rmse_mps"):
+        assert figures[key] is not None and figures[key] == full[key]
