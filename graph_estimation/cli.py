@@ -135,6 +135,15 @@ def _progress_bar(label: str) -> Callable[[float], None]:
     return show
 
 
+def _say_first_compile(quiet: bool) -> None:
+    """On a first run, say why the start is slow (graph_estimation.jit)."""
+    from graph_estimation.jit import cache_is_cold
+
+    if not quiet and cache_is_cold():
+        _stderr_line("graph-estimation: first run here: compiling the filters' kernels "
+                     "(about half a minute, once; cached in the package's __pycache__)")
+
+
 def _stderr_line(text: str) -> None:
     """Print ``text`` on a line of its own on stderr (after an unfinished progress bar)."""
     global _bar_open
@@ -221,6 +230,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     log = load_log(args.log)
     name = _estimator_name(args)
     prepare_output_dir(args.output)
+    _say_first_compile(args.quiet)
     progress = None if args.quiet else _progress_bar(f"{name} on {log.metadata.name}")
     trajectory = run_estimator(name, log, config=config, lag_s=args.lag, progress=progress)
     metrics = write_run(trajectory, log, args.output)
@@ -286,6 +296,7 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     files = _log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
     prepare_output_dir(out_dir)
+    _say_first_compile(quiet)
     bar = None if quiet else _progress_bar("comparing")
 
     def progress(done: int, total: int, result: object) -> None:

@@ -41,12 +41,14 @@ solution).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import numba
 
-__all__ = ["kernel"]
+__all__ = ["kernel", "cache_is_cold"]
 
 F = TypeVar("F", bound=Callable[..., object])
 
@@ -54,3 +56,15 @@ F = TypeVar("F", bound=Callable[..., object])
 def kernel(function: F) -> F:
     """Compile ``function`` with numba in nopython mode, cached on disk (module docstring)."""
     return numba.njit(cache=True, nogil=True)(function)  # type: ignore[return-value]
+
+
+def cache_is_cold(package: Path | None = None) -> bool:
+    """Whether no kernel is cached beside the package yet (the first run will compile them).
+
+    Looks for numba's index files in the ``__pycache__`` folders of ``package`` (default:
+    this one); False when ``NUMBA_CACHE_DIR`` sends the cache elsewhere (not looked into).
+    """
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    folder = package if package is not None else Path(__file__).resolve().parent
+    return not any(folder.glob("**/__pycache__/*.nbi"))

@@ -347,3 +347,25 @@ def test_progress_to_a_file_is_a_line_per_quarter(capsys):
     for fraction in (0.0, 0.1, 0.3, 0.3, 0.6, 0.8, 1.0, 1.0):
         show(fraction)
     assert capsys.readouterr().err == "run: 0%\nrun: 25%\nrun: 50%\nrun: 75%\nrun: 100%\n"
+
+
+def test_a_first_run_says_it_compiles(log_path, tmp_path, monkeypatch, capsys):
+    from graph_estimation import jit
+
+    monkeypatch.setattr(jit, "cache_is_cold", lambda: True)
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-o",
+                 str(tmp_path / "run")]) == 0
+    assert "first run here: compiling the filters' kernels" in capsys.readouterr().err
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
+                 str(tmp_path / "run")]) == 0
+    assert "compiling" not in capsys.readouterr().err  # -q: quiet
+
+
+def test_a_cold_kernel_cache_is_told_from_a_warm_one(tmp_path, monkeypatch):
+    from graph_estimation import jit
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    (tmp_path / "sub" / "__pycache__").mkdir(parents=True)
+    assert jit.cache_is_cold(tmp_path)
+    (tmp_path / "sub" / "__pycache__" / "kalman.joseph-12.py311.nbi").write_bytes(b"")
+    assert not jit.cache_is_cold(tmp_path)
