@@ -76,19 +76,28 @@ def _check_shape(array: np.ndarray, shape: tuple[int | None, ...], stream: str,
         raise InvalidLog(f"shape {array.shape}, expected {expected}", stream=stream, field=name)
 
 
-def _check_finite(array: np.ndarray, stream: str, name: str) -> None:
+def _check_finite(array: np.ndarray, stream: str, name: str, per_sample: bool = True) -> None:
     bad = ~np.isfinite(array)
     if bad.any():
-        index = int(np.argwhere(bad)[0][0])
-        value = array.reshape(array.shape[0], -1)[index][bad.reshape(array.shape[0], -1)[index]][0]
-        raise InvalidLog(f"non-finite value {float(value)}", stream=stream, field=name, index=index)
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        value = float(array[where])
+        if per_sample:
+            raise InvalidLog(f"non-finite value {value}", stream=stream, field=name,
+                             index=where[0])
+        raise InvalidLog(f"non-finite value {value} at entry {list(where)}", stream=stream,
+                         field=name)
 
 
-def _checked(value: Any, shape: tuple[int | None, ...], stream: str, name: str) -> np.ndarray:
-    """Convert to a read-only float array of the given shape (None: any), all finite."""
+def _checked(value: Any, shape: tuple[int | None, ...], stream: str, name: str,
+             per_sample: bool = True) -> np.ndarray:
+    """Convert to a read-only float array of the given shape (None: any), all finite.
+
+    ``per_sample``: the first axis is the stream's samples (a non-finite value names its
+    sample), else the array is one constant (an extrinsic, cell positions: its entry).
+    """
     array = _as_array(value, stream, name)
     _check_shape(array, shape, stream, name)
-    _check_finite(array, stream, name)
+    _check_finite(array, stream, name, per_sample)
     return array
 
 
@@ -178,7 +187,7 @@ def not_covariances(matrices: np.ndarray) -> np.ndarray:
 
 
 def _checked_transform(value: Any, stream: str, name: str) -> np.ndarray:
-    transform = _checked(value, (4, 4), stream, name)
+    transform = _checked(value, (4, 4), stream, name, per_sample=False)
     rotation = transform[:3, :3]
     if (not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
             or np.linalg.det(rotation) <= 0
@@ -292,7 +301,8 @@ class FootStream:
             raise InvalidLog("fsr_forces_n and fsr_positions_m come together", stream=name,
                              field="fsr_positions_m")
         if self.fsr_forces_n is not None:
-            positions = _checked(self.fsr_positions_m, (None, 3), name, "fsr_positions_m")
+            positions = _checked(self.fsr_positions_m, (None, 3), name, "fsr_positions_m",
+                                 per_sample=False)
             forces = _checked(self.fsr_forces_n, (None, positions.shape[0]), name,
                               "fsr_forces_n")
             _check_length(forces, t.size, name, "fsr_forces_n")

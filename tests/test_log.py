@@ -32,6 +32,17 @@ def test_nan_sample_is_named(log):
     assert (info.value.stream, info.value.field, info.value.index) == ("imu", "gyro_rad_s", 7)
 
 
+def test_nan_in_a_constant_field_names_its_entry_not_a_sample(log):
+    """An extrinsic is one 4x4 matrix: its row is no sample of the stream."""
+    extrinsic = log.imu.base_T_imu.copy()
+    extrinsic[3, 3] = np.nan
+    with pytest.raises(InvalidLog) as info:
+        dataclasses.replace(log.imu, base_T_imu=extrinsic)
+    assert str(info.value) == ("stream 'imu', field 'base_T_imu': non-finite value nan at "
+                               "entry [3, 3]")
+    assert info.value.index is None
+
+
 def test_inf_in_foot_wrench(log):
     wrench = log.feet[1].wrench.copy()
     wrench[3, 2] = np.inf
