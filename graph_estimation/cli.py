@@ -247,6 +247,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("  diagnostics: " + ", ".join(f"{k}={v}" for k, v in counts.items()))
     for warning in run_warnings(diagnostics, len(trajectory)):
         _stderr_line(f"graph-estimation: warning: {warning}")
+    truth = log.truth
+    if (truth is not None and truth.base_position_m is not None
+            and figures["base_position_ate_m"] is None):
+        _stderr_line(f"graph-estimation: warning: the truth ({truth.t_s[0]:.6g}-"
+                     f"{truth.t_s[-1]:.6g} s) does not cover the keyframes "
+                     f"({trajectory.t_s[0]:.6g}-{trajectory.t_s[-1]:.6g} s): nothing was scored")
     if trajectory.info.get("interrupted"):
         print(f"  interrupted: the outputs hold the {len(trajectory)} keyframes processed")
         return EXIT_INTERRUPTED

@@ -369,3 +369,15 @@ def test_a_cold_kernel_cache_is_told_from_a_warm_one(tmp_path, monkeypatch):
     assert jit.cache_is_cold(tmp_path)
     (tmp_path / "sub" / "__pycache__" / "kalman.joseph-12.py311.nbi").write_bytes(b"")
     assert not jit.cache_is_cold(tmp_path)
+
+
+def test_a_truth_beside_the_run_is_said_not_silently_unscored(tmp_path, capsys):
+    import dataclasses
+
+    log = standing_log(duration_s=1.0)
+    shifted = dataclasses.replace(log, truth=dataclasses.replace(
+        log.truth, t_s=log.truth.t_s + 1000.0))
+    path = save_log(shifted, tmp_path / "shifted.h5")
+    assert main(["run", str(path), "--estimator", "ekf", "-q", "-o", str(tmp_path / "r")]) == 0
+    assert ("warning: the truth (1000-1000.99 s) does not cover the keyframes (0-0.99 s): "
+            "nothing was scored") in capsys.readouterr().err
