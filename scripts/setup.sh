@@ -1,12 +1,49 @@
 #!/usr/bin/env bash
 # Create (or reuse) the project's virtual environment in .venv and install the package into it.
 # Usage: scripts/setup.sh [EXTRAS]   e.g. scripts/setup.sh test
+#
+# The interpreter: $PYTHON if set, else the first of python3.13, python3.12, python3.11 and
+# python3 that is Python 3.11 or newer. A .venv of an older Python is made again. The
+# install is skipped when .venv already holds it for this pyproject.toml and these extras
+# (a stamp in .venv), so a second run needs no package index.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' || {
-  echo "graph-estimation needs Python 3.11 or newer (python3 is $(python3 --version))" >&2; exit 1; }
-[ -x .venv/bin/python ] || python3 -m venv .venv
-.venv/bin/python -m pip install --quiet --upgrade pip
+
+new_enough() { "$1" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; }
+
+python=""
+for candidate in ${PYTHON:-} python3.13 python3.12 python3.11 python3; do
+  if command -v "$candidate" >/dev/null 2>&1 && new_enough "$candidate"; then
+    python="$candidate"
+    break
+  fi
+done
+if [ -z "$python" ]; then
+  found="$(command -v python3 >/dev/null 2>&1 && python3 --version 2>&1 || echo "no python3")"
+  echo "graph-estimation needs Python 3.11 or newer (found: $found); set PYTHON=/path/to/python3.11" >&2
+  exit 1
+fi
+
+if [ -e .venv ] && ! new_enough .venv/bin/python; then
+  echo "setup: .venv is not a Python 3.11+ environment; making it again with $python" >&2
+  rm -rf .venv
+fi
+if [ ! -x .venv/bin/python ]; then
+  "$python" -m venv .venv
+  .venv/bin/python -m pip install --quiet --upgrade pip
+fi
+
 spec="."
-[ $# -gt 0 ] && spec=".[$1]"
+extra="${1:-}"
+[ -n "$extra" ] && spec=".[$extra]"
+stamp=".venv/.graph-estimation-installed"  # "<sha256 of pyproject.toml> <extras installed>"
+hash="$(.venv/bin/python -c 'import hashlib; print(hashlib.sha256(open("pyproject.toml", "rb").read()).hexdigest())')"
+if [ -f "$stamp" ] && .venv/bin/python -c 'import graph_estimation' 2>/dev/null; then
+  read -r had_hash had_extras < "$stamp" || true
+  if [ "$had_hash" = "$hash" ] && { [ -z "$extra" ] || [[ " ${had_extras:-} " == *" $extra "* ]]; }; then
+    exit 0  # installed already, for this pyproject.toml and these extras
+  fi
+fi
+echo "setup: installing graph-estimation${extra:+ with [$extra]} and its dependencies into .venv" >&2
 .venv/bin/python -m pip install --quiet -e "$spec"
+echo "$hash $extra" > "$stamp"
