@@ -4,14 +4,15 @@ Simulates a long walk (default 10 minutes of the `turn` scenario: laps of a 1.5 
 which never leaves the floor), then runs each online cascade on it in
 its own process and prints, per minute of log: resident memory (RSS) at the end of the
 minute and the median / p99 / max per-keyframe compute time; then the peak RSS and the
-whole-run real-time factor.
+whole-run real-time factor. Minute 1's max includes the first keyframes' loading of the
+compiled kernels (a few hundred ms), not steady latency. The default 10 minutes take about
+3-5 minutes on the project's 2-core machine (simulation included).
 
     python scripts/bench_long_run.py [--minutes 10] [--estimators ekf,smoother-online]
                                      [--log LONG.h5]
 """
 
 import argparse
-import multiprocessing as mp
 import resource
 import tempfile
 import time
@@ -19,13 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.script_support import machine_line, run_in_child, script_main
+
 
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize() / 2**20
 
 
-def _run(path: str, name: str, queue) -> None:
+def _run(path: str, name: str) -> dict:
     """Feed the cascade as a controller would: keep no estimate, only the timings.
 
     (``replay.run_online`` keeps every keyframe's estimate for the trajectory it returns,
@@ -54,10 +58,10 @@ def _run(path: str, name: str, queue) -> None:
             if count % 500 == 0:
                 samples.append((estimate.base.t_s, _rss_mb()))
     wall = clock() - tic
-    queue.put({"t_s": t_s[:count], "update_s": update_s[:count], "rss": samples,
-               "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-               "wall_s": wall, "duration_s": log.duration_s,
-               "diagnostics": dict(cascade.diagnostics)})
+    return {"t_s": t_s[:count], "update_s": update_s[:count], "rss": samples,
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "wall_s": wall, "duration_s": log.duration_s,
+            "diagnostics": dict(cascade.diagnostics)}
 
 
 def main() -> None:
@@ -66,6 +70,20 @@ def main() -> None:
     parser.add_argument("--estimators", default="ekf,smoother-online")
     parser.add_argument("--log", type=Path, default=None, help="use this log, do not simulate")
     args = parser.parse_args()
+    from graph_estimation.estimators import ESTIMATORS
+
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
+    unknown = [n for n in names if n not in ESTIMATORS or not ESTIMATORS[n].causal]
+    if unknown:
+        raise GraphEstimationError(f"--estimators: {unknown} are no online estimators; "
+                                   f"known: {[n for n in ESTIMATORS if ESTIMATORS[n].causal]}")
+    if args.minutes <= 0:
+        raise GraphEstimationError(f"--minutes {args.minutes}: expected more than 0")
+    if args.log is not None:
+        from graph_estimation.log_io import load_log
+
+        load_log(args.log)  # a bad log said in one line, before any child starts
+    print(machine_line())
     with tempfile.TemporaryDirectory() as tmp:
         path = args.log
         if path is None:
@@ -76,14 +94,9 @@ def main() -> None:
             log = sim.simulate("turn", 60.0 * args.minutes, seed=0)
             path = save_log(log, Path(tmp) / "long.h5")
             spent = time.perf_counter() - tic
-            print(f"simulated {args.minutes:.0f} min of 'turn' in {spent:.0f} s")
-        ctx = mp.get_context("spawn")
-        for name in args.estimators.split(","):
-            queue = ctx.Queue()
-            proc = ctx.Process(target=_run, args=(str(path), name, queue))
-            proc.start()
-            r = queue.get()
-            proc.join()
+            print(f"simulated {args.minutes:g} min of 'turn' in {spent:.0f} s")
+        for name in names:
+            r = run_in_child(_run, str(path), name)
             t, update = r["t_s"], 1e3 * r["update_s"]
             rss = np.array(r["rss"])
             print(f"\n{name}: {r['duration_s'] / 60:.1f} min of log in {r['wall_s']:.0f} s "
@@ -103,4 +116,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)

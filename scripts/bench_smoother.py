@@ -24,12 +24,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import multiprocessing as mp
 import resource
 import time
 from pathlib import Path
 
 import numpy as np
+
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.log_io import load_log
+from graph_estimation.script_support import machine_line, run_in_child, script_main
 
 
 def _rss_mb() -> float:
@@ -54,15 +57,20 @@ def resample_imu(log, rate_hz: float):
     return dataclasses.replace(log, imu=ImuStream(t, gyro, acc, imu.frame, imu.base_T_imu))
 
 
-def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision: bool,
-            queue: mp.Queue) -> None:
-    from graph_estimation.log_io import load_log
+def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision: bool
+            ) -> dict:
+    from graph_estimation.estimators import WARM_UP_S, log_head
     from graph_estimation.measurements import arrival_order
     from graph_estimation.smoother_cascade import SmootherCascade
 
     log = load_log(path)
     if imu_rate_hz:
         log = resample_imu(log, imu_rate_hz)
+    head = log_head(log, WARM_UP_S)  # the kernels loaded before the timed run, as run does
+    if head is not None:
+        warm = SmootherCascade.from_log(head, use_vision=use_vision, run_com=not stage1_only)
+        for m in arrival_order(head):
+            warm.feed(m)
     cascade = SmootherCascade.from_log(log, use_vision=use_vision, run_com=not stage1_only)
     times, rss, spent = [], [], 0.0
     clock = time.perf_counter
@@ -78,14 +86,12 @@ def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision:
             spent = 0.0
             if len(times) % 1000 == 0:
                 rss.append((out.base.t_s, _rss_mb()))
-    queue.put({"times": np.array(times), "total_s": total, "duration_s": log.duration_s,
-               "rss": rss, "peak_mb": _peak_mb(), "imu_hz": (log.imu.t_s.size - 1)
-               / log.duration_s, "diagnostics": dict(cascade.diagnostics)})
+    return {"times": np.array(times), "total_s": total, "duration_s": log.duration_s,
+            "rss": rss, "peak_mb": _peak_mb(), "imu_hz": (log.imu.t_s.size - 1)
+            / log.duration_s, "diagnostics": dict(cascade.diagnostics)}
 
 
-def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int,
-             queue: mp.Queue) -> None:
-    from graph_estimation.log_io import load_log
+def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int) -> dict:
     from graph_estimation.robot import RobotModel
     from graph_estimation.smoother_cascade import smooth_offline
 
@@ -99,20 +105,10 @@ def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int
         traj = smooth_offline(log, use_vision=use_vision, robot=robot)
         runs.append((time.perf_counter() - tic, time.process_time() - cpu, dict(traj.info)))
     best = min(runs[1:], key=lambda run: run[0]) if repeat else runs[0]
-    queue.put({"info": best[2], "total_s": best[0], "cpu_s": best[1],
-               "first_s": runs[0][0], "duration_s": log.duration_s,
-               "peak_mb": _peak_mb(), "keyframes": len(traj),
-               "imu_hz": (log.imu.t_s.size - 1) / log.duration_s})
-
-
-def _run(target, *args):
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=target, args=(*args, queue))
-    proc.start()
-    result = queue.get()
-    proc.join()
-    return result
+    return {"info": best[2], "total_s": best[0], "cpu_s": best[1],
+            "first_s": runs[0][0], "duration_s": log.duration_s,
+            "peak_mb": _peak_mb(), "keyframes": len(traj),
+            "imu_hz": (log.imu.t_s.size - 1) / log.duration_s}
 
 
 def main() -> None:
@@ -128,6 +124,12 @@ def main() -> None:
                         help="offline: warm runs after the first, the fastest reported")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.imu_rate < 0 or args.repeat < 0:
+        raise GraphEstimationError("--imu-rate and --repeat are 0 or more")
+    for path in (args.log, args.long):
+        if path is not None:
+            load_log(path)  # a bad log said here, in one line, before any child starts
+    print(machine_line())
     vision = not args.no_vision
     header = (f"{'run':34s} {'log s':>6s} {'IMU Hz':>6s} {'keyfr':>6s} {'median ms':>9s} "
               f"{'p99 ms':>7s} {'max ms':>7s} {'RTF':>6s} {'peak RSS MB':>11s}")
@@ -140,7 +142,7 @@ def main() -> None:
         runs.append(("online", str(args.long), None))
     long_rss = None
     for _, path, rate in runs:
-        r = _run(_online, path, rate, args.stage1_only, vision)
+        r = run_in_child(_online, path, rate, args.stage1_only, vision)
         ms = r["times"] * 1e3
         label = f"online {Path(path).stem}" + (" (stage 1)" if args.stage1_only else "")
         print(f"{label:34s} {r['duration_s']:6.0f} {r['imu_hz']:6.0f} {ms.size:6d} "
@@ -150,7 +152,7 @@ def main() -> None:
             long_rss = r["rss"]
     splits = []
     for rate in (None, args.imu_rate) if args.imu_rate else (None,):
-        r = _run(_offline, str(args.log), rate, vision, args.repeat)
+        r = run_in_child(_offline, str(args.log), rate, vision, args.repeat)
         info = r["info"]
         stage1 = info["stage1_s"]
         print(f"{'offline ' + args.log.stem + ' (whole)':34s} {r['duration_s']:6.0f} "
@@ -175,4 +177,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)

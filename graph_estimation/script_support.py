@@ -1,0 +1,104 @@
+"""What the benchmark and evaluation scripts (``scripts/``) share.
+
+- :func:`script_main`: one line and exit status 2 for bad input, 130 for Ctrl-C, as the
+  command line does (a script's user gets no traceback for a missing file or a bad option);
+- :func:`run_in_child`: a measurement in a fresh process (its own peak memory, its own
+  kernel loading), whose failure is reported instead of leaving the parent waiting;
+- :func:`machine_line`: where and when figures were measured (the machines are shared:
+  compare speeds as ratios within one run).
+"""
+
+from __future__ import annotations
+
+import datetime
+import multiprocessing as mp
+import os
+import platform
+import queue as queue_module
+import sys
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+from graph_estimation.errors import GraphEstimationError
+
+__all__ = ["machine_line", "run_in_child", "script_main"]
+
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def script_main(main: Callable[[], object], name: str | None = None) -> None:
+    """Run a script's ``main`` and exit: 0, or 2 with one line for bad input, 130 on Ctrl-C.
+
+    Errors the project raises for bad input (:class:`GraphEstimationError`: a missing or
+    invalid log, a bad parameter, a failed child measurement) are one line on stderr; any
+    other exception is a bug and keeps its traceback.
+    """
+    label = name or os.path.basename(sys.argv[0])
+    try:
+        main()
+    except GraphEstimationError as exc:
+        print(f"{label}: error: {exc}", file=sys.stderr)
+        sys.exit(EXIT_ERROR)
+    except KeyboardInterrupt:
+        print(f"{label}: interrupted", file=sys.stderr)
+        sys.exit(EXIT_INTERRUPTED)
+    sys.exit(0)
+
+
+def _child(target: Callable[..., Any], args: tuple[Any, ...], results: Any) -> None:
+    """The child's side of :func:`run_in_child`: the result, or what went wrong."""
+    try:
+        results.put(("ok", target(*args)))
+    except GraphEstimationError as exc:
+        results.put(("input", str(exc)))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises
+        results.put(("bug", "".join(traceback.format_exception(exc)).rstrip()))
+
+
+def run_in_child(target: Callable[..., Any], *args: Any) -> Any:
+    """``target(*args)`` in a fresh (spawned) process; its return value.
+
+    ``target`` must be a module-level function (spawn pickles it by name), its arguments
+    and result picklable.
+
+    Raises:
+        GraphEstimationError: the child met bad input (its message), or died without a
+            result (its exit code).
+        RuntimeError: the child raised anything else (its traceback in the message).
+    """
+    ctx = mp.get_context("spawn")
+    results = ctx.Queue()
+    process = ctx.Process(target=_child, args=(target, args, results))
+    process.start()
+    try:
+        while True:
+            try:
+                kind, value = results.get(timeout=0.5)
+                break
+            except queue_module.Empty:
+                if not process.is_alive():
+                    process.join()
+                    raise GraphEstimationError(
+                        f"the measurement's process ended without a result (exit code "
+                        f"{process.exitcode})") from None
+    finally:
+        process.join(timeout=10.0)
+        if process.is_alive():
+            process.terminate()
+    if kind == "input":
+        raise GraphEstimationError(value)
+    if kind == "bug":
+        raise RuntimeError(f"in the measurement's process:\n{value}")
+    return value
+
+
+def machine_line() -> str:
+    """The machine, its load and the time: the context of every figure a script prints."""
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    now = datetime.datetime.now(datetime.UTC)
+    return (f"measured {now:%Y-%m-%d %H:%M} UTC on {platform.node() or 'this machine'}: "
+            f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load "
+            f"average {load}, Python {platform.python_version()} (a shared machine: compare "
+            "the speeds as ratios within this run)")
