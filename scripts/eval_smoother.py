@@ -1,68 +1,102 @@
-"""Score the smoother cascade (online and offline) beside the EKF cascade on logs.
+"""Score estimators on logs against their truth: one table row per (log, estimator).
 
-Prints one table row per (log, estimator): base ATE, final error, yaw RMSE, pose NEES,
-CoM position/velocity RMSE, runtime and real-time factor. Metrics are those of
-``scripts/eval_ekf.py`` (imported, not rewritten).
+Each run is ``graph_estimation.estimators.run_estimator`` (the kernels warmed on the log's
+first second before the timed run, as ``graph-estimation run`` does) scored by
+``graph_estimation.evaluation.score``: base ATE [cm], final position error [cm], yaw RMSE
+and final yaw error [deg], pose NEES (6 degrees of freedom: about 6 when consistent), CoM
+position [cm] and velocity [cm/s] RMSE, the run's time [s] and real-time factor. A figure
+the log's truth cannot give is "-". The speeds are of this machine, shared: compare them as
+ratios within one run.
+
+    python scripts/eval_smoother.py LOG [LOG ...] [--estimators ekf,smoother-online,...]
+                                    [--no-vision] [--lag S] [--config FILE]
+
+LOG is a log file or an iCub .mat recording (imported on the fly). Estimator names are
+those of ``graph-estimation compare`` (``online`` and ``offline`` stand for the smoother's).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import sys
-import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.script_support import machine_line, script_main
 
-from eval_ekf import score  # noqa: E402
+ALIASES = {"online": "smoother-online", "offline": "smoother-offline"}
+PROPRIO = {"ekf": "ekf-proprio", "smoother-online": "smoother-online-proprio",
+           "smoother-offline": "smoother-offline-proprio"}
+COLUMNS = (  # (figure, title, scale)
+    ("base_position_ate_m", "ATE cm", 100.0),
+    ("base_final_position_error_m", "final cm", 100.0),
+    ("base_yaw_rmse_deg", "yaw deg", 1.0),
+    ("base_final_yaw_error_deg", "fin.yaw deg", 1.0),
+    ("pose_nees", "pose NEES", 1.0),
+    ("com_position_rmse_m", "CoM cm", 100.0),
+    ("com_velocity_rmse_mps", "CoM v cm/s", 100.0),
+    ("runtime_s", "run s", 1.0),
+    ("realtime_factor", "x real t.", 1.0),
+)
 
-from graph_estimation.config import CascadeConfig, load_config  # noqa: E402
-from graph_estimation.ekf_cascade import EkfCascade  # noqa: E402
-from graph_estimation.log_io import load_log  # noqa: E402
-from graph_estimation.replay import run_online  # noqa: E402
-from graph_estimation.smoother_cascade import SmootherCascade, smooth_offline  # noqa: E402
 
-COLUMNS = ("ate_m", "final_err_m", "yaw_rmse_deg", "final_yaw_deg", "pose_nees",
-           "com_pos_rmse_m", "com_vel_rmse_m_s", "com_pos_nees")
+def estimator_names(text: str, no_vision: bool) -> list[str]:
+    """The estimators asked for, by their product names; unknown names are refused."""
+    from graph_estimation.estimators import ESTIMATORS
+
+    names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
+    if no_vision:
+        names = [PROPRIO.get(n, n) for n in names]
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown:
+        raise GraphEstimationError(f"--estimators: unknown {unknown}; known: "
+                                   f"{', '.join(ESTIMATORS)} (and {', '.join(ALIASES)})")
+    return list(dict.fromkeys(names))
+
+
+def load(path: Path):
+    """A log file, or an iCub recording imported on the fly."""
+    if path.suffix.lower() == ".mat":
+        from graph_estimation.icub import import_icub
+
+        return import_icub(path)
+    from graph_estimation.log_io import load_log
+
+    return load_log(path)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("logs", nargs="+", type=Path, help="HDF5 logs or iCub .mat files")
-    parser.add_argument("--config", type=Path, default=None)
-    parser.add_argument("--no-vision", action="store_true")
-    parser.add_argument("--lag", type=float, default=None)
-    parser.add_argument("--estimators", default="ekf,online,offline")
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("logs", nargs="+", type=Path, help="log files or iCub .mat files")
+    parser.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
+    parser.add_argument("--no-vision", action="store_true",
+                        help="the proprioceptive variants (ekf-proprio, ...)")
+    parser.add_argument("--lag", type=float, default=None, help="online smoother lag [s]")
+    parser.add_argument("--estimators", default="ekf,smoother-online,smoother-offline")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    config = load_config(args.config) if args.config else CascadeConfig()
-    use_vision = not args.no_vision
-    print(f"{'log':24s} {'estimator':9s} " + " ".join(f"{c:>16s}" for c in COLUMNS)
-          + f" {'runtime_s':>9s} {'rtf':>6s}")
-    for path in args.logs:
-        if path.suffix == ".mat":
-            from graph_estimation.icub import import_icub
+    from graph_estimation.config import load_config
+    from graph_estimation.estimators import run_estimator
+    from graph_estimation.evaluation import score
 
-            log = import_icub(path)
-        else:
-            log = load_log(path)
-        for name in args.estimators.split(","):
-            tic = time.perf_counter()
-            if name == "ekf":
-                traj = run_online(EkfCascade.from_log(log, config, use_vision=use_vision), log)
-            elif name == "online":
-                traj = run_online(SmootherCascade.from_log(log, config, lag_s=args.lag,
-                                                           use_vision=use_vision), log)
-            else:
-                traj = smooth_offline(log, config, use_vision=use_vision)
-            runtime = time.perf_counter() - tic
-            s = score(log, traj)
-            print(f"{path.stem:24s} {name:9s} "
-                  + " ".join(f"{s.get(c, float('nan')):16.4f}" for c in COLUMNS)
-                  + f" {runtime:9.2f} {log.duration_s / runtime:6.1f}")
-            print(f"    diagnostics: {traj.info.get('diagnostics')}")
+    names = estimator_names(args.estimators, args.no_vision)
+    if args.lag is not None and not args.lag > 0:
+        raise GraphEstimationError(f"--lag {args.lag}: expected a number of seconds > 0")
+    config = load_config(args.config) if args.config else None
+    logs = [(path, load(path)) for path in args.logs]  # every log checked before any run
+    print(machine_line())
+    width = max(len(n) for n in names)
+    print(f"{'log':24s} {'estimator':{width}s} " + " ".join(f"{t:>11s}" for _, t, _ in COLUMNS))
+    for path, log in logs:
+        for name in names:
+            trajectory = run_estimator(name, log, config=config, lag_s=args.lag)
+            figures = score(trajectory, log)
+            cells = [f"{figures[key] * scale:11.4g}" if isinstance(figures[key], int | float)
+                     else f"{'-':>11s}" for key, _, scale in COLUMNS]
+            print(f"{path.stem:24s} {name:{width}s} " + " ".join(cells))
+            print(f"    diagnostics: {trajectory.info.get('diagnostics')}")
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)
