@@ -5,11 +5,13 @@
 - :func:`run_in_child`: a measurement in a fresh process (its own peak memory, its own
   kernel loading), whose failure is reported instead of leaving the parent waiting;
 - :func:`machine_line`: where and when figures were measured (the machines are shared:
-  compare speeds as ratios within one run).
+  compare speeds as ratios within one run);
+- :func:`resample_imu`: a log's IMU at another rate, to time a faster IMU on the same log.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import multiprocessing as mp
 import os
@@ -20,9 +22,12 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from graph_estimation.errors import GraphEstimationError
+import numpy as np
 
-__all__ = ["machine_line", "run_in_child", "script_main"]
+from graph_estimation.errors import GraphEstimationError, InvalidParameter
+from graph_estimation.log import ImuStream, SensorLog
+
+__all__ = ["machine_line", "resample_imu", "run_in_child", "script_main"]
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -102,3 +107,19 @@ def machine_line() -> str:
             f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load "
             f"average {load}, Python {platform.python_version()} (a shared machine: compare "
             "the speeds as ratios within this run)")
+
+
+def resample_imu(log: SensorLog, rate_hz: float) -> SensorLog:
+    """``log`` with its IMU linearly interpolated at ``rate_hz`` over the same span.
+
+    For timing only (a faster IMU at the same keyframe rate): interpolation is not what a
+    faster sensor would have measured.
+    """
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise InvalidParameter(f"IMU rate {rate_hz} Hz: expected a number > 0")
+    imu = log.imu
+    t = np.arange(imu.t_s[0], imu.t_s[-1], 1.0 / rate_hz)
+    gyro = np.stack([np.interp(t, imu.t_s, imu.gyro_rad_s[:, i]) for i in range(3)], axis=1)
+    force = np.stack([np.interp(t, imu.t_s, imu.specific_force_m_s2[:, i]) for i in range(3)],
+                     axis=1)
+    return dataclasses.replace(log, imu=ImuStream(t, gyro, force, imu.frame, imu.base_T_imu))

@@ -6,10 +6,14 @@ wall-clock (``perf_counter``) and CPU (``process_time``, which other processes o
 machine disturb less); ``keyframe`` is everything fed between two keyframes, as
 :func:`~graph_estimation.replay.run_online` accounts it; ``stage 2`` is
 :meth:`~graph_estimation.com_stage.ComStage.update` alone (the smoother runs it too).
-Each mode runs ``--repeat`` times, the modes taking turns; a row is the run with the median
-wall-clock real-time factor, followed by the range over the runs.
+Each mode first runs once on the log's first second (the compiled kernels loaded, as
+``graph-estimation run`` does), then ``--repeat`` times, the modes taking turns; a row is the
+run with the median wall-clock real-time factor (the slower middle one for an even count),
+followed by the range over the runs; the last line gives the modes' speeds as ratios, the
+figures to compare on a shared machine. ``--log`` times a log (its IMU resampled with
+``--imu-rate-hz``), else a simulated one.
 
-    /work/venv/bin/python scripts/bench_ekf.py [--log LOG.h5] [--imu-rate-hz 1000] [--repeat 3]
+    .venv/bin/python scripts/bench_ekf.py [--log LOG.h5] [--imu-rate-hz 1000] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -17,7 +21,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import platform
 import time
 from typing import Any
 
@@ -25,8 +28,11 @@ import numpy as np
 
 from graph_estimation.config import CascadeConfig
 from graph_estimation.ekf_cascade import EkfCascade
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.estimators import WARM_UP_S, log_head
 from graph_estimation.log import SensorLog
 from graph_estimation.measurements import arrival_order
+from graph_estimation.script_support import machine_line, resample_imu, script_main
 
 
 def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, Any]:
@@ -65,25 +71,34 @@ def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--log", help="an HDF5 log (default: simulate one)")
-    parser.add_argument("--scenario", default="straight")
-    parser.add_argument("--duration-s", type=float, default=20.0)
-    parser.add_argument("--imu-rate-hz", type=float, default=1000.0)
+    parser.add_argument("--scenario", default=None, help="simulated: the scenario (straight)")
+    parser.add_argument("--duration-s", type=float, default=None,
+                        help="simulated: the log's length (20 s)")
+    parser.add_argument("--imu-rate-hz", type=float, default=None,
+                        help="the IMU rate: simulated (default 1000 Hz), or the log's "
+                             "resampled to it")
     parser.add_argument("--repeat", type=int, default=3, help="runs per mode (default 3)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.repeat < 1:
+        raise GraphEstimationError(f"--repeat {args.repeat}: expected 1 or more")
     if args.log:
+        if args.scenario is not None or args.duration_s is not None:
+            raise GraphEstimationError("--scenario and --duration-s are for a simulated log, "
+                                       "not --log")
         from graph_estimation.log_io import load_log
         log = load_log(args.log)
+        if args.imu_rate_hz is not None:
+            log = resample_imu(log, args.imu_rate_hz)
     else:
         from graph_estimation.sim import simulate
-        log = simulate(args.scenario, args.duration_s, seed=0, imu_noise="nao",
-                       imu_rate_hz=args.imu_rate_hz)
+        log = simulate(args.scenario or "straight", args.duration_s or 20.0, seed=0,
+                       imu_noise="nao", imu_rate_hz=args.imu_rate_hz or 1000.0)
     imu_rate = (log.imu.t_s.size - 1) / log.duration_s
     print(f"log {log.metadata.name}: {log.duration_s:.1f} s, IMU {imu_rate:.0f} Hz, "
           f"encoders {(log.encoders.t_s.size - 1) / log.duration_s:.0f} Hz, vision "
           f"{0 if log.vision is None else log.vision.t_capture_s.size / log.duration_s:.0f} Hz")
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}")
+    print(machine_line())
     config = CascadeConfig()
     header = (f"{'mode':10s} {'RTF wall':>9s} {'RTF cpu':>8s} {'keyframe med':>13s} "
               f"{'keyframe p99':>13s} {'IMU med':>8s} {'enc med':>8s} {'stage 2 med':>12s} "
@@ -92,7 +107,10 @@ def main() -> None:
     modes = (("no vision", {"use_vision": False}), ("naive", {"delay_mode": "naive"}),
              ("replay", {"delay_mode": "replay"}))
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in modes}
-    for _ in range(max(args.repeat, 1)):
+    head = log_head(log, WARM_UP_S)
+    for _, kwargs in modes if head is not None else ():  # kernels loaded, not timed
+        bench(head, config, **kwargs)
+    for _ in range(args.repeat):
         for name, kwargs in modes:
             runs[name].append(bench(log, config, **kwargs))
 
@@ -100,9 +118,11 @@ def main() -> None:
         return "-" if values is None or values.size == 0 else (
             f"{1e6 * np.percentile(values, q):.0f} us")
 
+    median_rtf = {}
     for name, _ in modes:
         rtfs = [log.duration_s / r["wall_s"] for r in runs[name]]
-        r = runs[name][int(np.argsort(rtfs)[len(rtfs) // 2])]
+        r = runs[name][int(np.argsort(rtfs)[(len(rtfs) - 1) // 2])]
+        median_rtf[name] = log.duration_s / r["wall_s"]
         kinds = r["per_kind"]
         kf = r["keyframes"]
         rtf_wall, rtf_cpu = log.duration_s / r["wall_s"], log.duration_s / r["cpu_s"]
@@ -112,8 +132,10 @@ def main() -> None:
               f"{us(kinds.get('VisionSample'), 50):>11s} "
               f"{us(kinds.get('VisionSample'), 99):>11s} "
               f"{min(rtfs):6.1f}-{max(rtfs):.1f}x")
+    print("as ratios (median wall RTF against replay's): " + ", ".join(
+        f"{name} {median_rtf[name] / median_rtf['replay']:.2f}" for name, _ in modes))
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)

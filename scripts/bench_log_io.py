@@ -1,6 +1,7 @@
 """Benchmark: time to save and load a 60 s log with a 1 kHz IMU (and 100 Hz encoders, feet, vision).
 
-Prints a table of the median and worst of several repetitions. Run:
+Prints a table of the median and worst of several repetitions (absolute times of this
+machine, printed with it: compare them within one run). Run:
     python scripts/bench_log_io.py [--duration 60] [--repeat 7]
 """
 
@@ -10,7 +11,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from graph_estimation.errors import GraphEstimationError
 from graph_estimation.log_io import load_log, save_log
+from graph_estimation.script_support import machine_line, script_main
 from graph_estimation.testing import standing_log
 
 
@@ -19,6 +22,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="log length [s]")
     parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
+    if args.repeat < 1 or not args.duration > 0:
+        raise GraphEstimationError("--repeat is 1 or more and --duration more than 0 s")
+    print(machine_line())
     log = standing_log(duration_s=args.duration, imu_rate_hz=1000.0)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.h5"
@@ -39,4 +45,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)

@@ -1,6 +1,6 @@
 """Print the simulator's real-time factor per scenario, all sensors on.
 
-    /work/venv/bin/python scripts/bench_sim.py [--duration 30] [--scenarios straight turn ...]
+    .venv/bin/python scripts/bench_sim.py [--duration 30] [--scenarios straight turn ...]
 
 The first call also pays for parsing the URDF (once per process); the table separates
 the one-off setup from the simulation proper. ``RTF`` is simulated over wall-clock time;
@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from graph_estimation.errors import GraphEstimationError
+from graph_estimation.script_support import machine_line, script_main
 from graph_estimation.sim import SCENARIOS, simulate
 from graph_estimation.sim.walker import build_pinocchio_model
 
@@ -22,6 +24,13 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
     parser.add_argument("--imu-noise", default="nao", choices=("nao", "commercial"))
     args = parser.parse_args()
+    unknown = [name for name in args.scenarios if name not in SCENARIOS]
+    if unknown:
+        raise GraphEstimationError(f"--scenarios: unknown {unknown}; known: "
+                                   f"{', '.join(SCENARIOS)}")
+    if not args.duration > 0:
+        raise GraphEstimationError(f"--duration {args.duration}: expected more than 0 s")
+    print(machine_line())
     start = time.perf_counter()
     build_pinocchio_model()
     print(f"one-off setup (URDF parse): {time.perf_counter() - start:.2f} s")
@@ -42,4 +51,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    script_main(main)

@@ -22,7 +22,6 @@ Example::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import resource
 import time
@@ -32,7 +31,12 @@ import numpy as np
 
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.log_io import load_log
-from graph_estimation.script_support import machine_line, run_in_child, script_main
+from graph_estimation.script_support import (
+    machine_line,
+    resample_imu,
+    run_in_child,
+    script_main,
+)
 
 
 def _rss_mb() -> float:
@@ -43,18 +47,6 @@ def _rss_mb() -> float:
 
 def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def resample_imu(log, rate_hz: float):
-    """The log with its IMU linearly resampled to ``rate_hz`` (same span)."""
-    from graph_estimation.log import ImuStream
-
-    imu = log.imu
-    t = np.arange(imu.t_s[0], imu.t_s[-1], 1.0 / rate_hz)
-    gyro = np.stack([np.interp(t, imu.t_s, imu.gyro_rad_s[:, i]) for i in range(3)], axis=1)
-    acc = np.stack([np.interp(t, imu.t_s, imu.specific_force_m_s2[:, i]) for i in range(3)],
-                   axis=1)
-    return dataclasses.replace(log, imu=ImuStream(t, gyro, acc, imu.frame, imu.base_T_imu))
 
 
 def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision: bool

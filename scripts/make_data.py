@@ -1,6 +1,6 @@
 """Regenerate the simulated logs shipped in ``data/``.
 
-    /work/venv/bin/python scripts/make_data.py [--out data] [--only sim_straight_10s ...]
+    .venv/bin/python scripts/make_data.py [--out data] [--only sim_straight_10s ...]
 
 Each log is ``simulate(scenario, duration, seed, imu_noise)`` saved with
 ``graph_estimation.log_io.save_log``; the list below is the whole recipe, so the files
@@ -30,7 +30,7 @@ LOGS = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(__file__).parents[1] / "data")
-    parser.add_argument("--only", nargs="*", choices=sorted(LOGS), default=sorted(LOGS))
+    parser.add_argument("--only", nargs="+", choices=sorted(LOGS), default=sorted(LOGS))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     for name in args.only:
