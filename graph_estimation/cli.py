@@ -317,6 +317,25 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     return write_report(results, logs, out_dir, planned_runs=planned), interrupted, failed
 
 
+SUMMARY_COLUMNS = (("base_position_ate_m", "ATE cm", 100.0), ("base_yaw_rmse_deg", "yaw deg", 1.0),
+                   ("com_position_rmse_m", "CoM cm", 100.0), ("pose_nees", "pose NEES", 1.0),
+                   ("realtime_factor", "x real time", 1.0))
+"""The figures ``compare`` prints on the terminal (the report has them all)."""
+
+
+def _print_summary(report: Path) -> None:
+    """A few figures of each estimator (means over the logs), from the report's metrics."""
+    import json
+
+    summary = json.loads((report.parent / "metrics.json").read_text())["estimators"]
+    width = max([len("estimator"), *map(len, summary)])
+    print(f"{'estimator':{width}s} " + " ".join(f"{t:>11s}" for _, t, _ in SUMMARY_COLUMNS))
+    for name, figures in summary.items():
+        cells = [f"{figures[key] * scale:11.3g}" if isinstance(figures.get(key), int | float)
+                 else f"{'-':>11s}" for key, _, scale in SUMMARY_COLUMNS]
+        print(f"{name:{width}s} " + " ".join(cells))
+
+
 def _said_failures(failed: Sequence[str], planned_of: str) -> int:
     """Print the failed runs (the report has them too); the exit status they give."""
     if not failed:
@@ -351,6 +370,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
+    _print_summary(report)
     print(f"report: {report}")
     return _said_failures(failed, "run(s)")
 
@@ -361,6 +381,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if interrupted:
         print(f"demo interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
+    _print_summary(report)
     print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
           f"{report}")
     return _said_failures(failed, "demo run(s)")

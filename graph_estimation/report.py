@@ -46,6 +46,7 @@ TABLE_COLUMNS = (
     ("com_velocity_rmse_mps", "CoM vel. [cm/s]", 100.0),
     ("external_force_rmse_n", "f_e RMSE [N]", 1.0),
     ("position_nees", "pos. NEES (3)", 1.0),
+    ("pose_nees", "pose NEES (6)", 1.0),
     ("realtime_factor", "× real time", 1.0),
     ("update_ms_p50", "p50 [ms]", 1.0),
     ("update_ms_p99", "p99 [ms]", 1.0),
@@ -109,7 +110,21 @@ def _rate_text(vision: dict[str, Any]) -> str:
     return f"{frames} frame{'s' if frames != 1 else ''} at one capture time"
 
 
-def _setup_text(setups: Sequence[dict[str, Any]]) -> str:
+LEGEND = (
+    "Columns: base position error against the truth at the keyframes (ATE: its RMS; median; "
+    "final), yaw and tilt (roll-pitch) RMSE, base velocity RMSE, drift (final error over "
+    "the distance travelled), CoM position and velocity and external-force RMSE, the "
+    "position and pose NEES (the mean normalised estimation error squared; about 3 and 6 "
+    "for a consistent covariance, above: overconfident), the real-time factor (log "
+    "duration over run time) and the per-keyframe compute time, median (p50) and 99th "
+    "percentile (p99), for the online estimators. \"–\": no figure (no truth of that kind, "
+    "or the estimator gives none)."
+)
+"""The report's explanation of its table columns."""
+
+
+def _setup_text(setups: Sequence[dict[str, Any]], estimators: Sequence[str] = ()) -> str:
+    """The report's setup section: the logs, and how the estimators that ran were scored."""
     lines = ["## Setup", ""]
     for s in setups:
         vision = s["vision"]
@@ -124,23 +139,29 @@ def _setup_text(setups: Sequence[dict[str, Any]]) -> str:
         lines.append(f"- **{s['name']}** ({s['source']}{', ' + preset if preset else ''}): "
                      f"{s['duration_s']:.1f} s, IMU {s['imu_rate_hz']:.0f} Hz, {vision_text}. "
                      f"Truth: {truth}.")
-    lines += [
-        "",
-        "Alignment: none. Every estimator starts from the first true pose and velocity "
-        "(the origin, levelled by the accelerometer, on a log without truth) and is "
-        "compared with the truth interpolated at its keyframes. `smoother-online` is scored "
-        "on what it output at each keyframe (causal), `smoother-offline` on the batch "
-        "solution (not causal). A CoM reference labelled model-based is the Vicon base pose "
-        "through the encoders and the URDF inertias, not a measurement.",
-        "",
-        "Peers (`gtsam-legged-*`): GTSAM 4.3's legged estimators fed the same IMU and the "
-        "same Schmitt-trigger contacts, the sole origins from the same kinematics as point "
-        "contacts (σ 1 cm, foothold process σ 1e-3), `useFullContactInitialization=False`, "
-        "started at the same pose, their fixed gyro bias given as the mean gyro of the "
-        "standing start (IMU and foot data only). They have no vision, no CoM and no "
-        "covariance we can interpret, so their NEES and CoM columns are empty.",
-        "",
-    ]
+    ran = set(estimators)
+    scoring = ("Alignment: none. Every estimator starts from the true pose and velocity at "
+               "the first keyframe (the origin, levelled by the accelerometer, on a log "
+               "without truth) and is compared with the truth interpolated at its keyframes.")
+    if "smoother-online" in ran or "smoother-online-proprio" in ran:
+        scoring += (" `smoother-online` is scored on what it output at each keyframe "
+                    "(causal).")
+    if "smoother-offline" in ran or "smoother-offline-proprio" in ran:
+        scoring += " `smoother-offline` is scored on the batch solution (not causal)."
+    scoring += (" A CoM reference labelled model-based is the Vicon base pose through the "
+                "encoders and the URDF inertias, not a measurement.")
+    lines += ["", scoring, ""]
+    if any(name.startswith("gtsam-legged") for name in ran):
+        lines += [
+            "Peers (`gtsam-legged-*`): GTSAM 4.3's legged estimators fed the same IMU and the "
+            "same Schmitt-trigger contacts, the sole origins from the same kinematics as "
+            "point contacts (σ 1 cm, foothold process σ 1e-3), "
+            "`useFullContactInitialization=False`, started at the same pose, their fixed gyro "
+            "bias given as the mean gyro of the standing start (IMU and foot data only). "
+            "They have no vision, no CoM and no covariance we can interpret, so their NEES "
+            "and CoM columns are empty.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -206,7 +227,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
              "wall-clock on this machine, shared and noisy: compare them as ratios within "
              "this report.", ""]
     lines += ["## Summary" + (" (mean ± std over the logs)" if len(log_paths) > 1 else ""), "",
-              table(summary, with_std=len(log_paths) > 1), ""]
+              table(summary, with_std=len(log_paths) > 1), "", LEGEND, ""]
     partial = [f"{r.estimator} on {names[r.log_path]}" for r in results if r.interrupted]
     if partial or (planned_runs is not None and len(results) < planned_runs):
         lines += [f"**Interrupted**: {len(results) - len(partial)} of "
@@ -218,7 +239,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
         lines += ["Failed runs:", "", *failed, ""]
     lines += ["Estimators: " + "; ".join(f"`{n}` {ESTIMATORS[n].description}"
                                          for n in summary if n in ESTIMATORS) + ".", ""]
-    lines.append(_setup_text(setups))
+    lines.append(_setup_text(setups, list(summary)))
     updates: dict[str, list[np.ndarray]] = {}
     for path in log_paths:
         log = logs[path]

@@ -60,6 +60,9 @@ def test_report_has_tables_and_figures(report_dir):
     out = report_dir / "out"
     text = (out / "report.md").read_text()
     assert "| gtsam-legged-ekf |" in text and "## Setup" in text
+    assert "pose NEES (6)" in text and "Columns: base position error" in text  # the legend
+    # The setup explains the estimators that ran, not the others.
+    assert "Peers (`gtsam-legged-*`)" in text and "`smoother-online` is scored" not in text
     for figure in ("top_view", "base_errors", "yaw"):
         assert (out / "figures" / "synthetic_standing" / f"{figure}.png").stat().st_size > 1000
         assert f"figures/synthetic_standing/{figure}.png" in text
