@@ -2,8 +2,9 @@
 # Create (or reuse) the project's virtual environment in .venv and install the package into it.
 # Usage: scripts/setup.sh [EXTRAS]   e.g. scripts/setup.sh test
 #
-# The interpreter: $PYTHON if set, else the first of python3.13, python3.12, python3.11 and
-# python3 that is Python 3.11 or newer. A .venv of an older Python is made again. The
+# The interpreter: $PYTHON if set, else the first of python3, python3.11, python3.12 and
+# python3.13 that is Python 3.11 or newer (the default python3 first: the one the user
+# knows). A .venv of an older Python is made again. The
 # install is skipped when .venv already holds it for this pyproject.toml and these extras
 # (a stamp in .venv), so a second run needs no package index.
 set -euo pipefail
@@ -12,7 +13,7 @@ cd "$(dirname "$0")/.."
 new_enough() { "$1" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; }
 
 python=""
-for candidate in ${PYTHON:-} python3.13 python3.12 python3.11 python3; do
+for candidate in ${PYTHON:-} python3 python3.11 python3.12 python3.13; do
   if command -v "$candidate" >/dev/null 2>&1 && new_enough "$candidate"; then
     python="$candidate"
     break
