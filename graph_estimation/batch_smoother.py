@@ -79,7 +79,8 @@ class BatchResult:
 
     Attributes:
         times_s: encoder sample times [s], (K,) (merged samples included, see
-            ``SmootherParams.min_keyframe_interval_s``).
+            ``SmootherParams.min_keyframe_interval_s``; those before the initial state, of
+            an IMU starting after the encoders, left out).
         values: the optimised values.
         bases: one :class:`BaseEstimate` per encoder sample, with the batch marginal
             covariance of its keyframe.
@@ -232,6 +233,11 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             for j in range(feet_seen[f], feet_until[f][i]):
                 stage2.observe_foot(foot_sample(foot, j))
             feet_seen[f] = feet_until[f][i]
+        if t_s < initial.t_s:
+            # Before the initial state (an IMU starting after the encoders): no row, as
+            # online; its feet stay in the front-end of the first keyframe.
+            counts["encoders_before_imu"] += 1
+            continue
         front_ends.append(stage2.take_front_end())
         sample_times.append(t_s)
         if times and (t_s - times[-1] < params.min_keyframe_interval_s or not imu_seen):
@@ -646,7 +652,8 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
         com = None
         if run_com:
             com = com_pass_rows(log, result.bases, config, robot, smooth=smooth_com,
-                                kinematics=result.kinematics, front_ends=result.front_ends)
+                                kinematics=result.kinematics, front_ends=result.front_ends,
+                                first_row=log.encoders.t_s.size - len(result.front_ends))
         t_stage2 = time.perf_counter() - tic - t_stage1
         info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
                 "com_smoothed": bool(run_com and smooth_com),

@@ -212,21 +212,24 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
 def com_pass_rows(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
                   robot: RobotModel, smooth: bool = True,
                   kinematics: Sequence[Kinematics | None] = (),
-                  front_ends: Sequence[KeyframeFrontEnd] = ()
+                  front_ends: Sequence[KeyframeFrontEnd] = (), first_row: int = 0
                   ) -> tuple[list[float], np.ndarray, np.ndarray]:
     """:func:`com_pass` (the same arguments), its estimates stacked.
 
-    For a caller that stacks them again (the offline cascade's trajectory).
+    For a caller that stacks them again (the offline cascade's trajectory). ``first_row``:
+    the encoder samples ``bases`` and ``front_ends`` start at (the batch leaves out those
+    before its initial state).
 
     Returns:
         The times [s] of the first ``n = min(len(bases), encoder samples)`` keyframes,
         ``x = [c, ċ, f_ext]`` (n, 9) and ``P`` (n, 9, 9).
     """
     stage2 = ComStage.from_log(log, config, robot)
-    if front_ends and len(front_ends) != log.encoders.t_s.size:
+    rows = log.encoders.t_s.size - first_row
+    if front_ends and len(front_ends) != rows:
         raise InvalidParameter(f"com_pass: {len(front_ends)} front-ends, expected one per "
-                               f"encoder sample ({log.encoders.t_s.size})")
-    q_joints: Sequence[np.ndarray] = list(log.encoders.position_rad)
+                               f"encoder sample from {first_row} ({rows})")
+    q_joints: Sequence[np.ndarray] = list(log.encoders.position_rad[first_row:])
     if not front_ends:
         fed = list(_fed_front_end(log, stage2))
         q_joints, front_ends = [q for q, _ in fed], [fe for _, fe in fed]

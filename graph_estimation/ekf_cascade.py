@@ -79,7 +79,7 @@ class EkfCascade(OnlineCascade):
     def __init__(self, robot: RobotModel, stage2: ComStage, ekf: RigidBodyEkf,
                  use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
                  encoder_noise_rad: float = 0.0, run_com: bool = True,
-                 sole_yaw: SoleYawMonitor | None = None) -> None:
+                 sole_yaw: SoleYawMonitor | None = None, start_t_s: float = -math.inf) -> None:
         """Assemble a cascade from its parts (see :meth:`from_log` for the usual way).
 
         Args:
@@ -92,6 +92,8 @@ class EkfCascade(OnlineCascade):
             run_com: run stage 2 (else ``Estimate.com`` is None).
             sole_yaw: the sole-yaw test (while it finds the soles rigid, a walking support
                 foot's yaw random walk is the standing one), or None.
+            start_t_s: the initial state's time: encoder samples before it (an IMU that
+                starts after the encoders) are skipped and counted ``encoders_before_imu``.
         """
         self.robot = robot
         self.sole_yaw = sole_yaw
@@ -110,6 +112,7 @@ class EkfCascade(OnlineCascade):
         self._stillness = GyroLowPass(self.ekf.params.standing_time_constant_s)
         self._stance_open = False  # a support foot is down since its stance began
         self._kinematics_gated = 0  # kinematic updates gated in a row
+        self._start_t_s = start_t_s
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -150,7 +153,7 @@ class EkfCascade(OnlineCascade):
                            buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None
         return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com,
-                   monitor_for_log(log, config, noise))
+                   monitor_for_log(log, config, noise), initial.t_s)
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -175,6 +178,9 @@ class EkfCascade(OnlineCascade):
             self.stage2.observe_foot(measurement)
             return None
         if isinstance(measurement, EncoderSample):
+            if measurement.t_s < self._start_t_s:  # no state yet at its time
+                self._count("encoders_before_imu")
+                return None
             return self._keyframe(measurement)
         if isinstance(measurement, VisionSample):
             if not self.use_vision:

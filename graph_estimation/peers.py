@@ -26,6 +26,7 @@ no stage 2 (no CoM).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -96,8 +97,12 @@ class GtsamLeggedPeer(OnlineCascade):
 
     def __init__(self, estimator: Any, robot: RobotModel, joint_index: np.ndarray,
                  detector: ContactDetector, base_T_imu: np.ndarray, gyro_bias: np.ndarray,
-                 variant: str) -> None:
-        """Wrap a constructed GTSAM legged estimator (use :meth:`from_log`)."""
+                 variant: str, start_t_s: float = -math.inf) -> None:
+        """Wrap a constructed GTSAM legged estimator (use :meth:`from_log`).
+
+        ``start_t_s``: the initial state's time; IMU and encoder samples before it are not
+        used (counted ``imu_before_start``, ``encoders_before_imu``), as in our cascades.
+        """
         self._estimator = estimator
         self._robot = robot
         self._joint_index = joint_index
@@ -111,6 +116,7 @@ class GtsamLeggedPeer(OnlineCascade):
         self._last_imu: ImuSample | None = None
         self._diagnostics: dict[str, int] = {"vision_ignored": 0, "keyframes_without_contact": 0}
         self.variant = variant
+        self._start_t_s = start_t_s
         self._nan_covariance = np.full((15, 15), np.nan)
 
     @classmethod
@@ -161,7 +167,7 @@ class GtsamLeggedPeer(OnlineCascade):
                                                      list(meta.foot_frames))
         estimator.turnHeightPriorOff()
         return cls(estimator, robot, joint_index, detector(), log.imu.base_T_imu, gyro_bias,
-                   variant)
+                   variant, initial.t_s)
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
@@ -170,6 +176,12 @@ class GtsamLeggedPeer(OnlineCascade):
 
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Predict on IMU samples, detect contacts on foot samples, update on encoders."""
+        if isinstance(measurement, ImuSample | EncoderSample) and \
+                measurement.t_s < self._start_t_s:
+            reason = ("imu_before_start" if isinstance(measurement, ImuSample)
+                      else "encoders_before_imu")
+            self._diagnostics[reason] = self._diagnostics.get(reason, 0) + 1
+            return None
         if isinstance(measurement, ImuSample):
             last = self._last_imu
             if last is not None:

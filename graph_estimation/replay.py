@@ -31,12 +31,14 @@ STANDING_WINDOW_S = 0.5
 def initial_state(log: SensorLog) -> InitialState:
     """The state an estimator starts from on ``log``, at the start of its estimation.
 
-    The state is at ``t0``, the later of the first IMU and the first encoder sample: an IMU
-    started before the encoders is not integrated before the first keyframe (the EKF had
-    integrated it from the truth of the first keyframe: 10 cm off on a log whose IMU
-    started 1 s early). With ground truth of the base, the true pose and velocity at the
-    first encoder sample, the first keyframe (the truth's first sample if it starts later;
-    the default for logs with truth, so trajectories need no alignment to be scored).
+    The state is at ``t0``, the later of the first IMU and the first encoder sample, where
+    both run: every estimator skips the samples before it (an IMU started before the
+    encoders is not integrated before the first keyframe; the EKF had integrated it from
+    the truth of the first keyframe: 10 cm off on a log whose IMU started 1 s early;
+    encoder samples before an IMU that starts later are skipped, counted
+    ``encoders_before_imu``). With ground truth of the base, the true pose and velocity at
+    ``t0`` (the truth's first sample if it starts later; the default for logs with truth,
+    so trajectories need no alignment to be scored).
     Without, the base starts at the origin with zero yaw, levelled by the mean
     accelerometer reading over the :data:`STANDING_WINDOW_S` seconds from ``t0`` (the robot
     is assumed still there): the gravity direction in the base frame is
@@ -54,13 +56,12 @@ def initial_state(log: SensorLog) -> InitialState:
     if truth is not None and truth.base_position_m is not None:
         assert truth.base_quat_wxyz is not None
         velocity_truth = truth.base_linear_velocity_m_s
-        first_keyframe = float(log.encoders.t_s[0])
-        if first_keyframe <= truth.t_s[0]:
+        if t0 <= truth.t_s[0]:
             rotation = quat_wxyz_to_matrix(truth.base_quat_wxyz[0])
             position, velocity = truth.base_position_m[0], (
                 velocity_truth[0] if velocity_truth is not None else np.zeros(3))
-        else:  # the encoders start after the truth
-            at = np.array([first_keyframe])
+        else:  # the encoders or the IMU start after the truth
+            at = np.array([t0])
             rotation = interpolate_rotations(truth.t_s, quat_wxyz_to_matrix(
                 truth.base_quat_wxyz), at)[0]
             position = interpolate_vectors(truth.t_s, truth.base_position_m, at)[0]

@@ -408,7 +408,9 @@ class SmootherCascade(OnlineCascade):
             self.stage2.observe_foot(measurement)
             return None
         if isinstance(measurement, EncoderSample):
-            if self._started and not self._imu_seen:  # its IMU factor would have no data
+            if measurement.t_s < self._initial.t_s or (self._started and not self._imu_seen):
+                # Before the initial state (an IMU starting after the encoders), or no IMU
+                # yet for its factor: skipped.
                 self._counts["encoders_before_imu"] += 1
                 return None
             self._last_encoder_t_s = measurement.t_s

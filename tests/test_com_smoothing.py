@@ -80,7 +80,7 @@ def test_com_pass_rejects_front_ends_that_do_not_match_the_encoders(walk):
     log, robot, config, bases = walk
     front_ends = _recorded_front_ends(log, ComStage.from_log(log, config, robot))
     with pytest.raises(InvalidParameter, match=rf"^com_pass: {len(bases) - 1} front-ends, "
-                       rf"expected one per encoder sample \({len(bases)}\)$"):
+                       rf"expected one per encoder sample from 0 \({len(bases)}\)$"):
         com_pass(log, bases, config, robot, front_ends=front_ends[:-1])
 
 

@@ -51,12 +51,21 @@ def test_the_warm_up_leaves_the_run_as_it_would_be(walk, name):
     np.testing.assert_array_equal(got.com_position_m, expected.com_position_m)
 
 
-@pytest.mark.parametrize("name", ["ekf", "smoother-online"])
-def test_encoders_starting_after_the_imu_start_every_estimator_there(name):
-    """The IMU (and truth) run from 0 s, the encoders from 1 s: every estimator starts at the
-    first keyframe from the truth there, the EKF integrating no IMU before it. (The online
-    smoother had started at 1 s from the pose at 0 s: 6.4 cm ATE; the EKF, with a truth
-    starting at 1 s too, 10 cm.)"""
+ATE_WHEN_STREAMS_START_APART_M = {"ekf": 0.01, "smoother-online": 0.01,
+                                  "smoother-offline": 0.01, "gtsam-legged-ekf": 0.12}
+"""The 10 s ``straight`` log without its first second of encoders, or of IMU: 0.70 / 0.74,
+0.46 / 0.44, 0.40 / 0.36, 6.9 / 9.4 cm measured (the whole log: 0.62, 0.41, 0.34, 6.9)."""
+
+
+@pytest.mark.parametrize("late", ["encoders", "imu"])
+@pytest.mark.parametrize("name", list(ATE_WHEN_STREAMS_START_APART_M))
+def test_streams_starting_apart_start_every_estimator_where_both_run(name, late):
+    """The truth runs from 0 s, one of IMU and encoders from 1 s: every estimator starts at
+    1 s from the truth there and uses no sample of the other stream before it. (Before:
+    encoders late, the online smoother started at 1 s from the pose at 0 s, 6.4 cm ATE, and
+    the peers integrated the IMU's first second on top of it, 27 cm; the IMU late, the EKF
+    updated its kinematics before its state's time, 4.8 cm, and the offline smoother gave
+    the first second the start's estimate.)"""
     from pathlib import Path
 
     from graph_estimation import faults
@@ -64,19 +73,23 @@ def test_encoders_starting_after_the_imu_start_every_estimator_there(name):
     from graph_estimation.log_io import load_log
     from graph_estimation.replay import initial_state
 
-    log = faults.encoder_gap(load_log(Path(__file__).parents[1] / "data" /
-                                      "sim_straight_10s.h5"), 0.0, 1.0)
-    assert log.encoders.t_s[0] == 1.0 and log.imu.t_s[0] == 0.0 == log.truth.t_s[0]
+    log = load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5")
+    log = (faults.encoder_gap(log, 0.0, 1.0) if late == "encoders"
+           else faults.imu_gap(log, -1.0, 2.0))
+    assert max(log.encoders.t_s[0], log.imu.t_s[0]) == pytest.approx(1.0, abs=1e-3)
     start = initial_state(log)
-    assert start.t_s == 1.0
-    k = int(np.searchsorted(log.truth.t_s, 1.0))
+    assert start.t_s == pytest.approx(1.0, abs=1e-3)
+    k = int(np.searchsorted(log.truth.t_s, start.t_s))
     np.testing.assert_allclose(start.world_T_base[:3, 3], log.truth.base_position_m[k],
-                               atol=1e-6)
+                               atol=1e-3)
     trajectory = run_estimator(name, log)
-    assert trajectory.t_s[0] == 1.0
-    assert score(trajectory, log)["base_position_ate_m"] < 0.01
-    if name == "ekf":
-        assert trajectory.info["diagnostics"]["imu_before_start"] == np.sum(log.imu.t_s < 1.0)
+    assert trajectory.t_s[0] >= start.t_s
+    assert len(trajectory) == np.sum(log.encoders.t_s >= start.t_s)
+    assert score(trajectory, log)["base_position_ate_m"] < ATE_WHEN_STREAMS_START_APART_M[name]
+    skipped = trajectory.info["diagnostics"].get(
+        "imu_before_start" if late == "encoders" else "encoders_before_imu", 0)
+    if late == "imu" or name in ("ekf", "gtsam-legged-ekf"):
+        assert skipped > 0
 
 
 def test_the_com_is_scored_without_a_true_base_pose(walk):
