@@ -188,6 +188,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
     if args.estimator == "ekf":
         if args.mode == "offline":
             raise GraphEstimationError("--mode offline is for --estimator smoother")
+        refuse("--mode", "is for --estimator smoother (the EKF cascade is online)")
         refuse("--lag", "is for --estimator smoother (the fixed-lag window)")
         if args.no_vision:
             refuse("--delay-mode", "says how visual poses are applied; --no-vision uses none")
@@ -206,7 +207,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
         raise GraphEstimationError(
             f"unknown estimator '{args.estimator}'; known: ekf, smoother (with --mode, "
             f"--no-vision, --delay-mode), or by variant: {', '.join(ESTIMATORS)}")
-    variant = "names its own variant; give --estimator ekf or smoother with {{}} instead"
+    variant = "names its own variant; give --estimator ekf or smoother with {} instead"
     for option in ("--mode", "--delay-mode", "--no-vision"):
         refuse(option, f"with --estimator {args.estimator}: "
                + ("the peers take no vision" if args.estimator.startswith("gtsam-")
@@ -249,7 +250,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         _stderr_line(f"graph-estimation: warning: {warning}")
     truth = log.truth
     if (truth is not None and truth.base_position_m is not None
-            and figures["base_position_ate_m"] is None):
+            and (truth.t_s[-1] < trajectory.t_s[0] or truth.t_s[0] > trajectory.t_s[-1])):
         _stderr_line(f"graph-estimation: warning: the truth ({truth.t_s[0]:.6g}-"
                      f"{truth.t_s[-1]:.6g} s) does not cover the keyframes "
                      f"({trajectory.t_s[0]:.6g}-{trajectory.t_s[-1]:.6g} s): nothing was scored")

@@ -118,7 +118,8 @@ class NoiseParams:
                       "foot_rotation_random_walk_rad_sqrt_s")
 
     @classmethod
-    def from_log(cls, log: Any, defaults: NoiseParams | None = None) -> NoiseParams:
+    def from_log(cls, log: Any, defaults: NoiseParams | None = None,
+                 overrides: Mapping[str, float] | None = None) -> NoiseParams:
         """The noise a log's metadata states, the defaults for what it does not state.
 
         Keys that are field names (the simulator's densities) are taken as they are. Keys
@@ -134,6 +135,8 @@ class NoiseParams:
         Args:
             log: a :class:`~graph_estimation.log.SensorLog`.
             defaults: values for what the log does not give (default: the class defaults).
+            overrides: fields that replace the log's (a configuration's ``[noise]``): a bad
+                figure of the log they replace is not used, so not refused.
 
         Returns:
             The noise parameters.
@@ -148,6 +151,7 @@ class NoiseParams:
                 _log.info("noise key '%s' not used", key)
                 continue
             values[target] = float(value)
+        values.update(overrides or {})  # a configuration's own figures win, checked once
         try:
             return dataclasses.replace(base, **values)
         except InvalidParameter as exc:  # the log's own figure: say whose
@@ -441,7 +445,7 @@ class CascadeConfig:
             return NoiseParams.from_log(log)
         if self.noise_fields is None:
             return self.noise
-        return dataclasses.replace(NoiseParams.from_log(log), **{
+        return NoiseParams.from_log(log, overrides={
             name: getattr(self.noise, name) for name in self.noise_fields})
 
 

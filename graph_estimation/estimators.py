@@ -144,6 +144,7 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
     """
     previous = logging.root.manager.disable
     logging.disable(logging.WARNING)  # the run says it again: the warm-up is not seen
+    failure = None
     try:
         head = log_head(log, WARM_UP_S)
         if head is None:
@@ -160,10 +161,12 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
             if warm.info.get("interrupted"):
                 raise KeyboardInterrupt  # the user's, caught in run_online: not a warm-up's
     except GraphEstimationError as exc:
-        _log.debug("warm-up of %s on the first %.1f s failed (%s); the run goes on", name,
-                   WARM_UP_S, exc)
+        failure = exc
     finally:
         logging.disable(previous)
+    if failure is not None:
+        _log.debug("warm-up of %s on the first %.1f s failed (%s); the run goes on", name,
+                   WARM_UP_S, failure)
 
 
 def log_head(log: SensorLog, duration_s: float) -> SensorLog | None:

@@ -62,9 +62,10 @@ def cache_is_cold(package: Path | None = None) -> bool:
     """Whether no kernel is cached beside the package yet (the first run will compile them).
 
     Looks for numba's index files in the ``__pycache__`` folders of ``package`` (default:
-    this one); False when ``NUMBA_CACHE_DIR`` sends the cache elsewhere (not looked into).
+    this one); False when the cache is elsewhere (``NUMBA_CACHE_DIR``, or a package folder
+    numba cannot write to, whose kernels go to the user's cache: not looked into).
     """
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        return False
     folder = package if package is not None else Path(__file__).resolve().parent
+    if os.environ.get("NUMBA_CACHE_DIR") or not os.access(folder, os.W_OK):
+        return False
     return not any(folder.glob("**/__pycache__/*.nbi"))

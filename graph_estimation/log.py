@@ -39,9 +39,13 @@ MAX_SPECIFIC_FORCE_M_S2 = 400.0
 largest full scale of common MEMS accelerometers (ADIS16470; ICM-42686 32 g, BMI088
 24 g). The project's walking logs stay under 19 m/s² (pushes included)."""
 MAX_GAP_FRACTION = 0.5
-"""The largest part of the encoders' span the IMU or a foot's sensors may be silent for in
-one gap (the estimators ride out a dropout, saying so, but not a log that is mostly
-without IMU, or without a foot's forces: the contact decision would be made blind)."""
+"""The largest part of the encoders' span the IMU may be silent for in one gap (the
+estimators ride out a dropout, saying so, but not a log that is mostly without IMU)."""
+MAX_FOOT_GAP_FRACTION = 0.9
+"""The same for a foot's sensors: larger, as a sensor that publishes only while its foot is
+loaded is silent while the robot stands on the other leg (the contact front-end takes a
+silent foot as unloaded); a foot stream silent for nearly the whole log (one sample) is
+missing, and the contact decision would be made blind."""
 MAX_IMU_PERIOD_S = 0.02
 """The longest median IMU period over the encoders' span [s] (50 Hz): slower, the
 smoothers' keyframes, 10 ms apart, would hold a sample for longer than they call the IMU
@@ -583,8 +587,9 @@ def _check_accelerometer_units(imu: ImuStream, gravity_m_s2: float) -> None:
                          field="specific_force_m_s2")
 
 
-def _check_coverage(t_s: np.ndarray, encoder_t_s: np.ndarray, stream: str) -> None:
-    """``stream`` is never silent for more than :data:`MAX_GAP_FRACTION` of the encoders' span.
+def _check_coverage(t_s: np.ndarray, encoder_t_s: np.ndarray, stream: str,
+                    max_fraction: float = MAX_GAP_FRACTION) -> None:
+    """``stream`` is never silent for more than ``max_fraction`` of the encoders' span.
 
     The estimators ride out a dropout (saying so), not a stream that is mostly missing:
     one sample, a sensor that stops early or starts late.
@@ -599,7 +604,7 @@ def _check_coverage(t_s: np.ndarray, encoder_t_s: np.ndarray, stream: str) -> No
     times = np.clip(np.concatenate([[first], t_s[lo:hi], [last]]), first, last)
     gaps = np.diff(times)
     k = int(np.argmax(gaps))
-    if gaps[k] > MAX_GAP_FRACTION * span:
+    if gaps[k] > max_fraction * span:
         raise InvalidLog(f"no sample from {times[k]:.6g} to {times[k + 1]:.6g} s, "
                          f"{100 * gaps[k] / span:.0f}% of the time within the encoders' "
                          f"{first:.6g}-{last:.6g} s", stream=stream, field="t_s",
@@ -671,7 +676,8 @@ class SensorLog:
                      "specific_force_m_s2")
         _check_imu_coverage(self.imu.t_s, self.encoders.t_s)
         for foot in feet:
-            _check_coverage(foot.t_s, self.encoders.t_s, f"feet/{foot.frame}")
+            _check_coverage(foot.t_s, self.encoders.t_s, f"feet/{foot.frame}",
+                            MAX_FOOT_GAP_FRACTION)
         truth = self.truth
         if truth is not None and truth.contact is not None and truth.contact.shape[1] != len(
                 feet):

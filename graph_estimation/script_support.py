@@ -85,6 +85,11 @@ def run_in_child(target: Callable[..., Any], *args: Any) -> Any:
             except queue_module.Empty:
                 if not process.is_alive():
                     process.join()
+                    try:  # it may have put its result just before it ended
+                        kind, value = results.get(timeout=0.5)
+                        break
+                    except queue_module.Empty:
+                        pass
                     raise GraphEstimationError(
                         f"the measurement's process ended without a result (exit code "
                         f"{process.exitcode})") from None

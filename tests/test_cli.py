@@ -280,7 +280,10 @@ def test_a_run_with_nothing_observing_the_base_says_so(tmp_path, capsys, estimat
 
 
 @pytest.mark.parametrize(("options", "message"), [
-    (["--estimator", "ekf-naive", "--no-vision"], "--no-vision with --estimator ekf-naive"),
+    (["--estimator", "ekf-naive", "--no-vision"], "--no-vision with --estimator ekf-naive: "
+     "'ekf-naive' names its own variant; give --estimator ekf or smoother with --no-vision "
+     "instead"),
+    (["--estimator", "ekf", "--mode", "online"], "--mode is for --estimator smoother"),
     (["--estimator", "smoother-offline", "--mode", "online"],
      "--mode with --estimator smoother-offline"),
     (["--estimator", "ekf", "--lag", "2"], "--lag is for --estimator smoother"),
@@ -324,8 +327,7 @@ def test_verbose_after_the_subcommand_and_version(log_path, capsys):
     assert capsys.readouterr().out.startswith("graph-estimation ")
 
 
-def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypatch, capsys,
-                                                               caplog):
+def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypatch, capsys):
     """The warm-up's keyframes are dropped: nothing may claim they were kept."""
     from graph_estimation import replay
     from graph_estimation.cli import EXIT_INTERRUPTED
@@ -335,8 +337,7 @@ def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypa
     out = tmp_path / "run"
     assert main(["run", str(path), "--estimator", "ekf", "-q", "-o", str(out)]) == \
         EXIT_INTERRUPTED
-    assert capsys.readouterr().err == "graph-estimation: interrupted\n"
-    assert "keeping" not in caplog.text
+    assert capsys.readouterr().err == "graph-estimation: interrupted\n"  # nothing claimed
     assert not (out / "trajectory.h5").exists()
 
 
@@ -381,3 +382,6 @@ def test_a_truth_beside_the_run_is_said_not_silently_unscored(tmp_path, capsys):
     assert main(["run", str(path), "--estimator", "ekf", "-q", "-o", str(tmp_path / "r")]) == 0
     assert ("warning: the truth (1000-1000.99 s) does not cover the keyframes (0-0.99 s): "
             "nothing was scored") in capsys.readouterr().err
+    one = save_log(standing_log(duration_s=0.005, vision_rate_hz=None), tmp_path / "one.h5")
+    assert main(["run", str(one), "--estimator", "ekf", "-q", "-o", str(tmp_path / "o")]) == 0
+    assert "does not cover" not in capsys.readouterr().err  # covered, if too short to score

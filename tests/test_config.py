@@ -58,6 +58,11 @@ def test_a_noise_section_replaces_only_the_log_noise_it_names(tmp_path):
     assert config.noise_fields == ("gyro_noise_density_rad_s_sqrt_hz",)
     assert config.noise_for(log) == dataclasses.replace(
         from_log, gyro_noise_density_rad_s_sqrt_hz=1.7e-3)
+    bad = dataclasses.replace(log, metadata=dataclasses.replace(
+        log.metadata, noise={**log.metadata.noise, "gyro_noise_density_rad_s_sqrt_hz": 0.0}))
+    with pytest.raises(InvalidParameter, match="metadata noise"):
+        NoiseParams.from_log(bad)  # a log's own 0 is refused...
+    assert config.noise_for(bad).gyro_noise_density_rad_s_sqrt_hz == 1.7e-3  # ...or replaced
     whole = CascadeConfig(noise=NoiseParams())  # from Python: used whole, as given
     assert whole.noise_for(log) == NoiseParams()
     with pytest.raises(InvalidParameter, match="noise_fields"):

@@ -234,9 +234,11 @@ def test_the_feet_must_cover_the_encoders():
     assert str(info.value) == (
         f"stream 'feet/{foot.frame}', field 't_s', sample 0: no sample from 0 to 3.99 s, "
         "100% of the time within the encoders' 0-3.99 s")
-    dropout = rows((foot.t_s < 1.0) | (foot.t_s > 2.5))                    # 1.5 s: ridden out
-    assert dataclasses.replace(log, feet=(dropout, *log.feet[1:])).feet[0].t_s.size == \
-        dropout.t_s.size
+    # Silent for 3 s of 4 (a sensor publishing only while loaded, the robot on one leg):
+    # ridden out (the front-end takes the foot as unloaded).
+    one_leg = rows((foot.t_s < 0.5) | (foot.t_s > 3.5))
+    assert dataclasses.replace(log, feet=(one_leg, *log.feet[1:])).feet[0].t_s.size == \
+        one_leg.t_s.size
 
 
 def test_vision_covariance_must_be_a_covariance(log):
