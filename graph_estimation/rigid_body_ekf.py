@@ -132,6 +132,10 @@ AL_TH, AL_P = slice(21, 24), slice(24, 27)
 """With ``vision_alignment='estimated'`` the state also holds ``w_T_v = (R_W, t_W)`` (the
 vision world in the estimator's), ``R_W = R̂_W Exp(δφ)``, ``t_W = t̂_W + δt``."""
 
+IMU_GAP_S = 0.05
+"""An IMU sample coming longer than this after the one before is counted ``imu_gaps`` [s]:
+the filter holds the sample before over the gap, with the sensor's noise (the smoothers
+call the IMU silent after as long: ``smoother_graph.IMU_HOLD_S``)."""
 _MAX_CORRECTED_SEGMENT_S = 0.025
 """A delayed pose captured in a longer segment re-runs the buffer (Φ_a is interpolated)."""
 _KIN_COLS = slice(3, 15)
@@ -858,6 +862,8 @@ class RigidBodyEkf:
         if t_s <= self._t_latest_s:
             self._count("imu_not_after_state")
             return
+        if t_s - self._t_latest_s > IMU_GAP_S:
+            self._count("imu_gaps")
         self._t_latest_s = t_s
         self._queue.append(sample)
         if self._buffer:

@@ -194,3 +194,17 @@ def test_silent_foot_sensor_starts_a_new_stance(straight_log, onset_s):
     # Measured: the outage costs 2.0-3.4 cm over the clean run's 2.0 cm (IMU-only stances
     # while the dead foot is down); resuming the old stance costs the 26 cm walked.
     assert errors["faulty"].max() < errors["clean"].max() + 0.05
+
+
+def test_an_imu_gap_is_counted(talos):
+    """The filter rides a gap out on the sample before it, and says how many it rode out."""
+    from graph_estimation import faults
+    from graph_estimation.testing import standing_log
+
+    log = standing_log(duration_s=1.0)
+    clean = run_online(EkfCascade.from_log(log, robot=talos), log)
+    assert "imu_gaps" not in clean.info["diagnostics"]
+    gapped_log = faults.imu_gap(faults.imu_gap(log, 0.3, 0.1), 0.6, 0.2)
+    gapped = run_online(EkfCascade.from_log(gapped_log, robot=talos), gapped_log)
+    assert gapped.info["diagnostics"]["imu_gaps"] == 2
+    assert len(gapped) == len(clean)
