@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Any
 
 import gtsam
 
 from graph_estimation.errors import InvalidParameter
 
-__all__ = ["ROBUST_KERNELS", "robust_noise"]
+__all__ = ["ROBUST_KERNELS", "beyond_kernel", "robust_noise"]
 
 ROBUST_KERNELS = ("huber", "cauchy")
 """The kernels :func:`robust_noise` knows."""
@@ -41,6 +42,19 @@ def robust_noise(noise: gtsam.noiseModel.Base, k: float | None,
     if k is None:
         return noise
     return gtsam.noiseModel.Robust.Create(_estimator(kernel, k), noise)
+
+
+def beyond_kernel(factor: Any, values: gtsam.Values, k: float | None) -> bool:
+    """Whether ``factor``'s error at ``values`` lies beyond its kernel's threshold ``k``.
+
+    ``factor``: a noise-model factor (a graph hands it typed as a plain NonlinearFactor).
+
+    ``‖Σ^{-1/2} r‖ > k`` with ``Σ`` the Gaussian noise under the kernel: where it weighs
+    the factor down (Cauchy: by ``1 / (1 + (‖·‖/k)²)``, under ½). False without a kernel.
+    """
+    if k is None:
+        return False
+    return float(factor.noiseModel().mahalanobisDistance(factor.unwhitenedError(values))) > k
 
 
 @functools.cache

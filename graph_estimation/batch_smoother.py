@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors import state_covariance_from_gtsam
+from factors import beyond_kernel, state_covariance_from_gtsam
 from factors.keys import B, V, X
 from graph_estimation.com_smoothing import com_pass_rows
 from graph_estimation.com_stage import ComStage, KeyframeFrontEnd
@@ -130,6 +130,8 @@ class _Built:
     kinematics: list[Kinematics | None]
     counts: dict[str, int]
     front_ends: list[KeyframeFrontEnd]
+    vision_factors: list[int] = dataclasses.field(default_factory=list)
+    """Where the visual factors are in ``batch.graph``."""
 
 
 def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
@@ -305,6 +307,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         foot_keys.append(active)
     # After the last keyframe, as the samples came.
     _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added, imu_seen)
+    vision_factors: list[int] = []
     if use_vision and log.vision is not None:
         vision = log.vision
         poses = transform(quat_wxyz_to_matrix(vision.quat_wxyz), vision.position_m)
@@ -319,11 +322,12 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             cov = None if vision.covariance is None else vision.covariance[i]
             graph.vision_factor(float(t_capture), poses[i], cov, -np.inf, world_T_base,
                                 into=batch)
+            vision_factors.append(batch.graph.size() - 1)
             counts["vision_used"] += 1
     counts["stances_reanchored"] = graph.stances_reanchored
     counts["keyframes_imu_silent"] = graph.keyframes_imu_silent
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
-                  sample_kinematics, counts, front_ends)
+                  sample_kinematics, counts, front_ends, vision_factors)
 
 
 def _add_imu_samples(graph: KeyframeGraph, log: SensorLog, angular_accel: np.ndarray,
@@ -560,6 +564,10 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     t_build = time.perf_counter() - tic
     order = elimination_order(len(built.times_s), built.foot_keys, built.batch.values)
     result, info, tree = optimise(built.batch.graph, built.batch.values, params, order)
+    if built.vision_factors:  # what the kernel weighs down in the solution
+        built.counts["vision_downweighted"] = sum(
+            beyond_kernel(built.batch.graph.at(i), result, params.vision_kernel_k)
+            for i in built.vision_factors)
     t_opt = time.perf_counter() - tic - t_build
     try:
         joints = joint_marginals(built.batch.graph, result, order,

@@ -234,13 +234,28 @@ class FixedLagSmoother:
                     index = self.graph.keyframe_key_index(m)
                     pose = (batch.values.atPose3(X(index)) if batch.values.exists(X(index))
                             else self._smoother.calculateEstimatePose3(X(index)))
-                batch.merge(self.graph.vision_factor(item.t_capture_s, item.vision_T_frame,
-                                                     item.covariance, earliest, pose))
+                added = self.graph.vision_factor(item.t_capture_s, item.vision_T_frame,
+                                                 item.covariance, earliest, pose)
+                batch.merge(added)
                 self._counts["vision_used"] += 1
+                self._count_if_outlier(added.graph.at(added.graph.size() - 1), batch)
             except StaleMeasurement as exc:
                 self._counts["vision_outside_window"] += 1
                 _log.debug("%s", exc)
         self._pending = keep
+
+    def _count_if_outlier(self, factor: gtsam.NonlinearFactor, batch: FactorBatch) -> None:
+        """Count a visual factor whose error at the current estimate is beyond its kernel.
+
+        ``vision_downweighted``: what the robust kernel weighs down, judged on arrival (the
+        estimate before the pose; the solution may move towards it later).
+        """
+        values = gtsam.Values()
+        for key in factor.keys():
+            values.insert(key, batch.values.atPose3(key) if batch.values.exists(key)
+                          else self._smoother.calculateEstimatePose3(key))
+        if factors.beyond_kernel(factor, values, self.params.vision_kernel_k):
+            self._counts["vision_downweighted"] += 1
 
     def _update(self, batch: FactorBatch) -> None:
         block = self.params.marginalise_every_s

@@ -308,3 +308,20 @@ def test_offline_standing_detector_subtracts_a_gyro_bias_as_online(talos) -> Non
                                                  use_vision=False), log)
     assert online.info["diagnostics"]["keyframes_standing"] == len(online)
     assert offline.info["diagnostics"]["keyframes_standing"] == len(offline)
+
+
+@pytest.mark.parametrize("name", ["smoother-online", "smoother-offline"])
+def test_visual_outliers_the_kernel_weighs_down_are_counted(name):
+    """2 s of visual poses 0.5 m and 30° off: the Cauchy kernel weighs them down, and the
+    run says so (it had said nothing); none of the clean log's poses is counted."""
+    from pathlib import Path
+
+    from graph_estimation import faults
+    from graph_estimation.log_io import load_log
+
+    log = load_log(Path(__file__).parents[1] / "data" / "sim_straight_10s.h5")
+    jumped = faults.vision_jump(log, 4.0, 2.0)
+    off = int(np.sum((log.vision.t_capture_s >= 4.0) & (log.vision.t_capture_s < 6.0)))
+    counted = run_estimator(name, jumped).info["diagnostics"].get("vision_downweighted", 0)
+    assert 0.8 * off <= counted <= off
+    assert run_estimator(name, log).info["diagnostics"].get("vision_downweighted", 0) == 0
