@@ -109,14 +109,16 @@ def main() -> None:
           f"{'base [cm]':>9s} {'peak ' + error + ' [cm]':>15s} {'recovery [s]':>12s}  "
           f"skipped / down-weighted")
     for o in outcomes:
+        case = next(c for c in cases if c.name == o.case)
         recovery = ("-" if o.recovery_s is None else f"{o.recovery_s:.2f}")
-        if o.recovery_s is None and math.isfinite(
-                next(c for c in cases if c.name == o.case).duration_s):
+        if o.recovery_s is None and math.isfinite(case.duration_s):
             recovery = "never"
+        # A fault from the log's start has no error before it to be a baseline.
+        base = f"{100 * o.baseline_m:9.2f}" if case.start_s > 0 else f"{'-':>9s}"
         notes = ", ".join(f"{k}={v}" for k, v in o.diagnostics.items()
                           if v and k not in ROUTINE)
         print(f"{o.case:16s} {o.estimator:16s} {o.keyframes:5d}/{o.expected_keyframes:<5d} "
-              f"{str(o.finite):>6s} {100 * o.baseline_m:9.2f} {100 * o.peak_m:15.2f} "
+              f"{str(o.finite):>6s} {base} {100 * o.peak_m:15.2f} "
               f"{recovery:>12s}  {notes}")
 
 
