@@ -14,7 +14,6 @@ Writes are atomic: the file is written next to its destination and renamed into 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import re
@@ -166,10 +165,18 @@ def _build(kind: Callable[..., Any], stream: str, **kwargs: Any) -> Any:
         raise InvalidLog(f"incomplete: {said}", stream=stream) from None
 
 
-def _read_metadata(f: h5py.File) -> LogMetadata:
+def _read_metadata(f: h5py.File, folder: Path) -> LogMetadata:
+    """The metadata; a relative ``robot.urdf_path`` made absolute from ``folder``.
+
+    A relative path is the log file's folder's (LOG_FORMAT.md), not the working
+    directory's: a log and its URDF moved together keep working from anywhere.
+    """
     meta = _json_attr(f, "metadata", "metadata")
     if not isinstance(meta, dict) or not isinstance(meta.get("robot"), dict):
         raise InvalidLog("expected an object with a 'robot' object", stream="metadata")
+    urdf = meta["robot"].get("urdf_path")
+    if isinstance(urdf, str) and not Path(urdf).is_absolute():
+        meta["robot"]["urdf_path"] = str((folder / urdf).absolute())
     robot = _build(RobotSource, "metadata", **meta.pop("robot"))
     return _build(LogMetadata, "metadata", robot=robot, **meta)
 
@@ -193,7 +200,7 @@ def _format_version(value: object) -> int:
     return int(text)
 
 
-def _read(f: h5py.File) -> SensorLog:
+def _read(f: h5py.File, folder: Path) -> SensorLog:
     fmt = f.attrs.get("format")
     fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
     if fmt != FORMAT_NAME:
@@ -202,7 +209,7 @@ def _read(f: h5py.File) -> SensorLog:
     if version != FORMAT_VERSION:
         raise InvalidLog(f"format version {version}, this reader knows {FORMAT_VERSION}",
                          field="format_version")
-    metadata = _read_metadata(f)
+    metadata = _read_metadata(f, folder)
     imu_group = _group(f, "imu")
     assert imu_group is not None
     imu = _build(ImuStream, "imu", frame=str(_attr(imu_group, "frame", "imu")),
@@ -251,19 +258,6 @@ def _read(f: h5py.File) -> SensorLog:
                      vision=vision, truth=truth)
 
 
-def _urdf_beside(log: SensorLog, folder: Path) -> SensorLog:
-    """``log`` with a relative ``metadata.robot.urdf_path`` made absolute from ``folder``.
-
-    A relative path is the log file's folder's (LOG_FORMAT.md), not the working
-    directory's: a log and its URDF moved together keep working from anywhere.
-    """
-    urdf = log.metadata.robot.urdf_path
-    if urdf is None or Path(urdf).is_absolute():
-        return log
-    robot = dataclasses.replace(log.metadata.robot, urdf_path=str((folder / urdf).absolute()))
-    return dataclasses.replace(log, metadata=dataclasses.replace(log.metadata, robot=robot))
-
-
 def load_log(path: str | os.PathLike[str]) -> SensorLog:
     """Read and validate a log written by :func:`save_log`.
 
@@ -287,7 +281,7 @@ def load_log(path: str | os.PathLike[str]) -> SensorLog:
                          "graph-estimation import icub MAT_FILE -o LOG makes one)")
     try:
         with h5py.File(path, "r") as f:
-            return _urdf_beside(_read(f), path.parent)
+            return _read(f, path.parent)
     except InvalidLog as exc:
         located = InvalidLog(f"{path}: {exc}")
         located.stream, located.field, located.index = exc.stream, exc.field, exc.index
