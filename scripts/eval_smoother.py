@@ -25,8 +25,6 @@ from graph_estimation.errors import GraphEstimationError
 from graph_estimation.script_support import machine_line, script_main
 
 ALIASES = {"online": "smoother-online", "offline": "smoother-offline"}
-PROPRIO = {"ekf": "ekf-proprio", "smoother-online": "smoother-online-proprio",
-           "smoother-offline": "smoother-offline-proprio"}
 COLUMNS = (  # (figure, title, scale)
     ("base_position_ate_m", "ATE cm", 100.0),
     ("base_final_position_error_m", "final cm", 100.0),
@@ -45,8 +43,8 @@ def estimator_names(text: str, no_vision: bool) -> list[str]:
     from graph_estimation.estimators import ESTIMATORS
 
     names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
-    if no_vision:
-        names = [PROPRIO.get(n, n) for n in names]
+    if no_vision:  # the registry's convention: NAME-proprio is NAME without vision
+        names = [f"{n}-proprio" if f"{n}-proprio" in ESTIMATORS else n for n in names]
     unknown = [n for n in names if n not in ESTIMATORS]
     if unknown:
         raise GraphEstimationError(f"--estimators: unknown {unknown}; known: "
