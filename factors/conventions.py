@@ -18,8 +18,8 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from graph_estimation.jit import kernel
-from graph_estimation.small_linalg import product, product_t
+from graph_estimation.numerics.jit import kernel
+from graph_estimation.numerics.small_linalg import product, product_t
 
 
 def pose3(world_T_body: npt.ArrayLike) -> gtsam.Pose3:

@@ -22,7 +22,7 @@ import numpy.typing as npt
 from factors.conventions import floored_congruence, pose3
 from factors.robust import robust_noise
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.jit import kernel
+from graph_estimation.numerics.jit import kernel
 
 __all__ = ["foot_factor"]
 
@@ -91,11 +91,11 @@ def foot_factor(
         min_sigma: floor added in quadrature to every axis (rad or m), so that a singular
             leg still gives a proper noise model.
         measured: ``base_T_sole`` as a Pose3 when the caller has made it already
-            (:class:`~graph_estimation.smoother_graph.KeyframeGraph` does, for the stance
+            (:class:`~graph_estimation.smoother.graph.KeyframeGraph` does, for the stance
             bookkeeping), or None to make it here.
         added_covariance: a (6, 6) model-error covariance over the same axes as
             ``covariance``, added to it before the rotation (the smoother's floors, see
-            :meth:`~graph_estimation.smoother_graph.KeyframeGraph._add_feet`), or None.
+            :meth:`~graph_estimation.smoother.graph.KeyframeGraph._add_feet`), or None.
 
     Returns:
         The between factor.

@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from factors.conventions import floored_congruence, pose3
 from factors.robust import robust_noise
-from graph_estimation.jit import kernel
+from graph_estimation.numerics.jit import kernel
 
 __all__ = ["FrameExtrinsic", "vision_base_measurement", "vision_factor", "vision_prior_factor"]
 

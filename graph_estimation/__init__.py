@@ -17,23 +17,29 @@ _EXPORTS = {
     "GraphEstimationError": "errors", "InvalidLog": "errors", "InvalidParameter": "errors",
     "RobotModelError": "errors", "StaleMeasurement": "errors", "EstimatorFailure": "errors",
     # data
-    "SensorLog": "log", "ImuStream": "log", "EncoderStream": "log", "FootStream": "log",
-    "VisionStream": "log", "GroundTruth": "log", "LogMetadata": "log", "RobotSource": "log",
-    "load_log": "log_io", "save_log": "log_io", "import_icub": "icub",
-    "arrival_order": "measurements",
+    "SensorLog": "log.sensor_log", "ImuStream": "log.sensor_log",
+    "EncoderStream": "log.sensor_log", "FootStream": "log.sensor_log",
+    "VisionStream": "log.sensor_log", "GroundTruth": "log.sensor_log",
+    "LogMetadata": "log.sensor_log", "RobotSource": "log.sensor_log",
+    "load_log": "log.hdf5", "save_log": "log.hdf5", "import_icub": "importers.icub",
+    "arrival_order": "log.measurements",
     # robot
-    "RobotModel": "robot",
+    "RobotModel": "robot.model",
     # estimators
-    "OnlineCascade": "estimator", "Estimate": "estimator", "BaseEstimate": "estimator",
-    "ComEstimate": "estimator", "InitialState": "estimator",
-    "EkfCascade": "ekf_cascade", "SmootherCascade": "smoother_cascade",
-    "smooth_offline": "smoother_cascade", "GtsamLeggedPeer": "peers",
-    "CascadeConfig": "config", "load_config": "config",
-    "ESTIMATORS": "estimators", "run_estimator": "estimators",
-    "run_online": "replay", "initial_state": "replay",
+    "OnlineCascade": "log.estimate", "Estimate": "log.estimate",
+    "BaseEstimate": "log.estimate", "ComEstimate": "log.estimate",
+    "InitialState": "log.estimate",
+    "EkfCascade": "cascades.ekf_cascade", "SmootherCascade": "cascades.smoother_cascade",
+    "smooth_offline": "cascades.smoother_cascade", "GtsamLeggedPeer": "cascades.peers",
+    "CascadeConfig": "config", "load_config": "cascades.configuration",
+    "ESTIMATORS": "cascades.registry", "run_estimator": "cascades.registry",
+    "build_online_cascade": "cascades.registry",
+    "run_online": "log.replay", "initial_state": "log.replay",
     # results
-    "Trajectory": "trajectory", "save_trajectory": "trajectory", "load_trajectory": "trajectory",
-    "score": "evaluation", "compare": "comparison", "write_report": "report",
+    "Trajectory": "log.trajectory", "save_trajectory": "log.trajectory",
+    "load_trajectory": "log.trajectory",
+    "score": "evaluation.scoring", "compare": "evaluation.comparison",
+    "write_report": "evaluation.report",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.log import SensorLog
+from graph_estimation.log.sensor_log import SensorLog
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -76,7 +76,7 @@ def describe_log(log: SensorLog, path: str = "") -> str:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from graph_estimation.log_io import load_log
+    from graph_estimation.log.hdf5 import load_log
 
     failed = 0
     for n, path in enumerate(args.logs):
@@ -91,14 +91,14 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_import_icub(args: argparse.Namespace) -> int:
-    from graph_estimation.icub import import_icub
-    from graph_estimation.log_io import save_log
-    from graph_estimation.outputs import check_output_file
+    from graph_estimation.evaluation.outputs import check_output_file
+    from graph_estimation.importers.icub import import_icub
+    from graph_estimation.log.hdf5 import save_log
 
     check_output_file(args.output)
     log = import_icub(args.mat_file, urdf_path=args.urdf)
     if args.synthetic_vision:
-        from graph_estimation.synthetic_vision import with_synthetic_vision
+        from graph_estimation.sim.synthetic_vision import with_synthetic_vision
 
         log = with_synthetic_vision(log, seed=args.seed)
         print(f"added vision: {log.metadata.attributes['vision']}")
@@ -136,8 +136,8 @@ def _progress_bar(label: str) -> Callable[[float], None]:
 
 
 def _say_first_compile(quiet: bool) -> None:
-    """On a first run, say why the start is slow (graph_estimation.jit)."""
-    from graph_estimation.jit import cache_is_cold
+    """On a first run, say why the start is slow (graph_estimation.numerics.jit)."""
+    from graph_estimation.numerics.jit import cache_is_cold
 
     if not quiet and cache_is_cold():
         _stderr_line("graph-estimation: first run here: compiling the filters' kernels "
@@ -160,8 +160,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return 0
     if args.scenario is None or args.output is None:
         raise GraphEstimationError("simulate needs --scenario and -o (or --list)")
-    from graph_estimation.log_io import save_log
-    from graph_estimation.outputs import check_output_file
+    from graph_estimation.evaluation.outputs import check_output_file
+    from graph_estimation.log.hdf5 import save_log
 
     check_output_file(args.output)
     progress = None if args.quiet else _progress_bar(f"simulating {args.scenario}")
@@ -173,7 +173,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _estimator_name(args: argparse.Namespace) -> str:
-    """The named estimator (graph_estimation.estimators) the ``run`` options select.
+    """The named estimator (graph_estimation.cascades.registry) the ``run`` options select.
 
     An option the selected estimator would not use is an error rather than ignored (a
     ``--no-vision`` run that used vision had looked like a proprioceptive figure).
@@ -201,7 +201,7 @@ def _estimator_name(args: argparse.Namespace) -> str:
             refuse("--lag", "is for --mode online (offline smooths the whole log at once)")
             return "smoother-offline-proprio" if args.no_vision else "smoother-offline"
         return "smoother-online-proprio" if args.no_vision else "smoother-online"
-    from graph_estimation.estimators import ESTIMATORS
+    from graph_estimation.cascades.registry import ESTIMATORS
 
     if args.estimator not in ESTIMATORS:
         raise GraphEstimationError(
@@ -218,14 +218,14 @@ def _estimator_name(args: argparse.Namespace) -> str:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from graph_estimation.estimator import run_warnings
-    from graph_estimation.estimators import run_estimator
-    from graph_estimation.log_io import load_log
-    from graph_estimation.outputs import prepare_output_dir, write_run
+    from graph_estimation.cascades.registry import run_estimator
+    from graph_estimation.evaluation.outputs import prepare_output_dir, write_run
+    from graph_estimation.log.estimate import run_warnings
+    from graph_estimation.log.hdf5 import load_log
 
     config = None
     if args.config is not None:
-        from graph_estimation.config import load_config
+        from graph_estimation.cascades.configuration import load_config
 
         config = load_config(args.config)
     log = load_log(args.log)
@@ -288,17 +288,17 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
         The report's path, whether the comparison was interrupted (Ctrl-C), and the
         failed runs' messages.
     """
-    from graph_estimation.comparison import DEFAULT_ESTIMATORS, compare
-    from graph_estimation.estimators import ESTIMATORS
-    from graph_estimation.log_io import load_log
-    from graph_estimation.report import write_report
+    from graph_estimation.cascades.registry import ESTIMATORS
+    from graph_estimation.evaluation.comparison import DEFAULT_ESTIMATORS, compare
+    from graph_estimation.evaluation.report import write_report
+    from graph_estimation.log.hdf5 import load_log
 
     names = list(estimators) if estimators else list(DEFAULT_ESTIMATORS)
     unknown = [n for n in names if n not in ESTIMATORS]
     if unknown:
         raise GraphEstimationError(f"unknown estimator(s) {unknown}; known: "
                                    f"{', '.join(ESTIMATORS)}")
-    from graph_estimation.outputs import prepare_output_dir
+    from graph_estimation.evaluation.outputs import prepare_output_dir
 
     files = _log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
@@ -498,7 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
     cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     cmp.add_argument("--estimators", default=None,
-                     help="comma-separated names (default: all; see graph_estimation.estimators)")
+                     help="comma-separated names (default: all; see graph_estimation.cascades.registry)")
     cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
     cmp.add_argument("--lag", type=_positive_float, default=None,
                      help="online smoother lag [s]")

@@ -3,7 +3,8 @@
 Every parameter set is a frozen dataclass validated in ``__post_init__`` (out-of-range values
 raise :class:`~graph_estimation.errors.InvalidParameter` naming the field, the value and what
 was expected). A :class:`CascadeConfig` groups them; it is built from defaults, from a TOML
-or JSON file (:func:`load_config`), or with the sensor noise read from a log
+or JSON file (:func:`read_config`; :func:`~graph_estimation.cascades.configuration.load_config`
+for every estimator's sections), or with the sensor noise read from a log
 (:meth:`NoiseParams.from_log`).
 
 File layout (TOML; JSON has the same nesting)::
@@ -16,7 +17,7 @@ File layout (TOML; JSON has the same nesting)::
     [com_ekf]                     # ComEkfParams
     [gyro_filter]                 # GyroFilterParams
     [fixed_lag_smoother]          # kept, unparsed, in CascadeConfig.sections (as [sole_yaw]);
-                                  # load_config checks them and refuses unknown sections
+                                  # read_config checks them and refuses unknown sections
     lag_s = 1.0
 
 Another module reads its own section with :func:`params_from_mapping`, e.g.
@@ -133,7 +134,7 @@ class NoiseParams:
         1.9 cm of PEERS.md, which used σ as densities.) Unknown keys are logged and ignored.
 
         Args:
-            log: a :class:`~graph_estimation.log.SensorLog`.
+            log: a :class:`~graph_estimation.log.sensor_log.SensorLog`.
             defaults: values for what the log does not give (default: the class defaults).
             overrides: fields that replace the log's (a configuration's ``[noise]``): a bad
                 figure of the log they replace is not used, so not refused.
@@ -569,18 +570,26 @@ def config_from_mapping(mapping: Mapping[str, Any]) -> CascadeConfig:
     return CascadeConfig(sections=other, noise_fields=noise_fields, **parsed)
 
 
-def load_config(path: str | Path) -> CascadeConfig:
+def read_config(path: str | Path, module_sections: Mapping[str, type]) -> CascadeConfig:
     """Read a configuration file, TOML (``.toml``) or JSON (``.json``).
+
+    The sections other than this module's are kept unparsed in
+    :attr:`CascadeConfig.sections`, but each is checked here against its reader in
+    ``module_sections``, whichever estimator runs: a misspelt ``[fixed_lag_smootherr]``
+    would otherwise be ignored, and an error in ``[fixed_lag_smoother]`` found only by a
+    smoother run. The modules above this one own those sections
+    (:func:`graph_estimation.cascades.configuration.load_config` names them all).
 
     Args:
         path: the file.
+        module_sections: section name -> the parameter dataclass that reads it.
 
     Returns:
         The configuration.
 
     Raises:
-        InvalidParameter: unreadable file, unknown extension, bad syntax or bad values
-            (the message names the file).
+        InvalidParameter: unreadable file, unknown extension, bad syntax, an unknown
+            section or bad values (the message names the file).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -601,26 +610,22 @@ def load_config(path: str | Path) -> CascadeConfig:
         raise InvalidParameter(f"{path}: expected a table of sections at the top level")
     try:
         config = config_from_mapping(mapping)
-        _check_module_sections(config)
+        check_module_sections(config, module_sections)
     except InvalidParameter as exc:
         raise InvalidParameter(f"{path}: {exc}") from None
     return config
 
 
-def _check_module_sections(config: CascadeConfig) -> None:
-    """Every section kept for another module is one a module reads, and valid for it.
+def check_module_sections(config: CascadeConfig, readers: Mapping[str, type]) -> None:
+    """Every section kept for another module is one of ``readers``, and valid for it.
 
-    A file's sections are checked whole when it is read, whichever estimator runs: a
-    misspelt ``[fixed_lag_smootherr]`` would otherwise be ignored, and an error in
-    ``[fixed_lag_smoother]`` found only by a smoother run.
+    Args:
+        config: the configuration.
+        readers: section name -> the parameter dataclass that reads it.
+
+    Raises:
+        InvalidParameter: an unknown section (with the closest known one), or bad values.
     """
-    from graph_estimation.smoother_cascade import CONFIG_SECTION as SMOOTHER_SECTION
-    from graph_estimation.smoother_graph import SmootherParams
-    from graph_estimation.sole_yaw import CONFIG_SECTION as SOLE_YAW_SECTION
-    from graph_estimation.sole_yaw import SoleYawParams
-
-    readers: dict[str, type] = {SMOOTHER_SECTION: SmootherParams,
-                                SOLE_YAW_SECTION: SoleYawParams}
     for name in config.sections:
         if name not in readers:
             known = sorted([*_KNOWN_SECTIONS, *readers])

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
-from graph_estimation.log import ImuStream, SensorLog
+from graph_estimation.log.sensor_log import ImuStream, SensorLog
 
 __all__ = ["machine_line", "resample_imu", "run_in_child", "script_main"]
 

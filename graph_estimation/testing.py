@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graph_estimation.log import (
+from graph_estimation.log.sensor_log import (
     EncoderStream,
     FootStream,
     GroundTruth,

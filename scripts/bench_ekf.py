@@ -4,8 +4,8 @@ Simulates a log (default: ``straight``, 20 s, 1 kHz IMU, 100 Hz encoders, 30 Hz 
 delayed ~0.2 s) or reads one, runs the cascade in each mode and prints a table. Times are
 wall-clock (``perf_counter``) and CPU (``process_time``, which other processes on a shared
 machine disturb less); ``keyframe`` is everything fed between two keyframes, as
-:func:`~graph_estimation.replay.run_online` accounts it; ``stage 2`` is
-:meth:`~graph_estimation.com_stage.ComStage.update` alone (the smoother runs it too).
+:func:`~graph_estimation.log.replay.run_online` accounts it; ``stage 2`` is
+:meth:`~graph_estimation.com.stage.ComStage.update` alone (the smoother runs it too).
 Each mode first runs once on the log's first second (the compiled kernels loaded, as
 ``graph-estimation run`` does), then ``--repeat`` times, the modes taking turns; a row is the
 run with the median wall-clock real-time factor (the slower middle one for an even count),
@@ -26,12 +26,12 @@ from typing import Any
 
 import numpy as np
 
+from graph_estimation.cascades.ekf_cascade import EkfCascade
+from graph_estimation.cascades.registry import WARM_UP_S, log_head
 from graph_estimation.config import CascadeConfig
-from graph_estimation.ekf_cascade import EkfCascade
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.estimators import WARM_UP_S, log_head
-from graph_estimation.log import SensorLog
-from graph_estimation.measurements import arrival_order
+from graph_estimation.log.measurements import arrival_order
+from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.script_support import machine_line, resample_imu, script_main
 
 
@@ -86,7 +86,7 @@ def main() -> None:
         if args.scenario is not None or args.duration_s is not None:
             raise GraphEstimationError("--scenario and --duration-s are for a simulated log, "
                                        "not --log")
-        from graph_estimation.log_io import load_log
+        from graph_estimation.log.hdf5 import load_log
         log = load_log(args.log)
         if args.imu_rate_hz is not None:
             log = resample_imu(log, args.imu_rate_hz)

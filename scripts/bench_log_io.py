@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.log_io import load_log, save_log
+from graph_estimation.log.hdf5 import load_log, save_log
 from graph_estimation.script_support import machine_line, script_main
 from graph_estimation.testing import standing_log
 

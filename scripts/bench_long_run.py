@@ -36,9 +36,9 @@ def _run(path: str, name: str) -> dict:
     about 3 KB each: 180 MB over 10 minutes at 100 Hz, which would hide the estimator's own
     memory.)
     """
-    from graph_estimation.estimators import build_online_cascade
-    from graph_estimation.log_io import load_log
-    from graph_estimation.measurements import arrival_order
+    from graph_estimation.cascades.registry import build_online_cascade
+    from graph_estimation.log.hdf5 import load_log
+    from graph_estimation.log.measurements import arrival_order
 
     log = load_log(path)
     cascade = build_online_cascade(name, log)
@@ -70,7 +70,7 @@ def main() -> None:
     parser.add_argument("--estimators", default="ekf,smoother-online")
     parser.add_argument("--log", type=Path, default=None, help="use this log, do not simulate")
     args = parser.parse_args()
-    from graph_estimation.estimators import ESTIMATORS
+    from graph_estimation.cascades.registry import ESTIMATORS
 
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]
     unknown = [n for n in names if n not in ESTIMATORS or not ESTIMATORS[n].causal]
@@ -80,7 +80,7 @@ def main() -> None:
     if args.minutes <= 0:
         raise GraphEstimationError(f"--minutes {args.minutes}: expected more than 0")
     if args.log is not None:
-        from graph_estimation.log_io import load_log
+        from graph_estimation.log.hdf5 import load_log
 
         load_log(args.log)  # a bad log said in one line, before any child starts
     print(machine_line())
@@ -88,7 +88,7 @@ def main() -> None:
         path = args.log
         if path is None:
             from graph_estimation import sim
-            from graph_estimation.log_io import save_log
+            from graph_estimation.log.hdf5 import save_log
 
             tic = time.perf_counter()
             log = sim.simulate("turn", 60.0 * args.minutes, seed=0)

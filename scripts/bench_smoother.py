@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.log_io import load_log
+from graph_estimation.log.hdf5 import load_log
 from graph_estimation.script_support import (
     machine_line,
     resample_imu,
@@ -51,9 +51,9 @@ def _peak_mb() -> float:
 
 def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision: bool
             ) -> dict:
-    from graph_estimation.estimators import WARM_UP_S, log_head
-    from graph_estimation.measurements import arrival_order
-    from graph_estimation.smoother_cascade import SmootherCascade
+    from graph_estimation.cascades.registry import WARM_UP_S, log_head
+    from graph_estimation.cascades.smoother_cascade import SmootherCascade
+    from graph_estimation.log.measurements import arrival_order
 
     log = load_log(path)
     if imu_rate_hz:
@@ -84,8 +84,8 @@ def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision:
 
 
 def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int) -> dict:
-    from graph_estimation.robot import RobotModel
-    from graph_estimation.smoother_cascade import smooth_offline
+    from graph_estimation.cascades.smoother_cascade import smooth_offline
+    from graph_estimation.robot.model import RobotModel
 
     log = load_log(path)
     if imu_rate_hz:

@@ -36,9 +36,10 @@ def main() -> None:
                         help="rigid_body_ekf.gyro_bias_from_standing_s [s]")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    from graph_estimation.config import CascadeConfig, load_config
-    from graph_estimation.estimators import run_estimator
-    from graph_estimation.evaluation import score
+    from graph_estimation.cascades.configuration import load_config
+    from graph_estimation.cascades.registry import run_estimator
+    from graph_estimation.config import CascadeConfig
+    from graph_estimation.evaluation.scoring import score
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     unknown = [m for m in modes if m not in MODES]

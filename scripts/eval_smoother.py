@@ -1,8 +1,8 @@
 """Score estimators on logs against their truth: one table row per (log, estimator).
 
-Each run is ``graph_estimation.estimators.run_estimator`` (the kernels warmed on the log's
+Each run is ``graph_estimation.cascades.registry.run_estimator`` (the kernels warmed on the log's
 first second before the timed run, as ``graph-estimation run`` does) scored by
-``graph_estimation.evaluation.score``: base ATE [cm], final position error [cm], yaw RMSE
+``graph_estimation.evaluation.scoring.score``: base ATE [cm], final position error [cm], yaw RMSE
 and final yaw error [deg], pose NEES (6 degrees of freedom: about 6 when consistent), CoM
 position [cm] and velocity [cm/s] RMSE, the run's time [s] and real-time factor. A figure
 the log's truth cannot give is "-". The speeds are of this machine, shared: compare them as
@@ -40,7 +40,7 @@ COLUMNS = (  # (figure, title, scale)
 
 def estimator_names(text: str, no_vision: bool) -> list[str]:
     """The estimators asked for, by their product names; unknown names are refused."""
-    from graph_estimation.estimators import ESTIMATORS
+    from graph_estimation.cascades.registry import ESTIMATORS
 
     names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
     if no_vision:  # the registry's convention: NAME-proprio is NAME without vision
@@ -55,10 +55,10 @@ def estimator_names(text: str, no_vision: bool) -> list[str]:
 def load(path: Path):
     """A log file, or an iCub recording imported on the fly."""
     if path.suffix.lower() == ".mat":
-        from graph_estimation.icub import import_icub
+        from graph_estimation.importers.icub import import_icub
 
         return import_icub(path)
-    from graph_estimation.log_io import load_log
+    from graph_estimation.log.hdf5 import load_log
 
     return load_log(path)
 
@@ -74,9 +74,9 @@ def main() -> None:
     parser.add_argument("--estimators", default="ekf,smoother-online,smoother-offline")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    from graph_estimation.config import load_config
-    from graph_estimation.estimators import run_estimator
-    from graph_estimation.evaluation import score
+    from graph_estimation.cascades.configuration import load_config
+    from graph_estimation.cascades.registry import run_estimator
+    from graph_estimation.evaluation.scoring import score
 
     names = estimator_names(args.estimators, args.no_vision)
     if args.lag is not None and not args.lag > 0:

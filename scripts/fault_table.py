@@ -1,4 +1,4 @@
-"""Fault-injection table: every case of graph_estimation.faults.FAULT_CASES, both cascades.
+"""Fault-injection table: every case of graph_estimation.evaluation.faults.FAULT_CASES, both cascades.
 
 Simulates the base logs (20 s, nao IMU, delayed vision; seed given), injects each fault,
 runs the EKF cascade (replay) and the fixed-lag smoother cascade on it, and prints:
@@ -26,7 +26,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from graph_estimation import sim
 from graph_estimation.errors import GraphEstimationError
-from graph_estimation.faults import (
+from graph_estimation.evaluation.faults import (
     FAULT_CASES,
     FAULT_LOG_DURATION_S,
     ICUB_FAULT_CASES,
@@ -48,8 +48,8 @@ _REFERENCES = {}
 def _base_log(scenario, seed, icub):
     if (scenario, seed, icub) not in _LOGS:
         if icub:
-            from graph_estimation.icub import import_icub
-            from graph_estimation.synthetic_vision import with_synthetic_vision
+            from graph_estimation.importers.icub import import_icub
+            from graph_estimation.sim.synthetic_vision import with_synthetic_vision
 
             _LOGS[(scenario, seed, icub)] = with_synthetic_vision(import_icub(icub), seed=seed)
         else:
@@ -58,7 +58,7 @@ def _base_log(scenario, seed, icub):
 
 
 def _reference(log, estimator, key):
-    from graph_estimation.estimators import run_estimator
+    from graph_estimation.cascades.registry import run_estimator
 
     if key not in _REFERENCES:
         _REFERENCES[key] = run_estimator(estimator, log)
@@ -83,7 +83,7 @@ def main() -> None:
     parser.add_argument("--icub", default=None, help="the iCub walk_1m.mat: run the iCub suite")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)  # the guard's first drop of each kind: counted
-    from graph_estimation.estimators import ESTIMATORS
+    from graph_estimation.cascades.registry import ESTIMATORS
 
     cases = ICUB_FAULT_CASES if args.icub else FAULT_CASES
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]

@@ -3,7 +3,7 @@
     .venv/bin/python scripts/make_data.py [--out data] [--only sim_straight_10s ...]
 
 Each log is ``simulate(scenario, duration, seed, imu_noise)`` saved with
-``graph_estimation.log_io.save_log``; the list below is the whole recipe, so the files
+``graph_estimation.log.hdf5.save_log``; the list below is the whole recipe, so the files
 can be rebuilt bit for bit with the same MuJoCo and pinocchio versions on a similar CPU
 (on another, MuJoCo's contact solver rounds differently and the walk drifts apart by a
 fraction of a millimetre over 10 s: tests/test_sim.py).
@@ -15,7 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-from graph_estimation.log_io import save_log
+from graph_estimation.log.hdf5 import save_log
 from graph_estimation.sim import simulate
 
 LOGS = {

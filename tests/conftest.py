@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from graph_estimation.icub import load_icub_model
-from graph_estimation.robot import RobotModel
+from graph_estimation.importers.icub import load_icub_model
+from graph_estimation.robot.model import RobotModel
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graph_estimation.com_ekf import ComEkf
+from graph_estimation.com.ekf import ComEkf
 
 
 class RecordingComEkf(ComEkf):
@@ -12,7 +12,7 @@ class RecordingComEkf(ComEkf):
 
     ``F`` is the transition Jacobian at the filtered state the prediction starts from; a
     step of zero length predicts nothing (``F = I``). The per-keyframe path's record of
-    what :meth:`~graph_estimation.com_stage.ComStage.steps` returns stacked, for the tests
+    what :meth:`~graph_estimation.com.stage.ComStage.steps` returns stacked, for the tests
     to compare the two.
     """
 

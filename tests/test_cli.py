@@ -5,7 +5,7 @@ import json
 import pytest
 
 from graph_estimation.cli import EXIT_ERROR, main
-from graph_estimation.log_io import save_log
+from graph_estimation.log.hdf5 import save_log
 from graph_estimation.testing import standing_log
 
 
@@ -85,7 +85,7 @@ def test_offline_ekf_is_refused(log_path, tmp_path, capsys):
 
 def _interrupt_after(count):
     """An arrival_order that raises KeyboardInterrupt (as Ctrl-C does) after ``count`` samples."""
-    from graph_estimation.measurements import arrival_order
+    from graph_estimation.log.measurements import arrival_order
 
     def replay(log):
         for index, sample in enumerate(arrival_order(log)):
@@ -97,9 +97,9 @@ def _interrupt_after(count):
 
 
 def test_ctrl_c_in_run_keeps_complete_outputs(log_path, tmp_path, monkeypatch, capsys):
-    from graph_estimation import replay
     from graph_estimation.cli import EXIT_INTERRUPTED
-    from graph_estimation.trajectory import load_trajectory
+    from graph_estimation.log import replay
+    from graph_estimation.log.trajectory import load_trajectory
 
     monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))
     out = tmp_path / "run"
@@ -115,8 +115,8 @@ def test_ctrl_c_in_run_keeps_complete_outputs(log_path, tmp_path, monkeypatch, c
 
 
 def test_ctrl_c_in_compare_reports_what_was_done(log_path, tmp_path, monkeypatch, capsys):
-    from graph_estimation import replay
     from graph_estimation.cli import EXIT_INTERRUPTED
+    from graph_estimation.log import replay
 
     monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))
     out = tmp_path / "cmp"
@@ -166,8 +166,7 @@ def test_unknown_joint_names_the_stream_and_field(tmp_path, capsys):
 
 
 def test_an_unwritable_output_is_refused_before_the_run(log_path, tmp_path, monkeypatch, capsys):
-    from graph_estimation import estimators
-
+    from graph_estimation.cascades import registry as estimators
     def not_reached(*args, **kwargs):
         raise AssertionError("the run started before the output was checked")
 
@@ -193,8 +192,8 @@ def test_a_reused_output_folder_holds_one_run(log_path, tmp_path):
 
 
 def test_ctrl_c_before_the_first_keyframe(log_path, tmp_path, monkeypatch, capsys):
-    from graph_estimation import replay
     from graph_estimation.cli import EXIT_INTERRUPTED
+    from graph_estimation.log import replay
 
     monkeypatch.setattr(replay, "arrival_order", _interrupt_after(3))
     status = main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
@@ -205,8 +204,7 @@ def test_ctrl_c_before_the_first_keyframe(log_path, tmp_path, monkeypatch, capsy
 
 def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monkeypatch,
                                                          capsys):
-    from graph_estimation import comparison
-
+    from graph_estimation.evaluation import comparison
     real = comparison.run_estimator
 
     def buggy(name, log, **kwargs):
@@ -329,8 +327,8 @@ def test_verbose_after_the_subcommand_and_version(log_path, capsys):
 
 def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypatch, capsys):
     """The warm-up's keyframes are dropped: nothing may claim they were kept."""
-    from graph_estimation import replay
     from graph_estimation.cli import EXIT_INTERRUPTED
+    from graph_estimation.log import replay
 
     path = save_log(standing_log(duration_s=2.0), tmp_path / "standing.h5")
     monkeypatch.setattr(replay, "arrival_order", _interrupt_after(700))  # in the first 1 s
@@ -351,8 +349,7 @@ def test_progress_to_a_file_is_a_line_per_quarter(capsys):
 
 
 def test_a_first_run_says_it_compiles(log_path, tmp_path, monkeypatch, capsys):
-    from graph_estimation import jit
-
+    from graph_estimation.numerics import jit
     monkeypatch.setattr(jit, "cache_is_cold", lambda: True)
     assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-o",
                  str(tmp_path / "run")]) == 0
@@ -363,8 +360,7 @@ def test_a_first_run_says_it_compiles(log_path, tmp_path, monkeypatch, capsys):
 
 
 def test_a_cold_kernel_cache_is_told_from_a_warm_one(tmp_path, monkeypatch):
-    from graph_estimation import jit
-
+    from graph_estimation.numerics import jit
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     (tmp_path / "sub" / "__pycache__").mkdir(parents=True)
     assert jit.cache_is_cold(tmp_path)

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 import graph_estimation
-from graph_estimation.log_io import load_log
+from graph_estimation.log.hdf5 import load_log
 
 DATA = Path(__file__).parents[1] / "data"
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from graph_estimation.log_io import save_log
+from graph_estimation.log.hdf5 import save_log
 from graph_estimation.testing import standing_log
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"

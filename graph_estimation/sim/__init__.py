@@ -1,7 +1,7 @@
 """The MuJoCo walker: a Talos that really walks, with every sensor the estimators use.
 
 ``simulate(scenario, duration_s, seed, imu_noise="nao", progress=None, **overrides)``
-returns a :class:`~graph_estimation.log.SensorLog` with ground truth, and ``SCENARIOS``
+returns a :class:`~graph_estimation.log.sensor_log.SensorLog` with ground truth, and ``SCENARIOS``
 maps each preset's name to its :class:`Scenario` (``.description`` is one line)::
 
     from graph_estimation.sim import SCENARIOS, simulate

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.rotations import so3_exp
+from graph_estimation.numerics.rotations import so3_exp
 
 
 def _check_nonnegative(obj: object) -> None:

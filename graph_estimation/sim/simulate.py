@@ -1,4 +1,4 @@
-"""Run a scenario in MuJoCo and return a :class:`~graph_estimation.log.SensorLog`.
+"""Run a scenario in MuJoCo and return a :class:`~graph_estimation.log.sensor_log.SensorLog`.
 
 The loop steps the physics at 1 kHz with ``mj_step1`` / ``mj_step2``: after ``mj_step1``
 the kinematics, the gyro and the CoM sensors describe the state at ``t_k``; the controller
@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
-from graph_estimation.log import (
+from graph_estimation.log.sensor_log import (
     EncoderStream,
     FootStream,
     GroundTruth,
@@ -47,7 +47,7 @@ from graph_estimation.log import (
     SensorLog,
     VisionStream,
 )
-from graph_estimation.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from graph_estimation.numerics.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from graph_estimation.sim import sensors as sn
 from graph_estimation.sim.controller import ControllerGains, Stabiliser, plan_joints
 from graph_estimation.sim.gait import arc_path, plan_footsteps, straight_path, walking_pattern

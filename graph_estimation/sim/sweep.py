@@ -13,7 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.log_io import save_log
+from graph_estimation.log.hdf5 import save_log
 from graph_estimation.sim.scenarios import SCENARIOS
 from graph_estimation.sim.simulate import simulate
 

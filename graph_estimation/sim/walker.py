@@ -28,11 +28,11 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from graph_estimation.robot_data import ExampleRobot, load_example_robot
+from graph_estimation.robot.robot_data import ExampleRobot, load_example_robot
 
 ROBOT_NAME = "talos_reduced"
 """The robot's name in the logs' ``RobotSource``: example-robot-data's ``talos`` loader, which
-reads ``talos_reduced.urdf`` (``graph_estimation.robot`` resolves the alias)."""
+reads ``talos_reduced.urdf`` (``graph_estimation.robot.model`` resolves the alias)."""
 
 BASE_FRAME = "base_link"
 IMU_FRAME = "imu_link"

@@ -1,0 +1,31 @@
+"""The cascades (stage 1 feeding stage 2) behind one streaming interface, GTSAM's legged
+estimators behind the same interface, and the registry of named estimators.
+"""
+
+from __future__ import annotations
+
+from graph_estimation.cascades.configuration import load_config
+from graph_estimation.cascades.ekf_cascade import EkfCascade
+from graph_estimation.cascades.peers import GtsamLeggedPeer
+from graph_estimation.cascades.registry import (
+    EstimatorSpec,
+    build_online_cascade,
+    log_head,
+    run_estimator,
+)
+from graph_estimation.cascades.smoother_cascade import (
+    SmootherCascade,
+    smooth_offline,
+)
+
+__all__ = [
+    "EkfCascade",
+    "EstimatorSpec",
+    "GtsamLeggedPeer",
+    "SmootherCascade",
+    "build_online_cascade",
+    "load_config",
+    "log_head",
+    "run_estimator",
+    "smooth_offline",
+]

@@ -1,0 +1,283 @@
+"""The paper's cascade: the rigid-body EKF (stage 1) feeding the CoM EKF (stage 2).
+
+:class:`EkfCascade` implements :class:`~graph_estimation.log.estimate.OnlineCascade`. In
+arrival order it
+
+- propagates stage 1 with every IMU sample (through the extrinsic, with the lever arm's
+  ω̇ from stage 2's gyro differentiator) and feeds the sample to stage 2;
+- feeds every foot sample to the contact front-end (Schmitt triggers);
+- on every encoder sample (a keyframe): one forward-kinematics pass; the contact decision
+  (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`); on a support switch the new
+  foot is initialised, else the support foot's kinematic pose is fused; then stage 2 runs
+  on stage 1's estimate and the keyframe's :class:`~graph_estimation.log.estimate.Estimate`
+  is returned;
+- on a visual pose (when ``use_vision``): stage 1's delayed update, ``'replay'`` (roll back
+  to the capture time) or ``'naive'`` (apply on arrival).
+
+:attr:`EkfCascade.diagnostics` counts what was skipped or gated (``vision_gated``,
+``vision_older_than_buffer``, ``vision_unused``, ``keyframes_without_support``...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from graph_estimation.com.stage import ComStage
+from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
+from graph_estimation.ekf.rigid_body_ekf import DelayMode, RigidBodyEkf
+from graph_estimation.errors import InvalidParameter
+from graph_estimation.frontend.contacts import ContactDetector, ContactState, standing_gyro_bias
+from graph_estimation.frontend.sole_yaw import (
+    SoleYawMonitor,
+    gyro_bias_sigma,
+    monitor_for_log,
+    sole_orientations,
+)
+from graph_estimation.frontend.stillness import GyroLowPass
+from graph_estimation.log.estimate import Estimate, InitialState, OnlineCascade
+from graph_estimation.log.measurements import (
+    EncoderSample,
+    FootSample,
+    ImuSample,
+    Measurement,
+    VisionSample,
+)
+from graph_estimation.log.replay import initial_state
+from graph_estimation.log.sensor_log import SensorLog
+from graph_estimation.robot.model import Kinematics, RobotModel
+
+_log = logging.getLogger(__name__)
+
+
+def _with_turn_on_bias(params: RigidBodyEkfParams, noise: Mapping[str, float]
+                       ) -> RigidBodyEkfParams:
+    """Widen the initial bias σ to the turn-on bias σ the log states, never narrow it.
+
+    The simulator's metadata give ``gyro_bias_initial_rad_s`` and ``accel_bias_initial_m_s2``.
+    """
+    gyro = max(params.initial_gyro_bias_sigma_rad_s, noise.get("gyro_bias_initial_rad_s", 0.0))
+    accel = max(params.initial_accel_bias_sigma_m_s2,
+                noise.get("accel_bias_initial_m_s2", 0.0))
+    return dataclasses.replace(params, initial_gyro_bias_sigma_rad_s=gyro,
+                               initial_accel_bias_sigma_m_s2=accel)
+
+
+class EkfCascade(OnlineCascade):
+    """Stage 1 rigid-body EKF + stage 2 CoM EKF, online (module docstring).
+
+    Attributes:
+        ekf: stage 1.
+        stage2: stage 2 (contacts, gyro differentiator, CoM EKF); None when not run.
+        use_vision: whether visual poses are fused.
+    """
+
+    def __init__(self, robot: RobotModel, stage2: ComStage, ekf: RigidBodyEkf,
+                 use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
+                 encoder_noise_rad: float = 0.0, run_com: bool = True,
+                 sole_yaw: SoleYawMonitor | None = None, start_t_s: float = -math.inf) -> None:
+        """Assemble a cascade from its parts (see :meth:`from_log` for the usual way).
+
+        Args:
+            robot: the robot model.
+            stage2: stage 2 (it also owns the contact front-end stage 1 uses).
+            ekf: stage 1.
+            use_vision: fuse the visual poses.
+            vision_base_T_frame: the measured frame's pose in the base (default identity).
+            encoder_noise_rad: encoder σ for the kinematic covariance [rad].
+            run_com: run stage 2 (else ``Estimate.com`` is None).
+            sole_yaw: the sole-yaw test (while it finds the soles rigid, a walking support
+                foot's yaw random walk is the standing one), or None.
+            start_t_s: the initial state's time: encoder samples before it (an IMU that
+                starts after the encoders) are skipped and counted ``encoders_before_imu``.
+        """
+        self.robot = robot
+        self.sole_yaw = sole_yaw
+        self._gyro_bias_sigma = math.inf
+        self.stage2 = stage2
+        self.ekf = ekf
+        self.use_vision = use_vision
+        self._vision_b_T_f = (np.eye(4) if vision_base_T_frame is None
+                              else np.array(vision_base_T_frame, dtype=float))
+        self._vision_b_T_f.setflags(write=False)  # fixed: stage 1 keeps its inverse
+        self._encoder_noise = encoder_noise_rad
+        self._run_com = run_com
+        self._counts: dict[str, int] = {}
+        self._still_since_s: float | None = None
+        self._standing = False
+        self._stillness = GyroLowPass(self.ekf.params.standing_time_constant_s)
+        self._stance_open = False  # a support foot is down since its stance began
+        self._kinematics_gated = 0  # kinematic updates gated in a row
+        self._start_t_s = start_t_s
+
+    @classmethod
+    def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
+                 delay_mode: DelayMode = "replay", use_vision: bool = True,
+                 initial: InitialState | None = None, robot: RobotModel | None = None,
+                 run_com: bool = True) -> EkfCascade:
+        """A cascade for ``log``.
+
+        Args:
+            log: the log (its metadata, extrinsics and noise are used; samples are fed
+                separately, e.g. by :func:`~graph_estimation.log.replay.run_online`).
+            config: configuration (default: defaults with the log's noise).
+            delay_mode: ``'replay'`` or ``'naive'`` for the delayed visual poses.
+            use_vision: fuse the visual poses (when the log has them).
+            initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`).
+            robot: the robot model when already loaded.
+            run_com: run stage 2.
+
+        Returns:
+            The cascade, before any measurement.
+        """
+        config = config or CascadeConfig()
+        if delay_mode not in ("replay", "naive"):
+            raise InvalidParameter(f"delay_mode '{delay_mode}': expected 'replay' or 'naive'")
+        noise = config.noise_for(log)
+        if robot is None:
+            robot = RobotModel.from_source(log.metadata.robot)
+        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        initial = initial or initial_state(log)
+        params = _with_turn_on_bias(config.rigid_body_ekf, log.metadata.noise)
+        detector = ContactDetector(log.metadata.foot_frames, config.contacts,
+                                   log.metadata.mass_kg, log.metadata.gravity_m_s2)
+        gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s, detector)
+                     if params.gyro_bias_from_standing_s > 0 else None)
+        has_vision = use_vision and log.vision is not None
+        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s=gyro_bias,
+                           gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
+                           buffer_history=has_vision, vision=has_vision)
+        b_T_f = log.vision.base_T_frame if log.vision is not None else None
+        return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com,
+                   monitor_for_log(log, config, noise), initial.t_s)
+
+    def _count(self, reason: str) -> None:
+        self._counts[reason] = self._counts.get(reason, 0) + 1
+
+    @property
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts by reason: the cascade's and stage 1's (gated, skipped, replayed...)."""
+        return {**self._counts, **self.ekf.diagnostics}
+
+    def feed(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (module docstring); an encoder sample closes a keyframe."""
+        if isinstance(measurement, ImuSample):
+            self.stage2.observe_imu(measurement)
+            self._observe_stillness(measurement)
+            if self.sole_yaw is not None:
+                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
+            self.ekf.propagate(measurement.t_s, measurement.gyro_rad_s,
+                               measurement.specific_force_m_s2,
+                               self.stage2.angular_accel_imu_rad_s2)
+            return None
+        if isinstance(measurement, FootSample):
+            self.stage2.observe_foot(measurement)
+            return None
+        if isinstance(measurement, EncoderSample):
+            if measurement.t_s < self._start_t_s:  # no state yet at its time
+                self._count("encoders_before_imu")
+                return None
+            return self._keyframe(measurement)
+        if isinstance(measurement, VisionSample):
+            if not self.use_vision:
+                self._count("vision_unused")
+                return None
+            self.ekf.update_vision(measurement.t_capture_s, measurement.position_m,
+                                   measurement.quat_wxyz, measurement.covariance,
+                                   self._vision_b_T_f)
+            return None
+        raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _observe_stillness(self, sample: ImuSample) -> None:
+        """Low-pass the bias-corrected gyro (:mod:`~graph_estimation.frontend.stillness`)."""
+        self._stillness.observe(sample.t_s, sample.gyro_rad_s, self.ekf.gyro_bias_rad_s)
+
+    def _update_standing(self, t_s: float) -> None:
+        """Standing: the low-passed rate stayed small for ``standing_after_s``.
+
+        Then the feet are flat and the support foot's rotation random walk is tightened to
+        ``standing_foot_rotation_random_walk_rad_sqrt_s``, which makes the gyro bias
+        observable from the kinematic foot orientation (the walking value lets the soles
+        roll at heel-strike and toe-off). Walking, its yaw keeps the standing value while
+        the sole-yaw test finds the soles rigid (:meth:`_test_sole_yaw`).
+        """
+        params = self.ekf.params
+        still = self._stillness.speed_rad_s() < params.standing_rate_threshold_rad_s
+        if not still:
+            self._still_since_s = None
+        elif self._still_since_s is None:
+            self._still_since_s = t_s
+        standing = (self._still_since_s is not None
+                    and t_s - self._still_since_s >= params.standing_after_s)
+        if standing != self._standing:
+            self._standing = standing
+            self._set_foot_random_walk()
+
+    def _set_foot_random_walk(self) -> None:
+        """The support foot's rotation random walk for the standing and sole-yaw decisions."""
+        held = self.ekf.params.standing_foot_rotation_random_walk_rad_sqrt_s
+        rigid = self.sole_yaw is not None and self.sole_yaw.rigid
+        self.ekf.set_foot_rotation_random_walk(
+            held if self._standing else self.ekf.noise.foot_rotation_random_walk_rad_sqrt_s,
+            held if rigid else None)
+
+    def _test_sole_yaw(self, t_s: float, kin: Kinematics, contact: ContactState) -> None:
+        """Feed the sole-yaw test (:mod:`~graph_estimation.frontend.sole_yaw`) with the EKF's bias."""
+        assert self.sole_yaw is not None
+        before = self.sole_yaw.rigid
+        rigid = self.sole_yaw.observe_keyframe(
+            t_s, sole_orientations(kin, contact.stance_feet), not self._standing,
+            self.ekf.gyro_bias_rad_s, self._gyro_bias_sigma)
+        if rigid != before:
+            self._count("sole_yaw_rigid_switches")
+            self._set_foot_random_walk()
+        if rigid:
+            self._count("keyframes_sole_yaw_rigid")
+
+    def _reanchor_if_moved(self, foot: str, z: np.ndarray, cov: np.ndarray) -> None:
+        """Count a gated kinematic update; after ``kinematic_reanchor_after`` in a row, re-anchor.
+
+        The foot has moved (a sudden slip, a wrong reading), so it starts a new stance
+        from the kinematics; the base keeps what the IMU and vision say.
+        """
+        self._count("kinematics_gated")
+        self._kinematics_gated += 1
+        if self._kinematics_gated >= self.ekf.params.kinematic_reanchor_after:
+            self.ekf.set_support_foot(foot, z, cov)
+            self._count("stance_reanchored")
+            self._kinematics_gated = 0
+
+    def _keyframe(self, sample: EncoderSample) -> Estimate:
+        kin = self.stage2.kinematics(sample.position_rad)
+        contact = self.stage2.contacts.decide(sample.t_s)
+        foot = contact.support_foot
+        self._update_standing(sample.t_s)
+        if self.sole_yaw is not None:
+            self._test_sole_yaw(sample.t_s, kin, contact)
+        if foot is None:
+            self._count("keyframes_without_support")
+            # The stance has ended: whichever foot lands next, even the same one (say after
+            # its sensor fell silent mid-stance), starts a new stance from the kinematics;
+            # fusing it against the old foot pose would pull the base back to where that
+            # foot was.
+            self._stance_open = False
+        else:
+            z, cov = kin.foot_measurement(foot, self._encoder_noise)
+            if self.ekf.x.support_foot != foot or not self._stance_open:
+                self.ekf.set_support_foot(foot, z, cov)
+                self._stance_open = True
+                self._kinematics_gated = 0
+            elif not self.ekf.update_kinematics(z, cov).accepted:
+                self._reanchor_if_moved(foot, z, cov)
+            else:
+                self._kinematics_gated = 0
+        base = self.ekf.base_estimate(sample.t_s)
+        if self.sole_yaw is not None:  # σ_b for the next keyframe's sole-yaw test
+            self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
+        com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
+            else None
+        return Estimate(base, com)

@@ -1,0 +1,309 @@
+"""The factor-graph cascade: the fixed-lag (or batch) smoother feeding the shared CoM EKF.
+
+:class:`SmootherCascade` implements :class:`~graph_estimation.log.estimate.OnlineCascade`, the
+interface of the EKF cascade, so scripts swap them. In arrival order it
+
+- preintegrates every IMU sample (stage 1) and feeds it to stage 2 (the gyro
+  differentiator and the keyframe's mean specific force);
+- feeds every foot sample to the shared contact front-end (Schmitt triggers);
+- on every encoder sample (a keyframe): one forward-kinematics pass, the contact decision
+  (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`, the EKF's front end), the
+  standing decision (:class:`~graph_estimation.smoother.keyframing.StandingDetector`, the EKF's rule), a kinematic factor for
+  the anchoring feet (:func:`~graph_estimation.smoother.keyframing.anchoring_feet`) weighted by their contact confidence, with
+  the soles' rotation trusted only while standing (and their yaw while walking once
+  :class:`~graph_estimation.frontend.sole_yaw.SoleYawMonitor` finds the soles rigid in yaw), one
+  iSAM2 update, the causal estimate with its joint marginal covariance, and stage 2
+  (:class:`~graph_estimation.com.stage.ComStage`) run on it;
+- on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
+  keyframe of its capture time, out of order; one older than the window is refused and
+  counted (``vision_outside_window``);
+- while the encoders are silent for more than :func:`~graph_estimation.smoother.keyframing.encoder_silence` (50 ms at 100 Hz)
+  and the IMU goes on: a keyframe with no kinematic factor every encoder period, at an IMU sample's
+  time (``keyframes_without_encoders``; no estimate is returned for it). Not when every
+  stream stops together (the iCub ``com_sinusoid`` log has 38 such gaps of up to 0.17 s):
+  that would only break the stances in two. Without them a 2 s
+  encoder dropout was one 2 s IMU factor with no keyframe for the visual poses of those
+  2 s: the simulated ``straight`` log came out of it 30 cm off and was still 23 cm off
+  4 s later, where the EKF, which takes a pose at any time, was 1.0 cm off.
+
+:func:`smooth_offline` is the offline counterpart (``batch_smoother.py``): the same factors
+over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base,
+followed by a Rauch-Tung-Striebel backward pass (``com_smoothing.py``).
+
+Parameters come from the ``[fixed_lag_smoother]`` section of the configuration
+(:class:`~graph_estimation.smoother.graph.SmootherParams`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections import Counter
+from collections.abc import Mapping
+
+import gtsam
+import numpy as np
+
+from graph_estimation.com.stage import ComStage
+from graph_estimation.config import (
+    CascadeConfig,
+    NoiseParams,
+)
+from graph_estimation.errors import InvalidParameter, StaleMeasurement
+from graph_estimation.frontend.contacts import standing_gyro_bias
+from graph_estimation.frontend.sole_yaw import (
+    SoleYawMonitor,
+    gyro_bias_sigma,
+    monitor_for_log,
+)
+from graph_estimation.log.estimate import Estimate, InitialState, OnlineCascade
+from graph_estimation.log.measurements import (
+    EncoderSample,
+    FootSample,
+    ImuSample,
+    Measurement,
+    VisionSample,
+)
+from graph_estimation.log.replay import initial_state
+from graph_estimation.log.sensor_log import SensorLog
+from graph_estimation.log.trajectory import Trajectory
+from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
+from graph_estimation.robot.model import RobotModel
+from graph_estimation.smoother.fixed_lag import FixedLagSmoother
+from graph_estimation.smoother.graph import (
+    NavEstimate,
+    SmootherParams,
+)
+from graph_estimation.smoother.keyframing import (
+    StandingDetector,
+    anchoring_feet,
+    encoder_silence,
+    keyframe_without_encoders_due,
+    smoother_params,
+    stance_observations,
+    trust_sole_yaw,
+)
+
+_log = logging.getLogger(__name__)
+
+class SmootherCascade(OnlineCascade):
+    """Stage 1 fixed-lag smoother + stage 2 CoM EKF, online (module docstring).
+
+    Attributes:
+        smoother: stage 1.
+        stage2: stage 2 (and the contact front-end).
+        use_vision: whether visual poses are used.
+        standing: the standing detector (walking soles' rotation is not trusted).
+        sole_yaw: the sole-yaw test (walking soles' yaw trusted while it finds them
+            rigid), or None.
+    """
+
+    def __init__(self, smoother: FixedLagSmoother, stage2: ComStage, initial: InitialState,
+                 noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
+                 gyro_bias_rad_s: np.ndarray | None = None,
+                 standing: StandingDetector | None = None,
+                 sole_yaw: SoleYawMonitor | None = None,
+                 encoder_period_s: float = 0.01) -> None:
+        """Assemble a cascade (see :meth:`from_log` for the usual way).
+
+        Args:
+            smoother: stage 1, not yet started.
+            stage2: stage 2.
+            initial: the initial state (the first keyframe's prior).
+            noise: sensor noise (encoder σ for the kinematic covariances).
+            use_vision: fuse the visual poses.
+            run_com: run stage 2 (else ``Estimate.com`` is None).
+            gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
+            standing: the standing detector (default: the EKF's default thresholds).
+            sole_yaw: the sole-yaw test, or None (the walking soles' yaw never trusted).
+            encoder_period_s: the encoders' period [s] (:func:`encoder_silence`).
+        """
+        self.smoother = smoother
+        self.stage2 = stage2
+        self.use_vision = use_vision
+        self._initial = initial
+        self._noise = noise
+        self._run_com = run_com
+        self._gyro_bias = np.zeros(3) if gyro_bias_rad_s is None else np.array(
+            gyro_bias_rad_s, dtype=float)
+        self._bias_of: tuple[NavEstimate | None, np.ndarray] = (None, self._gyro_bias)
+        self._started = False
+        self._imu_seen = False  # a keyframe after the start needs IMU data in between
+        self._last_encoder_t_s = self._last_imu_t_s = -math.inf
+        self._encoder_silence_s, self._encoder_period_s = encoder_silence(
+            np.array([0.0, encoder_period_s]))
+        self._counts: Counter[str] = Counter()
+        self.standing = standing or StandingDetector()
+        self.sole_yaw = sole_yaw
+        self._gyro_bias_sigma = math.inf  # σ_b for the sole-yaw test, from the last estimate
+
+    @classmethod
+    def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
+                 lag_s: float | None = None, use_vision: bool = True,
+                 initial: InitialState | None = None, robot: RobotModel | None = None,
+                 run_com: bool = True,
+                 params: SmootherParams | None = None) -> SmootherCascade:
+        """A cascade for ``log`` (its metadata, extrinsics and noise; samples come later).
+
+        Args:
+            log: the log.
+            config: configuration (default: defaults with the log's noise); the smoother
+                reads its ``[fixed_lag_smoother]`` section.
+            lag_s: the window [s] (default: the configuration's, 1 s).
+            use_vision: fuse the visual poses (when the log has them).
+            initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`).
+            robot: the robot model when already loaded.
+            run_com: run stage 2.
+            params: smoother parameters (overrides the configuration's section).
+
+        Returns:
+            The cascade, before any measurement.
+        """
+        config = config or CascadeConfig()
+        params = params or smoother_params(config, lag_s)
+        if lag_s is not None:
+            params = dataclasses.replace(params, lag_s=float(lag_s))
+        noise = config.noise_for(log)
+        if robot is None:
+            robot = RobotModel.from_source(log.metadata.robot)
+        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        vision_frame = log.vision.base_T_frame if log.vision is not None else None
+        smoother = FixedLagSmoother(params, noise, log.imu.base_T_imu, log.metadata.foot_frames,
+                                    log.metadata.gravity_m_s2, vision_frame)
+        bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
+                if params.gyro_bias_from_standing_s > 0 else None)
+        return cls(smoother, stage2, initial or initial_state(log), noise,
+                   use_vision and log.vision is not None, run_com, bias,
+                   StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise),
+                   encoder_silence(log.encoders.t_s)[1])
+
+    @property
+    def diagnostics(self) -> Mapping[str, int]:
+        """Counts by reason: the cascade's and stage 1's (``vision_outside_window``...)."""
+        return {**self._counts, **self.smoother.diagnostics}
+
+    def _current_gyro_bias(self) -> np.ndarray:
+        """The gyro bias the detectors subtract: the smoother's newest, else the start's.
+
+        A writeable copy made once per keyframe: GTSAM hands a read-only vector, for which
+        the compiled filters would compile versions of their own (jit.py).
+        """
+        nav = self.smoother.nav
+        if nav is None:
+            return self._gyro_bias
+        held, bias = self._bias_of
+        if nav is not held:
+            bias = np.array(nav.bias.gyroscope())
+            self._bias_of = (nav, bias)
+        return bias
+
+    def feed(self, measurement: Measurement) -> Estimate | None:
+        """Take one measurement (module docstring); an encoder sample closes a keyframe."""
+        if isinstance(measurement, ImuSample):
+            self.stage2.observe_imu(measurement)
+            self.standing.observe_imu(measurement.t_s, measurement.gyro_rad_s,
+                                      self._current_gyro_bias())
+            self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
+                                  measurement.specific_force_m_s2,
+                                  self.stage2.angular_accel_imu_rad_s2)
+            if self.sole_yaw is not None:
+                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
+            self._imu_seen = True
+            t, previous = measurement.t_s, self._last_imu_t_s
+            self._last_imu_t_s = t
+            if self._started and keyframe_without_encoders_due(
+                    t, self._last_encoder_t_s, previous, self.smoother.graph.newest_t_s,
+                    self._encoder_silence_s, self._encoder_period_s):
+                self._keyframe_without_encoders(t)
+            return None
+        if isinstance(measurement, FootSample):
+            self.stage2.observe_foot(measurement)
+            return None
+        if isinstance(measurement, EncoderSample):
+            if measurement.t_s < self._initial.t_s or (self._started and not self._imu_seen):
+                # Before the initial state (an IMU starting after the encoders), or no IMU
+                # yet for its factor: skipped.
+                self._counts["encoders_before_imu"] += 1
+                return None
+            self._last_encoder_t_s = measurement.t_s
+            return self._keyframe(measurement)
+        if isinstance(measurement, VisionSample):
+            if not self.use_vision:
+                self._counts["vision_unused"] += 1
+                return None
+            if not self._started:
+                self._counts["vision_before_start"] += 1
+                return None
+            pose = transform(quat_wxyz_to_matrix(measurement.quat_wxyz), measurement.position_m)
+            try:
+                self.smoother.add_vision(measurement.t_capture_s, pose, measurement.covariance)
+            except StaleMeasurement as exc:
+                _log.debug("%s", exc)
+            return None
+        raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _keyframe_without_encoders(self, t_s: float) -> None:
+        """A keyframe at ``t_s`` while the encoders are silent: IMU and vision only."""
+        base = self.smoother.add_keyframe(t_s, {})
+        self._counts["keyframes_without_encoders"] += 1
+        self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
+
+    def _keyframe(self, sample: EncoderSample) -> Estimate:
+        kin = self.stage2.kinematics(sample.position_rad)
+        contact = self.stage2.contacts.decide(sample.t_s)
+        standing = self.standing.update(sample.t_s, len(contact.stance_feet),
+                                        len(contact.in_contact))
+        stance = anchoring_feet(contact, standing, self.smoother.params.walking_anchor)
+        if not stance:
+            self._counts["keyframes_without_support"] += 1
+        self._counts["keyframes_standing"] += standing
+        feet = stance_observations(kin, stance, self._noise.encoder_noise_rad)
+        if self.sole_yaw is not None:
+            rigid_before = self.sole_yaw.rigid
+            rigid = trust_sole_yaw(self.sole_yaw, self.smoother.graph, sample.t_s, kin, contact,
+                                   feet, not standing, self._current_gyro_bias(),
+                                   self._gyro_bias_sigma)
+            self._counts["sole_yaw_rigid_switches"] += rigid != rigid_before
+            self._counts["keyframes_sole_yaw_rigid"] += rigid
+        if not self._started:
+            init = self._initial
+            bias = gtsam.imuBias.ConstantBias(np.zeros(3), self._gyro_bias)
+            base = self.smoother.start(sample.t_s, init.world_T_base, init.velocity_world_m_s,
+                                       bias, feet)
+            self._started = True
+        else:
+            base = self.smoother.add_keyframe(sample.t_s, feet, walking=not standing)
+        self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
+        com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
+               if self._run_com else None)
+        return Estimate(base, com)
+
+
+def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
+                   initial: InitialState | None = None, robot: RobotModel | None = None,
+                   run_com: bool = True, params: SmootherParams | None = None) -> Trajectory:
+    """The whole log smoothed in batch, then stage 2 forward over the smoothed base and back.
+
+    Stage 2 is the CoM EKF run forward over the smoothed base, then a Rauch-Tung-Striebel
+    backward pass over it (:func:`~graph_estimation.smoother.batch.smooth_log` with its
+    default ``smooth_com=True``, which this function does not change; call ``smooth_log``
+    with ``smooth_com=False`` for the forward EKF's CoM alone).
+
+    Args:
+        log: the log.
+        config: configuration (default: defaults with the log's noise).
+        use_vision: use the visual poses (when the log has them).
+        initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`).
+        robot: the robot model when already loaded.
+        run_com: run stage 2.
+        params: smoother parameters (overrides the configuration's section).
+
+    Returns:
+        The trajectory of every keyframe, with the batch marginals; ``info`` has the
+        optimiser's iterations, errors and timings.
+    """
+    from graph_estimation.smoother.batch import smooth_log
+
+    return smooth_log(log, config, use_vision=use_vision, initial=initial, robot=robot,
+                      run_com=run_com, params=params)

@@ -1,0 +1,41 @@
+"""Stage 2: the nonlinear ZMP-based CoM EKF with its flywheel term, run at each keyframe
+on stage 1's estimate, and its offline Rauch-Tung-Striebel smoothing.
+"""
+
+from __future__ import annotations
+
+from graph_estimation.com.ekf import (
+    ComEkf,
+    ComInputs,
+    UpdateResult,
+    com_acceleration,
+    com_acceleration_jacobians,
+    predict_update_kernel,
+    step_failed,
+)
+from graph_estimation.com.smoothing import (
+    com_pass,
+    com_pass_rows,
+    rts_smooth_com,
+)
+from graph_estimation.com.stage import (
+    ComStage,
+    KeyframeFrontEnd,
+    KeyframeSteps,
+)
+
+__all__ = [
+    "ComEkf",
+    "ComInputs",
+    "ComStage",
+    "KeyframeFrontEnd",
+    "KeyframeSteps",
+    "UpdateResult",
+    "com_acceleration",
+    "com_acceleration_jacobians",
+    "com_pass",
+    "com_pass_rows",
+    "predict_update_kernel",
+    "rts_smooth_com",
+    "step_failed",
+]

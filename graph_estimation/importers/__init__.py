@@ -1,0 +1,16 @@
+"""Importers of recorded data into a :class:`~graph_estimation.log.sensor_log.SensorLog`.
+"""
+
+from __future__ import annotations
+
+from graph_estimation.importers.icub import (
+    import_icub,
+    load_icub_model,
+    vicon_velocities,
+)
+
+__all__ = [
+    "import_icub",
+    "load_icub_model",
+    "vicon_velocities",
+]

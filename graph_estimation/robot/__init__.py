@@ -1,0 +1,23 @@
+"""The robot model: pinocchio kinematics of the feet and the CoM relative to the base,
+and example-robot-data's robots without their meshes.
+"""
+
+from __future__ import annotations
+
+from graph_estimation.robot.model import (
+    Kinematics,
+    RobotModel,
+    locked_all_except,
+)
+from graph_estimation.robot.robot_data import (
+    ExampleRobot,
+    load_example_robot,
+)
+
+__all__ = [
+    "ExampleRobot",
+    "Kinematics",
+    "RobotModel",
+    "load_example_robot",
+    "locked_all_except",
+]
