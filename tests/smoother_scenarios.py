@@ -9,7 +9,7 @@ import gtsam
 import numpy as np
 
 from graph_estimation.numerics.rotations import so3_exp, transform
-from graph_estimation.smoother.graph import FootObservation
+from graph_estimation.smoother.stance import FootObservation
 
 FEET = ("l_sole", "r_sole")
 BASE_T_SOLE_NOMINAL = {"l_sole": transform(np.eye(3), [0.0, 0.1, -0.9]),
@@ -116,7 +116,7 @@ def run_fixed_lag(scenario: Scenario, params=None, noise=None, stop_s: float | N
     """Drive a FixedLagSmoother over the scenario's events; returns it and its estimates."""
     from graph_estimation.errors import StaleMeasurement
     from graph_estimation.smoother.fixed_lag import FixedLagSmoother
-    from graph_estimation.smoother.graph import SmootherParams
+    from graph_estimation.smoother.params import SmootherParams
 
     smoother = FixedLagSmoother(params or SmootherParams(), noise or noise_params(), BASE_T_IMU,
                                 FEET)

@@ -2,7 +2,7 @@
 
 :func:`graph_estimation.config.read_config` parses the sections of the parameter
 dataclasses in :mod:`graph_estimation.config`; the smoother's ``[fixed_lag_smoother]``
-(:class:`~graph_estimation.smoother.graph.SmootherParams`) and the front-end's
+(:class:`~graph_estimation.smoother.params.SmootherParams`) and the front-end's
 ``[sole_yaw]`` (:class:`~graph_estimation.frontend.sole_yaw.SoleYawParams`) live with the
 code they configure, above that module, and are named to it here, where every estimator
 is known.
@@ -16,8 +16,8 @@ from pathlib import Path
 from graph_estimation.config import CascadeConfig, read_config
 from graph_estimation.frontend.sole_yaw import CONFIG_SECTION as SOLE_YAW_SECTION
 from graph_estimation.frontend.sole_yaw import SoleYawParams
-from graph_estimation.smoother.graph import SmootherParams
-from graph_estimation.smoother.keyframing import CONFIG_SECTION as SMOOTHER_SECTION
+from graph_estimation.smoother.params import CONFIG_SECTION as SMOOTHER_SECTION
+from graph_estimation.smoother.params import SmootherParams
 
 MODULE_SECTIONS: Mapping[str, type] = {SMOOTHER_SECTION: SmootherParams,
                                        SOLE_YAW_SECTION: SoleYawParams}

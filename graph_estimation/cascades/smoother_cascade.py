@@ -31,7 +31,7 @@ over the whole log, optimised in batch; stage 2 then runs forward over the smoot
 followed by a Rauch-Tung-Striebel backward pass (``com_smoothing.py``).
 
 Parameters come from the ``[fixed_lag_smoother]`` section of the configuration
-(:class:`~graph_estimation.smoother.graph.SmootherParams`).
+(:class:`~graph_estimation.smoother.params.SmootherParams`).
 """
 
 from __future__ import annotations
@@ -71,19 +71,16 @@ from graph_estimation.log.trajectory import Trajectory
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.robot.model import RobotModel
 from graph_estimation.smoother.fixed_lag import FixedLagSmoother
-from graph_estimation.smoother.graph import (
-    NavEstimate,
-    SmootherParams,
-)
+from graph_estimation.smoother.graph import NavEstimate
 from graph_estimation.smoother.keyframing import (
     StandingDetector,
     anchoring_feet,
     encoder_silence,
     keyframe_without_encoders_due,
-    smoother_params,
     stance_observations,
     trust_sole_yaw,
 )
+from graph_estimation.smoother.params import SmootherParams, smoother_params
 
 _log = logging.getLogger(__name__)
 

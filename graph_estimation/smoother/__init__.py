@@ -13,28 +13,27 @@ from graph_estimation.smoother.batch import (
     optimise,
     smooth_log,
 )
-from graph_estimation.smoother.fixed_lag import (
-    FixedLagSmoother,
-    FootObservation,
-    SmootherParams,
-)
+from graph_estimation.smoother.fixed_lag import FixedLagSmoother
 from graph_estimation.smoother.graph import (
     FactorBatch,
-    FootObservation,
     KeyframeGraph,
     NavEstimate,
-    SmootherParams,
 )
+from graph_estimation.smoother.keyframe_imu import KeyframeImu
 from graph_estimation.smoother.keyframing import (
     StandingDetector,
     anchoring_feet,
     encoder_silence,
     keyframe_without_encoders_due,
-    smoother_params,
     stance_observations,
     trust_sole_yaw,
 )
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.params import (
+    SmootherParams,
+    smoother_params,
+)
+from graph_estimation.smoother.stance import FootObservation
 
 __all__ = [
     "BaseArrays",
@@ -42,10 +41,9 @@ __all__ = [
     "FactorBatch",
     "FixedLagSmoother",
     "FootObservation",
-    "FootObservation",
     "KeyframeGraph",
+    "KeyframeImu",
     "NavEstimate",
-    "SmootherParams",
     "SmootherParams",
     "StandingDetector",
     "anchoring_feet",

@@ -58,14 +58,10 @@ from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory, stacked_feet
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.robot.model import Kinematics, RobotModel
-from graph_estimation.smoother.graph import (
-    FactorBatch,
-    FootObservation,
-    KeyframeGraph,
-    NavEstimate,
-    SmootherParams,
-)
+from graph_estimation.smoother.graph import FactorBatch, KeyframeGraph, NavEstimate
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.params import SmootherParams
+from graph_estimation.smoother.stance import FootObservation
 
 _log = logging.getLogger(__name__)
 
@@ -551,7 +547,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     Returns:
         The optimised keyframes.
     """
-    from graph_estimation.smoother.keyframing import smoother_params
+    from graph_estimation.smoother.params import smoother_params
 
     config = config or CascadeConfig()
     config = dataclasses.replace(config, noise=config.noise_for(log))

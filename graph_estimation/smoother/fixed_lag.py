@@ -7,7 +7,7 @@ the causal estimate of the new keyframe with the joint marginal covariance of it
 velocity and bias. Variables older than ``lag_s`` are marginalised by GTSAM's
 ``IncrementalFixedLagSmoother``.
 
-Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
+Facts of GTSAM 4.3.0 this module is built around:
 
 - a factor on a key that has already been marginalised raises inside ``update`` and leaves
   the smoother broken. Every visual factor's keyframe is therefore checked against the
@@ -26,13 +26,9 @@ Facts of GTSAM 4.3.0 this module is built around (measured, see the issue):
 - key timestamps are rounded down to blocks of ``marginalise_every_s`` (0.05 s), so keys
   are marginalised five keyframes at a time rather than at every update. In the updates
   between, iSAM2 orders the keys of the new factors last, which puts the newest
-  ``X, V, B`` in the root clique: both the update and the marginal are then cheap
-  (measured on the simulator's 30 s ``straight`` log: 3.6 + 4.7 ms per keyframe without
-  blocks). The block's keyframe costs more, and sets the p99: on the 20 s ``straight`` at
-  1 kHz IMU, 0.1 s blocks gave p99 6.8-7.7 ms, mean 1.99-2.08 ms, and 0.05 s blocks
-  5.1-5.6 ms, 1.77-1.95 ms (interleaved runs, seventh session), the same ATE (0.430 cm)
-  and, on the compare logs, the same figures to the third digit. The window therefore
-  spans between ``lag_s`` and ``lag_s + marginalise_every_s``.
+  ``X, V, B`` in the root clique: both the update and the marginal are then cheap. The
+  block's keyframe costs more, and sets the latency's p99. The window therefore spans
+  between ``lag_s`` and ``lag_s + marginalise_every_s``.
 
 Covariance conventions: see :func:`factors.state_covariance_from_gtsam`.
 """
@@ -56,17 +52,13 @@ from factors.keys import B, V, X
 from graph_estimation.config import NoiseParams
 from graph_estimation.errors import StaleMeasurement
 from graph_estimation.log.estimate import BaseEstimate
-from graph_estimation.smoother.graph import (
-    FactorBatch,
-    FootObservation,
-    KeyframeGraph,
-    NavEstimate,
-    SmootherParams,
-)
+from graph_estimation.smoother.graph import FactorBatch, KeyframeGraph, NavEstimate
+from graph_estimation.smoother.params import SmootherParams
+from graph_estimation.smoother.stance import FootObservation
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["FixedLagSmoother", "SmootherParams", "FootObservation"]
+__all__ = ["FixedLagSmoother"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,7 +142,7 @@ class FixedLagSmoother:
 
     def add_imu(self, t_s: float, gyro_rad_s: npt.ArrayLike, specific_force_m_s2: npt.ArrayLike,
                 angular_accel_imu_rad_s2: npt.ArrayLike | None = None) -> None:
-        """Preintegrate one IMU sample (IMU frame; see :meth:`KeyframeGraph.add_imu`)."""
+        """Preintegrate one IMU sample (IMU frame; see ``KeyframeImu.add_imu``)."""
         self.graph.add_imu(t_s, gyro_rad_s, specific_force_m_s2, angular_accel_imu_rad_s2)
 
     def earliest_usable_t_s(self, t_next_s: float | None = None) -> float:

@@ -8,29 +8,25 @@ from the front-end at every keyframe, so the rules live here once:
   while the encoders are silent (:func:`encoder_silence`, :func:`keyframe_without_encoders_due`);
 - whether the robot stands (:class:`StandingDetector`) and which feet anchor the base
   (:func:`anchoring_feet`), with their kinematic observations (:func:`stance_observations`);
-- whether the walking soles' yaw is trusted (:func:`trust_sole_yaw`);
-- the smoother's parameters from the configuration (:func:`smoother_params`).
+- whether the walking soles' yaw is trusted (:func:`trust_sole_yaw`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Mapping
 
 import numpy as np
 
-from graph_estimation.config import CascadeConfig, RigidBodyEkfParams, params_from_mapping
+from graph_estimation.config import RigidBodyEkfParams
 from graph_estimation.frontend.contacts import ContactState
 from graph_estimation.frontend.sole_yaw import SoleYawMonitor, sole_orientations
 from graph_estimation.frontend.stillness import GyroLowPass
 from graph_estimation.robot.model import Kinematics
-from graph_estimation.smoother.graph import FootObservation, KeyframeGraph, SmootherParams
+from graph_estimation.smoother.graph import KeyframeGraph
+from graph_estimation.smoother.stance import FootObservation
 
 _log = logging.getLogger(__name__)
-
-CONFIG_SECTION = "fixed_lag_smoother"
-"""The configuration section :class:`SmootherParams` is read from."""
 
 ENCODER_SILENCE_S = 0.05
 """Encoders silent this long [s] (5 keyframes at 100 Hz), or three of their periods if
@@ -62,23 +58,6 @@ def keyframe_without_encoders_due(t_s: float, last_encoder_t_s: float,
     """
     return (t_s - last_encoder_t_s > silence_s and t_s - previous_imu_t_s <= silence_s
             and t_s - newest_keyframe_t_s >= period_s - TIME_ROUNDING_S)
-
-
-def smoother_params(config: CascadeConfig | None, lag_s: float | None = None) -> SmootherParams:
-    """The smoother's parameters from ``config`` (section ``[fixed_lag_smoother]``).
-
-    Args:
-        config: the configuration, or None for defaults.
-        lag_s: overrides ``lag_s`` when given [s].
-
-    Returns:
-        The validated parameters.
-    """
-    sections = config.sections if config is not None else {}
-    params = params_from_mapping(SmootherParams, sections, CONFIG_SECTION)
-    if lag_s is not None:
-        params = dataclasses.replace(params, lag_s=float(lag_s))
-    return params
 
 
 def stance_observations(kin: Kinematics, stance: Mapping[str, float],
@@ -146,9 +125,9 @@ class StandingDetector:
       ``ω̄ += (1 - e^{-Δt/τ}) (ω_m - b̂_ω - ω̄)``, ``|ω̄| < standing_rate_threshold_rad_s``.
 
     A robot with every foot down at the first keyframe is taken to have stood before it
-    (the estimators start from a known standing pose): it stands from the start. (Not
-    doing so cost the iCub ``com_sinusoid`` log 0.18 -> 0.34 cm: the feet's phase poses
-    are fixed in the first half second, with the rotation untrusted.)
+    (the estimators start from a known standing pose): it stands from the start, so that
+    the feet's phase poses are not fixed in the first half second with their rotation
+    untrusted.
 
     Attributes:
         standing: the latest decision.

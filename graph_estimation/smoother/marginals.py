@@ -34,16 +34,10 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     intersection property of a Bayes tree; the parent eliminates the separator's key
     eliminated first), so a clique's joint is kept only until its children have read
     theirs, and the cost is linear in the log's length. Each clique's joint is one
-    compiled kernel (:func:`_clique_joint`): on the 20 s log at 1 kHz IMU the marginals
-    step (this and the estimates read after it) took 0.075-0.078 s against 0.093-0.101 s
-    with a dozen numpy products per clique (min CPU of 5 runs, 3 interleaved rounds, sixth
-    session's machine). One kernel for the whole tree, fed the cliques' R, S and rows
-    stacked, was slower: this function alone 75 ms against 65 ms (min CPU of 7 x 3
-    calls, seventh session's machine), as stacking the rows in Python cost more than the
-    calls it spared. Exact: the same numbers as
-    ``gtsam.Marginals.jointMarginalCovariance`` (agreement to 1e-9 relative, measured),
-    which eliminates again for every query (0.2 ms per keyframe, the batch smoother's
-    largest cost before).
+    compiled kernel (:func:`_clique_joint`), one call per clique (one kernel for the whole
+    tree would need the cliques' rows stacked in Python, which costs more than the calls
+    it spares). Exact: the same numbers as ``gtsam.Marginals.jointMarginalCovariance``
+    (to 1e-9 relative), which eliminates again for every query.
 
     Args:
         graph: the factor graph.

@@ -9,7 +9,7 @@ from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log.replay import run_online
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, so3_log
-from graph_estimation.smoother.keyframing import smoother_params
+from graph_estimation.smoother.params import smoother_params
 from graph_estimation.testing import standing_log
 
 STANDING_TOL_M = 1e-3

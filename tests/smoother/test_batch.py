@@ -25,14 +25,10 @@ from graph_estimation.smoother.batch import (
     gauss_newton,
     optimise,
 )
-from graph_estimation.smoother.graph import (
-    FactorBatch,
-    KeyframeGraph,
-    NavEstimate,
-    SmootherParams,
-    _mahalanobis2_3,
-)
+from graph_estimation.smoother.graph import FactorBatch, KeyframeGraph, NavEstimate
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.params import SmootherParams
+from graph_estimation.smoother.stance import _mahalanobis2_3
 
 SEED = 4
 AGREEMENT_M = 2e-3
@@ -386,7 +382,7 @@ def test_graph_build_front_end_is_the_arrival_order_one(talos):
     from graph_estimation.log.replay import initial_state
     from graph_estimation.sim import simulate
     from graph_estimation.smoother.batch import build_graph
-    from graph_estimation.smoother.keyframing import smoother_params
+    from graph_estimation.smoother.params import smoother_params
 
     log = simulate("straight", 2.0, seed=0, imu_rate_hz=1000.0)
     config = CascadeConfig()

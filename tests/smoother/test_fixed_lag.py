@@ -16,7 +16,7 @@ from factors.keys import VISION_ALIGNMENT_KEY, X
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.numerics.rotations import so3_log
 from graph_estimation.smoother.fixed_lag import FixedLagSmoother
-from graph_estimation.smoother.graph import SmootherParams
+from graph_estimation.smoother.params import SmootherParams
 
 SEED = 3
 PROPRIO_RMSE_M = 0.01
@@ -204,9 +204,9 @@ def test_imu_specific_force_is_moved_to_the_base_origin() -> None:
         omega_b = r_bs @ (gyro - bias)
         want = force - r_bs.T @ (np.cross(r_bs @ omega_dot, lever)
                                  + np.cross(omega_b, np.cross(omega_b, lever)))
-        held_gyro, held_force = graph._last_imu
+        held_gyro, held_force = graph.imu._last_imu
         np.testing.assert_array_equal(held_gyro, gyro)
         np.testing.assert_allclose(held_force, want, rtol=1e-12, atol=1e-12)
         graph.add_imu(0.001, gyro, force)  # no ω̇: the centripetal term alone
         want = force - r_bs.T @ np.cross(omega_b, np.cross(omega_b, lever))
-        np.testing.assert_allclose(graph._last_imu[1], want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(graph.imu._last_imu[1], want, rtol=1e-12, atol=1e-12)

@@ -5,14 +5,9 @@ import numpy as np
 import pytest
 from smoother_scenarios import BASE_T_IMU, FEET, noise_params
 
-from graph_estimation.smoother.graph import (
-    KeyframeGraph,
-    NavEstimate,
-    SmootherParams,
-    _FootTrack,
-    _pulled_velocity,
-    _stance_gate_distance2,
-)
+from graph_estimation.smoother.graph import KeyframeGraph, NavEstimate, _pulled_velocity
+from graph_estimation.smoother.params import SmootherParams
+from graph_estimation.smoother.stance import _FootTrack, _stance_gate_distance2
 
 SEED = 7
 SAMPLES = 50
@@ -45,7 +40,7 @@ def test_a_whole_log_of_imu_samples_at_once_preintegrates_as_one_by_one() -> Non
         for i in range(start, end):
             one.add_imu(t[i], gyro[i], force[i], angular_accel[i])
         many.add_base_imu(t[start:end], gyro[start:end], base_force[start:end])
-        np.testing.assert_array_equal(many._last_imu[1], one._last_imu[1])
+        np.testing.assert_array_equal(many.imu._last_imu[1], one.imu._last_imu[1])
         t_keyframe = t[end - 1] + 5e-4
         factors = []
         for graph in (one, many):
@@ -73,11 +68,12 @@ def test_each_imu_sample_stands_for_the_period_before_its_stamp() -> None:
         graph.add_imu(k * 1e-3, rates[k], force)
     batch, _ = graph.add_keyframe(3e-3, {}, NavEstimate(gtsam.Pose3(), np.zeros(3), bias))
     got = batch.graph.at(0).preintegratedMeasurements().deltaRij().matrix()
-    want = gtsam.PreintegratedCombinedMeasurements(graph.imu_params, bias)
+    want = gtsam.PreintegratedCombinedMeasurements(graph.imu.preintegration_params, bias)
     for k in (1, 2, 3):
         want.integrateMeasurement(force, rates[k], 1e-3)
     np.testing.assert_allclose(got, want.deltaRij().matrix(), atol=1e-12)
-    held_after = gtsam.PreintegratedCombinedMeasurements(graph.imu_params, bias)
+    held_after = gtsam.PreintegratedCombinedMeasurements(graph.imu.preintegration_params,
+                                                         bias)
     for k in (0, 1, 2):  # each sample over the period after its stamp: one sample late
         held_after.integrateMeasurement(force, rates[k], 1e-3)
     assert not np.allclose(got, held_after.deltaRij().matrix(), atol=1e-6)
