@@ -115,7 +115,7 @@ import numpy.typing as npt
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
 from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.log.estimate import BaseEstimate, InitialState
-from graph_estimation.log.sensor_log import not_covariances
+from graph_estimation.log.validation import not_covariances
 from graph_estimation.numerics.jit import kernel
 from graph_estimation.numerics.kalman import joseph_update
 from graph_estimation.numerics.rotations import (

@@ -61,8 +61,8 @@ from graph_estimation.log.sensor_log import (
     MAX_GYRO_RAD_S,
     MAX_SPECIFIC_FORCE_M_S2,
     SensorLog,
-    not_covariances,
 )
+from graph_estimation.log.validation import not_covariances
 
 _log = logging.getLogger(__name__)
 

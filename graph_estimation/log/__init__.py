@@ -41,7 +41,6 @@ from graph_estimation.log.sensor_log import (
     RobotSource,
     SensorLog,
     VisionStream,
-    not_covariances,
 )
 from graph_estimation.log.trajectory import (
     Trajectory,
@@ -53,6 +52,7 @@ from graph_estimation.log.tum import (
     read_tum,
     write_tum,
 )
+from graph_estimation.log.validation import not_covariances
 
 __all__ = [
     "BaseEstimate",
