@@ -49,7 +49,8 @@ from graph_estimation.log.measurements import (
 )
 from graph_estimation.log.replay import initial_state
 from graph_estimation.log.sensor_log import SensorLog
-from graph_estimation.robot.model import Kinematics, RobotModel
+from graph_estimation.robot.kinematics import Kinematics
+from graph_estimation.robot.model import RobotModel
 
 _log = logging.getLogger(__name__)
 

@@ -35,7 +35,8 @@ from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.numerics.jit import kernel
 from graph_estimation.numerics.kalman import inverse_cholesky, inverse_from_cholesky
 from graph_estimation.numerics.small_linalg import product
-from graph_estimation.robot.model import Kinematics, RobotModel
+from graph_estimation.robot.kinematics import Kinematics
+from graph_estimation.robot.model import RobotModel
 
 __all__ = ["com_pass", "com_pass_rows", "rts_smooth_com"]
 

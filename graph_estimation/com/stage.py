@@ -91,7 +91,8 @@ from graph_estimation.frontend.contacts import (
 from graph_estimation.log.estimate import BaseEstimate, ComEstimate
 from graph_estimation.log.measurements import FootSample, ImuSample, imu_block, imu_vector
 from graph_estimation.numerics.jit import kernel
-from graph_estimation.robot.model import Kinematics, RobotModel
+from graph_estimation.robot.kinematics import Kinematics
+from graph_estimation.robot.model import RobotModel
 
 _log = logging.getLogger(__name__)
 _I3 = np.eye(3)

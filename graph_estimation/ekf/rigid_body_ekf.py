@@ -35,7 +35,7 @@ Measurements (Joseph-form updates; innovation, its covariance and the Mahalanobi
 distance of each update kept in :attr:`RigidBodyEkf.last_update`):
 
 - kinematics (every encoder sample), ``z = b_T_s(q)`` with covariance ``J Σ_q Jᵀ``
-  (:meth:`~graph_estimation.robot.model.Kinematics.foot_measurement`) plus a floor::
+  (:meth:`~graph_estimation.robot.kinematics.Kinematics.foot_measurement`) plus a floor::
 
       y_θ = Log((R̂ᵀ R̂_s)ᵀ z_R) ≈ -R̂_sᵀ R̂ δθ + δθ_s + n_θ
       y_p = z_p - R̂ᵀ (r̂_s - r̂) ≈ [p̂]× δθ - R̂ᵀ δr + R̂ᵀ δr_s + n_p

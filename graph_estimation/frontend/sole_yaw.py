@@ -55,7 +55,7 @@ from graph_estimation.numerics.jit import kernel
 from graph_estimation.numerics.rotations import RODRIGUES as _RODRIGUES
 from graph_estimation.numerics.rotations import so3_log_matrix
 from graph_estimation.numerics.stats import chi2_quantile
-from graph_estimation.robot.model import Kinematics
+from graph_estimation.robot.kinematics import Kinematics
 
 __all__ = ["CONFIG_SECTION", "SoleYawMonitor", "SoleYawParams", "gyro_bias_sigma",
            "monitor_for_log", "sole_orientations"]

@@ -4,8 +4,8 @@ and example-robot-data's robots without their meshes.
 
 from __future__ import annotations
 
+from graph_estimation.robot.kinematics import Kinematics
 from graph_estimation.robot.model import (
-    Kinematics,
     RobotModel,
     locked_all_except,
 )

@@ -10,11 +10,9 @@ Joint vectors ``q`` [rad] are the actuated joints in model order (:attr:`RobotMo
 use :meth:`RobotModel.joint_index` to map a log's column order onto it.
 
 For speed (the estimators call this at 100 Hz-1 kHz), :meth:`RobotModel.kinematics` runs one
-forward-kinematics-plus-Jacobians pass for a ``q`` and returns a :class:`Kinematics` that
-answers every frame query for that ``q`` from the cached ``pin.Data``. The CoM, its Jacobian
-and the centroidal inertia come together from one CCRBA pass in a second ``pin.Data``
-(:meth:`Kinematics.centroidal`), which also holds the joint placements of its ``q``: a
-frame pose asked after it needs no second kinematics pass.
+forward-kinematics-plus-Jacobians pass for a ``q`` and returns a
+:class:`~graph_estimation.robot.kinematics.Kinematics` that answers every frame query for
+that ``q`` from the cached ``pin.Data``.
 
 Products on the per-keyframe path are written ``a.dot(b)``: on these small matrices it
 costs half of ``a @ b`` (which goes through numpy's generalised-ufunc machinery).
@@ -33,7 +31,7 @@ import pinocchio as pin
 
 from graph_estimation.errors import InvalidLog, RobotModelError
 from graph_estimation.log.sensor_log import RobotSource
-from graph_estimation.numerics.jit import kernel
+from graph_estimation.robot.kinematics import _FREE_FLYER_NV, Kinematics
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +40,6 @@ _ERD_ALIASES = {"talos_reduced": "talos"}
 ``talos_reduced.urdf``)."""
 
 _FREE_FLYER_NQ = 7
-_FREE_FLYER_NV = 6
 
 JOINT_LIMIT_MARGIN_RAD = 0.5
 """How far beyond the model's limits an encoder may read before a log is refused [rad]:
@@ -82,176 +79,6 @@ def locked_all_except(joint_names: Iterable[str], keep: Iterable[str],
         raise RobotModelError(f"joints {unknown} to keep are not in the model; it has "
                               f"{_some(joint_names, unknown[0])}, ...")
     return {name: float(angle_rad) for name in joint_names if name not in keep}
-
-
-@kernel
-def _foot_covariance(base_T_foot: np.ndarray, jacobian: np.ndarray,
-                     sigmas_rad: np.ndarray) -> np.ndarray:
-    """:meth:`Kinematics.foot_measurement`'s covariance, ``Σ = J' Σ_q J'ᵀ`` (6, 6).
-
-    ``J' = [base_R_footᵀ J[3:]; J[:3]]`` (``jacobian`` rows [linear; angular]),
-    ``Σ_q = diag(σ²)``; ``sigmas_rad`` is one σ for every joint, (1,), or one per joint,
-    (nj,). For one σ, ``Σ = σ² J' J'ᵀ``; per joint, ``Σ = (J' diag σ)(J' diag σ)ᵀ``. One
-    call for the half dozen numpy calls it replaces, at every stance foot and keyframe.
-    """
-    nj = jacobian.shape[1]
-    weighted = np.empty((6, nj))
-    for i in range(3):
-        for j in range(nj):
-            weighted[i, j] = (base_T_foot[0, i] * jacobian[3, j] + base_T_foot[1, i]
-                              * jacobian[4, j] + base_T_foot[2, i] * jacobian[5, j])
-            weighted[3 + i, j] = jacobian[i, j]
-    scale = 1.0
-    if sigmas_rad.size == 1:
-        scale = sigmas_rad[0] * sigmas_rad[0]
-    else:
-        for i in range(6):
-            for j in range(nj):
-                weighted[i, j] *= sigmas_rad[j]
-    out = np.empty((6, 6))
-    for i in range(6):
-        for k in range(i, 6):
-            acc = 0.0
-            for j in range(nj):
-                acc += weighted[i, j] * weighted[k, j]
-            out[i, k] = scale * acc
-            out[k, i] = out[i, k]
-    return out
-
-
-class Kinematics:
-    """Kinematic quantities of one joint configuration, relative to the base frame.
-
-    Built by :meth:`RobotModel.kinematics`; holds the robot's cached ``pin.Data``. Queries
-    for the same ``q`` share one forward-kinematics pass; if the robot has since computed
-    another ``q``, the pass is re-run transparently (correct, just slower).
-
-    Frame Jacobians map joint rates to the frame's twist relative to the base, both rows
-    expressed in base-frame axes::
-
-        base_ṗ_frame = J[:3] q̇        base_ω_frame = J[3:] q̇
-    """
-
-    def __init__(self, robot: RobotModel, q: np.ndarray) -> None:
-        self._robot = robot
-        self.q = q
-        # Caches by frame name, so that a query for a known frame is one dict look-up.
-        self._frames: dict[str, np.ndarray] = {}
-        self._jacobians: dict[str, np.ndarray] = {}
-        self._com: tuple[np.ndarray, np.ndarray] | None = None
-        self._inertia: np.ndarray | None = None
-        robot._compute(self)
-
-    def _data(self) -> pin.Data:
-        if self._robot._owner is not self:
-            self._robot._compute(self)
-        return self._robot._data
-
-    def _placements(self) -> pin.Data:
-        """A ``pin.Data`` whose joint placements are this ``q``'s (the CCRBA one, if it is)."""
-        robot = self._robot
-        if robot._owner is not self and robot._inertia_owner is self:
-            return robot._inertia_data
-        return self._data()
-
-    def base_T_frame(self, frame: str) -> np.ndarray:
-        """Pose of ``frame`` in the base frame, (4, 4) (read-only: cached)."""
-        pose = self._frames.get(frame)
-        if pose is None:
-            robot = self._robot
-            fid = robot._frame_id(frame)
-            # updateFramePlacement returns data.oMf[fid]; .homogeneous is a new array
-            pose = pin.updateFramePlacement(robot.model, self._placements(), fid).homogeneous
-            if not robot._base_is_origin:
-                pose = robot._origin_T_base_inv.dot(pose)
-            pose.setflags(write=False)
-            self._frames[frame] = pose
-        return pose
-
-    def frame_jacobian(self, frame: str) -> np.ndarray:
-        """``J``, rows [linear; angular] in base axes, (6, nj), read-only (see the class doc)."""
-        out = self._jacobians.get(frame)
-        if out is None:
-            robot = self._robot
-            jac = pin.getFrameJacobian(robot.model, self._data(), robot._frame_id(frame),
-                                       pin.LOCAL_WORLD_ALIGNED)
-            # C-ordered, as the kernels take it (jit.py; a view would compile another
-            # version of them), and owning its data (read-only below)
-            out = np.ascontiguousarray(jac[:, _FREE_FLYER_NV:])
-            if not robot._base_is_origin:
-                rot = robot._base_R_origin
-                out[:3] = rot.dot(out[:3])
-                out[3:] = rot.dot(out[3:])
-            out.setflags(write=False)
-            self._jacobians[frame] = out
-        return out
-
-    def centroidal(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``base_c`` [m] (3,), ``J_c`` (3, nj) and ``I_G`` [kg m²] (3, 3), read-only: cached.
-
-        One CCRBA pass (:meth:`RobotModel.centroidal_inertia`) gives all three: with the
-        floating base at rest at the identity, the centroidal momentum matrix's linear rows
-        are the CoM's, ``A_G[:3] = m ∂ċ/∂v``, so ``J_c = A_G[:3, 6:] / m`` (pinocchio's
-        ``jacobianCenterOfMass`` to rounding, without a joint-Jacobian pass for this ``q``).
-        """
-        if self._com is None or self._inertia is None:
-            com, jcom, inertia = self._robot._centroidal(self.q, self)
-            for array in (com, jcom, inertia):
-                array.setflags(write=False)
-            self._com, self._inertia = (com, jcom), inertia
-        return self._com[0], self._com[1], self._inertia
-
-    def centroidal_inertia(self) -> np.ndarray:
-        """:meth:`RobotModel.centroidal_inertia` at this ``q`` (3, 3), read-only: cached."""
-        return self.centroidal()[2]
-
-    def com_and_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
-        """``base_c`` [m] (3,) and ``J_c`` (3, nj) without copies (read-only: cached)."""
-        base_c, jacobian, _ = self.centroidal()
-        return base_c, jacobian
-
-    def base_com(self) -> np.ndarray:
-        """CoM in the base frame [m], (3,)."""
-        return self.com_and_jacobian()[0].copy()
-
-    def com_jacobian(self) -> np.ndarray:
-        """``base_ċ = J_c q̇``, (3, nj), base axes."""
-        return self.com_and_jacobian()[1].copy()
-
-    def foot_measurement(self, frame: str,
-                         encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Kinematic measurement of a sole pose in the base frame and its covariance.
-
-        With ``Σ_q = diag(σ_q²)`` the encoder noise and ``J`` the frame Jacobian, the
-        covariance over the project's pose convention ``[δθ, δp]`` is::
-
-            Σ = J' Σ_q J'ᵀ,   J' = [ base_R_footᵀ J[3:] ;  J[:3] ]
-
-        where the true pose is ``base_R_foot = R̂ Exp(δθ)`` (δθ in the foot frame) and
-        ``base_p_foot = p̂ + δp`` (δp in the base frame). For GTSAM's Pose3 ``[δθ, δp_local]``
-        rotate the position block by ``base_R_footᵀ``.
-
-        Args:
-            frame: the sole frame.
-            encoder_noise_rad: encoder noise standard deviation [rad], one value or (nj,).
-
-        Returns:
-            ``base_T_foot`` (4, 4) and its covariance (6, 6).
-        """
-        pose = self._frames.get(frame)
-        if pose is None:
-            pose = self.base_T_frame(frame)
-        jac = self._jacobians.get(frame)
-        if jac is None:
-            jac = self.frame_jacobian(frame)
-        return pose.copy(), _foot_covariance(pose, jac,
-                                             self._robot._encoder_sigmas(encoder_noise_rad))
-
-    def com_measurement(self,
-                        encoder_noise_rad: float | npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """CoM in the base frame [m] (3,) and its covariance ``J_c Σ_q J_cᵀ`` [m²] (3, 3)."""
-        com, jac = self.com_and_jacobian()
-        return com.copy(), self._robot._propagate(jac, encoder_noise_rad)
 
 
 class RobotModel:
@@ -511,7 +338,7 @@ class RobotModel:
         return weighted.dot(weighted.T)
 
     def _encoder_sigmas(self, encoder_noise_rad: float | npt.ArrayLike) -> np.ndarray:
-        """The encoder σ [rad] as :func:`_foot_covariance` takes it: (1,) or (nj,).
+        """The encoder σ [rad] as ``kinematics._foot_covariance`` takes it: (1,) or (nj,).
 
         One array per scalar σ, kept (a keyframe asks for the same σ for every foot).
         """

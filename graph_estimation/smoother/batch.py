@@ -57,7 +57,8 @@ from graph_estimation.log.replay import initial_state
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory, stacked_feet
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
-from graph_estimation.robot.model import Kinematics, RobotModel
+from graph_estimation.robot.kinematics import Kinematics
+from graph_estimation.robot.model import RobotModel
 from graph_estimation.smoother.graph import (
     FactorBatch,
     FootObservation,

@@ -24,7 +24,7 @@ from graph_estimation.config import CascadeConfig, RigidBodyEkfParams, params_fr
 from graph_estimation.frontend.contacts import ContactState
 from graph_estimation.frontend.sole_yaw import SoleYawMonitor, sole_orientations
 from graph_estimation.frontend.stillness import GyroLowPass
-from graph_estimation.robot.model import Kinematics
+from graph_estimation.robot.kinematics import Kinematics
 from graph_estimation.smoother.graph import FootObservation, KeyframeGraph, SmootherParams
 
 _log = logging.getLogger(__name__)
