@@ -6,12 +6,14 @@ from __future__ import annotations
 
 from graph_estimation.com.ekf import (
     ComEkf,
-    ComInputs,
     UpdateResult,
-    com_acceleration,
-    com_acceleration_jacobians,
     predict_update_kernel,
     step_failed,
+)
+from graph_estimation.com.model import (
+    ComInputs,
+    com_acceleration,
+    com_acceleration_jacobians,
 )
 from graph_estimation.com.smoothing import (
     com_pass,

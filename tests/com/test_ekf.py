@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from graph_estimation.cascades.ekf_cascade import EkfCascade
-from graph_estimation.com.ekf import (
-    ComEkf,
+from graph_estimation.com.ekf import ComEkf
+from graph_estimation.com.model import (
     ComInputs,
     com_acceleration,
     com_acceleration_jacobians,
