@@ -128,10 +128,7 @@ class NoiseParams:
         own EKF with (the iCub importer's), matched on the sensor they name (``gyro``/``accel``
         white noise or bias, ``encoder``, ``vision_position``/``vision_rotation``). Those
         EKFs discretise ``Q = σ² dt``, i.e. use σ as a continuous-time density, and so do we:
-        every σ is taken as the density of the same name. (Reading the white-noise σ as a
-        per-sample deviation instead, ``density = σ/√f_s``, trusts the iCub accelerometer
-        100x more; on walk_1m that doubled the GTSAM peers' ATE, 1.8 -> 3.3 cm, against the
-        1.9 cm of PEERS.md, which used σ as densities.) Unknown keys are logged and ignored.
+        every σ is taken as the density of the same name. Unknown keys are logged and ignored.
 
         Args:
             log: a :class:`~graph_estimation.log.sensor_log.SensorLog`.
@@ -262,9 +259,8 @@ class RigidBodyEkfParams:
             for model errors (link flexibility, sole compliance) [m].
         kinematic_rotation_floor_rad: same for the foot orientation [rad].
         kinematic_gate_probability: χ² gate of the kinematic foot update (as the visual
-            one; 1 disables it). At 0.999 no update of the 30 s ``straight`` and ``turn``,
-            the 20 s ``slip`` or the iCub ``walk_1m`` logs is gated; a foot that jumps (a
-            sudden slip, a wrong joint reading) is.
+            one; 1 disables it): the update of a foot that jumps (a sudden slip, a wrong
+            joint reading) is gated.
         kinematic_reanchor_after: after this many gated kinematic updates in a row the
             support foot is re-initialised from the kinematics, as at a new stance (the
             foot has moved; the base is left where the IMU and vision put it).
@@ -301,9 +297,7 @@ class RigidBodyEkfParams:
         gyro_bias_from_standing_s: when > 0, :meth:`EkfCascade.from_log` initialises the
             gyro bias with the mean gyro over the standing start, at most this long [s]
             (:func:`contacts.standing_gyro_bias`: IMU and foot data only, the window ends
-            before the first lift-off), as the peers of PEERS.md are set up. Default 4 s:
-            measured on iCub walk_1m (no vision) 1.34 -> 1.29 cm ATE, 0.67 -> 0.45 deg yaw;
-            on the simulated 30 s straight walk without vision 25 -> 14 cm, 7.4 -> 3.9 deg.
+            before the first lift-off), as the peers of PEERS.md are set up.
     """
 
     initial_rotation_sigma_rad: float = math.radians(1.0)
@@ -404,8 +398,7 @@ class CascadeConfig:
     Attributes:
         noise: sensor noise, or None to take it from the log (:meth:`NoiseParams.from_log`).
         noise_fields: the fields of ``noise`` a file's ``[noise]`` section gave: these
-            replace the log's, whose other figures stay (a one-line section had silently
-            put every other figure back to the defaults). None: ``noise`` is used whole.
+            replace the log's, whose other figures stay. None: ``noise`` is used whole.
         contacts: contact detection.
         gyro_filter: the gyro differentiator of stage 2.
         rigid_body_ekf: stage 1 of the EKF cascade.

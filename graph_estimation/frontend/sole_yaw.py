@@ -18,22 +18,15 @@ The soles are taken as *rigid* (a yaw reference at least as good as the gyro) wh
 last ``phases`` phases pass the χ² test ``Σ δ² / var(δ) ≤ χ²_phases(probability)``; before
 that many phases they are not. While they are trusted, every stance is also watched as it
 goes: as soon as its ``|δ|`` so far exceeds ``max_turn_in_stance_rad`` (2°), the soles
-stop being trusted, at that keyframe. A push on the simulated walk turned a sole by 5.6°
-within one stance; found only at its end, that cost the proprioceptive EKF 14 -> 32 cm.
-(A statistical bound does not do here: within a stance the simulated soles' yaw goes out
-and back by up to 1.3° at heel-strike and toe-off, measured in the online smoother on the
-30 s ``turn``, and ends within 0.6°, against the gyro's 0.1-0.15° over a stance.)
+stop being trusted, at that keyframe, not at the stance's end. (A fixed bound, not a
+statistical one: within a stance a sole's yaw goes out and back at heel-strike and toe-off
+by more than it ends with.)
 
 The decision is one for both feet: it is about the kind of soles the robot has (a phase
 of either foot failing ends it), not about one stance. The bias and its σ are the
 caller's estimate while the soles are not trusted; once they are, the estimate the soles
 now shape would hide their twist, so the test keeps the bias of the switch, its σ grown
 by the bias random walk.
-
-Measured (gyro integrated with the standing-start bias): the simulated soles turn by
-±0.2° per phase, alternating with the foot (30 s ``turn``, seed 0: left -0.18°, right
-+0.16° on average), against a gyro's 0.11° per 1 s phase; the real iCub's (``walk_1m``)
-left -2.9°, right +1.4°.
 """
 
 from __future__ import annotations

@@ -33,12 +33,11 @@ def initial_state(log: SensorLog) -> InitialState:
 
     The state is at ``t0``, the later of the first IMU and the first encoder sample, where
     both run: every estimator skips the samples before it (an IMU started before the
-    encoders is not integrated before the first keyframe; the EKF had integrated it from
-    the truth of the first keyframe: 10 cm off on a log whose IMU started 1 s early;
-    encoder samples before an IMU that starts later are skipped, counted
-    ``encoders_before_imu``). With ground truth of the base, the true pose and velocity at
-    ``t0`` (the truth's first sample if it starts later; the default for logs with truth,
-    so trajectories need no alignment to be scored).
+    encoders is not integrated before the first keyframe; encoder samples before an IMU
+    that starts later are skipped, counted ``encoders_before_imu``). With ground truth of
+    the base, the true pose and velocity at ``t0`` (the truth's first sample if it starts
+    later; the default for logs with truth, so trajectories need no alignment to be
+    scored).
     Without, the base starts at the origin with zero yaw, levelled by the mean
     accelerometer reading over the :data:`STANDING_WINDOW_S` seconds from ``t0`` (the robot
     is assumed still there): the gravity direction in the base frame is

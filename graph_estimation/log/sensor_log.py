@@ -44,11 +44,11 @@ MAX_GYRO_RAD_S = 70.0
 """The largest angular rate an IMU sample may read on an axis [rad/s]: 4000 °/s, the
 largest full scale of common MEMS gyros (ICM-42686; BMI088 and ADIS16470 have 2000 °/s).
 A reading beyond is not a measurement; one such sample carried through a preintegration
-moves every later pose. The project's walking logs stay under 1.7 rad/s."""
+moves every later pose."""
 MAX_SPECIFIC_FORCE_M_S2 = 400.0
 """The largest specific force an IMU sample may read on an axis [m/s²]: about 40 g, the
 largest full scale of common MEMS accelerometers (ADIS16470; ICM-42686 32 g, BMI088
-24 g). The project's walking logs stay under 19 m/s² (pushes included)."""
+24 g)."""
 MAX_GAP_FRACTION = 0.5
 """The largest part of the encoders' span the IMU may be silent for in one gap (the
 estimators ride out a dropout, saying so, but not a log that is mostly without IMU)."""

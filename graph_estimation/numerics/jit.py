@@ -7,9 +7,8 @@ hundreds of them; the profile has no single hot spot left to tune. The kernels w
 call, in loops over floats that numba compiles to machine code.
 
 - Each kernel is compiled on its first call and cached beside its module (``__pycache__``):
-  a fresh clone pays about 34 s for all of them once (on the project's 2-core machine in
-  the seventh session, 23 s on the sixth's faster one), later processes load them in well
-  under a second. Where the package directory is
+  a fresh clone pays tens of seconds for all of them once, later processes load them in
+  well under a second. Where the package directory is
   read-only, numba caches under ``NUMBA_CACHE_DIR`` when set, else under the user's
   ``~/.cache/numba``. :func:`~graph_estimation.cascades.registry.run_estimator` runs each
   estimator over the log's first second before the timed run, so that its reported speed
@@ -24,9 +23,7 @@ call, in loops over floats that numba compiles to machine code.
   are the exception: each keeps its state in a private array that its step updates in
   place, and a block of samples runs the same step in a loop (e.g.
   :class:`~graph_estimation.frontend.contacts.GyroDifferentiator`), so the batch smoother's block
-  and an online sample share one implementation. A single sample costs a compiled call:
-  0.5-0.8 us per filter on the project's machine, about what their Python float code
-  cost (``ComStage.observe_imu``, which feeds two of them: 1.9 us against 1.5 us).
+  and an online sample share one implementation. A single sample costs one compiled call.
   numba does not check indices: the Python side checks shapes where a caller could get
   them wrong (:func:`~graph_estimation.log.measurements.imu_vector`). Products are
   written as loops: numba's ``np.dot`` needs SciPy's BLAS, which the project does not

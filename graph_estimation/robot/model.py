@@ -44,8 +44,7 @@ _FREE_FLYER_NQ = 7
 JOINT_LIMIT_MARGIN_RAD = 0.5
 """How far beyond the model's limits an encoder may read before a log is refused [rad]:
 past calibration offsets and a URDF's conservative limits, short of angles in degrees (a
-walking knee at 40 against a limit near 2.5). The logs shipped and both iCub logs stay
-within their limits (at most 0.35 rad inside, measured)."""
+walking knee at 40 against a limit near 2.5)."""
 
 
 def _some(names: Iterable[str], wanted: str, count: int = 6) -> str:
