@@ -22,7 +22,7 @@ from graph_estimation.config import RigidBodyEkfParams
 from graph_estimation.frontend.contacts import ContactState
 from graph_estimation.frontend.sole_yaw import SoleYawMonitor, sole_orientations
 from graph_estimation.frontend.stillness import GyroLowPass
-from graph_estimation.robot.model import Kinematics
+from graph_estimation.robot.kinematics import Kinematics
 from graph_estimation.smoother.graph import KeyframeGraph
 from graph_estimation.smoother.stance import FootObservation
 
