@@ -1,5 +1,7 @@
-"""The cascades (stage 1 feeding stage 2) behind one streaming interface, GTSAM's legged
-estimators behind the same interface, and the registry of named estimators.
+"""The estimators behind one streaming interface.
+
+The two cascades (stage 1 feeding stage 2), GTSAM's legged estimators behind the same
+interface, the registry of named estimators and the configuration of them all.
 """
 
 from __future__ import annotations

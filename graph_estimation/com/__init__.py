@@ -1,5 +1,7 @@
-"""Stage 2: the nonlinear ZMP-based CoM EKF with its flywheel term, run at each keyframe
-on stage 1's estimate, and its offline Rauch-Tung-Striebel smoothing.
+"""Stage 2: the centre of mass.
+
+The nonlinear ZMP-based CoM EKF with its flywheel term, run at each keyframe on stage
+1's estimate, and its offline Rauch-Tung-Striebel smoothing.
 """
 
 from __future__ import annotations

@@ -1,5 +1,4 @@
-"""Stage 1 as the paper's rigid-body EKF (base, velocity, IMU biases, support foot).
-"""
+"""Stage 1 as the paper's rigid-body EKF (base, velocity, IMU biases, support foot)."""
 
 from __future__ import annotations
 

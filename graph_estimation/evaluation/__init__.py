@@ -1,4 +1,6 @@
-"""Scores against ground truth, run folders, comparisons, reports, plots and fault
+"""Evaluation.
+
+Scores against ground truth, run folders, comparisons, reports, plots and fault
 injection.
 """
 

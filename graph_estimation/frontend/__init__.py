@@ -1,5 +1,7 @@
-"""What every estimator sees first: the input guard, contact detection and the ZMP, the
-stillness filters, the sole-yaw test and the keyframe front-end.
+"""What every estimator sees first.
+
+The input guard, contact detection and the ZMP, the stillness filters, the sole-yaw
+test and the keyframe front-end.
 """
 
 from __future__ import annotations

@@ -1,5 +1,4 @@
-"""Importers of recorded data into a :class:`~graph_estimation.log.sensor_log.SensorLog`.
-"""
+"""Importers of recorded data into a sensor log."""
 
 from __future__ import annotations
 

@@ -1,5 +1,7 @@
-"""The sensor log: its streams, per-sample measurements in arrival order, HDF5 files,
-the estimate types, and a run's trajectory (HDF5 and TUM).
+"""The sensor log and what estimators return.
+
+Its streams, per-sample measurements in arrival order, HDF5 files, the estimate types
+and a run's trajectory (HDF5 and TUM).
 """
 
 from __future__ import annotations

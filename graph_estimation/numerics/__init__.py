@@ -1,5 +1,7 @@
-"""Numerics every layer shares: compiled kernels, small linear algebra, the Joseph update,
-rotations and distribution quantiles.
+"""Numerics every layer shares.
+
+Compiled kernels, small linear algebra, the Joseph update, rotations and
+distribution quantiles.
 """
 
 from __future__ import annotations

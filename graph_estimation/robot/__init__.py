@@ -1,5 +1,7 @@
-"""The robot model: pinocchio kinematics of the feet and the CoM relative to the base,
-and example-robot-data's robots without their meshes.
+"""The robot model.
+
+Pinocchio kinematics of the feet and the CoM relative to the base, and
+example-robot-data's robots without their meshes.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Stage 1 as a factor graph: the keyframe graph, its fixed-lag iSAM2 and batch solvers,
-and the batch marginals.
+"""Stage 1 as a factor graph.
+
+The keyframe graph, its fixed-lag iSAM2 and batch solvers, and the batch marginals.
 """
 
 from __future__ import annotations
