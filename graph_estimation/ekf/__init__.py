@@ -3,10 +3,10 @@
 
 from __future__ import annotations
 
-from graph_estimation.ekf.rigid_body_ekf import (
-    RigidBodyEkf,
+from graph_estimation.ekf.measurement_models import UpdateResult
+from graph_estimation.ekf.rigid_body_ekf import RigidBodyEkf
+from graph_estimation.ekf.state import (
     RigidBodyState,
-    UpdateResult,
     state_difference,
 )
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from graph_estimation.config import NoiseParams, RigidBodyEkfParams
-from graph_estimation.ekf.rigid_body_ekf import RigidBodyEkf, state_difference
+from graph_estimation.ekf.rigid_body_ekf import RigidBodyEkf
+from graph_estimation.ekf.state import state_difference
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log.estimate import InitialState
 from graph_estimation.numerics.rotations import (
@@ -410,7 +411,7 @@ def _structured_transition(rng: np.random.Generator, n: int) -> np.ndarray:
 
 @pytest.mark.parametrize("n", [21, 27])
 def test_covariance_step_kernel_matches_the_congruence(n):
-    from graph_estimation.ekf.rigid_body_ekf import _covariance_step
+    from graph_estimation.ekf.propagation import _covariance_step
 
     rng = np.random.default_rng(n)
     phi = _structured_transition(rng, n)
@@ -427,7 +428,7 @@ def test_covariance_step_kernel_matches_the_congruence(n):
 def test_preintegrate_kernel_matches_sample_by_sample_integration():
     """ΔR, Δv, Δp reproduce r⁺ = r + w Δt + ½ (R a + g) Δt², w⁺ = w + (R a + g) Δt,
     R⁺ = R Exp(ω Δt), sample by sample."""
-    from graph_estimation.ekf.rigid_body_ekf import _preintegrate_kernel
+    from graph_estimation.ekf.propagation import _preintegrate_kernel
 
     rng = np.random.default_rng(3)
     n = 12
@@ -461,7 +462,8 @@ def test_preintegrate_kernel_matches_sample_by_sample_integration():
 
 
 def test_transition_kernel_noise_is_the_documented_q_d():
-    from graph_estimation.ekf.rigid_body_ekf import TH, V, _transition_kernel
+    from graph_estimation.ekf.propagation import _transition_kernel
+    from graph_estimation.ekf.state import TH, V
 
     rng = np.random.default_rng(4)
     T, var_g, var_a = 0.01, 3e-5, 2e-3
