@@ -52,6 +52,7 @@ import bisect
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -324,13 +325,14 @@ def _replay_segment(x: RigidBodyState, P: np.ndarray, old: _Segment, gravity: np
     return P
 
 
-def _replay_steps(old: list[_Segment], vision_event: tuple) -> Iterator[tuple[str, object]]:
+def _replay_steps(old: list[_Segment], vision_event: tuple) -> Iterator[tuple[str, Any]]:
     """What a replay re-applies, in order, from the segments ``old`` it rewound.
 
     The first segment holds ``vision_event``'s capture time. It, and every later one
     holding a pose fused by correction, is re-run sample by sample (``"sample"``) with each
     pose (``"event"``) at its capture time, then its own event; the others by their stored
-    increments, Φ and Q (``"segment"``), then their events.
+    increments, Φ and Q (``"segment"``), then their events. Each item is a sample
+    (``_Sample``), a :class:`_Segment` or an event tuple, as its kind says.
     """
     for k, segment in enumerate(old):
         poses = sorted(segment.fused + ([vision_event] if k == 0 else []),

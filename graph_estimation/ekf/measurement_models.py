@@ -49,9 +49,10 @@ import numpy.typing as npt
 
 from graph_estimation.config import RigidBodyEkfParams
 from graph_estimation.ekf.state import _EYE4, _I3, RS, TH, THS, R, RigidBodyState, V
-from graph_estimation.errors import InvalidParameter
+from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.log.sensor_log import not_covariances
 from graph_estimation.numerics.jit import kernel
+from graph_estimation.numerics.kalman import joseph_update
 from graph_estimation.numerics.rotations import inverse_transform, skew, so3_log_matrix
 
 _KIN_COLS = slice(3, 15)
@@ -228,6 +229,41 @@ def _switch_jacobian(eye: np.ndarray, world_R_base: np.ndarray, base_T_foot: np.
     return T
 
 
+def _switched(x: RigidBodyState, P: np.ndarray, T: np.ndarray, frame: str, z: np.ndarray,
+              cov: np.ndarray) -> np.ndarray:
+    """Re-initialise ``x``'s support foot (``frame``) from ``z = b_T_s``; return ``P`` carried.
+
+    ``R_s' = R̂ z_R``, ``r_s' = r̂ + R̂ z_p``, ``P' = T P Tᵀ + N`` (symmetrised), ``T`` the
+    :func:`_switch_jacobian` and ``N`` the :func:`_switch_noise` of the kinematic ``cov``.
+    """
+    z_rot, z_pos = z[:3, :3], z[:3, 3]
+    rot = x.world_R_base
+    x.world_R_foot = rot @ z_rot
+    x.world_p_foot = x.world_p_base + rot @ z_pos
+    x.support_foot = frame
+    noise = _switch_noise(P.shape[0], cov, rot)
+    P = T @ P @ T.T + noise
+    return 0.5 * (P + P.T)
+
+
+def _joseph_update(kind: str, P: np.ndarray, Hc: np.ndarray, cols: slice, cov: np.ndarray,
+                   y: np.ndarray, gate: float
+                   ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`~graph_estimation.numerics.kalman.joseph_update`, ``(S, d², K, δx, P⁺)``.
+
+    ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``; ``kind`` names the
+    measurement in the error.
+
+    Raises:
+        EstimatorFailure: ``S`` is not positive definite.
+    """
+    S, d2, K, dx, P = joseph_update(P, Hc, cols.start, cov, y, gate)
+    if d2 < 0.0:
+        raise EstimatorFailure(f"rigid-body EKF {kind} update: the innovation covariance "
+                               f"is not positive definite (diagonal {np.diag(S).tolist()})")
+    return S, d2, K, dx, P
+
+
 def _switch_noise(dim: int, cov: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """The new foot's noise (dim, dim) from the kinematic ``cov`` over [δθ (foot), δp (base)].
 
@@ -367,3 +403,12 @@ class _VisionAlignment:
         x.world_p_vision = aligned[:3, 3].copy()
         self.aligned = True
         return True
+
+    @staticmethod
+    def vision_T_world(x: RigidBodyState) -> np.ndarray:
+        """``v_T_w`` (4, 4), the inverse of ``x``'s ``w_T_v``."""
+        rot = x.world_R_vision.T
+        out = np.eye(4)
+        out[:3, :3] = rot
+        out[:3, 3] = -rot @ x.world_p_vision
+        return out

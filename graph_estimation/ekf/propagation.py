@@ -86,8 +86,8 @@ def _transition_kernel(T: float, omega: np.ndarray, rot: np.ndarray, v_b: np.nda
     ``ω`` the mean base rate, ``R`` and ``v = b_v`` the state at the interval's midpoint
     (:meth:`_ImuPropagation.transition`), ``p = b_p_i``, ``g`` the world gravity. The
     error dynamics of the module docstring, with ``J_l = (ω·p) I + ω pᵀ - 2 p ωᵀ =
-    ∂(ω × (ω × p))/∂ω``, ``j_v = J_l - [v]×`` and ``b_w = j_v b_R_i``, fill the first nine rows of ``A`` (zero below, so
-    ``(A T)² = (A T)[:, :9] (A T)[:9]``)::
+    ∂(ω × (ω × p))/∂ω``, ``j_v = J_l - [v]×`` and ``b_w = j_v b_R_i``, fill the first
+    nine rows of ``A`` (zero below, so ``(A T)² = (A T)[:, :9] (A T)[:9]``)::
 
         A[δv, δv] = A[δθ, δθ] = -[ω]×      A[δv, δθ] = Rᵀ [g]× R = [Rᵀ g]×
         A[δv, δb_ω] = b_w                  A[δv, δb_a] = A[δθ, δb_ω] = -b_R_i

@@ -38,7 +38,6 @@ from graph_estimation.ekf.delayed_vision import (
     _delayed_innovation,
     _replay_segment,
     _replay_steps,
-    _Segment,
     _SegmentBuffer,
     _transfer,
 )
@@ -46,10 +45,11 @@ from graph_estimation.ekf.measurement_models import (
     _KIN_COLS,
     UpdateResult,
     _FrameConstants,
+    _joseph_update,
     _kinematics_kernel,
     _pose_covariance,
     _switch_jacobian,
-    _switch_noise,
+    _switched,
     _vision_base_pose_kernel,
     _vision_measurement,
     _vision_residual_kernel,
@@ -77,9 +77,8 @@ from graph_estimation.ekf.state import (
     _initial_covariance,
     _retract,
 )
-from graph_estimation.errors import EstimatorFailure, InvalidParameter
+from graph_estimation.errors import InvalidParameter
 from graph_estimation.log.estimate import BaseEstimate, InitialState
-from graph_estimation.numerics.kalman import joseph_update
 from graph_estimation.numerics.rotations import skew
 from graph_estimation.numerics.stats import chi2_quantile
 
@@ -301,16 +300,8 @@ class RigidBodyEkf:
         self._close_segment(("switch", frame, z, cov))
 
     def _apply_switch(self, frame: str, z: np.ndarray, cov: np.ndarray) -> None:
-        x = self.x
-        z_rot, z_pos = z[:3, :3], z[:3, 3]
-        rot = x.world_R_base
         T = self.switch_jacobian(z)
-        x.world_R_foot = rot @ z_rot
-        x.world_p_foot = x.world_p_base + rot @ z_pos
-        x.support_foot = frame
-        noise = _switch_noise(self.dim, cov, rot)
-        self.P = T @ self.P @ T.T + noise
-        self.P = 0.5 * (self.P + self.P.T)
+        self.P = _switched(self.x, self.P, T, frame, z, cov)
         self._event_gain = T
 
     def switch_jacobian(self, base_T_foot: np.ndarray) -> np.ndarray:
@@ -370,12 +361,10 @@ class RigidBodyEkf:
         ``H`` is zero outside the columns ``cols`` and ``Hc = H[:, cols]``.
 
         Raises:
-            EstimatorFailure: ``S`` is not positive definite.
+            EstimatorFailure: ``S`` is not positive definite
+                (:func:`~.measurement_models._joseph_update`).
         """
-        S, d2, K, dx, P = joseph_update(self.P, Hc, cols.start, cov, y, gate)
-        if d2 < 0.0:
-            raise EstimatorFailure(f"rigid-body EKF {kind} update: the innovation covariance "
-                                   f"is not positive definite (diagonal {np.diag(S).tolist()})")
+        S, d2, K, dx, P = _joseph_update(kind, self.P, Hc, cols, cov, y, gate)
         accepted = d2 <= gate
         if accepted:
             self._event_gain = (K, Hc, cols)
@@ -462,12 +451,7 @@ class RigidBodyEkf:
         """``v_T_w``, the alignment in use (the estimate when estimated), or None before it."""
         if not self._alignment.aligned:
             return None
-        x = self.x
-        rot = x.world_R_vision.T
-        out = np.eye(4)
-        out[:3, :3] = rot
-        out[:3, 3] = -rot @ x.world_p_vision
-        return out
+        return _VisionAlignment.vision_T_world(self.x)
 
     def vision_base_pose(self, z: np.ndarray, cov: np.ndarray, b_T_f: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -614,21 +598,15 @@ class RigidBodyEkf:
         result = None
         for kind, item in _replay_steps(old, vision_event):
             if kind == "sample":
-                self._replay_sample(item)
+                self._queue.append(item)
+                segments.open.samples.append(item)
             elif kind == "segment":
-                self._replay_segment(item)
+                self.P = _replay_segment(self.x, self.P, item, self._imu.gravity)
+                segments.open.take_history(item)
             else:
                 applied = self._replay_event(item)
                 result = applied if item is vision_event else result
         return result
-
-    def _replay_sample(self, sample: _Sample) -> None:
-        self._queue.append(sample)
-        self._segments.open.samples.append(sample)
-
-    def _replay_segment(self, old: _Segment) -> None:
-        self.P = _replay_segment(self.x, self.P, old, self._imu.gravity)
-        self._segments.open.take_history(old)
 
     def _replay_event(self, event: tuple) -> UpdateResult | None:
         self._flush_covariance()
