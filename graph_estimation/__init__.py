@@ -30,7 +30,7 @@ _EXPORTS = {
     "BaseEstimate": "log.estimate", "ComEstimate": "log.estimate",
     "InitialState": "log.estimate",
     "EkfCascade": "cascades.ekf_cascade", "SmootherCascade": "cascades.smoother_cascade",
-    "smooth_offline": "cascades.smoother_cascade", "GtsamLeggedPeer": "cascades.peers",
+    "smooth_offline": "cascades.offline", "GtsamLeggedPeer": "cascades.peers",
     "CascadeConfig": "config", "load_config": "cascades.configuration",
     "ESTIMATORS": "cascades.registry", "run_estimator": "cascades.registry",
     "build_online_cascade": "cascades.registry",

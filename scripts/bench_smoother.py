@@ -84,7 +84,7 @@ def _online(path: str, imu_rate_hz: float | None, stage1_only: bool, use_vision:
 
 
 def _offline(path: str, imu_rate_hz: float | None, use_vision: bool, repeat: int) -> dict:
-    from graph_estimation.cascades.smoother_cascade import smooth_offline
+    from graph_estimation.cascades.offline import smooth_offline
     from graph_estimation.robot.model import RobotModel
 
     log = load_log(path)

@@ -6,6 +6,10 @@ from __future__ import annotations
 
 from graph_estimation.cascades.configuration import load_config
 from graph_estimation.cascades.ekf_cascade import EkfCascade
+from graph_estimation.cascades.offline import (
+    smooth_log,
+    smooth_offline,
+)
 from graph_estimation.cascades.peers import GtsamLeggedPeer
 from graph_estimation.cascades.registry import (
     EstimatorSpec,
@@ -13,10 +17,7 @@ from graph_estimation.cascades.registry import (
     log_head,
     run_estimator,
 )
-from graph_estimation.cascades.smoother_cascade import (
-    SmootherCascade,
-    smooth_offline,
-)
+from graph_estimation.cascades.smoother_cascade import SmootherCascade
 
 __all__ = [
     "EkfCascade",
@@ -27,5 +28,6 @@ __all__ = [
     "load_config",
     "log_head",
     "run_estimator",
+    "smooth_log",
     "smooth_offline",
 ]

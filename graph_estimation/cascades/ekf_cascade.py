@@ -3,9 +3,11 @@
 :class:`EkfCascade` implements :class:`~graph_estimation.log.estimate.OnlineCascade`. In
 arrival order it
 
-- propagates stage 1 with every IMU sample (through the extrinsic, with the lever arm's
-  ω̇ from stage 2's gyro differentiator) and feeds the sample to stage 2;
-- feeds every foot sample to the contact front-end (Schmitt triggers);
+- feeds every IMU sample to the keyframe front-end
+  (:class:`~graph_estimation.frontend.keyframe.KeyframeFrontEnd`: the gyro differentiator
+  and the keyframe's IMU window) and propagates stage 1 with it (through the extrinsic,
+  with the lever arm's ω̇ from the front-end's gyro differentiator);
+- feeds every foot sample to the front-end (its contact Schmitt triggers);
 - on every encoder sample (a keyframe): one forward-kinematics pass; the contact decision
   (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`); on a support switch the new
   foot is initialised, else the support foot's kinematic pose is fused; then stage 2 runs
@@ -32,6 +34,7 @@ from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
 from graph_estimation.ekf.rigid_body_ekf import DelayMode, RigidBodyEkf
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.frontend.contacts import ContactDetector, ContactState, standing_gyro_bias
+from graph_estimation.frontend.keyframe import KeyframeFrontEnd
 from graph_estimation.frontend.sole_yaw import (
     SoleYawMonitor,
     gyro_bias_sigma,
@@ -72,11 +75,14 @@ class EkfCascade(OnlineCascade):
 
     Attributes:
         ekf: stage 1.
-        stage2: stage 2 (contacts, gyro differentiator, CoM EKF); None when not run.
+        front_end: the keyframe front-end both stages read (contacts, gyro
+            differentiator, IMU window, kinematics).
+        stage2: stage 2 (the CoM EKF, on :attr:`front_end`).
         use_vision: whether visual poses are fused.
     """
 
-    def __init__(self, robot: RobotModel, stage2: ComStage, ekf: RigidBodyEkf,
+    def __init__(self, robot: RobotModel, front_end: KeyframeFrontEnd, stage2: ComStage,
+                 ekf: RigidBodyEkf,
                  use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
                  encoder_noise_rad: float = 0.0, run_com: bool = True,
                  sole_yaw: SoleYawMonitor | None = None, start_t_s: float = -math.inf) -> None:
@@ -84,7 +90,8 @@ class EkfCascade(OnlineCascade):
 
         Args:
             robot: the robot model.
-            stage2: stage 2 (it also owns the contact front-end stage 1 uses).
+            front_end: the keyframe front-end, fed here and read by both stages.
+            stage2: stage 2, built on ``front_end``.
             ekf: stage 1.
             use_vision: fuse the visual poses.
             vision_base_T_frame: the measured frame's pose in the base (default identity).
@@ -98,6 +105,7 @@ class EkfCascade(OnlineCascade):
         self.robot = robot
         self.sole_yaw = sole_yaw
         self._gyro_bias_sigma = math.inf
+        self.front_end = front_end
         self.stage2 = stage2
         self.ekf = ekf
         self.use_vision = use_vision
@@ -140,7 +148,9 @@ class EkfCascade(OnlineCascade):
         noise = config.noise_for(log)
         if robot is None:
             robot = RobotModel.from_source(log.metadata.robot)
-        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        resolved = dataclasses.replace(config, noise=noise)
+        front_end = KeyframeFrontEnd.from_log(log, resolved, robot)
+        stage2 = ComStage.from_log(log, resolved, robot, front_end)
         initial = initial or initial_state(log)
         params = _with_turn_on_bias(config.rigid_body_ekf, log.metadata.noise)
         detector = ContactDetector(log.metadata.foot_frames, config.contacts,
@@ -152,8 +162,8 @@ class EkfCascade(OnlineCascade):
                            gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
                            buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None
-        return cls(robot, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad, run_com,
-                   monitor_for_log(log, config, noise), initial.t_s)
+        return cls(robot, front_end, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad,
+                   run_com, monitor_for_log(log, config, noise), initial.t_s)
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -166,16 +176,16 @@ class EkfCascade(OnlineCascade):
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
-            self.stage2.observe_imu(measurement)
+            self.front_end.observe_imu(measurement)
             self._observe_stillness(measurement)
             if self.sole_yaw is not None:
                 self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             self.ekf.propagate(measurement.t_s, measurement.gyro_rad_s,
                                measurement.specific_force_m_s2,
-                               self.stage2.angular_accel_imu_rad_s2)
+                               self.front_end.angular_accel_imu_rad_s2)
             return None
         if isinstance(measurement, FootSample):
-            self.stage2.observe_foot(measurement)
+            self.front_end.observe_foot(measurement)
             return None
         if isinstance(measurement, EncoderSample):
             if measurement.t_s < self._start_t_s:  # no state yet at its time
@@ -226,7 +236,7 @@ class EkfCascade(OnlineCascade):
             held if rigid else None)
 
     def _test_sole_yaw(self, t_s: float, kin: Kinematics, contact: ContactState) -> None:
-        """Feed the sole-yaw test (:mod:`~graph_estimation.frontend.sole_yaw`) with the EKF's bias."""
+        """Feed the sole-yaw test (:mod:`~graph_estimation.frontend.sole_yaw`), the EKF's bias."""
         assert self.sole_yaw is not None
         before = self.sole_yaw.rigid
         rigid = self.sole_yaw.observe_keyframe(
@@ -252,8 +262,8 @@ class EkfCascade(OnlineCascade):
             self._kinematics_gated = 0
 
     def _keyframe(self, sample: EncoderSample) -> Estimate:
-        kin = self.stage2.kinematics(sample.position_rad)
-        contact = self.stage2.contacts.decide(sample.t_s)
+        kin = self.front_end.kinematics(sample.position_rad)
+        contact = self.front_end.contacts.decide(sample.t_s)
         foot = contact.support_foot
         self._update_standing(sample.t_s)
         if self.sole_yaw is not None:

@@ -36,6 +36,7 @@ import numpy as np
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import EstimatorFailure, InvalidParameter
 from graph_estimation.frontend.contacts import ContactDetector, standing_gyro_bias
+from graph_estimation.frontend.keyframe import normal_force
 from graph_estimation.log.estimate import BaseEstimate, Estimate, InitialState, OnlineCascade
 from graph_estimation.log.measurements import (
     EncoderSample,
@@ -190,12 +191,7 @@ class GtsamLeggedPeer(OnlineCascade):
             self._last_imu = measurement
             return None
         if isinstance(measurement, FootSample):
-            if measurement.wrench is not None:
-                force = float(measurement.wrench[2])
-            else:
-                assert measurement.fsr_forces_n is not None  # a foot has one or the other
-                force = float(np.sum(measurement.fsr_forces_n))
-            self._detector.observe(measurement.frame, measurement.t_s, float(force))
+            self._detector.observe(measurement.frame, measurement.t_s, normal_force(measurement))
             return None
         if isinstance(measurement, VisionSample):
             self._diagnostics["vision_ignored"] += 1

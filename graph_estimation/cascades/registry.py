@@ -108,7 +108,7 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         _warm_up(name, log, config, lag_s, use_vision, robot)
     setup_s = time.perf_counter() - tic
     if name.startswith("smoother-offline"):
-        from graph_estimation.cascades.smoother_cascade import smooth_offline
+        from graph_estimation.cascades.offline import smooth_offline
 
         tic = time.perf_counter()
         trajectory = smooth_offline(log, config, use_vision=use_vision, robot=robot)
@@ -150,7 +150,7 @@ def _warm_up(name: str, log: SensorLog, config: Any, lag_s: float | None,
         if head is None:
             return
         if name.startswith("smoother-offline"):
-            from graph_estimation.cascades.smoother_cascade import smooth_offline
+            from graph_estimation.cascades.offline import smooth_offline
 
             smooth_offline(head, config, use_vision=use_vision and head.vision is not None,
                            robot=robot)

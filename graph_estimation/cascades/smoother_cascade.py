@@ -1,34 +1,36 @@
-"""The factor-graph cascade: the fixed-lag (or batch) smoother feeding the shared CoM EKF.
+"""The factor-graph cascade: the fixed-lag smoother feeding the shared CoM EKF.
 
 :class:`SmootherCascade` implements :class:`~graph_estimation.log.estimate.OnlineCascade`, the
 interface of the EKF cascade, so scripts swap them. In arrival order it
 
-- preintegrates every IMU sample (stage 1) and feeds it to stage 2 (the gyro
-  differentiator and the keyframe's mean specific force);
-- feeds every foot sample to the shared contact front-end (Schmitt triggers);
+- feeds every IMU sample to the keyframe front-end
+  (:class:`~graph_estimation.frontend.keyframe.KeyframeFrontEnd`: the gyro differentiator
+  and the keyframe's IMU window) and preintegrates it (stage 1);
+- feeds every foot sample to the front-end (its contact Schmitt triggers);
 - on every encoder sample (a keyframe): one forward-kinematics pass, the contact decision
-  (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`, the EKF's front end), the
-  standing decision (:class:`~graph_estimation.smoother.keyframing.StandingDetector`, the EKF's rule), a kinematic factor for
-  the anchoring feet (:func:`~graph_estimation.smoother.keyframing.anchoring_feet`) weighted by their contact confidence, with
-  the soles' rotation trusted only while standing (and their yaw while walking once
-  :class:`~graph_estimation.frontend.sole_yaw.SoleYawMonitor` finds the soles rigid in yaw), one
-  iSAM2 update, the causal estimate with its joint marginal covariance, and stage 2
-  (:class:`~graph_estimation.com.stage.ComStage`) run on it;
+  (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`, the EKF's front
+  end), the standing decision
+  (:class:`~graph_estimation.smoother.keyframing.StandingDetector`, the EKF's rule), a
+  kinematic factor for the anchoring feet
+  (:func:`~graph_estimation.smoother.keyframing.anchoring_feet`) weighted by their contact
+  confidence, with the soles' rotation trusted only while standing (and their yaw while
+  walking once :class:`~graph_estimation.frontend.sole_yaw.SoleYawMonitor` finds the soles
+  rigid in yaw), one iSAM2 update, the causal estimate with its joint marginal covariance,
+  and stage 2 (:class:`~graph_estimation.com.stage.ComStage`) run on it;
 - on a visual pose (when ``use_vision``): queued, and added at the next keyframe to the
   keyframe of its capture time, out of order; one older than the window is refused and
   counted (``vision_outside_window``);
-- while the encoders are silent for more than :func:`~graph_estimation.smoother.keyframing.encoder_silence` (50 ms at 100 Hz)
-  and the IMU goes on: a keyframe with no kinematic factor every encoder period, at an IMU sample's
-  time (``keyframes_without_encoders``; no estimate is returned for it). Not when every
-  stream stops together (the iCub ``com_sinusoid`` log has 38 such gaps of up to 0.17 s):
-  that would only break the stances in two. Without them a 2 s
-  encoder dropout was one 2 s IMU factor with no keyframe for the visual poses of those
-  2 s: the simulated ``straight`` log came out of it 30 cm off and was still 23 cm off
-  4 s later, where the EKF, which takes a pose at any time, was 1.0 cm off.
+- while the encoders are silent for more than
+  :func:`~graph_estimation.smoother.keyframing.encoder_silence` (50 ms at 100 Hz) and the
+  IMU goes on: a keyframe with no kinematic factor every encoder period, at an IMU
+  sample's time (``keyframes_without_encoders``; no estimate is returned for it), so that
+  the visual poses of an encoder dropout have keyframes to attach to. Not when every
+  stream stops together: that would only break the stances in two.
 
-:func:`smooth_offline` is the offline counterpart (``batch_smoother.py``): the same factors
-over the whole log, optimised in batch; stage 2 then runs forward over the smoothed base,
-followed by a Rauch-Tung-Striebel backward pass (``com_smoothing.py``).
+:func:`~graph_estimation.cascades.offline.smooth_offline` is the offline counterpart: the
+same factors over the whole log, optimised in batch
+(:mod:`graph_estimation.smoother.batch`); stage 2 then runs forward over the smoothed base,
+followed by a Rauch-Tung-Striebel backward pass (:mod:`graph_estimation.com.smoothing`).
 
 Parameters come from the ``[fixed_lag_smoother]`` section of the configuration
 (:class:`~graph_estimation.smoother.graph.SmootherParams`).
@@ -52,6 +54,7 @@ from graph_estimation.config import (
 )
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
 from graph_estimation.frontend.contacts import standing_gyro_bias
+from graph_estimation.frontend.keyframe import KeyframeFrontEnd
 from graph_estimation.frontend.sole_yaw import (
     SoleYawMonitor,
     gyro_bias_sigma,
@@ -67,7 +70,6 @@ from graph_estimation.log.measurements import (
 )
 from graph_estimation.log.replay import initial_state
 from graph_estimation.log.sensor_log import SensorLog
-from graph_estimation.log.trajectory import Trajectory
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.robot.model import RobotModel
 from graph_estimation.smoother.fixed_lag import FixedLagSmoother
@@ -92,15 +94,18 @@ class SmootherCascade(OnlineCascade):
 
     Attributes:
         smoother: stage 1.
-        stage2: stage 2 (and the contact front-end).
+        front_end: the keyframe front-end both stages read (contacts, gyro
+            differentiator, IMU window, kinematics).
+        stage2: stage 2 (the CoM EKF, on :attr:`front_end`).
         use_vision: whether visual poses are used.
         standing: the standing detector (walking soles' rotation is not trusted).
         sole_yaw: the sole-yaw test (walking soles' yaw trusted while it finds them
             rigid), or None.
     """
 
-    def __init__(self, smoother: FixedLagSmoother, stage2: ComStage, initial: InitialState,
-                 noise: NoiseParams, use_vision: bool = True, run_com: bool = True,
+    def __init__(self, smoother: FixedLagSmoother, front_end: KeyframeFrontEnd,
+                 stage2: ComStage, initial: InitialState, noise: NoiseParams,
+                 use_vision: bool = True, run_com: bool = True,
                  gyro_bias_rad_s: np.ndarray | None = None,
                  standing: StandingDetector | None = None,
                  sole_yaw: SoleYawMonitor | None = None,
@@ -109,7 +114,8 @@ class SmootherCascade(OnlineCascade):
 
         Args:
             smoother: stage 1, not yet started.
-            stage2: stage 2.
+            front_end: the keyframe front-end, fed here and read by both stages.
+            stage2: stage 2, built on ``front_end``.
             initial: the initial state (the first keyframe's prior).
             noise: sensor noise (encoder σ for the kinematic covariances).
             use_vision: fuse the visual poses.
@@ -120,6 +126,7 @@ class SmootherCascade(OnlineCascade):
             encoder_period_s: the encoders' period [s] (:func:`encoder_silence`).
         """
         self.smoother = smoother
+        self.front_end = front_end
         self.stage2 = stage2
         self.use_vision = use_vision
         self._initial = initial
@@ -167,13 +174,15 @@ class SmootherCascade(OnlineCascade):
         noise = config.noise_for(log)
         if robot is None:
             robot = RobotModel.from_source(log.metadata.robot)
-        stage2 = ComStage.from_log(log, dataclasses.replace(config, noise=noise), robot)
+        resolved = dataclasses.replace(config, noise=noise)
+        front_end = KeyframeFrontEnd.from_log(log, resolved, robot)
+        stage2 = ComStage.from_log(log, resolved, robot, front_end)
         vision_frame = log.vision.base_T_frame if log.vision is not None else None
         smoother = FixedLagSmoother(params, noise, log.imu.base_T_imu, log.metadata.foot_frames,
                                     log.metadata.gravity_m_s2, vision_frame)
         bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
                 if params.gyro_bias_from_standing_s > 0 else None)
-        return cls(smoother, stage2, initial or initial_state(log), noise,
+        return cls(smoother, front_end, stage2, initial or initial_state(log), noise,
                    use_vision and log.vision is not None, run_com, bias,
                    StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise),
                    encoder_silence(log.encoders.t_s)[1])
@@ -201,12 +210,12 @@ class SmootherCascade(OnlineCascade):
     def feed(self, measurement: Measurement) -> Estimate | None:
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
-            self.stage2.observe_imu(measurement)
+            self.front_end.observe_imu(measurement)
             self.standing.observe_imu(measurement.t_s, measurement.gyro_rad_s,
                                       self._current_gyro_bias())
             self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
                                   measurement.specific_force_m_s2,
-                                  self.stage2.angular_accel_imu_rad_s2)
+                                  self.front_end.angular_accel_imu_rad_s2)
             if self.sole_yaw is not None:
                 self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
             self._imu_seen = True
@@ -218,7 +227,7 @@ class SmootherCascade(OnlineCascade):
                 self._keyframe_without_encoders(t)
             return None
         if isinstance(measurement, FootSample):
-            self.stage2.observe_foot(measurement)
+            self.front_end.observe_foot(measurement)
             return None
         if isinstance(measurement, EncoderSample):
             if measurement.t_s < self._initial.t_s or (self._started and not self._imu_seen):
@@ -250,8 +259,8 @@ class SmootherCascade(OnlineCascade):
         self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
 
     def _keyframe(self, sample: EncoderSample) -> Estimate:
-        kin = self.stage2.kinematics(sample.position_rad)
-        contact = self.stage2.contacts.decide(sample.t_s)
+        kin = self.front_end.kinematics(sample.position_rad)
+        contact = self.front_end.contacts.decide(sample.t_s)
         standing = self.standing.update(sample.t_s, len(contact.stance_feet),
                                         len(contact.in_contact))
         stance = anchoring_feet(contact, standing, self.smoother.params.walking_anchor)
@@ -278,32 +287,3 @@ class SmootherCascade(OnlineCascade):
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)
-
-
-def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
-                   initial: InitialState | None = None, robot: RobotModel | None = None,
-                   run_com: bool = True, params: SmootherParams | None = None) -> Trajectory:
-    """The whole log smoothed in batch, then stage 2 forward over the smoothed base and back.
-
-    Stage 2 is the CoM EKF run forward over the smoothed base, then a Rauch-Tung-Striebel
-    backward pass over it (:func:`~graph_estimation.smoother.batch.smooth_log` with its
-    default ``smooth_com=True``, which this function does not change; call ``smooth_log``
-    with ``smooth_com=False`` for the forward EKF's CoM alone).
-
-    Args:
-        log: the log.
-        config: configuration (default: defaults with the log's noise).
-        use_vision: use the visual poses (when the log has them).
-        initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`).
-        robot: the robot model when already loaded.
-        run_com: run stage 2.
-        params: smoother parameters (overrides the configuration's section).
-
-    Returns:
-        The trajectory of every keyframe, with the batch marginals; ``info`` has the
-        optimiser's iterations, errors and timings.
-    """
-    from graph_estimation.smoother.batch import smooth_log
-
-    return smooth_log(log, config, use_vision=use_vision, initial=initial, robot=robot,
-                      run_com=run_com, params=params)

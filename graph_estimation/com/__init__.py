@@ -13,6 +13,12 @@ from graph_estimation.com.ekf import (
     predict_update_kernel,
     step_failed,
 )
+from graph_estimation.com.measurements import (
+    carried_covariance,
+    keyframe_measurements,
+    keyframe_step,
+    keyframe_steps,
+)
 from graph_estimation.com.smoothing import (
     com_pass,
     com_pass_rows,
@@ -20,7 +26,6 @@ from graph_estimation.com.smoothing import (
 )
 from graph_estimation.com.stage import (
     ComStage,
-    KeyframeFrontEnd,
     KeyframeSteps,
 )
 
@@ -28,13 +33,16 @@ __all__ = [
     "ComEkf",
     "ComInputs",
     "ComStage",
-    "KeyframeFrontEnd",
     "KeyframeSteps",
     "UpdateResult",
+    "carried_covariance",
     "com_acceleration",
     "com_acceleration_jacobians",
     "com_pass",
     "com_pass_rows",
+    "keyframe_measurements",
+    "keyframe_step",
+    "keyframe_steps",
     "predict_update_kernel",
     "rts_smooth_com",
     "step_failed",

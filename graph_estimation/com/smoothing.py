@@ -14,9 +14,9 @@ filtered ``x_{k|k}, P_{k|k}``, the prediction ``x_{k+1|k}, P_{k+1|k}`` and the t
 (the prediction and ``F`` are those of the forward pass, which returns them stacked with
 the filtered states; the measurement updates between are the EKF's.) The forward pass
 reuses the forward kinematics stage 1 computed for each keyframe when it is handed them,
-and the front-end (:class:`~graph_estimation.com.stage.KeyframeFrontEnd`) recorded at each
-keyframe by a pass that already fed the log to it, instead of feeding the log a second
-time.
+and the front-end's snapshot (:class:`~graph_estimation.frontend.keyframe.FrontEndSnapshot`)
+recorded at each keyframe by a pass that already fed the log to it, instead of feeding the
+log a second time.
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graph_estimation.com.stage import ComStage, KeyframeFrontEnd
+from graph_estimation.com.stage import ComStage
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
+from graph_estimation.frontend.keyframe import FrontEndSnapshot, KeyframeFrontEnd
 from graph_estimation.log.estimate import BaseEstimate, ComEstimate
 from graph_estimation.log.measurements import EncoderSample, FootSample, ImuSample, arrival_order
 from graph_estimation.log.sensor_log import SensorLog
@@ -182,11 +183,13 @@ def _rts_backward(states: np.ndarray, filtered_p: np.ndarray, predicted_x: np.nd
 def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
              robot: RobotModel, smooth: bool = True,
              kinematics: Sequence[Kinematics | None] = (),
-             front_ends: Sequence[KeyframeFrontEnd] = ()) -> list[ComEstimate | None]:
+             snapshots: Sequence[FrontEndSnapshot] = (),
+             front_end: KeyframeFrontEnd | None = None) -> list[ComEstimate | None]:
     """Stage 2 forward over the smoothed base (and RTS backward when ``smooth``).
 
-    The forward pass is one :meth:`ComStage.steps` over the keyframes (the front-ends are
-    all taken first when not handed: they do not depend on the EKF); the RTS pass takes
+    The forward pass is one :meth:`ComStage.steps` over the keyframes (the front-end's
+    snapshots are all taken first when not handed: they do not depend on the EKF); the RTS
+    pass takes
     each step's prediction from it, so the forward pass predicts once per step.
 
     Args:
@@ -197,14 +200,17 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
         smooth: run the backward pass.
         kinematics: the forward kinematics of each encoder sample when already computed
             (:attr:`BatchResult.kinematics`; None entries and missing ones are computed).
-        front_ends: the front-end of every encoder sample, recorded by
-            :meth:`ComStage.take_front_end` in a pass that fed it the log (the batch graph
-            build); without them the log is fed to the front-end here.
+        snapshots: the front-end of every encoder sample, recorded by
+            :meth:`KeyframeFrontEnd.take_snapshot` in a pass that fed it the log (the batch
+            graph build); without them the log is fed to the front-end here.
+        front_end: the front-end stage 2 reads (the one that recorded ``snapshots``, or a
+            fresh one to feed; default: a new one for the log).
 
     Returns:
         One CoM estimate per keyframe.
     """
-    times_s, x, p = com_pass_rows(log, bases, config, robot, smooth, kinematics, front_ends)
+    times_s, x, p = com_pass_rows(log, bases, config, robot, smooth, kinematics, snapshots,
+                                  front_end=front_end)
     result: list[ComEstimate | None] = list(_estimates(times_s, x, p))
     return result + [None] * (len(bases) - len(result))
 
@@ -212,30 +218,31 @@ def com_pass(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfi
 def com_pass_rows(log: SensorLog, bases: Sequence[BaseEstimate], config: CascadeConfig,
                   robot: RobotModel, smooth: bool = True,
                   kinematics: Sequence[Kinematics | None] = (),
-                  front_ends: Sequence[KeyframeFrontEnd] = (), first_row: int = 0
+                  snapshots: Sequence[FrontEndSnapshot] = (), first_row: int = 0,
+                  front_end: KeyframeFrontEnd | None = None
                   ) -> tuple[list[float], np.ndarray, np.ndarray]:
     """:func:`com_pass` (the same arguments), its estimates stacked.
 
     For a caller that stacks them again (the offline cascade's trajectory). ``first_row``:
-    the encoder samples ``bases`` and ``front_ends`` start at (the batch leaves out those
+    the encoder samples ``bases`` and ``snapshots`` start at (the batch leaves out those
     before its initial state).
 
     Returns:
         The times [s] of the first ``n = min(len(bases), encoder samples)`` keyframes,
         ``x = [c, ċ, f_ext]`` (n, 9) and ``P`` (n, 9, 9).
     """
-    stage2 = ComStage.from_log(log, config, robot)
+    stage2 = ComStage.from_log(log, config, robot, front_end)
     rows = log.encoders.t_s.size - first_row
-    if front_ends and len(front_ends) != rows:
-        raise InvalidParameter(f"com_pass: {len(front_ends)} front-ends, expected one per "
+    if snapshots and len(snapshots) != rows:
+        raise InvalidParameter(f"com_pass: {len(snapshots)} front-ends, expected one per "
                                f"encoder sample from {first_row} ({rows})")
     q_joints: Sequence[np.ndarray] = list(log.encoders.position_rad[first_row:])
-    if not front_ends:
-        fed = list(_fed_front_end(log, stage2))
-        q_joints, front_ends = [q for q, _ in fed], [fe for _, fe in fed]
+    if not snapshots:
+        fed = list(_fed_front_end(log, stage2.front_end))
+        q_joints, snapshots = [q for q, _ in fed], [fe for _, fe in fed]
     # As many keyframes as bases (fewer bases than encoder samples: the rest are None).
-    keyframes = bases[:len(front_ends)]
-    run = stage2.steps(keyframes, q_joints, front_ends, kinematics)
+    keyframes = bases[:len(snapshots)]
+    run = stage2.steps(keyframes, q_joints, snapshots, kinematics)
     times_s = [base.t_s for base in keyframes]
     if not times_s or not smooth:
         return times_s, run.filtered_x, run.filtered_p
@@ -245,13 +252,13 @@ def com_pass_rows(log: SensorLog, bases: Sequence[BaseEstimate], config: Cascade
     return times_s, x, p
 
 
-def _fed_front_end(log: SensorLog, stage2: ComStage
-                   ) -> Iterator[tuple[np.ndarray, KeyframeFrontEnd]]:
-    """Feed ``log`` to the front-end of ``stage2``: each encoder sample's ``q`` and front-end."""
+def _fed_front_end(log: SensorLog, front_end: KeyframeFrontEnd
+                   ) -> Iterator[tuple[np.ndarray, FrontEndSnapshot]]:
+    """Feed ``log`` to ``front_end``: each encoder sample's ``q`` and snapshot."""
     for m in arrival_order(log):
         if isinstance(m, ImuSample):
-            stage2.observe_imu(m)
+            front_end.observe_imu(m)
         elif isinstance(m, FootSample):
-            stage2.observe_foot(m)
+            front_end.observe_foot(m)
         elif isinstance(m, EncoderSample):
-            yield m.position_rad, stage2.take_front_end()
+            yield m.position_rad, front_end.take_snapshot()

@@ -25,6 +25,11 @@ from graph_estimation.frontend.guard import (
     FootLayout,
     GuardedCascade,
 )
+from graph_estimation.frontend.keyframe import (
+    FrontEndSnapshot,
+    KeyframeFrontEnd,
+    normal_force,
+)
 from graph_estimation.frontend.sole_yaw import (
     CONFIG_SECTION,
     SoleYawMonitor,
@@ -40,9 +45,11 @@ __all__ = [
     "ContactDetector",
     "ContactState",
     "FootLayout",
+    "FrontEndSnapshot",
     "GuardedCascade",
     "GyroDifferentiator",
     "GyroLowPass",
+    "KeyframeFrontEnd",
     "SchmittTrigger",
     "SoleYawMonitor",
     "SoleYawParams",
@@ -53,6 +60,7 @@ __all__ = [
     "fsr_wrench",
     "gyro_bias_sigma",
     "monitor_for_log",
+    "normal_force",
     "sole_cop",
     "sole_orientations",
     "standing_gyro_bias",

@@ -8,10 +8,7 @@ from graph_estimation.smoother.batch import (
     BaseArrays,
     BatchResult,
     build_graph,
-    elimination_order,
-    gauss_newton,
-    optimise,
-    smooth_log,
+    smooth_base,
 )
 from graph_estimation.smoother.fixed_lag import (
     FixedLagSmoother,
@@ -35,6 +32,11 @@ from graph_estimation.smoother.keyframing import (
     trust_sole_yaw,
 )
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.solve import (
+    elimination_order,
+    gauss_newton,
+    optimise,
+)
 
 __all__ = [
     "BaseArrays",
@@ -56,7 +58,7 @@ __all__ = [
     "joint_marginals",
     "keyframe_without_encoders_due",
     "optimise",
-    "smooth_log",
+    "smooth_base",
     "smoother_params",
     "stance_observations",
     "trust_sole_yaw",

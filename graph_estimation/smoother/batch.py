@@ -15,25 +15,25 @@ sample (the batch's keyframes end with the encoders). Online and offline alike, 
 encoder sample that ends a dropout may fall within ``min_keyframe_interval_s`` of such a
 keyframe and be merged into it, its kinematics unused (one sample per dropout).
 
-The graph is optimised by Gauss-Newton in time order (:func:`gauss_newton`;
-Levenberg-Marquardt on request or when a step fails), and the joint marginal of
-``X_k, V_k, B_k`` is read for every keyframe from its last elimination, by selected
-inversion down the Bayes tree (:func:`~graph_estimation.smoother.marginals.joint_marginals`).
+The graph is optimised by Gauss-Newton in time order
+(:func:`~graph_estimation.smoother.solve.gauss_newton`; Levenberg-Marquardt on request or
+when a step fails), and the joint marginal of ``X_k, V_k, B_k`` is read for every keyframe
+from its last elimination, by selected inversion down the Bayes tree
+(:func:`~graph_estimation.smoother.marginals.joint_marginals`).
 
-Stage 2 then runs forward over the smoothed base with a Rauch-Tung-Striebel backward pass
-(:mod:`graph_estimation.com.smoothing`), reusing the forward kinematics stage 1 computed
-for each keyframe.
+The graph build feeds the log to the keyframe front-end
+(:class:`~graph_estimation.frontend.keyframe.KeyframeFrontEnd`) and records its snapshot at
+every encoder sample (:attr:`BatchResult.snapshots`), with the forward kinematics of each
+keyframe, so that the offline stage 2 replays them instead of feeding the log again.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import gc
 import logging
 import math
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -41,8 +41,6 @@ import numpy as np
 
 from factors import beyond_kernel, state_covariance_from_gtsam
 from factors.keys import B, V, X
-from graph_estimation.com.smoothing import com_pass_rows
-from graph_estimation.com.stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.frontend.contacts import (
@@ -50,12 +48,12 @@ from graph_estimation.frontend.contacts import (
     standing_gyro_bias,
     standing_gyro_bias_and_window,
 )
+from graph_estimation.frontend.keyframe import FrontEndSnapshot, KeyframeFrontEnd
 from graph_estimation.frontend.sole_yaw import monitor_for_log, sole_orientations
 from graph_estimation.log.estimate import BaseEstimate, InitialState, unobserved_base
 from graph_estimation.log.measurements import foot_sample
 from graph_estimation.log.replay import initial_state
 from graph_estimation.log.sensor_log import SensorLog
-from graph_estimation.log.trajectory import Trajectory, stacked_feet
 from graph_estimation.numerics.rotations import quat_wxyz_to_matrix, transform
 from graph_estimation.robot.model import Kinematics, RobotModel
 from graph_estimation.smoother.graph import (
@@ -66,11 +64,11 @@ from graph_estimation.smoother.graph import (
     SmootherParams,
 )
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.solve import elimination_order, optimise
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BaseArrays", "BatchResult", "build_graph", "elimination_order", "gauss_newton",
-           "optimise", "smooth_log"]
+__all__ = ["BaseArrays", "BatchResult", "build_graph", "smooth_base"]
 
 
 @dataclass
@@ -87,10 +85,10 @@ class BatchResult:
         info: iterations, initial and final error, timings [s], counts.
         kinematics: the forward-kinematics pass of each encoder sample that opened a
             keyframe (None for a merged one), for stage 2 to reuse.
-        front_ends: stage 2's front-end at every encoder sample
-            (:meth:`~graph_estimation.com.stage.ComStage.take_front_end`), for stage 2 to
-            reuse instead of feeding the log again.
-        arrays: ``bases``' fields stacked, for :func:`smooth_log`'s trajectory.
+        snapshots: the front-end at every encoder sample
+            (:meth:`~graph_estimation.frontend.keyframe.KeyframeFrontEnd.take_snapshot`),
+            for stage 2 to reuse instead of feeding the log again.
+        arrays: ``bases``' fields stacked, for the offline cascade's trajectory.
     """
 
     times_s: np.ndarray
@@ -98,7 +96,7 @@ class BatchResult:
     bases: list[BaseEstimate]
     info: dict[str, object]
     kinematics: list[Kinematics | None] = dataclasses.field(default_factory=list)
-    front_ends: list[KeyframeFrontEnd] = dataclasses.field(default_factory=list)
+    snapshots: list[FrontEndSnapshot] = dataclasses.field(default_factory=list)
     arrays: BaseArrays | None = None
 
 
@@ -129,13 +127,14 @@ class _Built:
     sample_keyframes: list[int]
     kinematics: list[Kinematics | None]
     counts: dict[str, int]
-    front_ends: list[KeyframeFrontEnd]
+    snapshots: list[FrontEndSnapshot]
     vision_factors: list[int] = dataclasses.field(default_factory=list)
     """Where the visual factors are in ``batch.graph``."""
 
 
 def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
-                use_vision: bool, initial: InitialState, stage2: ComStage) -> _Built:
+                use_vision: bool, initial: InitialState, front_end: KeyframeFrontEnd
+                ) -> _Built:
     """All the factors of ``log`` with leg-odometry initial values (module docstring).
 
     Two passes: the front end first (contacts, standing, kinematics and the sole-yaw test,
@@ -150,8 +149,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         config: configuration (noise resolved).
         use_vision: attach the visual poses.
         initial: the initial state.
-        stage2: a fresh stage 2, used here only for its contact front-end, kinematics and
-            gyro differentiator.
+        front_end: a fresh keyframe front-end, fed the log here (its contacts, kinematics
+            and gyro differentiator), its snapshot recorded at every encoder sample.
 
     Returns:
         The graph, values, keyframe times and per-keyframe stance keys.
@@ -182,7 +181,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     sample_times: list[float] = []
     sample_keyframes: list[int] = []
     sample_kinematics: list[Kinematics | None] = []
-    front_ends: list[KeyframeFrontEnd] = []
+    snapshots: list[FrontEndSnapshot] = []
     detector = StandingDetector(config.rigid_body_ekf)
     detector_bias, bias_sigma = _detector_gyro_bias(log, config, gyro_bias, params)
     sole_yaw = monitor_for_log(log, config, noise, keep_history=True)
@@ -204,8 +203,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     def feed_imu(start: int, end: int) -> None:
         run = slice(start, end)
         t_run, gyro_run = imu.t_s[run], imu.gyro_rad_s[run]
-        angular_accel[run] = stage2.observe_imu_block(t_run, gyro_run,
-                                                      imu.specific_force_m_s2[run])
+        angular_accel[run] = front_end.observe_imu_block(t_run, gyro_run,
+                                                         imu.specific_force_m_s2[run])
         detector.observe_imu_block(t_run, gyro_run, detector_bias)
         if sole_yaw is not None:
             sole_yaw.observe_imu_block(t_run, gyro_run)
@@ -233,14 +232,14 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             imu_seen = imu_until[i]
         for f, foot in enumerate(log.feet):
             for j in range(feet_seen[f], feet_until[f][i]):
-                stage2.observe_foot(foot_sample(foot, j))
+                front_end.observe_foot(foot_sample(foot, j))
             feet_seen[f] = feet_until[f][i]
         if t_s < initial.t_s:
             # Before the initial state (an IMU starting after the encoders): no row, as
             # online; its feet stay in the front-end of the first keyframe.
             counts["encoders_before_imu"] += 1
             continue
-        front_ends.append(stage2.take_front_end())
+        snapshots.append(front_end.take_snapshot())
         sample_times.append(t_s)
         if times and (t_s - times[-1] < params.min_keyframe_interval_s or not imu_seen):
             # Merged (see SmootherParams), or no IMU yet to integrate since the start (as
@@ -250,9 +249,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             sample_kinematics.append(None)
             continue
         sample_keyframes.append(len(times))
-        kin = stage2.kinematics(encoders.position_rad[i])
+        kin = front_end.kinematics(encoders.position_rad[i])
         sample_kinematics.append(kin)
-        contact = stage2.contacts.decide(t_s)
+        contact = front_end.contacts.decide(t_s)
         standing = detector.update(t_s, len(contact.stance_feet), len(contact.in_contact))
         stance = anchoring_feet(contact, standing, params.walking_anchor)
         counts["keyframes_without_support"] += not stance
@@ -327,7 +326,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     counts["stances_reanchored"] = graph.stances_reanchored
     counts["keyframes_imu_silent"] = graph.keyframes_imu_silent
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
-                  sample_kinematics, counts, front_ends, vision_factors)
+                  sample_kinematics, counts, snapshots, vision_factors)
 
 
 def _add_imu_samples(graph: KeyframeGraph, log: SensorLog, angular_accel: np.ndarray,
@@ -383,161 +382,10 @@ def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: 
     return bias, noise.gyro_noise_density_rad_s_sqrt_hz / math.sqrt(averaged_s)
 
 
-def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: SmootherParams,
-             order: Sequence[int] | None = None
-             ) -> tuple[gtsam.Values, dict[str, object], gtsam.GaussianBayesTree | None]:
-    """Gauss-Newton (:func:`gauss_newton`) or Levenberg-Marquardt on the whole graph.
-
-    Gauss-Newton falls back to Levenberg-Marquardt, from its best values, if a step
-    increases the error (GTSAM's own Gauss-Newton stops there and returns the worse
-    values), or from the start if the elimination fails (the damping may cope).
-
-    Args:
-        graph: the factor graph.
-        values: the initial values.
-        params: ``offline_optimizer``, ``offline_max_iterations``,
-            ``offline_relative_error_tol``.
-        order: the elimination order (:func:`elimination_order`), or None for COLAMD
-            (then Levenberg-Marquardt: Gauss-Newton here runs in a given order).
-
-    Returns:
-        The optimised values, ``{"iterations", "initial_error", "final_error"}``, and
-        Gauss-Newton's last Bayes tree
-        (:func:`~graph_estimation.smoother.marginals.joint_marginals` reuses it) or None.
-    """
-    ordering = None if order is None else gtsam.Ordering(list(order))
-    tree = None
-    start, done, initial_error = values, 0, None
-    if params.offline_optimizer == "gauss_newton" and ordering is None:
-        _log.info("Gauss-Newton runs in a given elimination order; none given: "
-                  "Levenberg-Marquardt (COLAMD) instead")
-    elif params.offline_optimizer == "gauss_newton":
-        assert ordering is not None
-        try:
-            result, errors, tree = gauss_newton(graph, values, ordering,
-                                                params.offline_max_iterations,
-                                                params.offline_relative_error_tol)
-        except RuntimeError as exc:  # indeterminate: Levenberg-Marquardt's damping may cope
-            _log.info("Gauss-Newton failed (%s): Levenberg-Marquardt instead",
-                      str(exc).strip().splitlines()[0])
-        else:
-            if errors[-1] <= errors[-2]:
-                return result, {"iterations": len(errors) - 1, "initial_error": errors[0],
-                                "final_error": errors[-1]}, tree
-            _log.info("Gauss-Newton increased the error (%.6g -> %.6g): Levenberg-Marquardt "
-                      "from its best values", errors[-2], errors[-1])
-            start, done, initial_error = result, len(errors) - 1, errors[0]
-    lm = gtsam.LevenbergMarquardtParams()
-    lm.setMaxIterations(max(params.offline_max_iterations - done, 1))
-    lm.setRelativeErrorTol(params.offline_relative_error_tol)
-    if ordering is not None:
-        lm.setOrdering(ordering)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, start, lm)
-    if initial_error is None:
-        initial_error = optimizer.error()  # the optimiser's state holds it (no second pass)
-    result = optimizer.optimize()
-    return result, {"iterations": done + int(optimizer.iterations()),
-                    "initial_error": float(initial_error),
-                    "final_error": float(optimizer.error())}, None
-
-
-def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                 ordering: gtsam.Ordering, max_iterations: int, relative_error_tol: float
-                 ) -> tuple[gtsam.Values, list[float], gtsam.GaussianBayesTree | None]:
-    """Gauss-Newton in a fixed elimination order, keeping the last Bayes tree.
-
-    Iteration i linearises the graph at ``x_i`` (whitened, the robust kernels' weights
-    taken at ``x_i``) into ``A_i δ ≈ b_i``, eliminates it into the Bayes tree
-    ``R_i δ = d_i`` (multifrontal Cholesky), back-substitutes and retracts::
-
-        δ_i = argmin_δ ‖A_i δ - b_i‖²,     x_{i+1} = x_i ⊞ δ_i
-
-    until ``e_i - e_{i+1} ≤ tol · e_i`` (``e`` the nonlinear error, ½ Σ ‖r‖²), an
-    increase ``e_{i+1} > e_i``, or ``max_iterations``. The last tree is the system at
-    ``x_{n-1}``, one step before ``x_n`` whose error change was within the tolerance: the
-    marginals read from it (:func:`~graph_estimation.smoother.marginals.joint_marginals`) spare a
-    fresh linearisation and elimination at ``x_n``. Measured on the simulator's 20 s
-    ``straight`` log at 1 kHz IMU (3 iterations; the last step moved no pose by more than
-    39 µm), their 1-σ differ from those at ``x_n`` by at most 1.2e-5 (relative).
-
-    The third linearisation there is not spared by a stopping rule on the step already
-    taken: the second step still moved variables by up to 0.27 σ (0.57 mm) and its
-    predicted decrease ``½‖d₁‖²`` was 429 (tol · e = 0.2); only the third, at 0.01 σ
-    (0.007 predicted), certifies the values, and its tree serves the marginals. A gain-ratio
-    rule (stop once a step's decrease matched its prediction to within tol · e, 0.15 of
-    429 here) stops after the second step here (61 ms sooner) and on the simulated 30 s
-    ``straight`` and ``turn`` (logs of the earlier, point-sampling simulator IMU), their
-    ATE and yaw RMSE unchanged to 0.003 cm / 0.0005°, but by margins as thin as 0.349
-    against 0.355 (``straight``) and with marginals one 0.27 σ step old; it is not used.
-    Every elimination reuses the first linearisation's variable index (which factors
-    hold which variable: the structure does not change), 2 of the 44 ms of each.
-
-    Args:
-        graph: the factor graph.
-        values: the initial values ``x_0``.
-        ordering: the elimination order.
-        max_iterations: iteration cap.
-        relative_error_tol: ``tol``.
-
-    Returns:
-        The last values ``x_n`` (on an increase the values before it, ``x_{n-1}``), the
-        errors ``e_0 .. e_n`` (an increase is the last), and the last Bayes tree when the
-        tolerance ended the loop (None after an increase or at ``max_iterations``: the
-        last step was not small, so the marginals must be read at ``x_n`` afresh).
-
-    Raises:
-        RuntimeError: GTSAM's elimination failed (an indeterminate system).
-    """
-    x = values
-    errors = [float(graph.error(x))]
-    tree = None
-    converged = False
-    index = None  # which factors hold which variable: the same at every linearisation point
-    for _ in range(max_iterations):
-        linear = graph.linearize(x)
-        if index is None:
-            index = gtsam.VariableIndex(linear)
-        tree = linear.eliminateMultifrontal(ordering, variableIndex=index)
-        step = x.retract(tree.optimize())
-        errors.append(float(graph.error(step)))
-        if errors[-1] > errors[-2]:
-            break
-        x = step
-        if errors[-2] - errors[-1] <= relative_error_tol * errors[-2]:
-            converged = True
-            break
-    assert tree is not None, "max_iterations >= 1 (SmootherParams)"
-    return x, errors, tree if converged else None
-
-
-def elimination_order(keyframes: int, foot_keys: Sequence[Mapping[str, int]],
-                      values: gtsam.Values) -> list[int]:
-    """The batch elimination order: keys in time order.
-
-    ``X_k, V_k, B_k`` per keyframe, each foot key after the last keyframe it anchors,
-    every other key (the vision alignment) last. On this chain the fill stays local:
-    eliminating keyframe k leaves a separator of ``X, V, B`` of keyframe k + 1, the feet
-    in stance and the alignment (27-39 dimensions), so every clique of the Bayes tree
-    holds one keyframe's ``X, V, B``.
-    """
-    last: dict[int, int] = {}
-    for k, feet in enumerate(foot_keys):
-        for key in feet.values():
-            last[key] = k
-    after: dict[int, list[int]] = {}
-    for key, k in last.items():
-        after.setdefault(k, []).append(key)
-    order: list[int] = []
-    for k in range(keyframes):
-        order += [X(k), V(k), B(k)]
-        order += sorted(after.get(k, ()))
-    seen = set(order)
-    return order + [key for key in values.keys() if key not in seen]
-
-
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                 initial: InitialState | None = None, robot: RobotModel | None = None,
-                params: SmootherParams | None = None) -> BatchResult:
+                params: SmootherParams | None = None,
+                front_end: KeyframeFrontEnd | None = None) -> BatchResult:
     """Stage 1 offline: build, optimise, and read every keyframe's estimate and marginal.
 
     Args:
@@ -547,6 +395,8 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
         initial: initial state (default :func:`~graph_estimation.log.replay.initial_state`).
         robot: robot model when already loaded.
         params: smoother parameters (default: from ``config``).
+        front_end: the keyframe front-end to feed the log to, not yet fed (default: a new
+            one for the log).
 
     Returns:
         The optimised keyframes.
@@ -559,8 +409,9 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     robot = robot or RobotModel.from_source(log.metadata.robot)
     initial = initial or initial_state(log)
     tic = time.perf_counter()
-    built = build_graph(log, params, config, use_vision, initial,
-                        ComStage.from_log(log, config, robot))
+    if front_end is None:
+        front_end = KeyframeFrontEnd.from_log(log, config, robot)
+    built = build_graph(log, params, config, use_vision, initial, front_end)
     t_build = time.perf_counter() - tic
     order = elimination_order(len(built.times_s), built.foot_keys, built.batch.values)
     result, info, tree = optimise(built.batch.graph, built.batch.values, params, order)
@@ -610,7 +461,7 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     arrays = BaseArrays(np.array(poses)[rows], velocities[rows], biases[rows],
                          covariances[rows])
     return BatchResult(np.array(built.sample_times_s), result, bases, info, built.kinematics,
-                       built.front_ends, arrays)
+                       built.snapshots, arrays)
 
 
 def _pose_matrices(values: gtsam.Values) -> dict[int, np.ndarray]:
@@ -629,97 +480,3 @@ def _pose_matrices(values: gtsam.Values) -> dict[int, np.ndarray]:
     matrices[:, :3, 3] = rows[:, 9:]
     matrices[:, 3, 3] = 1.0
     return dict(zip(keys, matrices, strict=True))
-
-
-def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
-               initial: InitialState | None = None, robot: RobotModel | None = None,
-               run_com: bool = True, params: SmootherParams | None = None,
-               smooth_com: bool = True) -> Trajectory:
-    """Offline cascade: :func:`smooth_base`, then stage 2 forward and RTS backward.
-
-    Args:
-        log: the log.
-        config: configuration.
-        use_vision: attach the visual poses.
-        initial: the initial state.
-        robot: the robot model when already loaded.
-        run_com: run stage 2.
-        params: smoother parameters.
-        smooth_com: run the CoM RTS backward pass (else the forward EKF's CoM).
-
-    Returns:
-        The trajectory; ``info`` holds the optimiser's figures and ``runtime_s`` splits.
-    """
-    config = config or CascadeConfig()
-    config = dataclasses.replace(config, noise=config.noise_for(log))
-    robot = robot or RobotModel.from_source(log.metadata.robot)
-    tic = time.perf_counter()
-    with _cyclic_gc_paused():
-        result = smooth_base(log, config, use_vision, initial, robot, params)
-        t_stage1 = time.perf_counter() - tic
-        com = None
-        if run_com:
-            com = com_pass_rows(log, result.bases, config, robot, smooth=smooth_com,
-                                kinematics=result.kinematics, front_ends=result.front_ends,
-                                first_row=log.encoders.t_s.size - len(result.front_ends))
-        t_stage2 = time.perf_counter() - tic - t_stage1
-        info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
-                "com_smoothed": bool(run_com and smooth_com),
-                "diagnostics": {k: v for k, v in result.info.items() if k.startswith(
-                    ("vision_", "keyframes_", "stances_", "encoders_"))}}
-        trajectory = _trajectory(result, com, info)
-        # Freed by reference counting while the collector is still paused: re-enabled with
-        # the batch's objects alive (some 26000 on the 20 s log), its first pass walks them
-        # all (cProfile: 15-19 ms in the block's exit, none once they are freed first).
-        del result, com
-    return trajectory
-
-
-def _trajectory(result: BatchResult,
-                com: tuple[Sequence[float], np.ndarray, np.ndarray] | None,
-                info: Mapping[str, object]) -> Trajectory:
-    """The trajectory of :func:`smooth_log`, from the stacked estimates.
-
-    ``com``: :func:`~graph_estimation.com.smoothing.com_pass_rows`' times, states and
-    covariances (its rows the first encoder samples, NaN after them), or None for no CoM.
-    Stacked directly rather than through 2001 estimate objects
-    (:meth:`Trajectory.from_estimates`) on the 20 s log.
-    """
-    arrays = result.arrays
-    assert arrays is not None, "smooth_base fills them"
-    com_x = com_p = None
-    if com is not None:
-        n = len(result.times_s)
-        com_x, com_p = np.full((n, 9), np.nan), np.full((n, 9, 9), np.nan)
-        com_x[:len(com[0])], com_p[:len(com[0])] = com[1], com[2]
-    return Trajectory(
-        t_s=np.array(result.times_s, dtype=float),
-        base_position_m=np.ascontiguousarray(arrays.world_T_base[:, :3, 3]),
-        base_rotation=np.ascontiguousarray(arrays.world_T_base[:, :3, :3]),
-        base_velocity_m_s=arrays.velocity_world_m_s,
-        accel_bias_m_s2=np.ascontiguousarray(arrays.bias[:, :3]),
-        gyro_bias_rad_s=np.ascontiguousarray(arrays.bias[:, 3:]),
-        base_covariance=arrays.covariance,
-        com_position_m=None if com_x is None else np.ascontiguousarray(com_x[:, :3]),
-        com_velocity_m_s=None if com_x is None else np.ascontiguousarray(com_x[:, 3:6]),
-        external_force_n=None if com_x is None else np.ascontiguousarray(com_x[:, 6:]),
-        com_covariance=com_p, feet=stacked_feet(result.bases), info=dict(info))
-
-
-@contextlib.contextmanager
-def _cyclic_gc_paused() -> Iterator[None]:
-    """Python's cyclic garbage collector off for the block (reference counting still frees).
-
-    The batch allocates some 10⁵ objects (factors, values, estimates) that live until it
-    ends, and the collector's full passes walk all of them again and again: on the 20 s log
-    at 1 kHz IMU, min / median CPU of six interleaved runs 0.892 / 1.012 s with it and
-    0.853 / 0.953 s without. The batch makes no reference cycles of its own; any that a
-    library makes wait for the first collection after the block.
-    """
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if enabled:
-            gc.enable()

@@ -49,7 +49,7 @@ def joint_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         graph: the factor graph.
         values: the linearisation point (the optimum).
         order: the elimination order
-            (:func:`~graph_estimation.smoother.batch.elimination_order`); a group's first key
+            (:func:`~graph_estimation.smoother.solve.elimination_order`); a group's first key
             must be eliminated first among its keys, the others in the same clique or in
             its separator (true of ``X_k, V_k, B_k``, which the IMU factor ties); a group
             whose keys lie in cliques apart (a one-keyframe log's ``X_0, V_0, B_0``, with a

@@ -48,7 +48,7 @@ def test_the_warm_up_leaves_the_run_as_it_would_be(walk, name):
     if name == "ekf":
         expected = run_online(build_online_cascade(name, walk), walk)
     else:
-        from graph_estimation.cascades.smoother_cascade import smooth_offline
+        from graph_estimation.cascades.offline import smooth_offline
 
         expected = smooth_offline(walk)
     np.testing.assert_array_equal(got.base_position_m, expected.base_position_m)

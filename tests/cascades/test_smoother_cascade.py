@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from graph_estimation.cascades.offline import smooth_offline
 from graph_estimation.cascades.registry import run_estimator
-from graph_estimation.cascades.smoother_cascade import SmootherCascade, smooth_offline
+from graph_estimation.cascades.smoother_cascade import SmootherCascade
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.log.replay import run_online

@@ -7,9 +7,9 @@ import pytest
 
 from graph_estimation.cascades.ekf_cascade import EkfCascade
 from graph_estimation.com.smoothing import _fed_front_end, com_pass
-from graph_estimation.com.stage import ComStage, KeyframeFrontEnd
 from graph_estimation.config import CascadeConfig
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.frontend.keyframe import FrontEndSnapshot, KeyframeFrontEnd
 from graph_estimation.log.estimate import BaseEstimate
 from graph_estimation.log.measurements import ImuSample, arrival_order
 from graph_estimation.log.sensor_log import SensorLog
@@ -33,22 +33,23 @@ def walk() -> tuple[SensorLog, RobotModel, CascadeConfig, list[BaseEstimate]]:
     return log, robot, config, bases
 
 
-def _recorded_front_ends(log: SensorLog, stage2: ComStage) -> list[KeyframeFrontEnd]:
+def _recorded_front_ends(log: SensorLog, front_end: KeyframeFrontEnd
+                         ) -> list[FrontEndSnapshot]:
     """The whole log fed first (as the batch graph build does), a front-end per encoder sample.
 
     The graph build also asks the detector for stage 1's support foot at each keyframe;
     stage 2 does not read that decision.
     """
-    return [front_end for _, front_end in _fed_front_end(log, stage2)]
+    return [snapshot for _, snapshot in _fed_front_end(log, front_end)]
 
 
 @pytest.mark.parametrize("smooth", [False, True])
 def test_com_pass_over_recorded_front_ends_is_the_same_as_feeding_the_log(walk, smooth):
     log, robot, config, bases = walk
-    front_ends = _recorded_front_ends(log, ComStage.from_log(log, config, robot))
+    front_ends = _recorded_front_ends(log, KeyframeFrontEnd.from_log(log, config, robot))
     assert len(front_ends) == len(bases)
     assert sum(fe.imu_count for fe in front_ends) == log.imu.t_s.size  # windows tile the log
-    replayed = com_pass(log, bases, config, robot, smooth=smooth, front_ends=front_ends)
+    replayed = com_pass(log, bases, config, robot, smooth=smooth, snapshots=front_ends)
     fed = com_pass(log, bases, config, robot, smooth=smooth)
     assert len(replayed) == len(fed) == len(bases)
     for a, b in zip(replayed, fed, strict=True):
@@ -59,29 +60,29 @@ def test_com_pass_over_recorded_front_ends_is_the_same_as_feeding_the_log(walk, 
         np.testing.assert_array_equal(a.covariance, b.covariance)
 
 
-def test_take_front_end_starts_a_new_imu_window(walk):
+def test_take_snapshot_starts_a_new_imu_window(walk):
     log, robot, config, _ = walk
-    stage2 = ComStage.from_log(log, config, robot)
+    front_end = KeyframeFrontEnd.from_log(log, config, robot)
     samples = arrival_order(log)
     fed = 0
     while fed < 5:
         m = next(samples)
         if isinstance(m, ImuSample):
-            stage2.observe_imu(m)
+            front_end.observe_imu(m)
             fed += 1
-    first = stage2.take_front_end()
+    first = front_end.take_snapshot()
     assert first.imu_count == 5
     np.testing.assert_allclose(first.imu_sum_specific_force_m_s2,
                                log.imu.specific_force_m_s2[:5].sum(axis=0), rtol=1e-12)
-    assert stage2.take_front_end().imu_count == 0
+    assert front_end.take_snapshot().imu_count == 0
 
 
 def test_com_pass_rejects_front_ends_that_do_not_match_the_encoders(walk):
     log, robot, config, bases = walk
-    front_ends = _recorded_front_ends(log, ComStage.from_log(log, config, robot))
+    front_ends = _recorded_front_ends(log, KeyframeFrontEnd.from_log(log, config, robot))
     with pytest.raises(InvalidParameter, match=rf"^com_pass: {len(bases) - 1} front-ends, "
                        rf"expected one per encoder sample from 0 \({len(bases)}\)$"):
-        com_pass(log, bases, config, robot, front_ends=front_ends[:-1])
+        com_pass(log, bases, config, robot, snapshots=front_ends[:-1])
 
 
 def test_rts_pass_is_the_batch_least_squares_solution_of_a_linear_system():

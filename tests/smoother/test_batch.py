@@ -20,11 +20,6 @@ from graph_estimation.com.ekf import ComEkf, ComInputs
 from graph_estimation.com.smoothing import _ComStep, com_pass, rts_smooth_com
 from graph_estimation.config import CascadeConfig, ComEkfParams
 from graph_estimation.log.estimate import ComEstimate
-from graph_estimation.smoother.batch import (
-    elimination_order,
-    gauss_newton,
-    optimise,
-)
 from graph_estimation.smoother.graph import (
     FactorBatch,
     KeyframeGraph,
@@ -33,6 +28,11 @@ from graph_estimation.smoother.graph import (
     _mahalanobis2_3,
 )
 from graph_estimation.smoother.marginals import joint_marginals
+from graph_estimation.smoother.solve import (
+    elimination_order,
+    gauss_newton,
+    optimise,
+)
 
 SEED = 4
 AGREEMENT_M = 2e-3
@@ -276,40 +276,14 @@ def test_com_pass_with_the_batch_kinematics_and_front_end_is_the_same_as_without
     config = CascadeConfig()
     result = smooth_base(log, config, robot=talos)
     assert sum(kin is not None for kin in result.kinematics) == len(result.bases)
-    assert len(result.front_ends) == log.encoders.t_s.size
+    assert len(result.snapshots) == log.encoders.t_s.size
     reused = com_pass(log, result.bases, config, talos, kinematics=result.kinematics,
-                      front_ends=result.front_ends)
+                      snapshots=result.snapshots)
     fresh = com_pass(log, result.bases, config, talos)
     for a, b in zip(reused, fresh, strict=True):
         assert a is not None and b is not None
         np.testing.assert_array_equal(a.position_m, b.position_m)
         np.testing.assert_array_equal(a.covariance, b.covariance)
-
-
-@pytest.mark.parametrize("run_com", [True, False])
-def test_offline_trajectory_stacks_the_bases_and_com_pass_estimates(talos, run_com) -> None:
-    """smooth_log stacks its arrays directly: the same as stacking the estimate objects."""
-    from graph_estimation.log.estimate import Estimate
-    from graph_estimation.log.trajectory import Trajectory
-    from graph_estimation.sim import simulate
-    from graph_estimation.smoother.batch import smooth_base, smooth_log
-
-    log = simulate("straight", 2.0, seed=1, imu_noise="nao")
-    config = CascadeConfig()
-    got = smooth_log(log, config, robot=talos, run_com=run_com)
-    result = smooth_base(log, config, robot=talos)
-    coms = (com_pass(log, result.bases, config, talos, kinematics=result.kinematics,
-                     front_ends=result.front_ends) if run_com else [None] * len(result.bases))
-    want = Trajectory.from_estimates([Estimate(b, c) for b, c in zip(result.bases, coms,
-                                                                     strict=True)])
-    for name in ("t_s", "base_position_m", "base_rotation", "base_velocity_m_s",
-                 "accel_bias_m_s2", "gyro_bias_rad_s", "base_covariance", "com_position_m",
-                 "com_velocity_m_s", "external_force_n", "com_covariance"):
-        a, b = getattr(got, name), getattr(want, name)
-        if b is None:
-            assert a is None, name
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def _unanchored_pair(second: gtsam.Pose3) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -338,25 +312,6 @@ def test_joint_marginals_of_an_unanchored_graph_raise() -> None:
         joint_marginals(graph, values, [X(0), X(1)], [(X(0),)])
 
 
-def test_the_cyclic_collector_is_paused_only_inside_the_batch():
-    import gc
-
-    from graph_estimation.smoother.batch import _cyclic_gc_paused
-
-    assert gc.isenabled()
-    with pytest.raises(RuntimeError), _cyclic_gc_paused():
-        assert not gc.isenabled()
-        raise RuntimeError("a failing batch")
-    assert gc.isenabled()  # re-enabled on the way out, also after an error
-    gc.disable()
-    try:
-        with _cyclic_gc_paused():
-            pass
-        assert not gc.isenabled()  # a caller's own setting is left as it was
-    finally:
-        gc.enable()
-
-
 def test_pose_matrices_at_once_are_every_pose_by_key():
     """Poses of keyframes, a foot and the vision alignment, with a velocity among them."""
     from factors.keys import VISION_ALIGNMENT_KEY, L
@@ -382,7 +337,7 @@ def test_graph_build_front_end_is_the_arrival_order_one(talos):
     import dataclasses
 
     from graph_estimation.com.smoothing import _fed_front_end
-    from graph_estimation.com.stage import ComStage
+    from graph_estimation.frontend.keyframe import KeyframeFrontEnd
     from graph_estimation.log.replay import initial_state
     from graph_estimation.sim import simulate
     from graph_estimation.smoother.batch import build_graph
@@ -392,10 +347,10 @@ def test_graph_build_front_end_is_the_arrival_order_one(talos):
     config = CascadeConfig()
     config = dataclasses.replace(config, noise=config.noise_for(log))
     built = build_graph(log, smoother_params(config), config, True, initial_state(log),
-                        ComStage.from_log(log, config, talos))
-    fed = [fe for _, fe in _fed_front_end(log, ComStage.from_log(log, config, talos))]
-    assert len(built.front_ends) == len(fed) == log.encoders.t_s.size
-    for got, expected in zip(built.front_ends, fed, strict=True):
+                        KeyframeFrontEnd.from_log(log, config, talos))
+    fed = [fe for _, fe in _fed_front_end(log, KeyframeFrontEnd.from_log(log, config, talos))]
+    assert len(built.snapshots) == len(fed) == log.encoders.t_s.size
+    for got, expected in zip(built.snapshots, fed, strict=True):
         np.testing.assert_array_equal(got.angular_accel_imu_rad_s2,
                                       expected.angular_accel_imu_rad_s2)
         assert {f: s.t_s for f, s in got.feet.items()} == {f: s.t_s
@@ -418,7 +373,7 @@ DROPOUT_COUNTS = {"encoder_gap": "keyframes_without_encoders", "imu_gap": "keyfr
 def test_the_batch_rides_out_a_sensor_dropout(fault) -> None:
     from pathlib import Path
 
-    from graph_estimation.cascades.smoother_cascade import smooth_offline
+    from graph_estimation.cascades.offline import smooth_offline
     from graph_estimation.evaluation import faults
     from graph_estimation.log.hdf5 import load_log
     from graph_estimation.numerics.rotations import interpolate_vectors
