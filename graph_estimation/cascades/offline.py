@@ -106,8 +106,7 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
                     ("vision_", "keyframes_", "stances_", "encoders_"))}}
         trajectory = _trajectory(result, com, info)
         # Freed by reference counting while the collector is still paused: re-enabled with
-        # the batch's objects alive (some 26000 on the 20 s log), its first pass walks them
-        # all (cProfile: 15-19 ms in the block's exit, none once they are freed first).
+        # the batch's objects alive, its first pass would walk them all.
         del result, com
     return trajectory
 
@@ -119,8 +118,8 @@ def _trajectory(result: BatchResult,
 
     ``com``: :func:`~graph_estimation.com.smoothing.com_pass_rows`' times, states and
     covariances (its rows the first encoder samples, NaN after them), or None for no CoM.
-    Stacked directly rather than through 2001 estimate objects
-    (:meth:`Trajectory.from_estimates`) on the 20 s log.
+    Stacked directly rather than through one estimate object per keyframe
+    (:meth:`Trajectory.from_estimates`).
     """
     arrays = result.arrays
     assert arrays is not None, "smooth_base fills them"
@@ -148,10 +147,9 @@ def _cyclic_gc_paused() -> Iterator[None]:
     """Python's cyclic garbage collector off for the block (reference counting still frees).
 
     The batch allocates some 10⁵ objects (factors, values, estimates) that live until it
-    ends, and the collector's full passes walk all of them again and again: on the 20 s log
-    at 1 kHz IMU, min / median CPU of six interleaved runs 0.892 / 1.012 s with it and
-    0.853 / 0.953 s without. The batch makes no reference cycles of its own; any that a
-    library makes wait for the first collection after the block.
+    ends, and the collector's full passes walk all of them again and again. The batch
+    makes no reference cycles of its own; any that a library makes wait for the first
+    collection after the block.
     """
     enabled = gc.isenabled()
     gc.disable()

@@ -57,9 +57,9 @@ CONTACT_SIGMA_M = 0.01
 FOOTHOLD_PROCESS_SIGMA = 1e-3
 """Foothold random-walk σ given to the peers (PEERS.md)."""
 FOOTHOLD_INIT_SIGMA_M = 0.01
-"""σ of a new foothold around its kinematic position [m]. GTSAM's example uses 0.5; with
-0.5 or 0.05 the fixed-lag smoother stops on iCub walk_1m with an indeterminate system at
-the first new foothold, with 0.01 both peers run (ATE 2.0 and 2.1 cm, PEERS.md: 1.9)."""
+"""σ of a new foothold around its kinematic position [m]. GTSAM's example uses 0.5, with
+which the fixed-lag peer can stop with an indeterminate system at the first new foothold
+(docs/TUNING_NOTES.md)."""
 FLS_LAG_S = 1.0
 """Lag of the peer fixed-lag smoother [s] (PEERS.md)."""
 STANDING_MAX_S = 4.0

@@ -7,11 +7,11 @@ capture, whenever it arrived), using the same factors as the online smoother
 IMU prediction when no foot is down), which stays within centimetres of the truth where an
 IMU-only dead reckoning would drift by metres. While the encoders are silent and the IMU
 goes on, keyframes without kinematics come at IMU times as online
-(:func:`~graph_estimation.smoother.keyframing.encoder_silence`; ``keyframes_without_encoders``),
-so that the visual poses of the dropout have keyframes: a 2 s dropout on the simulated
-``straight`` log cost 24 cm without them (the robust visual kernel then left the poses
-after it unheard), 0.6 cm with them. Unlike online, none come after the last encoder
-sample (the batch's keyframes end with the encoders). Online and offline alike, the
+(:func:`~graph_estimation.smoother.keyframing.encoder_silence`;
+``keyframes_without_encoders``), so that the visual poses of the dropout have keyframes
+(without them the robust visual kernel leaves the poses after a long dropout unheard).
+Unlike online, none come after the last encoder sample (the batch's keyframes end with
+the encoders). Online and offline alike, the
 encoder sample that ends a dropout may fall within ``min_keyframe_interval_s`` of such a
 keyframe and be merged into it, its kinematics unused (one sample per dropout).
 
@@ -141,7 +141,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     :mod:`~graph_estimation.frontend.sole_yaw`), then the graph, so that the walking soles' yaw is
     trusted in every stance phase the test finds rigid with the whole log seen
     (:meth:`~graph_estimation.frontend.sole_yaw.SoleYawMonitor.rigid_spans`), the first walking
-    phases included (simulated 30 s ``turn``: ATE 0.94 -> 0.59 cm, yaw 0.145 -> 0.084°).
+    phases included.
 
     Args:
         log: the log.
@@ -190,8 +190,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     # before it), as they arrive online (measurements.arrival_order). Within that window
     # the order of the IMU and the feet does not matter (their filters share no state), so
     # the window's IMU goes in as one block (a few compiled calls instead of three per
-    # sample: on the 20 s log at 1 kHz IMU this pass took 0.15 s sample by sample in
-    # arrival order). ω̇ is kept by index, and each keyframe notes how many IMU samples
+    # sample). ω̇ is kept by index, and each keyframe notes how many IMU samples
     # came before it.
     imu, encoders = log.imu, log.encoders
     angular_accel = np.empty_like(imu.gyro_rad_s)
@@ -336,8 +335,8 @@ def _add_imu_samples(graph: KeyframeGraph, log: SensorLog, angular_accel: np.nda
 
     With ``base_force`` (:meth:`KeyframeGraph.base_specific_force` of the whole log, once
     the graph holds its bias) the rows go in at once, else one by one (before the start,
-    when the graph holds no bias yet). The same numbers either way; at once spares 20000
-    Python calls on the 20 s log at 1 kHz IMU.
+    when the graph holds no bias yet). The same numbers either way; at once spares a
+    Python call per sample.
     """
     imu = log.imu
     if base_force is not None:
@@ -361,11 +360,9 @@ def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: 
     The batch graph is built before anything is estimated, so it takes the standing-start
     mean gyro (:func:`~graph_estimation.frontend.contacts.standing_gyro_bias` over the EKF's
     contact-bounded window, ``RigidBodyEkfParams.gyro_bias_from_standing_s``), or the
-    prior's mean when the smoother itself starts from one. Subtracting zero instead (as
-    before) leaves a bias of a few 0.01 rad/s in the rate: on the simulator's 30 s
-    ``straight`` log (|b_g| = 0.037 rad/s) the batch found 185 standing keyframes where
-    the online smoother found 886, and trusted fewer soles' rotation (ATE 0.99 cm against
-    the online 0.54 cm).
+    prior's mean when the smoother itself starts from one. Subtracting zero instead would
+    leave the whole gyro bias (a few 0.01 rad/s) in the rate, and the batch would find far
+    fewer standing keyframes than the online smoother.
     """
     noise = config.noise_for(log)
     if params.gyro_bias_from_standing_s > 0:
@@ -468,9 +465,8 @@ def _pose_matrices(values: gtsam.Values) -> dict[int, np.ndarray]:
     """The 4x4 matrix of every Pose3 in ``values``, by key, read at once.
 
     ``gtsam.utilities.extractPose3`` gives every Pose3 in key order as rows
-    ``[R row by row, t]``, ``allPose3s`` their keys. On the 20 s log at 1 kHz IMU (2001
-    keyframes, their feet and the vision alignment) about 1 ms against 7 ms for one
-    ``atPose3`` per key.
+    ``[R row by row, t]``, ``allPose3s`` their keys (one call instead of one ``atPose3``
+    per key).
     """
     keys = sorted(gtsam.utilities.allPose3s(values).keys())
     rows = gtsam.utilities.extractPose3(values)

@@ -96,21 +96,10 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     increase ``e_{i+1} > e_i``, or ``max_iterations``. The last tree is the system at
     ``x_{n-1}``, one step before ``x_n`` whose error change was within the tolerance: the
     marginals read from it (:func:`~graph_estimation.smoother.marginals.joint_marginals`) spare a
-    fresh linearisation and elimination at ``x_n``. Measured on the simulator's 20 s
-    ``straight`` log at 1 kHz IMU (3 iterations; the last step moved no pose by more than
-    39 µm), their 1-σ differ from those at ``x_n`` by at most 1.2e-5 (relative).
-
-    The third linearisation there is not spared by a stopping rule on the step already
-    taken: the second step still moved variables by up to 0.27 σ (0.57 mm) and its
-    predicted decrease ``½‖d₁‖²`` was 429 (tol · e = 0.2); only the third, at 0.01 σ
-    (0.007 predicted), certifies the values, and its tree serves the marginals. A gain-ratio
-    rule (stop once a step's decrease matched its prediction to within tol · e, 0.15 of
-    429 here) stops after the second step here (61 ms sooner) and on the simulated 30 s
-    ``straight`` and ``turn`` (logs of the earlier, point-sampling simulator IMU), their
-    ATE and yaw RMSE unchanged to 0.003 cm / 0.0005°, but by margins as thin as 0.349
-    against 0.355 (``straight``) and with marginals one 0.27 σ step old; it is not used.
-    Every elimination reuses the first linearisation's variable index (which factors
-    hold which variable: the structure does not change), 2 of the 44 ms of each.
+    fresh linearisation and elimination at ``x_n`` (their 1-σ differ from those at
+    ``x_n`` only by the last, small step's effect). Every elimination reuses the first
+    linearisation's variable index (which factors hold which variable: the structure does
+    not change).
 
     Args:
         graph: the factor graph.
