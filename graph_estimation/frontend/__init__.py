@@ -27,6 +27,11 @@ from graph_estimation.frontend.guard import (
     FootLayout,
     GuardedCascade,
 )
+from graph_estimation.frontend.keyframe import (
+    FrontEndSnapshot,
+    KeyframeFrontEnd,
+    normal_force,
+)
 from graph_estimation.frontend.sole_yaw import (
     CONFIG_SECTION,
     SoleYawMonitor,
@@ -42,9 +47,11 @@ __all__ = [
     "ContactDetector",
     "ContactState",
     "FootLayout",
+    "FrontEndSnapshot",
     "GuardedCascade",
     "GyroDifferentiator",
     "GyroLowPass",
+    "KeyframeFrontEnd",
     "SchmittTrigger",
     "SoleYawMonitor",
     "SoleYawParams",
@@ -55,6 +62,7 @@ __all__ = [
     "fsr_wrench",
     "gyro_bias_sigma",
     "monitor_for_log",
+    "normal_force",
     "sole_cop",
     "sole_orientations",
     "standing_gyro_bias",

@@ -9,10 +9,7 @@ from graph_estimation.smoother.batch import (
     BaseArrays,
     BatchResult,
     build_graph,
-    elimination_order,
-    gauss_newton,
-    optimise,
-    smooth_log,
+    smooth_base,
 )
 from graph_estimation.smoother.fixed_lag import FixedLagSmoother
 from graph_estimation.smoother.graph import (
@@ -33,6 +30,11 @@ from graph_estimation.smoother.marginals import joint_marginals
 from graph_estimation.smoother.params import (
     SmootherParams,
     smoother_params,
+)
+from graph_estimation.smoother.solve import (
+    elimination_order,
+    gauss_newton,
+    optimise,
 )
 from graph_estimation.smoother.stance import FootObservation
 
@@ -55,7 +57,7 @@ __all__ = [
     "joint_marginals",
     "keyframe_without_encoders_due",
     "optimise",
-    "smooth_log",
+    "smooth_base",
     "smoother_params",
     "stance_observations",
     "trust_sole_yaw",
