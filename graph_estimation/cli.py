@@ -498,7 +498,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
     cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
     cmp.add_argument("--estimators", default=None,
-                     help="comma-separated names (default: all; see graph_estimation.cascades.registry)")
+                     help="comma-separated names (default: all; see "
+                          "graph_estimation.cascades.registry)")
     cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
     cmp.add_argument("--lag", type=_positive_float, default=None,
                      help="online smoother lag [s]")

@@ -1,4 +1,4 @@
-"""Fault-injection table: every case of graph_estimation.evaluation.faults.FAULT_CASES, both cascades.
+"""Fault-injection table: every case of evaluation.faults.FAULT_CASES, both cascades.
 
 Simulates the base logs (20 s, nao IMU, delayed vision; seed given), injects each fault,
 runs the EKF cascade (replay) and the fixed-lag smoother cascade on it, and prints:

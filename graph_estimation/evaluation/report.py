@@ -5,7 +5,8 @@ Layout of ``OUTDIR``::
     metrics.json            {"logs": [...], "estimators": {NAME: {...}},
                              "per_log": {LOG: {NAME: {...}}}, "setup": {...}}
     report.md               tables, setup, figures
-    figures/<log>/*.png     per-log figures (:data:`graph_estimation.evaluation.plots.FIGURE_MAKERS`)
+    figures/<log>/*.png     per-log figures
+                            (:data:`graph_estimation.evaluation.plots.FIGURE_MAKERS`)
     figures/latency.png     per-keyframe latency of every causal estimator, all logs
     runs/<log>/<estimator>/ trajectory.h5, base.tum, ... (:func:`outputs.write_run`)
 

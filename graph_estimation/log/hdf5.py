@@ -3,8 +3,8 @@
 Why HDF5: the iCub recordings already are HDF5 (MATLAB v7.3), h5py is a dependency anyway,
 arrays load as contiguous blocks (a 60 s log of 1 kHz IMU loads in milliseconds), and the
 files are self-describing for anyone with ``h5dump``. The layout mirrors
-:class:`~graph_estimation.log.sensor_log.SensorLog` one group per stream, one dataset per field, with
-the field names of the dataclasses, so a reader needs no other document than the
+:class:`~graph_estimation.log.sensor_log.SensorLog` one group per stream, one dataset per
+field, with the field names of the dataclasses, so a reader needs no other document than the
 docstrings. Loading rebuilds the dataclasses, which validates everything again; any
 problem comes out as :class:`~graph_estimation.errors.InvalidLog` naming file, stream and
 field, never as an h5py traceback.
