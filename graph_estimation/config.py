@@ -247,7 +247,7 @@ class GyroFilterParams:
 
 @dataclass(frozen=True)
 class RigidBodyEkfParams:
-    """Stage 1, the rigid-body EKF (``rigid_body_ekf.py``).
+    """Stage 1, the rigid-body EKF (``ekf/``).
 
     Attributes:
         initial_rotation_sigma_rad: initial base orientation σ [rad].
@@ -352,7 +352,7 @@ class RigidBodyEkfParams:
 
 @dataclass(frozen=True)
 class ComEkfParams:
-    """Stage 2, the CoM EKF (``com_ekf.py``).
+    """Stage 2, the CoM EKF (``com/ekf.py``).
 
     Attributes:
         external_force_random_walk_n_sqrt_s: random walk of the external force f_e [N/√s].

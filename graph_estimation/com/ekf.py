@@ -390,7 +390,7 @@ class ComEkf:
         """Keep a step of :func:`predict_update_kernel` (:meth:`predict_and_update`).
 
         A stage that builds its measurements and steps the filter in one kernel of its own
-        (:func:`~graph_estimation.com.stage._keyframe_step`) runs
+        (:func:`~graph_estimation.com.measurements.keyframe_step`) runs
         :func:`predict_update_kernel` there on :attr:`x`, :attr:`P` and
         :attr:`kernel_constants`, and hands its result here; :attr:`last_update` is the
         update's.

@@ -41,7 +41,7 @@ _Sample = tuple[float, np.ndarray, np.ndarray, np.ndarray]
 IMU_GAP_S = 0.05
 """An IMU sample coming longer than this after the one before is counted ``imu_gaps`` [s]:
 the filter holds the sample before over the gap, with the sensor's noise (the smoothers
-call the IMU silent after as long: ``smoother_graph.IMU_HOLD_S``)."""
+call the IMU silent after as long: ``smoother.params.IMU_HOLD_S``)."""
 
 
 @kernel

@@ -60,7 +60,7 @@ missing, and the contact decision would be made blind."""
 MAX_IMU_PERIOD_S = 0.02
 """The longest median IMU period over the encoders' span [s] (50 Hz): slower, the
 smoothers' keyframes, 10 ms apart, would hold a sample for longer than they call the IMU
-silent (``smoother_graph.IMU_HOLD_S``)."""
+silent (``smoother.params.IMU_HOLD_S``)."""
 
 TRUTH_SOURCES = ("simulator", "vicon", "model-based")
 """Allowed labels for where a ground-truth field comes from."""

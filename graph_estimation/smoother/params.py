@@ -143,7 +143,7 @@ class SmootherParams:
             diagnostics).
         offline_optimizer: ``"gauss_newton"`` (default) or ``"levenberg_marquardt"``.
             Gauss-Newton is the batch smoother's own loop in the time-ordered elimination
-            (:func:`~graph_estimation.smoother.batch.gauss_newton`), which hands its last
+            (:func:`~graph_estimation.smoother.solve.gauss_newton`), which hands its last
             Bayes tree to the marginals: one linearisation and elimination fewer. If a
             step increases the error, Levenberg-Marquardt continues from its best values.
         offline_max_iterations: iteration cap of the batch optimiser.

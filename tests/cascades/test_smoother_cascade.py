@@ -44,7 +44,7 @@ def test_online_cascade_on_a_standing_robot(standing, talos) -> None:
     diagnostics = traj.info["diagnostics"]
     assert diagnostics["vision_used"] > 0
     # Every visual pose is accounted for (one delayed past the log's last keyframe is
-    # counted pending: tests/test_fixed_lag_smoother.py).
+    # counted pending: tests/smoother/test_fixed_lag.py).
     assert sum(diagnostics.get(reason, 0) for reason in (
         "vision_used", "vision_pending", "vision_outside_window", "vision_before_start"
     )) == standing.vision.t_capture_s.size
