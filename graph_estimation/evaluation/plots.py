@@ -3,158 +3,33 @@
 Every function takes the log and the estimators' trajectories on it, and returns a
 :class:`matplotlib.figure.Figure` (or None when the figure has nothing to show, e.g. no
 external-force truth); :mod:`graph_estimation.evaluation.report` saves them. Truth is black, each
-estimator keeps its colour across figures, and every axis says its unit.
+estimator keeps its colour across figures, and every axis says its unit. The figures with
+one panel per estimator are in :mod:`~graph_estimation.evaluation.plots_errors` (errors and
+σ bands, NEES), :mod:`~graph_estimation.evaluation.plots_paths` (top views: footsteps, CoM
+and CoP) and :mod:`~graph_estimation.evaluation.plots_states` (IMU biases); the CoM's
+and the latency's, which overlay few curves, are here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
 
-import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
 from graph_estimation.cascades.registry import ESTIMATORS
-from graph_estimation.evaluation.metrics import associate, yaw_errors_rad
+from graph_estimation.evaluation.plots_common import Runs, colour, subplots, truth_label
+from graph_estimation.evaluation.plots_errors import (
+    covariance_sigmas,
+    nees_over_time,
+    position_errors,
+    velocity_errors,
+    yaw_errors,
+)
+from graph_estimation.evaluation.plots_paths import com_and_cop, top_view
+from graph_estimation.evaluation.plots_states import imu_biases
 from graph_estimation.log.sensor_log import SensorLog
-from graph_estimation.log.trajectory import Trajectory
-from graph_estimation.numerics.rotations import interpolate_vectors, quat_wxyz_to_matrix, yaw_of
-
-Runs = Mapping[str, Trajectory]
-
-_COLOURS = dict(zip(ESTIMATORS, matplotlib.colormaps["tab10"].colors,  # type: ignore[attr-defined]
-                    strict=False))
-
-
-def _subplots(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Figure, Any]:
-    """A figure and its axes, without pyplot (no global state, no GUI backend)."""
-    figsize = kwargs.pop("figsize", None)
-    fig = Figure(figsize=figsize)
-    return fig, fig.subplots(nrows, ncols, **kwargs)
-
-
-def colour(name: str) -> tuple[float, float, float]:
-    """The colour of an estimator, the same in every figure."""
-    return _COLOURS.get(name, (0.5, 0.5, 0.5))
-
-
-def _truth_label(log: SensorLog, field: str) -> str:
-    assert log.truth is not None
-    return f"truth ({log.truth.sources.get(field, '?')})"
-
-
-def _has_base_truth(log: SensorLog) -> bool:
-    return log.truth is not None and log.truth.base_position_m is not None
-
-
-def top_view(log: SensorLog, runs: Runs) -> Figure:
-    """Base trajectories seen from above (x-y), with the truth when there is one."""
-    fig, ax = _subplots(figsize=(7, 6))
-    if _has_base_truth(log):
-        assert log.truth is not None and log.truth.base_position_m is not None
-        p = log.truth.base_position_m
-        ax.plot(p[:, 0], p[:, 1], "k-", lw=2.5, label=_truth_label(log, "base_position_m"))
-    for name, tr in runs.items():
-        ax.plot(tr.base_position_m[:, 0], tr.base_position_m[:, 1], lw=1.3, color=colour(name),
-                label=name)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{log.metadata.name}: base position, top view")
-    fig.tight_layout()
-    return fig
-
-
-def base_errors(log: SensorLog, runs: Runs) -> Figure | None:
-    """Per-axis base position error over time, with each estimator's ±3σ band."""
-    if not _has_base_truth(log):
-        return None
-    assert log.truth is not None
-    fig, axes = _subplots(3, 1, figsize=(9, 7.5), sharex=True)
-    for name, tr in runs.items():
-        assoc = associate(tr.t_s, log.truth.t_s, log.truth.base_position_m)
-        if not assoc.t_s.size:
-            continue
-        assert assoc.true_position_m is not None
-        error = tr.base_position_m[assoc.mask] - assoc.true_position_m
-        sigma = np.sqrt(np.abs(np.diagonal(tr.base_covariance[assoc.mask][:, 3:6, 3:6],
-                                           axis1=1, axis2=2)))
-        for axis, ax in enumerate(axes):
-            ax.plot(assoc.t_s, 100 * error[:, axis], color=colour(name), lw=1.0, label=name)
-            if np.isfinite(sigma[:, axis]).all():
-                ax.fill_between(assoc.t_s, -300 * sigma[:, axis], 300 * sigma[:, axis],
-                                color=colour(name), alpha=0.12, lw=0)
-    for axis, ax in enumerate(axes):
-        ax.set_ylabel(f"{'xyz'[axis]} error [cm]")
-        ax.grid(alpha=0.3)
-        ax.axhline(0.0, color="k", lw=0.6)
-    axes[0].legend(fontsize=7, ncol=3)
-    axes[0].set_title(f"{log.metadata.name}: base position error (estimate - truth); "
-                      "shaded ±3σ")
-    axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    return fig
-
-
-def yaw(log: SensorLog, runs: Runs) -> Figure:
-    """Heading over time (and its error against the truth when there is one)."""
-    with_truth = _has_base_truth(log)
-    fig, axes = _subplots(2 if with_truth else 1, 1, figsize=(9, 6 if with_truth else 3.5),
-                             sharex=True, squeeze=False)
-    ax = axes[0, 0]
-    if with_truth:
-        assert log.truth is not None and log.truth.base_quat_wxyz is not None
-        true_R = quat_wxyz_to_matrix(log.truth.base_quat_wxyz)
-        ax.plot(log.truth.t_s, np.rad2deg(np.unwrap(yaw_of(true_R))), "k-", lw=2.5,
-                label=_truth_label(log, "base_position_m"))
-    for name, tr in runs.items():
-        ax.plot(tr.t_s, np.rad2deg(np.unwrap(yaw_of(tr.base_rotation))), color=colour(name),
-                lw=1.0, label=name)
-        if with_truth:
-            assert log.truth is not None
-            assoc = associate(tr.t_s, log.truth.t_s, true_rotation=true_R)
-            if assoc.t_s.size:
-                assert assoc.true_rotation is not None
-                axes[1, 0].plot(assoc.t_s, np.rad2deg(yaw_errors_rad(
-                    tr.base_rotation[assoc.mask], assoc.true_rotation)), color=colour(name),
-                    lw=1.0)
-    ax.set_ylabel("yaw [deg]")
-    ax.legend(fontsize=7, ncol=3)
-    ax.grid(alpha=0.3)
-    ax.set_title(f"{log.metadata.name}: base heading")
-    if with_truth:
-        axes[1, 0].set_ylabel("yaw error [deg]")
-        axes[1, 0].grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.tight_layout()
-    return fig
-
-
-def com_3d(log: SensorLog, runs: Runs) -> Figure | None:
-    """The 3-D CoM trajectory of each cascade against the reference CoM (paper, Figure 2)."""
-    with_com = {n: t for n, t in runs.items() if t.com_position_m is not None}
-    if not with_com:
-        return None
-    fig = Figure(figsize=(8, 6.5))
-    ax = fig.add_subplot(projection="3d")
-    truth = log.truth
-    if truth is not None and truth.com_position_m is not None:
-        c = truth.com_position_m
-        ax.plot(c[:, 0], c[:, 1], c[:, 2], "k-", lw=2.5, label=_truth_label(log, "com_position_m"))
-    for name, tr in with_com.items():
-        assert tr.com_position_m is not None
-        c = tr.com_position_m
-        ax.plot(c[:, 0], c[:, 1], c[:, 2], color=colour(name), lw=1.0, label=name)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
-    ax.legend(fontsize=7)
-    ax.set_title(f"{log.metadata.name}: centre of mass")
-    fig.tight_layout()
-    return fig
+from graph_estimation.numerics.rotations import interpolate_vectors
 
 
 def com_height(log: SensorLog, runs: Runs) -> Figure | None:
@@ -162,11 +37,11 @@ def com_height(log: SensorLog, runs: Runs) -> Figure | None:
     with_com = {n: t for n, t in runs.items() if t.com_position_m is not None}
     if not with_com:
         return None
-    fig, ax = _subplots(figsize=(9, 3.5))
+    fig, ax = subplots(figsize=(9, 3.5))
     truth = log.truth
     if truth is not None and truth.com_position_m is not None:
         ax.plot(truth.t_s, truth.com_position_m[:, 2], "k-", lw=2.5,
-                label=_truth_label(log, "com_position_m"))
+                label=truth_label(log, "com_position_m"))
     for name, tr in with_com.items():
         assert tr.com_position_m is not None
         ax.plot(tr.t_s, tr.com_position_m[:, 2], color=colour(name), lw=1.0, label=name)
@@ -187,10 +62,10 @@ def external_force(log: SensorLog, runs: Runs) -> Figure | None:
         return None
     if not np.any(np.abs(truth.external_force_n) > 1.0):
         return None  # no push in this log: nothing to compare
-    fig, axes = _subplots(3, 1, figsize=(9, 7), sharex=True)
+    fig, axes = subplots(3, 1, figsize=(9, 7), sharex=True)
     for axis, ax in enumerate(axes):
         ax.plot(truth.t_s, truth.external_force_n[:, axis], "k-", lw=2.5,
-                label=_truth_label(log, "external_force_n"))
+                label=truth_label(log, "external_force_n"))
         for name, tr in with_force.items():
             assert tr.external_force_n is not None
             ax.plot(tr.t_s, tr.external_force_n[:, axis], color=colour(name), lw=1.0,
@@ -210,7 +85,7 @@ def latency(update_s: Mapping[str, np.ndarray], title: str = "") -> Figure | Non
              if u.size and (n not in ESTIMATORS or ESTIMATORS[n].causal)}
     if not timed:
         return None
-    fig, ax = _subplots(figsize=(9, 4))
+    fig, ax = subplots(figsize=(9, 4))
     all_ms = np.concatenate([1e3 * v for v in timed.values()])
     positive = all_ms[all_ms > 0]
     low = max(positive.min() if positive.size else 1e-3, 1e-3)
@@ -235,7 +110,7 @@ def com_errors(log: SensorLog, runs: Runs) -> Figure | None:
     with_com = {n: t for n, t in runs.items() if t.com_position_m is not None}
     if truth is None or truth.com_position_m is None or not with_com:
         return None
-    fig, ax = _subplots(figsize=(9, 3.5))
+    fig, ax = subplots(figsize=(9, 3.5))
     for name, tr in with_com.items():
         assert tr.com_position_m is not None
         reference = interpolate_vectors(truth.t_s, truth.com_position_m, tr.t_s)
@@ -251,9 +126,12 @@ def com_errors(log: SensorLog, runs: Runs) -> Figure | None:
     return fig
 
 
-FIGURE_MAKERS = {
-    "top_view": top_view, "base_errors": base_errors, "yaw": yaw, "com_3d": com_3d,
-    "com_height": com_height, "com_errors": com_errors, "external_force": external_force,
+FIGURE_MAKERS: dict[str, Callable[[SensorLog, Runs], Figure | None]] = {
+    "top_view": top_view, "position_errors": position_errors, "yaw_errors": yaw_errors,
+    "nees": nees_over_time, "velocity_errors": velocity_errors, "sigmas": covariance_sigmas,
+    "imu_biases": imu_biases, "com_cop": com_and_cop, "com_height": com_height,
+    "com_errors": com_errors, "external_force": external_force,
 }
-"""Per-log figures, by file stem."""
+"""Per-log figures, by file stem, in the report's order."""
 
+__all__ = ["FIGURE_MAKERS", "colour", "com_errors", "com_height", "external_force", "latency"]

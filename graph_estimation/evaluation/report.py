@@ -32,6 +32,7 @@ from graph_estimation.cascades.registry import ESTIMATORS
 from graph_estimation.evaluation import plots
 from graph_estimation.evaluation.comparison import RunResult, aggregate
 from graph_estimation.evaluation.outputs import write_json, write_run
+from graph_estimation.evaluation.scoring import FIGURES
 from graph_estimation.log.atomic import write_atomic
 from graph_estimation.log.sensor_log import SensorLog
 
@@ -68,14 +69,76 @@ def _cell(value: Any, scale: float, std: Any = None) -> str:
     return text
 
 
-def table(rows: Mapping[str, Mapping[str, Any]], with_std: bool = False) -> str:
-    """A Markdown table: one row per estimator, the columns of :data:`TABLE_COLUMNS`."""
-    head = "| estimator | " + " | ".join(title for _, title, _ in TABLE_COLUMNS) + " |"
-    rule = "|---" * (len(TABLE_COLUMNS) + 1) + "|"
+KEY_FIGURES = ("base_position_ate_m", "base_yaw_rmse_deg", "base_velocity_rmse_mps",
+               "drift_percent", "com_position_rmse_m", "pose_nees", "realtime_factor",
+               "update_ms_p99")
+"""The summary's columns (of :data:`TABLE_COLUMNS`), before any figure scoring adds."""
+
+NEES_DOF = {"position_nees": 3, "pose_nees": 6}
+"""Dimension of each NEES column: its expected value when the covariance is consistent."""
+
+_HIGHER_IS_BETTER = frozenset({"realtime_factor"})
+_ERROR_WORDS = ("error", "rmse", "ate", "rpe", "drift")
+
+
+def _columns(rows: Mapping[str, Mapping[str, Any]], keys: Sequence[str] | None = None
+             ) -> list[tuple[str, str, float]]:
+    """:data:`TABLE_COLUMNS` (those in ``keys``, if given), then one per unknown figure.
+
+    A figure :mod:`~graph_estimation.evaluation.scoring` does not list in ``FIGURES`` (one
+    added since) gets a column under its own name when any row has a number for it.
+    """
+    known = [c for c in TABLE_COLUMNS if keys is None or c[0] in keys]
+    extra = dict.fromkeys(
+        key for figures in rows.values() for key, value in figures.items()
+        if key not in FIGURES and isinstance(value, int | float) and not isinstance(value, bool))
+    return known + [(key, key, 1.0) for key in extra]
+
+
+def _badness(key: str, value: Any) -> float | None:
+    """How bad ``value`` is in column ``key`` (lower is better), None if not ranked.
+
+    Errors: the value; the real-time factor: its inverse; a NEES: ``|log(ε / dof)|``, the
+    distance from a consistent covariance either way; other columns are not ranked.
+    """
+    if not isinstance(value, int | float) or not np.isfinite(value):
+        return None
+    if key in NEES_DOF:
+        return abs(float(np.log(value / NEES_DOF[key]))) if value > 0 else None
+    if key in _HIGHER_IS_BETTER:
+        return -float(value)
+    if key.startswith("update_ms") or any(word in key for word in _ERROR_WORDS):
+        return abs(float(value))
+    return None
+
+
+def table(rows: Mapping[str, Mapping[str, Any]], with_std: bool = False,
+          keys: Sequence[str] | None = None) -> str:
+    """A Markdown table: one row per estimator, the best of each column in bold.
+
+    Args:
+        rows: estimator -> figures (``scoring.score``'s or ``comparison.aggregate``'s).
+        with_std: show each figure's spread over the logs (``figures["std"]``).
+        keys: the :data:`TABLE_COLUMNS` to show (default all), before any unknown figure.
+    """
+    columns = _columns(rows, keys)
+    best = {}
+    for key, _, _ in columns:
+        ranks = [b for figures in rows.values()
+                 if (b := _badness(key, figures.get(key))) is not None]
+        if len(ranks) > 1:
+            best[key] = min(ranks)
+    head = "| estimator | " + " | ".join(title for _, title, _ in columns) + " |"
+    rule = "|---" * (len(columns) + 1) + "|"
     lines = [head, rule]
     for name, figures in rows.items():
         std = figures.get("std", {}) if with_std else {}
-        cells = [_cell(figures.get(key), scale, std.get(key)) for key, _, scale in TABLE_COLUMNS]
+        cells = []
+        for key, _, scale in columns:
+            text = _cell(figures.get(key), scale, std.get(key))
+            if key in best and _badness(key, figures.get(key)) == best[key]:
+                text = f"**{text}**"
+            cells.append(text)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -122,6 +185,12 @@ LEGEND = (
     "or the estimator gives none)."
 )
 """The report's explanation of its table columns."""
+
+SUMMARY_LEGEND = (
+    "Bold: the best of each column (lowest error; a NEES nearest its consistent value, 6 "
+    "for the pose; the highest real-time factor). Every column is explained under "
+    "\"All figures\"; each log's section has its figures.")
+"""What the summary's bold means."""
 
 
 def _setup_text(setups: Sequence[dict[str, Any]], estimators: Sequence[str] = ()) -> str:
@@ -221,14 +290,18 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
         or (planned_runs is not None and len(results) < planned_runs),
         "setup": {"logs": setups, "alignment": "none (started at the first true pose)"}})
 
+    many = len(log_paths) > 1
     lines = [f"# Estimator comparison on {len(log_paths)} log(s)", "",
+             "## Summary" + (" (mean ± std over the logs)" if many else ""), "",
+             table(summary, with_std=many, keys=KEY_FIGURES), "",
+             SUMMARY_LEGEND, "",
              f"Generated {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC on "
              f"{platform.node() or 'this machine'} ({os.cpu_count()} cores, "
              f"{platform.python_implementation()} {platform.python_version()}). Speeds are "
              "wall-clock on this machine, shared and noisy: compare them as ratios within "
              "this report.", ""]
-    lines += ["## Summary" + (" (mean ± std over the logs)" if len(log_paths) > 1 else ""), "",
-              table(summary, with_std=len(log_paths) > 1), "", LEGEND, ""]
+    lines += ["## All figures" + (" (mean ± std over the logs)" if many else ""), "",
+              table(summary, with_std=many), "", LEGEND, ""]
     partial = [f"{r.estimator} on {names[r.log_path]}" for r in results if r.interrupted]
     if partial or (planned_runs is not None and len(results) < planned_runs):
         lines += [f"**Interrupted**: {len(results) - len(partial)} of "
