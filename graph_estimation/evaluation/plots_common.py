@@ -34,8 +34,8 @@ _COLOURS = dict(zip(ESTIMATORS, matplotlib.colormaps["tab10"].colors,  # type: i
 AXIS_COLOURS = ("tab:red", "tab:green", "tab:blue")
 """Colours of the x, y, z components inside one estimator's panel."""
 
-SINGLE_SUPPORT_COLOUR = "#f3dfb3"
-DOUBLE_SUPPORT_COLOUR = "#c9dcef"
+SINGLE_SUPPORT_COLOUR = "#fbf0d5"
+DOUBLE_SUPPORT_COLOUR = "#dcdcdc"
 
 
 def subplots(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Figure, Any]:
@@ -84,15 +84,15 @@ def finish(fig: Figure, title: str, handles: Sequence[Artist] = (), ncol: int = 
 
     A legend shared by all panels sits above them so that it hides no data.
     """
-    fig.suptitle(title, fontsize=11)
-    top = 0.96
+    height_in = fig.get_figheight()
+    fig.suptitle(title, fontsize=11, y=1.0 - 0.12 / height_in, va="top")
+    header_in = 0.35
     if handles:
         labels = [str(h.get_label()) for h in handles]
         fig.legend(handles, labels, loc="upper center", ncol=min(ncol, len(handles)),
-                   fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.965))
-        rows = -(-len(handles) // ncol)
-        top = 0.955 - 0.035 * rows * 7.0 / max(fig.get_figheight(), 3.0)
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, top))
+                   fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1.0 - 0.4 / height_in))
+        header_in += 0.18 * -(-len(handles) // ncol)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - header_in / height_in))
     return fig
 
 
@@ -152,13 +152,20 @@ def contact_phases(log: SensorLog, params: ContactParams | None = None) -> Conta
                          in_contact=np.stack(columns, axis=1))
 
 
+def intervals(t_s: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    """The ``(start, end)`` times [s] of the runs of True in ``mask``, each to the next sample."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(int), [0]))))
+    ends = np.append(t_s, t_s[-1])
+    return [(float(t_s[a]), float(ends[b])) for a, b in zip(edges[::2], edges[1::2],
+                                                             strict=True)]
+
+
 def shade_phases(ax: Axes, phases: ContactPhases) -> None:
     """Shade single support and double support behind the data of ``ax``."""
     down = phases.feet_down
-    transform = ax.get_xaxis_transform()
     for mask, fill in ((down == 1, SINGLE_SUPPORT_COLOUR), (down >= 2, DOUBLE_SUPPORT_COLOUR)):
-        ax.fill_between(phases.t_s, 0.0, 1.0, where=mask, transform=transform, color=fill,
-                        lw=0, zorder=0, step="post")
+        for start, end in intervals(phases.t_s, mask):
+            ax.axvspan(start, end, color=fill, lw=0, zorder=0)
 
 
 def phase_handles() -> list[Artist]:

@@ -28,6 +28,7 @@ from graph_estimation.evaluation.plots_common import (
     finish,
     foot_contact_states,
     has_base_truth,
+    intervals,
     panel_grid,
     panel_label,
     truth_label,
@@ -76,9 +77,7 @@ def true_footsteps(log: SensorLog) -> list[Footstep]:
         if frame not in truth.sole_position_m or frame not in truth.sole_quat_wxyz:
             continue
         t = log.foot(frame).t_s
-        edges = np.flatnonzero(np.diff(np.concatenate(([0], states.astype(int), [0]))))
-        for start, stop in zip(edges[::2], edges[1::2], strict=True):
-            t0, t1 = float(t[start]), float(t[stop - 1])
+        for t0, t1 in intervals(t, states):
             if t1 - t0 < MIN_FOOTSTEP_S:
                 continue
             mid = np.array([(t0 + t1) / 2])
@@ -176,16 +175,16 @@ def top_view(log: SensorLog, runs: Runs) -> Figure | None:
     for ax, (name, tr) in zip(axes.flat, runs.items(), strict=False):
         _draw_footsteps(ax, log, steps)
         if truth_path is not None:
-            ax.plot(truth_path[:, 0], truth_path[:, 1], "k-", lw=2.0, zorder=2)
+            ax.plot(truth_path[:, 0], truth_path[:, 1], "k-", lw=1.0, zorder=2)
             _start_end(ax, truth_path, "k")
-        ax.plot(tr.base_position_m[:, 0], tr.base_position_m[:, 1], color=colour(name), lw=1.3,
-                zorder=3)
+        ax.plot(tr.base_position_m[:, 0], tr.base_position_m[:, 1], color=colour(name), lw=1.8,
+                alpha=0.85, zorder=3)
         _start_end(ax, tr.base_position_m, colour(name))
         panel_label(ax, name)
     handles: list[Artist] = [Line2D([], [], color="0.3", lw=1.3,
                                     label="estimate (panel's colour)")]
     if truth_path is not None:
-        handles.insert(0, Line2D([], [], color="k", lw=2.0,
+        handles.insert(0, Line2D([], [], color="k", lw=1.0,
                                  label=truth_label(log, "base_position_m")))
     handles += _footstep_handles(log) if steps else []
     handles += _marker_handles()
@@ -258,15 +257,15 @@ def com_and_cop(log: SensorLog, runs: Runs) -> Figure | None:
         _draw_footsteps(ax, log, steps, alpha=0.6)
         ax.plot(cop[1][:, 0], cop[1][:, 1], color="0.45", lw=0.6, zorder=2)
         if true_com is not None:
-            ax.plot(true_com[:, 0], true_com[:, 1], "k-", lw=1.8, zorder=3)
-        ax.plot(com[:, 0], com[:, 1], color=colour(name), lw=1.3, zorder=4)
+            ax.plot(true_com[:, 0], true_com[:, 1], "k-", lw=1.0, zorder=4)
+        ax.plot(com[:, 0], com[:, 1], color=colour(name), lw=1.8, alpha=0.85, zorder=3)
         _start_end(ax, com, colour(name))
         panel_label(ax, name)
     handles: list[Artist] = [
         Line2D([], [], color="0.45", lw=0.6, label="CoP (measured wrenches at the true soles)"),
         Line2D([], [], color="0.3", lw=1.3, label="CoM estimate (panel's colour)")]
     if true_com is not None:
-        handles.insert(1, Line2D([], [], color="k", lw=1.8,
+        handles.insert(1, Line2D([], [], color="k", lw=1.0,
                                  label=truth_label(log, "com_position_m")))
     handles += [*_footstep_handles(log), *_marker_handles()]
     return finish(fig, f"{log.metadata.name}: CoM against the CoP (ZMP), seen from above",

@@ -78,6 +78,7 @@ NEES_DOF = {"position_nees": 3, "pose_nees": 6}
 """Dimension of each NEES column: its expected value when the covariance is consistent."""
 
 _HIGHER_IS_BETTER = frozenset({"realtime_factor"})
+_BOOKKEEPING = frozenset({"runs", "failed", "std"})  # comparison.aggregate's, not figures
 _ERROR_WORDS = ("error", "rmse", "ate", "rpe", "drift")
 
 
@@ -91,7 +92,8 @@ def _columns(rows: Mapping[str, Mapping[str, Any]], keys: Sequence[str] | None =
     known = [c for c in TABLE_COLUMNS if keys is None or c[0] in keys]
     extra = dict.fromkeys(
         key for figures in rows.values() for key, value in figures.items()
-        if key not in FIGURES and isinstance(value, int | float) and not isinstance(value, bool))
+        if key not in FIGURES and key not in _BOOKKEEPING and isinstance(value, int | float)
+        and not isinstance(value, bool))
     return known + [(key, key, 1.0) for key in extra]
 
 

@@ -63,7 +63,7 @@ def test_report_has_tables_and_figures(report_dir):
     assert "pose NEES (6)" in text and "Columns: base position error" in text  # the legend
     # The setup explains the estimators that ran, not the others.
     assert "Peers (`gtsam-legged-*`)" in text and "`smoother-online` is scored" not in text
-    for figure in ("top_view", "base_errors", "yaw"):
+    for figure in ("top_view", "position_errors", "yaw_errors"):
         assert (out / "figures" / "synthetic_standing" / f"{figure}.png").stat().st_size > 1000
         assert f"figures/synthetic_standing/{figure}.png" in text
     assert (out / "figures" / "latency.png").is_file()
@@ -79,7 +79,7 @@ def test_report_without_ground_truth(tmp_path):
     assert figures["update_ms_p99"] > 0 and figures["keyframes"] == 200
     text = (tmp_path / "out" / "report.md").read_text()
     assert "figures/synthetic_standing/top_view.png" in text  # trajectories still shown
-    assert "base_errors.png" not in text
+    assert "position_errors.png" not in text
     assert (tmp_path / "out" / "figures" / "latency.png").is_file()
     yaw = np.loadtxt(tmp_path / "out" / "runs" / "synthetic_standing" / "gtsam-legged-ekf" /
                      "base.tum")
