@@ -250,7 +250,7 @@ def covariance_sigmas(log: SensorLog, runs: Runs) -> Figure | None:
         shade_phases(axes[row, 1], phases)
         for axis, axis_colour in enumerate(AXIS_COLOURS):
             axes[row, 0].plot(t, sigma_p[:, axis], color=axis_colour, lw=1.0)
-        axes[row, 1].plot(t, sigma_yaw, color=colour(name), lw=1.0)
+        axes[row, 1].plot(t, sigma_yaw, color="k", lw=1.0)
         axes[row, 0].set_ylabel("σ position [cm]", fontsize=8)
         axes[row, 1].set_ylabel("σ yaw [deg]", fontsize=8)
         panel_label(axes[row, 0], name)
@@ -260,6 +260,6 @@ def covariance_sigmas(log: SensorLog, runs: Runs) -> Figure | None:
         ax.set_xlabel("time [s]")
     handles: list[Artist] = [Line2D([], [], color=c, label=f"σ {a}")
                              for a, c in zip("xyz", AXIS_COLOURS, strict=True)]
-    handles += [Line2D([], [], color="0.3", label="σ yaw (world heading)"), *phase_handles()]
+    handles += [Line2D([], [], color="k", label="σ yaw (world heading)"), *phase_handles()]
     return finish(fig, f"{log.metadata.name}: the estimators' own σ (no truth in this log; "
                        "no innovations stored)", handles)
