@@ -14,11 +14,16 @@ Each name stands for one cascade with one set of options, so scripts, the ``run`
 | ``smoother-offline-proprio`` | the same without vision |
 | ``gtsam-legged-ekf`` | peer: GTSAM 4.3's ``LeggedInvariantEKF``, proprioceptive |
 | ``gtsam-legged-fls`` | peer: GTSAM 4.3's ``LeggedFixedLagSmoother``, proprioceptive |
+
+Short names (:data:`ALIASES`, :func:`resolve_estimator`): ``smoother`` is
+``smoother-online``, ``smoother-proprio`` ``smoother-online-proprio``, ``online`` and
+``offline`` the smoother's two modes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import logging
 import time
 from collections.abc import Callable, Iterable
@@ -38,6 +43,14 @@ _log = logging.getLogger(__name__)
 Progress = Callable[[float], None] | None
 
 
+COMMON_SECTIONS = ("noise", "contacts", "gyro_filter", "rigid_body_ekf", "com_ekf", "sole_yaw")
+"""The configuration sections both cascades read (the front-end, stage 1's standing
+detector and gyro-bias window in ``[rigid_body_ekf]``, the sole-yaw test, stage 2)."""
+SMOOTHER_SECTIONS = (*COMMON_SECTIONS, "fixed_lag_smoother")
+PEER_SECTIONS = ("noise", "contacts")
+"""The GTSAM peers: their noise and our contact detector, nothing else."""
+
+
 @dataclass(frozen=True)
 class EstimatorSpec:
     """One named estimator.
@@ -47,27 +60,74 @@ class EstimatorSpec:
         description: one line for listings and reports.
         causal: whether each estimate uses only what had arrived by its time.
         uses_vision: whether the visual poses are used.
+        config_sections: the configuration sections it reads
+            (:func:`graph_estimation.cascades.configuration.load_config`).
     """
 
     name: str
     description: str
     causal: bool
     uses_vision: bool
+    config_sections: tuple[str, ...] = COMMON_SECTIONS
 
 
 ESTIMATORS: dict[str, EstimatorSpec] = {spec.name: spec for spec in (
     EstimatorSpec("ekf", "EKF cascade, delayed vision replayed at capture time", True, True),
     EstimatorSpec("ekf-naive", "EKF cascade, delayed vision applied on arrival", True, True),
     EstimatorSpec("ekf-proprio", "EKF cascade, no vision", True, False),
-    EstimatorSpec("smoother-online", "fixed-lag iSAM2 cascade, causal outputs", True, True),
-    EstimatorSpec("smoother-online-proprio", "fixed-lag iSAM2 cascade, no vision", True, False),
-    EstimatorSpec("smoother-offline", "batch smoother over the whole log", False, True),
-    EstimatorSpec("smoother-offline-proprio", "batch smoother, no vision", False, False),
+    EstimatorSpec("smoother-online", "fixed-lag iSAM2 cascade, causal outputs", True, True,
+                  SMOOTHER_SECTIONS),
+    EstimatorSpec("smoother-online-proprio", "fixed-lag iSAM2 cascade, no vision", True, False,
+                  SMOOTHER_SECTIONS),
+    EstimatorSpec("smoother-offline", "batch smoother over the whole log", False, True,
+                  SMOOTHER_SECTIONS),
+    EstimatorSpec("smoother-offline-proprio", "batch smoother, no vision", False, False,
+                  SMOOTHER_SECTIONS),
     EstimatorSpec("gtsam-legged-ekf", "peer: GTSAM LeggedInvariantEKF (point contacts)", True,
-                  False),
+                  False, PEER_SECTIONS),
     EstimatorSpec("gtsam-legged-fls", "peer: GTSAM LeggedFixedLagSmoother (point contacts)",
-                  True, False),
+                  True, False, PEER_SECTIONS),
 )}
+
+ALIASES: dict[str, str] = {
+    "smoother": "smoother-online",
+    "smoother-proprio": "smoother-online-proprio",
+    "online": "smoother-online",
+    "offline": "smoother-offline",
+}
+"""Short names: a family's default variant (``run`` picks others with its options)."""
+
+
+def resolve_estimator(name: str) -> str:
+    """The :data:`ESTIMATORS` key ``name`` stands for: itself, or what its alias means.
+
+    Raises:
+        InvalidParameter: neither a name nor an alias; the message lists them all (and the
+            closest, when one is close).
+    """
+    key = name.strip()
+    if key in ESTIMATORS:
+        return key
+    if key in ALIASES:
+        return ALIASES[key]
+    close = difflib.get_close_matches(key, [*ESTIMATORS, *ALIASES], n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    raise InvalidParameter(
+        f"unknown estimator '{key}'{hint}; known: {', '.join(ESTIMATORS)}; aliases: "
+        + ", ".join(f"{a} = {n}" for a, n in ALIASES.items())
+        + " (graph-estimation estimators lists them)")
+
+
+def resolve_estimators(names: Iterable[str]) -> list[str]:
+    """:func:`resolve_estimator` of each name, in order, each estimator once.
+
+    Raises:
+        InvalidParameter: an unknown name (the first), or none given.
+    """
+    resolved = list(dict.fromkeys(resolve_estimator(n) for n in names if n.strip()))
+    if not resolved:
+        raise InvalidParameter("no estimator named; known: " + ", ".join(ESTIMATORS))
+    return resolved
 
 
 def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | None = None,
@@ -76,11 +136,11 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     """Run the estimator called ``name`` over ``log``.
 
     Args:
-        name: a key of :data:`ESTIMATORS`.
+        name: a key of :data:`ESTIMATORS` or of :data:`ALIASES`.
         log: the log.
         config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
         lag_s: the fixed-lag smoother's lag [s] (None: its default).
-        progress: called with the fraction done.
+        progress: called with the fraction done (online: of the log's duration replayed).
         measurements: for an online estimator, what to feed instead of the log's samples in
             arrival order (e.g. a stream with injected faults).
 
@@ -93,8 +153,7 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
     Raises:
         InvalidParameter: unknown name.
     """
-    if name not in ESTIMATORS:
-        raise InvalidParameter(f"unknown estimator '{name}'; known: {', '.join(ESTIMATORS)}")
+    name = resolve_estimator(name)
     spec = ESTIMATORS[name]
     use_vision = spec.uses_vision and log.vision is not None
     info: dict[str, object] = {"estimator": name, "description": spec.description,
