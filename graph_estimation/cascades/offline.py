@@ -28,13 +28,15 @@ from graph_estimation.log.trajectory import Trajectory, stacked_feet
 from graph_estimation.robot.model import RobotModel
 from graph_estimation.smoother.batch import BatchResult, smooth_base
 from graph_estimation.smoother.params import SmootherParams
+from graph_estimation.smoother.solve import PhaseProgress
 
 __all__ = ["smooth_log", "smooth_offline"]
 
 
 def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                    initial: InitialState | None = None, robot: RobotModel | None = None,
-                   run_com: bool = True, params: SmootherParams | None = None) -> Trajectory:
+                   run_com: bool = True, params: SmootherParams | None = None,
+                   progress: PhaseProgress | None = None) -> Trajectory:
     """The whole log smoothed in batch, then stage 2 forward over the smoothed base and back.
 
     Stage 2 is the CoM EKF run forward over the smoothed base, then a Rauch-Tung-Striebel
@@ -50,19 +52,20 @@ def smooth_offline(log: SensorLog, config: CascadeConfig | None = None, use_visi
         robot: the robot model when already loaded.
         run_com: run stage 2.
         params: smoother parameters (overrides the configuration's section).
+        progress: called with each phase and the fraction of it done (:func:`smooth_log`).
 
     Returns:
         The trajectory of every keyframe, with the batch marginals; ``info`` has the
         optimiser's iterations, errors and timings.
     """
     return smooth_log(log, config, use_vision=use_vision, initial=initial, robot=robot,
-                      run_com=run_com, params=params)
+                      run_com=run_com, params=params, progress=progress)
 
 
 def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                initial: InitialState | None = None, robot: RobotModel | None = None,
                run_com: bool = True, params: SmootherParams | None = None,
-               smooth_com: bool = True) -> Trajectory:
+               smooth_com: bool = True, progress: PhaseProgress | None = None) -> Trajectory:
     """Offline cascade: :func:`~graph_estimation.smoother.batch.smooth_base`, then stage 2.
 
     Stage 2 runs forward over the smoothed base and, with ``smooth_com``, a
@@ -79,6 +82,10 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
         run_com: run stage 2.
         params: smoother parameters.
         smooth_com: run the CoM RTS backward pass (else the forward EKF's CoM).
+        progress: called with a phase and the fraction of it done: stage 1's
+            (:func:`~graph_estimation.smoother.batch.smooth_base`: ``"front-end"``,
+            ``"graph"``, ``"optimising"``, ``"marginals"``), then ``"CoM"`` at its start and
+            end. Reporting only: nothing computed depends on it.
 
     Returns:
         The trajectory; ``info`` holds the optimiser's figures and ``runtime_s`` splits.
@@ -89,16 +96,21 @@ def smooth_log(log: SensorLog, config: CascadeConfig | None = None, use_vision: 
     tic = time.perf_counter()
     with _cyclic_gc_paused():
         front_end = KeyframeFrontEnd.from_log(log, config, robot)
-        result = smooth_base(log, config, use_vision, initial, robot, params, front_end)
+        result = smooth_base(log, config, use_vision, initial, robot, params, front_end,
+                             progress)
         t_stage1 = time.perf_counter() - tic
         com = None
         if run_com:
+            if progress is not None:
+                progress("CoM", 0.0)
             # Without a snapshot (no encoder sample after the start) stage 2 has no keyframe;
             # com_pass_rows then feeds the log to a front-end of its own.
             com = com_pass_rows(log, result.bases, config, robot, smooth=smooth_com,
                                 kinematics=result.kinematics, snapshots=result.snapshots,
                                 first_row=log.encoders.t_s.size - len(result.snapshots),
                                 front_end=front_end if result.snapshots else None)
+            if progress is not None:
+                progress("CoM", 1.0)
         t_stage2 = time.perf_counter() - tic - t_stage1
         info = {**result.info, "mode": "offline", "stage1_s": t_stage1, "stage2_s": t_stage2,
                 "com_smoothed": bool(run_com and smooth_com),

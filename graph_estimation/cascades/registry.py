@@ -26,9 +26,9 @@ import dataclasses
 import difflib
 import logging
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -40,7 +40,17 @@ from graph_estimation.log.trajectory import Trajectory
 
 _log = logging.getLogger(__name__)
 
-Progress = Callable[[float], None] | None
+
+
+class Progress(Protocol):
+    """A progress report: the fraction done, of the run or of its named phase.
+
+    An online run reports the fraction of the log replayed, without a phase; the offline
+    smoother each of its phases (:func:`~graph_estimation.cascades.offline.smooth_log`).
+    """
+
+    def __call__(self, fraction: float, phase: str = "") -> None:
+        """Report ``fraction`` (in [0, 1]) of ``phase`` (empty: of the whole run) done."""
 
 
 COMMON_SECTIONS = ("noise", "contacts", "gyro_filter", "rigid_body_ekf", "com_ekf", "sole_yaw")
@@ -131,7 +141,7 @@ def resolve_estimators(names: Iterable[str]) -> list[str]:
 
 
 def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | None = None,
-                  progress: Progress = None,
+                  progress: Progress | None = None,
                   measurements: Iterable[Measurement] | None = None) -> Trajectory:
     """Run the estimator called ``name`` over ``log``.
 
@@ -140,7 +150,8 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         log: the log.
         config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
         lag_s: the fixed-lag smoother's lag [s] (None: its default).
-        progress: called with the fraction done (online: of the log's duration replayed).
+        progress: called with the fraction done: online, of the log's duration replayed;
+            offline, of each phase it names (reporting only).
         measurements: for an online estimator, what to feed instead of the log's samples in
             arrival order (e.g. a stream with injected faults).
 
@@ -170,7 +181,10 @@ def run_estimator(name: str, log: SensorLog, config: Any = None, lag_s: float | 
         from graph_estimation.cascades.offline import smooth_offline
 
         tic = time.perf_counter()
-        trajectory = smooth_offline(log, config, use_vision=use_vision, robot=robot)
+        phases = None if progress is None else (
+            lambda phase, fraction: progress(fraction, phase))
+        trajectory = smooth_offline(log, config, use_vision=use_vision, robot=robot,
+                                    progress=phases)
         trajectory = dataclasses.replace(trajectory, info={**trajectory.info, **info})
     else:
         from graph_estimation.log.replay import run_online

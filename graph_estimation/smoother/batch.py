@@ -33,7 +33,7 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gtsam
@@ -60,7 +60,7 @@ from graph_estimation.robot.model import RobotModel
 from graph_estimation.smoother.graph import FactorBatch, KeyframeGraph, NavEstimate
 from graph_estimation.smoother.marginals import joint_marginals
 from graph_estimation.smoother.params import SmootherParams
-from graph_estimation.smoother.solve import elimination_order, optimise
+from graph_estimation.smoother.solve import PhaseProgress, elimination_order, optimise
 from graph_estimation.smoother.stance import FootObservation
 
 _log = logging.getLogger(__name__)
@@ -130,8 +130,8 @@ class _Built:
 
 
 def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
-                use_vision: bool, initial: InitialState, front_end: KeyframeFrontEnd
-                ) -> _Built:
+                use_vision: bool, initial: InitialState, front_end: KeyframeFrontEnd,
+                progress: PhaseProgress | None = None) -> _Built:
     """All the factors of ``log`` with leg-odometry initial values (module docstring).
 
     Two passes: the front end first (contacts, standing, kinematics and the sole-yaw test,
@@ -148,6 +148,8 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
         initial: the initial state.
         front_end: a fresh keyframe front-end, fed the log here (its contacts, kinematics
             and gyro differentiator), its snapshot recorded at every encoder sample.
+        progress: called now and then with a phase (``"front-end"``, ``"graph"``) and the
+            fraction of it done (reporting only).
 
     Returns:
         The graph, values, keyframe times and per-keyframe stance keys.
@@ -209,7 +211,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     imu_times = imu.t_s.tolist()
     silence, encoder_period = encoder_silence(encoders.t_s)
     last_encoder_t, standing = -math.inf, False
+    report = _every(encoders.t_s.size, "front-end", progress)
     for i, t_s in enumerate(encoders.t_s.tolist()):
+        report(i)
         if times and t_s - last_encoder_t > silence:
             # The encoders were silent: keyframes at IMU times, as online (module docstring).
             for j in range(imu_seen, imu_until[i]):
@@ -274,7 +278,9 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     imu_added = 0
     imu_times_s = imu.t_s.tolist()
     base_force_m_s2: np.ndarray | None = None
+    report = _every(len(keyframes), "graph", progress)
     for index, (imu_end, t_s, feet, standing) in enumerate(keyframes):
+        report(index)
         assert nav is None or nav.bias is bias, "the batch holds its start bias"
         _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added,
                          imu_end)
@@ -323,6 +329,19 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     counts["keyframes_imu_silent"] = graph.keyframes_imu_silent
     return _Built(batch, graph, times, foot_keys, sample_times, sample_keyframes,
                   sample_kinematics, counts, snapshots, vision_factors)
+
+
+def _every(total: int, phase: str, progress: PhaseProgress | None) -> Callable[[int], None]:
+    """A per-item hook calling ``progress(phase, i / total)`` at each 1 % (and at 0)."""
+    if progress is None or total <= 0:
+        return lambda i: None
+    step = max(total // 100, 1)
+
+    def report(i: int) -> None:
+        if i % step == 0:
+            progress(phase, i / total)
+
+    return report
 
 
 def _add_imu_samples(graph: KeyframeGraph, log: SensorLog, angular_accel: np.ndarray,
@@ -379,7 +398,8 @@ def _detector_gyro_bias(log: SensorLog, config: CascadeConfig, prior_gyro_bias: 
 def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision: bool = True,
                 initial: InitialState | None = None, robot: RobotModel | None = None,
                 params: SmootherParams | None = None,
-                front_end: KeyframeFrontEnd | None = None) -> BatchResult:
+                front_end: KeyframeFrontEnd | None = None,
+                progress: PhaseProgress | None = None) -> BatchResult:
     """Stage 1 offline: build, optimise, and read every keyframe's estimate and marginal.
 
     Args:
@@ -391,6 +411,9 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
         params: smoother parameters (default: from ``config``).
         front_end: the keyframe front-end to feed the log to, not yet fed (default: a new
             one for the log).
+        progress: called with a phase (``"front-end"``, ``"graph"``, ``"optimising"``,
+            ``"marginals"``) and the fraction of it done (the optimiser's: of its iteration
+            cap; reporting only, nothing computed depends on it).
 
     Returns:
         The optimised keyframes.
@@ -405,10 +428,13 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
     tic = time.perf_counter()
     if front_end is None:
         front_end = KeyframeFrontEnd.from_log(log, config, robot)
-    built = build_graph(log, params, config, use_vision, initial, front_end)
+    built = build_graph(log, params, config, use_vision, initial, front_end, progress)
     t_build = time.perf_counter() - tic
     order = elimination_order(len(built.times_s), built.foot_keys, built.batch.values)
-    result, info, tree = optimise(built.batch.graph, built.batch.values, params, order)
+    result, info, tree = optimise(built.batch.graph, built.batch.values, params, order,
+                                  progress)
+    if progress is not None:
+        progress("marginals", 0.0)
     if built.vision_factors:  # what the kernel weighs down in the solution
         built.counts["vision_downweighted"] = sum(
             beyond_kernel(built.batch.graph.at(i), result, params.vision_kernel_k)
@@ -444,6 +470,8 @@ def smooth_base(log: SensorLog, config: CascadeConfig | None = None, use_vision:
              else dataclasses.replace(keyframe_bases[k], t_s=t)
              for t, k in zip(built.sample_times_s, built.sample_keyframes, strict=True)]
     t_marg = time.perf_counter() - tic - t_build - t_opt
+    if progress is not None:
+        progress("marginals", 1.0)
     info.update({"build_s": t_build, "optimise_s": t_opt, "marginals_s": t_marg,
                  "keyframes": len(bases), "factors": int(built.batch.graph.size()),
                  "optimizer": params.offline_optimizer, **built.counts})

@@ -11,7 +11,7 @@ Levenberg-Marquardt on request or when a Gauss-Newton step fails.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import gtsam
 
@@ -20,11 +20,14 @@ from graph_estimation.smoother.params import SmootherParams
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["elimination_order", "gauss_newton", "optimise"]
+__all__ = ["PhaseProgress", "elimination_order", "gauss_newton", "optimise"]
+
+PhaseProgress = Callable[[str, float], None]
+"""A progress report: the phase (``"optimising"``...) and the fraction of it done."""
 
 
 def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: SmootherParams,
-             order: Sequence[int] | None = None
+             order: Sequence[int] | None = None, progress: PhaseProgress | None = None
              ) -> tuple[gtsam.Values, dict[str, object], gtsam.GaussianBayesTree | None]:
     """Gauss-Newton (:func:`gauss_newton`) or Levenberg-Marquardt on the whole graph.
 
@@ -39,6 +42,8 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
             ``offline_relative_error_tol``.
         order: the elimination order (:func:`elimination_order`), or None for COLAMD
             (then Levenberg-Marquardt: Gauss-Newton here runs in a given order).
+        progress: called with ``"optimising"`` and the iterations done over the cap, at
+            the start, after each Gauss-Newton iteration, and at the end (reporting only).
 
     Returns:
         The optimised values, ``{"iterations", "initial_error", "final_error"}``, and
@@ -46,6 +51,13 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
         (:func:`~graph_estimation.smoother.marginals.joint_marginals` reuses it) or None.
     """
     ordering = None if order is None else gtsam.Ordering(list(order))
+    cap = params.offline_max_iterations
+
+    def report(iterations: int) -> None:
+        if progress is not None:
+            progress("optimising", min(iterations / cap, 1.0))
+
+    report(0)
     tree = None
     start, done, initial_error = values, 0, None
     if params.offline_optimizer == "gauss_newton" and ordering is None:
@@ -56,12 +68,14 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
         try:
             result, errors, tree = gauss_newton(graph, values, ordering,
                                                 params.offline_max_iterations,
-                                                params.offline_relative_error_tol)
+                                                params.offline_relative_error_tol,
+                                                iterated=report)
         except RuntimeError as exc:  # indeterminate: Levenberg-Marquardt's damping may cope
             _log.info("Gauss-Newton failed (%s): Levenberg-Marquardt instead",
                       str(exc).strip().splitlines()[0])
         else:
             if errors[-1] <= errors[-2]:
+                report(cap)
                 return result, {"iterations": len(errors) - 1, "initial_error": errors[0],
                                 "final_error": errors[-1]}, tree
             _log.info("Gauss-Newton increased the error (%.6g -> %.6g): Levenberg-Marquardt "
@@ -76,13 +90,15 @@ def optimise(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, params: Sm
     if initial_error is None:
         initial_error = optimizer.error()  # the optimiser's state holds it (no second pass)
     result = optimizer.optimize()
+    report(cap)
     return result, {"iterations": done + int(optimizer.iterations()),
                     "initial_error": float(initial_error),
                     "final_error": float(optimizer.error())}, None
 
 
 def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                 ordering: gtsam.Ordering, max_iterations: int, relative_error_tol: float
+                 ordering: gtsam.Ordering, max_iterations: int, relative_error_tol: float,
+                 iterated: Callable[[int], None] | None = None
                  ) -> tuple[gtsam.Values, list[float], gtsam.GaussianBayesTree | None]:
     """Gauss-Newton in a fixed elimination order, keeping the last Bayes tree.
 
@@ -107,6 +123,7 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         ordering: the elimination order.
         max_iterations: iteration cap.
         relative_error_tol: ``tol``.
+        iterated: called with the number of iterations done after each (reporting only).
 
     Returns:
         The last values ``x_n`` (on an increase the values before it, ``x_{n-1}``), the
@@ -129,6 +146,8 @@ def gauss_newton(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         tree = linear.eliminateMultifrontal(ordering, variableIndex=index)
         step = x.retract(tree.optimize())
         errors.append(float(graph.error(step)))
+        if iterated is not None:
+            iterated(len(errors) - 1)
         if errors[-1] > errors[-2]:
             break
         x = step

@@ -49,3 +49,31 @@ def test_the_cyclic_collector_is_paused_only_inside_the_batch():
         assert not gc.isenabled()  # a caller's own setting is left as it was
     finally:
         gc.enable()
+
+
+def test_progress_reports_every_phase_and_changes_no_number(talos) -> None:
+    """The phases come in order, each from 0 to 1, and the trajectory is bit-identical."""
+    from graph_estimation.sim import simulate
+
+    log = simulate("straight", 2.0, seed=2, imu_noise="nao")
+    reports: list[tuple[str, float]] = []
+    got = smooth_log(log, CascadeConfig(), robot=talos,
+                     progress=lambda phase, fraction: reports.append((phase, fraction)))
+    want = smooth_log(log, CascadeConfig(), robot=talos)
+    phases = list(dict.fromkeys(phase for phase, _ in reports))
+    assert phases == ["front-end", "graph", "optimising", "marginals", "CoM"]
+    for phase in phases:
+        fractions = [f for p, f in reports if p == phase]
+        assert fractions[0] == 0.0 and fractions == sorted(fractions), phase
+        assert all(0.0 <= f <= 1.0 for f in fractions), phase
+    # the front-end's loop reports at each 1 % of the encoder samples; the optimiser at the
+    # start, after each Gauss-Newton iteration (of the cap of 30) and at the end
+    samples = log.encoders.t_s.size
+    assert len([f for p, f in reports if p == "front-end"]) == len(
+        range(0, samples, max(samples // 100, 1)))
+    iterations = int(got.info["iterations"])
+    assert [f for p, f in reports if p == "optimising"] == pytest.approx(
+        [i / 30 for i in range(iterations + 1)] + [1.0])
+    for name in ("base_position_m", "base_rotation", "base_covariance", "com_position_m",
+                 "com_covariance"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)

@@ -115,3 +115,22 @@ def test_the_com_is_scored_without_a_true_base_pose(walk):
     assert figures["base_position_ate_m"] is None and full["base_position_ate_m"] is not None
     for key in ("com_position_rmse_m", "com_velocity_rmse_mps"):
         assert figures[key] is not None and figures[key] == full[key]
+
+
+def test_names_and_aliases_resolve_to_one_estimator_and_a_wrong_one_lists_them():
+    from graph_estimation.cascades.registry import (ALIASES, ESTIMATORS, resolve_estimator,
+                                                    resolve_estimators)
+    from graph_estimation.errors import InvalidParameter
+
+    assert resolve_estimator("smoother") == "smoother-online"
+    assert resolve_estimator(" ekf ") == "ekf"
+    assert all(resolve_estimator(n) == n for n in ESTIMATORS)
+    assert all(target in ESTIMATORS for target in ALIASES.values())
+    assert resolve_estimators(["smoother", "smoother-online", "ekf"]) == ["smoother-online",
+                                                                          "ekf"]
+    with pytest.raises(InvalidParameter) as info:
+        resolve_estimator("smoother-ofline")
+    message = str(info.value)
+    assert message.startswith("unknown estimator 'smoother-ofline' (did you mean "
+                              "'smoother-offline'?); known: ekf, ekf-naive, ")
+    assert all(name in message for name in [*ESTIMATORS, *ALIASES])
