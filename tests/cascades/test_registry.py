@@ -118,8 +118,12 @@ def test_the_com_is_scored_without_a_true_base_pose(walk):
 
 
 def test_names_and_aliases_resolve_to_one_estimator_and_a_wrong_one_lists_them():
-    from graph_estimation.cascades.registry import (ALIASES, ESTIMATORS, resolve_estimator,
-                                                    resolve_estimators)
+    from graph_estimation.cascades.registry import (
+        ALIASES,
+        ESTIMATORS,
+        resolve_estimator,
+        resolve_estimators,
+    )
     from graph_estimation.errors import InvalidParameter
 
     assert resolve_estimator("smoother") == "smoother-online"
