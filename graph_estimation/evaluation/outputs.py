@@ -12,7 +12,8 @@ A run folder holds:
 Every file is written to a temporary name and renamed, so a folder never holds half a file;
 one an earlier run wrote and this one does not (``com.tum`` without stage 2, ``truth.tum``
 without truth) is removed, so the folder holds one run. :func:`prepare_output_dir` checks
-the folder before the work, whose result would otherwise be lost.
+the folder before the work, whose result would otherwise be lost (and, asked to, refuses
+one that is not empty).
 """
 
 from __future__ import annotations
@@ -38,14 +39,26 @@ RUN_FILES = ("trajectory.h5", "base.tum", "com.tum", "truth.tum", "metrics.json"
 """What :func:`write_run` writes; a file of these it does not write this time is removed."""
 
 
-def prepare_output_dir(out_dir: str | os.PathLike[str]) -> Path:
+def prepare_output_dir(out_dir: str | os.PathLike[str], overwrite: bool = True) -> Path:
     """Create the output folder and check it can be written, before any work is done.
+
+    Args:
+        out_dir: the folder (created with its parents if needed).
+        overwrite: write into a folder that already holds something; False refuses it
+            (what an earlier run wrote there would be mixed with this run's, or replaced).
 
     Raises:
         GraphEstimationError: the path is a file, under one, or cannot be written (the
-            run would otherwise fail after the estimation, its result lost).
+            run would otherwise fail after the estimation, its result lost); or, without
+            ``overwrite``, the folder is not empty (the message names a few entries).
     """
     out = Path(out_dir)
+    if not overwrite and out.is_dir():
+        held = sorted(p.name for p in out.iterdir())
+        if held:
+            shown = ", ".join(held[:3]) + (f" and {len(held) - 3} more" if len(held) > 3 else "")
+            raise GraphEstimationError(f"output folder '{out}' is not empty (it holds "
+                                       f"{shown})")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".graph-estimation-write-test-{os.getpid()}"
@@ -57,15 +70,22 @@ def prepare_output_dir(out_dir: str | os.PathLike[str]) -> Path:
     return out
 
 
-def check_output_file(path: str | os.PathLike[str]) -> Path:
+def check_output_file(path: str | os.PathLike[str], overwrite: bool = True) -> Path:
     """Check a file can be written at ``path`` (its folder created), before any work.
 
+    Args:
+        path: the file.
+        overwrite: replace an existing file; False refuses it.
+
     Raises:
-        GraphEstimationError: ``path`` is a folder, or its folder cannot be written.
+        GraphEstimationError: ``path`` is a folder, or its folder cannot be written; or,
+            without ``overwrite``, the file exists.
     """
     target = Path(path)
     if target.is_dir():
         raise GraphEstimationError(f"output file '{target}' is a folder")
+    if not overwrite and target.exists():
+        raise GraphEstimationError(f"output file '{target}' exists")
     prepare_output_dir(target.parent)
     return target
 

@@ -266,6 +266,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
     if imu.t_s.size > imu_seen:  # the samples after the last encoder sample
         feed_imu(imu_seen, imu.t_s.size)
         imu_seen = imu.t_s.size
+    report(encoders.t_s.size)
     # Pass 2, the graph, with the walking soles' yaw trusted in the phases found rigid.
     rigid_at = np.zeros(len(times), dtype=bool)
     if sole_yaw is not None:
@@ -306,6 +307,7 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
             if key not in foot_poses:  # a new stance variable: its initial value
                 foot_poses[key] = batch.values.atPose3(key)
         foot_keys.append(active)
+    report(len(keyframes))
     # After the last keyframe, as the samples came.
     _add_imu_samples(graph, log, angular_accel, base_force_m_s2, imu_times_s, imu_added, imu_seen)
     vision_factors: list[int] = []
@@ -332,13 +334,16 @@ def build_graph(log: SensorLog, params: SmootherParams, config: CascadeConfig,
 
 
 def _every(total: int, phase: str, progress: PhaseProgress | None) -> Callable[[int], None]:
-    """A per-item hook calling ``progress(phase, i / total)`` at each 1 % (and at 0)."""
+    """A per-item hook calling ``progress(phase, i / total)`` at each 1 %.
+
+    Item 0 and ``total`` are reported too: the loop calls it with ``total`` at its end.
+    """
     if progress is None or total <= 0:
         return lambda i: None
     step = max(total // 100, 1)
 
     def report(i: int) -> None:
-        if i % step == 0:
+        if i % step == 0 or i == total:
             progress(phase, i / total)
 
     return report

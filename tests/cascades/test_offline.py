@@ -64,13 +64,15 @@ def test_progress_reports_every_phase_and_changes_no_number(talos) -> None:
     assert phases == ["front-end", "graph", "optimising", "marginals", "CoM"]
     for phase in phases:
         fractions = [f for p, f in reports if p == phase]
-        assert fractions[0] == 0.0 and fractions == sorted(fractions), phase
+        assert fractions[0] == 0.0 and fractions[-1] == 1.0, phase
+        assert fractions == sorted(fractions), phase
         assert all(0.0 <= f <= 1.0 for f in fractions), phase
-    # the front-end's loop reports at each 1 % of the encoder samples; the optimiser at the
+    # the front-end's loop reports at each 1 % of the encoder samples and at its end; the
+    # optimiser at the
     # start, after each Gauss-Newton iteration (of the cap of 30) and at the end
     samples = log.encoders.t_s.size
     assert len([f for p, f in reports if p == "front-end"]) == len(
-        range(0, samples, max(samples // 100, 1)))
+        range(0, samples, max(samples // 100, 1))) + (samples % max(samples // 100, 1) > 0)
     iterations = int(got.info["iterations"])
     assert [f for p, f in reports if p == "optimising"] == pytest.approx(
         [i / 30 for i in range(iterations + 1)] + [1.0])

@@ -1,26 +1,31 @@
-"""The ``graph-estimation`` command: parses arguments, calls the library, prints.
+"""The subcommands: each takes the parsed arguments, calls the library, prints.
 
-Errors the package raises on purpose (:class:`GraphEstimationError`) become one line on
-stderr and exit status 2; an interrupt exits 130 after the library has saved what it had.
-Anything else is a bug and keeps its traceback.
+Each returns the exit status (:mod:`graph_estimation.cli.terminal`); the package's errors
+they raise become one line there (:func:`graph_estimation.cli.main`). An output (``-o``)
+is claimed before any work: a folder that is not empty, or a file that exists, is refused
+unless ``--overwrite`` is given (:func:`_claim_folder`, :func:`_claim_file`).
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
-import math
-import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from graph_estimation.cli.terminal import (
+    EXIT_ERROR,
+    EXIT_INTERRUPTED,
+    ProgressBar,
+    Rate,
+    count_rate,
+    realtime_rate,
+    say_first_compile,
+    stderr_line,
+)
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.log.sensor_log import SensorLog
-
-EXIT_ERROR = 2
-EXIT_INTERRUPTED = 130
 
 
 def _rate_hz(t_s: np.ndarray) -> float:
@@ -85,17 +90,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
         try:
             print(describe_log(load_log(path), str(path)))
         except GraphEstimationError as exc:  # the other logs are still described
-            _stderr_line(f"graph-estimation: error: {exc}")
+            stderr_line(f"graph-estimation: error: {exc}")
             failed += 1
     return EXIT_ERROR if failed else 0
 
 
 def _cmd_import_icub(args: argparse.Namespace) -> int:
-    from graph_estimation.evaluation.outputs import check_output_file
     from graph_estimation.importers.icub import import_icub
     from graph_estimation.log.hdf5 import save_log
 
-    check_output_file(args.output)
+    _claim_file(args.output, args.overwrite)
     log = import_icub(args.mat_file, urdf_path=args.urdf)
     if args.synthetic_vision:
         from graph_estimation.sim.synthetic_vision import with_synthetic_vision
@@ -107,48 +111,34 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     return 0
 
 
-_bar_open = False
-"""A progress bar is on stderr's last line, unfinished (an error then starts a new line)."""
+def _claim_folder(path: Path, overwrite: bool) -> Path:
+    """The output folder, created and checked before any work; not empty: refused.
+
+    Raises:
+        GraphEstimationError: it cannot be written, or it holds something and
+            ``overwrite`` is False (the message says how to write there anyway).
+    """
+    from graph_estimation.evaluation.outputs import prepare_output_dir
+
+    try:
+        return prepare_output_dir(path, overwrite=overwrite)
+    except GraphEstimationError as exc:
+        if overwrite or "is not empty" not in str(exc):
+            raise
+        raise GraphEstimationError(f"{exc}; give --overwrite to write into it, or another "
+                                   "-o") from None
 
 
-def _progress_bar(label: str) -> Callable[[float], None]:
-    """A progress bar on stderr; to a file or a pipe, a line at each quarter instead."""
-    if not sys.stderr.isatty():
-        said = [-1]
+def _claim_file(path: Path, overwrite: bool) -> Path:
+    """The output file, checked before any work; an existing one refused unless ``overwrite``."""
+    from graph_estimation.evaluation.outputs import check_output_file
 
-        def lines(fraction: float) -> None:
-            quarter = int(4 * min(max(fraction, 0.0), 1.0))
-            if quarter > said[0]:
-                said[0] = quarter
-                print(f"{label}: {25 * quarter}%", file=sys.stderr, flush=True)
-
-        return lines
-
-    def show(fraction: float) -> None:
-        global _bar_open
-        filled = int(30 * fraction)
-        end = "\n" if fraction >= 1.0 else ""
-        print(f"\r{label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%",
-              end=end, file=sys.stderr, flush=True)
-        _bar_open = fraction < 1.0
-
-    return show
-
-
-def _say_first_compile(quiet: bool) -> None:
-    """On a first run, say why the start is slow (graph_estimation.numerics.jit)."""
-    from graph_estimation.numerics.jit import cache_is_cold
-
-    if not quiet and cache_is_cold():
-        _stderr_line("graph-estimation: first run here: compiling the filters' kernels "
-                     "(about half a minute, once; cached in the package's __pycache__)")
-
-
-def _stderr_line(text: str) -> None:
-    """Print ``text`` on a line of its own on stderr (after an unfinished progress bar)."""
-    global _bar_open
-    print(("\n" if _bar_open else "") + text, file=sys.stderr)
-    _bar_open = False
+    try:
+        return check_output_file(path, overwrite=overwrite)
+    except GraphEstimationError as exc:
+        if overwrite or not str(exc).endswith("exists"):
+            raise
+        raise GraphEstimationError(f"{exc}; give --overwrite to replace it") from None
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -160,11 +150,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return 0
     if args.scenario is None or args.output is None:
         raise GraphEstimationError("simulate needs --scenario and -o (or --list)")
-    from graph_estimation.evaluation.outputs import check_output_file
     from graph_estimation.log.hdf5 import save_log
 
-    check_output_file(args.output)
-    progress = None if args.quiet else _progress_bar(f"simulating {args.scenario}")
+    _claim_file(args.output, args.overwrite)
+    progress = None if args.quiet else ProgressBar(f"simulating {args.scenario}",
+                                                   realtime_rate(args.duration))
     log = sim.simulate(args.scenario, duration_s=args.duration, seed=args.seed,
                        imu_noise=args.imu_noise, progress=progress)
     save_log(log, args.output)
@@ -174,6 +164,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _estimator_name(args: argparse.Namespace) -> str:
     """The named estimator (graph_estimation.cascades.registry) the ``run`` options select.
+
+    ``ekf`` and ``smoother`` are families whose variant the options select (without any,
+    the names' meaning everywhere: ``ekf``, ``smoother-online``); any other name or alias
+    is resolved by :func:`~graph_estimation.cascades.registry.resolve_estimator`.
 
     An option the selected estimator would not use is an error rather than ignored (a
     ``--no-vision`` run that used vision had looked like a proprioceptive figure).
@@ -201,25 +195,36 @@ def _estimator_name(args: argparse.Namespace) -> str:
             refuse("--lag", "is for --mode online (offline smooths the whole log at once)")
             return "smoother-offline-proprio" if args.no_vision else "smoother-offline"
         return "smoother-online-proprio" if args.no_vision else "smoother-online"
-    from graph_estimation.cascades.registry import ESTIMATORS
+    from graph_estimation.cascades.registry import resolve_estimator
 
-    if args.estimator not in ESTIMATORS:
-        raise GraphEstimationError(
-            f"unknown estimator '{args.estimator}'; known: ekf, smoother (with --mode, "
-            f"--no-vision, --delay-mode), or by variant: {', '.join(ESTIMATORS)}")
+    name = resolve_estimator(args.estimator)
     variant = "names its own variant; give --estimator ekf or smoother with {} instead"
     for option in ("--mode", "--delay-mode", "--no-vision"):
         refuse(option, f"with --estimator {args.estimator}: "
-               + ("the peers take no vision" if args.estimator.startswith("gtsam-")
+               + ("the peers take no vision" if name.startswith("gtsam-")
                   else f"'{args.estimator}' " + variant.format(option)))
-    if not args.estimator.startswith("smoother-online"):
+    if not name.startswith("smoother-online"):
         refuse("--lag", f"is for the online smoother, not --estimator {args.estimator}")
-    return args.estimator
+    return name
+
+
+def _run_rate(duration_s: float) -> Rate:
+    """A run's rate: log seconds per second.
+
+    Online, and in the offline front-end and graph build (which go through the log in time
+    order); none in the other phases.
+    """
+    over_log = realtime_rate(duration_s)
+
+    def rate(fraction: float, elapsed_s: float, phase: str) -> str:
+        return over_log(fraction, elapsed_s, phase) if phase in ("", "front-end", "graph") else ""
+
+    return rate
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from graph_estimation.cascades.registry import run_estimator
-    from graph_estimation.evaluation.outputs import prepare_output_dir, write_run
+    from graph_estimation.evaluation.outputs import write_run
     from graph_estimation.log.estimate import run_warnings
     from graph_estimation.log.hdf5 import load_log
 
@@ -230,9 +235,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
     log = load_log(args.log)
     name = _estimator_name(args)
-    prepare_output_dir(args.output)
-    _say_first_compile(args.quiet)
-    progress = None if args.quiet else _progress_bar(f"{name} on {log.metadata.name}")
+    _claim_folder(args.output, args.overwrite)
+    say_first_compile(args.quiet)
+    progress = None if args.quiet else ProgressBar(
+        f"{name} on {log.metadata.name}", _run_rate(log.duration_s),
+        bounded_phases=("optimising",))
     trajectory = run_estimator(name, log, config=config, lag_s=args.lag, progress=progress)
     metrics = write_run(trajectory, log, args.output)
     figures = metrics["figures"]
@@ -247,11 +254,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if counts:
         print("  diagnostics: " + ", ".join(f"{k}={v}" for k, v in counts.items()))
     for warning in run_warnings(diagnostics, len(trajectory)):
-        _stderr_line(f"graph-estimation: warning: {warning}")
+        stderr_line(f"graph-estimation: warning: {warning}")
     truth = log.truth
     if (truth is not None and truth.base_position_m is not None
             and (truth.t_s[-1] < trajectory.t_s[0] or truth.t_s[0] > trajectory.t_s[-1])):
-        _stderr_line(f"graph-estimation: warning: the truth ({truth.t_s[0]:.6g}-"
+        stderr_line(f"graph-estimation: warning: the truth ({truth.t_s[0]:.6g}-"
                      f"{truth.t_s[-1]:.6g} s) does not cover the keyframes "
                      f"({trajectory.t_s[0]:.6g}-{trajectory.t_s[-1]:.6g} s): nothing was scored")
     if trajectory.info.get("interrupted"):
@@ -281,30 +288,31 @@ def _log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False) -> tuple[Path, bool, list[str]]:
+                 quiet: bool = False, overwrite: bool = True) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
+
+    ``estimators``: names or aliases (:func:`~graph_estimation.cascades.registry.
+    resolve_estimators`), default :data:`~graph_estimation.evaluation.comparison.
+    DEFAULT_ESTIMATORS`; ``overwrite``: write into an ``out_dir`` that is not empty.
 
     Returns:
         The report's path, whether the comparison was interrupted (Ctrl-C), and the
         failed runs' messages.
     """
-    from graph_estimation.cascades.registry import ESTIMATORS
+    from graph_estimation.cascades.registry import resolve_estimators
     from graph_estimation.evaluation.comparison import DEFAULT_ESTIMATORS, compare
     from graph_estimation.evaluation.report import write_report
     from graph_estimation.log.hdf5 import load_log
 
-    names = list(estimators) if estimators else list(DEFAULT_ESTIMATORS)
-    unknown = [n for n in names if n not in ESTIMATORS]
-    if unknown:
-        raise GraphEstimationError(f"unknown estimator(s) {unknown}; known: "
-                                   f"{', '.join(ESTIMATORS)}")
-    from graph_estimation.evaluation.outputs import prepare_output_dir
-
+    names = resolve_estimators(estimators) if estimators else list(DEFAULT_ESTIMATORS)
     files = _log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
-    prepare_output_dir(out_dir)
-    _say_first_compile(quiet)
-    bar = None if quiet else _progress_bar("comparing")
+    _claim_folder(out_dir, overwrite)
+    say_first_compile(quiet)
+    planned = len(logs) * len(names)
+    bar = None if quiet else ProgressBar("comparing", count_rate(planned, "runs"))
+    if bar is not None:
+        bar(0.0)
 
     def progress(done: int, total: int, result: object) -> None:
         if bar is not None:
@@ -312,7 +320,6 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
 
     results = compare(list(logs), names, config_path=None if config is None else str(config),
                       lag_s=lag_s, jobs=jobs, progress=progress)
-    planned = len(logs) * len(names)
     interrupted = len(results) < planned or any(r.interrupted for r in results)
     failed = [f"{r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
     return write_report(results, logs, out_dir, planned_runs=planned), interrupted, failed
@@ -341,18 +348,20 @@ def _said_failures(failed: Sequence[str], planned_of: str) -> int:
     """Print the failed runs (the report has them too); the exit status they give."""
     if not failed:
         return 0
-    _stderr_line(f"graph-estimation: error: {len(failed)} {planned_of} failed; the first: "
+    stderr_line(f"graph-estimation: error: {len(failed)} {planned_of} failed; the first: "
                  f"{failed[0]}")
     return EXIT_ERROR
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    estimators = (list(dict.fromkeys(e.strip() for e in args.estimators.split(",") if e.strip()))
-                  if args.estimators else None)
+    from graph_estimation.cascades.registry import resolve_estimators
+
+    estimators = resolve_estimators(args.estimators.split(",")) if args.estimators else None
     logs = list(args.logs)
     if args.seeds is not None and not args.simulate:
         raise GraphEstimationError("--seeds is for the simulated sweep: give --simulate too")
     if args.simulate:
+        _claim_folder(args.output, args.overwrite)  # before the simulated logs go in it
         from graph_estimation.sim.sweep import simulate_sweep
 
         try:
@@ -360,14 +369,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         except ValueError:
             raise GraphEstimationError(f"--seeds '{args.seeds}': expected integers like 0,1,2"
                                        ) from None
-        bar = None if args.quiet else _progress_bar("simulating")
-        logs += simulate_sweep(args.simulate.split(","), seeds, args.duration,
+        scenarios = args.simulate.split(",")
+        bar = None if args.quiet else ProgressBar(
+            "simulating", count_rate(len(scenarios) * len(seeds), "logs"))
+        logs += simulate_sweep(scenarios, seeds, args.duration,
                                args.output / "logs", imu_noise=args.imu_noise, jobs=args.jobs,
                                progress=None if bar is None else lambda d, n: bar(d / n))
     if not logs:
         raise GraphEstimationError("compare needs LOG files or folders, or --simulate")
-    report, interrupted, failed = compare_logs(logs, args.output, estimators, args.config,
-                                               args.lag, args.jobs, args.quiet)
+    report, interrupted, failed = compare_logs(
+        logs, args.output, estimators, args.config, args.lag, args.jobs, args.quiet,
+        overwrite=args.overwrite or bool(args.simulate))  # the sweep's logs are in it
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
@@ -378,7 +390,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     report, interrupted, failed = compare_logs([DATA_DIR], args.output, jobs=args.jobs,
-                                               quiet=args.quiet)
+                                               quiet=args.quiet, overwrite=args.overwrite)
     if interrupted:
         print(f"demo interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
@@ -386,150 +398,3 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
           f"{report}")
     return _said_failures(failed, "demo run(s)")
-
-
-def _positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{value:g}: expected a number > 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: expected 1 or more")
-    return value
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("graph-estimation")
-    except PackageNotFoundError:  # run from a source tree without installing
-        return "(not installed)"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``graph-estimation`` command."""
-    parser = argparse.ArgumentParser(
-        prog="graph-estimation",
-        description="State estimation for walking humanoids: floating base and centre of mass.")
-    parser.add_argument("-v", "--verbose", action="store_true",
-                        help="log what the estimators note (unused noise keys, skipped "
-                             "samples, restarts)")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    # -v after the subcommand too; SUPPRESS keeps a subcommand from resetting it.
-    verbose = argparse.ArgumentParser(add_help=False)
-    verbose.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
-                         help="as before the subcommand")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    info = sub.add_parser("info", parents=[verbose],
-                          help="summarise a log: streams, rates, duration, truth, robot")
-    info.add_argument("logs", nargs="+", type=Path, metavar="LOG")
-    info.set_defaults(func=_cmd_info)
-
-    imp = sub.add_parser("import", parents=[verbose],
-                         help="convert a recording into a log")
-    imp_sub = imp.add_subparsers(dest="kind", required=True)
-    icub = imp_sub.add_parser("icub", parents=[verbose],
-                              help="an iCub .mat recording (MATLAB v7.3) with Vicon")
-    icub.add_argument("mat_file", type=Path, metavar="MAT_FILE")
-    icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG")
-    icub.add_argument("--urdf", type=Path, default=None,
-                      help="robot URDF (default: iCubGenova04.urdf beside the .mat file)")
-    icub.add_argument("--synthetic-vision", action="store_true",
-                      help="add visual odometry made from the Vicon pose (labelled synthetic)")
-    icub.add_argument("--seed", type=int, default=0, help="seed of the synthetic vision")
-    icub.set_defaults(func=_cmd_import_icub)
-
-    simulate = sub.add_parser("simulate", parents=[verbose],
-                              help="simulate a humanoid walking in MuJoCo")
-    simulate.add_argument("--list", action="store_true", help="list the scenarios")
-    simulate.add_argument("--scenario", default=None)
-    simulate.add_argument("--duration", type=_positive_float, default=30.0,
-                          help="seconds (default 30)")
-    simulate.add_argument("--seed", type=int, default=0)
-    simulate.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
-    simulate.add_argument("-o", "--output", type=Path, default=None, metavar="LOG")
-    simulate.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    simulate.set_defaults(func=_cmd_simulate)
-
-    run = sub.add_parser("run", parents=[verbose],
-                         help="run one estimator on a log and write its outputs")
-    run.add_argument("log", type=Path, metavar="LOG")
-    run.add_argument("--estimator", default="ekf",
-                     help="ekf or smoother (default ekf; the options below select the "
-                          "variant), a variant by name (ekf-naive, smoother-offline-proprio, "
-                          "...), or a peer (gtsam-legged-ekf, gtsam-legged-fls)")
-    run.add_argument("--mode", choices=("online", "offline"), default=None,
-                     help="smoother: causal fixed-lag (online, the default) or batch (offline)")
-    run.add_argument("--delay-mode", choices=("replay", "naive"), default=None,
-                     help="ekf: apply delayed vision at its capture time (replay, the "
-                          "default) or on arrival (naive)")
-    run.add_argument("--lag", type=_positive_float, default=None,
-                     help="online smoother lag [s] (default 1)")
-    run.add_argument("--no-vision", action="store_true", help="proprioceptive only")
-    run.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
-    run.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
-    run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    run.set_defaults(func=_cmd_run)
-
-    cmp = sub.add_parser("compare", parents=[verbose],
-                         help="run the estimators on logs; write a report")
-    cmp.add_argument("logs", nargs="*", type=Path, metavar="LOG",
-                     help="log files, or folders of *.h5 logs")
-    cmp.add_argument("--simulate", default=None, metavar="SCENARIOS",
-                     help="also simulate these scenarios (comma-separated) for every --seeds")
-    cmp.add_argument("--seeds", default=None,
-                     help="seeds of the simulated sweep, e.g. 0,1,2 (default 0)")
-    cmp.add_argument("--duration", type=_positive_float, default=30.0,
-                     help="simulated log length [s]")
-    cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao")
-    cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR")
-    cmp.add_argument("--estimators", default=None,
-                     help="comma-separated names (default: all; see "
-                          "graph_estimation.cascades.registry)")
-    cmp.add_argument("--config", type=Path, default=None, help="TOML or JSON parameters")
-    cmp.add_argument("--lag", type=_positive_float, default=None,
-                     help="online smoother lag [s]")
-    cmp.add_argument("-j", "--jobs", type=_positive_int, default=1, help="worker processes")
-    cmp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    cmp.set_defaults(func=_cmd_compare)
-
-    demo = sub.add_parser("demo", parents=[verbose],
-                          help="compare every estimator on the logs shipped in data/")
-    demo.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="OUTDIR")
-    demo.add_argument("-j", "--jobs", type=_positive_int, default=2, help="worker processes")
-    demo.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    demo.set_defaults(func=_cmd_demo)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.func(args))
-    except GraphEstimationError as exc:
-        _stderr_line(f"graph-estimation: error: {exc}")
-        return EXIT_ERROR
-    except KeyboardInterrupt:
-        _stderr_line("graph-estimation: interrupted")
-        return EXIT_INTERRUPTED
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,222 @@
+"""The ``graph-estimation`` command's arguments.
+
+Every argument has its help and every subcommand an example
+(``graph-estimation SUBCOMMAND --help``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from graph_estimation.cli import commands, reference
+
+
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{value:g}: expected a number > 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected 1 or more")
+    return value
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("graph-estimation")
+    except PackageNotFoundError:  # run from a source tree without installing
+        return "(not installed)"
+
+
+def _examples(*lines: str) -> str:
+    return "example" + ("s" if len(lines) > 1 else "") + ":\n" + "\n".join(
+        f"  {line}" for line in lines)
+
+
+_OUTPUT_FOLDER = ("folder for the outputs; refused if it is not empty, unless --overwrite "
+                  "(created if needed)")
+_OVERWRITE = "write into an -o folder that is not empty (files of ours there are replaced)"
+_OVERWRITE_FILE = "replace an existing -o file"
+_QUIET = "no progress report on stderr"
+_CONFIG = ("parameter file, TOML or JSON (graph-estimation config show prints one with every "
+           "default)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``graph-estimation`` command."""
+    parser = argparse.ArgumentParser(
+        prog="graph-estimation",
+        description="State estimation for walking humanoids: floating base and centre of mass.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_examples("graph-estimation demo -o out/demo",
+                         "graph-estimation run data/sim_straight_10s.h5 --estimator ekf -o out/run",
+                         "graph-estimation estimators"))
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log what the estimators note (unused noise keys, skipped "
+                             "samples, restarts)")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    # -v after the subcommand too; SUPPRESS keeps a subcommand from resetting it.
+    verbose = argparse.ArgumentParser(add_help=False)
+    verbose.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                         help="as before the subcommand")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, summary: str, *examples: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[verbose], help=summary, description=summary,
+                              epilog=_examples(*examples),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    info = command("info", "summarise a log: streams, rates, duration, truth, robot",
+                   "graph-estimation info data/sim_straight_10s.h5")
+    info.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="HDF5 log file(s)")
+    info.set_defaults(func=commands._cmd_info)
+
+    estimators = command("estimators", "list every estimator: name, online or offline, "
+                         "vision or not, what it is", "graph-estimation estimators")
+    estimators.set_defaults(func=reference.cmd_estimators)
+
+    config = command("config", "the estimators' parameters",
+                     "graph-estimation config show > params.toml")
+    config_sub = config.add_subparsers(dest="action", required=True, metavar="ACTION")
+    show = config_sub.add_parser(
+        "show", parents=[verbose], formatter_class=argparse.RawDescriptionHelpFormatter,
+        help="print every parameter and its default as TOML, to edit and pass to --config",
+        description="Print every parameter and its default as TOML, each with its unit and "
+                    "meaning; a file of it, edited, is what run and compare take with "
+                    "--config.",
+        epilog=_examples("graph-estimation config show > params.toml",
+                         "graph-estimation config show smoother-offline",
+                         "graph-estimation run LOG --estimator smoother --config params.toml "
+                         "-o out/run"))
+    show.add_argument("estimator", nargs="?", default=None, metavar="ESTIMATOR",
+                      help="only the sections this estimator reads (a name or alias of "
+                           "graph-estimation estimators; default: every section)")
+    show.set_defaults(func=reference.cmd_config_show)
+
+    imp = command("import", "convert a recording into a log",
+                  "graph-estimation import icub walk_1m.mat -o walk.h5")
+    imp_sub = imp.add_subparsers(dest="kind", required=True, metavar="KIND")
+    icub = imp_sub.add_parser(
+        "icub", parents=[verbose], formatter_class=argparse.RawDescriptionHelpFormatter,
+        help="an iCub .mat recording (MATLAB v7.3) with Vicon",
+        description="Convert an iCub .mat recording (MATLAB v7.3) with Vicon into a log.",
+        epilog=_examples("graph-estimation import icub walk_1m.mat -o walk.h5",
+                         "graph-estimation import icub walk_1m.mat --synthetic-vision "
+                         "-o walk_vis.h5"))
+    icub.add_argument("mat_file", type=Path, metavar="MAT_FILE", help="the .mat recording")
+    icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
+                      help="the log file to write (HDF5); an existing one is refused unless "
+                           "--overwrite")
+    icub.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    icub.add_argument("--urdf", type=Path, default=None,
+                      help="robot URDF (default: iCubGenova04.urdf beside the .mat file)")
+    icub.add_argument("--synthetic-vision", action="store_true",
+                      help="add visual odometry made from the Vicon pose (labelled synthetic)")
+    icub.add_argument("--seed", type=int, default=0,
+                      help="seed of the synthetic vision's noise (default 0)")
+    icub.set_defaults(func=commands._cmd_import_icub)
+
+    simulate = command("simulate", "simulate a humanoid walking in MuJoCo",
+                       "graph-estimation simulate --list",
+                       "graph-estimation simulate --scenario straight --duration 30 -o "
+                       "straight.h5")
+    simulate.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    simulate.add_argument("--scenario", default=None,
+                          help="the scenario to simulate (see --list)")
+    simulate.add_argument("--duration", type=_positive_float, default=30.0,
+                          help="simulated time [s] (default 30)")
+    simulate.add_argument("--seed", type=int, default=0,
+                          help="seed of the sensor noise and the scenario's randomness "
+                               "(default 0)")
+    simulate.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao",
+                          help="IMU noise model: nao (the NAO's, default) or commercial (a "
+                               "consumer-grade MEMS IMU's)")
+    simulate.add_argument("-o", "--output", type=Path, default=None, metavar="LOG",
+                          help="the log file to write (HDF5); an existing one is refused "
+                               "unless --overwrite")
+    simulate.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    simulate.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    simulate.set_defaults(func=commands._cmd_simulate)
+
+    run = command("run", "run one estimator on a log and write its outputs",
+                  "graph-estimation run data/sim_straight_10s.h5 --estimator ekf -o out/ekf",
+                  "graph-estimation run LOG --estimator smoother --mode offline -o out/batch",
+                  "graph-estimation run LOG --estimator gtsam-legged-ekf --overwrite -o out/ekf")
+    run.add_argument("log", type=Path, metavar="LOG", help="HDF5 log file")
+    run.add_argument("--estimator", default="ekf",
+                     help="ekf or smoother (default ekf; the options below select the "
+                          "variant), a variant by name (ekf-naive, smoother-offline-proprio, "
+                          "...), or a peer (gtsam-legged-ekf, gtsam-legged-fls); "
+                          "graph-estimation estimators lists them")
+    run.add_argument("--mode", choices=("online", "offline"), default=None,
+                     help="smoother: causal fixed-lag (online, the default) or batch (offline)")
+    run.add_argument("--delay-mode", choices=("replay", "naive"), default=None,
+                     help="ekf: apply delayed vision at its capture time (replay, the "
+                          "default) or on arrival (naive)")
+    run.add_argument("--lag", type=_positive_float, default=None,
+                     help="online smoother lag [s] (default 1)")
+    run.add_argument("--no-vision", action="store_true",
+                     help="proprioceptive only (ekf, smoother: the -proprio variant)")
+    run.add_argument("--config", type=Path, default=None, help=_CONFIG)
+    run.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR",
+                     help=_OUTPUT_FOLDER)
+    run.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
+    run.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    run.set_defaults(func=commands._cmd_run)
+
+    cmp = command("compare", "run the estimators on logs; write a report",
+                  "graph-estimation compare data/ -o out/cmp --estimators ekf,smoother -j 2",
+                  "graph-estimation compare --simulate straight,turn --seeds 0,1 --duration 20 "
+                  "-o out/sweep")
+    cmp.add_argument("logs", nargs="*", type=Path, metavar="LOG",
+                     help="log files, or folders of *.h5 logs")
+    cmp.add_argument("--simulate", default=None, metavar="SCENARIOS",
+                     help="also simulate these scenarios (comma-separated) for every --seeds, "
+                          "into OUTDIR/logs")
+    cmp.add_argument("--seeds", default=None,
+                     help="seeds of the simulated sweep, e.g. 0,1,2 (default 0)")
+    cmp.add_argument("--duration", type=_positive_float, default=30.0,
+                     help="simulated log length [s] (default 30)")
+    cmp.add_argument("--imu-noise", choices=("nao", "commercial"), default="nao",
+                     help="IMU noise model of the simulated logs (default nao)")
+    cmp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR",
+                     help=_OUTPUT_FOLDER)
+    cmp.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
+    cmp.add_argument("--estimators", default=None, metavar="NAMES",
+                     help="comma-separated names or aliases, as run's --estimator (smoother "
+                          "is smoother-online; default: every estimator but "
+                          "smoother-offline-proprio; graph-estimation estimators lists them)")
+    cmp.add_argument("--config", type=Path, default=None, help=_CONFIG)
+    cmp.add_argument("--lag", type=_positive_float, default=None,
+                     help="online smoother lag [s] (default 1)")
+    cmp.add_argument("-j", "--jobs", type=_positive_int, default=1,
+                     help="worker processes (default 1)")
+    cmp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    cmp.set_defaults(func=commands._cmd_compare)
+
+    demo = command("demo", "compare every estimator on the logs shipped in data/",
+                   "graph-estimation demo -o out/demo -j 2")
+    demo.add_argument("-o", "--output", type=Path, default=Path("out/demo"), metavar="OUTDIR",
+                      help=_OUTPUT_FOLDER + " (default out/demo)")
+    demo.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
+    demo.add_argument("-j", "--jobs", type=_positive_int, default=2,
+                      help="worker processes (default 2)")
+    demo.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    demo.set_defaults(func=commands._cmd_demo)
+    return parser
