@@ -186,8 +186,8 @@ def test_a_reused_output_folder_holds_one_run(log_path, tmp_path):
     out = tmp_path / "run"
     out.mkdir()
     (out / "com.tum").write_text("# an earlier run's CoM\n")
-    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
-                 str(out)]) == 0
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "--overwrite",
+                 "-o", str(out)]) == 0
     assert not (out / "com.tum").exists()  # the peer has no CoM: the old file would lie
 
 
@@ -228,13 +228,13 @@ def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monk
 def test_an_error_after_a_progress_bar_starts_a_line(capsys, monkeypatch):
     import sys
 
-    from graph_estimation.cli import _progress_bar, _stderr_line
+    from graph_estimation.cli.terminal import ProgressBar, stderr_line
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # a terminal
-    _progress_bar("run")(0.5)
-    _stderr_line("graph-estimation: error: x")
-    _stderr_line("graph-estimation: error: y")  # the bar is closed: no empty line
-    assert capsys.readouterr().err.endswith("50.0%\ngraph-estimation: error: x\n"
+    ProgressBar("run")(0.5)
+    stderr_line("graph-estimation: error: x")
+    stderr_line("graph-estimation: error: y")  # the bar is closed: no empty line
+    assert capsys.readouterr().err.endswith("50.0%\x1b[K\ngraph-estimation: error: x\n"
                                             "graph-estimation: error: y\n")
 
 
@@ -290,8 +290,8 @@ def test_a_run_with_nothing_observing_the_base_says_so(tmp_path, capsys, estimat
     (["--estimator", "gtsam-legged-fls", "--no-vision"], "the peers take no vision"),
     (["--estimator", "ekf", "--no-vision", "--delay-mode", "naive"],
      "--delay-mode says how visual poses are applied; --no-vision uses none"),
-    (["--estimator", "smoother-ofline"], "unknown estimator 'smoother-ofline'; known: ekf, "
-                                         "smoother (with --mode"),
+    (["--estimator", "smoother-ofline"], "unknown estimator 'smoother-ofline' (did you mean "
+                                         "'smoother-offline'?); known: ekf, ekf-naive, "),
 ])
 def test_run_refuses_an_option_its_estimator_would_ignore(log_path, tmp_path, capsys, options,
                                                           message):
@@ -339,13 +339,52 @@ def test_ctrl_c_in_the_warm_up_keeps_nothing_and_says_no_more(tmp_path, monkeypa
     assert not (out / "trajectory.h5").exists()
 
 
-def test_progress_to_a_file_is_a_line_per_quarter(capsys):
-    from graph_estimation.cli import _progress_bar
+class _Clock:
+    """A fake clock: ``now`` seconds, moved by the test."""
 
-    show = _progress_bar("run")  # stderr captured: no terminal
-    for fraction in (0.0, 0.1, 0.3, 0.3, 0.6, 0.8, 1.0, 1.0):
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_progress_to_a_file_is_a_line_per_quarter_with_rate_and_eta(capsys):
+    from graph_estimation.cli.terminal import ProgressBar, realtime_rate
+
+    clock = _Clock()
+    show = ProgressBar("run", realtime_rate(60.0), clock=clock)  # stderr captured: a file
+    for t_s, fraction in ((0, 0.0), (1, 0.1), (3, 0.3), (3.5, 0.3), (6, 0.6), (8, 0.8),
+                          (10, 1.0), (10, 1.0)):
+        clock.now = 100.0 + t_s
         show(fraction)
-    assert capsys.readouterr().err == "run: 0%\nrun: 25%\nrun: 50%\nrun: 75%\nrun: 100%\n"
+    # 60 s of log in 10 s: 6x real time; at 30 % after 3 s, 7 s left
+    assert capsys.readouterr().err == (
+        "run: 0%\nrun: 25% (3.0 s, 6.0x real time, ETA 7.0 s)\n"
+        "run: 50% (6.0 s, 6.0x real time, ETA 4.0 s)\n"
+        "run: 75% (8.0 s, 6.0x real time, ETA 2.0 s)\nrun: 100% (10 s, 6.0x real time)\n")
+
+
+def test_progress_by_phase_restarts_the_clock_and_bounds_a_capped_eta(capsys):
+    from graph_estimation.cli.terminal import ProgressBar, count_rate
+
+    clock = _Clock()
+    show = ProgressBar("smooth", bounded_phases=("optimising",), clock=clock)
+    show(0.0, "graph")
+    clock.now += 120.0
+    show(1.0, "graph")
+    show(0.0, "optimising")
+    clock.now += 30.0
+    show(0.5, "optimising")  # of the iteration cap: it may stop sooner
+    assert capsys.readouterr().err == (
+        "smooth: graph: 0%\nsmooth: graph: 100% (2 min 00 s)\nsmooth: optimising: 0%\n"
+        "smooth: optimising: 50% (30 s, ETA ≤ 30 s)\n")
+    runs = ProgressBar("comparing", count_rate(8, "runs"), clock=clock)
+    runs(0.0)
+    clock.now += 240.0
+    runs(2 / 8)
+    assert capsys.readouterr().err == (
+        "comparing: 0%\ncomparing: 25% (4 min 00 s, 2/8 runs, 0.5 runs/min, ETA 12 min 00 s)\n")
 
 
 def test_a_first_run_says_it_compiles(log_path, tmp_path, monkeypatch, capsys):
@@ -354,8 +393,8 @@ def test_a_first_run_says_it_compiles(log_path, tmp_path, monkeypatch, capsys):
     assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-o",
                  str(tmp_path / "run")]) == 0
     assert "first run here: compiling the filters' kernels" in capsys.readouterr().err
-    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "-o",
-                 str(tmp_path / "run")]) == 0
+    assert main(["run", str(log_path), "--estimator", "gtsam-legged-ekf", "-q", "--overwrite",
+                 "-o", str(tmp_path / "run")]) == 0
     assert "compiling" not in capsys.readouterr().err  # -q: quiet
 
 

@@ -268,7 +268,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-DATA_DIR = Path(__file__).resolve().parents[1] / "data"
+DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 """The logs shipped with the repository (the demo's input)."""
 
 
