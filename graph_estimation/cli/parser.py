@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import Any
 
 from graph_estimation.cli import commands, reference
 
@@ -77,10 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
                          help="as before the subcommand")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def command(name: str, summary: str, *examples: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, parents=[verbose], help=summary, description=summary,
-                              epilog=_examples(*examples),
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    def command(name: str, summary: str, *examples: str, under: Any = sub,
+                description: str | None = None) -> argparse.ArgumentParser:
+        """A subcommand (of ``under``, the command's by default) with its help and examples."""
+        parser: argparse.ArgumentParser = under.add_parser(
+            name, parents=[verbose], help=summary, description=description or summary,
+            epilog=_examples(*examples), formatter_class=argparse.RawDescriptionHelpFormatter)
+        return parser
 
     info = command("info", "summarise a log: streams, rates, duration, truth, robot",
                    "graph-estimation info data/sim_straight_10s.h5")
@@ -94,16 +98,15 @@ def build_parser() -> argparse.ArgumentParser:
     config = command("config", "the estimators' parameters",
                      "graph-estimation config show > params.toml")
     config_sub = config.add_subparsers(dest="action", required=True, metavar="ACTION")
-    show = config_sub.add_parser(
-        "show", parents=[verbose], formatter_class=argparse.RawDescriptionHelpFormatter,
-        help="print every parameter and its default as TOML, to edit and pass to --config",
+    show = command(
+        "show", "print every parameter and its default as TOML, to edit and pass to --config",
+        "graph-estimation config show > params.toml",
+        "graph-estimation config show smoother-offline",
+        "graph-estimation run LOG --estimator smoother --config params.toml -o out/run",
+        under=config_sub,
         description="Print every parameter and its default as TOML, each with its unit and "
                     "meaning; a file of it, edited, is what run and compare take with "
-                    "--config.",
-        epilog=_examples("graph-estimation config show > params.toml",
-                         "graph-estimation config show smoother-offline",
-                         "graph-estimation run LOG --estimator smoother --config params.toml "
-                         "-o out/run"))
+                    "--config.")
     show.add_argument("estimator", nargs="?", default=None, metavar="ESTIMATOR",
                       help="only the sections this estimator reads (a name or alias of "
                            "graph-estimation estimators; default: every section)")
@@ -112,13 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
     imp = command("import", "convert a recording into a log",
                   "graph-estimation import icub walk_1m.mat -o walk.h5")
     imp_sub = imp.add_subparsers(dest="kind", required=True, metavar="KIND")
-    icub = imp_sub.add_parser(
-        "icub", parents=[verbose], formatter_class=argparse.RawDescriptionHelpFormatter,
-        help="an iCub .mat recording (MATLAB v7.3) with Vicon",
-        description="Convert an iCub .mat recording (MATLAB v7.3) with Vicon into a log.",
-        epilog=_examples("graph-estimation import icub walk_1m.mat -o walk.h5",
-                         "graph-estimation import icub walk_1m.mat --synthetic-vision "
-                         "-o walk_vis.h5"))
+    icub = command(
+        "icub", "an iCub .mat recording (MATLAB v7.3) with Vicon",
+        "graph-estimation import icub walk_1m.mat -o walk.h5",
+        "graph-estimation import icub walk_1m.mat --synthetic-vision -o walk_vis.h5",
+        under=imp_sub,
+        description="Convert an iCub .mat recording (MATLAB v7.3) with Vicon into a log.")
     icub.add_argument("mat_file", type=Path, metavar="MAT_FILE", help="the .mat recording")
     icub.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
                       help="the log file to write (HDF5); an existing one is refused unless "
