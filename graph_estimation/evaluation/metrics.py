@@ -4,8 +4,9 @@ Pure functions on arrays (no I/O; TUM files are in :mod:`graph_estimation.log.tu
 are (N, 3) [m], rotations (N, 3, 3) ``world_R_base``, times (N,) [s]. Estimates and truth are
 first put on the same times with :func:`associate` (truth interpolated at the estimate
 times). The definitions follow common practice (Sturm et al., IROS 2012, for ATE/RPE;
-Umeyama, TPAMI 1991, for the alignment; Bar-Shalom et al. 2001, §5.4, for NEES), so that
-``evo_ape``/``evo_rpe`` on the TUM export give the same numbers.
+Umeyama, TPAMI 1991, for the alignment), so that ``evo_ape``/``evo_rpe`` on the TUM export
+give the same numbers (tests/evaluation/test_evo_crosscheck.py checks it). NEES and its
+bands are in :mod:`graph_estimation.evaluation.consistency` (re-exported here).
 """
 
 from __future__ import annotations
@@ -17,10 +18,14 @@ import numpy as np
 import numpy.typing as npt
 
 from graph_estimation.errors import InvalidParameter
+from graph_estimation.evaluation.consistency import NeesResult as NeesResult
+from graph_estimation.evaluation.consistency import nees as nees
+from graph_estimation.evaluation.consistency import nees_band as nees_band
 from graph_estimation.numerics import rotations as rot
-from graph_estimation.numerics.stats import chi2_quantile
 
 Alignment = Literal["4dof", "se3"] | None
+RpeUnit = Literal["s", "m"]
+RpePairs = Literal["consecutive", "all"]
 
 DEFAULT_MAX_GAP_S = 0.05
 """An estimate is compared only if a truth sample lies within this time [s]."""
@@ -56,6 +61,7 @@ class ErrorSummary:
     p95: float
     max: float
     count: int
+    mean: float
 
 
 @dataclass(frozen=True)
@@ -73,34 +79,6 @@ class RelativeErrors:
     end_index: np.ndarray
     translation_m: np.ndarray
     rotation_rad: np.ndarray
-
-
-@dataclass(frozen=True)
-class NeesResult:
-    """Average normalised estimation error squared and its consistency band.
-
-    For a consistent estimator ``e_k ~ N(0, P_k)``, ``ε_k = e_kᵀ P_k⁻¹ e_k ~ χ²(dof)``, so
-    ``N · mean(ε) ~ χ²(N · dof)``: ``mean`` should fall in ``[lower, upper]`` (two-sided at
-    ``confidence``). Above: overconfident; below: pessimistic covariances.
-
-    Attributes:
-        mean: average NEES (ANEES).
-        dof: dimension of the error.
-        per_sample: ``ε_k``, (N,).
-        lower: lower bound of the band for ``mean``.
-        upper: upper bound of the band.
-    """
-
-    mean: float
-    dof: int
-    per_sample: np.ndarray
-    lower: float
-    upper: float
-
-    @property
-    def consistent(self) -> bool:
-        """Whether the average NEES lies within the band."""
-        return self.lower <= self.mean <= self.upper
 
 
 def _vectors(value: npt.ArrayLike, name: str, width: int | None = None) -> np.ndarray:
@@ -233,12 +211,13 @@ def ate_rmse(est_p: npt.ArrayLike, true_p: npt.ArrayLike, align: Alignment = Non
 
 
 def summarize(errors: npt.ArrayLike) -> ErrorSummary:
-    """RMSE, median, 95th percentile and max of error magnitudes (N,)."""
+    """RMSE, mean, median, 95th percentile and max of error magnitudes (N,)."""
     e = np.abs(np.asarray(errors, dtype=float).ravel())
     if e.size == 0:
         raise InvalidParameter("no errors to summarise")
     return ErrorSummary(rmse=float(np.sqrt(np.mean(e**2))), median=float(np.median(e)),
-                        p95=float(np.percentile(e, 95)), max=float(e.max()), count=int(e.size))
+                        p95=float(np.percentile(e, 95)), max=float(e.max()), count=int(e.size),
+                        mean=float(e.mean()))
 
 
 def ate_robust(est_p: npt.ArrayLike, true_p: npt.ArrayLike,
@@ -247,23 +226,85 @@ def ate_robust(est_p: npt.ArrayLike, true_p: npt.ArrayLike,
     return summarize(ate_errors(est_p, true_p, align))
 
 
+RPE_TIME_TOLERANCE_S = 1e-9
+"""Slack on ``t_j - t_i >= delta`` [s]: keyframe times are multiples of a period, so a pair
+lands on ``delta`` exactly up to round-off, which must not push it one sample further."""
+
+
+def rpe_pairs(t_s: npt.ArrayLike, true_p: npt.ArrayLike, delta: float, unit: RpeUnit = "s",
+              pairs: RpePairs = "consecutive") -> tuple[np.ndarray, np.ndarray]:
+    """The index pairs ``(i, j)`` over which the RPE is taken, as ``evo_rpe`` chooses them.
+
+    ``consecutive`` (evo's default): a chain of non-overlapping windows from sample 0, each
+    ending at the first sample that completes ``delta`` from the previous end: in time,
+    ``t_j - t_i >= delta`` (less :data:`RPE_TIME_TOLERANCE_S`); in distance, the truth's
+    path length ``Σ |p_{k+1} - p_k|`` accumulated from ``i`` reaching ``delta``, summed
+    step by step as evo's ``filter_pairs_by_path`` does (``evo_rpe --delta 1 --delta_unit m
+    --pairs_from_reference``: the pairs from the reference path). ``all``: one pair per
+    start ``i``, ending at the first ``j`` that completes ``delta`` (overlapping windows;
+    for ``m`` this differs from evo's ``--all_pairs``, which takes the nearest within 10 %).
+
+    Args:
+        t_s: sample times [s], (N,), increasing.
+        true_p: truth positions [m], (N, 3), for ``unit="m"``.
+        delta: window length [s or m], > 0.
+        unit: ``s`` or ``m``.
+        pairs: ``consecutive`` or ``all``.
+
+    Returns:
+        The start and end indices, (K,) each; K = 0 when no window fits.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if not delta > 0:
+        raise InvalidParameter(f"RPE window delta = {delta}, expected > 0")
+    if unit == "s":
+        along, slack = t, RPE_TIME_TOLERANCE_S
+    elif unit == "m":
+        steps = np.linalg.norm(np.diff(_vectors(true_p, "true_p", 3), axis=0), axis=1)
+        along, slack = np.concatenate([[0.0], np.cumsum(steps)]), 0.0
+    else:
+        raise InvalidParameter(f"RPE unit '{unit}' is not one of 's', 'm'")
+    if pairs == "all":
+        end = np.searchsorted(along, along + delta - slack, side="left")
+        start = np.flatnonzero(end < along.size)
+        return start, end[start]
+    if pairs != "consecutive":
+        raise InvalidParameter(f"RPE pairs '{pairs}' is not one of 'consecutive', 'all'")
+    ids = [0]
+    if unit == "s":
+        while (nxt := int(np.searchsorted(t, t[ids[-1]] + delta - slack))) < t.size:
+            ids.append(nxt)
+    else:
+        travelled = 0.0
+        for index, step in enumerate(steps.tolist(), start=1):
+            travelled += step
+            if travelled >= delta:
+                ids.append(index)
+                travelled = 0.0
+    chain = np.asarray(ids, dtype=int)
+    return chain[:-1], chain[1:]
+
+
 def relative_pose_errors(t_s: npt.ArrayLike, est_T: npt.ArrayLike, true_T: npt.ArrayLike,
-                         delta: float, unit: Literal["s", "m"] = "s") -> RelativeErrors:
-    """Relative pose error (RPE) over a time or travelled-distance window.
+                         delta: float, unit: RpeUnit = "s", pairs: RpePairs = "consecutive"
+                         ) -> RelativeErrors:
+    """Relative pose error (RPE) over a time or travelled-distance window, as ``evo_rpe``.
 
-    For each start ``i``, ``j`` is the first sample with ``t_j - t_i >= delta`` (``unit="s"``)
-    or with a truth path length from ``i`` of at least ``delta`` (``unit="m"``), and::
+    Over the pairs of :func:`rpe_pairs` (``Q`` the truth, ``P`` the estimate)::
 
-        E_ij = (true_T_i⁻¹ true_T_j)⁻¹ (est_T_i⁻¹ est_T_j)
+        E_ij = (Q_i⁻¹ Q_j)⁻¹ (P_i⁻¹ P_j)
 
-    Starts with no such ``j`` are dropped. RPE is independent of the global alignment.
+    translation error ``|trans(E_ij)|`` [m] (evo's ``trans_part``), rotation error the angle
+    ``|Log(rot(E_ij))|`` [rad] (evo's ``angle_deg`` in radians). RPE is independent of
+    the global alignment.
 
     Args:
         t_s: sample times [s], (N,).
         est_T: estimated poses ``world_T_base``, (N, 4, 4).
         true_T: truth poses, (N, 4, 4), associated.
         delta: window length [s or m].
-        unit: ``s`` or ``m``.
+        unit: ``s`` or ``m`` (the truth's path).
+        pairs: ``consecutive`` (evo's default) or ``all``.
 
     Returns:
         The pairs and their translation [m] and rotation [rad] errors.
@@ -275,18 +316,7 @@ def relative_pose_errors(t_s: npt.ArrayLike, est_T: npt.ArrayLike, true_T: npt.A
         raise InvalidParameter(f"est_T {est.shape} and true_T {true.shape} must both be "
                                "(N, 4, 4)")
     _same_length(t_s=t, est_T=est)
-    if not delta > 0:
-        raise InvalidParameter(f"RPE window delta = {delta}, expected > 0")
-    if unit == "s":
-        along = t
-    elif unit == "m":
-        steps = np.linalg.norm(np.diff(true[:, :3, 3], axis=0), axis=1)
-        along = np.concatenate([[0.0], np.cumsum(steps)])
-    else:
-        raise InvalidParameter(f"RPE unit '{unit}' is not one of 's', 'm'")
-    end = np.searchsorted(along, along + delta - 1e-12, side="left")
-    start = np.flatnonzero(end < t.size)
-    end = end[start]
+    start, end = rpe_pairs(t, true[:, :3, 3], delta, unit, pairs)
     rel_est = rot.inverse_transform(est[start]) @ est[end]
     rel_true = rot.inverse_transform(true[start]) @ true[end]
     error = rot.inverse_transform(rel_true) @ rel_est
@@ -385,43 +415,3 @@ def pose_errors(est_R: npt.ArrayLike, est_p: npt.ArrayLike, true_R: npt.ArrayLik
     _same_length(est_R=r_est, est_p=p_est, true_R=r_true, true_p=p_true)
     theta = rot.so3_log(np.swapaxes(r_est, 1, 2) @ r_true)
     return np.concatenate([theta, p_true - p_est], axis=1)
-
-
-def nees_band(dof: int, count: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Two-sided band of the average NEES of ``count`` samples of dimension ``dof``.
-
-    ``count · ANEES ~ χ²(count · dof)`` (:func:`chi2_quantile`, within 1% for k >= 10).
-    """
-    k = dof * count
-    tail = (1.0 - confidence) / 2
-    return chi2_quantile(tail, k) / count, chi2_quantile(1.0 - tail, k) / count
-
-
-def nees(errors: npt.ArrayLike, covariances: npt.ArrayLike,
-         confidence: float = 0.95) -> NeesResult:
-    """Normalised estimation error squared ``ε_k = e_kᵀ P_k⁻¹ e_k`` and its average.
-
-    Args:
-        errors: ``e_k = truth - estimate`` in the covariance's coordinates, (N, D) (for poses
-            use :func:`pose_errors`, matching the estimators' ``[δθ, δp]``).
-        covariances: ``P_k``, (N, D, D), symmetric positive definite.
-        confidence: of the consistency band.
-
-    Raises:
-        InvalidParameter: mismatched shapes or a covariance that is not positive definite.
-    """
-    e = _vectors(errors, "errors")
-    cov = np.asarray(covariances, dtype=float)
-    dof = e.shape[1]
-    if cov.shape != (e.shape[0], dof, dof):
-        raise InvalidParameter(f"covariances: shape {cov.shape}, expected "
-                               f"({e.shape[0]}, {dof}, {dof})")
-    try:
-        chol = np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise InvalidParameter("a covariance is not positive definite") from None
-    whitened = np.linalg.solve(chol, e[..., None])[..., 0]
-    per_sample = np.sum(whitened**2, axis=1)
-    lower, upper = nees_band(dof, e.shape[0], confidence)
-    return NeesResult(mean=float(per_sample.mean()), dof=dof, per_sample=per_sample,
-                      lower=lower, upper=upper)

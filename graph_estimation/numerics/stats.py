@@ -6,8 +6,8 @@ import math
 from statistics import NormalDist
 
 
-def chi2_quantile(probability: float, dof: int) -> float:
-    """The χ²(dof) quantile of ``probability`` (inf for 1), by Wilson-Hilferty.
+def chi2_quantile(probability: float, dof: float) -> float:
+    """The χ²(dof) quantile of ``probability`` (inf for 1), by Wilson-Hilferty; dof may be real.
 
     ``χ²_α(k) ≈ k (1 - 2/(9k) + z_α sqrt(2/(9k)))³`` with ``z_α`` the standard normal
     quantile: within 1 % for k >= 6 up to α = 0.999, 3.5 % for χ²₃(0.9999) (slightly

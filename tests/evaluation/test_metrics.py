@@ -9,6 +9,7 @@ from graph_estimation.errors import InvalidLog, InvalidParameter
 from graph_estimation.evaluation import metrics
 from graph_estimation.log.tum import read_tum, write_tum
 from graph_estimation.numerics import rotations as rot
+from graph_estimation.numerics.stats import chi2_quantile
 
 TOL = 1e-9
 """Closed-form answers [m, rad or %]."""
@@ -80,13 +81,21 @@ def test_rpe_known_answers(trajectory):
     np.testing.assert_allclose(rpe.translation_m, 0, atol=TOL)
     np.testing.assert_allclose(rpe.rotation_rad, 0, atol=1e-7)
     np.testing.assert_allclose(t[rpe.end_index] - t[rpe.start_index], 1.0, atol=1e-9)
-    assert rpe.start_index.size == 901
+    # evo's consecutive windows chain 0 -> 100 -> ... -> 1000; "all" starts one at each i
+    np.testing.assert_array_equal(rpe.start_index, np.arange(0, 1000, 100))
+    np.testing.assert_array_equal(rpe.end_index, np.arange(100, 1001, 100))
+    overlapping = metrics.relative_pose_errors(t, shifted, true_t, delta=1.0, pairs="all")
+    assert overlapping.start_index.size == 901
+    np.testing.assert_array_equal(overlapping.end_index - overlapping.start_index, 100)
     # an estimate whose forward speed is 10 % high: 1 cm error per 0.1 m travelled
     fast = rot.transform(r, p * [1.1, 1.0, 1.0])
     straight = rot.transform(np.broadcast_to(np.eye(3), r.shape), p * [1.0, 0.0, 0.0])
     fast_straight = rot.transform(np.broadcast_to(np.eye(3), r.shape), p * [1.1, 0.0, 0.0])
     rpe_m = metrics.relative_pose_errors(t, fast_straight, straight, delta=0.1, unit="m")
     np.testing.assert_allclose(rpe_m.translation_m, 0.01, atol=1e-9)
+    # 1 m along x at 0.1 m/s: windows of 0.1 m of the true path, 1 s apart
+    np.testing.assert_array_equal(rpe_m.end_index - rpe_m.start_index, 100)
+    assert rpe_m.start_index.size == 10
     assert metrics.relative_pose_errors(t, fast, true_t, 1.0).translation_m.max() > 0.009
 
 
@@ -137,7 +146,7 @@ def test_nees_of_samples_from_the_covariance_is_dof():
     overconfident = metrics.nees(errors, cov / 4)
     assert overconfident.mean == pytest.approx(4 * result.mean) and not overconfident.consistent
     with pytest.raises(InvalidParameter, match="not positive definite"):
-        metrics.nees(errors[:1], -cov[:1])
+        metrics.nees(errors[:2], -cov[:2])
 
 
 def test_pose_errors_follow_the_convention():
@@ -177,5 +186,5 @@ def test_chi2_quantile_against_tables():
     for (p, dof), (table, rel) in {(0.9999, 3): (21.108, 0.035), (0.999, 6): (22.458, 0.01),
                                    (0.95, 6): (12.592, 0.01), (0.05, 60): (43.188, 0.01),
                                    (0.975, 3000): (3152.4, 0.01)}.items():
-        assert metrics.chi2_quantile(p, dof) == pytest.approx(table, rel=rel)
-    assert metrics.chi2_quantile(1.0, 6) == float("inf")
+        assert chi2_quantile(p, dof) == pytest.approx(table, rel=rel)
+    assert chi2_quantile(1.0, 6) == float("inf")
