@@ -12,6 +12,11 @@ from graph_estimation.evaluation.comparison import (
     compare,
     run_one,
 )
+from graph_estimation.evaluation.consistency import (
+    autocorrelation,
+    effective_sample_size,
+    integrated_autocorrelation_time,
+)
 from graph_estimation.evaluation.faults import (
     FaultCase,
     FaultOutcome,
@@ -49,6 +54,7 @@ from graph_estimation.evaluation.metrics import (
     rmse,
     rmse_per_axis,
     roll_pitch_rmse_deg,
+    rpe_pairs,
     summarize,
     umeyama_alignment,
     yaw_errors_rad,
@@ -82,8 +88,14 @@ from graph_estimation.evaluation.scoring import (
     score,
     timing_figures,
 )
+from graph_estimation.evaluation.segments import (
+    SEGMENTS,
+    segment_masks,
+    standing_mask,
+)
 
 __all__ = [
+    "SEGMENTS",
     "Association",
     "ErrorSummary",
     "FaultCase",
@@ -97,6 +109,7 @@ __all__ = [
     "ate_errors",
     "ate_rmse",
     "ate_robust",
+    "autocorrelation",
     "base_errors",
     "check_output_file",
     "clock_offset",
@@ -108,12 +121,14 @@ __all__ = [
     "corrupted_stream",
     "dead_foot_sensor",
     "drift_percent",
+    "effective_sample_size",
     "encoder_gap",
     "encoder_jump",
     "external_force",
     "false_contact",
     "fault_cases",
     "imu_gap",
+    "integrated_autocorrelation_time",
     "latency",
     "log_labels",
     "log_setup",
@@ -127,10 +142,13 @@ __all__ = [
     "rmse",
     "rmse_per_axis",
     "roll_pitch_rmse_deg",
+    "rpe_pairs",
     "run_fault_case",
     "run_one",
     "save_png",
     "score",
+    "segment_masks",
+    "standing_mask",
     "summarize",
     "table",
     "timing_figures",

@@ -117,6 +117,8 @@ def _finite_rows(*arrays: np.ndarray) -> np.ndarray:
 
 
 def _nees(errors: np.ndarray, covariances: np.ndarray) -> NeesResult | None:
+    if errors.shape[0] < 2:
+        return None
     mask = _finite_rows(errors, covariances)
     if mask.sum() < 2:
         return None

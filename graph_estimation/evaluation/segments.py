@@ -5,15 +5,20 @@ the kinematics pin the base, drift should stop) from what it does while walking 
 switches, impacts, slip). The segments come from the log's force sensing only, never from an
 estimator's contact decisions, so every estimator is scored on the same keyframes.
 
-**Rule.** A foot is *in contact* at a force sample when its normal force (the wrench's
-``f_z``, else the sum of its FSR cells: :meth:`FootStream.normal_force_n`) is above the make
+**Rule.** A foot is *down* at a force sample when its normal force (the wrench's ``f_z``,
+else the sum of its FSR cells: :meth:`FootStream.normal_force_n`) is above the *break*
 threshold of :class:`~graph_estimation.config.ContactParams` for the robot's weight
-(:meth:`ContactParams.thresholds_n`; 0.462 m·g by default). A time ``t`` is **standing**
-when every foot has at least one force sample in ``[t - h, t + h]`` (``h`` =
-:data:`STANDING_HALF_WINDOW_S`, the window clipped to the foot stream's span) and is in
-contact at every one of them; it is **walking** otherwise. So a double-support phase of a
-walk (a few tenths of a second) is walking, and the ``h`` around each lift-off and
-touch-down belong to the walk.
+(:meth:`ContactParams.thresholds_n`; 0.370 m·g by default), the level below which the
+contact detector lets a contact go. A time ``t`` is **standing** when every foot has at
+least one force sample in ``[t - h, t + h]`` (``h`` = :data:`STANDING_HALF_WINDOW_S`, the
+window clipped to the foot stream's span) and is down at every one of them; it is
+**walking** otherwise. So a double-support phase of a walk (a few tenths of a second) is
+walking, and the ``h`` around each lift-off and touch-down belong to the walk.
+
+Why the break and not the make threshold: standing on two feet, each carries about
+m·g / 2, hardly above the make threshold (0.462 m·g); on the iCub CoM-sinusoid log, the
+robot in double support throughout, a foot dips below the make threshold (150 N) so often
+that only 14 % of it would count as standing, and none below the break threshold (120 N).
 """
 
 from __future__ import annotations
@@ -50,11 +55,11 @@ def standing_mask(t_s: npt.ArrayLike, log: SensorLog, params: ContactParams | No
         raise InvalidParameter(f"t_s: shape {t.shape}, expected (K,)")
     if not half_window_s >= 0:
         raise InvalidParameter(f"half_window_s = {half_window_s}, expected >= 0")
-    make_n, _ = (params or ContactParams()).thresholds_n(log.metadata.mass_kg,
-                                                         log.metadata.gravity_m_s2)
+    _, break_n = (params or ContactParams()).thresholds_n(log.metadata.mass_kg,
+                                                          log.metadata.gravity_m_s2)
     standing = np.ones(t.size, dtype=bool)
     for foot in log.feet:
-        lifted = ~(foot.normal_force_n() > make_n)  # NaN counts as not in contact
+        lifted = ~(foot.normal_force_n() > break_n)  # NaN counts as lifted
         lifted_before = np.concatenate([[0], np.cumsum(lifted)])  # lifted samples in [0, i)
         first = np.searchsorted(foot.t_s, t - half_window_s, side="left")
         stop = np.searchsorted(foot.t_s, t + half_window_s, side="right")

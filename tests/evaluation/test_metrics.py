@@ -92,10 +92,11 @@ def test_rpe_known_answers(trajectory):
     straight = rot.transform(np.broadcast_to(np.eye(3), r.shape), p * [1.0, 0.0, 0.0])
     fast_straight = rot.transform(np.broadcast_to(np.eye(3), r.shape), p * [1.1, 0.0, 0.0])
     rpe_m = metrics.relative_pose_errors(t, fast_straight, straight, delta=0.1, unit="m")
-    np.testing.assert_allclose(rpe_m.translation_m, 0.01, atol=1e-9)
-    # 1 m along x at 0.1 m/s: windows of 0.1 m of the true path, 1 s apart
-    np.testing.assert_array_equal(rpe_m.end_index - rpe_m.start_index, 100)
-    assert rpe_m.start_index.size == 10
+    # windows of at least 0.1 m of the true path (1 mm steps; evo's running sum decides a
+    # tie, so some take 101 steps), each 10 % long in the estimate
+    window_m = p[rpe_m.end_index, 0] - p[rpe_m.start_index, 0]
+    assert rpe_m.start_index.size == 9 and ((window_m > 0.1 - 1e-9) & (window_m < 0.1011)).all()
+    np.testing.assert_allclose(rpe_m.translation_m, 0.1 * window_m, atol=1e-9)
     assert metrics.relative_pose_errors(t, fast, true_t, 1.0).translation_m.max() > 0.009
 
 
