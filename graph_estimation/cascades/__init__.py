@@ -15,8 +15,11 @@ from graph_estimation.cascades.offline import (
 from graph_estimation.cascades.peers import GtsamLeggedPeer
 from graph_estimation.cascades.registry import (
     EstimatorSpec,
+    Progress,
     build_online_cascade,
     log_head,
+    resolve_estimator,
+    resolve_estimators,
     run_estimator,
 )
 from graph_estimation.cascades.smoother_cascade import SmootherCascade
@@ -25,10 +28,13 @@ __all__ = [
     "EkfCascade",
     "EstimatorSpec",
     "GtsamLeggedPeer",
+    "Progress",
     "SmootherCascade",
     "build_online_cascade",
     "load_config",
     "log_head",
+    "resolve_estimator",
+    "resolve_estimators",
     "run_estimator",
     "smooth_log",
     "smooth_offline",

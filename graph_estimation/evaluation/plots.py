@@ -134,4 +134,4 @@ FIGURE_MAKERS: dict[str, Callable[[SensorLog, Runs], Figure | None]] = {
 }
 """Per-log figures, by file stem, in the report's order."""
 
-__all__ = ["FIGURE_MAKERS", "colour", "com_errors", "com_height", "external_force", "latency"]
+__all__ = ["FIGURE_MAKERS", "com_errors", "com_height", "external_force", "latency"]

@@ -32,6 +32,7 @@ from graph_estimation.smoother.params import (
     smoother_params,
 )
 from graph_estimation.smoother.solve import (
+    PhaseProgress,
     elimination_order,
     gauss_newton,
     optimise,
@@ -47,6 +48,7 @@ __all__ = [
     "KeyframeGraph",
     "KeyframeImu",
     "NavEstimate",
+    "PhaseProgress",
     "SmootherParams",
     "StandingDetector",
     "anchoring_feet",
