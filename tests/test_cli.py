@@ -204,15 +204,15 @@ def test_ctrl_c_before_the_first_keyframe(log_path, tmp_path, monkeypatch, capsy
 
 def test_compare_says_a_failed_run_and_keeps_the_report(log_path, tmp_path, monkeypatch,
                                                          capsys):
-    from graph_estimation.evaluation import comparison
-    real = comparison.run_estimator
+    from graph_estimation.evaluation import jobs
+    real = jobs.run_estimator
 
     def buggy(name, log, **kwargs):
         if name == "gtsam-legged-fls":
             raise RuntimeError("a bug in one run")
         return real(name, log, **kwargs)
 
-    monkeypatch.setattr(comparison, "run_estimator", buggy)
+    monkeypatch.setattr(jobs, "run_estimator", buggy)
     out = tmp_path / "cmp"
     status = main(["compare", str(log_path), "-o", str(out), "-q", "--estimators",
                    "gtsam-legged-ekf,gtsam-legged-fls"])

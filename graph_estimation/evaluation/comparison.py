@@ -1,33 +1,33 @@
 """Running several estimators on several logs and aggregating their figures.
 
-:func:`compare` runs every (log, estimator) pair, in parallel worker processes when asked,
-scores each run with :func:`graph_estimation.evaluation.scoring.score`, and :func:`aggregate`
-summarises each estimator over the logs as mean and standard deviation. A run that fails
-is recorded with its message and the others go on: on bad input (a
-:class:`GraphEstimationError`) the message is the error's; any other exception is a bug,
-logged with its traceback at ERROR level and recorded as ``unexpected <type>: ...``, so
-that one run's bug does not lose the report of all the others.
+:func:`compare` runs every (log, estimator) pair as a :class:`~graph_estimation.evaluation.jobs.Job`
+(:func:`~graph_estimation.evaluation.jobs.run_jobs`: here, on a local process pool, or on a
+Dask cluster), each scored with :func:`graph_estimation.evaluation.scoring.score`, and
+:func:`aggregate` summarises each estimator over the logs as mean and standard deviation.
+A run that fails is recorded with its message and the others go on
+(:func:`~graph_estimation.evaluation.jobs.run_job`).
 """
 
 from __future__ import annotations
 
-import logging
 import os
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from graph_estimation.cascades.registry import run_estimator
-from graph_estimation.errors import GraphEstimationError
-from graph_estimation.evaluation.scoring import FIGURES, score
-from graph_estimation.log.hdf5 import load_log
-from graph_estimation.log.trajectory import Trajectory
+from graph_estimation.evaluation.jobs import (
+    Job,
+    Progress,
+    RunResult,
+    read_sections,
+    run_job,
+    run_jobs,
+)
+from graph_estimation.evaluation.scoring import FIGURES
 
-_log = logging.getLogger(__name__)
+__all__ = ["DEFAULT_ESTIMATORS", "RunResult", "aggregate", "compare", "run_one"]
 
 DEFAULT_ESTIMATORS = ("ekf", "ekf-naive", "ekf-proprio", "smoother-online",
                       "smoother-online-proprio", "smoother-offline", "gtsam-legged-ekf",
@@ -36,99 +36,43 @@ DEFAULT_ESTIMATORS = ("ekf", "ekf-naive", "ekf-proprio", "smoother-online",
 request)."""
 
 
-@dataclass(frozen=True)
-class RunResult:
-    """One estimator on one log.
-
-    Attributes:
-        log_path: the log file.
-        log_name: the log's ``metadata.name``.
-        estimator: the estimator's name.
-        trajectory: its estimate, or None if it failed.
-        figures: :func:`score` of the trajectory (empty if it failed).
-        error: the failure's message, or None.
-    """
-
-    log_path: str
-    log_name: str
-    estimator: str
-    trajectory: Trajectory | None
-    figures: dict[str, Any]
-    error: str | None = None
-
-    @property
-    def interrupted(self) -> bool:
-        """Whether the run was cut short by an interrupt (its trajectory is partial)."""
-        return self.trajectory is not None and bool(self.trajectory.info.get("interrupted"))
-
-
 def run_one(log_path: str, estimator: str, config_path: str | None = None,
             lag_s: float | None = None) -> RunResult:
-    """Load ``log_path``, run ``estimator`` on it and score it (a worker's unit of work)."""
-    log = load_log(log_path)
-    config = None
-    if config_path is not None:
-        from graph_estimation.cascades.configuration import load_config
-
-        config = load_config(config_path)
-    try:
-        trajectory = run_estimator(estimator, log, config=config, lag_s=lag_s)
-    except GraphEstimationError as exc:
-        return RunResult(log_path, log.metadata.name, estimator, None, {}, str(exc))
-    except Exception as exc:  # a bug: said loudly, and the other runs go on
-        _log.error("%s on %s: unexpected %s", estimator, log_path, type(exc).__name__,
-                   exc_info=True)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        return RunResult(log_path, log.metadata.name, estimator, None, {},
-                         f"unexpected {type(exc).__name__}: {first}")
-    return RunResult(log_path, log.metadata.name, estimator, trajectory,
-                     score(trajectory, log))
+    """Load ``log_path``, run ``estimator`` on it and score it (one job, run here)."""
+    config = {} if config_path is None else read_sections(config_path)
+    return run_job(Job(str(log_path), estimator, config, lag_s))
 
 
 def compare(log_paths: Sequence[str | os.PathLike[str]],
             estimators: Sequence[str] = DEFAULT_ESTIMATORS, config_path: str | None = None,
-            lag_s: float | None = None, jobs: int = 1,
-            progress: Callable[[int, int, RunResult], None] | None = None) -> list[RunResult]:
+            lag_s: float | None = None, jobs: int = 1, progress: Progress | None = None,
+            scheduler: str | None = None) -> list[RunResult]:
     """Run every estimator on every log.
 
     Args:
         log_paths: the log files.
         estimators: names from :data:`graph_estimation.cascades.registry.ESTIMATORS`.
-        config_path: a parameter file for every run, or None for defaults.
+        config_path: a parameter file for every run, or None for defaults. It is read
+            here, and its sections travel with each job.
         lag_s: the fixed-lag smoother's lag [s], or None for its default.
-        jobs: worker processes (1: run here, one after the other).
+        jobs: local worker processes (1: run here, one after the other).
         progress: called after each run with (runs done, runs in all, the result).
+        scheduler: a Dask scheduler's address to run on its cluster instead (``jobs`` is
+            then not used); needs the ``dask`` extra.
 
     Returns:
         One result per (log, estimator), in the order of ``log_paths`` then ``estimators``.
-        After an interrupt (Ctrl-C) only the runs that finished, and the one that was
-        running (its trajectory marked ``interrupted``), are returned.
+        After an interrupt (Ctrl-C) only the runs that finished, and, run here, the one
+        that was running (its trajectory marked ``interrupted``), are returned.
+
+    Raises:
+        InvalidParameter: a bad configuration file, or see
+            :func:`~graph_estimation.evaluation.jobs.run_jobs` for ``scheduler``.
     """
-    tasks = [(str(Path(p)), name) for p in log_paths for name in estimators]
-    results: dict[tuple[str, str], RunResult] = {}
-    if jobs <= 1:
-        for path, name in tasks:
-            results[(path, name)] = result = run_one(path, name, config_path, lag_s)
-            if progress is not None:
-                progress(len(results), len(tasks), result)
-            if result.interrupted:
-                break
-    else:
-        pool = ProcessPoolExecutor(max_workers=jobs)
-        futures = {pool.submit(run_one, path, name, config_path, lag_s): (path, name)
-                   for path, name in tasks}
-        try:
-            for future in as_completed(futures):
-                results[futures[future]] = result = future.result()
-                if progress is not None:
-                    progress(len(results), len(tasks), result)
-        except KeyboardInterrupt:
-            _log.warning("interrupted: keeping the %d finished runs of %d", len(results),
-                         len(tasks))
-            pool.shutdown(wait=False, cancel_futures=True)
-        else:
-            pool.shutdown()
-    return [results[task] for task in tasks if task in results]
+    config = {} if config_path is None else read_sections(config_path)
+    tasks = [Job(str(Path(p)), name, config, lag_s) for p in log_paths for name in estimators]
+    results = run_jobs(tasks, workers=jobs, scheduler=scheduler, progress=progress)
+    return [result for result in results if result is not None]
 
 
 def aggregate(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
