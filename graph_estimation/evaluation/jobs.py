@@ -252,11 +252,12 @@ def dask_client(scheduler: str, timeout_s: float = 10.0) -> Any:
 
 def _run_on_dask(jobs: Sequence[Job], scheduler: str, progress: Progress | None
                  ) -> list[RunResult | None]:
+    client = dask_client(scheduler)  # first: it says when distributed is missing
     import distributed
 
     results: list[RunResult | None] = [None] * len(jobs)
     batch = uuid.uuid4().hex[:8]  # a job is a key on the scheduler: unique to this call
-    with dask_client(scheduler) as client:
+    with client:
         futures = {client.submit(run_job, job, key=f"run_job-{batch}-{i}", pure=False): i
                    for i, job in enumerate(jobs)}
         _log.info("%d jobs sent to the Dask scheduler at %s (%d workers)", len(jobs),
