@@ -475,8 +475,7 @@ def _topics(raw: Mapping[str, Any], where: str) -> RosTopics:
 # ---- small checks, each naming the file and the key ------------------------------------
 
 def _params(cls: type[Any], raw: Mapping[str, Any], section: str, where: str) -> Any:
-    """``cls`` from the description's ``[section]`` (:func:`params_from_mapping`), the file
-    named in its errors."""
+    """``cls`` from ``[section]`` (:func:`params_from_mapping`), errors naming the file."""
     try:
         return params_from_mapping(cls, raw, section)
     except InvalidParameter as exc:
