@@ -7,9 +7,11 @@ from graph_estimation.importers.icub import (
     load_icub_model,
     vicon_velocities,
 )
+from graph_estimation.importers.rosbag import import_rosbag
 
 __all__ = [
     "import_icub",
+    "import_rosbag",
     "load_icub_model",
     "vicon_velocities",
 ]

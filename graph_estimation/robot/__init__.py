@@ -6,6 +6,13 @@ example-robot-data's robots without their meshes.
 
 from __future__ import annotations
 
+from graph_estimation.robot.description import (
+    FootDescription,
+    RobotDescription,
+    load_description,
+    shipped_description,
+    shipped_descriptions,
+)
 from graph_estimation.robot.kinematics import Kinematics
 from graph_estimation.robot.model import (
     RobotModel,
@@ -18,8 +25,13 @@ from graph_estimation.robot.robot_data import (
 
 __all__ = [
     "ExampleRobot",
+    "FootDescription",
     "Kinematics",
+    "RobotDescription",
     "RobotModel",
+    "load_description",
     "load_example_robot",
     "locked_all_except",
+    "shipped_description",
+    "shipped_descriptions",
 ]
