@@ -6,6 +6,15 @@ example-robot-data's robots without their meshes.
 
 from __future__ import annotations
 
+from graph_estimation.robot.description import (
+    FootDescription,
+    ImuDescription,
+    RobotDescription,
+    RosTopics,
+    load_description,
+    shipped_description,
+    shipped_descriptions,
+)
 from graph_estimation.robot.kinematics import Kinematics
 from graph_estimation.robot.model import (
     RobotModel,
@@ -18,8 +27,15 @@ from graph_estimation.robot.robot_data import (
 
 __all__ = [
     "ExampleRobot",
+    "FootDescription",
+    "ImuDescription",
     "Kinematics",
+    "RobotDescription",
     "RobotModel",
+    "RosTopics",
+    "load_description",
     "load_example_robot",
     "locked_all_except",
+    "shipped_description",
+    "shipped_descriptions",
 ]
