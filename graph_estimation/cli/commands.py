@@ -3,7 +3,7 @@
 Each returns the exit status (:mod:`graph_estimation.cli.terminal`); the package's errors
 they raise become one line there (:func:`graph_estimation.cli.main`). An output (``-o``)
 is claimed before any work: a folder that is not empty, or a file that exists, is refused
-unless ``--overwrite`` is given (:func:`_claim_folder`, :func:`_claim_file`).
+unless ``--overwrite`` is given (:func:`claim_folder`, :func:`_claim_file`).
 """
 
 from __future__ import annotations
@@ -111,7 +111,30 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     return 0
 
 
-def _claim_folder(path: Path, overwrite: bool) -> Path:
+def _cmd_import_rosbag(args: argparse.Namespace) -> int:
+    from graph_estimation.importers.rosbag import import_rosbag
+    from graph_estimation.log.hdf5 import save_log
+    from graph_estimation.robot.description import load_description, shipped_description
+
+    _claim_file(args.output, args.overwrite)
+    robot = str(args.robot)
+    description = (load_description(robot, urdf=args.urdf) if robot.endswith(".toml")
+                   else shipped_description(robot, urdf=args.urdf))
+    topics = {}
+    for item in args.topic:
+        stream, eq, topic = item.partition("=")
+        if not eq or not stream:
+            raise GraphEstimationError(f"--topic '{item}': expected STREAM=TOPIC, e.g. "
+                                       "imu=/imu/data")
+        topics[stream.strip()] = topic.strip()
+    log = import_rosbag(args.bag, description, topics or None,
+                        truth_source=args.truth_source)
+    save_log(log, args.output)
+    print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
+    return 0
+
+
+def claim_folder(path: Path, overwrite: bool) -> Path:
     """The output folder, created and checked before any work; not empty: refused.
 
     Raises:
@@ -235,7 +258,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
     log = load_log(args.log)
     name = _estimator_name(args)
-    _claim_folder(args.output, args.overwrite)
+    claim_folder(args.output, args.overwrite)
     say_first_compile(args.quiet)
     progress = None if args.quiet else ProgressBar(
         f"{name} on {log.metadata.name}", _run_rate(log.duration_s),
@@ -272,7 +295,7 @@ DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 """The logs shipped with the repository (the demo's input)."""
 
 
-def _log_files(paths: Sequence[Path]) -> list[Path]:
+def log_files(paths: Sequence[Path]) -> list[Path]:
     """The log files named, with every ``*.h5`` of a named folder, sorted."""
     files: list[Path] = []
     for path in paths:
@@ -288,12 +311,14 @@ def _log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False, overwrite: bool = True) -> tuple[Path, bool, list[str]]:
+                 quiet: bool = False, overwrite: bool = True, scheduler: str | None = None
+                 ) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
 
     ``estimators``: names or aliases (:func:`~graph_estimation.cascades.registry.
     resolve_estimators`), default :data:`~graph_estimation.evaluation.comparison.
-    DEFAULT_ESTIMATORS`; ``overwrite``: write into an ``out_dir`` that is not empty.
+    DEFAULT_ESTIMATORS`; ``overwrite``: write into an ``out_dir`` that is not empty;
+    ``scheduler``: a Dask scheduler's address to run the jobs on (else local processes).
 
     Returns:
         The report's path, whether the comparison was interrupted (Ctrl-C), and the
@@ -305,9 +330,9 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     from graph_estimation.log.hdf5 import load_log
 
     names = resolve_estimators(estimators) if estimators else list(DEFAULT_ESTIMATORS)
-    files = _log_files(paths)
+    files = log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
-    _claim_folder(out_dir, overwrite)
+    claim_folder(out_dir, overwrite)
     say_first_compile(quiet)
     planned = len(logs) * len(names)
     bar = None if quiet else ProgressBar("comparing", count_rate(planned, "runs"))
@@ -319,7 +344,7 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
             bar(done / total)
 
     results = compare(list(logs), names, config_path=None if config is None else str(config),
-                      lag_s=lag_s, jobs=jobs, progress=progress)
+                      lag_s=lag_s, jobs=jobs, progress=progress, scheduler=scheduler)
     interrupted = len(results) < planned or any(r.interrupted for r in results)
     failed = [f"{r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
     return write_report(results, logs, out_dir, planned_runs=planned), interrupted, failed
@@ -361,7 +386,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.seeds is not None and not args.simulate:
         raise GraphEstimationError("--seeds is for the simulated sweep: give --simulate too")
     if args.simulate:
-        _claim_folder(args.output, args.overwrite)  # before the simulated logs go in it
+        claim_folder(args.output, args.overwrite)  # before the simulated logs go in it
         from graph_estimation.sim.sweep import simulate_sweep
 
         try:
@@ -377,9 +402,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                                progress=None if bar is None else lambda d, n: bar(d / n))
     if not logs:
         raise GraphEstimationError("compare needs LOG files or folders, or --simulate")
+    # with --simulate the folder holds the simulated logs already: written into
     report, interrupted, failed = compare_logs(
         logs, args.output, estimators, args.config, args.lag, args.jobs, args.quiet,
-        overwrite=args.overwrite or bool(args.simulate))  # the sweep's logs are in it
+        overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from graph_estimation.cli import commands, reference
+from graph_estimation.cli import commands, reference, sweep
 
 
 def _positive_float(text: str) -> float:
@@ -55,6 +55,9 @@ _OUTPUT_FOLDER = ("folder for the outputs; refused if it is not empty, unless --
 _OVERWRITE = "write into an -o folder that is not empty (files of ours there are replaced)"
 _OVERWRITE_FILE = "replace an existing -o file"
 _QUIET = "no progress report on stderr"
+_SCHEDULER = ("run the jobs on this Dask scheduler's cluster (e.g. tcp://10.0.0.5:8786) "
+              "instead of local processes; needs the dask extra: pip install "
+              "'graph-estimation[dask]'")
 _CONFIG = ("parameter file, TOML or JSON (graph-estimation config show prints one with every "
            "default)")
 
@@ -133,6 +136,38 @@ def build_parser() -> argparse.ArgumentParser:
     icub.add_argument("--seed", type=int, default=0,
                       help="seed of the synthetic vision's noise (default 0)")
     icub.set_defaults(func=commands._cmd_import_icub)
+    bag = command(
+        "rosbag", "a ROS 1 bag, a ROS 2 bag or an MCAP file, with a robot description",
+        "graph-estimation import rosbag walk.bag --robot talos -o walk.h5",
+        "graph-estimation import rosbag run_2026/ --robot my_robot.toml --topic "
+        "imu=/imu/data --topic feet.left=/ft/left -o run.h5",
+        under=imp_sub,
+        description="Convert a ROS 1 bag, a ROS 2 bag (sqlite3) or an MCAP file into a "
+                    "log: sensor_msgs/Imu, sensor_msgs/JointState, geometry_msgs/"
+                    "WrenchStamped per foot, visual odometry (nav_msgs/Odometry or "
+                    "PoseWithCovarianceStamped: header stamp = capture time, the bag's "
+                    "receive time = arrival time) and a truth pose (PoseStamped), on the "
+                    "topics the robot description names. Needs the ros extra: pip install "
+                    "'graph-estimation[ros]'.")
+    bag.add_argument("bag", type=Path, metavar="BAG",
+                     help="a .bag file, or a ROS 2 bag folder (sqlite3 or MCAP)")
+    bag.add_argument("--robot", required=True, metavar="DESCRIPTION",
+                     help="a robot description: a shipped one by name (talos, icub_genova04, "
+                          "icub_v3_gazebo) or the path of a TOML file (docs/LOG_FORMAT.md)")
+    bag.add_argument("--urdf", type=Path, default=None,
+                     help="a URDF to use instead of the one the description names")
+    bag.add_argument("--topic", action="append", default=[], metavar="STREAM=TOPIC",
+                     help="a topic instead of the description's: imu, joint_states, vision, "
+                          "truth or feet.<foot> (repeat; an empty TOPIC drops vision or "
+                          "truth)")
+    bag.add_argument("--truth-source", default="vicon",
+                     choices=("vicon", "simulator", "model-based"),
+                     help="what the truth topic is (default vicon)")
+    bag.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
+                     help="the log file to write (HDF5); an existing one is refused unless "
+                          "--overwrite")
+    bag.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    bag.set_defaults(func=commands._cmd_import_rosbag)
 
     simulate = command("simulate", "simulate a humanoid walking in MuJoCo",
                        "graph-estimation simulate --list",
@@ -209,8 +244,40 @@ def build_parser() -> argparse.ArgumentParser:
                      help="online smoother lag [s] (default 1)")
     cmp.add_argument("-j", "--jobs", type=_positive_int, default=1,
                      help="worker processes (default 1)")
+    cmp.add_argument("--scheduler", default=None, metavar="ADDRESS", help=_SCHEDULER)
     cmp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
     cmp.set_defaults(func=commands._cmd_compare)
+
+    swp = command(
+        "sweep", "run a grid of parameter values over logs and estimators; choose by "
+        "leave-one-out",
+        "graph-estimation sweep data/ --estimators ekf,smoother --grid "
+        "com_ekf.com_kinematic_floor_m=0.002,0.005,0.02 -o out/sweep -j 2",
+        "graph-estimation sweep a.h5 b.h5 c.h5 --estimators smoother --grid "
+        "fixed_lag_smoother.lag_s=0.5,1,2 --figure base_yaw_rmse_deg -o out/lag",
+        description="Run every configuration of a grid (the Cartesian product of the "
+                    "--grid values) on every log with every estimator, and for each "
+                    "held-out log choose the configuration best on the other logs "
+                    "(leave-one-out). Writes OUTDIR/sweep.json.")
+    swp.add_argument("logs", nargs="+", type=Path, metavar="LOG",
+                     help="log files, or folders of *.h5 logs")
+    swp.add_argument("--estimators", required=True, metavar="NAMES",
+                     help="comma-separated names or aliases (graph-estimation estimators)")
+    swp.add_argument("--grid", action="append", required=True, metavar="SECTION.KEY=V1,V2",
+                     help="a parameter and its values, e.g. fixed_lag_smoother.lag_s=0.5,1 "
+                          "(repeat for more; graph-estimation config show lists them)")
+    swp.add_argument("--config", type=Path, default=None,
+                     help="the parameter file every configuration starts from")
+    swp.add_argument("--figure", default="base_position_ate_m",
+                     help="the figure leave-one-out minimises (default base_position_ate_m)")
+    swp.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR",
+                     help=_OUTPUT_FOLDER)
+    swp.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
+    swp.add_argument("-j", "--jobs", type=_positive_int, default=1,
+                     help="worker processes (default 1)")
+    swp.add_argument("--scheduler", default=None, metavar="ADDRESS", help=_SCHEDULER)
+    swp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    swp.set_defaults(func=sweep.cmd_sweep)
 
     demo = command("demo", "compare every estimator on the logs shipped in data/",
                    "graph-estimation demo -o out/demo -j 2")

@@ -78,6 +78,10 @@ def compare(log_paths: Sequence[str | os.PathLike[str]],
 def aggregate(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
     """Per estimator: the mean of each numeric figure over the logs, and its std.
 
+    A yes/no figure (``*_consistent``) becomes the fraction of the logs where it held; a
+    figure that is a list (a band, ``*_band``) has no mean: it is None here, and stays in
+    each log's figures.
+
     Returns:
         ``{estimator: {figure: mean or None, ..., "std": {figure: std}, "runs": n,
         "failed": [messages]}}``; a figure no run had is None.
@@ -92,6 +96,9 @@ def aggregate(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
             values = [r.figures.get(key) for r in runs if r.error is None]
             numbers = [float(v) for v in values if isinstance(v, int | float)]
             entry[key] = float(np.mean(numbers)) if numbers else None
+            if any(isinstance(v, bool) for v in values):  # a fraction: no spread to give
+                std[key] = None
+                continue
             std[key] = float(np.std(numbers)) if len(numbers) > 1 else None
         entry["std"] = std
         entry["runs"] = len(runs)

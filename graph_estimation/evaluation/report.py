@@ -55,12 +55,52 @@ TABLE_COLUMNS = (
 )
 """(figure, column title, scale) of the report's tables."""
 
+RELATIVE_COLUMNS = (
+    ("base_position_ate_se3_m", "ATE SE(3)-aligned [cm]", 100.0),
+    ("base_position_ate_4dof_m", "ATE 4-DoF-aligned [cm]", 100.0),
+    ("rpe_1s_translation_rmse_m", "RPE 1 s [cm]", 100.0),
+    ("rpe_1s_rotation_rmse_deg", "RPE 1 s [°]", 1.0),
+    ("rpe_1m_translation_rmse_m", "RPE 1 m [cm]", 100.0),
+    ("rpe_1m_rotation_rmse_deg", "RPE 1 m [°]", 1.0),
+    ("standing_base_position_ate_m", "ATE standing [cm]", 100.0),
+    ("walking_base_position_ate_m", "ATE walking [cm]", 100.0),
+)
+"""The aligned, relative and per-segment errors (``evo_ape``/``evo_rpe`` definitions)."""
+
+CONSISTENCY_COLUMNS = (
+    ("pose_nees", "pose NEES (6)", 1.0),
+    ("pose_nees_n_eff", "N_eff", 1.0),
+    ("pose_nees_consistent", "consistent", 1.0),
+    ("standing_pose_nees", "standing (6)", 1.0),
+    ("walking_pose_nees", "walking (6)", 1.0),
+    ("position_nees", "pos. NEES (3)", 1.0),
+    ("com_position_nees", "CoM pos. NEES (3)", 1.0),
+    ("com_velocity_nees", "CoM vel. NEES (3)", 1.0),
+)
+"""The covariances' consistency: NEES, its effective sample count and verdict, by segment."""
+
+RELATIVE_LEGEND = (
+    "ATE after an SE(3) (Umeyama, no scale) and a 4-DoF (yaw and translation) alignment of "
+    "the whole path to the truth; RPE over windows of 1 s and of 1 m of the true path, as "
+    "`evo_rpe` computes them (the translation and rotation of the relative-pose error, "
+    "RMS over non-overlapping windows); ATE over the standing and the walking segments "
+    "(standing: every foot loaded within ±0.5 s, from the log's force sensors).")
+
+CONSISTENCY_LEGEND = (
+    "NEES: the mean normalised estimation error squared (its dimension when the covariance "
+    "is right; above: overconfident, below: pessimistic). N_eff: the number of independent "
+    "samples the correlated NEES series is worth (from its autocorrelation); consistent: "
+    "whether the mean lies in the 95 % χ² band for N_eff samples (over several logs: the "
+    "share of logs where it does).")
+
 
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "log"
 
 
 def _cell(value: Any, scale: float, std: Any = None) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
     if not isinstance(value, int | float) or not np.isfinite(value):
         return "–"
     text = f"{value * scale:#.3g}" if abs(value * scale) < 1000 else f"{value * scale:.0f}"
@@ -74,7 +114,8 @@ KEY_FIGURES = ("base_position_ate_m", "base_yaw_rmse_deg", "base_velocity_rmse_m
                "update_ms_p99")
 """The summary's columns (of :data:`TABLE_COLUMNS`), before any figure scoring adds."""
 
-NEES_DOF = {"position_nees": 3, "pose_nees": 6}
+NEES_DOF = {"position_nees": 3, "pose_nees": 6, "standing_pose_nees": 6,
+            "walking_pose_nees": 6, "com_position_nees": 3, "com_velocity_nees": 3}
 """Dimension of each NEES column: its expected value when the covariance is consistent."""
 
 _HIGHER_IS_BETTER = frozenset({"realtime_factor"})
@@ -89,7 +130,8 @@ def _columns(rows: Mapping[str, Mapping[str, Any]], keys: Sequence[str] | None =
     A figure :mod:`~graph_estimation.evaluation.scoring` does not list in ``FIGURES`` (one
     added since) gets a column under its own name when any row has a number for it.
     """
-    known = [c for c in TABLE_COLUMNS if keys is None or c[0] in keys]
+    every = {c[0]: c for c in (*CONSISTENCY_COLUMNS, *RELATIVE_COLUMNS, *TABLE_COLUMNS)}
+    known = list(TABLE_COLUMNS) if keys is None else [every[k] for k in keys if k in every]
     extra = dict.fromkeys(
         key for figures in rows.values() for key, value in figures.items()
         if key not in FIGURES and key not in _BOOKKEEPING and isinstance(value, int | float)
@@ -121,7 +163,9 @@ def table(rows: Mapping[str, Mapping[str, Any]], with_std: bool = False,
     Args:
         rows: estimator -> figures (``scoring.score``'s or ``comparison.aggregate``'s).
         with_std: show each figure's spread over the logs (``figures["std"]``).
-        keys: the :data:`TABLE_COLUMNS` to show (default all), before any unknown figure.
+        keys: the columns to show, in order (of :data:`TABLE_COLUMNS`,
+            :data:`RELATIVE_COLUMNS` and :data:`CONSISTENCY_COLUMNS`; default all of
+            :data:`TABLE_COLUMNS`), before any unknown figure.
     """
     columns = _columns(rows, keys)
     best = {}
@@ -303,7 +347,13 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
              "wall-clock on this machine, shared and noisy: compare them as ratios within "
              "this report.", ""]
     lines += ["## All figures" + (" (mean ± std over the logs)" if many else ""), "",
-              table(summary, with_std=many), "", LEGEND, ""]
+              table(summary, with_std=many), "", LEGEND, "",
+              "## Aligned, relative and per-segment errors", "",
+              table(summary, with_std=many, keys=[c[0] for c in RELATIVE_COLUMNS]), "",
+              RELATIVE_LEGEND, "",
+              "## Consistency", "",
+              table(summary, with_std=many, keys=[c[0] for c in CONSISTENCY_COLUMNS]), "",
+              CONSISTENCY_LEGEND, ""]
     partial = [f"{r.estimator} on {names[r.log_path]}" for r in results if r.interrupted]
     if partial or (planned_runs is not None and len(results) < planned_runs):
         lines += [f"**Interrupted**: {len(results) - len(partial)} of "

@@ -41,3 +41,20 @@ def test_a_bad_configuration_file_is_refused_before_any_run(tmp_path):
         compare(["no/such/log.h5"], ["ekf"], config_path=str(config))
     assert str(err.value).startswith(f"{config}: unknown section [comekf] (did you mean "
                                      "[com_ekf]?)")
+
+
+def test_aggregate_gives_the_fraction_of_consistent_logs_and_no_mean_band():
+    from graph_estimation.evaluation.comparison import aggregate
+    from graph_estimation.evaluation.jobs import RunResult
+
+    def run(log, ate, consistent):
+        return RunResult(log, log, "ekf", None, {"base_position_ate_m": ate,
+                                                 "pose_nees_consistent": consistent,
+                                                 "pose_nees_band": [3.0, 9.0]})
+
+    entry = aggregate([run("a", 0.01, True), run("b", 0.03, False), run("c", 0.02, True)])["ekf"]
+    assert entry["base_position_ate_m"] == pytest.approx(0.02)
+    assert entry["pose_nees_consistent"] == pytest.approx(2 / 3)
+    assert entry["std"]["pose_nees_consistent"] is None
+    assert entry["pose_nees_band"] is None
+    assert entry["runs"] == 3 and entry["failed"] == []

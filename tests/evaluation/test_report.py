@@ -118,3 +118,25 @@ def test_two_logs_of_one_name_keep_their_own_figures(tmp_path):
     assert len(runs) == 2
     assert report.log_labels(["a/x.h5", "b/x.h5"], {"a/x.h5": short, "b/x.h5": long}) == {
         "a/x.h5": f"{name} (x.h5)", "b/x.h5": f"{name} (x.h5) #2"}
+
+
+def test_consistency_table_shows_each_column_once_and_verdicts_as_words():
+    keys = [c[0] for c in report.CONSISTENCY_COLUMNS]
+    rows = {"ekf": {"pose_nees": 2.1, "pose_nees_n_eff": 30.0, "pose_nees_consistent": False,
+                    "position_nees": 0.3, "com_position_nees": 1.4},
+            "smoother-online": {"pose_nees": 6.1, "pose_nees_n_eff": 12.0,
+                                "pose_nees_consistent": True, "position_nees": 3.4,
+                                "com_position_nees": 2.4}}
+    text = report.table(rows, keys=keys)
+    head, _, first, second = text.splitlines()
+    titles = [c.strip() for c in head.strip("|").split("|")]
+    assert titles == ["estimator", *(c[1] for c in report.CONSISTENCY_COLUMNS)]
+    assert "| no |" in first and "| yes |" in second
+    assert "**6.10**" in second  # the NEES nearest its dimension is the best
+
+
+def test_relative_table_ranks_the_lowest_error():
+    keys = [c[0] for c in report.RELATIVE_COLUMNS]
+    rows = {"a": {"rpe_1s_translation_rmse_m": 0.02}, "b": {"rpe_1s_translation_rmse_m": 0.01}}
+    lines = report.table(rows, keys=keys).splitlines()
+    assert "**1.00**" in lines[3] and "**" not in lines[2]
