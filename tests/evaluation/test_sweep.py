@@ -11,7 +11,6 @@ import pytest
 
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.evaluation import (
-    TIMING_FIGURES,
     SweepResult,
     SweepRun,
     compare,
@@ -23,6 +22,7 @@ from graph_estimation.evaluation import (
     timing_figures,
     write_sweep_json,
 )
+from graph_estimation.evaluation.jobs import TIMING_FIGURES
 from graph_estimation.evaluation.scoring import FIGURES
 
 DATA = Path(__file__).resolve().parents[2] / "data"
