@@ -67,7 +67,8 @@ def count_rate(total: int, unit: str) -> Rate:
     def rate(fraction: float, elapsed_s: float, phase: str) -> str:
         done = int(round(fraction * total))
         per_min = 60.0 * done / elapsed_s if elapsed_s > 0 else math.nan
-        return f"{done}/{total} {unit}" + (f", {per_min:.3g} {unit}/min" if done else "")
+        speed = f"{per_min:.3g}" if per_min < 100 else f"{per_min:.0f}"  # never 2.7e+03
+        return f"{done}/{total} {unit}" + (f", {speed} {unit}/min" if done else "")
 
     return rate
 
