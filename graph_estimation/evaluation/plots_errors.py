@@ -110,17 +110,19 @@ def _error_grid(log: SensorLog, runs: Runs, series_of: Callable[[SensorLog, Traj
                 title: str) -> Figure | None:
     """One row per estimator, one column per component: error, ±3σ band, contact phases.
 
-    Every panel shares one y scale (:func:`robust_limit` over errors and bands).
+    Each row has its own y scale (:func:`robust_limit` over that estimator's errors and
+    band), shared by its components: a peer's centimetres would otherwise flatten the
+    smoothers' millimetres, and what a row shows is whether the error stays in its band.
     """
     series = {name: s for name, tr in runs.items() if (s := series_of(log, tr)) is not None}
     if not series:
         return None
-    limit = robust_limit([np.abs(e) for _, e, _ in series.values()]
-                         + [3 * s for _, _, s in series.values() if s is not None], floor)
     phases = contact_phases(log)
     fig, axes = panel_grid(len(series), len(components),
-                           panel_in=(3.4 if len(components) > 1 else 9.0, 1.6))
+                           panel_in=(3.4 if len(components) > 1 else 9.0, 1.6), sharey="row")
     for row, (name, (t, error, sigma)) in enumerate(series.items()):
+        limit = robust_limit([np.abs(error)] + ([3 * sigma] if sigma is not None else []),
+                             floor)
         for col, component in enumerate(components):
             ax = axes[row, col]
             shade_phases(ax, phases)
@@ -142,7 +144,7 @@ def _error_grid(log: SensorLog, runs: Runs, series_of: Callable[[SensorLog, Traj
     handles: list[Artist] = [Line2D([], [], color="0.3", lw=1.0, label="estimate − truth"),
                              Patch(color="0.3", alpha=0.25, label="±3σ of the estimate"),
                              *phase_handles()]
-    return finish(fig, f"{log.metadata.name}: {title}", handles)
+    return finish(fig, f"{log.metadata.name}: {title} (each row on its own scale)", handles)
 
 
 def position_errors(log: SensorLog, runs: Runs) -> Figure | None:
