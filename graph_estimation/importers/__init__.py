@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from graph_estimation.importers.csv import import_csv
 from graph_estimation.importers.icub import (
     import_icub,
     load_icub_model,
@@ -10,6 +11,7 @@ from graph_estimation.importers.icub import (
 from graph_estimation.importers.rosbag import import_rosbag
 
 __all__ = [
+    "import_csv",
     "import_icub",
     "import_rosbag",
     "load_icub_model",
