@@ -11,7 +11,6 @@ and CoM acceleration (none of them scored).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import shutil
 from decimal import Decimal
 from pathlib import Path
@@ -19,17 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graph_estimation.cascades.registry import log_head, run_estimator
-from graph_estimation.errors import InvalidLog
+from graph_estimation.cascades.registry import run_estimator
+from graph_estimation.errors import InvalidLog, InvalidParameter
 from graph_estimation.evaluation.jobs import TIMING_FIGURES
 from graph_estimation.evaluation.scoring import score
 from graph_estimation.importers.csv import import_csv
-from graph_estimation.log.hdf5 import load_log
-from graph_estimation.log.sensor_log import GroundTruth, SensorLog
+from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.robot.description import load_description, shipped_description
 
-DATA = Path(__file__).resolve().parents[2] / "data"
-DURATION_S = 3.0
 TIME_TOL_S = 1e-9
 FIGURE_TOL = 1e-9
 """The EKF's figures on the imported log equal the original's to this [m, deg, -]."""
@@ -122,28 +118,6 @@ def write_csv(log: SensorLog, folder: Path, foot_names: tuple[str, ...], *,
             values.append(getattr(ref, field))
         write(folder / "truth.csv", [times("t_s", ref.t_s)], header, values)
     return folder
-
-
-def _cut_truth(truth: GroundTruth, end_s: float) -> GroundTruth:
-    n = int(np.searchsorted(truth.t_s, end_s, "right"))
-    values = {}
-    for f in dataclasses.fields(truth):
-        value = getattr(truth, f.name)
-        if isinstance(value, np.ndarray):
-            values[f.name] = value[:n]
-        elif f.name in ("sole_position_m", "sole_quat_wxyz"):
-            values[f.name] = {k: v[:n] for k, v in value.items()}
-    return dataclasses.replace(truth, **values)
-
-
-@pytest.fixture(scope="module")
-def original() -> SensorLog:
-    """The first 3 s of the straight walk, every stream and the whole truth."""
-    log = load_log(DATA / "sim_straight_10s.h5")
-    head = log_head(log, DURATION_S)
-    assert head is not None and log.truth is not None
-    return dataclasses.replace(head, truth=_cut_truth(log.truth, float(log.imu.t_s[0]) +
-                                                      DURATION_S))
 
 
 @pytest.fixture(scope="module")
@@ -453,3 +427,10 @@ def test_normal_force_file_with_a_wrench(folder, talos, tmp_path):
                                                      'sensing = "normal_force"')))
     assert str(info.value) == (f"{copy / 'feet_left.csv'}: unknown column 'fx_n' (did you "
                                "mean 'fz_n'?); expected: t_s, fz_n")
+
+
+def test_not_a_folder_and_a_bad_truth_source(folder, talos, tmp_path):
+    _refused(tmp_path / "absent", talos, f"{tmp_path / 'absent'}: no such folder (a CSV log "
+             "is a folder of .csv files)")
+    with pytest.raises(InvalidParameter, match=r"truth_source 'mocap': expected one of"):
+        import_csv(folder, talos.path, truth_source="mocap")  # a description's path is read

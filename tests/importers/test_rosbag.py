@@ -19,43 +19,18 @@ pytest.importorskip("rosbags")
 
 from bagwriter import KINDS, T0_NS, write_bag  # noqa: E402
 
-from graph_estimation.cascades.registry import log_head, run_estimator  # noqa: E402
+from graph_estimation.cascades.registry import run_estimator  # noqa: E402
 from graph_estimation.errors import InvalidLog, InvalidParameter  # noqa: E402
 from graph_estimation.evaluation.scoring import score  # noqa: E402
 from graph_estimation.importers.rosbag import import_rosbag  # noqa: E402
-from graph_estimation.log.hdf5 import load_log  # noqa: E402
-from graph_estimation.log.sensor_log import GroundTruth, SensorLog  # noqa: E402
+from graph_estimation.log.sensor_log import SensorLog  # noqa: E402
 from graph_estimation.robot.description import load_description, shipped_description  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[2] / "data"
-DURATION_S = 3.0
 TIME_TOL_S = 1e-9
 """Stamps are integer nanoseconds: a time reads back within half of one (plus rounding)."""
 COVARIANCE_RTOL = 1e-12
 """The vision covariance goes through the ROS frame change and back (float64 rounding)."""
 FIGURE_TOL_M = 1e-9
-
-
-def _cut_truth(truth: GroundTruth, end_s: float) -> GroundTruth:
-    n = int(np.searchsorted(truth.t_s, end_s, "right"))
-    values = {}
-    for f in dataclasses.fields(truth):
-        value = getattr(truth, f.name)
-        if isinstance(value, np.ndarray):
-            values[f.name] = value[:n]
-        elif f.name in ("sole_position_m", "sole_quat_wxyz"):
-            values[f.name] = {k: v[:n] for k, v in value.items()}
-    return dataclasses.replace(truth, **values)
-
-
-@pytest.fixture(scope="module")
-def original() -> SensorLog:
-    """The first 3 s of the straight walk, every stream and the whole truth."""
-    log = load_log(DATA / "sim_straight_10s.h5")
-    head = log_head(log, DURATION_S)
-    assert head is not None and log.truth is not None
-    return dataclasses.replace(head, truth=_cut_truth(log.truth, float(log.imu.t_s[0]) +
-                                                      DURATION_S))
 
 
 @pytest.fixture(scope="module")
