@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from graph_estimation.cli.terminal import (
 )
 from graph_estimation.errors import GraphEstimationError
 from graph_estimation.log.sensor_log import SensorLog
+
+if TYPE_CHECKING:
+    from graph_estimation.robot.description import RobotDescription
 
 
 def _rate_hz(t_s: np.ndarray) -> float:
@@ -114,12 +118,9 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
 def _cmd_import_rosbag(args: argparse.Namespace) -> int:
     from graph_estimation.importers.rosbag import import_rosbag
     from graph_estimation.log.hdf5 import save_log
-    from graph_estimation.robot.description import load_description, shipped_description
 
     _claim_file(args.output, args.overwrite)
-    robot = str(args.robot)
-    description = (load_description(robot, urdf=args.urdf) if robot.endswith(".toml")
-                   else shipped_description(robot, urdf=args.urdf))
+    description = _description(args.robot, args.urdf)
     topics = {}
     for item in args.topic:
         stream, eq, topic = item.partition("=")
@@ -132,6 +133,27 @@ def _cmd_import_rosbag(args: argparse.Namespace) -> int:
     save_log(log, args.output)
     print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
     return 0
+
+
+def _cmd_import_csv(args: argparse.Namespace) -> int:
+    from graph_estimation.importers.csv import import_csv
+    from graph_estimation.log.hdf5 import save_log
+
+    _claim_file(args.output, args.overwrite)
+    log = import_csv(args.folder, _description(args.robot, args.urdf),
+                     truth_source=args.truth_source)
+    save_log(log, args.output)
+    print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
+    return 0
+
+
+def _description(robot: str, urdf: Path | None) -> RobotDescription:
+    """``--robot``: a TOML file's path, or the name of a shipped description."""
+    from graph_estimation.robot.description import load_description, shipped_description
+
+    if robot.endswith(".toml") or Path(robot).exists():
+        return load_description(robot, urdf=urdf)
+    return shipped_description(robot, urdf=urdf)
 
 
 def claim_folder(path: Path, overwrite: bool) -> Path:

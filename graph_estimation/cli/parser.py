@@ -55,6 +55,8 @@ _OUTPUT_FOLDER = ("folder for the outputs; refused if it is not empty, unless --
 _OVERWRITE = "write into an -o folder that is not empty (files of ours there are replaced)"
 _OVERWRITE_FILE = "replace an existing -o file"
 _QUIET = "no progress report on stderr"
+_ROBOT = ("a robot description: a shipped one by name (talos, icub_genova04, "
+          "icub_v3_gazebo) or the path of a TOML file (docs/LOG_FORMAT.md)")
 _SCHEDULER = ("run the jobs on this Dask scheduler's cluster (e.g. tcp://10.0.0.5:8786) "
               "instead of local processes; needs the dask extra: pip install "
               "'graph-estimation[dask]'")
@@ -151,9 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "'graph-estimation[ros]'.")
     bag.add_argument("bag", type=Path, metavar="BAG",
                      help="a .bag file, or a ROS 2 bag folder (sqlite3 or MCAP)")
-    bag.add_argument("--robot", required=True, metavar="DESCRIPTION",
-                     help="a robot description: a shipped one by name (talos, icub_genova04, "
-                          "icub_v3_gazebo) or the path of a TOML file (docs/LOG_FORMAT.md)")
+    bag.add_argument("--robot", required=True, metavar="DESCRIPTION", help=_ROBOT)
     bag.add_argument("--urdf", type=Path, default=None,
                      help="a URDF to use instead of the one the description names")
     bag.add_argument("--topic", action="append", default=[], metavar="STREAM=TOPIC",
@@ -168,6 +168,26 @@ def build_parser() -> argparse.ArgumentParser:
                           "--overwrite")
     bag.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
     bag.set_defaults(func=commands._cmd_import_rosbag)
+    csv = command(
+        "csv", "a folder of CSV files, one per stream, with a robot description",
+        "graph-estimation import csv run_2026/ --robot my_robot.toml -o run.h5",
+        under=imp_sub,
+        description="Convert a folder of CSV files (imu.csv, joints.csv, feet_<foot>.csv, "
+                    "and optionally vision.csv and truth.csv; the columns are in "
+                    "docs/LOG_FORMAT.md) into a log, the robot described by a robot "
+                    "description.")
+    csv.add_argument("folder", type=Path, metavar="FOLDER", help="the folder of CSV files")
+    csv.add_argument("--robot", required=True, metavar="DESCRIPTION", help=_ROBOT)
+    csv.add_argument("--urdf", type=Path, default=None,
+                     help="a URDF to use instead of the one the description names")
+    csv.add_argument("--truth-source", default="vicon",
+                     choices=("vicon", "simulator", "model-based"),
+                     help="what truth.csv is (default vicon)")
+    csv.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
+                     help="the log file to write (HDF5); an existing one is refused unless "
+                          "--overwrite")
+    csv.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    csv.set_defaults(func=commands._cmd_import_csv)
 
     simulate = command("simulate", "simulate a humanoid walking in MuJoCo",
                        "graph-estimation simulate --list",

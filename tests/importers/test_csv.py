@@ -434,3 +434,18 @@ def test_not_a_folder_and_a_bad_truth_source(folder, talos, tmp_path):
              "is a folder of .csv files)")
     with pytest.raises(InvalidParameter, match=r"truth_source 'mocap': expected one of"):
         import_csv(folder, talos.path, truth_source="mocap")  # a description's path is read
+
+
+def test_the_command_line_imports_the_folder(folder, imported, tmp_path, capsys):
+    from graph_estimation.cli import EXIT_ERROR, main
+    from graph_estimation.log.hdf5 import load_log
+
+    out = tmp_path / "walk.h5"
+    assert main(["import", "csv", str(folder), "--robot", "talos", "-o", str(out)]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    _same_streams(load_log(out), imported)
+    assert main(["import", "csv", str(folder), "--robot", "talos", "-o", str(out)]) == EXIT_ERROR
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["import", "csv", str(folder), "--robot", "no_such_robot", "-o",
+                 str(tmp_path / "x.h5")]) == EXIT_ERROR
+    assert "no shipped robot description 'no_such_robot'" in capsys.readouterr().err
