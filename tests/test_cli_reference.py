@@ -140,9 +140,9 @@ def test_a_non_empty_output_folder_is_refused_unless_overwrite(log_path, tmp_pat
     (taken / "notes.txt").write_text("mine\n")
     monkeypatch.setattr(registry, "run_estimator", _not_reached)
     monkeypatch.setattr(comparison, "compare", _not_reached)
-    from graph_estimation.cli.commands import DATA_DIR
+    from graph_estimation.cli.commands import demo_data_dir
 
-    assert sorted(p.name for p in DATA_DIR.glob("*.h5"))  # the demo's logs
+    assert sorted(p.name for p in demo_data_dir().glob("*.h5"))  # the demo's logs
     for argv in (["run", str(log_path)], ["compare", str(log_path)], ["demo"],
                  ["compare", "--simulate", "stand", "--duration", "1"]):
         assert main([*argv, "-q", "-o", str(taken)]) == EXIT_ERROR

@@ -291,8 +291,45 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-"""The logs shipped with the repository (the demo's input)."""
+DISTRIBUTION = "graph-estimation"
+"""The installed distribution's name (pyproject.toml ``[project] name``)."""
+
+DATA_FILES_DIR = "share/graph-estimation/data"
+"""Where an install puts the shipped logs, under its prefix (pyproject.toml
+``[tool.setuptools.data-files]``)."""
+
+
+def demo_data_dir() -> Path:
+    """The folder of the logs shipped with the package: the demo's input.
+
+    In a source checkout (``pyproject.toml`` beside the package, an editable install
+    included) it is the repository's ``data/``. Installed (``pip install .``), the logs are
+    the distribution's data files, ``<prefix>/share/graph-estimation/data``: the
+    distribution's record says where they went whatever the install scheme (a venv,
+    ``--user``, ``--prefix``), and ``sysconfig``'s data path is the fallback for an install
+    without a record.
+
+    Raises:
+        GraphEstimationError: no shipped logs are found (the message lists where it looked).
+    """
+    import sysconfig
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    root = Path(__file__).resolve().parents[2]
+    candidates = [root / "data"] if (root / "pyproject.toml").is_file() else []
+    try:
+        files = distribution(DISTRIBUTION).files or []
+    except PackageNotFoundError:
+        files = []
+    candidates += [Path(str(f.locate())).resolve().parent for f in files
+                   if f.suffix == ".h5" and f.parent.as_posix().endswith(DATA_FILES_DIR)][:1]
+    candidates.append(Path(sysconfig.get_path("data")) / DATA_FILES_DIR)
+    for folder in candidates:
+        if any(folder.glob("*.h5")):
+            return folder
+    raise GraphEstimationError("the shipped logs are missing: no *.h5 in "
+                               + ", ".join(str(c) for c in dict.fromkeys(candidates))
+                               + "; reinstall graph-estimation")
 
 
 def log_files(paths: Sequence[Path]) -> list[Path]:
@@ -415,12 +452,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    report, interrupted, failed = compare_logs([DATA_DIR], args.output, jobs=args.jobs,
+    data = demo_data_dir()
+    report, interrupted, failed = compare_logs([data], args.output, jobs=args.jobs,
                                                quiet=args.quiet, overwrite=args.overwrite)
     if interrupted:
         print(f"demo interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
     _print_summary(report)
-    print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
+    print(f"demo done: the comparison of every estimator on the logs in {data} is in "
           f"{report}")
     return _said_failures(failed, "demo run(s)")
