@@ -100,7 +100,7 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     from graph_estimation.log.hdf5 import save_log
 
     _claim_file(args.output, args.overwrite)
-    log = import_icub(args.mat_file, urdf_path=args.urdf)
+    log = import_icub(args.mat_file, urdf_path=args.urdf, force=args.force)
     if args.synthetic_vision:
         from graph_estimation.sim.synthetic_vision import with_synthetic_vision
 
@@ -128,7 +128,7 @@ def _cmd_import_rosbag(args: argparse.Namespace) -> int:
                                        "imu=/imu/data")
         topics[stream.strip()] = topic.strip()
     log = import_rosbag(args.bag, description, topics or None,
-                        truth_source=args.truth_source)
+                        truth_source=args.truth_source, force=args.force)
     save_log(log, args.output)
     print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
     return 0
@@ -150,6 +150,19 @@ def claim_folder(path: Path, overwrite: bool) -> Path:
             raise
         raise GraphEstimationError(f"{exc}; give --overwrite to write into it, or another "
                                    "-o") from None
+
+
+def standing_check(log: SensorLog, force: bool) -> None:
+    """The standing check before a run: a failed one refused, or a warning with ``force``.
+
+    Raises:
+        InvalidLog: ``log`` fails it (:func:`~graph_estimation.robot.standing_check.
+            require_standing`) and ``force`` is False.
+    """
+    from graph_estimation.robot.standing_check import require_standing
+
+    require_standing(log, force=force,
+                     warn=lambda text: stderr_line(f"graph-estimation: warning: {text}"))
 
 
 def _claim_file(path: Path, overwrite: bool) -> Path:
@@ -257,6 +270,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         config = load_config(args.config)
     log = load_log(args.log)
+    standing_check(log, args.force)
     name = _estimator_name(args)
     claim_folder(args.output, args.overwrite)
     say_first_compile(args.quiet)
@@ -348,14 +362,16 @@ def log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False, overwrite: bool = True, scheduler: str | None = None
-                 ) -> tuple[Path, bool, list[str]]:
+                 quiet: bool = False, overwrite: bool = True, scheduler: str | None = None,
+                 force: bool = False) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
 
     ``estimators``: names or aliases (:func:`~graph_estimation.cascades.registry.
     resolve_estimators`), default :data:`~graph_estimation.evaluation.comparison.
     DEFAULT_ESTIMATORS`; ``overwrite``: write into an ``out_dir`` that is not empty;
-    ``scheduler``: a Dask scheduler's address to run the jobs on (else local processes).
+    ``scheduler``: a Dask scheduler's address to run the jobs on (else local processes);
+    ``force``: run on logs that fail the standing check (:func:`standing_check`), with a
+    warning, rather than refuse them all.
 
     Returns:
         The report's path, whether the comparison was interrupted (Ctrl-C), and the
@@ -369,6 +385,8 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     names = resolve_estimators(estimators) if estimators else list(DEFAULT_ESTIMATORS)
     files = log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
+    for log in logs.values():
+        standing_check(log, force)
     claim_folder(out_dir, overwrite)
     say_first_compile(quiet)
     planned = len(logs) * len(names)
@@ -442,7 +460,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # with --simulate the folder holds the simulated logs already: written into
     report, interrupted, failed = compare_logs(
         logs, args.output, estimators, args.config, args.lag, args.jobs, args.quiet,
-        overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler)
+        overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler,
+        force=args.force)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED

@@ -58,6 +58,12 @@ _QUIET = "no progress report on stderr"
 _SCHEDULER = ("run the jobs on this Dask scheduler's cluster (e.g. tcp://10.0.0.5:8786) "
               "instead of local processes; needs the dask extra: pip install "
               "'graph-estimation[dask]'")
+_FORCE = ("run on a log that fails the standing check (the feet at rest do not carry the "
+          "URDF's weight within 25 %%, or the accelerometer is more than 15° from gravity in "
+          "the IMU frame), with a warning")
+_FORCE_IMPORT = ("import a recording that fails the standing check (feet at rest against the "
+                 "URDF's weight, accelerometer against gravity in the IMU frame), with a "
+                 "warning")
 _CONFIG = ("parameter file, TOML or JSON (graph-estimation config show prints one with every "
            "default)")
 
@@ -135,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="add visual odometry made from the Vicon pose (labelled synthetic)")
     icub.add_argument("--seed", type=int, default=0,
                       help="seed of the synthetic vision's noise (default 0)")
+    icub.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
     icub.set_defaults(func=commands._cmd_import_icub)
     bag = command(
         "rosbag", "a ROS 1 bag, a ROS 2 bag or an MCAP file, with a robot description",
@@ -167,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the log file to write (HDF5); an existing one is refused unless "
                           "--overwrite")
     bag.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    bag.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
     bag.set_defaults(func=commands._cmd_import_rosbag)
 
     simulate = command("simulate", "simulate a humanoid walking in MuJoCo",
@@ -215,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help=_OUTPUT_FOLDER)
     run.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     run.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    run.add_argument("--force", action="store_true", help=_FORCE)
     run.set_defaults(func=commands._cmd_run)
 
     cmp = command("compare", "run the estimators on logs; write a report",
@@ -246,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="worker processes (default 1)")
     cmp.add_argument("--scheduler", default=None, metavar="ADDRESS", help=_SCHEDULER)
     cmp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
+    cmp.add_argument("--force", action="store_true", help=_FORCE)
     cmp.set_defaults(func=commands._cmd_compare)
 
     swp = command(

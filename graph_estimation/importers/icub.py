@@ -46,6 +46,7 @@ from graph_estimation.log.sensor_log import (
 )
 from graph_estimation.numerics import rotations as rot
 from graph_estimation.robot.model import RobotModel, locked_all_except
+from graph_estimation.robot.standing_check import checked_import
 
 logger = logging.getLogger(__name__)
 
@@ -85,12 +86,19 @@ VICON_GLITCH_S = 8.36
 """Time [s from start] of the known Vicon jump in ``walk_1m.mat``."""
 
 
-def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> SensorLog:
+def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None, *,
+                force: bool = False) -> SensorLog:
     """Read an iCub recording into a :class:`~graph_estimation.log.sensor_log.SensorLog`.
+
+    Negative normal forces are clipped and counted, and the standing check (the feet carry
+    the URDF's weight, the accelerometer agrees with gravity in its IMU frame) refuses a
+    recording that does not fit the URDF
+    (:func:`~graph_estimation.robot.standing_check.checked_import`).
 
     Args:
         mat_path: ``walk_1m.mat`` or ``com_sinusoid.mat`` (MATLAB v7.3).
         urdf_path: the robot's URDF; defaults to ``iCubGenova04.urdf`` beside the .mat file.
+        force: import a recording that fails the standing check (with a warning).
 
     Returns:
         The log: IMU, encoders, two feet, and ground truth (see the module docstring).
@@ -98,6 +106,7 @@ def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> Se
     Raises:
         InvalidLog: a missing, corrupt, truncated or non-HDF5 file, or a field with the
             wrong shape or non-finite values; the message names the file and the field.
+            A recording that fails the standing check (unless ``force``).
         RobotModelError: the URDF cannot be loaded or lacks a logged joint.
     """
     mat_path = Path(mat_path)
@@ -146,7 +155,8 @@ def import_icub(mat_path: str | Path, urdf_path: str | Path | None = None) -> Se
         foot_frames=FOOT_FRAMES, mass_kg=robot.mass_kg, source="icub-vicon",
         noise=NOISE, time_origin_unix_s=float(unix_t[0]), attributes=attributes)
     logger.info("imported %s: %d samples over %.2f s", mat_path, t.size, t[-1])
-    return SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=feet, truth=truth)
+    log = SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=feet, truth=truth)
+    return checked_import(log, robot, force=force)
 
 
 def load_icub_model(urdf_path: str | Path) -> RobotModel:

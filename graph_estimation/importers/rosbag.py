@@ -57,6 +57,7 @@ from graph_estimation.log.sensor_log import (
 )
 from graph_estimation.numerics import rotations as rot
 from graph_estimation.robot.description import RobotDescription, load_description
+from graph_estimation.robot.standing_check import checked_import
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +73,7 @@ _NS_PER_S = 1_000_000_000
 
 def import_rosbag(bag_path: str | Path, description: RobotDescription | str | Path,
                   topics: Mapping[str, str] | None = None, *, name: str | None = None,
-                  truth_source: str = "vicon") -> SensorLog:
+                  truth_source: str = "vicon", force: bool = False) -> SensorLog:
     """Read a ROS 1 / ROS 2 / MCAP recording of a robot into a sensor log.
 
     Args:
@@ -83,6 +84,7 @@ def import_rosbag(bag_path: str | Path, description: RobotDescription | str | Pa
             ``feet.left``); an empty name drops an optional stream (vision, truth).
         name: the log's label (default ``rosbag/<bag name>``).
         truth_source: what the truth topic is, one of ``TRUTH_SOURCES``.
+        force: import a recording that fails the standing check (with a warning).
 
     Returns:
         The log (module docstring): IMU, encoders, feet, and vision and truth when their
@@ -91,7 +93,10 @@ def import_rosbag(bag_path: str | Path, description: RobotDescription | str | Pa
     Raises:
         InvalidLog: the bag cannot be read; a named topic is missing or of another type
             (the message lists the bag's topics and types); a joint of the description is
-            missing from a joint-state message; the streams do not make a valid log.
+            missing from a joint-state message; the streams do not make a valid log; the
+            recording fails the standing check (unless ``force``:
+            :func:`~graph_estimation.robot.standing_check.checked_import`, which also
+            clips and counts negative normal forces).
         InvalidParameter: a bad description, an unknown ``topics`` key, a foot sensed by
             FSR cells (not carried by a standard ROS message), an IMU not on the base.
         RobotModelError: the robot model cannot be loaded.
@@ -171,8 +176,9 @@ def import_rosbag(bag_path: str | Path, description: RobotDescription | str | Pa
                                         attributes=attributes)
     logger.info("imported %s: %d IMU, %d joint-state messages over %.2f s", bag_path,
                 imu.t_s.size, encoders.t_s.size, float(imu.t_s[-1] - imu.t_s[0]))
-    return SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=tuple(feet),
-                     vision=vision, truth=truth)
+    log = SensorLog(metadata=metadata, imu=imu, encoders=encoders, feet=tuple(feet),
+                    vision=vision, truth=truth)
+    return checked_import(log, robot, force=force)
 
 
 def _topic_names(description: RobotDescription, overrides: Mapping[str, str] | None

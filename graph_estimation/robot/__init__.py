@@ -24,6 +24,11 @@ from graph_estimation.robot.robot_data import (
     ExampleRobot,
     load_example_robot,
 )
+from graph_estimation.robot.standing_check import (
+    StandingCheck,
+    check_standing,
+    require_standing,
+)
 
 __all__ = [
     "ExampleRobot",
@@ -33,9 +38,12 @@ __all__ = [
     "RobotDescription",
     "RobotModel",
     "RosTopics",
+    "StandingCheck",
+    "check_standing",
     "load_description",
     "load_example_robot",
     "locked_all_except",
+    "require_standing",
     "shipped_description",
     "shipped_descriptions",
 ]
