@@ -219,10 +219,16 @@ def test_normal_force_feet_read_fz(original, talos, tmp_path):
     described.write_text(text)
     path = write_bag(original, tmp_path / "fz.bag", "ros1", _topics(talos))
     log = import_rosbag(path, load_description(described))
+    counts = []
     for got, want in zip(log.feet, original.feet, strict=True):
         assert got.wrench is None and got.fsr_forces_n is not None
-        assert np.array_equal(got.fsr_forces_n[:, 0], want.wrench[:, 2])
+        # a normal force alone: its negative readings clipped to 0 N and counted
+        assert np.array_equal(got.fsr_forces_n[:, 0], np.clip(want.wrench[:, 2], 0.0, None))
         assert np.array_equal(got.fsr_positions_m, np.zeros((1, 3)))
+        counts.append(f"{got.frame}: {int((want.wrench[:, 2] < 0).sum())} of {got.t_s.size} "
+                      "samples clipped to 0 N")
+    assert "0 of" not in counts[0]  # the simulated walk has some
+    assert log.metadata.attributes["negative_normal_forces"] == "; ".join(counts)
 
 
 def test_fsr_feet_are_refused(talos, tmp_path, bags):
