@@ -104,7 +104,7 @@ def _cmd_import_icub(args: argparse.Namespace) -> int:
     from graph_estimation.log.hdf5 import save_log
 
     _claim_file(args.output, args.overwrite)
-    log = import_icub(args.mat_file, urdf_path=args.urdf)
+    log = import_icub(args.mat_file, urdf_path=args.urdf, force=args.force)
     if args.synthetic_vision:
         from graph_estimation.sim.synthetic_vision import with_synthetic_vision
 
@@ -129,7 +129,7 @@ def _cmd_import_rosbag(args: argparse.Namespace) -> int:
                                        "imu=/imu/data")
         topics[stream.strip()] = topic.strip()
     log = import_rosbag(args.bag, description, topics or None,
-                        truth_source=args.truth_source)
+                        truth_source=args.truth_source, force=args.force)
     save_log(log, args.output)
     print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
     return 0
@@ -172,6 +172,19 @@ def claim_folder(path: Path, overwrite: bool) -> Path:
             raise
         raise GraphEstimationError(f"{exc}; give --overwrite to write into it, or another "
                                    "-o") from None
+
+
+def standing_check(log: SensorLog, force: bool) -> None:
+    """The standing check before a run: a failed one refused, or a warning with ``force``.
+
+    Raises:
+        InvalidLog: ``log`` fails it (:func:`~graph_estimation.robot.standing_check.
+            require_standing`) and ``force`` is False.
+    """
+    from graph_estimation.robot.standing_check import require_standing
+
+    require_standing(log, force=force,
+                     warn=lambda text: stderr_line(f"graph-estimation: warning: {text}"))
 
 
 def _claim_file(path: Path, overwrite: bool) -> Path:
@@ -279,6 +292,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         config = load_config(args.config)
     log = load_log(args.log)
+    standing_check(log, args.force)
     name = _estimator_name(args)
     claim_folder(args.output, args.overwrite)
     say_first_compile(args.quiet)
@@ -313,8 +327,45 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-"""The logs shipped with the repository (the demo's input)."""
+DISTRIBUTION = "graph-estimation"
+"""The installed distribution's name (pyproject.toml ``[project] name``)."""
+
+DATA_FILES_DIR = "share/graph-estimation/data"
+"""Where an install puts the shipped logs, under its prefix (pyproject.toml
+``[tool.setuptools.data-files]``)."""
+
+
+def demo_data_dir() -> Path:
+    """The folder of the logs shipped with the package: the demo's input.
+
+    In a source checkout (``pyproject.toml`` beside the package, an editable install
+    included) it is the repository's ``data/``. Installed (``pip install .``), the logs are
+    the distribution's data files, ``<prefix>/share/graph-estimation/data``: the
+    distribution's record says where they went whatever the install scheme (a venv,
+    ``--user``, ``--prefix``), and ``sysconfig``'s data path is the fallback for an install
+    without a record.
+
+    Raises:
+        GraphEstimationError: no shipped logs are found (the message lists where it looked).
+    """
+    import sysconfig
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    root = Path(__file__).resolve().parents[2]
+    candidates = [root / "data"] if (root / "pyproject.toml").is_file() else []
+    try:
+        files = distribution(DISTRIBUTION).files or []
+    except PackageNotFoundError:
+        files = []
+    candidates += [Path(str(f.locate())).resolve().parent for f in files
+                   if f.suffix == ".h5" and f.parent.as_posix().endswith(DATA_FILES_DIR)][:1]
+    candidates.append(Path(sysconfig.get_path("data")) / DATA_FILES_DIR)
+    for folder in candidates:
+        if any(folder.glob("*.h5")):
+            return folder
+    raise GraphEstimationError("the shipped logs are missing: no *.h5 in "
+                               + ", ".join(str(c) for c in dict.fromkeys(candidates))
+                               + "; reinstall graph-estimation")
 
 
 def log_files(paths: Sequence[Path]) -> list[Path]:
@@ -333,14 +384,16 @@ def log_files(paths: Sequence[Path]) -> list[Path]:
 
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
-                 quiet: bool = False, overwrite: bool = True, scheduler: str | None = None
-                 ) -> tuple[Path, bool, list[str]]:
+                 quiet: bool = False, overwrite: bool = True, scheduler: str | None = None,
+                 force: bool = False) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
 
     ``estimators``: names or aliases (:func:`~graph_estimation.cascades.registry.
     resolve_estimators`), default :data:`~graph_estimation.evaluation.comparison.
     DEFAULT_ESTIMATORS`; ``overwrite``: write into an ``out_dir`` that is not empty;
-    ``scheduler``: a Dask scheduler's address to run the jobs on (else local processes).
+    ``scheduler``: a Dask scheduler's address to run the jobs on (else local processes);
+    ``force``: run on logs that fail the standing check (:func:`standing_check`), with a
+    warning, rather than refuse them all.
 
     Returns:
         The report's path, whether the comparison was interrupted (Ctrl-C), and the
@@ -354,6 +407,8 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
     names = resolve_estimators(estimators) if estimators else list(DEFAULT_ESTIMATORS)
     files = log_files(paths)
     logs = {str(path): load_log(path) for path in files}  # validate all before running any
+    for log in logs.values():
+        standing_check(log, force)
     claim_folder(out_dir, overwrite)
     say_first_compile(quiet)
     planned = len(logs) * len(names)
@@ -427,7 +482,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # with --simulate the folder holds the simulated logs already: written into
     report, interrupted, failed = compare_logs(
         logs, args.output, estimators, args.config, args.lag, args.jobs, args.quiet,
-        overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler)
+        overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler,
+        force=args.force)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
@@ -437,12 +493,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    report, interrupted, failed = compare_logs([DATA_DIR], args.output, jobs=args.jobs,
+    data = demo_data_dir()
+    report, interrupted, failed = compare_logs([data], args.output, jobs=args.jobs,
                                                quiet=args.quiet, overwrite=args.overwrite)
     if interrupted:
         print(f"demo interrupted: the report of what was processed is in {report}")
         return EXIT_INTERRUPTED
     _print_summary(report)
-    print(f"demo done: the comparison of every estimator on the logs in {DATA_DIR} is in "
+    print(f"demo done: the comparison of every estimator on the logs in {data} is in "
           f"{report}")
     return _said_failures(failed, "demo run(s)")
