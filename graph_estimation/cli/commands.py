@@ -141,7 +141,7 @@ def _cmd_import_csv(args: argparse.Namespace) -> int:
 
     _claim_file(args.output, args.overwrite)
     log = import_csv(args.folder, _description(args.robot, args.urdf),
-                     truth_source=args.truth_source)
+                     truth_source=args.truth_source, force=args.force)
     save_log(log, args.output)
     print(f"wrote {args.output}: {log.metadata.name}, {log.duration_s:.2f} s")
     return 0

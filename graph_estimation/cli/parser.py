@@ -195,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the log file to write (HDF5); an existing one is refused unless "
                           "--overwrite")
     csv.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    csv.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
     csv.set_defaults(func=commands._cmd_import_csv)
 
     simulate = command("simulate", "simulate a humanoid walking in MuJoCo",

@@ -73,6 +73,7 @@ from graph_estimation.robot.description import (
     RobotDescription,
     load_description,
 )
+from graph_estimation.robot.standing_check import checked_import
 
 logger = logging.getLogger(__name__)
 
@@ -128,7 +129,8 @@ def foot_columns(foot: FootDescription) -> tuple[str, ...]:
 
 
 def import_csv(folder: str | Path, description: RobotDescription | str | Path, *,
-               name: str | None = None, truth_source: str = "vicon") -> SensorLog:
+               name: str | None = None, truth_source: str = "vicon",
+               force: bool = False) -> SensorLog:
     """Read a folder of CSV files (module docstring) into a sensor log.
 
     Args:
@@ -137,6 +139,7 @@ def import_csv(folder: str | Path, description: RobotDescription | str | Path, *
         description: the robot (a description, or the path of its TOML file).
         name: the log's label (default ``csv/<folder name>``).
         truth_source: what ``truth.csv`` is, one of ``TRUTH_SOURCES``.
+        force: import a recording that fails the standing check (with a warning).
 
     Returns:
         The log: IMU, encoders, feet, and vision and truth when their files are there.
@@ -144,7 +147,9 @@ def import_csv(folder: str | Path, description: RobotDescription | str | Path, *
     Raises:
         InvalidLog: a missing or unreadable file, a ``.csv`` file the log has no place for,
             a bad column or cell (the message names the file, the column and the line),
-            streams that do not make a valid log.
+            streams that do not make a valid log; the recording fails the standing check
+            (unless ``force``: :func:`~graph_estimation.robot.standing_check.checked_import`,
+            which also clips and counts negative normal forces).
         InvalidParameter: a bad description or ``truth_source``, an IMU not on the base.
         RobotModelError: the robot model cannot be loaded.
     """
@@ -225,7 +230,7 @@ def import_csv(folder: str | Path, description: RobotDescription | str | Path, *
         raise InvalidLog(f"{folder}: {exc}") from None
     logger.info("imported %s: %d IMU, %d joint samples over %.2f s", folder,
                 log.imu.t_s.size, log.encoders.t_s.size, log.duration_s)
-    return log
+    return checked_import(log, robot, force=force)
 
 
 @dataclass(frozen=True)

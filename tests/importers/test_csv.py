@@ -25,6 +25,7 @@ from graph_estimation.evaluation.scoring import score
 from graph_estimation.importers.csv import import_csv
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.robot.description import load_description, shipped_description
+from graph_estimation.robot.standing_check import NEGATIVE_FORCES_ATTRIBUTE
 
 TIME_TOL_S = 1e-9
 FIGURE_TOL = 1e-9
@@ -237,10 +238,18 @@ def _described(talos, tmp_path: Path, sensing: str) -> Path:
 def test_normal_force_feet(original, talos, tmp_path):
     folder = write_csv(original, tmp_path / "fz", FEET, feet_as="normal_force")
     log = import_csv(folder, _described(talos, tmp_path, 'sensing = "normal_force"'))
+    negatives = 0
     for got, want in zip(log.feet, original.feet, strict=True):
         assert got.wrench is None and got.fsr_forces_n is not None
-        assert np.array_equal(got.fsr_forces_n[:, 0], want.wrench[:, 2])
+        # a normal force alone is clipped at 0 (the standing check's import step)
+        assert np.array_equal(got.fsr_forces_n[:, 0], np.maximum(want.wrench[:, 2], 0.0))
         assert np.array_equal(got.fsr_positions_m, np.zeros((1, 3)))
+        negatives += int((want.wrench[:, 2] < 0).sum())
+    assert negatives > 0  # the simulated swing foot reads a little below zero
+    note = log.metadata.attributes[NEGATIVE_FORCES_ATTRIBUTE]
+    for got, want in zip(log.feet, original.feet, strict=True):
+        count = int((want.wrench[:, 2] < 0).sum())
+        assert f"{got.frame}: {count} of {want.t_s.size} samples clipped to 0 N" in note
 
 
 def test_fsr_feet(original, talos, tmp_path):
