@@ -19,24 +19,20 @@ Why MCAP with JSON-encoded Foxglove schemas, written with the ``mcap`` package (
   others (262 MB in all), and a ``.rrd`` file is tied to the viewer's version; MCAP is an
   open, versioned format that ROS 2 and Foxglove both read.
 
-Topics, for each run ``N`` (the estimator's name) at its keyframe times:
+Topics (the table is in docs/LOG_FORMAT.md), for each run ``N`` (the estimator's name) at
+its keyframe times:
 
-| topic | schema | what |
-| --- | --- | --- |
-| ``/N/tf`` | ``foxglove.FrameTransforms`` | ``world`` -> ``N/<base>``, and -> ``N/<sole>`` for each foot the estimator held a pose of at that keyframe |
-| ``/N/pose`` | ``foxglove.PoseInFrame`` | the base pose in ``world`` |
-| ``/N/odometry`` | ``foxglove.Odometry`` | pose, base-frame linear velocity, and the 6x6 pose covariance over (x, y, z, rotation about the world X, Y, Z) when the estimator gives one |
-| ``/N/sigma`` | ``graph_estimation.BaseSigma`` | 1σ of position [m] and velocity [m/s] (world axes), rotation [rad] (base axes) |
-| ``/N/uncertainty`` | ``foxglove.SceneUpdate`` | the 3σ position ellipsoid (:data:`ELLIPSOID_SIGMAS`) at the base |
-| ``/N/com`` | ``foxglove.SceneUpdate`` | a sphere at the CoM and an arrow of its velocity (stage 2 only) |
-| ``/N/path`` | ``foxglove.PosesInFrame`` | every keyframe's base pose, once, at the first keyframe |
-
-and for the log: ``/contacts`` (``graph_estimation.Contacts``: each foot's contact state
-and normal force at the first run's keyframes, from the foot force streams through the
-Schmitt trigger with the default :class:`~graph_estimation.config.ContactParams`) with
-``/contacts/scene`` (a sphere on each sole, green in contact); with truth, at the truth's
-sample times, ``/truth/tf`` (``world`` -> ``truth/<base>`` and the true soles),
-``/truth/pose``, ``/truth/path`` and ``/truth/com``.
+- ``/N/tf`` (``foxglove.FrameTransforms``): ``world`` -> ``N/<base>``, and -> ``N/<sole>``
+  for each foot the estimator held a pose of at that keyframe;
+- ``/N/pose`` (``foxglove.PoseInFrame``): the base pose in ``world``;
+- ``/N/odometry`` (``foxglove.Odometry``): pose, base-frame linear velocity and, when the
+  estimator gives one, the 6x6 pose covariance over (x, y, z, rotation about world X, Y, Z);
+- ``/N/sigma`` (``graph_estimation.BaseSigma``): 1σ of position [m] and velocity [m/s]
+  (world axes) and of rotation [rad] (base axes);
+- ``/N/uncertainty`` (``foxglove.SceneUpdate``): the position ellipsoid at the base,
+  :data:`ELLIPSOID_SIGMAS` σ along each principal axis;
+- ``/N/com`` (``foxglove.SceneUpdate``): a sphere at the CoM and an arrow of its velocity;
+- ``/N/path`` (``foxglove.PosesInFrame``): every keyframe's base pose, once, at the first.
 
 Covariance: the trajectory's pose block is over ``[δθ_b, δp_w]`` (``R = R̂ Exp(δθ_b)``),
 Foxglove's (like ROS's) over ``[δp_w, δθ_w]`` with ``δθ_w = R δθ_b``::
