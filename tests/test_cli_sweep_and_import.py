@@ -103,3 +103,37 @@ def test_import_rosbag_names_a_bad_topic_option(tmp_path, capsys):
                    "--topic", "imu", "-o", str(tmp_path / "x.h5")])
     assert status == EXIT_ERROR
     assert "--topic 'imu': expected STREAM=TOPIC" in capsys.readouterr().err
+
+
+def _topic_counts(path):
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with open(path, "rb") as stream:
+        for _, channel, _ in make_reader(stream).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def test_run_and_compare_write_the_viewer_files(tmp_path, capsys):
+    pytest.importorskip("mcap")
+    from graph_estimation.log.trajectory import load_trajectory
+
+    log = str(DATA / "sim_stand_10s.h5")
+    out = tmp_path / "run"
+    assert main(["run", log, "--estimator", "ekf", "--mcap", "-q", "-o", str(out)]) == 0
+    keyframes = len(load_trajectory(out / "trajectory.h5"))
+    counts = _topic_counts(out / "viewer.mcap")
+    assert counts["/ekf/tf"] == counts["/ekf/odometry"] == keyframes
+    assert "/truth/tf" in counts and "/contacts" in counts
+    # a later run into the folder without --mcap leaves no stale viewer file
+    assert main(["run", log, "--estimator", "ekf", "--overwrite", "-q", "-o", str(out)]) == 0
+    assert not (out / "viewer.mcap").exists()
+    cmp = tmp_path / "cmp"
+    assert main(["compare", log, "--estimators", "ekf,gtsam-legged-ekf", "--mcap", "-q",
+                 "-o", str(cmp)]) == 0
+    files = list((cmp / "viewer").glob("*.mcap"))
+    assert len(files) == 1
+    counts = _topic_counts(files[0])
+    assert counts["/ekf/tf"] == keyframes and counts["/gtsam-legged-ekf/tf"] > 0
+    capsys.readouterr()

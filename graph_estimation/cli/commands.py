@@ -9,7 +9,7 @@ unless ``--overwrite`` is given (:func:`claim_folder`, :func:`_claim_file`).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,6 +29,7 @@ from graph_estimation.errors import GraphEstimationError
 from graph_estimation.log.sensor_log import SensorLog
 
 if TYPE_CHECKING:
+    from graph_estimation.evaluation.jobs import RunResult
     from graph_estimation.robot.description import RobotDescription
 
 
@@ -301,6 +302,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bounded_phases=("optimising",))
     trajectory = run_estimator(name, log, config=config, lag_s=args.lag, progress=progress)
     metrics = write_run(trajectory, log, args.output)
+    if args.mcap:
+        from graph_estimation.evaluation.viewer import write_mcap
+
+        print(f"viewer file: {write_mcap(trajectory, log, args.output / 'viewer.mcap')}")
     figures = metrics["figures"]
     print(f"{name} on {log.metadata.name}: {len(trajectory)} keyframes in "
           f"{figures['runtime_s']:.2f} s ({figures['realtime_factor']:.1f}x real time)")
@@ -385,7 +390,7 @@ def log_files(paths: Sequence[Path]) -> list[Path]:
 def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str] | None = None,
                  config: Path | None = None, lag_s: float | None = None, jobs: int = 1,
                  quiet: bool = False, overwrite: bool = True, scheduler: str | None = None,
-                 force: bool = False) -> tuple[Path, bool, list[str]]:
+                 force: bool = False, mcap: bool = False) -> tuple[Path, bool, list[str]]:
     """Run the comparison on ``paths`` and write the report.
 
     ``estimators``: names or aliases (:func:`~graph_estimation.cascades.registry.
@@ -424,7 +429,25 @@ def compare_logs(paths: Sequence[Path], out_dir: Path, estimators: Sequence[str]
                       lag_s=lag_s, jobs=jobs, progress=progress, scheduler=scheduler)
     interrupted = len(results) < planned or any(r.interrupted for r in results)
     failed = [f"{r.estimator} on {r.log_name}: {r.error}" for r in results if r.error]
-    return write_report(results, logs, out_dir, planned_runs=planned), interrupted, failed
+    report = write_report(results, logs, out_dir, planned_runs=planned)
+    if mcap:
+        _write_viewer_files(results, logs, out_dir)
+    return report, interrupted, failed
+
+
+def _write_viewer_files(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
+                        out_dir: Path) -> None:
+    """One MCAP file per log (``OUT/viewer/<log>.mcap``) holding every estimator's run."""
+    from graph_estimation.evaluation.report import log_labels, slug_of
+    from graph_estimation.evaluation.viewer import write_mcap_runs
+
+    labels = log_labels(list(logs), logs)
+    (out_dir / "viewer").mkdir(exist_ok=True)
+    for path, log in logs.items():
+        runs = [(r.estimator, r.trajectory) for r in results
+                if r.log_path == path and r.trajectory is not None]
+        if runs:
+            write_mcap_runs(runs, log, out_dir / "viewer" / f"{slug_of(labels[path])}.mcap")
 
 
 SUMMARY_COLUMNS = (("base_position_ate_m", "ATE cm", 100.0), ("base_yaw_rmse_deg", "yaw deg", 1.0),
@@ -483,6 +506,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     report, interrupted, failed = compare_logs(
         logs, args.output, estimators, args.config, args.lag, args.jobs, args.quiet,
         overwrite=args.overwrite or bool(args.simulate), scheduler=args.scheduler,
+        mcap=args.mcap,
         force=args.force)
     if interrupted:
         print(f"interrupted: the report of what was processed is in {report}")

@@ -245,6 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     run.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
     run.add_argument("--force", action="store_true", help=_FORCE)
+    run.add_argument("--mcap", action="store_true",
+                     help="also write OUTDIR/viewer.mcap for Foxglove Studio (base and feet "
+                          "transforms, pose with covariance, CoM, contacts, truth; needs the "
+                          "viewer extra)")
     run.set_defaults(func=commands._cmd_run)
 
     cmp = command("compare", "run the estimators on logs; write a report",
@@ -277,6 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--scheduler", default=None, metavar="ADDRESS", help=_SCHEDULER)
     cmp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
     cmp.add_argument("--force", action="store_true", help=_FORCE)
+    cmp.add_argument("--mcap", action="store_true",
+                     help="also write OUTDIR/viewer/<log>.mcap for Foxglove Studio, every "
+                          "estimator's run of the log in one file (needs the viewer extra)")
     cmp.set_defaults(func=commands._cmd_compare)
 
     swp = command(

@@ -35,7 +35,8 @@ from graph_estimation.log.trajectory import Trajectory, save_trajectory
 from graph_estimation.log.tum import write_tum
 from graph_estimation.numerics.rotations import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
-RUN_FILES = ("trajectory.h5", "base.tum", "com.tum", "truth.tum", "metrics.json")
+RUN_FILES = ("trajectory.h5", "base.tum", "com.tum", "truth.tum", "metrics.json",
+             "viewer.mcap")
 """What :func:`write_run` writes; a file of these it does not write this time is removed."""
 
 

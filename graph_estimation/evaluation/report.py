@@ -94,7 +94,8 @@ CONSISTENCY_LEGEND = (
     "share of logs where it does).")
 
 
-def _slug(name: str) -> str:
+def slug_of(name: str) -> str:
+    """A log's label as a file name: anything but letters, digits and ``_.-`` becomes ``_``."""
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "log"
 
 
@@ -369,7 +370,7 @@ def write_report(results: Sequence[RunResult], logs: Mapping[str, SensorLog],
     updates: dict[str, list[np.ndarray]] = {}
     for path in log_paths:
         log = logs[path]
-        slug = _slug(names[path])
+        slug = slug_of(names[path])
         runs = {r.estimator: r.trajectory for r in results
                 if r.log_path == path and r.trajectory is not None}
         lines += [f"## {names[path]}", "", table(per_log[names[path]]), ""]
