@@ -33,14 +33,15 @@ from graph_estimation.com.stage import ComStage
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
 from graph_estimation.ekf.rigid_body_ekf import DelayMode, RigidBodyEkf
 from graph_estimation.errors import InvalidParameter
-from graph_estimation.frontend.contacts import ContactDetector, ContactState, standing_gyro_bias
-from graph_estimation.frontend.keyframe import KeyframeFrontEnd
+from graph_estimation.frontend.contacts import ContactDetector, ContactState
+from graph_estimation.frontend.keyframe import KeyframeFrontEnd, normal_force
 from graph_estimation.frontend.sole_yaw import (
     SoleYawMonitor,
     gyro_bias_sigma,
     monitor_for_log,
     sole_orientations,
 )
+from graph_estimation.frontend.standing_bias import StandingStartBias
 from graph_estimation.frontend.stillness import GyroLowPass
 from graph_estimation.log.estimate import Estimate, InitialState, OnlineCascade
 from graph_estimation.log.measurements import (
@@ -86,7 +87,8 @@ class EkfCascade(OnlineCascade):
                  ekf: RigidBodyEkf,
                  use_vision: bool = True, vision_base_T_frame: np.ndarray | None = None,
                  encoder_noise_rad: float = 0.0, run_com: bool = True,
-                 sole_yaw: SoleYawMonitor | None = None, start_t_s: float = -math.inf) -> None:
+                 sole_yaw: SoleYawMonitor | None = None, start_t_s: float = -math.inf,
+                 standing_bias: StandingStartBias | None = None) -> None:
         """Assemble a cascade from its parts (see :meth:`from_log` for the usual way).
 
         Args:
@@ -101,7 +103,11 @@ class EkfCascade(OnlineCascade):
             sole_yaw: the sole-yaw test (while it finds the soles rigid, a walking support
                 foot's yaw random walk is the standing one), or None.
             start_t_s: the initial state's time: encoder samples before it (an IMU that
-                starts after the encoders) are skipped and counted ``encoders_before_imu``.
+                starts after the encoders, or the levelling of a log without truth) are
+                skipped and counted ``encoders_before_imu``.
+            standing_bias: the in-stream gyro bias of the standing start (the filter is fed
+                its :meth:`~StandingStartBias.corrected` gyro and estimates the residual), or
+                None (the raw gyro).
         """
         self.robot = robot
         self.sole_yaw = sole_yaw
@@ -122,6 +128,7 @@ class EkfCascade(OnlineCascade):
         self._stance_open = False  # a support foot is down since its stance began
         self._kinematics_gated = 0  # kinematic updates gated in a row
         self._start_t_s = start_t_s
+        self.standing_bias = standing_bias
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -152,19 +159,20 @@ class EkfCascade(OnlineCascade):
         resolved = dataclasses.replace(config, noise=noise)
         front_end = KeyframeFrontEnd.from_log(log, resolved, robot)
         stage2 = ComStage.from_log(log, resolved, robot, front_end)
-        initial = initial or initial_state(log)
+        initial = initial or initial_state(log, causal=True)
         params = _with_turn_on_bias(config.rigid_body_ekf, log.metadata.noise)
         detector = ContactDetector(log.metadata.foot_frames, config.contacts,
                                    log.metadata.mass_kg, log.metadata.gravity_m_s2)
-        gyro_bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s, detector)
-                     if params.gyro_bias_from_standing_s > 0 else None)
+        standing_bias = (StandingStartBias(params.gyro_bias_from_standing_s, detector,
+                                           log.metadata.foot_frames)
+                         if params.gyro_bias_from_standing_s > 0 else None)
         has_vision = use_vision and log.vision is not None
-        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s=gyro_bias,
+        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial,
                            gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
                            buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None
         return cls(robot, front_end, stage2, ekf, use_vision, b_T_f, noise.encoder_noise_rad,
-                   run_com, monitor_for_log(log, config, noise), initial.t_s)
+                   run_com, monitor_for_log(log, config, noise), initial.t_s, standing_bias)
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -178,15 +186,21 @@ class EkfCascade(OnlineCascade):
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
             self.front_end.observe_imu(measurement)
-            self._observe_stillness(measurement)
+            t_s, gyro = measurement.t_s, measurement.gyro_rad_s
+            if self.standing_bias is not None:  # the filter estimates the residual bias
+                self.standing_bias.observe_imu(t_s, gyro)
+                gyro = self.standing_bias.corrected(gyro)
+            self._stillness.observe(t_s, gyro, self.ekf.gyro_bias_rad_s)
             if self.sole_yaw is not None:
-                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
-            self.ekf.propagate(measurement.t_s, measurement.gyro_rad_s,
-                               measurement.specific_force_m_s2,
+                self.sole_yaw.observe_imu(t_s, gyro)
+            self.ekf.propagate(t_s, gyro, measurement.specific_force_m_s2,
                                self.front_end.angular_accel_imu_rad_s2)
             return None
         if isinstance(measurement, FootSample):
             self.front_end.observe_foot(measurement)
+            if self.standing_bias is not None:
+                self.standing_bias.observe_foot(measurement.frame, measurement.t_s,
+                                                normal_force(measurement))
             return None
         if isinstance(measurement, EncoderSample):
             if measurement.t_s < self._start_t_s:  # no state yet at its time
@@ -202,10 +216,6 @@ class EkfCascade(OnlineCascade):
                                    self._vision_b_T_f)
             return None
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
-
-    def _observe_stillness(self, sample: ImuSample) -> None:
-        """Low-pass the bias-corrected gyro (:mod:`~graph_estimation.frontend.stillness`)."""
-        self._stillness.observe(sample.t_s, sample.gyro_rad_s, self.ekf.gyro_bias_rad_s)
 
     def _update_standing(self, t_s: float) -> None:
         """Standing: the low-passed rate stayed small for ``standing_after_s``.
@@ -287,6 +297,8 @@ class EkfCascade(OnlineCascade):
             else:
                 self._kinematics_gated = 0
         base = self.ekf.base_estimate(sample.t_s)
+        if self.standing_bias is not None:  # the whole bias, for stage 2 and the output
+            base = self.standing_bias.with_bias(base)
         if self.sole_yaw is not None:  # σ_b for the next keyframe's sole-yaw test
             self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \

@@ -41,7 +41,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Mapping
 
 import gtsam
@@ -53,13 +53,13 @@ from graph_estimation.config import (
     NoiseParams,
 )
 from graph_estimation.errors import InvalidParameter, StaleMeasurement
-from graph_estimation.frontend.contacts import standing_gyro_bias
 from graph_estimation.frontend.keyframe import KeyframeFrontEnd
 from graph_estimation.frontend.sole_yaw import (
     SoleYawMonitor,
     gyro_bias_sigma,
     monitor_for_log,
 )
+from graph_estimation.frontend.standing_bias import StandingStartBias
 from graph_estimation.log.estimate import Estimate, InitialState, OnlineCascade
 from graph_estimation.log.measurements import (
     EncoderSample,
@@ -86,6 +86,11 @@ from graph_estimation.smoother.params import SmootherParams, smoother_params
 
 _log = logging.getLogger(__name__)
 
+ENCODER_PERIOD_WINDOW = 32
+"""Encoder intervals whose median is the period (:meth:`SmootherCascade._observe_encoder_period`):
+taken in-stream, not over the whole log, so a keyframe uses no later stamp; one dropout
+among 32 intervals does not move the median, and a change of rate is followed within 32."""
+
 class SmootherCascade(OnlineCascade):
     """Stage 1 fixed-lag smoother + stage 2 CoM EKF, online (module docstring).
 
@@ -106,7 +111,8 @@ class SmootherCascade(OnlineCascade):
                  gyro_bias_rad_s: np.ndarray | None = None,
                  standing: StandingDetector | None = None,
                  sole_yaw: SoleYawMonitor | None = None,
-                 encoder_period_s: float = 0.01) -> None:
+                 encoder_period_s: float | None = None,
+                 standing_bias: StandingStartBias | None = None) -> None:
         """Assemble a cascade (see :meth:`from_log` for the usual way).
 
         Args:
@@ -120,7 +126,12 @@ class SmootherCascade(OnlineCascade):
             gyro_bias_rad_s: the initial gyro bias (prior mean), IMU frame [rad/s].
             standing: the standing detector (default: the EKF's default thresholds).
             sole_yaw: the sole-yaw test, or None (the walking soles' yaw never trusted).
-            encoder_period_s: the encoders' period [s] (:func:`encoder_silence`).
+            encoder_period_s: the encoders' period [s] (:func:`encoder_silence`), or None
+                to take it in-stream: the median of the last :data:`ENCODER_PERIOD_WINDOW`
+                intervals received (0.01 s before the second sample).
+            standing_bias: the in-stream gyro bias of the standing start (the smoother is
+                fed its :meth:`~StandingStartBias.corrected` gyro and estimates the
+                residual), or None (the raw gyro).
         """
         self.smoother = smoother
         self.front_end = front_end
@@ -136,7 +147,10 @@ class SmootherCascade(OnlineCascade):
         self._imu_seen = False  # a keyframe after the start needs IMU data in between
         self._last_encoder_t_s = self._last_imu_t_s = -math.inf
         self._encoder_silence_s, self._encoder_period_s = encoder_silence(
-            np.array([0.0, encoder_period_s]))
+            np.array([0.0, 0.01 if encoder_period_s is None else encoder_period_s]))
+        self._encoder_stamps: deque[float] | None = (
+            deque(maxlen=ENCODER_PERIOD_WINDOW + 1) if encoder_period_s is None else None)
+        self.standing_bias = standing_bias
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
         self.sole_yaw = sole_yaw
@@ -177,12 +191,13 @@ class SmootherCascade(OnlineCascade):
         vision_frame = log.vision.base_T_frame if log.vision is not None else None
         smoother = FixedLagSmoother(params, noise, log.imu.base_T_imu, log.metadata.foot_frames,
                                     log.metadata.gravity_m_s2, vision_frame)
-        bias = (standing_gyro_bias(log, params.gyro_bias_from_standing_s)
-                if params.gyro_bias_from_standing_s > 0 else None)
-        return cls(smoother, front_end, stage2, initial or initial_state(log), noise,
-                   use_vision and log.vision is not None, run_com, bias,
+        standing_bias = (StandingStartBias(params.gyro_bias_from_standing_s, None,
+                                           log.metadata.foot_frames)
+                         if params.gyro_bias_from_standing_s > 0 else None)
+        return cls(smoother, front_end, stage2, initial or initial_state(log, causal=True),
+                   noise, use_vision and log.vision is not None, run_com, None,
                    StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise),
-                   encoder_silence(log.encoders.t_s)[1])
+                   None, standing_bias)
 
     @property
     def diagnostics(self) -> Mapping[str, int]:
@@ -208,13 +223,15 @@ class SmootherCascade(OnlineCascade):
         """Take one measurement (module docstring); an encoder sample closes a keyframe."""
         if isinstance(measurement, ImuSample):
             self.front_end.observe_imu(measurement)
-            self.standing.observe_imu(measurement.t_s, measurement.gyro_rad_s,
-                                      self._current_gyro_bias())
-            self.smoother.add_imu(measurement.t_s, measurement.gyro_rad_s,
-                                  measurement.specific_force_m_s2,
+            gyro = measurement.gyro_rad_s
+            if self.standing_bias is not None:  # the smoother estimates the residual bias
+                self.standing_bias.observe_imu(measurement.t_s, gyro)
+                gyro = self.standing_bias.corrected(gyro)
+            self.standing.observe_imu(measurement.t_s, gyro, self._current_gyro_bias())
+            self.smoother.add_imu(measurement.t_s, gyro, measurement.specific_force_m_s2,
                                   self.front_end.angular_accel_imu_rad_s2)
             if self.sole_yaw is not None:
-                self.sole_yaw.observe_imu(measurement.t_s, measurement.gyro_rad_s)
+                self.sole_yaw.observe_imu(measurement.t_s, gyro)
             self._imu_seen = True
             t, previous = measurement.t_s, self._last_imu_t_s
             self._last_imu_t_s = t
@@ -233,6 +250,7 @@ class SmootherCascade(OnlineCascade):
                 self._counts["encoders_before_imu"] += 1
                 return None
             self._last_encoder_t_s = measurement.t_s
+            self._observe_encoder_period(measurement.t_s)
             return self._keyframe(measurement)
         if isinstance(measurement, VisionSample):
             if not self.use_vision:
@@ -248,6 +266,16 @@ class SmootherCascade(OnlineCascade):
                 _log.debug("%s", exc)
             return None
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
+
+    def _observe_encoder_period(self, t_s: float) -> None:
+        """The encoders' period and silence from the intervals received so far (causal)."""
+        stamps = self._encoder_stamps
+        if stamps is None:
+            return
+        stamps.append(t_s)
+        if len(stamps) > 1:
+            self._encoder_silence_s, self._encoder_period_s = encoder_silence(
+                np.fromiter(stamps, float, len(stamps)))
 
     def _keyframe_without_encoders(self, t_s: float) -> None:
         """A keyframe at ``t_s`` while the encoders are silent: IMU and vision only."""
@@ -281,6 +309,8 @@ class SmootherCascade(OnlineCascade):
         else:
             base = self.smoother.add_keyframe(sample.t_s, feet, walking=not standing)
         self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
+        if self.standing_bias is not None:  # the whole bias, for stage 2 and the output
+            base = self.standing_bias.with_bias(base)
         com = (self.stage2.update(base, sample.position_rad, kinematics=kin)
                if self._run_com else None)
         return Estimate(base, com)

@@ -28,7 +28,7 @@ STANDING_WINDOW_S = 0.5
 """How much of the log's start is averaged to level the base when there is no truth [s]."""
 
 
-def initial_state(log: SensorLog) -> InitialState:
+def initial_state(log: SensorLog, causal: bool = False) -> InitialState:
     """The state an estimator starts from on ``log``, at the start of its estimation.
 
     The state is at ``t0``, the later of the first IMU and the first encoder sample, where
@@ -39,16 +39,24 @@ def initial_state(log: SensorLog) -> InitialState:
     later; the default for logs with truth, so trajectories need no alignment to be
     scored).
     Without, the base starts at the origin with zero yaw, levelled by the mean
-    accelerometer reading over the :data:`STANDING_WINDOW_S` seconds from ``t0`` (the robot
-    is assumed still there): the gravity direction in the base frame is
+    accelerometer reading over :data:`STANDING_WINDOW_S` seconds (the robot is assumed
+    still there): the gravity direction in the base frame is
     ``ĝ_b = base_R_imu · mean(a_m) / |·|`` and the roll and pitch are those that rotate
-    ``ĝ_b`` onto the world z axis.
+    ``ĝ_b`` onto the world z axis. Offline (``causal`` False) the window is the one from
+    ``t0``, and the state at ``t0``. Online (``causal``) an estimate at t may use only the
+    samples up to t, so the start waits for the window: the state is at
+    ``t_c = max(t0, t_imu,0 + STANDING_WINDOW_S)``, levelled by the samples of
+    ``[t_c - STANDING_WINDOW_S, t_c]``, and the estimators skip the samples before it as
+    they skip those before ``t0`` (an IMU that starts the window earlier than the encoders
+    costs no output). The truth is no sensor data: with it, the start is at ``t0`` either way.
 
     Args:
         log: the log.
+        causal: the levelling of a log without truth may use only samples up to the
+            start (online estimators), else those of the window after it.
 
     Returns:
-        The initial state at ``t0``.
+        The initial state at ``t0`` (at ``t_c`` without truth when ``causal``).
     """
     t0 = max(float(log.imu.t_s[0]), float(log.encoders.t_s[0]))
     truth = log.truth
@@ -68,7 +76,11 @@ def initial_state(log: SensorLog) -> InitialState:
                         if velocity_truth is not None else np.zeros(3))
         return InitialState(t0, transform(rotation, position), np.array(velocity, dtype=float),
                             from_truth=True)
-    standing = (log.imu.t_s >= t0) & (log.imu.t_s <= t0 + STANDING_WINDOW_S)
+    if causal:
+        t0 = max(t0, float(log.imu.t_s[0]) + STANDING_WINDOW_S)
+        standing = (log.imu.t_s >= t0 - STANDING_WINDOW_S) & (log.imu.t_s <= t0)
+    else:
+        standing = (log.imu.t_s >= t0) & (log.imu.t_s <= t0 + STANDING_WINDOW_S)
     if not standing.any():
         standing = log.imu.t_s <= log.imu.t_s[0] + STANDING_WINDOW_S
     base_R_imu = log.imu.base_T_imu[:3, :3]

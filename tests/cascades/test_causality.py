@@ -1,0 +1,101 @@
+"""Causality of every online estimator: a prefix of a log gives the full run's prefix.
+
+An online estimator's output at time t may use only data from before t (issue 18, item
+2). So, run on the first part of a log, it must give bit for bit the keyframes that the
+run on the whole log gave over that part: any look at later samples (a start-up gyro bias
+averaged over seconds to come, a tilt levelled from the accelerometer ahead, a stream
+rate taken from the whole log) shows as a difference. The prefixes are shorter than the
+windows such look-aheads used (0.5 s levelling, a standing start of up to 4 s that ends
+0.2 s before lift-off, at 0.87 s in the simulated logs) and half the log; on the shipped log with its truth (the
+start pose from the truth) and without it (the start levelled from the accelerometer).
+
+The GTSAM peers are left out: as PEERS.md says, they are handed the mean gyro of the
+standing start, which looks ahead (:mod:`graph_estimation.cascades.peers`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graph_estimation.cascades.registry import (
+    ESTIMATORS,
+    build_online_cascade,
+    log_head,
+)
+from graph_estimation.log.hdf5 import load_log
+from graph_estimation.log.measurements import arrival_order
+from graph_estimation.log.replay import STANDING_WINDOW_S
+from graph_estimation.log.sensor_log import SensorLog
+from graph_estimation.log.trajectory import Trajectory
+
+LOG = Path(__file__).resolve().parents[2] / "data" / "sim_straight_10s.h5"
+ONLINE = [name for name, spec in ESTIMATORS.items()
+          if spec.causal and not name.startswith("gtsam-")]
+PREFIXES_S = (0.25, 0.5, 1.5, 3.0, 5.0)
+"""Shorter than the 0.5 s levelling window, before the simulated robot's lift-off (0.87 s),
+shorter than the 4 s standing window, and half the log [s]."""
+ARRAYS = ("t_s", "base_position_m", "base_rotation", "base_velocity_m_s", "accel_bias_m_s2",
+          "gyro_bias_rad_s", "base_covariance", "com_position_m", "com_velocity_m_s",
+          "external_force_n", "com_covariance")
+
+
+def test_every_online_estimator_is_tested() -> None:
+    """The list covers the registry's causal estimators but the peers (module docstring)."""
+    assert ONLINE == ["ekf", "ekf-naive", "ekf-proprio", "smoother-online",
+                      "smoother-online-proprio"]
+
+
+@pytest.fixture(scope="module")
+def logs() -> dict[str, SensorLog]:
+    log = load_log(LOG)
+    return {"truth": log, "no-truth": dataclasses.replace(log, truth=None)}
+
+
+def _run(name: str, log: SensorLog) -> Trajectory | None:
+    """The keyframes of ``name`` on ``log``, None if none (a log without truth waits for
+    its levelling window, :func:`~graph_estimation.log.replay.initial_state`)."""
+    cascade = build_online_cascade(name, log)
+    estimates = [e for m in arrival_order(log) if (e := cascade.feed(m)) is not None]
+    return Trajectory.from_estimates(estimates) if estimates else None
+
+
+def _head(log: SensorLog, duration_s: float) -> SensorLog:
+    """The streams' first ``duration_s``; the truth (only the start pose is taken from it)
+    is kept whole, as in the full log."""
+    head = log_head(log, duration_s)
+    assert head is not None
+    return dataclasses.replace(head, truth=log.truth)
+
+
+@pytest.mark.parametrize("truth", ["truth", "no-truth"])
+@pytest.mark.parametrize("name", ONLINE)
+def test_prefix_gives_the_full_runs_prefix(name: str, truth: str,
+                                          logs: dict[str, SensorLog]) -> None:
+    log = logs[truth]
+    full = _run(name, log)
+    assert full is not None
+    for duration_s in PREFIXES_S:
+        part = _run(name, _head(log, duration_s))
+        end_s = float(log.imu.t_s[0]) + duration_s
+        # Every keyframe of the part's span is there (the last encoder sample <= end).
+        n = int(np.count_nonzero(full.t_s <= end_s))
+        if part is None:
+            assert n == 0 and truth == "no-truth" and duration_s < STANDING_WINDOW_S, (
+                name, duration_s)
+            continue
+        assert len(part) == n, (name, duration_s)
+        for array in ARRAYS:
+            a, b = getattr(part, array), getattr(full, array)
+            assert (a is None) == (b is None), (name, duration_s, array)
+            if a is None:
+                continue
+            assert np.array_equal(a, b[:n], equal_nan=True), (
+                f"{name} ({truth}): the first {duration_s} s differ in {array} from the "
+                f"full run's, by up to {np.nanmax(np.abs(a - b[:n])):.3g}")
+        for foot, poses in part.feet.items():
+            assert np.array_equal(poses, full.feet[foot][:n], equal_nan=True), (
+                name, duration_s, foot)
