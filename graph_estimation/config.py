@@ -294,10 +294,13 @@ class RigidBodyEkfParams:
         standing_foot_rotation_random_walk_rad_sqrt_s: the support foot's rotation random
             walk while standing [rad/√s] (the feet are flat then; while walking the soles
             roll at heel-strike and toe-off, so ``NoiseParams``' walking value is larger).
-        gyro_bias_from_standing_s: when > 0, :meth:`EkfCascade.from_log` initialises the
-            gyro bias with the mean gyro over the standing start, at most this long [s]
-            (:func:`contacts.standing_gyro_bias`: IMU and foot data only, the window ends
-            before the first lift-off), as the peers of PEERS.md are set up.
+        gyro_bias_from_standing_s: when > 0, the EKF cascade takes the gyro bias from the
+            mean gyro over the standing start, at most this long [s] (IMU and foot data
+            only, the window ends before the first lift-off), estimated in-stream: at each
+            time the mean of the samples received so far, which the filter's bias state
+            refines (:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`;
+            causal, unlike the peers of PEERS.md, which are handed the whole window's mean
+            at the start).
     """
 
     initial_rotation_sigma_rad: float = math.radians(1.0)

@@ -16,6 +16,13 @@ arrival order it
 - on a visual pose (when ``use_vision``): stage 1's delayed update, ``'replay'`` (roll back
   to the capture time) or ``'naive'`` (apply on arrival).
 
+Start-up is causal: the gyro bias of the standing start is the running mean of the
+gyro samples received so far
+(:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`, whose module
+derives it), fed to stage 1 as a gyro correction so its bias state estimates and refines
+the residual; without truth, the tilt is levelled from samples before the start
+(:func:`~graph_estimation.log.replay.initial_state` with ``causal``).
+
 :attr:`EkfCascade.diagnostics` counts what was skipped or gated (``vision_gated``,
 ``vision_older_than_buffer``, ``vision_unused``, ``keyframes_without_support``...).
 """
@@ -134,7 +141,8 @@ class EkfCascade(OnlineCascade):
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
                  delay_mode: DelayMode = "replay", use_vision: bool = True,
                  initial: InitialState | None = None, robot: RobotModel | None = None,
-                 run_com: bool = True) -> EkfCascade:
+                 run_com: bool = True,
+                 gyro_bias_rad_s: np.ndarray | None = None) -> EkfCascade:
         """A cascade for ``log``.
 
         Args:
@@ -146,6 +154,10 @@ class EkfCascade(OnlineCascade):
             initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`).
             robot: the robot model when already loaded.
             run_com: run stage 2.
+            gyro_bias_rad_s: the initial gyro bias, IMU frame [rad/s]; None: the running
+                mean of the standing start, in-stream (``gyro_bias_from_standing_s`` > 0;
+                :func:`~graph_estimation.cascades.startup.causal_start` restarts the
+                cascade with its final value), else zero.
 
         Returns:
             The cascade, before any measurement.
@@ -165,9 +177,10 @@ class EkfCascade(OnlineCascade):
                                    log.metadata.mass_kg, log.metadata.gravity_m_s2)
         standing_bias = (StandingStartBias(params.gyro_bias_from_standing_s, detector,
                                            log.metadata.foot_frames)
-                         if params.gyro_bias_from_standing_s > 0 else None)
+                         if params.gyro_bias_from_standing_s > 0 and gyro_bias_rad_s is None
+                         else None)
         has_vision = use_vision and log.vision is not None
-        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial,
+        ekf = RigidBodyEkf(params, noise, log.imu.base_T_imu, initial, gyro_bias_rad_s,
                            gravity_m_s2=log.metadata.gravity_m_s2, delay_mode=delay_mode,
                            buffer_history=has_vision, vision=has_vision)
         b_T_f = log.vision.base_T_frame if log.vision is not None else None

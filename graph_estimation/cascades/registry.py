@@ -299,22 +299,24 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
     if name not in ESTIMATORS or not ESTIMATORS[name].causal:
         raise InvalidParameter(f"'{name}' is not an online estimator; online ones: "
                                f"{', '.join(n for n, s in ESTIMATORS.items() if s.causal)}")
+    from graph_estimation.cascades.startup import causal_start
+
     use_vision = ESTIMATORS[name].uses_vision and log.vision is not None
     cascade: OnlineCascade
     if name.startswith("ekf"):
         from graph_estimation.cascades.ekf_cascade import EkfCascade
+        from graph_estimation.ekf.rigid_body_ekf import DelayMode
 
-        cascade = EkfCascade.from_log(log, config,
-                                      delay_mode="naive" if name == "ekf-naive" else "replay",
-                                      use_vision=use_vision, robot=robot)
+        delay_mode: DelayMode = "naive" if name == "ekf-naive" else "replay"
+        cascade = causal_start(lambda bias: EkfCascade.from_log(
+            log, config, delay_mode=delay_mode, use_vision=use_vision, robot=robot,
+            gyro_bias_rad_s=bias))
     elif name.startswith("smoother-online"):
         from graph_estimation.cascades.smoother_cascade import SmootherCascade
 
-        if lag_s is None:
-            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, robot=robot)
-        else:
-            cascade = SmootherCascade.from_log(log, config, use_vision=use_vision, lag_s=lag_s,
-                                               robot=robot)
+        cascade = causal_start(lambda bias: SmootherCascade.from_log(
+            log, config, use_vision=use_vision, lag_s=lag_s, robot=robot,
+            gyro_bias_rad_s=bias))
     else:
         from graph_estimation.cascades.peers import GtsamLeggedPeer
 

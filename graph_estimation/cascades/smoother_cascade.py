@@ -128,7 +128,7 @@ class SmootherCascade(OnlineCascade):
             sole_yaw: the sole-yaw test, or None (the walking soles' yaw never trusted).
             encoder_period_s: the encoders' period [s] (:func:`encoder_silence`), or None
                 to take it in-stream: the median of the last :data:`ENCODER_PERIOD_WINDOW`
-                intervals received (0.01 s before the second sample).
+                intervals received (before the second sample no silence is declared).
             standing_bias: the in-stream gyro bias of the standing start (the smoother is
                 fed its :meth:`~StandingStartBias.corrected` gyro and estimates the
                 residual), or None (the raw gyro).
@@ -148,8 +148,10 @@ class SmootherCascade(OnlineCascade):
         self._last_encoder_t_s = self._last_imu_t_s = -math.inf
         self._encoder_silence_s, self._encoder_period_s = encoder_silence(
             np.array([0.0, 0.01 if encoder_period_s is None else encoder_period_s]))
-        self._encoder_stamps: deque[float] | None = (
-            deque(maxlen=ENCODER_PERIOD_WINDOW + 1) if encoder_period_s is None else None)
+        self._encoder_stamps: deque[float] | None = None
+        if encoder_period_s is None:  # no silence before a period is known (two samples)
+            self._encoder_stamps = deque(maxlen=ENCODER_PERIOD_WINDOW + 1)
+            self._encoder_silence_s = math.inf
         self.standing_bias = standing_bias
         self._counts: Counter[str] = Counter()
         self.standing = standing or StandingDetector()
@@ -161,7 +163,8 @@ class SmootherCascade(OnlineCascade):
                  lag_s: float | None = None, use_vision: bool = True,
                  initial: InitialState | None = None, robot: RobotModel | None = None,
                  run_com: bool = True,
-                 params: SmootherParams | None = None) -> SmootherCascade:
+                 params: SmootherParams | None = None,
+                 gyro_bias_rad_s: np.ndarray | None = None) -> SmootherCascade:
         """A cascade for ``log`` (its metadata, extrinsics and noise; samples come later).
 
         Args:
@@ -174,6 +177,10 @@ class SmootherCascade(OnlineCascade):
             robot: the robot model when already loaded.
             run_com: run stage 2.
             params: smoother parameters (overrides the configuration's section).
+            gyro_bias_rad_s: the gyro bias prior's mean, IMU frame [rad/s]; None: the
+                running mean of the standing start, in-stream (``gyro_bias_from_standing_s``
+                > 0; :func:`~graph_estimation.cascades.startup.causal_start` restarts the
+                cascade with its final value), else zero.
 
         Returns:
             The cascade, before any measurement.
@@ -193,9 +200,10 @@ class SmootherCascade(OnlineCascade):
                                     log.metadata.gravity_m_s2, vision_frame)
         standing_bias = (StandingStartBias(params.gyro_bias_from_standing_s, None,
                                            log.metadata.foot_frames)
-                         if params.gyro_bias_from_standing_s > 0 else None)
+                         if params.gyro_bias_from_standing_s > 0 and gyro_bias_rad_s is None
+                         else None)
         return cls(smoother, front_end, stage2, initial or initial_state(log, causal=True),
-                   noise, use_vision and log.vision is not None, run_com, None,
+                   noise, use_vision and log.vision is not None, run_com, gyro_bias_rad_s,
                    StandingDetector(config.rigid_body_ekf), monitor_for_log(log, config, noise),
                    None, standing_bias)
 

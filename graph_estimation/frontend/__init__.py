@@ -1,7 +1,7 @@
 """What every estimator sees first.
 
 The input guard, contact detection and the ZMP, the stillness filters, the sole-yaw
-test and the keyframe front-end.
+test, the in-stream standing gyro bias and the keyframe front-end.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from graph_estimation.frontend.sole_yaw import (
     monitor_for_log,
     sole_orientations,
 )
+from graph_estimation.frontend.standing_bias import StandingStartBias
 from graph_estimation.frontend.stillness import GyroLowPass
 
 __all__ = [
@@ -55,6 +56,7 @@ __all__ = [
     "SchmittTrigger",
     "SoleYawMonitor",
     "SoleYawParams",
+    "StandingStartBias",
     "combined_zmp",
     "contact_confidence",
     "cop_from_fsr",

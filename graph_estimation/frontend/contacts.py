@@ -11,7 +11,8 @@ decisions:
   frame; :func:`combined_zmp`: the double-support ZMP and the vertical ground reaction force
   in the world frame, through the base pose and the kinematics (compiled, from the soles'
   wrenches: :func:`zmp_of_soles`, stage 2's per-keyframe path).
-- :func:`standing_gyro_bias`: the mean gyro over the standing start of a log.
+- :func:`standing_gyro_bias`: the mean gyro over the standing start of a log (offline: it
+  looks ahead; online estimators use :mod:`~graph_estimation.frontend.standing_bias`).
 - :class:`GyroDifferentiator`: the low-pass-filtered derivative of the gyro, the base angular
   acceleration of the flywheel term (the paper's eq. 5 input ω̇).
 

@@ -6,8 +6,9 @@ run on the whole log gave over that part: any look at later samples (a start-up 
 averaged over seconds to come, a tilt levelled from the accelerometer ahead, a stream
 rate taken from the whole log) shows as a difference. The prefixes are shorter than the
 windows such look-aheads used (0.5 s levelling, a standing start of up to 4 s that ends
-0.2 s before lift-off, at 0.87 s in the simulated logs) and half the log; on the shipped log with its truth (the
-start pose from the truth) and without it (the start levelled from the accelerometer).
+0.2 s before lift-off, at 0.87 s in the simulated logs) and half the log; on the shipped
+log with its truth (the start pose from the truth) and without it (the start levelled from
+the accelerometer).
 
 The GTSAM peers are left out: as PEERS.md says, they are handed the mean gyro of the
 standing start, which looks ahead (:mod:`graph_estimation.cascades.peers`).
@@ -26,8 +27,16 @@ from graph_estimation.cascades.registry import (
     build_online_cascade,
     log_head,
 )
+from graph_estimation.config import CascadeConfig
+from graph_estimation.frontend.contacts import (
+    STANDING_MARGIN_S,
+    ContactDetector,
+    standing_gyro_bias_and_window,
+)
+from graph_estimation.frontend.keyframe import normal_force
+from graph_estimation.frontend.standing_bias import StandingStartBias
 from graph_estimation.log.hdf5 import load_log
-from graph_estimation.log.measurements import arrival_order
+from graph_estimation.log.measurements import FootSample, ImuSample, arrival_order
 from graph_estimation.log.replay import STANDING_WINDOW_S
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory
@@ -99,3 +108,65 @@ def test_prefix_gives_the_full_runs_prefix(name: str, truth: str,
         for foot, poses in part.feet.items():
             assert np.array_equal(poses, full.feet[foot][:n], equal_nan=True), (
                 name, duration_s, foot)
+
+
+def _stream_bias(log: SensorLog, window_s: float, with_detector: bool,
+                 ) -> tuple[StandingStartBias, list[tuple[float, np.ndarray]]]:
+    config = CascadeConfig()
+    detector = (ContactDetector(log.metadata.foot_frames, config.contacts, log.metadata.mass_kg,
+                                log.metadata.gravity_m_s2) if with_detector else None)
+    bias = StandingStartBias(window_s, detector, log.metadata.foot_frames)
+    seen = []
+    for m in arrival_order(log):
+        if isinstance(m, ImuSample):
+            bias.observe_imu(m.t_s, m.gyro_rad_s)
+            seen.append((m.t_s, bias.bias_rad_s))
+        elif isinstance(m, FootSample):
+            bias.observe_foot(m.frame, m.t_s, normal_force(m))
+    return bias, seen
+
+
+@pytest.mark.parametrize("window_s, with_detector", [(4.0, True), (2.0, False), (0.3, True)])
+def test_standing_bias_in_stream_ends_at_the_offline_mean(
+        window_s: float, with_detector: bool, logs: dict[str, SensorLog]) -> None:
+    """Once the standing start is over, the running mean is the offline one; before, at
+    each IMU sample it is the mean of the samples up to ``t - margin`` (none later)."""
+    log = logs["no-truth"]
+    config = CascadeConfig()
+    detector = (ContactDetector(log.metadata.foot_frames, config.contacts, log.metadata.mass_kg,
+                                log.metadata.gravity_m_s2) if with_detector else None)
+    offline, averaged_s = standing_gyro_bias_and_window(log, window_s, detector)
+    bias, seen = _stream_bias(log, window_s, with_detector)
+    assert not bias.open
+    assert averaged_s > 0
+    assert bias.averaged_s == pytest.approx(averaged_s, abs=1e-9)
+    np.testing.assert_allclose(bias.bias_rad_s, offline, rtol=1e-9, atol=1e-12)
+    assert np.linalg.norm(offline) > 0.02  # the simulated turn-on bias: not a trivial zero
+    t, gyro = log.imu.t_s, log.imu.gyro_rad_s
+    for k in (10, len(seen) // 20, len(seen) // 8):
+        t_k, value = seen[k]
+        if t_k - STANDING_MARGIN_S >= float(t[0]) + averaged_s:
+            continue
+        used = t <= t_k - STANDING_MARGIN_S
+        expected = gyro[used].mean(axis=0) if used.any() else np.zeros(3)
+        np.testing.assert_allclose(value, expected, rtol=1e-9, atol=1e-12)
+
+
+def test_online_smoother_with_a_standing_bias_window_is_causal(
+        logs: dict[str, SensorLog]) -> None:
+    """``[fixed_lag_smoother] gyro_bias_from_standing_s`` > 0: the in-stream mean too."""
+    log = logs["truth"]
+    config = CascadeConfig(sections={"fixed_lag_smoother": {"gyro_bias_from_standing_s": 4.0}})
+
+    def run(source: SensorLog) -> Trajectory:
+        cascade = build_online_cascade("smoother-online-proprio", source, config)
+        return Trajectory.from_estimates(
+            [e for m in arrival_order(source) if (e := cascade.feed(m)) is not None])
+
+    full, part = run(log), run(_head(log, 0.5))
+    n = len(part)
+    for array in ("base_position_m", "base_rotation", "gyro_bias_rad_s", "base_covariance"):
+        assert np.array_equal(getattr(part, array), getattr(full, array)[:n]), array
+    # The whole bias is reported: the standing mean plus the smoother's residual.
+    offline = standing_gyro_bias_and_window(log, 4.0)[0]
+    assert np.linalg.norm(full.gyro_bias_rad_s[-1] - offline) < 0.5 * np.linalg.norm(offline)
