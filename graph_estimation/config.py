@@ -297,10 +297,11 @@ class RigidBodyEkfParams:
         gyro_bias_from_standing_s: when > 0, the EKF cascade takes the gyro bias from the
             mean gyro over the standing start, at most this long [s] (IMU and foot data
             only, the window ends before the first lift-off), estimated in-stream: at each
-            time the mean of the samples received so far, which the filter's bias state
-            refines (:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`;
-            causal, unlike the peers of PEERS.md, which are handed the whole window's mean
-            at the start).
+            time the mean of the samples received so far
+            (:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`), and once
+            the start is over the filter restarted with it and refining it
+            (:mod:`~graph_estimation.cascades.startup`); causal, unlike the peers of
+            PEERS.md, which are handed the whole window's mean at the start.
     """
 
     initial_rotation_sigma_rad: float = math.radians(1.0)

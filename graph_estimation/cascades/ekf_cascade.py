@@ -16,11 +16,13 @@ arrival order it
 - on a visual pose (when ``use_vision``): stage 1's delayed update, ``'replay'`` (roll back
   to the capture time) or ``'naive'`` (apply on arrival).
 
-Start-up is causal: the gyro bias of the standing start is the running mean of the
-gyro samples received so far
+Start-up is causal: while the robot stands at the start, the gyro bias is the running
+mean of the gyro samples received so far
 (:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`, whose module
-derives it), fed to stage 1 as a gyro correction so its bias state estimates and refines
-the residual; without truth, the tilt is levelled from samples before the start
+derives it), fed to stage 1 as a gyro correction so its bias state estimates the
+residual; when the standing start ends, :func:`~graph_estimation.cascades.startup.causal_start`
+restarts the cascade with the mean (``from_log(gyro_bias_rad_s=...)``) and replays the
+samples received, and stage 1 refines the bias online from there; without truth, the tilt is levelled from samples before the start
 (:func:`~graph_estimation.log.replay.initial_state` with ``causal``).
 
 :attr:`EkfCascade.diagnostics` counts what was skipped or gated (``vision_gated``,

@@ -27,6 +27,7 @@ from graph_estimation.cascades.registry import (
     build_online_cascade,
     log_head,
 )
+from graph_estimation.cascades.ekf_cascade import EkfCascade
 from graph_estimation.config import CascadeConfig
 from graph_estimation.frontend.contacts import (
     STANDING_MARGIN_S,
@@ -170,3 +171,32 @@ def test_online_smoother_with_a_standing_bias_window_is_causal(
     # The whole bias is reported: the standing mean plus the smoother's residual.
     offline = standing_gyro_bias_and_window(log, 4.0)[0]
     assert np.linalg.norm(full.gyro_bias_rad_s[-1] - offline) < 0.5 * np.linalg.norm(offline)
+
+
+def test_after_the_standing_start_the_ekf_is_the_one_started_with_its_mean(
+        logs: dict[str, SensorLog]) -> None:
+    """Once the standing start has ended, the outputs are those of the EKF started at
+    ``t0`` with the standing mean (:mod:`~graph_estimation.cascades.startup`: the restart),
+    up to the rounding of the running sum; before, the provisional cascade's."""
+    log = logs["truth"]
+    config = CascadeConfig()
+    window_s = config.rigid_body_ekf.gyro_bias_from_standing_s
+    detector = ContactDetector(log.metadata.foot_frames, config.contacts, log.metadata.mass_kg,
+                               log.metadata.gravity_m_s2)
+    mean, averaged_s = standing_gyro_bias_and_window(log, window_s, detector)
+    cascade = build_online_cascade("ekf-proprio", log)
+    causal = Trajectory.from_estimates(
+        [e for m in arrival_order(log) if (e := cascade.feed(m)) is not None])
+    assert cascade.diagnostics["startup_restarts"] == 1
+    reference = EkfCascade.from_log(log, use_vision=False, gyro_bias_rad_s=mean)
+    started = Trajectory.from_estimates(
+        [e for m in arrival_order(log) if (e := reference.feed(m)) is not None])
+    ended_s = float(log.imu.t_s[0]) + averaged_s + STANDING_MARGIN_S  # the lift-off
+    after = causal.t_s > ended_s
+    assert 0 < np.count_nonzero(~after) < len(causal) // 5
+    for array in ("base_position_m", "base_rotation", "gyro_bias_rad_s"):
+        a, b = getattr(causal, array), getattr(started, array)
+        np.testing.assert_allclose(a[after], b[after], rtol=0, atol=1e-9, err_msg=array)
+    # Before it, the provisional cascade: not the look-ahead one.
+    assert not np.allclose(causal.base_position_m[~after], started.base_position_m[~after],
+                           rtol=0, atol=1e-9)
