@@ -20,10 +20,11 @@ Start-up is causal: while the robot stands at the start, the gyro bias is the ru
 mean of the gyro samples received so far
 (:class:`~graph_estimation.frontend.standing_bias.StandingStartBias`, whose module
 derives it), fed to stage 1 as a gyro correction so its bias state estimates the
-residual; when the standing start ends, :func:`~graph_estimation.cascades.startup.causal_start`
-restarts the cascade with the mean (``from_log(gyro_bias_rad_s=...)``) and replays the
-samples received, and stage 1 refines the bias online from there; without truth, the tilt is levelled from samples before the start
-(:func:`~graph_estimation.log.replay.initial_state` with ``causal``).
+residual; when the standing start ends,
+:func:`~graph_estimation.cascades.startup.causal_start` restarts the cascade with the mean
+(``from_log(gyro_bias_rad_s=...)``) and replays the samples received, and stage 1 refines
+the bias online from there; without truth, the tilt is levelled from samples before the
+start (:func:`~graph_estimation.log.replay.initial_state` with ``causal``).
 
 :attr:`EkfCascade.diagnostics` counts what was skipped or gated (``vision_gated``,
 ``vision_older_than_buffer``, ``vision_unused``, ``keyframes_without_support``...).

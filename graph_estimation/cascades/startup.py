@@ -17,8 +17,8 @@ went from 0.50° to 1.48°).
   ``m(T)`` is known from samples already received: a new cascade is built with ``m(T)`` as
   its initial gyro bias and every measurement received so far is replayed into it (its
   outputs are not returned again: they were given). From then on the outputs are this
-  cascade's, i.e. those of a filter started at ``t0`` with the standing mean, as the
-  offline estimate would be, but computed only once the data were in.
+  cascade's, i.e. bit for bit those of a filter started at ``t0`` with the standing mean
+  (what the cascades did before issue 18), but computed only once the data were in.
 
 The restart replays at most the standing start (4 s of samples, about 0.1 s of compute for
 the EKF on the project's machine), once, within the feed of the sample that ends it;

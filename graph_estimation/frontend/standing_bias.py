@@ -19,8 +19,9 @@ standing start is the log's first ``window_s`` from the first IMU sample, ended
 :data:`~graph_estimation.frontend.contacts.STANDING_MARGIN_S` before the first lift-off of
 a foot that was in contact at its first sample (the robot shifts its weight before the foot
 leaves); with no foot in contact at the start, or a start shorter than the margin, the bias
-is zero. Those are the rules of :func:`standing_gyro_bias_and_window`, whose value the
-estimate reaches when the standing start ends (up to the rounding of the running sum). The
+is zero. Those are the rules of
+:func:`~graph_estimation.frontend.contacts.standing_gyro_bias_and_window`, whose value the
+estimate takes when the standing start ends (bit for bit: the same samples' mean). The
 last ``margin`` of samples is held back until it is known that no lift-off follows within
 it, so the running mean never averages the weight shift either.
 
@@ -47,6 +48,11 @@ import numpy as np
 
 from graph_estimation.frontend.contacts import STANDING_MARGIN_S, ContactDetector
 from graph_estimation.log.estimate import BaseEstimate
+
+TIME_ROUNDING_S = 1e-6
+"""Slack on "received by ``t - margin``" [s]: at 500 Hz the margin is 100 periods, and
+stamps that went through integer nanoseconds (a ROS bag) would otherwise flip the
+comparison of a sample exactly one margin old, one way or the other, sample by sample."""
 
 
 class StandingStartBias:
@@ -75,6 +81,7 @@ class StandingStartBias:
         self._t0_s: float | None = None  # the first IMU sample's time
         self._end_s = math.inf  # the standing start's end, once the first sample is known
         self._pending: deque[tuple[float, np.ndarray]] = deque()
+        self._samples: list[tuple[float, np.ndarray]] = []  # every sample of the start
         self._sum = np.zeros(3)
         self._count = 0
         self._bias = np.zeros(3)
@@ -108,6 +115,7 @@ class StandingStartBias:
             self._t0_s = t_s
             self._end_s = t_s + self._window_s
         self._pending.append((t_s, gyro_rad_s))
+        self._samples.append((t_s, gyro_rad_s))
         if t_s - self._margin_s >= self._end_s:
             self._close(self._end_s)
         else:
@@ -143,7 +151,7 @@ class StandingStartBias:
     def _mature(self, until_s: float) -> None:
         """Add the held-back samples up to ``until_s`` (and the window's end) to the mean."""
         pending, changed = self._pending, False
-        limit = min(until_s, self._end_s)
+        limit = min(until_s, self._end_s) + TIME_ROUNDING_S
         while pending and pending[0][0] <= limit:
             self._sum += pending.popleft()[1]
             self._count += 1
@@ -154,19 +162,29 @@ class StandingStartBias:
             self._bias = bias
 
     def _close(self, end_s: float) -> None:
-        """End the standing start at ``end_s``: the mean up to it, or zero if it is too short."""
+        """End the standing start at ``end_s``: the mean up to it, or zero if it is too short.
+
+        The mean of the samples up to ``end_s`` exactly, as
+        :func:`~graph_estimation.frontend.contacts.standing_gyro_bias_and_window` takes
+        it (the same array, so the same rounding).
+        """
         t0 = self._t0_s if self._t0_s is not None else end_s
         if end_s - t0 < self._margin_s:
             self._zero()
             return
-        self._end_s = end_s
-        self._mature(end_s)
+        gyro = np.array([g for t, g in self._samples if t <= end_s])
+        bias = gyro.mean(axis=0)
+        bias.setflags(write=False)
+        self._bias = bias
         self._averaged_s = end_s - t0
-        self._pending.clear()
-        self._open = False
+        self._end()
 
     def _zero(self) -> None:
         self._bias = np.zeros(3)
         self._bias.setflags(write=False)
+        self._end()
+
+    def _end(self) -> None:
         self._pending.clear()
+        self._samples = []
         self._open = False

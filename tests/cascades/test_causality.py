@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graph_estimation.cascades.ekf_cascade import EkfCascade
 from graph_estimation.cascades.registry import (
     ESTIMATORS,
     build_online_cascade,
     log_head,
 )
-from graph_estimation.cascades.ekf_cascade import EkfCascade
 from graph_estimation.config import CascadeConfig
 from graph_estimation.frontend.contacts import (
     STANDING_MARGIN_S,
@@ -141,7 +141,7 @@ def test_standing_bias_in_stream_ends_at_the_offline_mean(
     assert not bias.open
     assert averaged_s > 0
     assert bias.averaged_s == pytest.approx(averaged_s, abs=1e-9)
-    np.testing.assert_allclose(bias.bias_rad_s, offline, rtol=1e-9, atol=1e-12)
+    assert np.array_equal(bias.bias_rad_s, offline)  # the same samples, the same rounding
     assert np.linalg.norm(offline) > 0.02  # the simulated turn-on bias: not a trivial zero
     t, gyro = log.imu.t_s, log.imu.gyro_rad_s
     for k in (10, len(seen) // 20, len(seen) // 8):
@@ -177,7 +177,7 @@ def test_after_the_standing_start_the_ekf_is_the_one_started_with_its_mean(
         logs: dict[str, SensorLog]) -> None:
     """Once the standing start has ended, the outputs are those of the EKF started at
     ``t0`` with the standing mean (:mod:`~graph_estimation.cascades.startup`: the restart),
-    up to the rounding of the running sum; before, the provisional cascade's."""
+    bit for bit; before, the provisional cascade's."""
     log = logs["truth"]
     config = CascadeConfig()
     window_s = config.rigid_body_ekf.gyro_bias_from_standing_s
@@ -194,9 +194,9 @@ def test_after_the_standing_start_the_ekf_is_the_one_started_with_its_mean(
     ended_s = float(log.imu.t_s[0]) + averaged_s + STANDING_MARGIN_S  # the lift-off
     after = causal.t_s > ended_s
     assert 0 < np.count_nonzero(~after) < len(causal) // 5
-    for array in ("base_position_m", "base_rotation", "gyro_bias_rad_s"):
+    for array in ARRAYS:
         a, b = getattr(causal, array), getattr(started, array)
-        np.testing.assert_allclose(a[after], b[after], rtol=0, atol=1e-9, err_msg=array)
+        assert np.array_equal(a[after], b[after]), array
     # Before it, the provisional cascade: not the look-ahead one.
     assert not np.allclose(causal.base_position_m[~after], started.base_position_m[~after],
                            rtol=0, atol=1e-9)
