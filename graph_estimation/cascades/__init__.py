@@ -23,14 +23,20 @@ from graph_estimation.cascades.registry import (
     run_estimator,
 )
 from graph_estimation.cascades.smoother_cascade import SmootherCascade
+from graph_estimation.cascades.startup import (
+    CausalStart,
+    causal_start,
+)
 
 __all__ = [
+    "CausalStart",
     "EkfCascade",
     "EstimatorSpec",
     "GtsamLeggedPeer",
     "Progress",
     "SmootherCascade",
     "build_online_cascade",
+    "causal_start",
     "load_config",
     "log_head",
     "resolve_estimator",

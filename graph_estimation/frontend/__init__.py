@@ -1,7 +1,7 @@
 """What every estimator sees first.
 
 The input guard, contact detection and the ZMP, the stillness filters, the sole-yaw
-test, the in-stream standing gyro bias and the keyframe front-end.
+test and the keyframe front-end.
 """
 
 from __future__ import annotations
