@@ -9,6 +9,7 @@ nor an editable install of it, so whatever it runs comes from the wheel.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import shutil
@@ -86,7 +87,10 @@ def test_the_installed_package_is_the_wheel_and_finds_its_logs(installed):
                   "print(graph_estimation.__file__); print(sys.path)"], elsewhere, env, 60)
     module_file = Path(where.stdout.splitlines()[0]).resolve()
     assert module_file.is_relative_to(env_dir.resolve()), where.stdout
-    assert str(ROOT) not in where.stdout.splitlines()[1]  # the source tree is not on sys.path
+    # the source tree is not on sys.path (the project's .venv, whose packages the fresh
+    # venv borrows, may well live inside it: only the tree itself is looked for)
+    entries = [Path(p).resolve() for p in ast.literal_eval(where.stdout.splitlines()[1]) if p]
+    assert ROOT.resolve() not in entries, entries
     found = _run([python, "-I", "-c", "from graph_estimation.cli.commands import "
                   "demo_data_dir; print(demo_data_dir())"], elsewhere, env, 60)
     data = Path(found.stdout.strip())
