@@ -70,6 +70,21 @@ _CONFIG = ("parameter file, TOML or JSON (graph-estimation config show prints on
            "default)")
 
 
+def _described_import(parser: argparse.ArgumentParser, truth: str) -> None:
+    """The options of an importer that reads the robot from a robot description."""
+    parser.add_argument("--robot", required=True, metavar="DESCRIPTION", help=_ROBOT)
+    parser.add_argument("--urdf", type=Path, default=None,
+                        help="a URDF to use instead of the one the description names")
+    parser.add_argument("--truth-source", default="vicon",
+                        choices=("vicon", "simulator", "model-based"),
+                        help=f"what {truth} is (default vicon)")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
+                        help="the log file to write (HDF5); an existing one is refused "
+                             "unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
+    parser.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``graph-estimation`` command."""
     parser = argparse.ArgumentParser(
@@ -160,21 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "'graph-estimation[ros]'.")
     bag.add_argument("bag", type=Path, metavar="BAG",
                      help="a .bag file, or a ROS 2 bag folder (sqlite3 or MCAP)")
-    bag.add_argument("--robot", required=True, metavar="DESCRIPTION", help=_ROBOT)
-    bag.add_argument("--urdf", type=Path, default=None,
-                     help="a URDF to use instead of the one the description names")
     bag.add_argument("--topic", action="append", default=[], metavar="STREAM=TOPIC",
                      help="a topic instead of the description's: imu, joint_states, vision, "
                           "truth or feet.<foot> (repeat; an empty TOPIC drops vision or "
                           "truth)")
-    bag.add_argument("--truth-source", default="vicon",
-                     choices=("vicon", "simulator", "model-based"),
-                     help="what the truth topic is (default vicon)")
-    bag.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
-                     help="the log file to write (HDF5); an existing one is refused unless "
-                          "--overwrite")
-    bag.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
-    bag.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
+    _described_import(bag, "the truth topic")
     bag.set_defaults(func=commands._cmd_import_rosbag)
     csv = command(
         "csv", "a folder of CSV files, one per stream, with a robot description",
@@ -185,17 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "docs/LOG_FORMAT.md) into a log, the robot described by a robot "
                     "description.")
     csv.add_argument("folder", type=Path, metavar="FOLDER", help="the folder of CSV files")
-    csv.add_argument("--robot", required=True, metavar="DESCRIPTION", help=_ROBOT)
-    csv.add_argument("--urdf", type=Path, default=None,
-                     help="a URDF to use instead of the one the description names")
-    csv.add_argument("--truth-source", default="vicon",
-                     choices=("vicon", "simulator", "model-based"),
-                     help="what truth.csv is (default vicon)")
-    csv.add_argument("-o", "--output", type=Path, required=True, metavar="LOG",
-                     help="the log file to write (HDF5); an existing one is refused unless "
-                          "--overwrite")
-    csv.add_argument("--overwrite", action="store_true", help=_OVERWRITE_FILE)
-    csv.add_argument("--force", action="store_true", help=_FORCE_IMPORT)
+    _described_import(csv, "truth.csv")
     csv.set_defaults(func=commands._cmd_import_csv)
 
     simulate = command("simulate", "simulate a humanoid walking in MuJoCo",
