@@ -12,7 +12,8 @@ arrival order it
   (:meth:`~graph_estimation.frontend.contacts.ContactDetector.decide`); on a support switch the new
   foot is initialised, else the support foot's kinematic pose is fused; then stage 2 runs
   on stage 1's estimate and the keyframe's :class:`~graph_estimation.log.estimate.Estimate`
-  is returned;
+  is returned, with the NIS ``ε = νᵀ S⁻¹ ν`` of its kinematic update and of the latest
+  visual update since the previous keyframe (``Estimate.innovations``);
 - on a visual pose (when ``use_vision``): stage 1's delayed update, ``'replay'`` (roll back
   to the capture time) or ``'naive'`` (apply on arrival).
 
@@ -41,6 +42,7 @@ import numpy as np
 
 from graph_estimation.com.stage import ComStage
 from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
+from graph_estimation.ekf.measurement_models import UpdateResult
 from graph_estimation.ekf.rigid_body_ekf import DelayMode, RigidBodyEkf
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.frontend.contacts import ContactDetector, ContactState
@@ -53,7 +55,7 @@ from graph_estimation.frontend.sole_yaw import (
 )
 from graph_estimation.frontend.standing_bias import StandingStartBias
 from graph_estimation.frontend.stillness import GyroLowPass
-from graph_estimation.log.estimate import Estimate, InitialState, OnlineCascade
+from graph_estimation.log.estimate import Estimate, InitialState, Innovation, OnlineCascade
 from graph_estimation.log.measurements import (
     EncoderSample,
     FootSample,
@@ -80,6 +82,14 @@ def _with_turn_on_bias(params: RigidBodyEkfParams, noise: Mapping[str, float]
                 noise.get("accel_bias_initial_m_s2", 0.0))
     return dataclasses.replace(params, initial_gyro_bias_sigma_rad_s=gyro,
                                initial_accel_bias_sigma_m_s2=accel)
+
+
+def _innovation(result: UpdateResult) -> Innovation:
+    """The NIS of a stage-1 update: ``ε = νᵀ S⁻¹ ν = d²``, the square of its Mahalanobis distance.
+
+    The filter has already solved ``S⁻¹ ν`` for its gate; ``d`` is that, not recomputed.
+    """
+    return Innovation(result.mahalanobis ** 2, int(result.innovation.size))
 
 
 class EkfCascade(OnlineCascade):
@@ -139,6 +149,7 @@ class EkfCascade(OnlineCascade):
         self._kinematics_gated = 0  # kinematic updates gated in a row
         self._start_t_s = start_t_s
         self.standing_bias = standing_bias
+        self._vision_innovation: Innovation | None = None  # since the previous keyframe
 
     @classmethod
     def from_log(cls, log: SensorLog, config: CascadeConfig | None = None,
@@ -227,9 +238,11 @@ class EkfCascade(OnlineCascade):
             if not self.use_vision:
                 self._count("vision_unused")
                 return None
-            self.ekf.update_vision(measurement.t_capture_s, measurement.position_m,
-                                   measurement.quat_wxyz, measurement.covariance,
-                                   self._vision_b_T_f)
+            result = self.ekf.update_vision(measurement.t_capture_s, measurement.position_m,
+                                            measurement.quat_wxyz, measurement.covariance,
+                                            self._vision_b_T_f)
+            if result is not None:
+                self._vision_innovation = _innovation(result)
             return None
         raise InvalidParameter(f"unknown measurement type {type(measurement).__name__}")
 
@@ -292,6 +305,10 @@ class EkfCascade(OnlineCascade):
         kin = self.front_end.kinematics(sample.position_rad)
         contact = self.front_end.contacts.decide(sample.t_s)
         foot = contact.support_foot
+        innovations = {}
+        if self._vision_innovation is not None:
+            innovations["vision"] = self._vision_innovation
+            self._vision_innovation = None
         self._update_standing(sample.t_s)
         if self.sole_yaw is not None:
             self._test_sole_yaw(sample.t_s, kin, contact)
@@ -308,10 +325,13 @@ class EkfCascade(OnlineCascade):
                 self.ekf.set_support_foot(foot, z, cov)
                 self._stance_open = True
                 self._kinematics_gated = 0
-            elif not self.ekf.update_kinematics(z, cov).accepted:
-                self._reanchor_if_moved(foot, z, cov)
             else:
-                self._kinematics_gated = 0
+                result = self.ekf.update_kinematics(z, cov)
+                innovations["kinematics"] = _innovation(result)
+                if not result.accepted:
+                    self._reanchor_if_moved(foot, z, cov)
+                else:
+                    self._kinematics_gated = 0
         base = self.ekf.base_estimate(sample.t_s)
         if self.standing_bias is not None:  # the whole bias, for stage 2 and the output
             base = self.standing_bias.with_bias(base)
@@ -319,4 +339,4 @@ class EkfCascade(OnlineCascade):
             self._gyro_bias_sigma = gyro_bias_sigma(base.covariance)
         com = self.stage2.update(base, sample.position_rad, kinematics=kin) if self._run_com \
             else None
-        return Estimate(base, com)
+        return Estimate(base, com, innovations)

@@ -123,6 +123,7 @@ from graph_estimation.evaluation.plots_errors import (
     yaw_errors,
     yaw_sigma_rad,
 )
+from graph_estimation.evaluation.plots_innovations import innovations, nis_band, share_in_band
 from graph_estimation.evaluation.plots_paths import (
     Footstep,
     centre_of_pressure_m,
@@ -221,6 +222,7 @@ __all__ = [
     "grid_configurations",
     "has_base_truth",
     "imu_biases",
+    "innovations",
     "imu_gap",
     "integrated_autocorrelation_time",
     "intervals",
@@ -232,6 +234,7 @@ __all__ = [
     "nees",
     "nees_band",
     "nees_over_time",
+    "nis_band",
     "note_clipped",
     "panel_grid",
     "panel_label",
@@ -265,6 +268,7 @@ __all__ = [
     "score",
     "segment_masks",
     "shade_phases",
+    "share_in_band",
     "slug_of",
     "sphere",
     "standing_mask",

@@ -5,7 +5,8 @@ Every function takes the log and the estimators' trajectories on it, and returns
 external-force truth); :mod:`graph_estimation.evaluation.report` saves them. Truth is black, each
 estimator keeps its colour across figures, and every axis says its unit. The figures with
 one panel per estimator are in :mod:`~graph_estimation.evaluation.plots_errors` (errors and
-σ bands, NEES), :mod:`~graph_estimation.evaluation.plots_paths` (top views: footsteps, CoM
+σ bands, NEES), :mod:`~graph_estimation.evaluation.plots_innovations` (the EKF's
+NIS), :mod:`~graph_estimation.evaluation.plots_paths` (top views: footsteps, CoM
 and CoP) and :mod:`~graph_estimation.evaluation.plots_states` (IMU biases); the CoM's
 and the latency's, which overlay few curves, are here.
 """
@@ -26,6 +27,7 @@ from graph_estimation.evaluation.plots_errors import (
     velocity_errors,
     yaw_errors,
 )
+from graph_estimation.evaluation.plots_innovations import innovations
 from graph_estimation.evaluation.plots_paths import com_and_cop, top_view
 from graph_estimation.evaluation.plots_states import imu_biases
 from graph_estimation.log.sensor_log import SensorLog
@@ -129,8 +131,8 @@ def com_errors(log: SensorLog, runs: Runs) -> Figure | None:
 FIGURE_MAKERS: dict[str, Callable[[SensorLog, Runs], Figure | None]] = {
     "top_view": top_view, "position_errors": position_errors, "yaw_errors": yaw_errors,
     "nees": nees_over_time, "velocity_errors": velocity_errors, "sigmas": covariance_sigmas,
-    "imu_biases": imu_biases, "com_cop": com_and_cop, "com_height": com_height,
-    "com_errors": com_errors, "external_force": external_force,
+    "innovations": innovations, "imu_biases": imu_biases, "com_cop": com_and_cop,
+    "com_height": com_height, "com_errors": com_errors, "external_force": external_force,
 }
 """Per-log figures, by file stem, in the report's order."""
 

@@ -96,9 +96,10 @@ def finish(fig: Figure, title: str, handles: Sequence[Artist] = (), ncol: int = 
     return fig
 
 
-def panel_label(ax: Axes, name: str) -> None:
-    """The estimator's name at the top left of its panel, in its colour."""
-    ax.set_title(name, loc="left", fontsize=9, color=colour(name), fontweight="bold")
+def panel_label(ax: Axes, name: str, text: str | None = None) -> None:
+    """The estimator's name (or ``text``) at the top left of its panel, in its colour."""
+    ax.set_title(name if text is None else text, loc="left", fontsize=9, color=colour(name),
+                 fontweight="bold")
 
 
 @dataclass(frozen=True)

@@ -232,8 +232,9 @@ def nees_over_time(log: SensorLog, runs: Runs) -> Figure | None:
 def covariance_sigmas(log: SensorLog, runs: Runs) -> Figure | None:
     """For a log without truth: each estimator's σ of position (x, y, z) and of yaw.
 
-    The trajectories store no innovations, so what the estimators believe about their own
-    error (their σ) is what there is to show.
+    Without truth, what the estimators believe about their own error (their σ) is shown
+    here, and how surprised the EKF was by each update (its NIS) in
+    :func:`graph_estimation.evaluation.plots_innovations.innovations`.
     """
     if has_base_truth(log):
         return None
@@ -264,4 +265,4 @@ def covariance_sigmas(log: SensorLog, runs: Runs) -> Figure | None:
                              for a, c in zip("xyz", AXIS_COLOURS, strict=True)]
     handles += [Line2D([], [], color="k", label="σ yaw (world heading)"), *phase_handles()]
     return finish(fig, f"{log.metadata.name}: the estimators' own σ (no truth in this log; "
-                       "no innovations stored)", handles)
+                       "innovations: see the NIS figure)", handles)

@@ -89,11 +89,38 @@ class ComEstimate:
 
 
 @dataclass(frozen=True, slots=True)
+class Innovation:
+    """The consistency of one measurement update: its normalised innovation squared (NIS).
+
+    ``ε = νᵀ S⁻¹ ν`` with ``ν`` the innovation (measurement minus prediction) and
+    ``S = H P Hᵀ + R`` its covariance; for a consistent filter ``ε ~ χ²(dof)`` (mean
+    ``dof``). Computed whether or not the update passed the filter's gate.
+
+    Attributes:
+        nis: ``ε`` [-].
+        dof: the dimension of ``ν``.
+    """
+
+    nis: float
+    dof: int
+
+
+@dataclass(frozen=True, slots=True)
 class Estimate:
-    """Both stages at one keyframe; ``com`` is None when stage 2 is not run or not started."""
+    """Both stages at one keyframe.
+
+    Attributes:
+        base: stage 1's estimate.
+        com: stage 2's, None when stage 2 is not run or not started.
+        innovations: stage 1's update consistency at this keyframe, by update kind
+            (``kinematics``: the keyframe's support-foot update; ``vision``: the latest
+            visual update since the previous keyframe); empty for estimators that keep no
+            innovations (the smoothers, the GTSAM peers) and where no update was made.
+    """
 
     base: BaseEstimate
     com: ComEstimate | None
+    innovations: Mapping[str, Innovation] = field(default_factory=dict)
 
 
 UNSUPPORTED_FRACTION = 0.5

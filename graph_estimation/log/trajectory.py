@@ -42,6 +42,12 @@ class Trajectory:
         feet: ``world_T_sole`` of each foot the estimator tracked, by sole frame, (K, 4, 4),
             NaN at the keyframes it held no pose of that foot (the EKF: its support foot;
             the smoothers: the feet in stance); empty for the GTSAM peers.
+        nis: the normalised innovation squared ``ε = νᵀ S⁻¹ ν`` of stage 1's updates, by
+            update kind (``kinematics``, ``vision``), (K,), NaN at the keyframes without
+            such an update (:class:`~graph_estimation.log.estimate.Innovation`); empty for
+            the estimators that keep none (the smoothers, the GTSAM peers).
+        nis_dof: the dimension of each update's innovation, by kind as ``nis``, (K,), NaN
+            where ``nis`` is.
         info: free-form description of the run (estimator, options, diagnostics).
     """
 
@@ -58,6 +64,8 @@ class Trajectory:
     com_covariance: np.ndarray | None = None
     update_s: np.ndarray | None = None
     feet: Mapping[str, np.ndarray] = field(default_factory=dict)
+    nis: Mapping[str, np.ndarray] = field(default_factory=dict)
+    nis_dof: Mapping[str, np.ndarray] = field(default_factory=dict)
     info: Mapping[str, object] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -85,6 +93,7 @@ class Trajectory:
         if not estimates:
             raise ValueError("no estimates to stack")
         bases = [e.base for e in estimates]
+        nis, nis_dof = stacked_innovations(estimates)
         has_com = any(e.com is not None for e in estimates)
         nan3 = np.full(3, np.nan)
         nan9 = np.full((9, 9), np.nan)
@@ -109,6 +118,8 @@ class Trajectory:
             com_covariance=com_field("covariance", nan9),
             update_s=None if update_s is None else np.asarray(update_s, dtype=float),
             feet=stacked_feet(bases),
+            nis=nis,
+            nis_dof=nis_dof,
             info=dict(info or {}),
         )
 
@@ -123,7 +134,21 @@ def stacked_feet(bases: Sequence[BaseEstimate]) -> dict[str, np.ndarray]:
     return feet
 
 
-_ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name not in ("info", "feet"))
+def stacked_innovations(estimates: Sequence[Estimate]
+                        ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Each update kind's NIS and its dimension over the keyframes, (K,), NaN where none."""
+    kinds = list(dict.fromkeys(kind for e in estimates for kind in e.innovations))
+    nis = {kind: np.full(len(estimates), np.nan) for kind in kinds}
+    dof = {kind: np.full(len(estimates), np.nan) for kind in kinds}
+    for k, estimate in enumerate(estimates):
+        for kind, innovation in estimate.innovations.items():
+            nis[kind][k] = innovation.nis
+            dof[kind][k] = innovation.dof
+    return nis, dof
+
+
+_MAPPING_FIELDS = ("info", "feet", "nis", "nis_dof")
+_ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name not in _MAPPING_FIELDS)
 
 
 def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Path:
@@ -139,6 +164,9 @@ def save_trajectory(trajectory: Trajectory, path: str | os.PathLike[str]) -> Pat
                     f.create_dataset(name, data=value)
             for frame, poses in trajectory.feet.items():
                 f.create_dataset(f"feet/{frame}/world_T_sole", data=poses)
+            for kind, values in trajectory.nis.items():
+                f.create_dataset(f"innovations/{kind}/nis", data=values)
+                f.create_dataset(f"innovations/{kind}/dof", data=trajectory.nis_dof[kind])
 
     return write_atomic(path, write)
 
@@ -157,7 +185,10 @@ def load_trajectory(path: str | os.PathLike[str]) -> Trajectory:
             arrays = {name: f[name][()] for name in _ARRAY_FIELDS if name in f}
             feet = {frame: group["world_T_sole"][()] for frame, group in f["feet"].items()
                     } if "feet" in f else {}
+            innovations = dict(f["innovations"].items()) if "innovations" in f else {}
+            nis = {kind: group["nis"][()] for kind, group in innovations.items()}
+            nis_dof = {kind: group["dof"][()] for kind, group in innovations.items()}
             info = json.loads(f.attrs["info"])
     except (OSError, KeyError, ValueError) as exc:
         raise InvalidLog(f"{path}: unreadable trajectory ({type(exc).__name__}: {exc})") from None
-    return Trajectory(info=info, feet=feet, **arrays)
+    return Trajectory(info=info, feet=feet, nis=nis, nis_dof=nis_dof, **arrays)
