@@ -68,7 +68,10 @@ def innovations(log: SensorLog, runs: Runs) -> Figure | None:
     """
     series = []
     for name, tr in runs.items():
-        for kind, values in tr.nis.items():
+        kinds = [k for k in UPDATE_LABELS if k in tr.nis] + [
+            k for k in tr.nis if k not in UPDATE_LABELS]  # the same order in every run
+        for kind in kinds:
+            values = tr.nis[kind]
             held = np.isfinite(values)
             if held.any():
                 series.append((name, kind, tr.t_s[held], values[held],
@@ -99,5 +102,5 @@ def innovations(log: SensorLog, runs: Runs) -> Figure | None:
         Line2D([], [], color="k", lw=0.8, ls=":",
                label=f"{100 * NIS_CONFIDENCE:.0f} % band {bands}"),
         *phase_handles()]
-    return finish(fig, f"{log.metadata.name}: normalised innovation squared per update "
-                       "(above the band: overconfident; below: conservative)", handles, ncol=3)
+    return finish(fig, f"{log.metadata.name}: NIS per update (above the band: "
+                       "overconfident; below: conservative)", handles, ncol=3)

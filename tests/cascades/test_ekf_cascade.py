@@ -12,6 +12,7 @@ from graph_estimation.config import CascadeConfig, RigidBodyEkfParams
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.evaluation import metrics
 from graph_estimation.frontend.contacts import standing_gyro_bias
+from graph_estimation.log.measurements import arrival_order
 from graph_estimation.log.replay import run_online
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory
@@ -127,6 +128,52 @@ def test_sim_replay_beats_naive(straight_log):
     assert results["replay"]["nees"] < results["naive"]["nees"]
     assert results["replay"]["com_rmse_m"] < 0.015
     assert results["replay"]["diagnostics"]["vision_replays"] > 100
+
+
+def test_each_keyframe_keeps_the_nis_of_its_kinematic_update(straight_log):
+    """``Estimate.innovations['kinematics'].nis`` is ``νᵀ S⁻¹ ν`` of the filter's own ν and S."""
+    cascade = EkfCascade.from_log(straight_log, SIM_CONFIG)
+    keyframes, checked = 0, 0
+    for measurement in arrival_order(straight_log):
+        estimate = cascade.feed(measurement)
+        if estimate is None:
+            continue
+        keyframes += 1
+        kinematics = estimate.innovations.get("kinematics")
+        if kinematics is None:
+            continue
+        update = cascade.ekf.last_update
+        assert update is not None and update.kind == "kinematics"
+        nu, S = update.innovation, update.innovation_covariance
+        assert kinematics.dof == nu.size == 6
+        assert kinematics.nis == pytest.approx(float(nu @ np.linalg.solve(S, nu)), rel=1e-9)
+        checked += 1
+    # Every keyframe with a foot down and no support switch has one; the 8 s walk has
+    # some switches and no keyframe without support.
+    switches = cascade.diagnostics["support_switches"]
+    assert checked == keyframes - switches - cascade.diagnostics.get(
+        "keyframes_without_support", 0) - 1  # the first keyframe sets the first foot
+    assert switches > 4
+
+
+VISION_NIS_MEAN = (4.5, 7.5)
+"""The replayed visual updates' mean NIS on the simulated walk (χ²(6): mean 6); measured
+6.04; the naive mode, which applies a 0.2 s old pose as current, 12.0."""
+
+
+def test_the_visual_nis_says_replay_is_consistent_and_naive_is_not(straight_log):
+    means = {}
+    for mode in ("replay", "naive"):
+        traj = run_online(EkfCascade.from_log(straight_log, SIM_CONFIG, delay_mode=mode),
+                          straight_log)
+        nis, dof = traj.nis["vision"], traj.nis_dof["vision"]
+        held = np.isfinite(nis)
+        assert held.sum() > 150 and set(dof[held]) == {6.0}
+        assert np.isnan(dof[~held]).all()
+        means[mode] = float(nis[held].mean())
+    _log.info("visual NIS means: %s", means)
+    assert VISION_NIS_MEAN[0] < means["replay"] < VISION_NIS_MEAN[1]
+    assert means["naive"] > 1.5 * means["replay"]
 
 
 @pytest.mark.parametrize("which", ["first", "later"])

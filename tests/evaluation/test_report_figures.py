@@ -11,6 +11,7 @@ from matplotlib.image import imread
 from graph_estimation.cli import compare_logs
 from graph_estimation.evaluation import report
 from graph_estimation.evaluation.plots_errors import yaw_sigma_rad
+from graph_estimation.evaluation.plots_innovations import nis_band, share_in_band
 from graph_estimation.evaluation.plots_paths import true_footsteps
 from graph_estimation.log.hdf5 import load_log, save_log
 from graph_estimation.numerics.rotations import interpolate_vectors
@@ -46,7 +47,7 @@ def test_every_figure_named_in_the_report_is_a_png(shipped_report):
     _assert_valid_pngs(figures)
     stems = {p.stem for p in figures if p.parent.name == "sim_straight-seed0"}
     assert {"top_view", "position_errors", "yaw_errors", "nees", "velocity_errors",
-            "imu_biases", "com_cop"} <= stems
+            "imu_biases", "com_cop", "innovations"} <= stems
     assert "sigmas" not in stems  # the no-truth figure only where there is no truth
     assert "external_force" in {p.stem for p in figures if p.parent.name == "sim_push-seed0"}
 
@@ -62,14 +63,14 @@ def test_the_summary_table_comes_first_with_the_best_bold(shipped_report):
     assert not peer_row.split("|")[2].strip().startswith("**")
 
 
-def test_report_of_a_log_without_truth_shows_the_sigmas(tmp_path):
+def test_report_of_a_log_without_truth_shows_the_sigmas_and_innovations(tmp_path):
     log = load_log(SHIPPED[0])
     path = save_log(dataclasses.replace(log, truth=None), tmp_path / "no_truth.h5")
     report_path = compare_logs([path], tmp_path / "out", estimators=["ekf"], quiet=True)[0]
     figures = _figures_named(Path(report_path))
     _assert_valid_pngs(figures)
     stems = {p.stem for p in figures}
-    assert {"top_view", "sigmas", "imu_biases"} <= stems
+    assert {"top_view", "sigmas", "innovations", "imu_biases"} <= stems
     assert not stems & {"position_errors", "yaw_errors", "nees", "velocity_errors"}
 
 
@@ -104,3 +105,13 @@ def test_table_bolds_the_best_and_shows_new_figures():
     assert head == "| estimator | ATE [cm] | pose NEES (6) | rpe_trans_m |"  # no "runs"
     assert row_a == "| a | **1.00** | 30.0 | 0.200 |"
     assert row_b == "| b | 2.00 | **5.00** | **0.100** |"  # NEES nearest 6 is the best
+
+
+def test_the_share_in_the_nis_band_counts_each_update_against_its_own_dimension():
+    low6, high6 = nis_band(6)
+    low3, high3 = nis_band(3)
+    # χ²(6) 2.5 % and 97.5 % quantiles (scipy: 1.2373, 14.4494), by Wilson-Hilferty
+    assert (low6, high6) == pytest.approx((1.2373, 14.4494), rel=0.03)
+    nis = np.array([low6 / 2, 6.0, 2 * high6, 3.0, high3 + 0.1])
+    dof = np.array([6, 6, 6, 3, 3])
+    assert share_in_band(nis, dof) == pytest.approx(2 / 5)

@@ -6,7 +6,7 @@ import pytest
 
 from graph_estimation.cascades.registry import run_estimator
 from graph_estimation.errors import InvalidLog
-from graph_estimation.log.estimate import BaseEstimate, Estimate
+from graph_estimation.log.estimate import BaseEstimate, Estimate, Innovation
 from graph_estimation.log.trajectory import Trajectory, load_trajectory, save_trajectory
 from graph_estimation.testing import standing_log
 
@@ -60,3 +60,40 @@ def test_a_trajectory_file_of_another_version_is_refused(tmp_path):
         f.attrs["format_version"] = 2
     with pytest.raises(InvalidLog, match="format version 2, this reader knows 1"):
         load_trajectory(path)
+
+
+def _innovations_trajectory():
+    innovations = [{"kinematics": Innovation(0.5, 6)},
+                   {"kinematics": Innovation(2.0, 6), "vision": Innovation(7.5, 6)},
+                   {}]
+    return Trajectory.from_estimates([Estimate(_base(0.1 * k, []), None, i)
+                                      for k, i in enumerate(innovations)])
+
+
+def test_innovations_are_stacked_with_nan_where_none_and_kept_by_the_file(tmp_path):
+    trajectory = _innovations_trajectory()
+    np.testing.assert_array_equal(trajectory.nis["kinematics"], [0.5, 2.0, np.nan])
+    np.testing.assert_array_equal(trajectory.nis["vision"], [np.nan, 7.5, np.nan])
+    np.testing.assert_array_equal(trajectory.nis_dof["vision"], [np.nan, 6.0, np.nan])
+    loaded = load_trajectory(save_trajectory(trajectory, tmp_path / "t.h5"))
+    assert loaded.nis.keys() == loaded.nis_dof.keys() == {"kinematics", "vision"}
+    for kind in trajectory.nis:
+        np.testing.assert_array_equal(loaded.nis[kind], trajectory.nis[kind])
+        np.testing.assert_array_equal(loaded.nis_dof[kind], trajectory.nis_dof[kind])
+
+
+def test_a_trajectory_file_without_innovations_still_loads(tmp_path):
+    """Files written before the innovations were kept have no ``innovations`` group."""
+    path = save_trajectory(_innovations_trajectory(), tmp_path / "t.h5")
+    with h5py.File(path, "r+") as f:
+        del f["innovations"]
+    loaded = load_trajectory(path)
+    assert loaded.nis == {} and loaded.nis_dof == {}
+    np.testing.assert_array_equal(loaded.t_s, [0.0, 0.1, 0.2])
+
+
+def test_estimators_without_innovations_store_none(tmp_path):
+    trajectory = run_estimator("smoother-online", standing_log(duration_s=0.5))
+    assert trajectory.nis == {}
+    with h5py.File(save_trajectory(trajectory, tmp_path / "t.h5"), "r") as f:
+        assert "innovations" not in f
