@@ -99,6 +99,7 @@ from graph_estimation.evaluation.plots import (
 )
 from graph_estimation.evaluation.plots_common import (
     ContactPhases,
+    chi2_band_handles,
     colour,
     contact_phases,
     finish,
@@ -196,6 +197,7 @@ __all__ = [
     "check_output_file",
     "clock_offset",
     "color",
+    "chi2_band_handles",
     "colour",
     "com_and_cop",
     "com_errors",

@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from graph_estimation.cascades.registry import ESTIMATORS
@@ -173,6 +174,18 @@ def phase_handles() -> list[Artist]:
     """Legend entries of :func:`shade_phases`."""
     return [Patch(color=SINGLE_SUPPORT_COLOUR, label="single support"),
             Patch(color=DOUBLE_SUPPORT_COLOUR, label="double support")]
+
+
+def chi2_band_handles(statistic: str, mean: str, band: str) -> list[Artist]:
+    """The legend of a χ² consistency figure (NEES, NIS), labelled by the arguments.
+
+    The statistic's curve, the dashed line at its mean, the dotted lines of its band, then
+    the contact phases (:func:`phase_handles`).
+    """
+    return [Line2D([], [], color="0.3", lw=0.8, label=statistic),
+            Line2D([], [], color="k", lw=0.8, ls="--", label=mean),
+            Line2D([], [], color="k", lw=0.8, ls=":", label=band),
+            *phase_handles()]
 
 
 def robust_limit(values: Sequence[np.ndarray], floor: float, percentile: float = 99.5,

@@ -24,6 +24,7 @@ from graph_estimation.evaluation import metrics
 from graph_estimation.evaluation.plots_common import (
     AXIS_COLOURS,
     Runs,
+    chi2_band_handles,
     colour,
     contact_phases,
     finish,
@@ -219,12 +220,9 @@ def nees_over_time(log: SensorLog, runs: Runs) -> Figure | None:
                         f"mean {nees.mean():.3g}")
         ax.set_ylabel("pose NEES", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
-    handles: list[Artist] = [
-        Line2D([], [], color="0.3", lw=0.8, label="ε_k = e_kᵀ P_k⁻¹ e_k"),
-        Line2D([], [], color="k", lw=0.8, ls="--", label="6 (its mean if consistent)"),
-        Line2D([], [], color="k", lw=0.8, ls=":",
-               label=f"χ²(6) {100 * NEES_CONFIDENCE:.0f} % band [{low:.2f}, {high:.1f}]"),
-        *phase_handles()]
+    handles = chi2_band_handles(
+        "ε_k = e_kᵀ P_k⁻¹ e_k", "6 (its mean if consistent)",
+        f"χ²(6) {100 * NEES_CONFIDENCE:.0f} % band [{low:.2f}, {high:.1f}]")
     return finish(fig, f"{log.metadata.name}: pose NEES per keyframe (6-D; above the band: "
                        "overconfident)", handles, ncol=3)
 

@@ -14,18 +14,16 @@ without truth.
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.artist import Artist
 from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 
 from graph_estimation.evaluation.plots_common import (
     Runs,
+    chi2_band_handles,
     colour,
     contact_phases,
     finish,
     panel_grid,
     panel_label,
-    phase_handles,
     shade_phases,
 )
 from graph_estimation.log.sensor_log import SensorLog
@@ -96,11 +94,7 @@ def innovations(log: SensorLog, runs: Runs) -> Figure | None:
         ax.set_ylabel("NIS", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
     bands = ", ".join(f"χ²({m}) [{nis_band(m)[0]:.2f}, {nis_band(m)[1]:.1f}]" for m in dofs)
-    handles: list[Artist] = [
-        Line2D([], [], color="0.3", lw=0.8, label="ε = νᵀ S⁻¹ ν of each update"),
-        Line2D([], [], color="k", lw=0.8, ls="--", label="m, its mean if consistent"),
-        Line2D([], [], color="k", lw=0.8, ls=":",
-               label=f"{100 * NIS_CONFIDENCE:.0f} % band {bands}"),
-        *phase_handles()]
+    handles = chi2_band_handles("ε = νᵀ S⁻¹ ν of each update", "m, its mean if consistent",
+                                f"{100 * NIS_CONFIDENCE:.0f} % band {bands}")
     return finish(fig, f"{log.metadata.name}: NIS per update (above the band: "
                        "overconfident; below: conservative)", handles, ncol=3)
