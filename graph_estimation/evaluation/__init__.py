@@ -124,7 +124,11 @@ from graph_estimation.evaluation.plots_errors import (
     yaw_errors,
     yaw_sigma_rad,
 )
-from graph_estimation.evaluation.plots_innovations import innovations, nis_band, share_in_band
+from graph_estimation.evaluation.plots_innovations import (
+    innovations,
+    nis_band,
+    share_in_band,
+)
 from graph_estimation.evaluation.plots_paths import (
     Footstep,
     centre_of_pressure_m,
@@ -195,9 +199,9 @@ __all__ = [
     "cascade_config",
     "centre_of_pressure_m",
     "check_output_file",
+    "chi2_band_handles",
     "clock_offset",
     "color",
-    "chi2_band_handles",
     "colour",
     "com_and_cop",
     "com_errors",
@@ -224,8 +228,8 @@ __all__ = [
     "grid_configurations",
     "has_base_truth",
     "imu_biases",
-    "innovations",
     "imu_gap",
+    "innovations",
     "integrated_autocorrelation_time",
     "intervals",
     "keyframe_contacts",

@@ -50,6 +50,7 @@ from graph_estimation.log.trajectory import (
     load_trajectory,
     save_trajectory,
     stacked_feet,
+    stacked_innovations,
 )
 from graph_estimation.log.tum import (
     read_tum,
@@ -91,6 +92,7 @@ __all__ = [
     "save_log",
     "save_trajectory",
     "stacked_feet",
+    "stacked_innovations",
     "unobserved_base",
     "write_atomic",
     "write_tum",
