@@ -33,7 +33,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from graph_estimation.errors import GraphEstimationError, InvalidParameter
-from graph_estimation.log.estimate import OnlineCascade
+from graph_estimation.log.estimate import InitialState, OnlineCascade
 from graph_estimation.log.measurements import Measurement
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory
@@ -281,7 +281,8 @@ def log_head(log: SensorLog, duration_s: float) -> SensorLog | None:
 
 
 def build_online_cascade(name: str, log: SensorLog, config: Any = None,
-                         lag_s: float | None = None, robot: Any = None) -> OnlineCascade:
+                         lag_s: float | None = None, robot: Any = None,
+                         initial: InitialState | None = None) -> OnlineCascade:
     """The online estimator called ``name``, set up for ``log``, behind the input guard.
 
     Args:
@@ -290,6 +291,12 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
         config: a :class:`graph_estimation.config.CascadeConfig`, or None for defaults.
         lag_s: the fixed-lag smoother's lag [s] (None: its default).
         robot: the log's :class:`~graph_estimation.robot.model.RobotModel` when already loaded.
+        initial: where to start (default :func:`~graph_estimation.log.replay.initial_state`
+            of the log, causal).
+
+    The cascades' start-up is causal (:mod:`graph_estimation.cascades.startup`): the
+    ``from_log`` constructors alone give the provisional cascade of a standing start, which
+    this function wraps with its restart; build online cascades here, not with them.
 
     Raises:
         InvalidParameter: an unknown or offline name.
@@ -309,17 +316,18 @@ def build_online_cascade(name: str, log: SensorLog, config: Any = None,
 
         delay_mode: DelayMode = "naive" if name == "ekf-naive" else "replay"
         cascade = causal_start(lambda bias: EkfCascade.from_log(
-            log, config, delay_mode=delay_mode, use_vision=use_vision, robot=robot,
-            gyro_bias_rad_s=bias))
+            log, config, delay_mode=delay_mode, use_vision=use_vision, initial=initial,
+            robot=robot, gyro_bias_rad_s=bias))
     elif name.startswith("smoother-online"):
         from graph_estimation.cascades.smoother_cascade import SmootherCascade
 
         cascade = causal_start(lambda bias: SmootherCascade.from_log(
-            log, config, use_vision=use_vision, lag_s=lag_s, robot=robot,
+            log, config, use_vision=use_vision, lag_s=lag_s, initial=initial, robot=robot,
             gyro_bias_rad_s=bias))
     else:
         from graph_estimation.cascades.peers import GtsamLeggedPeer
 
         cascade = GtsamLeggedPeer.from_log(log, config,
-                                           variant=name.removeprefix("gtsam-legged-"))
+                                           variant=name.removeprefix("gtsam-legged-"),
+                                           initial=initial)
     return GuardedCascade.for_log(cascade, log)

@@ -138,3 +138,41 @@ def test_names_and_aliases_resolve_to_one_estimator_and_a_wrong_one_lists_them()
     assert message.startswith("unknown estimator 'smoother-ofline' (did you mean "
                               "'smoother-offline'?); known: ekf, ekf-naive, ")
     assert all(name in message for name in [*ESTIMATORS, *ALIASES])
+
+
+@pytest.mark.parametrize("name", ["ekf", "smoother-online-proprio"])
+def test_build_online_cascade_starts_where_it_is_told(name):
+    """``initial=`` reaches the cascade, behind the guard and the causal restart."""
+    import dataclasses
+    from pathlib import Path
+
+    import numpy as np
+
+    from graph_estimation.cascades.registry import build_online_cascade
+    from graph_estimation.log.hdf5 import load_log
+    from graph_estimation.log.measurements import arrival_order
+    from graph_estimation.log.replay import initial_state
+
+    log = load_log(Path(__file__).parents[2] / "data" / "sim_straight_10s.h5")
+
+    def first_estimates(cascade, count=120):
+        out = []
+        for m in arrival_order(log):
+            estimate = cascade.feed(m)
+            if estimate is not None:
+                out.append(estimate.base.world_T_base)
+                if len(out) == count:
+                    break
+        return np.array(out)
+
+    default = first_estimates(build_online_cascade(name, log))
+    start = initial_state(log, causal=True)
+    same = first_estimates(build_online_cascade(name, log, initial=start))
+    np.testing.assert_array_equal(same, default)  # the default is that start
+    moved = np.array(start.world_T_base)
+    moved[0, 3] += 0.5  # half a metre along x
+    shifted = first_estimates(build_online_cascade(name, log, initial=dataclasses.replace(
+        start, world_T_base=moved)))
+    assert shifted[0, 0, 3] == pytest.approx(default[0, 0, 3] + 0.5, abs=0.01)
+    # after the standing start's restart (lift-off at 0.87 s, keyframe ~87) too
+    assert shifted[-1, 0, 3] == pytest.approx(default[-1, 0, 3] + 0.5, abs=0.02)
