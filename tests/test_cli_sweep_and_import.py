@@ -137,3 +137,18 @@ def test_run_and_compare_write_the_viewer_files(tmp_path, capsys):
     counts = _topic_counts(files[0])
     assert counts["/ekf/tf"] == keyframes and counts["/gtsam-legged-ekf/tf"] > 0
     capsys.readouterr()
+
+
+def test_sweep_refuses_a_misspelt_figure_and_a_bad_log_before_any_run(two_logs, tmp_path,
+                                                                        capsys):
+    out = tmp_path / "sweep"
+    grid = ["--grid", "com_ekf.com_kinematic_floor_m=0.002,0.02"]
+    assert main(["sweep", *two_logs, "--estimators", "ekf", *grid, "--figure",
+                 "base_position_ate", "-o", str(out)]) == EXIT_ERROR
+    assert "--figure 'base_position_ate': not a figure" in capsys.readouterr().err
+    broken = tmp_path / "broken.h5"
+    broken.write_bytes(b"not a log")
+    assert main(["sweep", *two_logs, str(broken), "--estimators", "ekf", *grid,
+                 "-o", str(out)]) == EXIT_ERROR
+    assert "broken.h5" in capsys.readouterr().err
+    assert not out.exists()  # refused before the folder was claimed

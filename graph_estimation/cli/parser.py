@@ -309,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("-j", "--jobs", type=_positive_int, default=1,
                      help="worker processes (default 1)")
     swp.add_argument("--scheduler", default=None, metavar="ADDRESS", help=_SCHEDULER)
+    swp.add_argument("--force", action="store_true", help=_FORCE)
     swp.add_argument("-q", "--quiet", action="store_true", help=_QUIET)
     swp.set_defaults(func=sweep.cmd_sweep)
 

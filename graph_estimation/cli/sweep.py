@@ -48,8 +48,10 @@ def _print_table(runs: Sequence[Any], figure: str) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run the sweep the arguments describe; write ``OUTDIR/sweep.json``."""
     from graph_estimation.cascades.registry import resolve_estimators
-    from graph_estimation.cli.commands import claim_folder, log_files
+    from graph_estimation.cli.commands import claim_folder, log_files, standing_check
+    from graph_estimation.errors import GraphEstimationError
     from graph_estimation.evaluation.jobs import read_sections
+    from graph_estimation.evaluation.scoring import FIGURES
     from graph_estimation.evaluation.sweep import (
         grid_configurations,
         leave_one_out,
@@ -57,15 +59,23 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         run_sweep,
         write_sweep_json,
     )
+    from graph_estimation.log.hdf5 import load_log
 
+    # Everything that can be refused is, before any run or output: the figure, the grid,
+    # the estimators, and each log (loaded and standing-checked, as compare does).
+    if args.figure not in FIGURES:
+        raise GraphEstimationError(f"--figure '{args.figure}': not a figure; figures: "
+                                   f"{', '.join(FIGURES)}")
     grid = dict(parse_grid_item(item) for item in args.grid)
     base = read_sections(args.config) if args.config is not None else None
-    grid_configurations(grid, base)  # a bad grid is refused before anything is written
+    points = grid_configurations(grid, base)
     estimators = resolve_estimators(args.estimators.split(","))
     paths = [str(p) for p in log_files(args.logs)]
+    for path in paths:
+        standing_check(load_log(path), args.force)
     out_dir = claim_folder(args.output, args.overwrite)
     bar = None if args.quiet else ProgressBar("sweeping", count_rate(
-        len(paths) * len(estimators) * len(grid_configurations(grid, base)), "runs"))
+        len(paths) * len(estimators) * len(points), "runs"))
 
     def progress(done: int, total: int, result: object) -> None:
         if bar is not None:

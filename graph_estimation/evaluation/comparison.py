@@ -78,7 +78,8 @@ def compare(log_paths: Sequence[str | os.PathLike[str]],
 def aggregate(results: Sequence[RunResult]) -> dict[str, dict[str, Any]]:
     """Per estimator: the mean of each numeric figure over the logs, and its std.
 
-    A yes/no figure (``*_consistent``) becomes the fraction of the logs where it held; a
+    A yes/no figure (``*_consistent``) becomes the fraction of the logs where it held,
+    among the logs that have it (a log without truth has no verdict); a
     figure that is a list (a band, ``*_band``) has no mean: it is None here, and stays in
     each log's figures.
 

@@ -126,7 +126,8 @@ def effective_sample_size(series: npt.ArrayLike) -> float:
 def nees_band(dof: int, count: float, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided band of the average NEES of ``count`` independent samples of dimension ``dof``.
 
-    ``count · ANEES ~ χ²(count · dof)`` (:func:`chi2_quantile`, within 1% for k >= 10);
+    ``count · ANEES ~ χ²(count · dof)`` (:func:`chi2_quantile`: within 1 % for
+    k = count · dof in the tens; its lower bound reads low for small k, 2.5 % at k = 6);
     ``count`` may be an effective (non-integer) number of samples.
     """
     if not (dof >= 1 and count > 0):

@@ -148,6 +148,7 @@ def run_job(job: Job) -> RunResult:
     try:
         trajectory = run_estimator(job.estimator, log, config=cascade_config(job.config),
                                    lag_s=job.lag_s)
+        figures = score(trajectory, log)  # a scoring bug loses this run, not the others
     except GraphEstimationError as exc:
         return RunResult(job.log_path, log.metadata.name, job.estimator, None, {}, str(exc))
     except Exception as exc:  # a bug: said loudly, and the other runs go on
@@ -157,7 +158,7 @@ def run_job(job: Job) -> RunResult:
         return RunResult(job.log_path, log.metadata.name, job.estimator, None, {},
                          f"unexpected {type(exc).__name__}: {first}")
     return RunResult(job.log_path, log.metadata.name, job.estimator,
-                     trajectory if job.keep_trajectory else None, score(trajectory, log))
+                     trajectory if job.keep_trajectory else None, figures)
 
 
 def run_jobs(jobs: Sequence[Job], workers: int = 1, scheduler: str | None = None,
@@ -222,6 +223,9 @@ def _run_on_pool(jobs: Sequence[Job], workers: int, progress: Progress | None
         _log.warning("interrupted: keeping the %d finished runs of %d",
                      sum(r is not None for r in results), len(jobs))
         pool.shutdown(wait=False, cancel_futures=True)
+    except BaseException:  # e.g. a log a worker cannot load: no worker is left running
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
     else:
         pool.shutdown()
     return results

@@ -21,6 +21,7 @@ from matplotlib.patches import Patch
 
 from graph_estimation.errors import InvalidParameter
 from graph_estimation.evaluation import metrics
+from graph_estimation.evaluation.consistency import nees_band
 from graph_estimation.evaluation.plots_common import (
     AXIS_COLOURS,
     Runs,
@@ -39,7 +40,6 @@ from graph_estimation.evaluation.plots_common import (
 from graph_estimation.log.sensor_log import SensorLog
 from graph_estimation.log.trajectory import Trajectory
 from graph_estimation.numerics.rotations import interpolate_vectors, quat_wxyz_to_matrix
-from graph_estimation.numerics.stats import chi2_quantile
 
 NEES_CONFIDENCE = 0.95
 """Two-sided probability of the per-keyframe χ²(6) band in :func:`nees_over_time`."""
@@ -205,8 +205,7 @@ def nees_over_time(log: SensorLog, runs: Runs) -> Figure | None:
               if (s := pose_nees_per_keyframe(log, tr)) is not None}
     if not series:
         return None
-    tail = (1.0 - NEES_CONFIDENCE) / 2
-    low, high = chi2_quantile(tail, 6), chi2_quantile(1.0 - tail, 6)
+    low, high = nees_band(6, 1, NEES_CONFIDENCE)  # one keyframe's χ²(6) interval
     phases = contact_phases(log)
     fig, axes = panel_grid(len(series), 1, panel_in=(9.0, 1.6))
     for ax, (name, (t, nees)) in zip(axes[:, 0], series.items(), strict=True):

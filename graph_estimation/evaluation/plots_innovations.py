@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from graph_estimation.evaluation.consistency import nees_band
 from graph_estimation.evaluation.plots_common import (
     Runs,
     chi2_band_handles,
@@ -27,7 +28,6 @@ from graph_estimation.evaluation.plots_common import (
     shade_phases,
 )
 from graph_estimation.log.sensor_log import SensorLog
-from graph_estimation.numerics.stats import chi2_quantile
 
 NIS_CONFIDENCE = 0.95
 """Two-sided probability of the per-update χ²(m) band in :func:`innovations`."""
@@ -37,8 +37,7 @@ UPDATE_LABELS = {"kinematics": "support-foot kinematics", "vision": "visual pose
 
 def nis_band(dof: int, confidence: float = NIS_CONFIDENCE) -> tuple[float, float]:
     """The two-sided ``confidence`` interval of one χ²(``dof``) sample, ``(low, high)``."""
-    tail = (1.0 - confidence) / 2
-    return chi2_quantile(tail, dof), chi2_quantile(1.0 - tail, dof)
+    return nees_band(dof, 1, confidence)
 
 
 def share_in_band(nis: np.ndarray, dof: np.ndarray,

@@ -91,7 +91,7 @@ CONSISTENCY_LEGEND = (
     "is right; above: overconfident, below: pessimistic). N_eff: the number of independent "
     "samples the correlated NEES series is worth (from its autocorrelation); consistent: "
     "whether the mean lies in the 95 % χ² band for N_eff samples (over several logs: the "
-    "share of logs where it does).")
+    "share of the logs with a verdict where it does).")
 
 
 def slug_of(name: str) -> str:

@@ -267,7 +267,9 @@ def _joints(msgs: list[Any], joints: tuple[str, ...], topic: str, where: str
         v = np.asarray(msg.velocity, dtype=np.float64)
         if velocity is not None and v.size == len(names):
             velocity[i] = v[index]
-        else:
+        elif velocity is not None:
+            logger.warning("topic '%s' message %d has %d velocities for %d joints: the log "
+                           "keeps no joint velocities", topic, i, v.size, len(names))
             velocity = None
     return position, velocity
 
@@ -280,7 +282,13 @@ def _vision(items: list[tuple[int, int, Any]], seconds: Any, description: RobotD
     cov_ros = np.array([np.asarray(m.pose.covariance, dtype=np.float64).reshape(6, 6)
                         for _, _, m in items]).reshape(-1, 6, 6)
     covariance = None
-    if cov_ros.size and not (cov_ros == 0).all(axis=(1, 2)).any():
+    unset = (cov_ros == 0).all(axis=(1, 2))  # ROS: an all-zero covariance means "not given"
+    if unset.any() and not unset.all():  # a log's poses have a covariance each, or none
+        first = int(np.argmax(unset))
+        raise InvalidLog(f"message {first} of {unset.size} has an all-zero covariance (not "
+                         f"given) while {int((~unset).sum())} others give one: give all or "
+                         "none", stream="vision", field="covariance", index=first)
+    if cov_ros.size and not unset.any():
         world_R_frame = rot.quat_wxyz_to_matrix(quat)
         jac = np.zeros((len(items), 6, 6))
         jac[:, :3, 3:] = np.swapaxes(world_R_frame, 1, 2)
@@ -288,8 +296,8 @@ def _vision(items: list[tuple[int, int, Any]], seconds: Any, description: RobotD
         covariance = jac @ cov_ros @ np.swapaxes(jac, 1, 2)
         covariance = 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
     elif cov_ros.size:
-        logger.info("vision: a message with an all-zero covariance: the configured vision "
-                    "noise is used for every pose")
+        logger.info("vision: no message gives a covariance: the configured vision noise is "
+                    "used for every pose")
     return VisionStream(
         t_capture_s=seconds(np.array([i[0] for i in items], dtype=np.int64)),
         t_arrival_s=seconds(np.array([i[1] for i in items], dtype=np.int64)),

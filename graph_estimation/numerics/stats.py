@@ -10,9 +10,11 @@ def chi2_quantile(probability: float, dof: float) -> float:
     """The χ²(dof) quantile of ``probability`` (inf for 1), by Wilson-Hilferty; dof may be real.
 
     ``χ²_α(k) ≈ k (1 - 2/(9k) + z_α sqrt(2/(9k)))³`` with ``z_α`` the standard normal
-    quantile: within 1 % for k >= 6 up to α = 0.999, 3.5 % for χ²₃(0.9999) (slightly
-    large, i.e. a gate built on it lets a little more in); 0 where the cube's base goes
-    negative (tiny α).
+    quantile. Upper tail: within 1 % for k >= 6 up to α = 0.999, 3.5 % for χ²₃(0.9999)
+    (slightly large, i.e. a gate built on it lets a little more in). Lower tail, worse for
+    few degrees of freedom: χ²₆(0.025) 1.206 against 1.237 (2.5 % low), χ²₃(0.025) 0.181
+    against 0.216 (16 % low); the band of a mean over many samples (k in the tens and
+    more) is within 1 %. 0 where the cube's base goes negative (tiny α).
     """
     if probability >= 1.0:
         return math.inf

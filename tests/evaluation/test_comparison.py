@@ -52,9 +52,10 @@ def test_aggregate_gives_the_fraction_of_consistent_logs_and_no_mean_band():
                                                  "pose_nees_consistent": consistent,
                                                  "pose_nees_band": [3.0, 9.0]})
 
-    entry = aggregate([run("a", 0.01, True), run("b", 0.03, False), run("c", 0.02, True)])["ekf"]
+    entry = aggregate([run("a", 0.01, True), run("b", 0.03, False), run("c", 0.02, True),
+                       run("d", None, None)])["ekf"]  # d: a log without truth
     assert entry["base_position_ate_m"] == pytest.approx(0.02)
-    assert entry["pose_nees_consistent"] == pytest.approx(2 / 3)
+    assert entry["pose_nees_consistent"] == pytest.approx(2 / 3)  # of the 3 with a verdict
     assert entry["std"]["pose_nees_consistent"] is None
     assert entry["pose_nees_band"] is None
-    assert entry["runs"] == 3 and entry["failed"] == []
+    assert entry["runs"] == 4 and entry["failed"] == []

@@ -34,6 +34,13 @@ def original() -> SensorLog:
     """The first 3 s of ``data/sim_straight_10s.h5`` (Talos), every stream, the whole truth."""
     log = load_log(DATA / "sim_straight_10s.h5")
     head = log_head(log, DURATION_S)
-    assert head is not None and log.truth is not None
-    return dataclasses.replace(head, truth=_cut_truth(log.truth, float(log.imu.t_s[0]) +
-                                                      DURATION_S))
+    assert head is not None and log.truth is not None and head.vision is not None
+    # A full, different covariance per pose (the simulated ones are one diagonal): the frame
+    # conversions of a covariance must show in the round trips, not cancel on R Σ Rᵀ = Σ.
+    rng = np.random.default_rng(7)
+    n = head.vision.t_capture_s.size
+    a = rng.normal(size=(n, 6, 6)) * np.array([0.01] * 3 + [0.005] * 3)[:, None]
+    covariance = a @ np.swapaxes(a, 1, 2) + 1e-8 * np.eye(6)
+    vision = dataclasses.replace(head.vision, covariance=covariance)
+    return dataclasses.replace(head, vision=vision, truth=_cut_truth(
+        log.truth, float(log.imu.t_s[0]) + DURATION_S))

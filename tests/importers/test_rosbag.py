@@ -223,3 +223,23 @@ def test_chest_imu_is_not_yet_supported(bags):
             r"\[imu\] frame 'chest' is not rigid on the floating base 'root_link'.*torso_yaw.*"
             "not yet supported")):
         import_rosbag(bags["ros1"], description)
+
+
+def test_vision_covariances_given_for_some_poses_only_are_refused(talos):
+    """ROS's all-zero covariance means "not given": all or none, never a silent mix."""
+    from types import SimpleNamespace
+
+    from graph_estimation.importers import rosbag
+
+    def message(covariance):
+        pose = SimpleNamespace(position=SimpleNamespace(x=0.0, y=0.0, z=1.0),
+                               orientation=SimpleNamespace(x=0.0, y=0.0, z=0.0, w=1.0))
+        return SimpleNamespace(pose=SimpleNamespace(pose=pose, covariance=covariance))
+
+    given = list((1e-4 * np.eye(6)).ravel())
+    items = [(i * 10**7, i * 10**7 + 2 * 10**8, message(given if i != 5 else [0.0] * 36))
+             for i in range(8)]
+    with pytest.raises(InvalidLog, match=r"stream 'vision', field 'covariance', sample 5"):
+        rosbag._vision(items, lambda ns: ns * 1e-9, talos, np.eye(4))
+    items = [(i, j, message([0.0] * 36)) for i, j, _ in items]  # none given: the noise
+    assert rosbag._vision(items, lambda ns: ns * 1e-9, talos, np.eye(4)).covariance is None
