@@ -71,8 +71,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     points = grid_configurations(grid, base)
     estimators = resolve_estimators(args.estimators.split(","))
     paths = [str(p) for p in log_files(args.logs)]
-    for path in paths:
-        standing_check(load_log(path), args.force)
+    for log_path in paths:
+        standing_check(load_log(log_path), args.force)
     out_dir = claim_folder(args.output, args.overwrite)
     bar = None if args.quiet else ProgressBar("sweeping", count_rate(
         len(paths) * len(estimators) * len(points), "runs"))
