@@ -38,7 +38,7 @@ from graph_estimation.script_support import machine_line, resample_imu, script_m
 def bench(log: SensorLog, config: CascadeConfig, **kwargs: object) -> dict[str, Any]:
     # The cascade itself, without build_online_cascade's guard and causal restart: the
     # per-keyframe cost is the same; the restart's one-time replay at the end of the
-    # standing start (about 40 ms on iCub walk_1m) is not in these figures.
+    # standing start (40-110 ms measured on iCub walk_1m) is not in these figures.
     cascade = EkfCascade.from_log(log, config, **kwargs)  # type: ignore[arg-type]
     measurements = list(arrival_order(log))
     stage2_s: list[float] = []

@@ -1,8 +1,9 @@
 """Does a log belong to its robot model? Two checks over the first standing phase.
 
 A log made with the wrong URDF, a wrong mass or a wrong IMU frame imports and runs, and
-the estimators then report nonsense without a warning (an iCub v3 walk with the
-iCubGenova04 URDF: a 33 kg robot whose feet carry 510 N, 280 cm ATE). At rest the physics
+the estimators then report nonsense without a warning (issue 19 reports an iCub v3 walk
+imported with the iCubGenova04 URDF: a 33 kg robot whose feet carry 510 N, and 280 cm
+ATE; this check measures 507 N on it). At rest the physics
 is simple enough to catch that before any estimator runs:
 
 - **Weight**: with both feet down and the robot still, the ground carries the robot::
@@ -192,8 +193,14 @@ def _standing_phase(log: SensorLog, forces_n: Sequence[np.ndarray]) -> tuple[flo
     at_imu = np.array([np.interp(t, foot.t_s, f) for foot, f in zip(log.feet, forces_n,
                                                                      strict=True)])
     total = at_imu.sum(axis=0)
-    loaded = (total > MIN_TOTAL_FORCE_N) & (at_imu.min(axis=0)
-                                            >= MIN_FOOT_SHARE * np.maximum(total, 1e-9))
+    # only where every stream the checks read has begun and not yet ended (np.interp holds
+    # a stream's first and last values beyond it, which would look like a loaded foot)
+    spans = [(foot.t_s[0], foot.t_s[-1]) for foot in log.feet]
+    if log.truth is None or log.truth.base_quat_wxyz is None:
+        spans.append((log.encoders.t_s[0], log.encoders.t_s[-1]))
+    covered = (t >= max(s for s, _ in spans)) & (t <= min(e for _, e in spans))
+    loaded = covered & (total > MIN_TOTAL_FORCE_N) & (
+        at_imu.min(axis=0) >= MIN_FOOT_SHARE * np.maximum(total, 1e-9))
     gyro = _moving_mean(t, log.imu.gyro_rad_s, GYRO_AVERAGE_S)
     standing = loaded & (np.linalg.norm(gyro, axis=1) < QUIET_GYRO_RAD_S)
     # runs of consecutive standing samples: starts where it turns on, ends where it turns off

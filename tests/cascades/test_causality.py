@@ -200,3 +200,22 @@ def test_after_the_standing_start_the_ekf_is_the_one_started_with_its_mean(
     # Before it, the provisional cascade: not the look-ahead one.
     assert not np.allclose(causal.base_position_m[~after], started.base_position_m[~after],
                            rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["ekf-proprio", "smoother-online-proprio"])
+def test_during_the_standing_start_the_whole_bias_is_reported(
+        logs: dict[str, SensorLog], name: str) -> None:
+    """Before the restart the filter estimates only the residual on top of the running
+    mean; its outputs (and stage 2's input) must carry the sum, not the residual alone."""
+    log = logs["truth"]
+    config = (CascadeConfig(sections={"fixed_lag_smoother": {"gyro_bias_from_standing_s": 4.0}})
+              if name.startswith("smoother") else None)
+    cascade = build_online_cascade(name, log, config)
+    trajectory = Trajectory.from_estimates(
+        [e for m in arrival_order(log) if (e := cascade.feed(m)) is not None])
+    offline = standing_gyro_bias_and_window(log, 4.0)[0]
+    assert np.linalg.norm(offline) > 0.01  # the simulated IMU's bias is tens of mrad/s
+    early = (trajectory.t_s > trajectory.t_s[0] + 0.4) & (trajectory.t_s < trajectory.t_s[0] + 0.6)
+    assert early.any()
+    for bias in trajectory.gyro_bias_rad_s[early]:
+        assert np.linalg.norm(bias - offline) < 0.5 * np.linalg.norm(offline)

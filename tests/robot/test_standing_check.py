@@ -157,3 +157,22 @@ def test_the_icub_v3_walk_with_the_genova04_urdf_is_refused(genova04_urdf):
     assert all(foot.normal_force_n().min() == 0.0 for foot in log.feet)
     assert attributes[STANDING_CHECK_ATTRIBUTE].endswith("(imported with force)")
     assert "1.564 m g (m = 33.08 kg)" in attributes[STANDING_CHECK_ATTRIBUTE]
+
+
+def test_a_foot_stream_that_starts_late_is_not_read_as_loaded_before_it():
+    """np.interp holds a stream's first value back in time: that must not pass the check."""
+    import dataclasses
+    from pathlib import Path
+
+    from graph_estimation.log.hdf5 import load_log
+    from graph_estimation.robot.standing_check import check_standing
+
+    log = load_log(Path(__file__).parents[2] / "data" / "sim_straight_10s.h5")
+    right = log.feet[1]
+    late = right.t_s >= 1.5
+    cut = dataclasses.replace(right, t_s=right.t_s[late], wrench=right.wrench[late],
+                              fsr_forces_n=None if right.fsr_forces_n is None
+                              else right.fsr_forces_n[late])
+    check = check_standing(dataclasses.replace(log, feet=(log.feet[0], cut)))
+    summary = check.summary()
+    assert "nan" not in summary.lower(), summary
